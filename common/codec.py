@@ -1,0 +1,87 @@
+"""Encode and decode wire messages: the one place payloads are parsed.
+
+Errors (all subclasses of :class:`WireError`, each with a short ``reason`` used as a
+counter label by the services)::
+
+    WireError
+    +-- PayloadTooLarge     bytes over the size limit, rejected before parsing
+    +-- MalformedPayload    not msgpack, or not a map at the top level
+    +-- SchemaVersionError  missing, wrong or future ``schema_version``
+    +-- WrongKind           a valid message of another kind
+    +-- InvalidMessage      missing fields, wrong types, NaN/inf, out-of-range values
+"""
+
+from __future__ import annotations
+
+from typing import TypeVar
+
+import msgpack
+from pydantic import BaseModel, ValidationError
+
+from common.messages import SCHEMA_VERSION
+
+__all__ = [
+    "WireError", "PayloadTooLarge", "MalformedPayload", "SchemaVersionError", "WrongKind",
+    "InvalidMessage", "encode", "decode", "DEFAULT_MAX_BYTES",
+]
+
+DEFAULT_MAX_BYTES = 1 << 20  # detections, tracks, alerts
+T = TypeVar("T", bound=BaseModel)
+
+
+class WireError(ValueError):
+    reason = "wire"
+
+
+class PayloadTooLarge(WireError):
+    reason = "too_large"
+
+
+class MalformedPayload(WireError):
+    reason = "malformed"
+
+
+class SchemaVersionError(WireError):
+    reason = "schema_version"
+
+
+class WrongKind(WireError):
+    reason = "wrong_kind"
+
+
+class InvalidMessage(WireError):
+    reason = "invalid"
+
+
+def encode(msg: BaseModel) -> bytes:
+    """Message -> msgpack bytes (a map; bytes fields as msgpack bin)."""
+    return msgpack.packb(msg.model_dump(mode="python"), use_bin_type=True)
+
+
+def decode(payload: bytes | bytearray | memoryview, model: type[T], max_bytes: int = DEFAULT_MAX_BYTES) -> T:
+    """Bytes -> a validated ``model`` instance, or a :class:`WireError` subclass."""
+    n = len(payload)
+    if n > max_bytes:
+        raise PayloadTooLarge(f"payload of {n} bytes exceeds the {max_bytes}-byte limit")
+    try:
+        obj = msgpack.unpackb(bytes(payload), raw=False, use_list=True, strict_map_key=True)
+    except Exception as err:  # msgpack raises several unrelated types for bad input
+        raise MalformedPayload(f"not msgpack: {type(err).__name__}") from None
+    if not isinstance(obj, dict):
+        raise MalformedPayload(f"top level is {type(obj).__name__}, expected a map")
+    version = obj.get("schema_version")
+    if type(version) is not int:
+        raise SchemaVersionError("schema_version missing or not an integer")
+    if version != SCHEMA_VERSION:
+        raise SchemaVersionError(f"schema_version {version} not supported (this build reads {SCHEMA_VERSION})")
+    want = model.model_fields["kind"].default
+    if obj.get("kind") != want:
+        raise WrongKind(f"kind {obj.get('kind')!r}, expected {want!r}")
+    try:
+        return model.model_validate(obj)
+    except ValidationError as err:
+        first = err.errors()[0]
+        loc = ".".join(str(p) for p in first["loc"])
+        raise InvalidMessage(f"{err.error_count()} error(s); first at {loc or '(top)'}: {first['msg']}") from None
+    except (TypeError, ValueError, OverflowError, RecursionError) as err:
+        raise InvalidMessage(f"{type(err).__name__}: {err}") from None

@@ -1,0 +1,8 @@
+"""Process exit codes shared by every ``uavfuse`` command (also in the README)."""
+
+OK = 0               # finished or stopped by SIGINT/SIGTERM
+FAILURE = 1          # an unexpected error (see the last log line)
+BAD_CONFIG = 2       # the site/scenario file or the command line is invalid
+BUS_UNAVAILABLE = 3  # the Zenoh router could not be reached / TLS refused
+INPUT_UNAVAILABLE = 4  # a sensor source (video file, camera, replay folder) could not be opened
+CHECK_FAILED = 5     # a pre-flight or evaluation check did not pass

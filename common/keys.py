@@ -1,0 +1,99 @@
+"""Zenoh key expressions: built here and nowhere else.
+
+Layout::
+
+    uavfuse/<site>/<rooftop>/camera/<camera_id>/detections   camera detections per frame
+    uavfuse/<site>/<rooftop>/camera/<camera_id>/frames       raw frames (simulator -> agent)
+    uavfuse/<site>/<rooftop>/radar/<radar_id>/detections     radar detections per dwell
+    uavfuse/<site>/<rooftop>/radar/<radar_id>/frames         raw dwells (simulator -> agent)
+    uavfuse/<site>/<rooftop>/<kind>/<id>                     liveliness token of an agent
+    uavfuse/<site>/<rooftop>/<kind>/<id>/status              agent status queryable
+    uavfuse/<site>/fusion/tracks | alerts | history | status fusion service
+    uavfuse/<site>/fusion/service                            fusion liveliness token
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+__all__ = [
+    "ROOT", "SensorKey", "detections", "frames", "presence", "status", "fusion",
+    "all_detections", "all_presence", "parse_sensor_key",
+]
+
+ROOT = "uavfuse"
+KINDS = ("camera", "radar")
+_CHUNK = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
+
+
+def _check(*chunks: str) -> None:
+    for c in chunks:
+        if not _CHUNK.match(c):
+            raise ValueError(f"invalid key chunk {c!r}: use letters, digits, '_' or '-' (max 32)")
+
+
+def _kind(kind: str) -> str:
+    if kind not in KINDS:
+        raise ValueError(f"sensor kind must be one of {KINDS}, got {kind!r}")
+    return kind
+
+
+def presence(site: str, rooftop: str, kind: str, sensor_id: str) -> str:
+    _check(site, rooftop, sensor_id)
+    return f"{ROOT}/{site}/{rooftop}/{_kind(kind)}/{sensor_id}"
+
+
+def detections(site: str, rooftop: str, kind: str, sensor_id: str) -> str:
+    return presence(site, rooftop, kind, sensor_id) + "/detections"
+
+
+def frames(site: str, rooftop: str, kind: str, sensor_id: str) -> str:
+    return presence(site, rooftop, kind, sensor_id) + "/frames"
+
+
+def status(site: str, rooftop: str, kind: str, sensor_id: str) -> str:
+    return presence(site, rooftop, kind, sensor_id) + "/status"
+
+
+FUSION_TOPICS = ("tracks", "alerts", "history", "status", "service")
+
+
+def fusion(site: str, topic: str) -> str:
+    _check(site)
+    if topic not in FUSION_TOPICS:
+        raise ValueError(f"fusion topic must be one of {FUSION_TOPICS}")
+    return f"{ROOT}/{site}/fusion/{topic}"
+
+
+def all_detections(site: str, kind: str | None = None) -> str:
+    """Subscription expression for every rooftop's detections (of one kind or both)."""
+    _check(site)
+    return f"{ROOT}/{site}/*/{_kind(kind) if kind else '*'}/*/detections"
+
+
+def all_presence(site: str) -> str:
+    """Liveliness expression matching every agent's token."""
+    _check(site)
+    return f"{ROOT}/{site}/*/*/*"
+
+
+@dataclass(frozen=True)
+class SensorKey:
+    site: str
+    rooftop: str
+    kind: str
+    sensor_id: str
+    topic: str | None  # None for a presence token
+
+
+def parse_sensor_key(key: str) -> SensorKey:
+    """Split an agent key (detections, frames, status or presence); ValueError if not one."""
+    parts = str(key).split("/")
+    if len(parts) not in (5, 6) or parts[0] != ROOT or parts[3] not in KINDS:
+        raise ValueError(f"not an agent key: {key!r}")
+    _check(parts[1], parts[2], parts[4])
+    topic = parts[5] if len(parts) == 6 else None
+    if topic is not None and topic not in ("detections", "frames", "status"):
+        raise ValueError(f"unknown agent topic in {key!r}")
+    return SensorKey(parts[1], parts[2], parts[3], parts[4], topic)

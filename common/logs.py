@@ -1,0 +1,80 @@
+"""Structured one-line logging and the counted, rate-limited rejection log.
+
+Every service logs ``ts level logger msg key=value ...`` lines. Bad input is counted by
+reason in :class:`RejectCounter`, which writes at most one line per reason per interval
+(never one per message under a flood) and reports the counts for status queries.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+import threading
+import time
+from collections import Counter
+
+__all__ = ["setup_logging", "RejectCounter", "kv"]
+
+
+def kv(**fields) -> str:
+    """Format fields as ``k=v`` pairs for a log line."""
+    parts = []
+    for k, v in fields.items():
+        if isinstance(v, float):
+            v = f"{v:.4g}"
+        s = str(v)
+        if " " in s or "=" in s:
+            s = '"' + s.replace('"', "'") + '"'
+        parts.append(f"{k}={s}")
+    return " ".join(parts)
+
+
+class _Formatter(logging.Formatter):
+    def format(self, record: logging.LogRecord) -> str:
+        ts = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(record.created)) + f".{int(record.msecs):03d}Z"
+        msg = record.getMessage()
+        line = f"{ts} {record.levelname.lower()} {record.name} {msg}"
+        if record.exc_info:
+            line += " exc=" + repr(self.formatException(record.exc_info).splitlines()[-1])
+        return line
+
+
+def setup_logging(level: str = "info") -> None:
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(_Formatter())
+    root = logging.getLogger()
+    root.handlers[:] = [handler]
+    root.setLevel(getattr(logging, str(level).upper(), logging.INFO))
+
+
+class RejectCounter:
+    """Counts rejected inputs by reason; logs one line per reason per ``interval_s``."""
+
+    def __init__(self, logger: logging.Logger, interval_s: float = 5.0):
+        self.log = logger
+        self.interval_s = interval_s
+        self.counts: Counter[str] = Counter()
+        self._last_logged: dict[str, float] = {}
+        self._since_log: Counter[str] = Counter()
+        self._lock = threading.Lock()
+
+    def reject(self, reason: str, detail: str = "", source: str = "") -> None:
+        now = time.monotonic()
+        with self._lock:
+            self.counts[reason] += 1
+            self._since_log[reason] += 1
+            last = self._last_logged.get(reason)
+            if last is not None and now - last < self.interval_s:
+                return
+            n = self._since_log.pop(reason)
+            self._last_logged[reason] = now
+        self.log.warning("rejected %s", kv(reason=reason, count=n, total=self.counts[reason], source=source,
+                                            detail=detail[:200]))
+
+    @property
+    def total(self) -> int:
+        return sum(self.counts.values())
+
+    def as_dict(self) -> dict[str, int]:
+        with self._lock:
+            return dict(self.counts)

@@ -1,0 +1,237 @@
+"""Wire messages: pydantic models, one per payload kind (see ``common/README.md``).
+
+Every model is strict: unknown fields, wrong types, NaN/inf and out-of-range values are
+rejected. Encoding and decoding live in :mod:`common.codec`; nothing else parses payloads.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+__all__ = [
+    "SCHEMA_VERSION", "CLASSES", "ClassScores",
+    "CameraDetection", "CameraDetections", "MicroDoppler", "RadarDetection", "RadarDetections",
+    "CameraFrame", "RadarDwell", "FusedTrack", "TrackList", "Alert",
+]
+
+SCHEMA_VERSION = 1
+CLASSES: tuple[str, ...] = ("helicopter", "quadrotor", "bird")
+
+Prob = Annotated[float, Field(ge=0.0, le=1.0)]
+StampNs = Annotated[int, Field(ge=0, lt=2**63)]
+Ident = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,32}$")]
+Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+Mat3 = Annotated[list[float], Field(min_length=9, max_length=9)]  # row-major 3x3
+ClassScores = dict[Literal["helicopter", "quadrotor", "bird"], Prob]
+
+_BIG_M = 1e6  # no coordinate in a city site is a thousand kilometres away
+
+
+class _Msg(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
+
+
+def _finite_coords(v: list[float]) -> list[float]:
+    if any(abs(x) > _BIG_M for x in v):
+        raise ValueError("coordinate out of range (|x| > 1e6 m)")
+    return v
+
+
+def _check_cov(v: list[float]) -> list[float]:
+    if any(v[i * 3 + i] < 0 for i in range(3)):
+        raise ValueError("covariance diagonal must be non-negative")
+    return v
+
+
+class CameraDetection(_Msg):
+    bbox_px: Annotated[list[float], Field(min_length=4, max_length=4)] = Field(
+        description="x1, y1, x2, y2 in pixels of the source image")
+    center_uv_px: Vec2
+    class_scores: ClassScores
+    score: Prob = Field(description="detection (objectness x class) score")
+    track_id: Annotated[int, Field(ge=0, lt=2**53)] | None = None
+    appearance: Annotated[list[float], Field(max_length=512)] | None = None
+
+    @model_validator(mode="after")
+    def _box(self) -> "CameraDetection":
+        x1, y1, x2, y2 = self.bbox_px
+        if not (x2 >= x1 and y2 >= y1):
+            raise ValueError("bbox_px must have x2 >= x1 and y2 >= y1")
+        return self
+
+
+class CameraDetections(_Msg):
+    schema_version: Literal[1] = SCHEMA_VERSION
+    kind: Literal["camera_detections"] = "camera_detections"
+    site: Ident
+    rooftop: Ident
+    camera_id: Ident
+    stamp_ns: StampNs = Field(description="capture time, ns since the Unix epoch")
+    seq: Annotated[int, Field(ge=0, lt=2**63)]
+    image_size_px: Annotated[list[int], Field(min_length=2, max_length=2)]
+    detections: Annotated[list[CameraDetection], Field(max_length=256)]
+    processing_ms: Annotated[float, Field(ge=0, le=1e6)] = 0.0
+
+    @model_validator(mode="after")
+    def _inside(self) -> "CameraDetections":
+        w, h = self.image_size_px
+        if not (0 < w <= 16384 and 0 < h <= 16384):
+            raise ValueError("image_size_px out of range")
+        for i, d in enumerate(self.detections):
+            u, v = d.center_uv_px
+            if not (0 <= u <= w and 0 <= v <= h):
+                raise ValueError(f"detections.{i}.center_uv_px lies outside the {w}x{h} image")
+            x1, y1, x2, y2 = d.bbox_px
+            if x1 < -1 or y1 < -1 or x2 > w + 1 or y2 > h + 1:
+                raise ValueError(f"detections.{i}.bbox_px lies outside the {w}x{h} image")
+        return self
+
+
+class MicroDoppler(_Msg):
+    flash_rate_hz: Annotated[float, Field(ge=0, le=1e5)] | None = None
+    rotation_rate_hz: Annotated[float, Field(ge=0, le=1e4)] | None = None
+    blade_count: Annotated[int, Field(ge=1, le=16)] | None = None
+    doppler_spread_hz: Annotated[float, Field(ge=0, le=1e6)] = 0.0
+    tip_speed_mps: Annotated[float, Field(ge=0, le=1e4)] | None = None
+    blade_power_ratio_db: Annotated[float, Field(ge=-200, le=200)] | None = None
+    periodicity: Prob = 0.0
+
+
+class RadarDetection(_Msg):
+    range_m: Annotated[float, Field(ge=0, le=_BIG_M)]
+    az_rad: Annotated[float, Field(ge=-7, le=7)] = Field(description="site azimuth, clockwise from north")
+    el_rad: Annotated[float, Field(ge=-1.5708, le=1.5708)]
+    range_std_m: Annotated[float, Field(gt=0, le=1e4)]
+    az_std_rad: Annotated[float, Field(gt=0, le=7)]
+    el_std_rad: Annotated[float, Field(gt=0, le=7)]
+    p_enu_m: Vec3
+    cov_enu_m2: Mat3
+    radial_velocity_mps: Annotated[float, Field(ge=-1e4, le=1e4)]
+    snr_db: Annotated[float, Field(ge=-100, le=300)]
+    class_scores: ClassScores
+    micro_doppler: MicroDoppler = MicroDoppler()
+
+    @field_validator("p_enu_m")
+    @classmethod
+    def _coords(cls, v):
+        return _finite_coords(v)
+
+    @field_validator("cov_enu_m2")
+    @classmethod
+    def _cov(cls, v):
+        return _check_cov(v)
+
+
+class RadarDetections(_Msg):
+    schema_version: Literal[1] = SCHEMA_VERSION
+    kind: Literal["radar_detections"] = "radar_detections"
+    site: Ident
+    rooftop: Ident
+    radar_id: Ident
+    stamp_ns: StampNs = Field(description="capture time of the dwell start, ns since the Unix epoch")
+    seq: Annotated[int, Field(ge=0, lt=2**63)]
+    detections: Annotated[list[RadarDetection], Field(max_length=256)]
+    processing_ms: Annotated[float, Field(ge=0, le=1e6)] = 0.0
+
+
+class CameraFrame(_Msg):
+    """A raw frame from a camera (or the camera simulator), JPEG-encoded."""
+
+    schema_version: Literal[1] = SCHEMA_VERSION
+    kind: Literal["camera_frame"] = "camera_frame"
+    camera_id: Ident
+    stamp_ns: StampNs
+    seq: Annotated[int, Field(ge=0, lt=2**63)]
+    jpeg: bytes = Field(max_length=16 * 2**20)
+
+
+class RadarDwell(_Msg):
+    """One FMCW dwell: complex beat samples with the metadata needed to process them.
+
+    ``samples`` holds little-endian complex64 values, C order, shape
+    (rx channels, chirps, samples per chirp) = ``shape``.
+    """
+
+    schema_version: Literal[1] = SCHEMA_VERSION
+    kind: Literal["radar_dwell"] = "radar_dwell"
+    radar_id: Ident
+    stamp_ns: StampNs
+    seq: Annotated[int, Field(ge=0, lt=2**63)]
+    carrier_hz: Annotated[float, Field(gt=1e8, lt=3e11)]
+    bandwidth_hz: Annotated[float, Field(gt=1e6, lt=1e10)]
+    chirp_duration_s: Annotated[float, Field(gt=0, lt=1e-2)]
+    chirp_interval_s: Annotated[float, Field(gt=0, lt=1e-1)]
+    sample_rate_hz: Annotated[float, Field(gt=1e3, lt=1e10)]
+    range_offset_m: Annotated[float, Field(ge=0, le=1e5)] = 0.0
+    rx_positions_m: Annotated[list[Vec2], Field(min_length=1, max_length=64)]
+    boresight_az_rad: Annotated[float, Field(ge=-7, le=7)] = 0.0
+    boresight_el_rad: Annotated[float, Field(ge=-1.5708, le=1.5708)] = 0.0
+    position_enu_m: Vec3 = [0.0, 0.0, 0.0]
+    noise_power_w: Annotated[float, Field(ge=0)] | None = None
+    shape: Annotated[list[Annotated[int, Field(ge=1, le=65536)]], Field(min_length=3, max_length=3)]
+    samples: bytes = Field(max_length=64 * 2**20)
+
+    @model_validator(mode="after")
+    def _shape(self) -> "RadarDwell":
+        n = self.shape[0] * self.shape[1] * self.shape[2]
+        if len(self.samples) != 8 * n:
+            raise ValueError(f"samples holds {len(self.samples)} bytes; shape {self.shape} needs {8 * n}")
+        if self.shape[0] != len(self.rx_positions_m):
+            raise ValueError("shape[0] must equal the number of rx_positions_m")
+        if self.chirp_interval_s < self.chirp_duration_s:
+            raise ValueError("chirp_interval_s must be at least chirp_duration_s")
+        return self
+
+
+class FusedTrack(_Msg):
+    track_id: Annotated[int, Field(ge=0, lt=2**53)]
+    stamp_ns: StampNs
+    p_enu_m: Vec3 | None = None
+    cov_enu_m2: Mat3 | None = None
+    ray_origin_enu_m: Vec3 | None = Field(None, description="for a single-camera track: ray origin")
+    ray_dir_enu: Vec3 | None = Field(None, description="for a single-camera track: unit ray direction")
+    v_enu_mps: Vec3 | None = None
+    label: Literal["helicopter", "quadrotor", "bird", "unknown"]
+    class_scores: ClassScores
+    rule: Literal["max", "min", "mean", "product", "recall", "accuracy"]
+    sensors: Annotated[list[Ident], Field(max_length=256)]
+    state: Literal["tentative", "confirmed", "lost"]
+
+
+class TrackList(_Msg):
+    schema_version: Literal[1] = SCHEMA_VERSION
+    kind: Literal["track_list"] = "track_list"
+    site: Ident
+    stamp_ns: StampNs
+    tracks: Annotated[list[FusedTrack], Field(max_length=4096)]
+
+
+class Alert(_Msg):
+    schema_version: Literal[1] = SCHEMA_VERSION
+    kind: Literal["alert"] = "alert"
+    site: Ident
+    alert_id: Annotated[int, Field(ge=0, lt=2**53)]
+    track_id: Annotated[int, Field(ge=0, lt=2**53)]
+    event: Literal["new", "update", "lost"]
+    stamp_ns: StampNs = Field(description="capture time of the newest contributing measurement")
+    published_ns: StampNs = Field(description="wall time the fusion service published the alert")
+    p_enu_m: Vec3 | None = None
+    cov_enu_m2: Mat3 | None = None
+    ray_origin_enu_m: Vec3 | None = None
+    ray_dir_enu: Vec3 | None = None
+    v_enu_mps: Vec3 | None = None
+    label: Literal["helicopter", "quadrotor", "bird", "unknown"]
+    confidence: Prob
+    class_scores: ClassScores
+    sensor_scores: dict[Ident, ClassScores] = {}
+    rule: Literal["max", "min", "mean", "product", "recall", "accuracy"]
+    sensors: Annotated[list[Ident], Field(max_length=256)]
+    degraded: Annotated[list[Ident], Field(max_length=256)] = []
+
+    @field_validator("p_enu_m")
+    @classmethod
+    def _coords(cls, v):
+        return None if v is None else _finite_coords(v)

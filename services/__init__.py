@@ -1,0 +1,1 @@
+"""uavfuse services: thin entry points (CLI, agents, fusion, router, tools)."""

@@ -1,0 +1,51 @@
+"""The ``uavfuse`` console entry point: one subcommand per service or tool.
+
+Each subcommand lives in its own module exposing ``add_arguments(parser)`` and
+``run(args) -> int`` (an exit code from :mod:`common.exitcodes`). Modules are imported
+only when their subcommand runs, so ``uavfuse --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from common.exitcodes import FAILURE
+
+# name -> (module, one-line help). Add a line here to add a subcommand.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "router": ("services.router", "run the site's Zenoh router"),
+    "config": ("services.config_cmd", "validate or show a site configuration"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="uavfuse", description="Camera + radar UAV identification over Zenoh.")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module, help_text) in COMMANDS.items():
+        sp = sub.add_parser(name, help=help_text, description=help_text)
+        sp.set_defaults(_module=module)
+        sp.set_defaults(_needs_args=True)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser()
+    # first pass: find the subcommand, then let its module add its own arguments
+    if not argv or argv[0] in ("-h", "--help") or argv[0] not in COMMANDS:
+        args = parser.parse_args(argv)
+        if args.command is None:
+            parser.print_help()
+            return FAILURE if argv else 0
+    name = argv[0]
+    module = importlib.import_module(COMMANDS[name][0])
+    sp = argparse.ArgumentParser(prog=f"uavfuse {name}", description=COMMANDS[name][1])
+    module.add_arguments(sp)
+    args = sp.parse_args(argv[1:])
+    return int(module.run(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,55 @@
+"""``uavfuse router``: the site's Zenoh router (the Zenoh library's router mode)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+
+from common import exitcodes
+from common.bus import BusUnavailable, run_router, stop_event_on_signals
+from common.config import BusSettings, ConfigError, load_site
+from common.logs import kv, setup_logging
+
+log = logging.getLogger("uavfuse.router")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--site", default=os.environ.get("UAVFUSE_SITE"), help="site TOML (for TLS and ACL)")
+    p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
+                   help="endpoint to listen on (default: the site's bus.connect endpoints)")
+    p.add_argument("--acl", help="JSON file with a Zenoh access_control section")
+    p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+
+
+def run(args: argparse.Namespace) -> int:
+    setup_logging(args.log_level)
+    settings = BusSettings()
+    if args.site:
+        try:
+            settings = load_site(args.site).bus
+        except ConfigError as err:
+            log.error("bad config %s", str(err).replace("\n", " |"))
+            return exitcodes.BAD_CONFIG
+    listen = args.listen or settings.connect
+    acl = None
+    if args.acl:
+        import json
+
+        try:
+            with open(args.acl) as f:
+                acl = json.load(f)
+        except (OSError, ValueError) as err:
+            log.error("bad acl file %s", kv(path=args.acl, error=err))
+            return exitcodes.BAD_CONFIG
+    stop = stop_event_on_signals()
+    if settings.tls is None:
+        log.warning("router running OPEN (no TLS, no access control): loopback/demo use only")
+    try:
+        run_router(settings, listen, stop, access_control=acl,
+                   on_ready=lambda zid: log.info("router up %s", kv(zid=zid, listen=",".join(listen))))
+    except BusUnavailable as err:
+        log.error("cannot start router %s", kv(error=err))
+        return exitcodes.BUS_UNAVAILABLE
+    log.info("router stopped")
+    return exitcodes.OK

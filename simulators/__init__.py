@@ -1,0 +1,1 @@
+"""uavfuse simulators: scenario model, camera renderer, FMCW radar synthesiser, playback."""
