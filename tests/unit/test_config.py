@@ -1,0 +1,115 @@
+import copy
+import tomllib
+
+import pytest
+
+from common.config import ConfigError, load_site, validate_site
+from tests.conftest import SITES
+
+
+def _demo() -> dict:
+    return tomllib.loads((SITES / "demo.toml").read_text())
+
+
+@pytest.mark.parametrize("name", ["demo.toml", "paper.toml"])
+def test_shipped_sites_validate(name):
+    site = load_site(SITES / name)
+    assert site.rooftops and (site.cameras or site.radars)
+
+
+def test_demo_site_has_the_promised_coverage():
+    site = load_site(SITES / "demo.toml")
+    assert len(site.rooftops) >= 3 and len(site.cameras) >= 4 and len(site.radars) >= 2
+    assert len({c.rooftop for c in site.cameras}) >= 3
+
+
+def test_every_problem_is_reported_with_its_path():
+    data = _demo()
+    data["cameras"][0]["hfov_deg"] = "wide"
+    data["radars"][1]["waveform"]["carrier_hz"] = -1
+    data["fusion"]["rule"] = "vote"
+    data["bus"]["surprise"] = 1
+    with pytest.raises(ConfigError) as ei:
+        validate_site(data)
+    paths = {p for p, _ in ei.value.problems}
+    assert "cameras.0.hfov_deg" in paths
+    assert "radars.1.waveform.carrier_hz" in paths
+    assert "fusion.rule" in paths
+    assert "bus.surprise" in paths
+    assert any("unknown field" in r for p, r in ei.value.problems if p == "bus.surprise")
+
+
+def test_cross_references_are_checked():
+    data = _demo()
+    data["cameras"][0]["rooftop"] = "nowhere"
+    with pytest.raises(ConfigError, match="unknown rooftop"):
+        validate_site(data)
+    data = _demo()
+    data["radars"][0]["id"] = data["cameras"][0]["id"]
+    with pytest.raises(ConfigError, match="unique"):
+        validate_site(data)
+
+
+def test_intrinsics_need_fov_or_K():
+    data = _demo()
+    del data["cameras"][0]["vfov_deg"]
+    with pytest.raises(ConfigError, match="hfov_deg and vfov_deg, or K"):
+        validate_site(data)
+    data = _demo()
+    cam = data["cameras"][0]
+    del cam["hfov_deg"], cam["vfov_deg"]
+    cam["K"] = [[1000.0, 0.0, 640.0], [0.0, 1000.0, 360.0], [0.0, 0.0, 1.0]]
+    assert validate_site(data).cameras[0].K is not None
+
+
+def test_waveform_consistency():
+    data = _demo()
+    data["radars"][0]["waveform"]["chirp_interval_s"] = 1e-6
+    with pytest.raises(ConfigError, match="chirp_interval_s"):
+        validate_site(data)
+
+
+def test_tls_endpoint_needs_certificates(tmp_path):
+    data = _demo()
+    data["bus"]["connect"] = ["tls/127.0.0.1:7447"]
+    with pytest.raises(ConfigError, match="needs \\[bus.tls\\]"):
+        validate_site(data)
+
+
+def test_tls_paths_resolve_relative_to_the_file(tmp_path):
+    text = (SITES / "demo.toml").read_text() + (
+        '\n[bus.tls]\nroot_ca_certificate = "ca.crt"\nprivate_key = "k.key"\ncertificate = "c.crt"\n')
+    f = tmp_path / "s.toml"
+    f.write_text(text)
+    with pytest.raises(ConfigError, match="does not exist"):
+        load_site(f)
+    for n in ("ca.crt", "k.key", "c.crt"):
+        (tmp_path / n).write_text("x")
+    site = load_site(f)
+    assert site.bus.tls.root_ca_certificate == str(tmp_path / "ca.crt")
+
+
+def test_garbage_files_give_config_errors(tmp_path):
+    f = tmp_path / "bad.toml"
+    f.write_bytes(b"\xff\xfe not toml [[[")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_site(f)
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_site(tmp_path / "missing.toml")
+
+
+def test_wgs84_rooftops_are_accepted():
+    data = _demo()
+    data["rooftops"][0] = {"id": "north", "wgs84": {"lat_deg": 51.508, "lon_deg": -0.127, "alt_m": 40.0}}
+    site = validate_site(data)
+    from common.sensors import rooftop_enu_m
+
+    p = rooftop_enu_m(site, "north")
+    assert abs(p[1] - 66.7) < 2.0 and abs(p[2] - 29.0) < 0.1
+
+
+def test_config_is_immutable():
+    site = load_site(SITES / "demo.toml")
+    with pytest.raises(Exception):
+        site.fusion.rule = "min"
+    copy.deepcopy(site)
