@@ -153,8 +153,8 @@ class PinholeCamera:
         if self.distortion is None:
             xy = (uv - self.K[:2, 2]) @ np.linalg.inv(self.K[:2, :2]).T
         else:
-            crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
-            xy = cv2.undistortPointsIter(uv.reshape(-1, 1, 2), self.K, self.distortion, None, None, crit).reshape(-1, 2)
+            crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-10)
+            xy = cv2.undistortPoints(uv.reshape(-1, 1, 2), self.K, self.distortion, criteria=crit).reshape(-1, 2)
         d_cam = np.column_stack([xy, np.ones(len(xy))])
         d_cam /= np.linalg.norm(d_cam, axis=1, keepdims=True)
         return self.position_enu_m.copy(), d_cam @ self.R_enu_from_cam.T

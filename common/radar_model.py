@@ -73,8 +73,10 @@ class RadarGeometry:
     def boresight_to_site(self, az_bore_rad, el_bore_rad) -> tuple[np.ndarray, np.ndarray]:
         """Boresight-frame angles -> site (az_rad, el_rad)."""
         u_enu = direction_cosines(az_bore_rad, el_bore_rad) @ self.R_enu_from_bore.T
-        aer = enu2aer(u_enu)
-        return aer[..., 0], aer[..., 1]
+        # unit vectors: pymap3d's enu2aer zeroes components under 1 mm, so use the angles directly
+        az = np.mod(np.arctan2(u_enu[..., 0], u_enu[..., 1]), 2 * np.pi)
+        el = np.arcsin(np.clip(u_enu[..., 2], -1.0, 1.0))
+        return az, el
 
     def radial_velocity_mps(self, p_enu_m, v_enu_mps) -> np.ndarray:
         """Range rate (positive receding), (N,) metres per second."""
