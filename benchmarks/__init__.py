@@ -1,0 +1,1 @@
+"""Benchmarks: one script per area, each writing results/<area>.json and results/<area>.md."""

@@ -1,0 +1,73 @@
+"""``make bench``: run every benchmark script, then assemble BENCHMARKS.md.
+
+Each ``benchmarks/<area>.py`` is run as its own process (so one area's imports and
+threads do not disturb another's timings) and must write ``results/<area>.md``; this
+script prepends the machine description and concatenates the fragments in order.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+ORDER = ["camera_render", "detector", "tracker", "radar", "fusion", "bus", "end_to_end"]
+
+
+def machine() -> str:
+    cpu = "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    flags = ""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+        flags = ", ".join(f for f in ("avx2", "avx512f", "avx512_vnni") if f" {f}" in text)
+    except OSError:
+        pass
+    import numpy
+    import onnxruntime
+
+    return (f"- CPU: {cpu} ({os.cpu_count()} cores; {flags})\n- Python {platform.python_version()}, numpy "
+            f"{numpy.__version__}, onnxruntime {onnxruntime.__version__}\n- Run: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}\n")
+
+
+def main(argv: list[str]) -> int:
+    only = set(argv)
+    scripts = sorted(p.stem for p in HERE.glob("*.py") if p.stem not in ("run", "__init__"))
+    scripts.sort(key=lambda s: ORDER.index(s) if s in ORDER else len(ORDER))
+    failed = []
+    for name in scripts:
+        if only and name not in only:
+            continue
+        print(f"== benchmark {name}", flush=True)
+        env = {**os.environ, "PYTHONPATH": str(ROOT)}
+        rc = subprocess.call([sys.executable, str(HERE / f"{name}.py")], cwd=ROOT, env=env)
+        if rc != 0:
+            failed.append(name)
+    parts = ["# Benchmarks\n", "Written by `make bench` (`benchmarks/run.py`). Timings are medians over repeated "
+             "runs on a noisy shared machine; compare ratios measured in the same run.\n", "## Machine\n", machine()]
+    for name in scripts:
+        frag = HERE / "results" / f"{name}.md"
+        if frag.exists():
+            parts.append(frag.read_text().rstrip() + "\n")
+        else:
+            parts.append(f"## {name}\n\nNo results (the benchmark failed or was not run).\n")
+    if failed:
+        parts.append("\n**Failed in this run:** " + ", ".join(failed) + "\n")
+    (ROOT / "BENCHMARKS.md").write_text("\n".join(parts))
+    print("wrote BENCHMARKS.md" + (f"; failed: {failed}" if failed else ""))
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
