@@ -33,7 +33,7 @@ from common.config import BusSettings, TlsSettings
 
 __all__ = [
     "Bus", "BusUnavailable", "Inbox", "Received", "PresenceEvent", "build_zenoh_config",
-    "stop_event_on_signals", "run_router",
+    "stop_event_on_signals", "run_router", "with_tls_identity", "tls_identity_from_env",
 ]
 
 log = logging.getLogger("uavfuse.bus")
@@ -326,3 +326,44 @@ def run_router(settings: BusSettings, listen: list[str], stop: threading.Event,
             on_ready(bus.zid())
         while not stop.wait(0.5):
             pass
+
+
+TLS_CERT_ENV = "UAVFUSE_TLS_CERT"
+TLS_KEY_ENV = "UAVFUSE_TLS_KEY"
+
+
+def with_tls_identity(settings: BusSettings, certificate: str | None = None,
+                      private_key: str | None = None) -> BusSettings:
+    """Bus settings with this process's own certificate and key in place of the site's.
+
+    The site file has one ``[bus.tls]`` (the CA and the router's pair); every other
+    process presents its own identity (``rooftop-<id>``, ``fusion``, ``alerts`` …), given
+    by ``--tls-cert/--tls-key`` or the ``UAVFUSE_TLS_CERT``/``UAVFUSE_TLS_KEY`` environment
+    variables (see :func:`tls_identity_from_env`). Both or neither must be given.
+
+    Raises
+    ------
+    ValueError : only one of the two given, a file missing, or the site has no ``[bus.tls]``.
+    """
+    if certificate is None and private_key is None:
+        return settings
+    if certificate is None or private_key is None:
+        raise ValueError("give both the TLS certificate and its private key, not one")
+    if settings.tls is None:
+        raise ValueError("a TLS identity was given but the site has no [bus.tls] (CA) section")
+    import os.path
+
+    for path in (certificate, private_key):
+        if not os.path.isfile(path):
+            raise ValueError(f"TLS file {path} does not exist")
+    tls = settings.tls.model_copy(update={"certificate": os.path.abspath(certificate),
+                                          "private_key": os.path.abspath(private_key)})
+    return settings.model_copy(update={"tls": tls})
+
+
+def tls_identity_from_env(settings: BusSettings, environ: dict[str, str] | None = None) -> BusSettings:
+    """:func:`with_tls_identity` from ``UAVFUSE_TLS_CERT`` / ``UAVFUSE_TLS_KEY`` (unset: unchanged)."""
+    import os
+
+    env = os.environ if environ is None else environ
+    return with_tls_identity(settings, env.get(TLS_CERT_ENV) or None, env.get(TLS_KEY_ENV) or None)

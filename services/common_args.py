@@ -5,8 +5,9 @@ from __future__ import annotations
 import argparse
 import logging
 
+from common.bus import tls_identity_from_env, with_tls_identity
 from common.config import ConfigError, SiteConfig, load_site
-from common.logs import setup_logging
+from common.logs import kv, setup_logging
 
 __all__ = ["add_service_arguments", "load_site_or_exit", "apply_bus_overrides"]
 
@@ -16,6 +17,9 @@ def add_service_arguments(p: argparse.ArgumentParser, site_required: bool = True
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
     p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
                    help="override the bus endpoints, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    p.add_argument("--tls-cert", default=None, metavar="FILE",
+                   help="this process's own TLS certificate (env UAVFUSE_TLS_CERT); the site's [bus.tls] gives the CA")
+    p.add_argument("--tls-key", default=None, metavar="FILE", help="its private key (env UAVFUSE_TLS_KEY)")
 
 
 def load_site_or_exit(args: argparse.Namespace) -> SiteConfig | None:
@@ -26,11 +30,33 @@ def load_site_or_exit(args: argparse.Namespace) -> SiteConfig | None:
     except ConfigError as err:
         logging.getLogger("uavfuse").error("bad config %s", str(err).replace("\n", " |"))
         return None
-    return apply_bus_overrides(site, args)
+    try:
+        site = apply_bus_overrides(site, args)
+    except ValueError as err:
+        logging.getLogger("uavfuse").error("bad bus settings %s", kv(error=err))
+        return None
+    return site if _check_security(site.bus) else None
+
+
+def _check_security(bus) -> bool:
+    """Secure mode refuses plain endpoints; open mode says so once at start-up."""
+    log = logging.getLogger("uavfuse.security")
+    plain = [e for e in bus.connect if not e.startswith("tls/")]
+    if bus.secure and plain:
+        log.error("secure mode (bus.secure = true) refuses non-TLS endpoints %s", kv(endpoints=",".join(plain)))
+        return False
+    if bus.tls is None:
+        log.warning("bus running OPEN (no TLS, no access control): loopback/demo use only; "
+                    "production sets bus.secure = true")
+    return True
 
 
 def apply_bus_overrides(site: SiteConfig, args: argparse.Namespace) -> SiteConfig:
     if getattr(args, "connect", None):
         bus = site.bus.model_copy(update={"connect": list(args.connect)})
+        site = site.model_copy(update={"bus": bus})
+    cert, key = getattr(args, "tls_cert", None), getattr(args, "tls_key", None)
+    bus = with_tls_identity(site.bus, cert, key) if (cert or key) else tls_identity_from_env(site.bus)
+    if bus is not site.bus:
         site = site.model_copy(update={"bus": bus})
     return site

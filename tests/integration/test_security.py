@@ -1,0 +1,253 @@
+"""Mutual TLS and access control with a real router process (issue 8, security).
+
+Certificates come from ``uavfuse certs init`` (openssl), the ACL from ``uavfuse deploy acl``,
+the router from ``uavfuse router --site … --acl …``; every identity is a separate Zenoh
+session over real TLS. A denied put returns normally and is dropped at the router, so every
+denial is checked at the receiving side, after a permitted control message on the same
+subscriber has arrived (so the denied one had every chance to arrive too).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+from common import keys
+from common.bus import Bus, BusUnavailable, with_tls_identity
+from common.config import load_site
+from tests.conftest import ROOT, free_port, stop_process, uavfuse_cmd, wait_port
+
+SITE = "demo"
+GRACE_S = 0.5  # after the control message arrived, how long a denied one gets to show up
+
+
+def _run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(uavfuse_cmd(*args), cwd=ROOT, capture_output=True, text=True, timeout=60,
+                          env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
+
+
+def secure_site_text(base_toml: str, endpoint: str, ca: Path, key: Path, crt: Path) -> str:
+    """``base_toml`` with its [bus] tables replaced by a secure (mutual TLS) bus section."""
+    out, skip = [], False
+    for line in base_toml.splitlines():
+        if re.match(r"^\[\[?[A-Za-z]", line):
+            skip = line.startswith("[bus")
+        if not skip:
+            out.append(line)
+    return "\n".join(out) + f"""
+
+[bus]
+mode = "client"
+connect = ["{endpoint}"]
+connect_timeout_ms = 2000
+lease_ms = 3000
+secure = true
+
+[bus.tls]
+root_ca_certificate = "{ca}"
+private_key = "{key}"
+certificate = "{crt}"
+"""
+
+
+@pytest.fixture(scope="module")
+def secure(tmp_path_factory):
+    d = tmp_path_factory.mktemp("secure")
+    certs = d / "certs"
+    res = _run("certs", "init", "--site", str(ROOT / "deploy/sites/demo.toml"), "--out", str(certs))
+    assert res.returncode == 0, res.stderr
+    # a rogue CA issuing a certificate with a legitimate name
+    rogue = d / "rogue"
+    assert _run("certs", "init", "--site", str(ROOT / "deploy/sites/demo.toml"), "--out", str(rogue)).returncode == 0
+    port = free_port()
+    endpoint = f"tls/127.0.0.1:{port}"
+    site_path = d / "site.toml"
+    site_path.write_text(secure_site_text((ROOT / "deploy/sites/demo.toml").read_text(), endpoint,
+                                          certs / "ca.crt", certs / "router.key", certs / "router.crt"))
+    acl_path = d / "acl.json"
+    res = _run("deploy", "acl", "--site", str(site_path), "--out", str(acl_path))
+    assert res.returncode == 0, res.stderr
+    router = subprocess.Popen(uavfuse_cmd("router", "--site", str(site_path), "--acl", str(acl_path)), cwd=ROOT,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                              env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
+    try:
+        wait_port(port)
+        site = load_site(site_path)
+        yield {"site": site, "certs": certs, "rogue": rogue, "port": port, "dir": d}
+    finally:
+        stop_process(router)
+
+
+def _bus(secure, cn: str, ca_dir: Path | None = None) -> Bus:
+    ca_dir = ca_dir or secure["certs"]
+    return Bus(with_tls_identity(secure["site"].bus, str(ca_dir / f"{cn}.crt"), str(ca_dir / f"{cn}.key"))).open()
+
+
+@pytest.fixture()
+def sessions(secure):
+    opened: dict[str, Bus] = {}
+
+    def get(cn: str) -> Bus:
+        if cn not in opened:
+            opened[cn] = _bus(secure, cn)
+        return opened[cn]
+
+    try:
+        yield get
+    finally:
+        for b in opened.values():
+            b.close()
+
+
+def _collect_until(inbox, want, timeout_s: float = 5.0) -> list:
+    """Drain ``inbox`` until an item satisfying ``want`` arrived, then GRACE_S more."""
+    got, deadline, seen_at = [], time.monotonic() + timeout_s, None
+    while time.monotonic() < (deadline if seen_at is None else seen_at + GRACE_S):
+        item = inbox.get(0.05)
+        if item is not None:
+            got.append(item)
+            if seen_at is None and want(item):
+                seen_at = time.monotonic()
+    assert seen_at is not None, f"the permitted control message never arrived (got {got})"
+    return got
+
+
+# -- connection ---------------------------------------------------------------------------
+
+def test_valid_identity_connects_and_routes(sessions):
+    fusion, west = sessions("fusion"), sessions("rooftop-west")
+    assert fusion.routers() and west.routers()
+
+
+def test_plain_tcp_to_tls_port_is_refused(secure):
+    bus = secure["site"].bus.model_copy(update={"tls": None, "secure": False,
+                                                "connect": [f"tcp/127.0.0.1:{secure['port']}"]})
+    with pytest.raises(BusUnavailable):
+        Bus(bus).open()
+
+
+def test_certificate_from_another_ca_is_refused(secure):
+    # same common name "fusion", valid chain, but signed by a CA the router does not trust
+    with pytest.raises(BusUnavailable):
+        _bus(secure, "fusion", ca_dir=secure["rogue"])
+
+
+def test_client_without_certificate_is_refused(secure):
+    # the client trusts the site CA but presents no certificate of its own (no mTLS)
+    tls = secure["site"].bus.tls.model_copy(update={"enable_mtls": False})
+    with pytest.raises(BusUnavailable):
+        Bus(secure["site"].bus.model_copy(update={"tls": tls})).open()
+
+
+# -- access control ------------------------------------------------------------------------
+
+def test_rooftop_cannot_publish_detections_as_another_rooftop(sessions):
+    fusion, west = sessions("fusion"), sessions("rooftop-west")
+    inbox = fusion.subscribe(keys.all_detections(SITE))
+    time.sleep(0.3)
+    west.put(keys.detections(SITE, "east", "camera", "east-cam1"), b"spoofed")
+    west.put(keys.detections(SITE, "north", "camera", "north-cam1"), b"spoofed")
+    west.put(keys.detections(SITE, "west", "camera", "west-cam1"), b"own")
+    got = _collect_until(inbox, lambda r: r.payload == b"own")
+    assert [r.key for r in got] == [keys.detections(SITE, "west", "camera", "west-cam1")]
+
+
+def test_rooftop_cannot_publish_for_a_sensor_not_in_the_site(sessions):
+    fusion, west = sessions("fusion"), sessions("rooftop-west")
+    inbox = fusion.subscribe(keys.all_detections(SITE))
+    time.sleep(0.3)
+    west.put(keys.detections(SITE, "west", "camera", "ghost-cam"), b"ghost")
+    west.put(keys.detections(SITE, "west", "radar", "west-radar"), b"own")
+    got = _collect_until(inbox, lambda r: r.payload == b"own")
+    assert all(r.payload != b"ghost" for r in got)
+
+
+def test_only_fusion_may_publish_alerts_and_tracks(sessions):
+    fusion, west, alerts, sim, ops = (sessions(cn) for cn in ("fusion", "rooftop-west", "alerts", "simulator", "ops"))
+    # watched from another session: a session's own puts reach its own subscribers locally
+    inbox = ops.subscribe(f"{keys.ROOT}/{SITE}/fusion/**")
+    time.sleep(0.3)
+    for spoofer in (west, alerts, sim):
+        spoofer.put(keys.fusion(SITE, "alerts"), b"spoofed-alert")
+        spoofer.put(keys.fusion(SITE, "tracks"), b"spoofed-tracks")
+    fusion.put(keys.fusion(SITE, "alerts"), b"real-alert")
+    got = _collect_until(inbox, lambda r: r.payload == b"real-alert")
+    assert [r.payload for r in got] == [b"real-alert"]
+
+
+def test_rooftop_cannot_declare_another_rooftops_liveliness(sessions):
+    fusion, west = sessions("fusion"), sessions("rooftop-west")
+    events = fusion.watch_presence(keys.all_presence(SITE))
+    time.sleep(0.3)
+    west.declare_presence(keys.presence(SITE, "east", "radar", "east-radar"))
+    west.declare_presence(keys.presence(SITE, "west", "camera", "west-cam1"))
+    got = _collect_until(events, lambda e: e.alive and e.key.endswith("/west-cam1"))
+    assert {e.key for e in got} == {keys.presence(SITE, "west", "camera", "west-cam1")}
+    assert fusion.alive(keys.all_presence(SITE)) == [keys.presence(SITE, "west", "camera", "west-cam1")]
+
+
+def test_alerts_identity_can_only_subscribe_and_query(sessions):
+    fusion, alerts, west = sessions("fusion"), sessions("alerts"), sessions("rooftop-west")
+    det = fusion.subscribe(keys.all_detections(SITE))
+    events = fusion.watch_presence(keys.all_presence(SITE))
+    fusion.serve(keys.fusion(SITE, "history"), lambda k, p: b"history")
+    time.sleep(0.3)
+    alerts.put(keys.detections(SITE, "west", "camera", "west-cam1"), b"from-alerts")
+    alerts.declare_presence(keys.presence(SITE, "north", "camera", "north-cam1"))
+    west.put(keys.detections(SITE, "west", "camera", "west-cam1"), b"own")
+    west.declare_presence(keys.presence(SITE, "west", "camera", "west-cam1"))
+    got = _collect_until(det, lambda r: r.payload == b"own")
+    assert [r.payload for r in got] == [b"own"]
+    pres = _collect_until(events, lambda e: e.key.endswith("/west-cam1"))
+    assert all(not e.key.endswith("/north-cam1") for e in pres)
+    # what it may do: query the fusion history
+    assert [r.payload for r in alerts.query(keys.fusion(SITE, "history"), timeout_s=3)] == [b"history"]
+
+
+def test_agents_get_their_frames_and_answer_status(sessions):
+    west, sim, ops = sessions("rooftop-west"), sessions("simulator"), sessions("ops")
+    frames = west.subscribe(keys.frames(SITE, "west", "camera", "west-cam1"))
+    west.serve(keys.status(SITE, "west", "camera", "west-cam1"), lambda k, p: b"status-ok")
+    time.sleep(0.3)
+    sim.put(keys.frames(SITE, "west", "camera", "west-cam1"), b"frame-1")
+    got = _collect_until(frames, lambda r: r.payload == b"frame-1")
+    assert [r.payload for r in got] == [b"frame-1"]
+    replies = ops.query(keys.status(SITE, "west", "camera", "west-cam1"), timeout_s=3)
+    assert [r.payload for r in replies] == [b"status-ok"]
+
+
+def test_rooftop_cannot_read_other_rooftops_or_feed_frames(sessions):
+    west, east, sim = sessions("rooftop-west"), sessions("rooftop-east"), sessions("simulator")
+    spy = west.subscribe(keys.all_detections(SITE))  # broader than west may see: denied as a whole
+    frames = east.subscribe(keys.frames(SITE, "east", "camera", "east-cam1"))
+    time.sleep(0.3)
+    east.put(keys.detections(SITE, "east", "camera", "east-cam1"), b"east-det")
+    west.put(keys.frames(SITE, "east", "camera", "east-cam1"), b"west-frame")  # only the simulator feeds frames
+    sim.put(keys.frames(SITE, "east", "camera", "east-cam1"), b"sim-frame")
+    got = _collect_until(frames, lambda r: r.payload == b"sim-frame")
+    assert [r.payload for r in got] == [b"sim-frame"]
+    assert spy.drain() == []
+
+
+# -- the generated files --------------------------------------------------------------------
+
+def test_generated_router_config_is_a_valid_zenoh_config(secure):
+    import zenoh
+
+    res = _run("deploy", "acl", "--site", str(secure["dir"] / "site.toml"), "--format", "router")
+    assert res.returncode == 0, res.stderr
+    doc = json.loads(res.stdout)
+    assert doc["access_control"]["default_permission"] == "deny"
+    zenoh.Config.from_json5(res.stdout)  # raises on an unknown or malformed field
+
+
+def test_shipped_demo_acl_matches_the_demo_site(tmp_path):
+    shipped = json.loads((ROOT / "deploy/secure/demo-acl.json").read_text())
+    res = _run("deploy", "acl", "--site", str(ROOT / "deploy/sites/demo.toml"))
+    assert res.returncode == 0, res.stderr
+    assert json.loads(res.stdout) == shipped, "regenerate with `uavfuse deploy acl --site deploy/sites/demo.toml`"
