@@ -18,6 +18,8 @@ Format::
     light = "day"                      # "day" | "dusk" | "night" or a level in lux
     weather = "clear"                  # "clear" | "haze" | "rain"
     description = "..."
+    camera_fps = 2.0                   # optional: play cameras / radars slower than the site
+    radar_dwell_rate_hz = 1.0          #   config says (to fit a CPU budget)
 
     [[targets]]
     class = "helicopter"               # "helicopter" | "quadrotor" | "bird"
@@ -50,8 +52,12 @@ from simulators.trajectories import Circle, Hover, StraightPass, Trajectory, Way
 
 __all__ = ["LIGHT_PRESETS_LUX", "ScenarioFile", "Scenario", "load_scenario", "validate_scenario"]
 
-# Illuminance of the named light conditions, lux (overcast day, civil dusk, lit city night).
-LIGHT_PRESETS_LUX = {"day": 10_000.0, "dusk": 10.0, "night": 0.5}
+# Illuminance of the named light conditions, lux: the camera simulator's presets when it is
+# installed (one definition), else the same values (overcast day, civil twilight, urban night).
+try:
+    from simulators.environment import PRESETS as LIGHT_PRESETS_LUX
+except ImportError:  # pragma: no cover - the renderer package is part of this repository
+    LIGHT_PRESETS_LUX = {"day": 10_000.0, "dusk": 50.0, "night": 1.0}
 
 
 class _Strict(BaseModel):
@@ -203,9 +209,14 @@ class ScenarioInfo(_Strict):
     site: str = Field(description="site TOML, relative to the scenario file")
     duration_s: float = Field(gt=0, le=24 * 3600)
     seed: int = Field(0, ge=0, lt=2**63)
-    light: Literal["day", "dusk", "night"] | Annotated[float, Field(ge=0, le=200_000)] = "day"
+    light: Literal["day", "dusk", "night"] | Annotated[float, Field(gt=0, le=200_000)] = Field(
+        "day", description="named light condition or illuminance in lux")
     weather: Literal["clear", "haze", "rain"] = "clear"
     description: str = ""
+    camera_fps: float | None = Field(None, gt=0, le=240, description="play every camera at this rate "
+                                     "instead of its configured fps (CPU budget), frames per second")
+    radar_dwell_rate_hz: float | None = Field(None, gt=0, le=100, description="play every radar at this "
+                                              "dwell rate instead of its configured one, dwells per second")
 
 
 class ScenarioFile(_Strict):
@@ -282,6 +293,14 @@ class Scenario:
     @property
     def target_params(self) -> dict[int, TargetParams]:
         return {t.target_id: t.params for t in self._targets}
+
+    @property
+    def sensor_rates_hz(self) -> dict[str, float]:
+        """Sensor id -> the rate playback uses (frames or dwells per second)."""
+        info = self.spec.scenario
+        out = {c.id: info.camera_fps or c.fps for c in self.site.cameras}
+        out.update({r.id: info.radar_dwell_rate_hz or r.dwell_rate_hz for r in self.site.radars})
+        return out
 
     def environment(self):
         """The camera renderer's :class:`simulators.environment.Environment` for this light and weather."""

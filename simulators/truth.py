@@ -1,7 +1,8 @@
 """Ground truth: the sensor timestamps of a scenario and what was true at each of them.
 
 Every simulated sensor fires on a fixed clock from the scenario start: camera ``c`` at
-``t = k / fps``, radar ``r`` at ``t = k / dwell_rate_hz`` (the dwell *start*, like the
+``t = k / fps``, radar ``r`` at ``t = k / dwell_rate_hz`` (a scenario may play a sensor at a
+lower rate than its site config, to fit a CPU budget; the dwell *start*, like the
 ``stamp_ns`` of a :class:`common.messages.RadarDwell`). :func:`sensor_schedule` lists those
 ticks in time order; playback and rendering both walk it, so the truth and the data share
 one clock.
@@ -59,20 +60,21 @@ def radar_max_range_m(radar: RadarConfig) -> float:
     return float(w.range_offset_m + w.samples_per_chirp * w.range_bin_m)
 
 
-def sensor_schedule(site: SiteConfig, duration_s: float, rate_scale: float = 1.0) -> list[SensorTick]:
+def sensor_schedule(site: SiteConfig, duration_s: float, rate_scale: float = 1.0,
+                    rates_hz: dict[str, float] | None = None) -> list[SensorTick]:
     """Every camera frame and radar dwell time in ``[0, duration_s)``, in time order.
 
-    ``rate_scale`` multiplies every configured rate (``< 1`` thins the streams).
+    ``rates_hz`` overrides a sensor's configured rate (frames or dwells per second) by id;
+    ``rate_scale`` then multiplies every rate (``< 1`` thins the streams).
     """
+    rates_hz = rates_hz or {}
     ticks: list[SensorTick] = []
-    for cam in site.cameras:
-        dt = 1.0 / (cam.fps * rate_scale)
-        n = int(np.floor(duration_s / dt - 1e-9)) + 1
-        ticks += [SensorTick(k * dt, "camera", cam.id, cam.rooftop, k) for k in range(n)]
-    for rad in site.radars:
-        dt = 1.0 / (rad.dwell_rate_hz * rate_scale)
-        n = int(np.floor(duration_s / dt - 1e-9)) + 1
-        ticks += [SensorTick(k * dt, "radar", rad.id, rad.rooftop, k) for k in range(n)]
+    for kind, sensors in (("camera", site.cameras), ("radar", site.radars)):
+        for s in sensors:
+            hz = rates_hz.get(s.id, s.fps if kind == "camera" else s.dwell_rate_hz) * rate_scale
+            dt = 1.0 / hz
+            n = int(np.floor(duration_s / dt - 1e-9)) + 1
+            ticks += [SensorTick(k * dt, kind, s.id, s.rooftop, k) for k in range(n)]
     ticks.sort(key=lambda t: (t.t_s, t.kind, t.sensor_id))
     return ticks
 

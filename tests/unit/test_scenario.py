@@ -194,7 +194,11 @@ def test_schedule_and_truth_file(tmp_path):
     ticks = sensor_schedule(sc.site, 2.0)
     cams = [t for t in ticks if t.kind == "camera"]
     rads = [t for t in ticks if t.kind == "radar"]
-    assert len(cams) == 20 and len(rads) == 10  # 10 fps, 5 dwells/s, 2 s
+    fps, dwell_hz = sc.site.camera("cam0").fps, sc.site.radar("rad0").dwell_rate_hz
+    assert len(cams) == round(2.0 * fps) and len(rads) == round(2.0 * dwell_hz)
+    assert cams[1].t_s == pytest.approx(1 / fps)
+    thin = sensor_schedule(sc.site, 2.0, rates_hz={"cam0": 2.0}, rate_scale=0.5)
+    assert len([t for t in thin if t.kind == "camera"]) == 2
     assert [t.t_s for t in ticks] == sorted(t.t_s for t in ticks)
     out = tmp_path / "truth.jsonl"
     with TruthWriter(out, sc, t0_ns=1_000_000_000) as tw:
@@ -219,7 +223,9 @@ def test_radar_fov_uses_beamwidth_and_range_window():
     sc = load_scenario(SCEN / "paper-good-short.toml")
     fov = FovModel(sc.site)
     cfg = sc.site.radar("rad0")
-    assert radar_max_range_m(cfg) == pytest.approx(64 * cfg.waveform.range_bin_m)
+    w = cfg.waveform
+    assert radar_max_range_m(cfg) == pytest.approx(w.range_offset_m + w.samples_per_chirp * w.range_bin_m)
+    assert radar_max_range_m(cfg) < 12.0
     g = fov.radars["rad0"]
     ok = g.rae_to_enu(5.0, 0.0, np.radians(30.0))           # on boresight, 5 m
     far = g.rae_to_enu(12.0, 0.0, np.radians(30.0))         # beyond 9.6 m

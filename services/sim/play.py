@@ -1,0 +1,116 @@
+"""``uavfuse sim play`` and ``uavfuse sim render``: thin entry points over :mod:`simulators.playback`."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+
+from common import exitcodes
+from common.bus import Bus, BusUnavailable, stop_event_on_signals
+from common.config import ConfigError
+from common.logs import kv, setup_logging
+from services.sim.progress import ProgressBar
+
+log = logging.getLogger("uavfuse.sim")
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="scenario TOML (deploy/scenarios/...)")
+    p.add_argument("--sensors", default=None, help="comma-separated sensor ids to play (default: all)")
+    p.add_argument("--rate-scale", type=float, default=1.0,
+                   help="multiply every camera fps and radar dwell rate (thin the streams to fit the CPU)")
+    p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def add_play_arguments(p: argparse.ArgumentParser) -> None:
+    _common(p)
+    p.add_argument("--speed", type=float, default=1.0, help="scenario seconds per wall second")
+    p.add_argument("--truth", default=None, metavar="FILE", help="write the ground truth (JSON lines) here")
+    p.add_argument("--t0-ns", type=int, default=None, help="Unix ns of scenario time 0 (default: now + 0.2 s)")
+    p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
+                   help="router endpoint (default: the site's bus.connect)")
+    p.add_argument("--max-lag", type=float, default=0.5, help="skip ticks more than this late, seconds")
+    p.add_argument("--stats", default=None, metavar="FILE", help="write playback counters (JSON) here at the end")
+
+
+def add_render_arguments(p: argparse.ArgumentParser) -> None:
+    _common(p)
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--format", default="jpg", choices=["jpg", "png"], help="frame image format")
+    p.add_argument("--no-radar", action="store_true", help="skip radar dwells (large files)")
+
+
+def _load(args):
+    from simulators.playback import Player
+    from simulators.scenario import load_scenario
+
+    setup_logging(args.log_level)
+    try:
+        scenario = load_scenario(args.scenario)
+    except ConfigError as err:
+        log.error("bad scenario %s", str(err).replace("\n", " |"))
+        return None
+    sensors = args.sensors.split(",") if args.sensors else None
+    try:
+        player = Player(scenario, sensors, rate_scale=args.rate_scale)
+    except ValueError as err:
+        log.error("bad arguments %s", kv(error=err))
+        return None
+    for kind, why in player.missing.items():
+        log.warning("no %s simulator: those sensors are not played %s", kind, kv(reason=why))
+    return player
+
+
+def run_play(args: argparse.Namespace) -> int:
+    import json
+
+    from simulators.playback import play
+
+    player = _load(args)
+    if player is None:
+        return exitcodes.BAD_CONFIG
+    site = player.scenario.site
+    settings = site.bus if not args.connect else site.bus.model_copy(update={"connect": list(args.connect)})
+    stop = stop_event_on_signals()
+    bar = None if args.no_progress else ProgressBar(f"play {player.scenario.name}")
+    try:
+        with Bus(settings) as bus:
+            log.info("playing %s", kv(scenario=player.scenario.name, sensors=",".join(player.sensor_ids),
+                                      ticks=len(player.ticks), speed=args.speed))
+            stats = play(player, bus.put, t0_ns=args.t0_ns, speed=args.speed, truth_path=args.truth, stop=stop,
+                         max_lag_s=args.max_lag, on_progress=bar.update if bar else None)
+    except BusUnavailable as err:
+        log.error("cannot reach the router %s", kv(error=err))
+        return exitcodes.BUS_UNAVAILABLE
+    finally:
+        if bar:
+            bar.close()
+    log.info("playback done %s", kv(**{k: v for k, v in stats.as_dict().items() if k != "produce_s"}))
+    if args.stats:
+        with open(args.stats, "w") as f:
+            json.dump(stats.as_dict(), f)
+    return exitcodes.OK
+
+
+def run_render(args: argparse.Namespace) -> int:
+    from simulators.playback import render_to_disk
+
+    player = _load(args)
+    if player is None:
+        return exitcodes.BAD_CONFIG
+    bar = None if args.no_progress else ProgressBar(f"render {player.scenario.name}")
+    t = time.perf_counter()
+    try:
+        summary = render_to_disk(player, args.out, image_format=args.format, radar=not args.no_radar,
+                                 on_progress=bar.update if bar else None)
+    except OSError as err:
+        log.error("cannot write %s", kv(out=args.out, error=err))
+        return exitcodes.FAILURE
+    finally:
+        if bar:
+            bar.close()
+    log.info("rendered %s", kv(out=summary["out_dir"], items=sum(summary["counts"].values()),
+                               seconds=time.perf_counter() - t))
+    return exitcodes.OK
