@@ -1,0 +1,133 @@
+"""Alerts and track lists from tracks: when to alert and what an alert carries.
+
+Policy (``fusion.alerts`` in the site config):
+
+* ``new`` once a track is confirmed and its class belief reaches ``min_confidence``;
+* ``update`` when the label changes, and otherwise every ``1 / update_rate_hz`` seconds of
+  capture time while the track is seen;
+* ``lost`` when an alerted track is dropped (unseen for ``lose_after_s``, or merged into
+  another track).
+
+Each alert carries position (and covariance) once the track has range, the ray of a
+bearing-only track, velocity, label, belief confidence, the window's fused class
+scores, each contributing sensor's scores, the rule, the contributing sensor ids, the
+radar->image pairs (paper Table 1) and ``degraded``: sensors that should have seen the
+object but are offline. Pure; the caller supplies the ids and the clock.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from common.config import FusionSettings
+from common.messages import CLASSES, Alert, FusedTrack
+from services.fusion.observations import SensorSuite
+from services.fusion.track import CONFIRMED, Track
+
+__all__ = ["AlertPolicy", "scores_dict", "fused_track"]
+
+
+def scores_dict(v: np.ndarray | None) -> dict[str, float]:
+    if v is None:
+        return {}
+    return {c: float(np.clip(x, 0.0, 1.0)) for c, x in zip(CLASSES, v)}
+
+
+def _vec(a) -> list[float]:
+    return [float(x) for x in np.asarray(a, float).ravel()]
+
+
+def _geometry(tr: Track) -> dict:
+    out: dict = {"v_enu_mps": _vec(tr.v_enu_mps) if tr.ranged else None}
+    if tr.ranged:
+        out["p_enu_m"] = _vec(tr.p_enu_m)
+        out["cov_enu_m2"] = _vec(0.5 * (tr.P[:3, :3] + tr.P[:3, :3].T))
+    if tr.last_ray is not None and (tr.ray_only_window or not tr.ranged):
+        out["ray_origin_enu_m"] = _vec(tr.last_ray[0])
+        out["ray_dir_enu"] = _vec(tr.last_ray[1])
+    return out
+
+
+def _recent_sensors(tr: Track, window_ns: int) -> list[str]:
+    newest = tr.newest_measurement_ns
+    return sorted(s for s, t in tr.sensors_seen_ns.items() if newest - t <= window_ns)
+
+
+def fused_track(tr: Track, rule: str, window_ns: int) -> FusedTrack:
+    """The wire form of one track."""
+    return FusedTrack(track_id=tr.track_id, stamp_ns=max(tr.stamp_ns, 0), label=tr.belief.label,
+                      class_scores=scores_dict(tr.belief.last_fused), rule=rule,
+                      sensors=_recent_sensors(tr, window_ns), state=tr.state, **_geometry(tr))
+
+
+class AlertPolicy:
+    """Decides which tracks alert now and builds the :class:`Alert` messages.
+
+    Parameters
+    ----------
+    site_name : the site id carried in every alert.
+    settings : the site's fusion settings (rule, alert policy, window).
+    suite : sensor models, to tell which offline sensors should have seen a track.
+    first_alert_id : the next alert id (the service passes one past the history's newest).
+    """
+
+    def __init__(self, site_name: str, settings: FusionSettings, suite: SensorSuite, first_alert_id: int = 1):
+        self.site_name = site_name
+        self.settings = settings
+        self.suite = suite
+        self.next_alert_id = first_alert_id
+        self.window_ns = int(settings.time_window_s * 1e9)
+        self.period_ns = int(1e9 / settings.alerts.update_rate_hz)
+
+    def degraded(self, tr: Track, offline: set[str]) -> list[str]:
+        out = []
+        for s in sorted(offline):
+            if s not in self.suite.kind_of:
+                continue
+            if tr.ranged:
+                seen = self.suite.sees(s, tr.p_enu_m)
+            elif tr.last_ray is not None:
+                seen = self.suite.sees_ray(s, *tr.last_ray)
+            else:
+                seen = False
+            if seen:
+                out.append(s)
+        return out
+
+    def _alert(self, tr: Track, event: str, offline: set[str], now_ns: int) -> Alert:
+        fused = tr.belief.last_fused
+        msg = Alert(
+            site=self.site_name, alert_id=self.next_alert_id, track_id=tr.track_id, event=event,
+            stamp_ns=max(tr.newest_measurement_ns, 0), published_ns=max(int(now_ns), 0), label=tr.belief.label,
+            confidence=float(np.clip(tr.belief.confidence, 0, 1)), class_scores=scores_dict(fused),
+            sensor_scores={s: scores_dict(v) for s, v in tr.sensor_scores.items()}, rule=self.settings.rule,
+            sensors=_recent_sensors(tr, self.window_ns), degraded=self.degraded(tr, offline),
+            belief=scores_dict(tr.belief.belief),
+            image_pairs={c: [*_vec(uv), *_vec(up)] for c, (uv, up, _) in tr.image_pairs.items()
+                         if np.all(np.isfinite(up))},
+            **_geometry(tr))
+        self.next_alert_id += 1
+        tr.last_alert_ns = tr.newest_measurement_ns
+        tr.last_alert_label = tr.belief.label
+        return msg
+
+    def on_window(self, tracks: list[Track], updated_ids: set[int], offline: set[str], now_ns: int) -> list[Alert]:
+        """New and update alerts after a window (``updated_ids``: tracks seen in it)."""
+        out = []
+        for tr in tracks:
+            if tr.state != CONFIRMED:
+                continue
+            if not tr.alerted:
+                if tr.belief.label != "unknown" and tr.belief.confidence >= self.settings.alerts.min_confidence:
+                    out.append(self._alert(tr, "new", offline, now_ns))
+                    tr.alerted = True
+                continue
+            changed = tr.belief.label != tr.last_alert_label
+            due = tr.track_id in updated_ids and tr.newest_measurement_ns - tr.last_alert_ns >= self.period_ns
+            if changed or due:
+                out.append(self._alert(tr, "update", offline, now_ns))
+        return out
+
+    def on_removed(self, removed: list[Track], offline: set[str], now_ns: int) -> list[Alert]:
+        """``lost`` alerts for dropped or merged tracks that had been announced."""
+        return [self._alert(tr, "lost", offline, now_ns) for tr in removed if tr.alerted]

@@ -1,0 +1,176 @@
+"""The fusion engine: detections in, tracks and alerts out. Pure (no Zenoh, no clock).
+
+Wiring in one place (:func:`build_engine`): the site's sensor models, the time aligner,
+the decision rule with its weight tables, the tracker and the alert policy. The caller
+(the service, a test, a benchmark) feeds decoded messages with :meth:`admit_camera` /
+:meth:`admit_radar`, tells it which sensors are online with :meth:`set_online`, and calls
+:meth:`step` with the current capture-time clock; everything it returns is a wire
+message ready to encode.
+
+Admission checks (reason strings double as reject-counter labels): ``unknown_sensor``
+(sensor id not in the site config), ``rooftop_mismatch`` (message rooftop differs from
+the config), ``site_mismatch``, ``future_stamp`` (stamp more than ``max_future_s``
+ahead of arrival), ``late`` (stamp before the last released window: counted per sensor
+and kept in the books, not fused). Clock skew per sensor is the smoothed arrival - stamp
+difference; a sensor is flagged when it lies outside ``[-0.05 s, late_allowance_s]``.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from common.config import SiteConfig
+from common.messages import CameraDetections, RadarDetections, TrackList
+from services.fusion.alerting import AlertPolicy, fused_track
+from services.fusion.alignment import TimeAligner
+from services.fusion.classification import SensorFusion, load_weight_table
+from services.fusion.observations import SensorSuite, camera_observations, radar_observations
+from services.fusion.tracker import StepResult, Tracker, TrackerParams
+
+__all__ = ["FusionEngine", "EngineOutput", "Rejected", "build_engine"]
+
+
+class Rejected(ValueError):
+    """A message the engine refuses; ``reason`` is the counter label."""
+
+    def __init__(self, reason: str, detail: str = ""):
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+        self.detail = detail
+
+
+@dataclass
+class EngineOutput:
+    """Result of one :meth:`FusionEngine.step`."""
+
+    alerts: list = field(default_factory=list)        # list[Alert], in id order
+    tracks: TrackList | None = None                   # after the newest window, if any
+    windows: int = 0
+    steps: list[StepResult] = field(default_factory=list)
+
+
+class FusionEngine:
+    """Time alignment + data-level association + tracking + decision fusion + alerts."""
+
+    def __init__(self, site: SiteConfig, fusion: SensorFusion, params: TrackerParams = TrackerParams(),
+                 first_alert_id: int = 1, first_track_id: int = 1):
+        self.site = site
+        self.settings = site.fusion
+        self.suite = SensorSuite(site)
+        self.aligner = TimeAligner(self.settings.time_window_s, self.settings.late_allowance_s)
+        self.tracker = Tracker(self.suite, self.settings, fusion, params, first_track_id)
+        self.policy = AlertPolicy(site.site.name, self.settings, self.suite, first_alert_id)
+        self.presence: dict[str, bool] = {}           # from liveliness; absent = not reported
+        self.last_arrival_ns: dict[str, int] = {}
+        self.skew_s: dict[str, float] = {}
+        self.rejected = Counter()
+        self.alerts_out = Counter()
+        self.detections_in = Counter()
+        self._maintained_ns = 0
+
+    # -- input ---------------------------------------------------------------------------
+    def _check(self, sensor_id: str, kind: str, site: str, rooftop: str, stamp_ns: int, arrival_ns: int) -> None:
+        if site != self.site.site.name:
+            raise Rejected("site_mismatch", f"{site!r} is not {self.site.site.name!r}")
+        if self.suite.kind_of.get(sensor_id) != kind:
+            raise Rejected("unknown_sensor", f"{kind} {sensor_id!r} is not in the site config")
+        if self.suite.rooftop_of[sensor_id] != rooftop:
+            raise Rejected("rooftop_mismatch", f"{sensor_id!r} belongs to {self.suite.rooftop_of[sensor_id]!r}")
+        if stamp_ns - arrival_ns > self.settings.max_future_s * 1e9:
+            raise Rejected("future_stamp", f"{(stamp_ns - arrival_ns) * 1e-9:.3f} s ahead")
+
+    def _book(self, sensor_id: str, stamp_ns: int, arrival_ns: int, n: int, payload) -> bool:
+        self.last_arrival_ns[sensor_id] = arrival_ns
+        skew = (arrival_ns - stamp_ns) * 1e-9
+        old = self.skew_s.get(sensor_id)
+        self.skew_s[sensor_id] = skew if old is None else 0.9 * old + 0.1 * skew
+        self.detections_in[sensor_id] += n
+        if not self.aligner.add(sensor_id, stamp_ns, payload):
+            self.rejected["late"] += 1
+            return False
+        return True
+
+    def admit_camera(self, msg: CameraDetections, arrival_ns: int) -> bool:
+        """Buffer a camera message; raises :class:`Rejected`; returns False if it was late."""
+        self._check(msg.camera_id, "camera", msg.site, msg.rooftop, msg.stamp_ns, arrival_ns)
+        return self._book(msg.camera_id, msg.stamp_ns, arrival_ns, len(msg.detections),
+                          ("camera", camera_observations(msg, self.suite)))
+
+    def admit_radar(self, msg: RadarDetections, arrival_ns: int) -> bool:
+        """Buffer a radar message; raises :class:`Rejected`; returns False if it was late."""
+        self._check(msg.radar_id, "radar", msg.site, msg.rooftop, msg.stamp_ns, arrival_ns)
+        return self._book(msg.radar_id, msg.stamp_ns, arrival_ns, len(msg.detections),
+                          ("radar", radar_observations(msg)))
+
+    def set_online(self, sensor_id: str, alive: bool) -> None:
+        """Liveliness: an offline sensor is no longer expected and marks tracks degraded."""
+        self.presence[sensor_id] = alive
+
+    # -- sensor status -------------------------------------------------------------------
+    def offline(self, now_ns: int) -> set[str]:
+        """Sensors whose liveliness token went away, or (without liveliness) gone quiet."""
+        out = set()
+        quiet_ns = self.settings.offline_after_s * 1e9
+        for s in self.suite.kind_of:
+            alive = self.presence.get(s)
+            if alive is False:
+                out.add(s)
+            elif alive is None and s in self.last_arrival_ns and now_ns - self.last_arrival_ns[s] > quiet_ns:
+                out.add(s)
+        return out
+
+    def expected(self, now_ns: int) -> set[str]:
+        """Sensors a window waits for: online and heard from within ``offline_after_s``."""
+        quiet_ns = self.settings.offline_after_s * 1e9
+        return {s for s, t in self.last_arrival_ns.items()
+                if self.presence.get(s, True) and now_ns - t <= quiet_ns}
+
+    def skewed(self) -> dict[str, float]:
+        lo, hi = -0.05, self.settings.late_allowance_s
+        return {s: v for s, v in self.skew_s.items() if not lo <= v <= hi}
+
+    # -- processing ----------------------------------------------------------------------
+    def step(self, now_ns: int) -> EngineOutput:
+        """Fuse every window that is ready at ``now_ns`` (capture-time clock, ns)."""
+        out = EngineOutput()
+        offline = self.offline(now_ns)
+        for w in self.aligner.release(now_ns, self.expected(now_ns)):
+            cams, rads = [], []
+            for _, _, (kind, obs) in w.items:
+                (cams if kind == "camera" else rads).extend(obs)
+            t_ref = max((o.stamp_ns for o in [*cams, *rads]), default=w.end_ns)
+            res = self.tracker.step(cams, rads, t_ref)
+            out.steps.append(res)
+            updated = {t.track_id for t in self.tracker.tracks if t.last_update_ns >= w.start_ns}
+            confirmed, removed = self.tracker.maintain(w.end_ns)
+            self._maintained_ns = max(self._maintained_ns, w.end_ns)
+            out.alerts += self.policy.on_window(self.tracker.tracks, updated, offline, now_ns)
+            out.alerts += self.policy.on_removed(removed, offline, now_ns)
+            out.windows += 1
+        # with nothing arriving, capture time still passes: drop tracks nobody sees any more
+        quiet_ns = now_ns - self.aligner.allowance_ns
+        if not out.windows and quiet_ns > self._maintained_ns and self.aligner.pending() == 0:
+            _, removed = self.tracker.maintain(quiet_ns)
+            self._maintained_ns = quiet_ns
+            out.alerts += self.policy.on_removed(removed, offline, now_ns)
+        if out.windows:
+            out.tracks = self.track_list(now_ns)
+        for a in out.alerts:
+            self.alerts_out[a.event] += 1
+        return out
+
+    def track_list(self, stamp_ns: int) -> TrackList:
+        w = self.policy.window_ns
+        return TrackList(site=self.site.site.name, stamp_ns=max(int(stamp_ns), 0),
+                         tracks=[fused_track(t, self.settings.rule, w) for t in self.tracker.tracks])
+
+
+def build_engine(site: SiteConfig, site_dir: str | Path | None = None, first_alert_id: int = 1,
+                 params: TrackerParams = TrackerParams()) -> FusionEngine:
+    """Wire an engine from the site config (weight tables resolved against ``site_dir``)."""
+    s = site.fusion
+    recall = load_weight_table(s.recall_table, "recall", site_dir) if s.recall_table else None
+    precision = load_weight_table(s.precision_table, "precision", site_dir) if s.precision_table else None
+    return FusionEngine(site, SensorFusion(s.rule, recall, precision), params, first_alert_id=first_alert_id)

@@ -1,0 +1,162 @@
+"""Wire detections -> the engine's measurements, and what each sensor should see.
+
+The engine works on :class:`CameraObs` (one camera detection, with its ray in the site
+ENU frame) and :class:`RadarObs` (one radar detection, an ENU point with covariance).
+:class:`SensorSuite` holds the shared geometric models built by :mod:`common.sensors`
+(the same ones the simulators use) and answers "should sensor S see point p?".
+Pure numpy; no I/O.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from common.camera_model import PinholeCamera
+from common.config import SiteConfig
+from common.messages import CLASSES, CameraDetections, RadarDetections
+from common.radar_model import RadarGeometry
+from common.sensors import build_cameras, build_radars
+
+__all__ = ["CameraObs", "RadarObs", "SensorSuite", "scores_vector", "camera_observations",
+           "radar_observations"]
+
+C_MPS = 299_792_458.0
+
+
+def scores_vector(class_scores: dict) -> np.ndarray | None:
+    """Class-score mapping -> (M,) vector in :data:`CLASSES` order; None if no class was given."""
+    if not class_scores:
+        return None
+    return np.array([float(class_scores.get(c, 0.0)) for c in CLASSES])
+
+
+@dataclass
+class CameraObs:
+    """One camera detection.
+
+    Attributes
+    ----------
+    sensor_id, rooftop : where it came from.
+    stamp_ns : capture time, ns since the epoch.
+    uv_px : (2,) detection centre, pixels.
+    sigma_px : 1-sigma centre noise, pixels (from the camera's config).
+    origin_enu_m, dir_enu : (3,) ray origin (optical centre) and unit direction, site ENU.
+    sigma_rad : angular 1-sigma of the ray, radians (sigma_px / focal length).
+    scores : (M,) class scores in CLASSES order, or None (no class reported).
+    det_score : detection score in [0, 1].
+    bbox_px : (4,) x1, y1, x2, y2.
+    camera_track_id : the agent's own (DeepSORT) track id, or None.
+    """
+
+    sensor_id: str
+    rooftop: str
+    stamp_ns: int
+    uv_px: np.ndarray
+    sigma_px: float
+    origin_enu_m: np.ndarray
+    dir_enu: np.ndarray
+    sigma_rad: float
+    scores: np.ndarray | None
+    det_score: float
+    bbox_px: np.ndarray
+    camera_track_id: int | None = None
+    kind: str = field(default="camera", init=False)
+
+
+@dataclass
+class RadarObs:
+    """One radar detection.
+
+    Attributes
+    ----------
+    p_enu_m : (3,) position, site ENU metres; cov_enu_m2 : (3, 3) its covariance.
+    range_m, az_rad, el_rad : the raw measurement (site angles).
+    scores : (M,) class scores or None; snr_db : signal-to-noise ratio, dB.
+    """
+
+    sensor_id: str
+    rooftop: str
+    stamp_ns: int
+    p_enu_m: np.ndarray
+    cov_enu_m2: np.ndarray
+    range_m: float
+    az_rad: float
+    el_rad: float
+    radial_velocity_mps: float
+    scores: np.ndarray | None
+    snr_db: float
+    kind: str = field(default="radar", init=False)
+
+
+class SensorSuite:
+    """The site's sensors as geometric models (built once through :mod:`common.sensors`)."""
+
+    def __init__(self, site: SiteConfig):
+        self.site = site
+        self.cameras: dict[str, PinholeCamera] = build_cameras(site)
+        self.radars: dict[str, RadarGeometry] = build_radars(site)
+        self.camera_cfg = {c.id: c for c in site.cameras}
+        self.radar_cfg = {r.id: r for r in site.radars}
+        self.rooftop_of = {**{c.id: c.rooftop for c in site.cameras}, **{r.id: r.rooftop for r in site.radars}}
+        self.kind_of = {**{c.id: "camera" for c in site.cameras}, **{r.id: "radar" for r in site.radars}}
+        self.radar_max_range_m = {
+            r.id: r.waveform.range_offset_m + r.waveform.range_bin_m * r.waveform.samples_per_chirp
+            for r in site.radars}
+
+    @property
+    def sensor_ids(self) -> list[str]:
+        return list(self.kind_of)
+
+    def sees(self, sensor_id: str, p_enu_m) -> bool:
+        """True when ``p_enu_m`` (3,) lies inside the sensor's field of view (and radar range)."""
+        p = np.asarray(p_enu_m, float).reshape(1, 3)
+        if sensor_id in self.cameras:
+            return bool(self.cameras[sensor_id].in_view(p)[0])
+        geo = self.radars[sensor_id]
+        cfg = self.radar_cfg[sensor_id]
+        r, az, el = geo.enu_to_boresight(p)[0]
+        return bool(r <= self.radar_max_range_m[sensor_id]
+                    and abs(az) <= np.radians(cfg.link.beamwidth_az_deg) / 2
+                    and abs(el) <= np.radians(cfg.link.beamwidth_el_deg) / 2)
+
+    def sees_ray(self, sensor_id: str, origin_enu_m, dir_enu, ranges_m=(5.0, 20.0, 50.0, 100.0, 200.0)) -> bool:
+        """For a track known only as a ray: does any point along it fall in the sensor's view?"""
+        o, d = np.asarray(origin_enu_m, float), np.asarray(dir_enu, float)
+        return any(self.sees(sensor_id, o + r * d) for r in ranges_m)
+
+
+def camera_observations(msg: CameraDetections, suite: SensorSuite) -> list[CameraObs]:
+    """Turn one camera message into rays (the camera must be in the suite)."""
+    cam = suite.cameras[msg.camera_id]
+    cfg = suite.camera_cfg[msg.camera_id]
+    if not msg.detections:
+        return []
+    uv = np.array([d.center_uv_px for d in msg.detections], float)
+    sx, sy = msg.image_size_px[0] / cam.image_size_px[0], msg.image_size_px[1] / cam.image_size_px[1]
+    uv_cam = uv / np.array([sx, sy])  # detections given in a resized image map back to the model's pixels
+    origin, dirs = cam.pixel_to_ray(uv_cam)
+    sigma_rad = cfg.pixel_noise_px / cam.focal_px
+    out = []
+    for i, d in enumerate(msg.detections):
+        out.append(CameraObs(
+            sensor_id=msg.camera_id, rooftop=msg.rooftop, stamp_ns=msg.stamp_ns, uv_px=uv_cam[i],
+            sigma_px=cfg.pixel_noise_px, origin_enu_m=origin, dir_enu=dirs[i], sigma_rad=sigma_rad,
+            scores=scores_vector(d.class_scores), det_score=d.score,
+            bbox_px=np.asarray(d.bbox_px, float) / np.array([sx, sy, sx, sy]), camera_track_id=d.track_id))
+    return out
+
+
+def radar_observations(msg: RadarDetections) -> list[RadarObs]:
+    """Turn one radar message into ENU points with covariance (as the agent computed them)."""
+    out = []
+    for d in msg.detections:
+        cov = np.asarray(d.cov_enu_m2, float).reshape(3, 3)
+        cov = 0.5 * (cov + cov.T) + 1e-6 * np.eye(3)
+        out.append(RadarObs(
+            sensor_id=msg.radar_id, rooftop=msg.rooftop, stamp_ns=msg.stamp_ns,
+            p_enu_m=np.asarray(d.p_enu_m, float), cov_enu_m2=cov, range_m=d.range_m, az_rad=d.az_rad,
+            el_rad=d.el_rad, radial_velocity_mps=d.radial_velocity_mps, scores=scores_vector(d.class_scores),
+            snr_db=d.snr_db))
+    return out

@@ -1,0 +1,113 @@
+"""One fused 3D track: its Kalman state, lifecycle, class belief and contributions.
+
+The track owns its state (the filter functions in :mod:`services.fusion.kalman` are
+stateless); the tracker owns the tracks. Times are capture stamps in ns.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from services.fusion import kalman
+from services.fusion.classification import ClassBelief
+
+__all__ = ["Track", "TENTATIVE", "CONFIRMED", "LOST"]
+
+TENTATIVE, CONFIRMED, LOST = "tentative", "confirmed", "lost"
+
+
+@dataclass
+class Track:
+    """A tracked object in the site ENU frame.
+
+    Attributes
+    ----------
+    x : (6,) position (m) and velocity (m/s), ENU; P : (6, 6) covariance.
+    stamp_ns : capture time the state refers to.
+    ranged : True once a 3D measurement (triangulated or radar) has updated it; a track
+        with only ray updates is a bearing-only track with a large along-ray uncertainty.
+    last_ray : (origin_enu_m, dir_enu) of the newest ray update, for bearing-only tracks.
+    sensor_scores : {sensor_id: (M,) class scores} of the newest window it was seen in.
+    sensors_seen_ns : {sensor_id: newest capture stamp that contributed}.
+    camera_tracks : {camera_id: the camera agent's own track id} for identity continuity.
+    image_pairs : {camera_id: (uv_det_px, uv_proj_px, radar_id)} from the newest window
+        with both a radar and a camera detection (paper Table 1).
+    """
+
+    track_id: int
+    x: np.ndarray
+    P: np.ndarray
+    stamp_ns: int
+    first_ns: int
+    belief: ClassBelief
+    last_update_ns: int = 0
+    hits: int = 1
+    state: str = TENTATIVE
+    ranged: bool = False
+    last_ray: tuple[np.ndarray, np.ndarray] | None = None
+    ray_only_window: bool = False
+    sensor_scores: dict[str, np.ndarray] = field(default_factory=dict)
+    sensors_seen_ns: dict[str, int] = field(default_factory=dict)
+    camera_tracks: dict[str, int] = field(default_factory=dict)
+    image_pairs: dict[str, tuple] = field(default_factory=dict)
+    newest_measurement_ns: int = 0
+    alerted: bool = False
+    last_alert_ns: int = 0
+    last_alert_label: str = "unknown"
+    range_prior_m: float | None = None
+
+    @property
+    def p_enu_m(self) -> np.ndarray:
+        return self.x[:3]
+
+    @property
+    def v_enu_mps(self) -> np.ndarray:
+        return self.x[3:]
+
+    def predict_to(self, stamp_ns: int, q_m2ps3: float) -> None:
+        """Advance the state to ``stamp_ns`` (never backwards)."""
+        if stamp_ns > self.stamp_ns:
+            self.x, self.P = kalman.predict(self.x, self.P, (stamp_ns - self.stamp_ns) * 1e-9, q_m2ps3)
+            self.stamp_ns = stamp_ns
+
+    def predicted(self, stamp_ns: int, q_m2ps3: float) -> tuple[np.ndarray, np.ndarray]:
+        """State at ``stamp_ns`` without changing the track."""
+        return kalman.predict(self.x, self.P, (stamp_ns - self.stamp_ns) * 1e-9, q_m2ps3)
+
+    def update_point(self, stamp_ns: int, p_enu_m, cov_enu_m2, q_m2ps3: float) -> None:
+        self.predict_to(stamp_ns, q_m2ps3)
+        self.x, self.P = kalman.update(self.x, self.P, np.asarray(p_enu_m, float), kalman.H_POS,
+                                       np.asarray(cov_enu_m2, float))
+        self.ranged = True
+        self._hit(stamp_ns)
+
+    def update_ray(self, stamp_ns: int, origin_enu_m, dir_enu, sigma_rad: float, q_m2ps3: float,
+                   range_hint_m: float | None = None) -> None:
+        """Bearing-only update. A track without range keeps its range prior (blended with
+        ``range_hint_m``, e.g. from the box size) and no line-of-sight velocity: along the
+        ray nothing is observed, so the estimate must not wander there."""
+        self.predict_to(stamp_ns, q_m2ps3)
+        o = np.asarray(origin_enu_m, float)
+        z, H, R = kalman.ray_measurement(self.x, o, dir_enu, sigma_rad)
+        self.x, self.P = kalman.update(self.x, self.P, z, H, R)
+        if not self.ranged:
+            if range_hint_m is not None:
+                self.range_prior_m = (range_hint_m if self.range_prior_m is None
+                                      else 0.8 * self.range_prior_m + 0.2 * range_hint_m)
+            rel = self.x[:3] - o
+            u = rel / max(np.linalg.norm(rel), 1e-9)
+            if self.range_prior_m is not None:
+                self.x[:3] = o + self.range_prior_m * u
+            self.x[3:] -= (self.x[3:] @ u) * u
+        self.last_ray = (o, np.asarray(dir_enu, float))
+        self._hit(stamp_ns)
+
+    def _hit(self, stamp_ns: int) -> None:
+        self.hits += 1
+        self.last_update_ns = max(self.last_update_ns, stamp_ns)
+
+    def position_sigma_m(self) -> float:
+        """Largest 1-sigma position uncertainty (m): the along-ray spread of a bearing-only track."""
+        return float(np.sqrt(max(np.linalg.eigvalsh(self.P[:3, :3]).max(), 0.0)))

@@ -1,0 +1,361 @@
+"""Multi-target 3D tracker in ENU: gating, GNN association, initiation, lifecycle.
+
+Per fusion window (:meth:`Tracker.step`):
+
+1. every track is predicted to the window's reference time for gating;
+2. camera detections are gated against the tracks projected into each camera
+   (Mahalanobis in pixels, 2 dof, ``pixel_gate_chi2``; a detection keeping the camera
+   agent's track id gets a bonus) and radar detections against the tracks in 3D
+   (``track_gate_chi2``, 3 dof); Hungarian per sensor frame;
+3. the detections no track took are fused at data level (camera<->camera pairing and
+   triangulation, radar<->camera projection) and each resulting cluster starts a
+   tentative track (from a radar point, a triangulated point, or a single camera's ray
+   with a range prior from the box size and a large along-ray uncertainty);
+4. each track is updated, in capture-time order and predicted to each measurement's own
+   stamp, by its triangulated point (cameras on >= 2 rooftops, ray origins shifted by the
+   track's velocity so frames captured apart still meet), its radar points, or
+   bearing-only ray updates where one rooftop sees it;
+5. duplicates (two tracks consistent in position and class) are merged.
+
+:meth:`Tracker.maintain` promotes tentative tracks to confirmed after
+``confirm_after_s`` of capture time with repeated hits and drops tracks unseen for
+``lose_after_s`` (tentative ones after half of it). Pure numpy/scipy; no I/O.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from common.config import FusionSettings
+from common.triangulation import triangulate_rays
+from services.fusion.assignment import gated_assignment
+from services.fusion.classification import ClassBelief, SensorFusion
+from services.fusion.data_association import (RadarCameraMatch, associate_radar_camera, class_distance,
+                                              pair_camera_rays, pixel_mahalanobis)
+from services.fusion.observations import CameraObs, RadarObs, SensorSuite
+from services.fusion.track import CONFIRMED, LOST, TENTATIVE, Track
+
+__all__ = ["TrackerParams", "StepResult", "Tracker"]
+
+
+@dataclass(frozen=True)
+class TrackerParams:
+    """Tuning that is not part of the site config (documented defaults).
+
+    q_m2ps3 : white-acceleration spectral density of the CV model, m^2/s^3.
+    init_speed_sigma_mps : prior 1-sigma speed of a new track, m/s.
+    nominal_size_m : assumed target span for a single camera's range prior, metres.
+    ray_range_rel_sigma : 1-sigma of that range prior, as a fraction of the range.
+    max_speed_mps : ray-pairing gate growth per second between frames.
+    motion_sigma_mps : radar->camera covariance inflation per second between captures.
+    camera_track_bonus : cost bonus for keeping the camera agent's own track id.
+    max_class_distance : class scores further apart (total variation) never pair.
+    """
+
+    q_m2ps3: float = 4.0
+    init_speed_sigma_mps: float = 15.0
+    nominal_size_m: float = 0.6
+    ray_range_rel_sigma: float = 0.6
+    max_speed_mps: float = 20.0
+    motion_sigma_mps: float = 10.0
+    camera_track_bonus: float = 4.0
+    max_class_distance: float = 0.8
+    belief_tau_s: float = 0.5
+    label_margin: float = 0.1
+    label_sustain_s: float = 0.6
+
+
+@dataclass
+class StepResult:
+    """What one window did: new track ids and the radar<->camera matches (Table 1)."""
+
+    new_track_ids: list[int] = field(default_factory=list)
+    merged_track_ids: list[int] = field(default_factory=list)
+    radar_camera: list[RadarCameraMatch] = field(default_factory=list)
+    triangulated: int = 0
+
+
+class Tracker:
+    """Owns the tracks and the track id counter."""
+
+    def __init__(self, suite: SensorSuite, settings: FusionSettings, fusion: SensorFusion,
+                 params: TrackerParams = TrackerParams(), first_track_id: int = 1):
+        self.suite = suite
+        self.settings = settings
+        self.fusion = fusion
+        self.params = params
+        self.tracks: list[Track] = []
+        self.next_id = first_track_id
+        self.removed: list[Track] = []  # dropped or merged since the last maintain() call
+
+    # -- association -----------------------------------------------------------------
+    def _gate_cameras(self, cam_obs: list[CameraObs], Xp, Pp, t_ref_ns) -> dict[int, list[int]]:
+        out: dict[int, list[int]] = {}
+        if not self.tracks or not cam_obs:
+            return out
+        q = self.params.q_m2ps3
+        frames: dict[tuple[str, int], list[int]] = {}
+        for i, o in enumerate(cam_obs):
+            frames.setdefault((o.sensor_id, o.stamp_ns), []).append(i)
+        for (cam_id, stamp), idx in frames.items():
+            cam = self.suite.cameras[cam_id]
+            dt = (stamp - t_ref_ns) * 1e-9
+            p = Xp[:, :3] + Xp[:, 3:] * dt
+            cand = np.flatnonzero(cam.in_view(p, margin_px=-0.1 * max(cam.image_size_px)))
+            if len(cand) == 0:
+                continue
+            uv = np.array([cam_obs[i].uv_px for i in idx])
+            cost = np.full((len(cand), len(idx)), np.inf)
+            for a, ti in enumerate(cand):
+                Ppos = Pp[ti, :3, :3] + q * abs(dt) ** 3 / 3 * np.eye(3)
+                _, d2, _ = pixel_mahalanobis(cam, p[ti], Ppos, uv, cam_obs[idx[0]].sigma_px)
+                ok = d2 <= self.settings.pixel_gate_chi2
+                row = np.where(ok, d2, np.inf)
+                keep_id = self.tracks[ti].camera_tracks.get(cam_id)
+                if keep_id is not None:
+                    same = np.array([cam_obs[i].camera_track_id == keep_id for i in idx])
+                    row = np.where(same & ok, row - self.params.camera_track_bonus, row)
+                cost[a] = row
+            matches, _, _ = gated_assignment(cost, np.inf)
+            for a, c in matches:
+                out.setdefault(int(cand[a]), []).append(idx[c])
+        return out
+
+    def _gate_radars(self, radar_obs: list[RadarObs], Xp, Pp, t_ref_ns) -> dict[int, list[int]]:
+        out: dict[int, list[int]] = {}
+        if not self.tracks or not radar_obs:
+            return out
+        q = self.params.q_m2ps3
+        frames: dict[tuple[str, int], list[int]] = {}
+        for i, o in enumerate(radar_obs):
+            frames.setdefault((o.sensor_id, o.stamp_ns), []).append(i)
+        for (_, stamp), idx in frames.items():
+            dt = (stamp - t_ref_ns) * 1e-9
+            p = Xp[:, :3] + Xp[:, 3:] * dt                               # (T, 3)
+            Ppos = Pp[:, :3, :3] + q * abs(dt) ** 3 / 3 * np.eye(3)      # (T, 3, 3)
+            Z = np.array([radar_obs[i].p_enu_m for i in idx])            # (D, 3)
+            R = np.array([radar_obs[i].cov_enu_m2 for i in idx])         # (D, 3, 3)
+            S = Ppos[:, None] + R[None]                                  # (T, D, 3, 3)
+            r = Z[None] - p[:, None]                                     # (T, D, 3)
+            d2 = np.einsum("tdi,tdi->td", r, np.linalg.solve(S, r[..., None])[..., 0])
+            matches, _, _ = gated_assignment(d2, self.settings.track_gate_chi2)
+            for t, c in matches:
+                out.setdefault(t, []).append(idx[c])
+        return out
+
+    # -- measurement application -------------------------------------------------------
+    def _apply(self, tr: Track, cams: list[CameraObs], rads: list[RadarObs], result: StepResult,
+               seed: tuple[list[CameraObs], list[RadarObs]] = ([], [])) -> None:
+        """Update ``tr`` with its detections of one window; ``seed`` (already used to start
+        the track) only counts for the books and the class decision."""
+        q = self.params.q_m2ps3
+        meas: list[tuple] = []
+        used_tri = False
+        if len({c.rooftop for c in cams}) >= 2:
+            t_g = max(c.stamp_ns for c in cams)
+            v = tr.x[3:]
+            origins = [c.origin_enu_m - v * (c.stamp_ns - t_g) * 1e-9 for c in cams]
+            tri = triangulate_rays(origins, [c.dir_enu for c in cams], [c.sigma_rad for c in cams])
+            if tri.valid and tri.miss_m <= 2 * self.settings.ray_gate_m:
+                meas.append((t_g, "p", tri.p_enu_m, tri.cov_enu_m2))
+                used_tri = True
+                result.triangulated += 1
+        if not used_tri:
+            meas.extend((c.stamp_ns, "ray", c) for c in cams)
+        meas.extend((r.stamp_ns, "p", r.p_enu_m, r.cov_enu_m2) for r in rads)
+        for m in sorted(meas, key=lambda m: m[0]):
+            if m[1] == "p":
+                tr.update_point(m[0], m[2], m[3], q)
+            else:
+                c = m[2]
+                tr.update_ray(m[0], c.origin_enu_m, c.dir_enu, c.sigma_rad, q, self._box_range_m(c))
+        if cams or rads:
+            tr.ray_only_window = bool(cams) and not used_tri and not rads
+        self._bookkeep(tr, [*seed[0], *cams], [*seed[1], *rads], result)
+
+    def _bookkeep(self, tr: Track, cams: list[CameraObs], rads: list[RadarObs], result: StepResult) -> None:
+        per_sensor: dict[str, list[np.ndarray]] = {}
+        for o in [*cams, *rads]:
+            tr.sensors_seen_ns[o.sensor_id] = max(tr.sensors_seen_ns.get(o.sensor_id, 0), o.stamp_ns)
+            tr.newest_measurement_ns = max(tr.newest_measurement_ns, o.stamp_ns)
+            if o.scores is not None:
+                per_sensor.setdefault(o.sensor_id, []).append(o.scores)
+        for c in cams:
+            if c.camera_track_id is not None:
+                tr.camera_tracks[c.sensor_id] = c.camera_track_id
+        scores = {s: np.mean(v, axis=0) for s, v in per_sensor.items()}
+        if scores:
+            tr.sensor_scores = scores
+            fused = self.fusion.fuse(scores, self.suite.kind_of)
+            if fused is not None:
+                tr.belief.update(fused, tr.newest_measurement_ns)
+        if cams and rads:
+            pairs = {}
+            for c in cams:
+                for r in rads:
+                    uvp, d2, _ = pixel_mahalanobis(self.suite.cameras[c.sensor_id], r.p_enu_m, r.cov_enu_m2,
+                                                   c.uv_px[None], c.sigma_px)
+                    if np.isfinite(d2[0]) and (c.sensor_id not in pairs or d2[0] < pairs[c.sensor_id].d2):
+                        pairs[c.sensor_id] = RadarCameraMatch(-1, -1, c.sensor_id, r.sensor_id, c.uv_px.copy(),
+                                                              uvp, float(d2[0]))
+            for m in pairs.values():
+                tr.image_pairs[m.camera_id] = (m.uv_det_px, m.uv_proj_px, m.radar_id)
+                result.radar_camera.append(m)
+
+    # -- initiation --------------------------------------------------------------------
+    def _new_track(self, stamp_ns: int, p, cov) -> Track:
+        P = np.zeros((6, 6))
+        P[:3, :3] = cov
+        P[3:, 3:] = self.params.init_speed_sigma_mps ** 2 * np.eye(3)
+        x = np.concatenate([np.asarray(p, float), np.zeros(3)])
+        belief = ClassBelief(self.params.belief_tau_s, self.params.label_margin, self.params.label_sustain_s,
+                             self.settings.alerts.min_confidence)
+        tr = Track(self.next_id, x, P, stamp_ns, stamp_ns, belief, last_update_ns=stamp_ns)
+        self.next_id += 1
+        self.tracks.append(tr)
+        return tr
+
+    def _box_range_m(self, c: CameraObs) -> float:
+        """Range implied by the box size for a target of ``nominal_size_m``, metres."""
+        size_px = max(c.bbox_px[2] - c.bbox_px[0], c.bbox_px[3] - c.bbox_px[1], 2.0)
+        return float(np.clip(self.suite.cameras[c.sensor_id].focal_px * self.params.nominal_size_m / size_px,
+                             2.0, 2000.0))
+
+    def _ray_prior(self, c: CameraObs) -> tuple[np.ndarray, np.ndarray]:
+        r = self._box_range_m(c)
+        d = c.dir_enu
+        along = (self.params.ray_range_rel_sigma * r) ** 2
+        perp = (3 * r * c.sigma_rad) ** 2
+        cov = along * np.outer(d, d) + perp * (np.eye(3) - np.outer(d, d))
+        return c.origin_enu_m + r * d, cov
+
+    def _initiate(self, cams: list[CameraObs], rads: list[RadarObs], result: StepResult) -> None:
+        for ci, ri in self._clusters(cams, rads, result):
+            cc = [cams[i] for i in ci]
+            rr = sorted((rads[i] for i in ri), key=lambda r: r.stamp_ns)
+            if rr:  # a radar point seeds the track; the rest updates it
+                seed = rr[0]
+                tr = self._new_track(seed.stamp_ns, seed.p_enu_m, seed.cov_enu_m2)
+                tr.ranged = True
+                self._apply(tr, cc, rr[1:], result, seed=([], [seed]))
+            elif len({c.rooftop for c in cc}) >= 2:  # a triangulated point seeds it
+                tri = triangulate_rays([c.origin_enu_m for c in cc], [c.dir_enu for c in cc],
+                                       [c.sigma_rad for c in cc])
+                tr = self._new_track(max(c.stamp_ns for c in cc), tri.p_enu_m, tri.cov_enu_m2)
+                tr.ranged = True
+                result.triangulated += 1
+                self._bookkeep(tr, cc, [], result)
+            else:  # one rooftop: a ray with a range prior
+                first = min(cc, key=lambda c: c.stamp_ns)
+                p, cov = self._ray_prior(first)
+                tr = self._new_track(first.stamp_ns, p, cov)
+                tr.range_prior_m = self._box_range_m(first)
+                tr.last_ray = (first.origin_enu_m, first.dir_enu)
+                tr.ray_only_window = True
+                self._apply(tr, [c for c in cc if c is not first], [], result, seed=([first], []))
+            result.new_track_ids.append(tr.track_id)
+
+    def _clusters(self, cams, rads, result) -> list[tuple[list[int], list[int]]]:
+        """Connected components of camera-camera groups and radar-camera matches."""
+        n = len(cams)
+        parent = list(range(n + len(rads)))
+
+        def find(i):
+            while parent[i] != i:
+                parent[i] = parent[parent[i]]
+                i = parent[i]
+            return i
+
+        for g in pair_camera_rays(cams, self.settings.ray_gate_m, self.params.max_class_distance,
+                                  max_speed_mps=self.params.max_speed_mps):
+            for m in g.members[1:]:
+                parent[find(m)] = find(g.members[0])
+        matches = associate_radar_camera(rads, cams, self.suite.cameras, self.settings.pixel_gate_chi2,
+                                         self.params.motion_sigma_mps)
+        result.radar_camera.extend(matches)
+        for m in matches:
+            parent[find(n + m.radar_index)] = find(m.camera_index)
+        comps: dict[int, tuple[list[int], list[int]]] = {}
+        for i in range(n + len(rads)):
+            ci, ri = comps.setdefault(find(i), ([], []))
+            (ci if i < n else ri).append(i if i < n else i - n)
+        return list(comps.values())
+
+    # -- the window step ---------------------------------------------------------------
+    def step(self, cam_obs: list[CameraObs], radar_obs: list[RadarObs], t_ref_ns: int) -> StepResult:
+        """Associate, initiate and update with one window's detections (see module doc)."""
+        result = StepResult()
+        q = self.params.q_m2ps3
+        if self.tracks:
+            preds = [t.predicted(t_ref_ns, q) for t in self.tracks]
+            Xp = np.array([x for x, _ in preds])
+            Pp = np.array([P for _, P in preds])
+        else:
+            Xp, Pp = np.zeros((0, 6)), np.zeros((0, 6, 6))
+        cam_of = self._gate_cameras(cam_obs, Xp, Pp, t_ref_ns)
+        rad_of = self._gate_radars(radar_obs, Xp, Pp, t_ref_ns)
+        used_c = {i for v in cam_of.values() for i in v}
+        used_r = {i for v in rad_of.values() for i in v}
+        tracks = list(self.tracks)
+        for ti in sorted(set(cam_of) | set(rad_of)):
+            self._apply(tracks[ti], [cam_obs[i] for i in cam_of.get(ti, [])],
+                        [radar_obs[i] for i in rad_of.get(ti, [])], result)
+        left_c = [o for i, o in enumerate(cam_obs) if i not in used_c]
+        left_r = [o for i, o in enumerate(radar_obs) if i not in used_r]
+        if left_c or left_r:
+            self._initiate(left_c, left_r, result)
+        result.merged_track_ids = self._merge_duplicates()
+        return result
+
+    def _merge_duplicates(self) -> list[int]:
+        """Drop the younger of two tracks that are one object (position and class agree)."""
+        if len(self.tracks) < 2:
+            return []
+        T = len(self.tracks)
+        t_ref = max(t.stamp_ns for t in self.tracks)
+        X = np.array([t.predicted(t_ref, self.params.q_m2ps3)[0][:3] for t in self.tracks])
+        P = np.array([t.P[:3, :3] for t in self.tracks])
+        S = P[:, None] + P[None]
+        r = X[:, None] - X[None]
+        d2 = np.einsum("abi,abi->ab", r, np.linalg.solve(S + 1e-9 * np.eye(3), r[..., None])[..., 0])
+        gone: set[int] = set()
+        for a, b in zip(*np.nonzero(np.triu(d2 < self.settings.track_gate_chi2, 1))):
+            if a in gone or b in gone:
+                continue
+            ta, tb = self.tracks[a], self.tracks[b]
+            if class_distance(ta.belief.belief if ta.belief.belief.any() else None,
+                              tb.belief.belief if tb.belief.belief.any() else None) > self.params.max_class_distance:
+                continue
+            keep_a = (ta.state == CONFIRMED, ta.ranged, -ta.track_id) >= (tb.state == CONFIRMED, tb.ranged, -tb.track_id)
+            gone.add(b if keep_a else a)
+        merged = [self.tracks[i] for i in sorted(gone)]
+        for t in merged:
+            t.state = LOST
+        self.removed.extend(merged)
+        self.tracks = [t for i, t in enumerate(self.tracks) if i not in gone]
+        return [t.track_id for t in merged]
+
+    # -- lifecycle ---------------------------------------------------------------------
+    def maintain(self, now_ns: int) -> tuple[list[Track], list[Track]]:
+        """Confirm and drop tracks at capture time ``now_ns``.
+
+        Returns (newly confirmed tracks, tracks removed since the last call: lost or merged).
+        """
+        s = self.settings
+        confirmed, keep = [], []
+        for t in self.tracks:
+            quiet_s = (now_ns - t.last_update_ns) * 1e-9
+            if t.state == TENTATIVE and t.hits >= 2 and (t.last_update_ns - t.first_ns) * 1e-9 >= s.confirm_after_s:
+                t.state = CONFIRMED
+                confirmed.append(t)
+            if (t.state == TENTATIVE and quiet_s > 0.5 * s.lose_after_s) or (
+                    t.state == CONFIRMED and quiet_s > s.lose_after_s):
+                t.state = LOST
+                self.removed.append(t)
+            else:
+                keep.append(t)
+        self.tracks = keep
+        removed, self.removed = self.removed, []
+        return confirmed, removed

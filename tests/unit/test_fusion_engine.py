@@ -1,0 +1,239 @@
+"""Fusion engine end to end on detections made from synthetic truth via the shared sensor models."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from common.config import load_site, validate_site, load_toml
+from common.messages import CLASSES
+from services.evaluation.synthetic import DetectionSynth, SyntheticTarget, run_synthetic
+from services.fusion.engine import Rejected, build_engine
+
+from tests.conftest import SITES
+
+T0 = 1_700_000_000_000_000_000
+
+
+@pytest.fixture(scope="module")
+def demo():
+    return load_site(SITES / "demo.toml")
+
+
+@pytest.fixture(scope="module")
+def paper():
+    return load_site(SITES / "paper.toml")
+
+
+def two_targets():
+    return [SyntheticTarget(1, "quadrotor", np.array([100.0, 70.0, 60.0]), np.array([3.0, 1.0, 0.0]), T0),
+            SyntheticTarget(2, "helicopter", np.array([80.0, 90.0, 50.0]), np.array([-2.0, 0.0, 0.5]), T0)]
+
+
+def nearest(targets, p, t_ns):
+    d = [np.linalg.norm(np.asarray(p) - g.p_at(t_ns)) for g in targets]
+    return targets[int(np.argmin(d))], float(min(d))
+
+
+def test_demo_two_targets_tracked_labelled_and_located(demo):
+    eng = build_engine(demo)
+    targets = two_targets()
+    out = run_synthetic(eng, DetectionSynth(demo, np.random.default_rng(3)), targets, T0, 4.0, tail_s=3.0)
+    new = [a for a in out["alerts"] if a.event == "new"]
+    assert len(new) == 2, [(a.track_id, a.label) for a in new]
+    for a in new:
+        tg, err = nearest(targets, a.p_enu_m, a.stamp_ns)
+        assert a.label == tg.cls
+        assert err < 2.0
+        assert a.class_scores[tg.cls] == pytest.approx(0.9, abs=1e-6)  # max rule: the better sensor's score
+        assert set(a.sensor_scores) <= set(a.sensors)
+        assert any(s.endswith("radar") for s in a.sensors) and sum("cam" in s for s in a.sensors) >= 2
+    # every confirmed track position over the run is near its target; ids never swap
+    owner = {}
+    for tl in out["tracks"]:
+        for tr in tl.tracks:
+            if tr.state != "confirmed":
+                continue
+            tg, err = nearest(targets, tr.p_enu_m, tr.stamp_ns)
+            assert err < 3.0
+            assert owner.setdefault(tr.track_id, tg.target_id) == tg.target_id
+    assert len(owner) == 2
+    # after the run both tracks go quiet and are announced lost
+    lost = {a.track_id for a in out["alerts"] if a.event == "lost"}
+    assert lost == {a.track_id for a in new}
+    assert max(out["step_s"]) < 0.5
+
+
+def test_triangulated_rmse_matches_pixel_noise_prediction(demo):
+    """Positions from cameras alone (no radar): RMSE within 1.5x what pixel noise predicts."""
+    eng = build_engine(demo)
+    targets = [SyntheticTarget(1, "quadrotor", np.array([100.0, 80.0, 55.0]), np.array([0.0, 0.0, 0.0]), T0)]
+    out = run_synthetic(eng, DetectionSynth(demo, np.random.default_rng(5)), targets, T0, 3.0, radar_ids=[])
+    steps = [s for s in out["tracks"] if s.tracks]
+    assert steps
+    # the per-window triangulated points are what the tracker consumed; test those directly
+    from services.fusion.data_association import pair_camera_rays
+    from services.fusion.observations import camera_observations
+    synth = DetectionSynth(demo, np.random.default_rng(6))
+    errs, pred = [], []
+    for k in range(200):
+        t = T0 + k * 200_000_000
+        obs = [o for c in synth.suite.cameras for o in camera_observations(synth.camera(c, t, targets), synth.suite)]
+        groups = pair_camera_rays(obs, demo.fusion.ray_gate_m)
+        assert len(groups) == 1
+        errs.append(groups[0].tri.p_enu_m - targets[0].p_at(t))
+        pred.append(np.trace(groups[0].tri.cov_enu_m2))
+    rmse = np.sqrt(np.mean(np.sum(np.square(errs), axis=1)))
+    predicted = np.sqrt(np.mean(pred))
+    assert rmse <= 1.5 * predicted, (rmse, predicted)
+    assert rmse >= 0.5 * predicted, (rmse, predicted)  # the covariance is not wildly pessimistic either
+
+
+def test_single_camera_long_range_still_identifies(paper):
+    """Paper Table 3: radar fails at long range; the camera alone still raises its class."""
+    eng = build_engine(paper)
+    tg = [SyntheticTarget(1, "helicopter", np.array([0.5, 8.0, 4.5]), np.zeros(3), T0)]
+    out = run_synthetic(eng, DetectionSynth(paper, np.random.default_rng(1), camera_score=0.86), tg, T0, 2.0,
+                        radar_ids=[], camera_fps=10)
+    new = [a for a in out["alerts"] if a.event == "new"]
+    assert len(new) == 1
+    a = new[0]
+    assert a.label == "helicopter" and a.class_scores["helicopter"] == pytest.approx(0.86)
+    assert a.sensors == ["cam0"] and a.p_enu_m is None
+    # the ray points at the target
+    o, d = np.array(a.ray_origin_enu_m), np.array(a.ray_dir_enu)
+    rel = tg[0].p0_enu_m - o
+    assert np.linalg.norm(rel - (rel @ d) * d) < 0.1
+
+
+def test_camera_dark_radar_alone_identifies(paper):
+    """Paper Table 2: the camera fails in poor light; the radar alone carries the decision."""
+    eng = build_engine(paper)
+    tg = [SyntheticTarget(1, "quadrotor", np.array([-3.7, 3.1, 2.1]), np.zeros(3), T0)]
+    out = run_synthetic(eng, DetectionSynth(paper, np.random.default_rng(2), radar_score=0.9, range_std_m=0.1),
+                        tg, T0, 2.0,
+                        camera_ids=[], radar_hz=5)
+    new = [a for a in out["alerts"] if a.event == "new"]
+    assert len(new) == 1 and new[0].label == "quadrotor" and new[0].sensors == ["rad0"]
+    assert np.linalg.norm(np.array(new[0].p_enu_m) - tg[0].p0_enu_m) < 0.5
+
+
+def test_radar_camera_projection_pairs_reported(paper):
+    """Paper Table 1: the detection pixel and the radar position projected into the image."""
+    eng = build_engine(paper)
+    tg = [SyntheticTarget(1, "helicopter", np.array([2.5, 3.3, 2.9]), np.zeros(3), T0)]
+    synth = DetectionSynth(paper, np.random.default_rng(4), camera_score=0.96, radar_score=0.91,
+                           range_std_m=0.05, angle_std_rad=0.01)
+    out = run_synthetic(eng, synth, tg, T0, 2.0, camera_fps=10, radar_hz=5)
+    new = [a for a in out["alerts"] if a.event == "new"]
+    assert len(new) == 1
+    a = new[0]
+    assert a.class_scores["helicopter"] == pytest.approx(0.96) and set(a.sensors) == {"cam0", "rad0"}
+    u, v, up, vp = a.image_pairs["cam0"]
+    truth_uv, _ = synth.suite.cameras["cam0"].project(tg[0].p0_enu_m[None])
+    assert np.hypot(u - truth_uv[0, 0], v - truth_uv[0, 1]) < 10
+    assert 0 < np.hypot(u - up, v - vp) < 60  # radar noise at ~5 m maps to tens of pixels at 120 deg FOV
+
+
+def test_offline_sensor_marks_alerts_degraded(demo):
+    eng = build_engine(demo)
+    eng.set_online("east-radar", False)
+    eng.set_online("north-cam1", False)
+    targets = two_targets()[:1]
+    out = run_synthetic(eng, DetectionSynth(demo, np.random.default_rng(7)), targets, T0, 2.0,
+                        camera_ids=["west-cam1", "east-cam1"], radar_ids=["west-radar"])
+    new = [a for a in out["alerts"] if a.event == "new"]
+    assert len(new) == 1
+    assert new[0].degraded == ["east-radar", "north-cam1"]
+    assert "east-radar" not in eng.expected(T0)
+
+
+def test_rejections_and_late_messages_are_counted(demo):
+    eng = build_engine(demo)
+    synth = DetectionSynth(demo, np.random.default_rng(8))
+    msg = synth.camera("west-cam1", T0, two_targets())
+    with pytest.raises(Rejected) as e:
+        eng.admit_camera(msg.model_copy(update={"camera_id": "nope"}), T0)
+    assert e.value.reason == "unknown_sensor"
+    with pytest.raises(Rejected) as e:
+        eng.admit_camera(msg.model_copy(update={"rooftop": "east"}), T0)
+    assert e.value.reason == "rooftop_mismatch"
+    with pytest.raises(Rejected) as e:
+        eng.admit_camera(msg, T0 - 10 * 10**9)
+    assert e.value.reason == "future_stamp"
+    with pytest.raises(Rejected) as e:
+        eng.admit_radar(synth.radar("west-radar", T0, []).model_copy(update={"radar_id": "west-cam1"}), T0)
+    assert e.value.reason == "unknown_sensor"
+    assert eng.admit_camera(msg, T0 + 10**7)
+    eng.step(T0 + 2 * 10**9)  # allowance passed: the window is released
+    late = synth.camera("west-cam1", T0 + 10**8, two_targets())
+    assert eng.admit_camera(late, T0 + 2 * 10**9) is False
+    assert eng.aligner.late["west-cam1"] == 1 and eng.rejected["late"] == 1
+
+
+def test_label_changes_only_on_sustained_evidence(paper):
+    eng = build_engine(paper)
+    tg = [SyntheticTarget(1, "helicopter", np.array([0.5, 4.0, 2.5]), np.zeros(3), T0)]
+    synth = DetectionSynth(paper, np.random.default_rng(9), camera_score=0.9)
+    labels = []
+
+    def feed(t, cls):
+        tg[0].cls = cls
+        eng.admit_camera(synth.camera("cam0", t, tg), t)
+        out = eng.step(t + 1)
+        labels.extend((a.event, a.label) for a in out.alerts)
+
+    t = T0
+    for _ in range(10):
+        feed(t, "helicopter")
+        t += 100_000_000
+    feed(t, "bird")  # one contrary frame: no change
+    t += 100_000_000
+    for _ in range(3):
+        feed(t, "helicopter")
+        t += 100_000_000
+    tr = eng.tracker.tracks[0]
+    assert tr.belief.label == "helicopter"
+    for _ in range(20):  # sustained contrary evidence: the label changes, once
+        feed(t, "quadrotor")
+        t += 100_000_000
+    assert tr.belief.label == "quadrotor"
+    changes = [lb for ev, lb in labels if ev == "update"]
+    assert "quadrotor" in changes and "bird" not in changes
+    assert labels[0] == ("new", "helicopter")
+
+
+@pytest.mark.parametrize("rule", ["mean", "min", "product", "recall", "accuracy"])
+def test_rules_and_weight_tables(paper, tmp_path, rule):
+    table = {"recall": {"camera": {"helicopter": 0.9, "quadrotor": 0.8, "bird": 0.7},
+                        "radar": {"helicopter": 0.6, "quadrotor": 0.9, "bird": 0.5}},
+             "precision": {"camera": {"helicopter": 0.95, "quadrotor": 0.85, "bird": 0.6},
+                           "radar": {"helicopter": 0.7, "quadrotor": 0.8, "bird": 0.4}}}
+    (tmp_path / "tables.json").write_text(json.dumps(table))
+    data = load_toml(SITES / "paper.toml")
+    data["fusion"].update(rule=rule, recall_table="tables.json", precision_table="tables.json")
+    site = validate_site(data)
+    eng = build_engine(site, site_dir=tmp_path)
+    tg = [SyntheticTarget(1, "helicopter", np.array([0.5, 4.0, 2.5]), np.zeros(3), T0)]
+    out = run_synthetic(eng, DetectionSynth(paper, np.random.default_rng(1), camera_score=0.8, radar_score=0.7),
+                        tg, T0, 1.5, camera_fps=10, radar_hz=5)
+    a = [a for a in out["alerts"] if a.event in ("new", "update")][-1]
+    cam, rad = np.array([a.sensor_scores["cam0"][c] for c in CLASSES]), np.array(
+        [a.sensor_scores["rad0"][c] for c in CLASSES])
+    w = {k: {kind: np.array([table[k][kind][c] for c in CLASSES]) for kind in ("camera", "radar")}
+         for k in ("recall", "precision")}
+    expect = {"mean": (cam + rad) / 2, "min": np.minimum(cam, rad), "product": cam * rad,
+              "recall": cam * w["recall"]["camera"] + rad * w["recall"]["radar"],
+              "accuracy": cam * w["precision"]["camera"] + rad * w["precision"]["radar"]}[rule]
+    got = np.array([a.class_scores[c] for c in CLASSES])
+    np.testing.assert_allclose(got, np.clip(expect, 0, 1), atol=1e-9)
+    assert a.rule == rule
+
+
+def test_rule_needing_a_table_without_one_is_refused(paper):
+    data = load_toml(SITES / "paper.toml")
+    data["fusion"]["rule"] = "recall"
+    with pytest.raises(ValueError):
+        build_engine(validate_site(data))
