@@ -1,0 +1,1 @@
+"""Camera agent: frame sources, detector, DeepSORT tracker, publisher (issue 4)."""
