@@ -17,6 +17,8 @@ from common.exitcodes import FAILURE
 COMMANDS: dict[str, tuple[str, str]] = {
     "router": ("services.router", "run the site's Zenoh router"),
     "config": ("services.config_cmd", "validate or show a site configuration"),
+    "fusion": ("services.fusion.service", "run the fusion service"),
+    "eval": ("services.evaluation.command", "score a run against ground truth"),
     "sim": ("services.sim", "simulate: play or render a scenario, run the whole deployment, reproduce the paper"),
     "alerts": ("services.alerts_cli", "watch fused alerts live (table or JSON), with history replay"),
     "doctor": ("services.doctor", "pre-flight: config, router, live agents, camera-radar calibration"),

@@ -168,9 +168,10 @@ class FusionEngine:
 
 
 def build_engine(site: SiteConfig, site_dir: str | Path | None = None, first_alert_id: int = 1,
-                 params: TrackerParams = TrackerParams()) -> FusionEngine:
+                 params: TrackerParams = TrackerParams(), first_track_id: int = 1) -> FusionEngine:
     """Wire an engine from the site config (weight tables resolved against ``site_dir``)."""
     s = site.fusion
     recall = load_weight_table(s.recall_table, "recall", site_dir) if s.recall_table else None
     precision = load_weight_table(s.precision_table, "precision", site_dir) if s.precision_table else None
-    return FusionEngine(site, SensorFusion(s.rule, recall, precision), params, first_alert_id=first_alert_id)
+    return FusionEngine(site, SensorFusion(s.rule, recall, precision), params, first_alert_id=first_alert_id,
+                        first_track_id=first_track_id)

@@ -1,0 +1,114 @@
+"""Alert history in SQLite: every alert is written here before it is published.
+
+One table, one row per alert, keyed by ``alert_id`` (so ids keep increasing across
+restarts: the service starts at one past the newest stored id). The encoded wire
+payload is stored as is, so a history reply is byte-for-byte what was published.
+
+Queries filter on ``published_ns`` (wall time the service published the alert, ns since
+the epoch; ``since_ns`` inclusive, ``until_ns`` exclusive) and on ``label``. Safe to use
+from the service loop and the queryable's worker thread (one connection, one lock).
+"""
+
+from __future__ import annotations
+
+import sqlite3
+import threading
+from pathlib import Path
+
+from common.codec import encode
+from common.messages import Alert
+
+__all__ = ["AlertHistory", "parse_history_parameters"]
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS alerts (
+    alert_id     INTEGER PRIMARY KEY,
+    track_id     INTEGER NOT NULL,
+    event        TEXT NOT NULL,
+    label        TEXT NOT NULL,
+    stamp_ns     INTEGER NOT NULL,
+    published_ns INTEGER NOT NULL,
+    payload      BLOB NOT NULL
+);
+CREATE INDEX IF NOT EXISTS alerts_published ON alerts (published_ns);
+"""
+
+
+class AlertHistory:
+    """The SQLite alert store at ``path`` (created if missing)."""
+
+    def __init__(self, path: str | Path):
+        self.path = str(path)
+        if self.path != ":memory:":
+            Path(self.path).parent.mkdir(parents=True, exist_ok=True)
+        self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
+        self._lock = threading.Lock()
+        with self._lock:
+            if self.path != ":memory:":
+                self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute("PRAGMA synchronous=NORMAL")
+            self._db.executescript(_SCHEMA)
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()
+
+    def next_ids(self) -> tuple[int, int]:
+        """(next alert id, next track id): one past the newest stored, 1 when empty."""
+        with self._lock:
+            a, t = self._db.execute("SELECT MAX(alert_id), MAX(track_id) FROM alerts").fetchone()
+        return (a or 0) + 1, (t or 0) + 1
+
+    def append(self, alert: Alert, payload: bytes | None = None) -> bytes:
+        """Store one alert durably; returns its encoded payload (to publish)."""
+        data = encode(alert) if payload is None else payload
+        with self._lock:
+            self._db.execute(
+                "INSERT INTO alerts (alert_id, track_id, event, label, stamp_ns, published_ns, payload) "
+                "VALUES (?, ?, ?, ?, ?, ?, ?)",
+                (alert.alert_id, alert.track_id, alert.event, alert.label, alert.stamp_ns, alert.published_ns, data))
+        return data
+
+    def query(self, since_ns: int | None = None, until_ns: int | None = None, label: str | None = None,
+              limit: int = 10_000) -> list[bytes]:
+        """Encoded alerts in id order matching the filters."""
+        sql, args = "SELECT payload FROM alerts WHERE 1=1", []
+        if since_ns is not None:
+            sql += " AND published_ns >= ?"
+            args.append(int(since_ns))
+        if until_ns is not None:
+            sql += " AND published_ns < ?"
+            args.append(int(until_ns))
+        if label is not None:
+            sql += " AND label = ?"
+            args.append(label)
+        sql += " ORDER BY alert_id LIMIT ?"
+        args.append(int(limit))
+        with self._lock:
+            return [bytes(r[0]) for r in self._db.execute(sql, args).fetchall()]
+
+    def count(self) -> int:
+        with self._lock:
+            return int(self._db.execute("SELECT COUNT(*) FROM alerts").fetchone()[0])
+
+
+def parse_history_parameters(params: str) -> dict:
+    """Zenoh selector parameters ``since_ns=..;until_ns=..;label=..`` -> query kwargs.
+
+    Separators ``;`` or ``&``; unknown names and bad values raise ``ValueError``.
+    """
+    out: dict = {}
+    for part in filter(None, str(params).replace("&", ";").split(";")):
+        name, _, value = part.partition("=")
+        if name in ("since_ns", "until_ns", "limit"):
+            try:
+                out[name] = int(value)
+            except ValueError:
+                raise ValueError(f"{name} must be an integer, got {value!r}") from None
+        elif name == "label":
+            if value not in ("helicopter", "quadrotor", "bird", "unknown"):
+                raise ValueError(f"unknown label {value!r}")
+            out[name] = value
+        else:
+            raise ValueError(f"unknown history parameter {name!r} (since_ns, until_ns, label, limit)")
+    return out
