@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
 import time
 
 from common import exitcodes
@@ -31,6 +32,8 @@ def add_play_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--t0-ns", type=int, default=None, help="Unix ns of scenario time 0 (default: now + 0.2 s)")
     p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
                    help="router endpoint (default: the site's bus.connect)")
+    p.add_argument("--t0-from-stdin", action="store_true",
+                   help="connect, then wait for a line with t0_ns on stdin (the supervisor's start signal)")
     p.add_argument("--max-lag", type=float, default=0.5, help="skip ticks more than this late, seconds")
     p.add_argument("--stats", default=None, metavar="FILE", help="write playback counters (JSON) here at the end")
 
@@ -77,9 +80,19 @@ def run_play(args: argparse.Namespace) -> int:
     bar = None if args.no_progress else ProgressBar(f"play {player.scenario.name}")
     try:
         with Bus(settings) as bus:
+            t0_ns = args.t0_ns
+            if args.t0_from_stdin:
+                for key in {player.key(t) for t in player.ticks}:
+                    bus.publisher(key)  # declare every publisher before the start signal
+                log.info("connected; waiting for t0 on stdin")
+                line = sys.stdin.readline()
+                if not line.strip():
+                    log.info("no start signal (stdin closed): not playing")
+                    return exitcodes.OK
+                t0_ns = int(line.strip())
             log.info("playing %s", kv(scenario=player.scenario.name, sensors=",".join(player.sensor_ids),
                                       ticks=len(player.ticks), speed=args.speed))
-            stats = play(player, bus.put, t0_ns=args.t0_ns, speed=args.speed, truth_path=args.truth, stop=stop,
+            stats = play(player, bus.put, t0_ns=t0_ns, speed=args.speed, truth_path=args.truth, stop=stop,
                          max_lag_s=args.max_lag, on_progress=bar.update if bar else None)
     except BusUnavailable as err:
         log.error("cannot reach the router %s", kv(error=err))
