@@ -1,0 +1,66 @@
+"""Class scores from micro-Doppler features: a small MLP exported to ONNX, run by onnxruntime.
+
+The feature vector (:func:`feature_vector`) holds physical, radar-independent
+quantities (flash rate in Hz, tip speed and Doppler spread in m/s, dB ratios, SNR), so
+one model serves every FMCW radar that writes the dwell format. The model file
+``deploy/models/radar_classifier.onnx`` takes ``features`` (n, F) float32 and returns
+``probs`` (n, 3) in the order of :data:`common.messages.CLASSES`; its scores are
+temperature-calibrated on held-out dwells (see ``services/radar/train.py``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from common.messages import CLASSES
+from services.radar.microdoppler import MicroFeatures
+
+__all__ = ["FEATURE_NAMES", "feature_vector", "Classifier", "UNIFORM", "DEFAULT_MODEL_PATH"]
+
+UNIFORM = {c: 1.0 / len(CLASSES) for c in CLASSES}
+DEFAULT_MODEL_PATH = Path(__file__).resolve().parents[2] / "deploy" / "models" / "radar_classifier.onnx"
+FEATURE_NAMES = ("log2_flash_rate", "has_flash", "tip_speed", "v_spread", "periodicity", "parity",
+                 "blade_ratio", "cepstral_prominence", "snr", "has_tip")
+
+
+def feature_vector(f: MicroFeatures, snr_db: float) -> np.ndarray:
+    """(F,) float32 feature vector in :data:`FEATURE_NAMES` order (scaled to ~unit range)."""
+    has_flash = f.flash_rate_hz is not None
+    return np.array([
+        np.log2(f.flash_rate_hz / 100.0) if has_flash else -3.0,
+        1.0 if has_flash else 0.0,
+        (f.tip_speed_mps or 0.0) / 100.0,
+        f.v_spread_mps / 30.0,
+        f.periodicity,
+        f.parity,
+        np.clip(f.blade_power_ratio_db, -40, 40) / 20.0,
+        np.clip(f.cepstral_prominence, -5, 30) / 10.0,
+        np.clip(snr_db, -10, 60) / 30.0,
+        1.0 if f.tip_doppler_hz > 0 else 0.0,
+    ], dtype=np.float32)
+
+
+class Classifier:
+    """onnxruntime session over the radar classifier model."""
+
+    def __init__(self, path: str | Path = DEFAULT_MODEL_PATH):
+        import onnxruntime as ort
+
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = 1
+        opts.inter_op_num_threads = 1
+        self.path = Path(path)
+        self._sess = ort.InferenceSession(str(self.path), opts, providers=["CPUExecutionProvider"])
+        self._input = self._sess.get_inputs()[0].name
+
+    def probs(self, X: np.ndarray) -> np.ndarray:
+        """(n, F) features -> (n, 3) class probabilities."""
+        return self._sess.run(None, {self._input: np.asarray(X, np.float32)})[0]
+
+    def scores(self, feats: MicroFeatures, snr_db: float) -> dict[str, float]:
+        p = self.probs(feature_vector(feats, snr_db)[None])[0]
+        p = np.clip(p.astype(float), 0.0, 1.0)
+        p = p / p.sum()
+        return {c: float(v) for c, v in zip(CLASSES, p)}

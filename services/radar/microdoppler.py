@@ -1,0 +1,225 @@
+"""Micro-Doppler features of one target: body Doppler, blade-tip speed, flash rate, blade count.
+
+From the target's beamformed slow-time signal (K, B) and its Gabor spectrogram:
+
+* body Doppler: peak of the dwell-long Doppler spectrum -> radial velocity
+  ``v_r = -f_D lambda / 2`` (positive receding);
+* tip Doppler: per side of the body line, the outermost Doppler where the time-maximum of
+  the spectrogram (the blade flashes, flat from the hub to the tip Doppler in Chen's
+  model) still reaches half its in-band level; tip speed ``f_tip lambda / (2 cos el)``
+  for a horizontal rotor seen at elevation el;
+* flash envelope: spectrogram energy per frame in the blade band; its real cepstrum gives
+  the flash period (coarse), a harmonic comb on its spectrum refines the flash rate;
+* periodicity: the envelope's normalised autocorrelation at one flash period;
+* parity: correlation of the approaching-side and receding-side envelopes (even blade
+  counts flash on both sides at once, odd counts alternate, giving 2 N Omega flashes);
+* blade/body power ratio, Doppler spread (second moment) in m/s.
+
+Pure numpy/scipy, no I/O.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+import scipy.fft
+import scipy.stats
+
+from services.radar.gabor import Spectrogram
+
+__all__ = ["MicroFeatures", "microdoppler_features", "blade_count_and_rate", "FLASH_MIN_HZ", "FLASH_MAX_HZ"]
+
+FLASH_MIN_HZ = 25.0
+FLASH_MAX_HZ = 450.0
+BODY_HALF_WIDTH_HZ = 600.0  # spectrogram body line (window resolution) excluded from the blade band
+GAP_BINS = 2
+SHS_DECAY = 0.85  # harmonic weights of the subharmonic summation
+
+
+@dataclass(frozen=True)
+class MicroFeatures:
+    body_doppler_hz: float
+    radial_velocity_mps: float
+    tip_doppler_hz: float  # 0 when no micro-Doppler reaches above the noise
+    tip_speed_mps: float | None
+    flash_rate_hz: float | None
+    periodicity: float
+    parity: float  # +1 flashes on both sides together (even N), -1 alternating (odd N)
+    cepstral_prominence: float
+    blade_power_ratio_db: float
+    v_spread_mps: float
+    envelope_t_s: np.ndarray
+    envelope: np.ndarray
+    cepstrum_q_s: np.ndarray
+    cepstrum: np.ndarray
+
+
+@lru_cache(maxsize=64)
+def _cell_threshold(cells: int, looks: int) -> float:
+    """Level that noise (mean 1, ``looks`` looks) exceeds in 0.1 of ``cells`` cells."""
+    return float(scipy.stats.gamma.isf(0.1 / cells, looks, scale=1.0 / looks))
+
+
+def _wrap(f, prf):
+    return (f + prf / 2) % prf - prf / 2
+
+
+def _body_spectrum(x_kb: np.ndarray, prf_hz: float, noise_per_sample: float):
+    K = x_kb.shape[0]
+    w = np.hanning(K).astype(np.float32)
+    X = scipy.fft.fft(x_kb * w[:, None], axis=0)
+    P = (X.real**2 + X.imag**2).sum(axis=1) - noise_per_sample * float(np.sum(w**2)) * x_kb.shape[1]
+    f = scipy.fft.fftfreq(K, 1.0 / prf_hz)
+    return np.maximum(P, 0.0), f
+
+
+def _tip_edge(tmax: np.ndarray, frel: np.ndarray, side: float, thr: float) -> float:
+    """Outer edge of the flash band on one side of the body line, Hz (0 when none).
+
+    The flash band is contiguous from the hub (body Doppler) to the tip Doppler, so the
+    band is the run of above-noise bins that starts next to the body line (gaps of up
+    to ``GAP_BINS`` allowed); its edge is where the level falls to half the band's level.
+    """
+    sel = side * frel > BODY_HALF_WIDTH_HZ
+    if not sel.any():
+        return 0.0
+    fr, tv = side * frel[sel], tmax[sel]
+    order = np.argsort(fr)
+    fr, tv = fr[order], tv[order]
+    above = tv > thr
+    if not above[: GAP_BINS + 1].any():
+        return 0.0
+    end, gap = -1, 0
+    for i, a in enumerate(above):
+        if a:
+            end, gap = i, 0
+        else:
+            gap += 1
+            if gap > GAP_BINS:
+                break
+    if end < 1:
+        return 0.0
+    f_out = fr[end]
+    band = (fr >= 0.3 * f_out) & (fr <= 0.7 * f_out)
+    ref = np.median(tv[band]) if band.sum() >= 2 else tv[: end + 1].max()
+    level = max(0.5 * ref, thr)
+    idx = np.flatnonzero(tv[: end + 1] >= level)
+    if idx.size == 0:
+        return 0.0
+    i = idx[-1]
+    if i + 1 < fr.size and tv[i] > tv[i + 1]:  # linear interpolation to the level crossing
+        return float(fr[i] + (tv[i] - level) / (tv[i] - tv[i + 1]) * (fr[i + 1] - fr[i]))
+    return float(fr[i])
+
+
+def _shs(spec_mag: np.ndarray, df: float, F: np.ndarray, f_max: float, n_harm: int = 12) -> np.ndarray:
+    """Subharmonic summation: sum_h SHS_DECAY^(h-1) |E(h F)| for each candidate rate F (G,).
+
+    Decaying weights make the true rate beat both its subharmonics (odd harmonics
+    missing) and its harmonics (fundamental missing).
+    """
+    h = np.arange(1, n_harm + 1)
+    fh = F[:, None] * h[None, :]
+    idx = np.rint(fh / df).astype(int)
+    ok = (fh <= f_max) & (idx < spec_mag.size)
+    vals = np.where(ok, spec_mag[np.minimum(idx, spec_mag.size - 1)], 0.0)
+    return (vals * SHS_DECAY ** (h - 1)[None, :]).sum(axis=1)
+
+
+def microdoppler_features(x_kb: np.ndarray, spec: Spectrogram, prf_hz: float, wavelength_m: float,
+                          noise_per_sample: float, el_rad: float) -> MicroFeatures:
+    """Features of one target from its beamformed slow time (K, B) and Gabor spectrogram."""
+    P, f_long = _body_spectrum(x_kb, prf_hz, noise_per_sample)
+    kb = int(np.argmax(P))
+    body_f = float(f_long[kb])
+    if 0 < kb < P.size - 1:  # parabolic refinement
+        a, b, c = np.log(P[[kb - 1, kb, kb + 1]] + 1e-30)
+        den = a - 2 * b + c
+        if den < 0:
+            body_f += float(np.clip(0.5 * (a - c) / den, -0.5, 0.5)) * prf_hz / P.size
+    v_r = -body_f * wavelength_m / 2
+    frel_long = _wrap(f_long - body_f, prf_hz)
+    body_sel = np.abs(frel_long) <= 3 * prf_hz / P.size
+    p_body = P[body_sel].sum()
+    p_rest = P[~body_sel].sum()
+    ratio_db = float(10 * np.log10((p_rest + 1e-30) / (p_body + 1e-30)))
+    v_spread = float(np.sqrt((P * frel_long**2).sum() / max(P.sum(), 1e-30)) * wavelength_m / 2)
+
+    S = spec.normalised  # noise mean 1 per cell
+    F, T = S.shape
+    frel = _wrap(spec.f_hz - body_f, prf_hz)
+    looks = spec.looks
+    thr = _cell_threshold(F * T, looks)
+    tmax = S.max(axis=1)
+    tip_pos = _tip_edge(tmax, frel, +1.0, thr)
+    tip_neg = _tip_edge(tmax, frel, -1.0, thr)
+    tip = max(tip_pos, tip_neg)
+    tip_speed = tip * wavelength_m / (2 * max(np.cos(el_rad), 0.2)) if tip > 0 else None
+
+    lo = max(BODY_HALF_WIDTH_HZ, 0.25 * tip)
+    hi = max(0.9 * tip, lo + 4 * BODY_HALF_WIDTH_HZ)
+    pos = (frel >= lo) & (frel <= hi)
+    neg = (frel <= -lo) & (frel >= -hi)
+    e_pos = (S[pos] - 1).sum(axis=0)
+    e_neg = (S[neg] - 1).sum(axis=0)
+    env = e_pos + e_neg
+    t = spec.t_s
+    hop = float(t[1] - t[0]) if t.size > 1 else 1.0 / prf_hz
+    d = env - env.mean()
+    ep, en = e_pos - e_pos.mean(), e_neg - e_neg.mean()
+    parity = float(ep @ en / max(np.sqrt((ep @ ep) * (en @ en)), 1e-30))
+
+    # real cepstrum of the flash envelope
+    n = 1 << int(np.ceil(np.log2(max(2 * d.size, 64))))
+    E = np.fft.rfft(d * np.hanning(d.size), n=n)
+    mag2 = E.real**2 + E.imag**2
+    ceps = np.fft.irfft(np.log(mag2 + 1e-12 * (mag2.max() + 1e-30)), n=n)[: d.size]
+    q = np.arange(ceps.size) * hop
+    q_lo, q_hi = 1.0 / FLASH_MAX_HZ, min(1.0 / FLASH_MIN_HZ, 0.45 * d.size * hop)
+    rng_q = (q >= q_lo) & (q <= q_hi)
+    flash = None
+    prominence = 0.0
+    periodicity = 0.0
+    if tip > 0 and rng_q.sum() >= 3 and np.any(d != 0):
+        cq = ceps[rng_q]
+        i = int(np.argmax(cq))
+        prominence = float((cq[i] - np.median(cq)) / (np.std(cq) + 1e-12))
+        f0 = 1.0 / q[rng_q][i]
+        # refine on a zero-padded envelope spectrum: the cepstral rate and its octave
+        # relatives, each within +-15 %, scored by subharmonic summation
+        n2 = 1 << 14
+        mag = np.abs(np.fft.rfft(d * np.hanning(d.size), n=n2))
+        df = 1.0 / (n2 * hop)
+        fmax = 0.5 / hop
+        cands = [f0 * m for m in (1.0, 0.5, 2.0, 1.0 / 3.0, 3.0) if FLASH_MIN_HZ <= f0 * m <= FLASH_MAX_HZ]
+        grid = np.concatenate([np.linspace(0.85 * c, 1.15 * c, 121) for c in cands])
+        sc = _shs(mag, df, grid, fmax)
+        fr = float(grid[int(np.argmax(sc))])
+        g2 = np.linspace(0.98 * fr, 1.02 * fr, 81)
+        fr = float(g2[int(np.argmax(_shs(mag, df, g2, fmax)))])
+        flash = fr
+        lag = 1.0 / fr / hop
+        ac0 = float(d @ d)
+        if ac0 > 0 and lag < d.size - 2:
+            l0 = int(np.floor(lag))
+            w1 = lag - l0
+            a0 = float(d[:-l0] @ d[l0:]) if l0 > 0 else ac0
+            a1 = float(d[:-(l0 + 1)] @ d[l0 + 1:])
+            periodicity = float(np.clip(((1 - w1) * a0 + w1 * a1) / ac0 * d.size / (d.size - lag), 0.0, 1.0))
+    return MicroFeatures(body_f, float(v_r), float(tip), tip_speed, flash, periodicity, parity, prominence,
+                         ratio_db, v_spread, t, env, q, ceps)
+
+
+def blade_count_and_rate(cls: str, feats: MicroFeatures) -> tuple[int | None, float | None]:
+    """Blade count and rotation rate (rev/s) from the flash rate, parity and class.
+
+    Even N flashes N Omega times per second (both sides at once); odd N 2 N Omega
+    (alternating sides). Helicopters here have 2 or 3 blades, quadrotor rotors 2.
+    """
+    if cls == "bird" or feats.flash_rate_hz is None:
+        return None, None
+    if cls == "helicopter" and feats.parity < 0.0:
+        return 3, feats.flash_rate_hz / 6.0
+    return 2, feats.flash_rate_hz / 2.0
