@@ -17,6 +17,7 @@ from common.exitcodes import FAILURE
 COMMANDS: dict[str, tuple[str, str]] = {
     "router": ("services.router", "run the site's Zenoh router"),
     "config": ("services.config_cmd", "validate or show a site configuration"),
+    "camera": ("services.camera.agent", "run a camera agent"),
     "fusion": ("services.fusion.service", "run the fusion service"),
     "eval": ("services.evaluation.command", "score a run against ground truth"),
     "sim": ("services.sim", "simulate: play or render a scenario, run the whole deployment, reproduce the paper"),
