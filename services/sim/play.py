@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 import time
 
@@ -85,7 +86,7 @@ def run_play(args: argparse.Namespace) -> int:
                 for key in {player.key(t) for t in player.ticks}:
                     bus.publisher(key)  # declare every publisher before the start signal
                 log.info("connected; waiting for t0 on stdin")
-                line = sys.stdin.readline()
+                line = _read_start_line(stop)
                 if not line.strip():
                     log.info("no start signal (stdin closed): not playing")
                     return exitcodes.OK
@@ -105,6 +106,25 @@ def run_play(args: argparse.Namespace) -> int:
         with open(args.stats, "w") as f:
             json.dump(stats.as_dict(), f)
     return exitcodes.OK
+
+
+def _read_start_line(stop) -> str:
+    """One line from stdin, or "" once ``stop`` is set or stdin closes (SIGTERM stays prompt)."""
+    import select
+
+    buf = b""
+    fd = sys.stdin.fileno()
+    while not stop.is_set():
+        ready, _, _ = select.select([fd], [], [], 0.2)
+        if not ready:
+            continue
+        chunk = os.read(fd, 64)
+        if not chunk:
+            return buf.decode()
+        buf += chunk
+        if b"\n" in buf:
+            return buf.split(b"\n", 1)[0].decode()
+    return ""
 
 
 def run_render(args: argparse.Namespace) -> int:
