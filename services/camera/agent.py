@@ -1,0 +1,267 @@
+"""``uavfuse camera``: one camera agent (detector + DeepSORT + publisher) per camera.
+
+Per frame: read the newest frame (Zenoh ``CameraFrame`` stream or ``cv2.VideoCapture``),
+detect (ONNX, onnxruntime), describe each box's crop, track (DeepSORT, seconds from the
+capture stamp), publish ONE ``CameraDetections`` on ``keys.detections(...)``. The agent also
+declares its liveliness token, answers status queries (JSON) on ``keys.status(...)``, logs a
+one-line status every few seconds, optionally writes annotated preview frames, and stops
+within 2 s of SIGTERM/SIGINT with its Zenoh session closed.
+
+All work runs in the agent's own loop; Zenoh callbacks only enqueue (see :mod:`common.bus`).
+Bad frames and detector failures are counted by reason and never stop the loop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import time
+from collections import deque
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from common import exitcodes, keys
+from common.codec import encode
+from common.config import SiteConfig
+from common.logs import RejectCounter, kv
+from common.messages import CLASSES, CameraDetection, CameraDetections
+from services.camera.appearance import describe_crops
+from services.camera.deepsort import Detection, Tracker, TrackerParams
+from services.camera.frame_source import CaptureSource, Frame, SourceUnavailable, ZenohFrameSource
+from services.camera.preview import PreviewWriter
+from services.common_args import add_service_arguments, load_site_or_exit
+
+__all__ = ["CameraAgent", "add_arguments", "run", "default_model_path"]
+
+log = logging.getLogger("uavfuse.camera")
+ROOT = Path(__file__).resolve().parents[2]
+MODELS_DIR = ROOT / "deploy" / "models"
+
+
+class DetectorLike(Protocol):
+    """What the agent needs from a detector (``services.camera.detector.OnnxDetector``)."""
+
+    def detect(self, bgr: np.ndarray):  # -> object with boxes_px (N,4), scores (N,), class_probs (N,C)
+        ...
+
+
+class CameraAgent:
+    """Detector + tracker + message building for one camera; I/O is passed to :meth:`run`.
+
+    Parameters
+    ----------
+    site : the site configuration.
+    camera_id : a camera of that site.
+    detector : anything with ``detect(bgr) -> (boxes_px, scores, class_probs, ...)`` attributes.
+    tracker : DeepSORT tracker (a fresh default one if None).
+    publish_appearance : include each detection's appearance vector in the message.
+    preview : optional writer of annotated frames.
+    """
+
+    def __init__(self, site: SiteConfig, camera_id: str, detector: DetectorLike, tracker: Tracker | None = None,
+                 publish_appearance: bool = True, preview: PreviewWriter | None = None):
+        cam = site.camera(camera_id)
+        self.site_name = site.site.name
+        self.rooftop = cam.rooftop
+        self.camera_id = camera_id
+        self.image_size_px = (int(cam.image_size_px[0]), int(cam.image_size_px[1]))
+        self.detector = detector
+        self.tracker = tracker or Tracker(TrackerParams())
+        self.publish_appearance = publish_appearance
+        self.preview = preview
+        self.rejects = RejectCounter(log)
+        self.key_detections = keys.detections(self.site_name, self.rooftop, "camera", camera_id)
+        self.key_frames = keys.frames(self.site_name, self.rooftop, "camera", camera_id)
+        self.key_presence = keys.presence(self.site_name, self.rooftop, "camera", camera_id)
+        self.key_status = keys.status(self.site_name, self.rooftop, "camera", camera_id)
+        self._seq = 0
+        self._started = time.monotonic()
+        self._published_at: deque[float] = deque(maxlen=512)
+        self._latency_ms: deque[float] = deque(maxlen=256)
+        self._processing_ms: deque[float] = deque(maxlen=256)
+        self.counters = {"frames": 0, "published": 0, "detections": 0, "preview_written": 0}
+        self.last_error: str | None = None
+        self.source = None
+
+    # -- one frame (no I/O) ---------------------------------------------------------
+    def process(self, frame: Frame) -> CameraDetections:
+        """Detect, describe, track and build the message for one frame."""
+        t0 = time.perf_counter()
+        h, w = frame.bgr.shape[:2]
+        out = self.detector.detect(frame.bgr)
+        boxes = np.asarray(out.boxes_px, float).reshape(-1, 4)
+        scores = np.clip(np.nan_to_num(np.asarray(out.scores, float).ravel()), 0.0, 1.0)
+        probs = np.clip(np.nan_to_num(np.asarray(out.class_probs, float).reshape(len(boxes), -1)), 0.0, 1.0)
+        finite = np.all(np.isfinite(boxes), axis=1)
+        boxes, scores, probs = boxes[finite], scores[finite], probs[finite]
+        boxes = np.clip(boxes, 0.0, [w, h, w, h])
+        keep = (boxes[:, 2] > boxes[:, 0]) & (boxes[:, 3] > boxes[:, 1])
+        boxes, scores, probs = boxes[keep][:256], scores[keep][:256], probs[keep][:256]
+        feats = describe_crops(frame.bgr, boxes)
+        dets = [Detection(b, s, p, f) for b, s, p, f in zip(boxes, scores, probs, feats)]
+        ids = self.tracker.step(dets, frame.stamp_ns * 1e-9)
+        items = []
+        for d, tid in zip(dets, ids):
+            b = d.tlbr_px
+            items.append(CameraDetection(
+                bbox_px=[float(v) for v in b],
+                center_uv_px=[float(0.5 * (b[0] + b[2])), float(0.5 * (b[1] + b[3]))],
+                class_scores={c: float(d.class_probs[i]) if i < len(d.class_probs) else 0.0
+                              for i, c in enumerate(CLASSES)},
+                score=float(d.score), track_id=tid,
+                appearance=[float(x) for x in d.feature] if self.publish_appearance else None))
+        msg = CameraDetections(site=self.site_name, rooftop=self.rooftop, camera_id=self.camera_id,
+                               stamp_ns=int(frame.stamp_ns), seq=self._seq, image_size_px=[int(w), int(h)],
+                               detections=items, processing_ms=1e3 * (time.perf_counter() - t0))
+        self._seq += 1
+        return msg
+
+    # -- status ---------------------------------------------------------------------
+    def fps(self, window_s: float = 5.0) -> float:
+        now = time.monotonic()
+        recent = [t for t in self._published_at if now - t <= window_s]
+        if len(recent) < 2:
+            return 0.0
+        return (len(recent) - 1) / max(recent[-1] - recent[0], 1e-9)
+
+    def status(self) -> dict:
+        def med(d):
+            return float(np.median(d)) if d else None
+        src = self.source
+        return {
+            "kind": "camera_status", "camera_id": self.camera_id, "rooftop": self.rooftop,
+            "uptime_s": round(time.monotonic() - self._started, 3), "fps": round(self.fps(), 3),
+            "latency_ms_p50": med(self._latency_ms), "processing_ms_p50": med(self._processing_ms),
+            "counters": dict(self.counters), "source": dict(getattr(src, "stats", {}) or {}),
+            "inbox_dropped": int(getattr(src, "inbox_dropped", 0)),
+            "tracks_confirmed": sum(t.is_confirmed() for t in self.tracker.tracks),
+            "rejects": self.rejects.as_dict(), "last_error": self.last_error,
+        }
+
+    def _log_status(self) -> None:
+        s = self.status()
+        log.info("status %s", kv(fps=s["fps"], latency_ms=s["latency_ms_p50"] or 0.0,
+                                 proc_ms=s["processing_ms_p50"] or 0.0, frames=self.counters["frames"],
+                                 detections=self.counters["detections"], tracks=s["tracks_confirmed"],
+                                 skipped=s["source"].get("skipped", 0), rejected=self.rejects.total))
+
+    # -- the loop -------------------------------------------------------------------
+    def run(self, bus, source, stop, status_every_s: float = 5.0) -> int:
+        """Serve until ``stop`` is set (or a file source ends); returns an exit code."""
+        self.source = source
+        bus.declare_presence(self.key_presence)
+        bus.serve(self.key_status, lambda _k, _p: json.dumps(self.status()).encode(), name="camera-status")
+        publisher = bus.publisher(self.key_detections)
+        log.info("camera agent up %s", kv(camera=self.camera_id, detections=self.key_detections,
+                                          presence=self.key_presence))
+        next_status = time.monotonic() + status_every_s
+        while not stop.is_set():
+            if time.monotonic() >= next_status:
+                self._log_status()
+                next_status += status_every_s
+            frame = source.read(0.2)
+            if frame is None:
+                if source.ended:
+                    log.info("source ended %s", kv(source=getattr(source, "spec", "?")))
+                    break
+                continue
+            self.counters["frames"] += 1
+            try:
+                msg = self.process(frame)
+            except Exception as err:  # a detector or tracker failure on one frame must not stop the agent
+                self.last_error = f"{type(err).__name__}: {err}"
+                self.rejects.reject("processing_error", self.last_error, source=self.camera_id)
+                continue
+            try:
+                publisher.put(encode(msg))
+            except Exception as err:
+                self.last_error = f"publish: {type(err).__name__}: {err}"
+                self.rejects.reject("publish_failed", self.last_error, source=self.key_detections)
+                continue
+            now_ns = time.time_ns()
+            self._published_at.append(time.monotonic())
+            self._latency_ms.append(max(now_ns - frame.stamp_ns, 0) / 1e6)
+            self._processing_ms.append(msg.processing_ms)
+            self.counters["published"] += 1
+            self.counters["detections"] += len(msg.detections)
+            if self.preview is not None:
+                try:
+                    self.preview.write(frame.bgr, msg)
+                    self.counters["preview_written"] += 1
+                except Exception as err:
+                    self.rejects.reject("preview_failed", str(err), source=str(self.preview.dir))
+        self._log_status()
+        return exitcodes.OK
+
+
+# -- command line ----------------------------------------------------------------------
+def default_model_path() -> Path | None:
+    """``$UAVFUSE_CAMERA_MODEL``, else the shipped model in ``deploy/models`` (int8 first)."""
+    env = os.environ.get("UAVFUSE_CAMERA_MODEL")
+    if env:
+        return Path(env)
+    models = sorted(MODELS_DIR.glob("*.onnx"), key=lambda p: (0 if "int8" in p.name else 1, p.name))
+    return models[0] if models else None
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_service_arguments(p)
+    p.add_argument("--camera", required=True, help="camera id from the site file")
+    p.add_argument("--source", default="zenoh",
+                   help="zenoh (the simulator's frame stream), a video FILE, rtsp://... URL or device:N")
+    p.add_argument("--model", default=None, help="detector ONNX file (default: the shipped model in deploy/models)")
+    p.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads")
+    p.add_argument("--preview", default=None, metavar="DIR", help="write annotated frames to DIR")
+    p.add_argument("--loop", action="store_true", help="restart a video file at its end")
+    p.add_argument("--no-appearance", action="store_true", help="leave appearance vectors out of the messages")
+    p.add_argument("--status-every", type=float, default=5.0, help="seconds between status log lines")
+
+
+def run(args: argparse.Namespace) -> int:
+    site = load_site_or_exit(args)
+    if site is None:
+        return exitcodes.BAD_CONFIG
+    try:
+        cam = site.camera(args.camera)
+    except KeyError as err:
+        log.error("bad camera %s", kv(error=str(err).strip("'\"")))
+        return exitcodes.BAD_CONFIG
+    model = Path(args.model) if args.model else default_model_path()
+    if model is None or not model.is_file():
+        log.error("detector model missing %s", kv(model=model or f"{MODELS_DIR}/*.onnx"))
+        return exitcodes.INPUT_UNAVAILABLE
+    from common.bus import Bus, BusUnavailable, stop_event_on_signals
+    from services.camera.detector import OnnxDetector
+
+    stop = stop_event_on_signals()
+    try:
+        detector = OnnxDetector(str(model), threads=args.threads)
+    except Exception as err:
+        log.error("cannot load detector %s", kv(model=model, error=err))
+        return exitcodes.INPUT_UNAVAILABLE
+    preview = PreviewWriter(args.preview) if args.preview else None
+    agent = CameraAgent(site, args.camera, detector, publish_appearance=not args.no_appearance, preview=preview)
+    try:
+        bus = Bus(site.bus).open()
+    except BusUnavailable as err:
+        log.error("bus unavailable %s", kv(error=err))
+        return exitcodes.BUS_UNAVAILABLE
+    source = None
+    try:
+        if args.source == "zenoh":
+            source = ZenohFrameSource(bus, agent.key_frames, args.camera, cam.image_size_px, agent.rejects)
+        else:
+            source = CaptureSource(args.source, agent.rejects, fallback_fps=cam.fps, loop=args.loop)
+        log.info("camera starting %s", kv(camera=args.camera, source=args.source, model=model.name))
+        return agent.run(bus, source, stop, status_every_s=args.status_every)
+    except SourceUnavailable as err:
+        log.error("source unavailable %s", kv(source=args.source, error=err))
+        return exitcodes.INPUT_UNAVAILABLE
+    finally:
+        if source is not None:
+            source.close()
+        bus.close()

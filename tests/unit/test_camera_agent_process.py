@@ -1,0 +1,99 @@
+"""CameraAgent.process: detector output -> appearance -> DeepSORT -> one valid CameraDetections.
+
+The detector is passed in through the constructor; here it is a small OpenCV contrast
+detector (dark blobs on the sky) so this test does not depend on the trained model, which
+the integration test runs for real.
+"""
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import pytest
+
+from common.codec import decode, encode
+from common.config import load_site
+from common.messages import CameraDetections
+from common.sensors import build_cameras
+from services.camera.agent import CameraAgent
+from services.camera.frame_source import Frame
+from services.camera.preview import PreviewWriter
+from services.camera.tracking_sequences import crossing_pass
+from tests.conftest import SITES
+
+
+@dataclass
+class _Out:
+    boxes_px: np.ndarray
+    scores: np.ndarray
+    class_probs: np.ndarray
+    class_ids: np.ndarray
+
+
+class ContrastDetector:
+    """Blobs that differ from the local background by more than 30 grey levels."""
+
+    def detect(self, bgr):
+        grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
+        diff = cv2.absdiff(grey, cv2.blur(grey, (41, 41)))
+        _, mask = cv2.threshold(diff, 30, 255, cv2.THRESH_BINARY)
+        mask = cv2.dilate(mask, np.ones((3, 3), np.uint8))
+        n, _, stats, _ = cv2.connectedComponentsWithStats(mask)
+        boxes = [[x, y, x + w, y + h] for x, y, w, h, a in stats[1:] if a >= 6]
+        k = len(boxes)
+        return _Out(np.asarray(boxes, float).reshape(-1, 4), np.full(k, 0.8), np.tile([0.2, 0.7, 0.1], (k, 1)),
+                    np.ones(k, int))
+
+
+@pytest.fixture(scope="module")
+def site():
+    return load_site(SITES / "demo.toml")
+
+
+def test_messages_are_valid_one_per_frame_with_stable_track_ids(site, tmp_path):
+    cam = build_cameras(site)["west-cam1"]
+    seq = crossing_pass(cam, np.random.default_rng(4))
+    preview = PreviewWriter(tmp_path / "pv")
+    agent = CameraAgent(site, "west-cam1", ContrastDetector(), preview=preview)
+    ids_seen = []
+    t0_ns = 1_700_000_000_000_000_000
+    for k, f in enumerate(seq.frames[:40]):
+        frame = Frame(f.bgr, t0_ns + int(f.stamp_s * 1e9), k)
+        msg = agent.process(frame)
+        back = decode(encode(msg), CameraDetections)  # the wire contract accepts it
+        assert back == msg
+        assert msg.seq == k and msg.stamp_ns == frame.stamp_ns and msg.image_size_px == [1280, 720]
+        assert msg.site == "demo" and msg.rooftop == "west" and msg.camera_id == "west-cam1"
+        for d in msg.detections:
+            assert len(d.appearance) == 60 and abs(np.linalg.norm(d.appearance) - 1) < 1e-4
+            assert d.class_scores["quadrotor"] == pytest.approx(0.7)
+            u, v = d.center_uv_px
+            assert d.bbox_px[0] <= u <= d.bbox_px[2] and d.bbox_px[1] <= v <= d.bbox_px[3]
+        ids_seen.append(sorted(d.track_id for d in msg.detections if d.track_id is not None))
+        if k % 10 == 0:
+            path = preview.write(f.bgr, msg)
+            assert cv2.imread(str(path)).shape == (720, 1280, 3)
+    # the two targets get confirmed ids within a few frames and keep them
+    assert ids_seen[2] == [] or len(ids_seen[2]) <= 2
+    steady = [tuple(i) for i in ids_seen[5:20] if len(i) == 2]
+    assert len(steady) >= 10 and len(set(steady)) == 1
+    assert preview.written == 4
+
+
+def test_bad_detector_output_is_sanitised(site):
+    class Wild:
+        def detect(self, bgr):
+            b = np.array([[-50, -20, 30, 40], [10, 10, 5, 5], [np.nan, 0, 1, 1], [1270, 700, 1400, 900]], float)
+            return _Out(b, np.array([1.5, 0.5, 0.5, np.nan]), np.array([[2, -1, 0.5]] * 4, float), np.zeros(4, int))
+
+    agent = CameraAgent(site, "west-cam1", Wild())
+    msg = agent.process(Frame(np.zeros((720, 1280, 3), np.uint8), 10, 0))
+    decode(encode(msg), CameraDetections)
+    assert len(msg.detections) == 2  # the inverted and the NaN box are dropped, the rest clipped
+    assert msg.detections[0].bbox_px == [0.0, 0.0, 30.0, 40.0] and msg.detections[0].score == 1.0
+    assert msg.detections[1].bbox_px == [1270.0, 700.0, 1280.0, 720.0] and msg.detections[1].score == 0.0
+
+
+def test_unknown_camera_is_a_key_error(site):
+    with pytest.raises(KeyError):
+        CameraAgent(site, "no-such-cam", ContrastDetector())

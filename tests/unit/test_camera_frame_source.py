@@ -1,0 +1,127 @@
+"""Frame sources: Zenoh CameraFrame decoding and rejection, OpenCV capture of files and streams."""
+
+import time
+
+import cv2
+import numpy as np
+import pytest
+
+from common.bus import Inbox, Received
+from common.codec import encode
+from common.logs import RejectCounter
+from common.messages import CameraFrame
+from services.camera.frame_source import CaptureSource, SourceUnavailable, ZenohFrameSource, parse_source
+
+import logging
+
+LOG = logging.getLogger("test.camera.source")
+
+
+class _InboxBus:
+    """The transport seam: ``subscribe`` hands back a real Inbox the test feeds."""
+
+    def __init__(self):
+        self.inbox = Inbox(8)
+
+    def subscribe(self, key, capacity=8):
+        return self.inbox
+
+
+def _jpeg(w=64, h=48, value=120):
+    ok, buf = cv2.imencode(".jpg", np.full((h, w, 3), value, np.uint8))
+    assert ok
+    return buf.tobytes()
+
+
+def _frame(seq, stamp_ns, camera_id="cam0", jpeg=None):
+    return encode(CameraFrame(camera_id=camera_id, stamp_ns=stamp_ns, seq=seq, jpeg=jpeg or _jpeg()))
+
+
+def test_zenoh_source_decodes_stamps_and_rejects_bad_frames_by_reason():
+    bus = _InboxBus()
+    rej = RejectCounter(LOG)
+    src = ZenohFrameSource(bus, "k", "cam0", (64, 48), rej)
+    push = bus.inbox._push
+    push(Received("k", _frame(0, 1_000), 0))
+    f = src.read(0.1)
+    assert f is not None and f.stamp_ns == 1_000 and f.seq == 0 and f.bgr.shape == (48, 64, 3)
+    cases = [
+        (b"\x00garbage", "malformed"),
+        (_frame(1, 2_000, camera_id="other"), "wrong_camera"),
+        (_frame(2, 500), "out_of_order"),
+        (_frame(3, 3_000, jpeg=b"\xff\xd8 not a jpeg"), "corrupt_image"),
+        (_frame(4, 4_000, jpeg=_jpeg(32, 32)), "wrong_size"),
+    ]
+    for payload, reason in cases:
+        push(Received("k", payload, 0))
+        assert src.read(0.1) is None
+        assert rej.counts[reason] == 1, (reason, rej.as_dict())
+    push(Received("k", _frame(5, 5_000), 0))
+    assert src.read(0.1).seq == 5
+    assert src.read(0.05) is None  # nothing waiting
+
+
+def test_zenoh_source_processes_only_the_newest_frame():
+    bus = _InboxBus()
+    src = ZenohFrameSource(bus, "k", "cam0", (64, 48), RejectCounter(LOG))
+    for k in range(5):
+        bus.inbox._push(Received("k", _frame(k, 1_000 + k), 0))
+    f = src.read(0.1)
+    assert f.seq == 4 and src.stats["skipped"] == 4
+
+
+def test_parse_source():
+    assert parse_source("zenoh") == ("zenoh", None)
+    assert parse_source("device:2") == ("device", 2)
+    assert parse_source("rtsp://cam/x")[0] == "url"
+    assert parse_source("clip.mp4") == ("file", "clip.mp4")
+    with pytest.raises(SourceUnavailable):
+        parse_source("device:x")
+
+
+@pytest.fixture()
+def video(tmp_path):
+    path = tmp_path / "clip.avi"
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 25, (96, 64))
+    for i in range(8):
+        w.write(np.full((64, 96, 3), 20 * i, np.uint8))
+    w.release()
+    return path
+
+
+def test_video_file_plays_at_its_rate_stamped_at_read_then_ends(video):
+    src = CaptureSource(str(video), RejectCounter(LOG))
+    frames, t0 = [], time.time_ns()
+    deadline = time.monotonic() + 5
+    while not src.ended and time.monotonic() < deadline:
+        f = src.read(0.2)
+        if f is not None:
+            frames.append(f)
+    src.close()
+    assert len(frames) + src.stats["skipped"] == 8 and len(frames) >= 4
+    stamps = np.array([f.stamp_ns for f in frames])
+    assert stamps[0] >= t0 and np.all(np.diff(stamps) > 0)
+    # paced at 25 fps like a live camera: the clip spans about 8 / 25 s of wall time
+    assert (stamps[-1] - stamps[0]) / 1e9 >= 0.6 * (len(frames) - 1) / 25
+
+
+def test_missing_or_unreadable_file_is_source_unavailable(tmp_path):
+    with pytest.raises(SourceUnavailable):
+        CaptureSource(str(tmp_path / "nope.mp4"), RejectCounter(LOG))
+    bad = tmp_path / "bad.avi"
+    bad.write_bytes(b"not a video" * 100)
+    with pytest.raises(SourceUnavailable):
+        CaptureSource(str(bad), RejectCounter(LOG))
+
+
+def test_unreachable_stream_retries_with_backoff_and_closes_fast():
+    rej = RejectCounter(LOG)
+    src = CaptureSource("rtsp://127.0.0.1:1/none", rej, backoff_s=(0.05, 0.2))
+    time.sleep(0.8)
+    assert src.read(0.05) is None
+    t = time.monotonic()
+    src.close()
+    assert time.monotonic() - t < 1.0
+    # 0.05, 0.1, 0.2, 0.2, ... : several attempts in 0.8 s, but not a busy loop
+    assert 3 <= src.stats["reconnects"] <= 12, src.stats
+    assert rej.counts["source_down"] == src.stats["reconnects"]
