@@ -295,6 +295,11 @@ class Scenario:
         return {t.target_id: t.params for t in self._targets}
 
     @property
+    def appearances(self) -> dict[int, tuple[str, float, float]]:
+        """Target id -> (class, start_s, end_s): when each target is in the scenario."""
+        return {t.target_id: (t.params.cls, t.start_s, t.end_s) for t in self._targets}
+
+    @property
     def sensor_rates_hz(self) -> dict[str, float]:
         """Sensor id -> the rate playback uses (frames or dwells per second)."""
         info = self.spec.scenario

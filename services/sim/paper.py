@@ -1,13 +1,262 @@
-"""``uavfuse sim paper``: the paper's three scenarios, Tables 1-3."""
+"""``uavfuse sim paper``: the paper's three experiments, Tables 1-3, from this system's runs.
+
+Each paper scenario (``deploy/scenarios/paper-*.toml``: a helicopter for the first half,
+then a 4-rotor drone) runs through the whole deployment (:mod:`services.sim.deployment`).
+Each target's time in view is split in two halves, the paper's "group 1" and "group 2".
+For each (group, UAV) cell, from the recorded messages matched to the truth
+(:func:`services.sim.scoring.match_tick`, :func:`services.sim.scoring.match_alert`):
+
+* coordinate in the image -- median centre of the camera detections matched to the target;
+* recognition accuracy by YOLOv3 -- mean score the camera gave the true class;
+* coordinate by radar -- median ENU position of the matched radar detections;
+* transformed coordinate -- that radar position projected into the camera (``camera.project``);
+* recognition accuracy by radar -- mean score the radar gave the true class;
+* proposed system -- mean fused score of the true class in the matched alerts;
+* improved accuracy -- (fused - weaker) / weaker, the paper's definition (both sensors working).
+
+"Failed" where a sensor produced nothing matching; "(almost failed)" below 0.2. Then the
+paper's published values and a check of the paper's claims on this system's numbers.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from common import exitcodes
+
+__all__ = ["PAPER_TABLES", "paper_table", "format_table", "add_paper_arguments", "run_paper"]
+
+SCENARIOS = (("Table 1", "paper-good-short", "good light and short distance"),
+             ("Table 2", "paper-poor-short", "poor light and short distance"),
+             ("Table 3", "paper-good-long", "good light and long distance"))
+UAVS = (("helicopter", "Helicopter"), ("quadrotor", "4-rotor drone"))
+
+# The paper's published Tables 1-3 (rows as printed; group 1 then group 2, helicopter then drone).
+PAPER_TABLES = {
+    "Table 1": {"Coordinate in the image": ["(745, 559)", "(1197, 581)", "(775, 886)", "(1153, 567)"],
+                "Recognition accuracy by YOLOv3": ["0.96", "0.90", "0.85", "0.84"],
+                "Coordinate by radar": ["(2.5, 3.3, 2.9)", "(-3.7, 3.1, 2.1)", "(2.9, 3.4, 2.6)", "(-3.5, 3.2, 1.9)"],
+                "Transformed coordinate": ["(743, 562)", "(1199, 577)", "(775, 887)", "(1150, 566)"],
+                "Recognition accuracy by radar": ["0.91", "0.86", "0.93", "0.92"],
+                "Recognition accuracy by the proposed system": ["0.96", "0.90", "0.93", "0.92"],
+                "Improved accuracy": ["5.5%", "4.7%", "9.4%", "9.5%"]},
+    "Table 2": {"Coordinate in the image": ["Failed", "(897, 521)", "(675, 685)", "Failed"],
+                "Recognition accuracy by YOLOv3": ["Failed", "0.09 (almost failed)", "0.05 (almost failed)", "Failed"],
+                "Coordinate by radar": ["(2.2, 3.1, 2.8)", "(-3.9, 2.9, 2.1)", "(2.5, 3.1, 2.7)", "(-3.8, 2.6, 1.8)"],
+                "Transformed coordinate": ["(622, 419)", "(899, 527)", "(677, 687)", "(915, 515)"],
+                "Recognition accuracy by radar": ["0.95", "0.90", "0.87", "0.82"],
+                "Recognition accuracy by the proposed system": ["0.95", "0.90", "0.87", "0.82"]},
+    "Table 3": {"Coordinate in the image": ["(445, 659)", "(785, 672)", "(445, 706)", "(825, 667)"],
+                "Recognition accuracy by YOLOv3": ["0.86", "0.79", "0.85", "0.74"],
+                "Coordinate by radar": ["(4.2, 3.9, 4.9)", "Failed", "Failed", "Failed"],
+                "Transformed coordinate": ["(433, 672)", "Failed", "Failed", "Failed"],
+                "Recognition accuracy by radar": ["0.11 (almost failed)", "Failed", "Failed", "Failed"],
+                "Recognition accuracy by the proposed system": ["0.86", "0.79", "0.85", "0.74"]},
+}
+ROWS = list(PAPER_TABLES["Table 1"])
+
+
+def _score_txt(x: float | None) -> str:
+    if x is None:
+        return "Failed"
+    return f"{x:.2f}" + (" (almost failed)" if x < 0.2 else "")
+
+
+def paper_table(scenario, t0_ns: int, truth_records: list[dict], recorded: list[dict]) -> dict:
+    """The four cells (group 1 heli, group 1 drone, group 2 heli, group 2 drone) of each row.
+
+    Returns {"cells": [{row: text}], "values": [{numbers}]} in the paper's column order.
+    """
+    from common.sensors import build_cameras
+    from services.sim.scoring import alert_gate_m, match_alert, match_tick
+
+    site = scenario.site
+    cam_id, radar_id = site.cameras[0].id, site.radars[0].id
+    camera = build_cameras(site)[cam_id]
+    det_by = {}
+    alerts = []
+    for rec in recorded:
+        m = rec.get("msg")
+        if rec.get("type") == "camera_detections":
+            det_by[(m["camera_id"], m["stamp_ns"])] = m
+        elif rec.get("type") == "radar_detections":
+            det_by[(m["radar_id"], m["stamp_ns"])] = m
+        elif rec.get("type") == "alert" and m["event"] != "lost":
+            alerts.append(m)
+    # each target's appearance window, split in two halves = the paper's two groups
+    spans: dict[str, tuple[int, float, float]] = {}
+    for tid, (cls, start_s, end_s) in scenario.appearances.items():
+        spans[cls] = (tid, start_s, end_s)
+    cols = [(g, cls) for g in (0, 1) for cls, _ in UAVS]
+
+    def group_of(cls: str, t_s: float) -> int | None:
+        if cls not in spans:
+            return None
+        _, a, b = spans[cls]
+        if not a <= t_s < b:
+            return None
+        return 0 if t_s < (a + b) / 2 else 1
+
+    acc = {c: {"uv": [], "cam": [], "enu": [], "rad": [], "fused": []} for c in cols}
+    for tr in truth_records:
+        sid = tr["sensor"]
+        kind = "camera" if sid == cam_id else "radar" if sid == radar_id else None
+        if kind is None:
+            continue
+        for tgt, det, _err in match_tick(kind, tr, det_by.get((sid, tr["stamp_ns"]))):
+            g = group_of(tgt["cls"], tr["t_s"])
+            if g is None:
+                continue
+            a = acc[(g, tgt["cls"])]
+            if kind == "camera":
+                a["uv"].append(det["center_uv_px"])
+                a["cam"].append(float(det["class_scores"].get(tgt["cls"], 0.0)))
+            else:
+                a["enu"].append(det["p_enu_m"])
+                a["rad"].append(float(det["class_scores"].get(tgt["cls"], 0.0)))
+    gate = alert_gate_m(site)
+    for al in alerts:
+        m = match_alert(scenario, t0_ns, al, gate)
+        if m is None:
+            continue
+        state, _, t_s = m
+        g = group_of(state.cls, t_s)
+        if g is not None:
+            acc[(g, state.cls)]["fused"].append(float(al["class_scores"].get(state.cls, 0.0)))
+    cells, values = [], []
+    for c in cols:
+        a = acc[c]
+        uv = np.median(np.array(a["uv"]), axis=0) if a["uv"] else None
+        enu = np.median(np.array(a["enu"]), axis=0) if a["enu"] else None
+        proj = None
+        if enu is not None:
+            p, front = camera.project(enu[None, :])
+            proj = p[0] if front[0] else None
+        cam = float(np.mean(a["cam"])) if a["cam"] else None
+        rad = float(np.mean(a["rad"])) if a["rad"] else None
+        fused = float(np.mean(a["fused"])) if a["fused"] else None
+        improved = None
+        if cam is not None and rad is not None and fused is not None and min(cam, rad) > 0:
+            improved = (fused - min(cam, rad)) / min(cam, rad)
+        values.append({"uv_px": None if uv is None else uv.tolist(), "camera": cam, "radar_enu_m":
+                       None if enu is None else enu.tolist(), "projected_uv_px": None if proj is None else proj.tolist(),
+                       "radar": rad, "fused": fused, "improved": improved,
+                       "n": {k: len(v) for k, v in a.items()}})
+        cells.append({
+            "Coordinate in the image": "Failed" if uv is None else f"({uv[0]:.0f}, {uv[1]:.0f})",
+            "Recognition accuracy by YOLOv3": _score_txt(cam),
+            "Coordinate by radar": "Failed" if enu is None else "({:.1f}, {:.1f}, {:.1f})".format(*enu),
+            "Transformed coordinate": "Failed" if proj is None else f"({proj[0]:.0f}, {proj[1]:.0f})",
+            "Recognition accuracy by radar": _score_txt(rad),
+            "Recognition accuracy by the proposed system": _score_txt(fused),
+            "Improved accuracy": "-" if improved is None else f"{100 * improved:.1f}%",
+        })
+    return {"cells": cells, "values": values}
+
+
+def format_table(title: str, caption: str, cells: list[dict], rows=ROWS, width: int = 22) -> list[str]:
+    out = [f"{title}: identification of UAVs by the information fusion model in a {caption} scenario", ""]
+    head = f"{'Group number':<44}" + f"{'1':<{2 * width}}" + f"{'2':<{2 * width}}"
+    out += [head, f"{'UAV type':<44}" + "".join(f"{name:<{width}}" for _ in (0, 1) for _, name in UAVS)]
+    for r in rows:
+        vals = [c.get(r, "-") if isinstance(c, dict) else c for c in cells] if cells and isinstance(cells[0], dict) \
+            else cells
+        out.append(f"{r:<44}" + "".join(f"{v:<{width}}" for v in vals))
+    return out
+
+
+def claims(tables: dict[str, dict]) -> list[str]:
+    """The paper's claims, checked on this system's numbers."""
+    out = []
+
+    def ok(flag: bool) -> str:
+        return "holds" if flag else "does NOT hold"
+
+    t1 = tables.get("Table 1")
+    if t1:
+        v = t1["values"]
+        both = all(x["camera"] is not None and x["radar"] is not None for x in v)
+        out.append(f"Table 1 (good light, short): both sensors identify every UAV -- {ok(both)}")
+    t2 = tables.get("Table 2")
+    if t2:
+        v = t2["values"]
+        cam_fail = all(x["camera"] is None or x["camera"] < 0.2 for x in v)
+        rad_ok = all(x["radar"] is not None and x["radar"] >= 0.5 for x in v)
+        out.append(f"Table 2 (poor light, short): the camera fails -- {ok(cam_fail)}; the radar works -- {ok(rad_ok)}")
+    t3 = tables.get("Table 3")
+    if t3:
+        v = t3["values"]
+        rad_fail = all(x["radar"] is None or x["radar"] < 0.2 for x in v)
+        cam_ok = all(x["camera"] is not None and x["camera"] >= 0.5 for x in v)
+        out.append(f"Table 3 (good light, long): the radar fails -- {ok(rad_fail)}; the camera works -- {ok(cam_ok)}")
+    never_worse = []
+    for t in tables.values():
+        for x in t["values"]:
+            singles = [s for s in (x["camera"], x["radar"]) if s is not None]
+            if singles and x["fused"] is not None:
+                never_worse.append(x["fused"] >= max(singles) - 0.05)
+            elif singles:
+                never_worse.append(False)
+    if never_worse:
+        out.append(f"fused score never worse than the better single sensor (within 0.05), "
+                   f"{sum(never_worse)}/{len(never_worse)} cells -- {ok(all(never_worse))}")
+    return out
 
 
 def add_paper_arguments(p: argparse.ArgumentParser) -> None:
-    pass
+    p.add_argument("--scenarios", default=None, metavar="DIR", help="folder with paper-*.toml (default: deploy/scenarios)")
+    p.add_argument("--report", default=None, metavar="DIR", help="write tables (JSON + Markdown) and run reports here")
+    p.add_argument("--only", default=None, choices=[s[1] for s in SCENARIOS], help="run one of the three")
+    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"])
 
 
 def run_paper(args: argparse.Namespace) -> int:
-    raise NotImplementedError
+    from common.bus import stop_event_on_signals
+    from common.config import ConfigError
+    from common.logs import setup_logging
+    from services.sim.run_cmd import execute, load_jsonl, summary_lines
+    from simulators.scenario import load_scenario
+
+    setup_logging(args.log_level)
+    folder = Path(args.scenarios) if args.scenarios else Path(__file__).resolve().parents[2] / "deploy" / "scenarios"
+    report = Path(args.report) if args.report else Path(tempfile.mkdtemp(prefix="uavfuse-paper-"))
+    report.mkdir(parents=True, exist_ok=True)
+    stop = stop_event_on_signals()
+    tables, lines, failed = {}, [], False
+    for title, name, caption in SCENARIOS:
+        if args.only and name != args.only:
+            continue
+        try:
+            scenario = load_scenario(folder / f"{name}.toml")
+        except ConfigError as err:
+            print(str(err), file=sys.stderr)
+            return exitcodes.BAD_CONFIG
+        summary, result = execute(scenario, report / name, progress=not args.no_progress, stop=stop)
+        if result.crashed or result.interrupted:
+            failed = True
+            print("\n".join(summary_lines(summary)), file=sys.stderr)
+            if result.interrupted:
+                break
+        truth = sorted((r for f in result.plan.truth_files for r in load_jsonl(f) if not r.get("header")),
+                       key=lambda r: (r["stamp_ns"], r["sensor"]))
+        tables[title] = paper_table(scenario, result.t0_ns or 0, truth, load_jsonl(result.recorded))
+        tables[title]["summary"] = summary
+        lines += format_table(title, caption, tables[title]["cells"]) + [""]
+        lines += ["  the paper's published values:"] + ["  " + x for x in format_table(
+            title, caption, [{r: PAPER_TABLES[title].get(r, ["-"] * 4)[i] for r in ROWS} for i in range(4)])[2:]]
+        lines += [""]
+    lines += ["Claims of the paper, on this system's measurements:"] + ["  " + c for c in claims(tables)]
+    text = "\n".join(lines)
+    print(text)
+    (report / "paper_tables.md").write_text("# The paper's Tables 1-3, reproduced\n\n```\n" + text + "\n```\n")
+    (report / "paper_tables.json").write_text(json.dumps({k: {"cells": v["cells"], "values": v["values"]}
+                                                          for k, v in tables.items()}, indent=1))
+    print(f"paper tables: {report / 'paper_tables.md'}")
+    return exitcodes.FAILURE if failed else exitcodes.OK

@@ -25,7 +25,7 @@ from collections import defaultdict
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-__all__ = ["score_run", "percentile"]
+__all__ = ["score_run", "percentile", "match_tick", "match_alert", "alert_gate_m"]
 
 
 def percentile(values, q: float) -> float | None:
@@ -48,31 +48,44 @@ def _assign(cost: np.ndarray, gate: np.ndarray) -> list[tuple[int, int]]:
     return [(int(r), int(k)) for r, k in zip(rows, cols) if c[r, k] < big]
 
 
-def _score_sensor_tick(kind: str, truth: dict, det_msg: dict | None, acc: dict) -> None:
+def match_tick(kind: str, truth: dict, det_msg: dict | None) -> list[tuple[dict, dict, float]]:
+    """Match one sensor tick's detections to its in-FOV true targets.
+
+    Returns (truth target, detection, error) triples; the error is in pixels (camera) or
+    metres (radar).
+    """
     sensor = truth["sensor"]
     targets = [t for t in truth["targets"] if t["in_fov"].get(sensor)]
     dets = det_msg["detections"] if det_msg else []
-    acc["ticks"] += 1
-    acc["ticks_with_message"] += det_msg is not None
-    acc["in_fov"] += len(targets)
+    if not targets or not dets:
+        return []
     if kind == "camera":
         tp = np.array([t["uv_px"] for t in targets], float).reshape(-1, 2)
         dp = np.array([d["center_uv_px"] for d in dets], float).reshape(-1, 2)
         size = np.array([max(d["bbox_px"][2] - d["bbox_px"][0], d["bbox_px"][3] - d["bbox_px"][1]) for d in dets])
-        gate = np.maximum(25.0, 3.0 * size)[None, :].repeat(len(tp), 0) if len(dets) else np.zeros((len(tp), 0))
+        gate = np.broadcast_to(np.maximum(25.0, 3.0 * size)[None, :], (len(tp), len(dp)))
     else:
         tp = np.array([t["p_enu_m"] for t in targets], float).reshape(-1, 3)
         dp = np.array([d["p_enu_m"] for d in dets], float).reshape(-1, 3)
         rng = np.array([t["range_m"] or 0.0 for t in targets], float)
-        gate = np.maximum(1.0, 0.2 * rng)[:, None].repeat(len(dets), 1)
-    cost = np.linalg.norm(tp[:, None, :] - dp[None, :, :], axis=2) if len(tp) and len(dp) else np.zeros((len(tp), len(dp)))
-    pairs = _assign(cost, gate)
+        gate = np.broadcast_to(np.maximum(1.0, 0.2 * rng)[:, None], (len(tp), len(dp)))
+    cost = np.linalg.norm(tp[:, None, :] - dp[None, :, :], axis=2)
+    return [(targets[ti], dets[di], float(cost[ti, di])) for ti, di in _assign(cost, gate)]
+
+
+def _score_sensor_tick(kind: str, truth: dict, det_msg: dict | None, acc: dict) -> None:
+    sensor = truth["sensor"]
+    n_dets = len(det_msg["detections"]) if det_msg else 0
+    acc["ticks"] += 1
+    acc["ticks_with_message"] += det_msg is not None
+    acc["in_fov"] += sum(1 for t in truth["targets"] if t["in_fov"].get(sensor))
+    pairs = match_tick(kind, truth, det_msg)
     acc["matched"] += len(pairs)
-    acc["false_alarms"] += len(dets) - len(pairs)
-    for ti, di in pairs:
-        cls = targets[ti]["cls"]
-        scores = dets[di]["class_scores"]
-        acc["error"].append(float(cost[ti, di]))
+    acc["false_alarms"] += n_dets - len(pairs)
+    for tgt, det, err in pairs:
+        cls = tgt["cls"]
+        scores = det["class_scores"]
+        acc["error"].append(err)
         acc["true_score"][cls].append(float(scores.get(cls, 0.0)))
         guess = _argmax(scores)
         if guess is not None and max(scores.values()) > 0:
@@ -106,6 +119,28 @@ def _ray_distance(p: np.ndarray, origin: np.ndarray, direction: np.ndarray) -> f
     d = direction / np.linalg.norm(direction)
     v = p - origin
     return float(np.linalg.norm(v - max(float(v @ d), 0.0) * d))
+
+
+def alert_gate_m(site) -> float:
+    return max(1.0, 3.0 * site.fusion.ray_gate_m)
+
+
+def match_alert(scenario, t0_ns: int, alert: dict, gate_m: float):
+    """The true target an alert is about: (TargetState, distance m, scenario t_s) or None."""
+    t_s = (alert["stamp_ns"] - t0_ns) / 1e9
+    states = scenario.states_at(t_s)
+    if not states:
+        return None
+    if alert.get("p_enu_m") is not None:
+        p = np.asarray(alert["p_enu_m"], float)
+        d = [float(np.linalg.norm(s.p_enu_m - p)) for s in states]
+    elif alert.get("ray_origin_enu_m") is not None and alert.get("ray_dir_enu") is not None:
+        o, u = np.asarray(alert["ray_origin_enu_m"], float), np.asarray(alert["ray_dir_enu"], float)
+        d = [_ray_distance(s.p_enu_m, o, u) for s in states]
+    else:
+        return None
+    k = int(np.argmin(d))
+    return None if d[k] > gate_m else (states[k], d[k], t_s)
 
 
 def score_run(scenario, t0_ns: int, truth_records: list[dict], recorded: list[dict],
@@ -144,7 +179,7 @@ def score_run(scenario, t0_ns: int, truth_records: list[dict], recorded: list[di
                 fov_bins[(t["target_id"], int(tr["t_s"]))] = t["cls"]
     sensors = {sid: _finish_acc(kinds[sid], acc) for sid, acc in sorted(accs.items())}
     # -- fused -----------------------------------------------------------------------
-    gate_m = max(1.0, 3.0 * site.fusion.ray_gate_m)
+    gate_m = alert_gate_m(site)
     loc_err, correct, classified = [], 0, 0
     seen_bins: set[tuple[int, int]] = set()
     id_seq: dict[int, list[int]] = defaultdict(list)
@@ -153,27 +188,13 @@ def score_run(scenario, t0_ns: int, truth_records: list[dict], recorded: list[di
     for a in sorted(alerts, key=lambda x: (x["stamp_ns"], x["alert_id"])):
         if a["event"] == "lost":
             continue
-        t_s = (a["stamp_ns"] - t0_ns) / 1e9
-        states = scenario.states_at(t_s)
-        if not states:
+        m = match_alert(scenario, t0_ns, a, gate_m)
+        if m is None:
             unmatched += 1
             continue
+        s, dist, t_s = m
         if a.get("p_enu_m") is not None:
-            p = np.asarray(a["p_enu_m"], float)
-            d = [float(np.linalg.norm(s.p_enu_m - p)) for s in states]
-        elif a.get("ray_origin_enu_m") is not None:
-            o, u = np.asarray(a["ray_origin_enu_m"], float), np.asarray(a["ray_dir_enu"], float)
-            d = [_ray_distance(s.p_enu_m, o, u) for s in states]
-        else:
-            unmatched += 1
-            continue
-        k = int(np.argmin(d))
-        if d[k] > gate_m:
-            unmatched += 1
-            continue
-        s = states[k]
-        if a.get("p_enu_m") is not None:
-            loc_err.append(d[k])
+            loc_err.append(dist)
         seen_bins.add((s.target_id, int(t_s)))
         id_seq[s.target_id].append(a["track_id"])
         true_scores[s.cls].append(float(a["class_scores"].get(s.cls, 0.0)))
