@@ -92,6 +92,22 @@ class DetectionSynth:
         return CameraDetections(site=self.site.site.name, rooftop=cfg.rooftop, camera_id=camera_id, stamp_ns=t_ns,
                                 seq=self._next(camera_id), image_size_px=[w, h], detections=dets)
 
+    def truth_line(self, sensor_id: str, t_ns: int, targets: list[SyntheticTarget]) -> dict:
+        """The truth at one sensor tick, in the simulator's truth-file format."""
+        kind = self.suite.kind_of[sensor_id]
+        recs = []
+        for tg in targets:
+            p = tg.p_at(t_ns)
+            uv = None
+            if kind == "camera":
+                uv_px, front = self.suite.cameras[sensor_id].project(p[None])
+                uv = [float(x) for x in uv_px[0]] if front[0] else None
+            recs.append({"target_id": tg.target_id, "cls": tg.cls, "p_enu_m": [float(x) for x in p],
+                         "v_enu_mps": [float(x) for x in tg.v_enu_mps],
+                         "in_fov": {s: self.suite.sees(s, p) for s in self.suite.sensor_ids}, "uv_px": uv})
+        return {"stamp_ns": int(t_ns), "sensor": sensor_id, "kind": kind, "rooftop": self.suite.rooftop_of[sensor_id],
+                "site": self.site.site.name, "targets": recs}
+
     def radar(self, radar_id: str, t_ns: int, targets: list[SyntheticTarget]) -> RadarDetections:
         geo = self.suite.radars[radar_id]
         cfg = self.suite.radar_cfg[radar_id]
@@ -129,7 +145,8 @@ def run_synthetic(engine, synth: DetectionSynth, targets: list[SyntheticTarget],
     message arrives ``latency_s`` after capture; the engine steps every ``tick_s``, and goes on
     stepping ``tail_s`` past the last capture (to see tracks dropped).
 
-    Returns {"alerts": [Alert], "tracks": [TrackList], "step_s": [seconds per step]}.
+    Returns {"alerts": [Alert], "tracks": [TrackList], "step_s": [seconds per step],
+    "messages": [detection messages], "truth": [truth lines in the simulator's format]}.
     """
     import time
 
@@ -139,20 +156,25 @@ def run_synthetic(engine, synth: DetectionSynth, targets: list[SyntheticTarget],
     cam_dt, rad_dt, tick = int(1e9 / camera_fps), int(1e9 / radar_hz), int(tick_s * 1e9)
     lat = int(latency_s * 1e9)
     next_cam, next_rad = t0_ns, t0_ns
-    out = {"alerts": [], "tracks": [], "step_s": []}
+    out = {"alerts": [], "tracks": [], "step_s": [], "messages": [], "truth": []}
     end = t0_ns + int(duration_s * 1e9)
     now = t0_ns
     pending: list[tuple[int, object]] = []
     while now <= end + int(max(engine.settings.late_allowance_s, tail_s) * 1e9) + tick:
         while next_cam <= now and next_cam <= end:
-            pending += [(next_cam + lat, synth.camera(c, next_cam, pick(c, next_cam))) for c in cams]
+            for c in cams:
+                pending.append((next_cam + lat, synth.camera(c, next_cam, pick(c, next_cam))))
+                out["truth"].append(synth.truth_line(c, next_cam, targets))
             next_cam += cam_dt
         while next_rad <= now and next_rad <= end:
-            pending += [(next_rad + lat, synth.radar(r, next_rad, pick(r, next_rad))) for r in rads]
+            for r in rads:
+                pending.append((next_rad + lat, synth.radar(r, next_rad, pick(r, next_rad))))
+                out["truth"].append(synth.truth_line(r, next_rad, targets))
             next_rad += rad_dt
         due = [m for m in pending if m[0] <= now]
         pending = [m for m in pending if m[0] > now]
         for arrival, msg in due:
+            out["messages"].append(msg)
             (engine.admit_camera if msg.kind == "camera_detections" else engine.admit_radar)(msg, arrival)
         a = time.perf_counter()
         res = engine.step(now)
