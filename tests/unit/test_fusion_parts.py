@@ -1,0 +1,179 @@
+"""Fusion building blocks: time alignment, Kalman filter, assignment, data association, history."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from common.config import load_site
+from common.messages import Alert
+from services.evaluation.synthetic import DetectionSynth, SyntheticTarget
+from services.fusion import kalman
+from services.fusion.alignment import TimeAligner
+from services.fusion.assignment import chi2_gate, gate_probability, gated_assignment
+from services.fusion.classification import ClassBelief
+from services.fusion.data_association import associate_radar_camera, pair_camera_rays, ray_miss_matrix
+from services.fusion.history import AlertHistory, parse_history_parameters
+from services.fusion.observations import camera_observations, radar_observations
+from tests.conftest import SITES
+
+T0 = 1_700_000_000_000_000_000
+MS = 1_000_000
+
+
+# -- time alignment -----------------------------------------------------------------------
+def test_window_waits_for_every_expected_sensor_then_releases_in_stamp_order():
+    al = TimeAligner(0.1, 0.5)
+    al.add("a", T0 + 60 * MS, "a2")
+    al.add("a", T0 + 10 * MS, "a1")  # arrives out of order
+    al.add("b", T0 + 30 * MS, "b1")
+    assert al.release(T0 + 120 * MS, {"a", "b"}) == []  # nobody past the window's end yet
+    al.add("a", T0 + 110 * MS, "a3")
+    assert al.release(T0 + 120 * MS, {"a", "b"}) == []  # b still owes
+    al.add("b", T0 + 130 * MS, "b2")
+    (w,) = al.release(T0 + 140 * MS, {"a", "b"})
+    assert [p for _, _, p in w.items] == ["a1", "b1", "a2"]
+    assert (w.start_ns, w.end_ns) == (T0, T0 + 100 * MS)
+
+
+def test_silent_sensor_cannot_hold_a_window_past_the_allowance_and_late_is_counted():
+    al = TimeAligner(0.1, 0.3)
+    al.add("a", T0 + 50 * MS, "x")
+    assert al.release(T0 + 390 * MS, {"a", "b"}) == []
+    (w,) = al.release(T0 + 400 * MS, {"a", "b"})
+    assert len(w.items) == 1
+    assert al.add("b", T0 + 90 * MS, "late") is False
+    assert al.late["b"] == 1 and al.pending() == 0
+    assert al.add("b", T0 + 100 * MS, "on time") is True
+
+
+# -- Kalman ---------------------------------------------------------------------------------
+def test_cv_filter_converges_on_points_and_predicts_with_growing_uncertainty():
+    rng = np.random.default_rng(0)
+    x, P = np.zeros(6), np.diag([100.0] * 3 + [25.0] * 3)
+    v = np.array([3.0, -1.0, 0.5])
+    for k in range(1, 50):
+        x, P = kalman.predict(x, P, 0.1, 1.0)
+        z = v * 0.1 * k + rng.normal(0, 0.3, 3)
+        x, P = kalman.update(x, P, z, kalman.H_POS, 0.09 * np.eye(3))
+    assert np.allclose(x[3:], v, atol=0.5)
+    _, P2 = kalman.predict(x, P, 1.0, 1.0)
+    assert np.all(np.diag(P2) > np.diag(P))
+
+
+def test_bearing_update_constrains_across_the_ray_not_along_it():
+    o = np.zeros(3)
+    p = np.array([0.0, 50.0, 10.0])
+    d = p / np.linalg.norm(p)
+    x = np.concatenate([p + [1.0, 0.0, 0.0], np.zeros(3)])  # 1 m to the side of the ray
+    P = np.diag([25.0] * 3 + [1.0] * 3)
+    z, H, R = kalman.ray_measurement(x, o, d, 1e-3)
+    x2, P2 = kalman.update(x, P, z, H, R)
+    rel = x2[:3] - o
+    assert np.linalg.norm(rel - (rel @ d) * d) < 0.05  # pulled onto the ray
+    assert abs(rel @ d - (x[:3] - o) @ d) < 0.1  # range untouched
+    assert d @ P2[:3, :3] @ d == pytest.approx(d @ P[:3, :3] @ d, rel=0.05)
+
+
+# -- assignment ------------------------------------------------------------------------------
+def test_gated_assignment_respects_gate_and_minimises_cost():
+    cost = np.array([[1.0, 2.0, 50.0], [1.5, 10.0, 60.0]])
+    m, ur, uc = gated_assignment(cost, 5.0)
+    assert sorted(m) == [(0, 1), (1, 0)] and ur == [] and uc == [2]
+    m, ur, uc = gated_assignment(np.full((2, 2), np.inf), 5.0)
+    assert m == [] and ur == [0, 1]
+    assert chi2_gate(gate_probability(13.8, 2), 2) == pytest.approx(13.8)
+
+
+# -- data association ------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def demo():
+    return load_site(SITES / "demo.toml")
+
+
+def test_ray_miss_matrix_is_zero_for_rays_through_one_point():
+    p = np.array([10.0, 20.0, 5.0])
+    oa, ob = np.zeros(3), np.array([30.0, 0.0, 0.0])
+    Da = np.array([(p - oa) / np.linalg.norm(p - oa), [0.0, 1.0, 0.0]])
+    Db = np.array([(p - ob) / np.linalg.norm(p - ob)])
+    miss = ray_miss_matrix(oa, Da, ob, Db)
+    assert miss[0, 0] == pytest.approx(0.0, abs=1e-9) and miss[1, 0] > 1.0
+
+
+def test_camera_pairing_groups_three_targets_across_rooftops(demo):
+    targets = [SyntheticTarget(i, c, np.array(p, float), np.zeros(3), T0) for i, (c, p) in enumerate(
+        [("quadrotor", [100, 70, 60]), ("helicopter", [80, 90, 50]), ("bird", [120, 60, 45])], 1)]
+    synth = DetectionSynth(demo, np.random.default_rng(2))
+    obs = [o for c in synth.suite.cameras for o in camera_observations(synth.camera(c, T0, targets), synth.suite)]
+    groups = pair_camera_rays(obs, demo.fusion.ray_gate_m)
+    assert len(groups) == 3
+    for g in groups:
+        ids = {obs[i].camera_track_id for i in g.members}
+        assert len(ids) == 1  # every member is the same target
+        tg = targets[ids.pop() - 1]
+        assert np.linalg.norm(g.tri.p_enu_m - tg.p0_enu_m) < 1.0
+        assert len({obs[i].rooftop for i in g.members}) >= 2
+
+
+def test_camera_pairing_refuses_inconsistent_classes(demo):
+    tg = [SyntheticTarget(1, "quadrotor", np.array([100.0, 70.0, 60.0]), np.zeros(3), T0)]
+    synth = DetectionSynth(demo, np.random.default_rng(3), camera_score=0.95)
+    west = camera_observations(synth.camera("west-cam1", T0, tg), synth.suite)
+    tg[0].cls = "bird"
+    east = camera_observations(synth.camera("east-cam1", T0, tg), synth.suite)
+    assert pair_camera_rays(west + east, demo.fusion.ray_gate_m) == []
+    tg[0].cls = "quadrotor"
+    east = camera_observations(synth.camera("east-cam1", T0, tg), synth.suite)
+    assert len(pair_camera_rays(west + east, demo.fusion.ray_gate_m)) == 1
+
+
+def test_radar_camera_association_by_pixel_mahalanobis(demo):
+    targets = [SyntheticTarget(1, "quadrotor", np.array([100.0, 70.0, 60.0]), np.zeros(3), T0),
+               SyntheticTarget(2, "helicopter", np.array([80.0, 90.0, 50.0]), np.zeros(3), T0)]
+    synth = DetectionSynth(demo, np.random.default_rng(4), angle_std_rad=0.005)
+    cams = camera_observations(synth.camera("west-cam1", T0, targets), synth.suite)
+    rads = radar_observations(synth.radar("west-radar", T0, targets))
+    matches = associate_radar_camera(rads, cams, synth.suite.cameras, demo.fusion.pixel_gate_chi2)
+    assert len(matches) == 2
+    for m in matches:
+        assert cams[m.camera_index].camera_track_id == 1 + int(
+            np.argmin([np.linalg.norm(rads[m.radar_index].p_enu_m - t.p0_enu_m) for t in targets]))
+        assert m.d2 <= demo.fusion.pixel_gate_chi2 and np.linalg.norm(m.offset_px) > 0
+    # a radar point far from any camera detection is not matched
+    far = radar_observations(synth.radar("west-radar", T0, [SyntheticTarget(3, "bird", np.array(
+        [140.0, 120.0, 40.0]), np.zeros(3), T0)]))
+    assert associate_radar_camera(far, cams, synth.suite.cameras, demo.fusion.pixel_gate_chi2) == []
+
+
+# -- belief --------------------------------------------------------------------------------------
+def test_belief_starts_unknown_below_min_confidence():
+    b = ClassBelief(min_confidence=0.5)
+    b.update(np.array([0.4, 0.3, 0.3]), T0)
+    assert b.label == "unknown" and b.confidence == 0.0
+    assert b.update(np.array([0.9, 0.05, 0.05]), T0 + 1_000_000_000) and b.label == "helicopter"
+
+
+# -- history -------------------------------------------------------------------------------------
+def _alert(i, label, t):
+    return Alert(site="demo", alert_id=i, track_id=10 + i, event="new", stamp_ns=t, published_ns=t + 5,
+                 label=label, confidence=0.9, class_scores={"helicopter": 0.9, "quadrotor": 0.05, "bird": 0.05},
+                 rule="max", sensors=["west-cam1"])
+
+
+def test_history_survives_reopen_and_filters(tmp_path):
+    db = tmp_path / "h.sqlite"
+    h = AlertHistory(db)
+    assert h.next_ids() == (1, 1)
+    for i, lb in enumerate(["helicopter", "quadrotor", "helicopter"], 1):
+        h.append(_alert(i, lb, T0 + i * 1000))
+    h.close()
+    h = AlertHistory(db)
+    assert h.next_ids() == (4, 14)
+    assert len(h.query(label="helicopter")) == 2
+    assert len(h.query(since_ns=T0 + 2005)) == 2 and len(h.query(until_ns=T0 + 2005)) == 1
+    with pytest.raises(Exception):
+        h.append(_alert(2, "bird", T0))  # ids are unique
+    assert parse_history_parameters("since_ns=5;label=bird") == {"since_ns": 5, "label": "bird"}
+    for bad in ("since_ns=x", "label=cat", "colour=red"):
+        with pytest.raises(ValueError):
+            parse_history_parameters(bad)
