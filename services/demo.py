@@ -1,0 +1,94 @@
+"""``make demo`` (``python -m services.demo``): the multi-rooftop demo, then the paper's tables.
+
+1. ``uavfuse sim run deploy/scenarios/city-demo.toml --report reports/demo`` -- router, every
+   rooftop's agents, fusion and playback as separate processes over Zenoh on loopback TCP;
+2. ``uavfuse sim paper --report reports/paper`` -- the paper's three experiments;
+3. the headline figures and where the reports are.
+
+Runs in under five minutes on a 2-core machine (the scenarios' playback rates are chosen
+for that; each run prints the CPU share of every process).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from common import exitcodes
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _fmt_pct(x) -> str:
+    return "-" if x is None else f"{100 * x:.0f}%"
+
+
+def _fmt(x, unit="") -> str:
+    return "-" if x is None else f"{x:.2f}{unit}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scenario", default=str(ROOT / "deploy" / "scenarios" / "city-demo.toml"))
+    p.add_argument("--reports", default=str(ROOT / "reports"))
+    p.add_argument("--skip-paper", action="store_true")
+    args = p.parse_args(argv)
+    from common.bus import stop_event_on_signals
+    from common.config import ConfigError
+    from common.logs import setup_logging
+    from services.sim.paper import add_paper_arguments, run_paper
+    from services.sim.report import write_report
+    from services.sim.run_cmd import execute, summary_lines
+    from simulators.scenario import load_scenario
+
+    setup_logging("warning")
+    t_start = time.monotonic()
+    reports = Path(args.reports)
+    try:
+        scenario = load_scenario(args.scenario)
+    except ConfigError as err:
+        print(str(err), file=sys.stderr)
+        return exitcodes.BAD_CONFIG
+    stop = stop_event_on_signals()
+    print(f"== uavfuse demo: {scenario.name} on site {scenario.site.site.name} "
+          f"({len(scenario.site.rooftops)} rooftops, {len(scenario.site.cameras)} cameras, "
+          f"{len(scenario.site.radars)} radars), {scenario.duration_s:.0f} s in real time", flush=True)
+    summary, result = execute(scenario, reports / "demo-run", stop=stop)
+    where = write_report(summary, scenario, result, reports / "demo")
+    print("\n".join(summary_lines(summary)), flush=True)
+    rc = exitcodes.OK if not result.crashed else exitcodes.FAILURE
+    if result.interrupted:
+        return exitcodes.OK
+    paper_md = None
+    if not args.skip_paper:
+        print("\n== the paper's experiments (Tables 1-3)", flush=True)
+        pa = argparse.ArgumentParser()
+        add_paper_arguments(pa)
+        pargs = pa.parse_args(["--report", str(reports / "paper")])
+        prc = run_paper(pargs)
+        rc = rc or prc
+        paper_md = reports / "paper" / "paper_tables.md"
+    f = summary["fused"]
+    lat = summary["latency"]["alert"]
+    print("\n== headline")
+    print(f"fused classification accuracy {_fmt_pct(f['classification_accuracy'])}, detection rate "
+          f"{_fmt_pct(f['detection_rate'])}, localisation error p50 {_fmt(f['localisation_error_m']['p50'], ' m')}, "
+          f"identity switches {f['identity_switches']}, capture->alert latency p50 {_fmt(lat['p50_ms'], ' ms')} "
+          f"p99 {_fmt(lat['p99_ms'], ' ms')}")
+    if result.crashed:
+        print(f"demo run FAILED: {result.crashed.splitlines()[0]}")
+    for m in summary["run"]["not_started"]:
+        print(f"not started: {m}")
+    print(f"report: {where['markdown']} (map {where['map']})")
+    if paper_md:
+        print(f"paper tables: {paper_md}")
+    print(f"total {time.monotonic() - t_start:.0f} s")
+    (reports / "demo" / "headline.json").write_text(json.dumps({"fused": f, "latency_alert": lat}, default=str))
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())

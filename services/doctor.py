@@ -1,0 +1,199 @@
+"""``uavfuse doctor --site FILE``: pre-flight checks of a site.
+
+1. the config validates (every problem by field path);
+2. the router answers (``--connect`` or the site's ``bus.connect``);
+3. which agents and the fusion service are alive (liveliness tokens) and which are missing;
+4. camera calibration against the radars: for ``--listen`` seconds, every radar detection
+   is projected into every camera with the shared camera model (the paper's radar -> image
+   transform) and paired with the nearest camera detection of a frame within
+   ``fusion.time_window_s``; per camera, the mean pixel offset (camera - projected radar)
+   and its spread. A consistent offset means the camera's pose (or the radar's) in the
+   site file is wrong: a camera whose mean offset exceeds ``--max-offset-px`` and three
+   standard errors is flagged.
+
+Exit codes: 0 all good; 2 bad config; 3 router unreachable; 5 an agent missing or a camera
+flagged.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import sys
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from common import exitcodes, keys
+from common.logs import RejectCounter, setup_logging
+
+__all__ = ["CalibrationCheck", "add_arguments", "run"]
+
+log = logging.getLogger("uavfuse.doctor")
+
+
+@dataclass
+class CalibrationCheck:
+    """Accumulates camera-vs-projected-radar pixel offsets (pure: no I/O).
+
+    Parameters
+    ----------
+    cameras : camera id -> :class:`common.camera_model.PinholeCamera` (from the site).
+    time_window_s : camera and radar stamps closer than this are the same moment.
+    gate_px : pairs further apart than this are not the same object.
+    """
+
+    cameras: dict
+    time_window_s: float = 0.2
+    gate_px: float = 150.0
+    offsets_px: dict[str, list] = field(default_factory=lambda: defaultdict(list))
+    _cam_frames: dict[str, list] = field(default_factory=lambda: defaultdict(list))  # id -> [(stamp_ns, (K,2) uv)]
+
+    def add_camera(self, camera_id: str, stamp_ns: int, centers_uv_px) -> None:
+        uv = np.asarray(centers_uv_px, float).reshape(-1, 2)
+        frames = self._cam_frames[camera_id]
+        frames.append((int(stamp_ns), uv))
+        if len(frames) > 400:
+            del frames[:100]
+
+    def add_radar(self, stamp_ns: int, points_enu_m) -> None:
+        """Pair every radar point with the nearest camera detection of the nearest frame."""
+        pts = np.asarray(points_enu_m, float).reshape(-1, 3)
+        if not len(pts):
+            return
+        for cid, cam in self.cameras.items():
+            frames = self._cam_frames.get(cid)
+            if not frames:
+                continue
+            stamp, uv_det = min(frames, key=lambda f: abs(f[0] - stamp_ns))
+            if abs(stamp - stamp_ns) > self.time_window_s * 1e9 or not len(uv_det):
+                continue
+            uv_proj, front = cam.project(pts)
+            for p, ok in zip(uv_proj, front):
+                w, h = cam.image_size_px
+                if not ok or not (0 <= p[0] < w and 0 <= p[1] < h):
+                    continue
+                d = uv_det - p
+                k = int(np.argmin(np.linalg.norm(d, axis=1)))
+                if np.linalg.norm(d[k]) <= self.gate_px:
+                    self.offsets_px[cid].append(d[k])
+
+    def result(self, max_offset_px: float, min_pairs: int = 5) -> dict[str, dict]:
+        """Per camera: pairs, mean offset (du, dv), its magnitude, spread, verdict."""
+        out = {}
+        for cid in self.cameras:
+            d = np.array(self.offsets_px.get(cid, []), float).reshape(-1, 2)
+            if len(d) < min_pairs:
+                out[cid] = {"pairs": len(d), "verdict": "no data (need camera and radar detections of one target)"}
+                continue
+            mean = d.mean(axis=0)
+            se = d.std(axis=0, ddof=1) / np.sqrt(len(d))
+            mag = float(np.linalg.norm(mean))
+            significant = bool(np.any(np.abs(mean) > 3 * se))
+            bad = mag > max_offset_px and significant
+            out[cid] = {"pairs": len(d), "mean_offset_px": [round(float(x), 2) for x in mean],
+                        "mean_offset_norm_px": round(mag, 2),
+                        "spread_px": [round(float(x), 2) for x in d.std(axis=0)],
+                        "verdict": "POSE WRONG? camera and radar disagree" if bad else "ok"}
+        return out
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--site", default=os.environ.get("UAVFUSE_SITE"), help="site TOML (env UAVFUSE_SITE)")
+    p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT", help="router endpoint override")
+    p.add_argument("--listen", type=float, default=5.0, help="seconds of detections to check calibration with")
+    p.add_argument("--max-offset-px", type=float, default=20.0, help="flag a camera whose mean offset exceeds this")
+    p.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"])
+
+
+def run(args: argparse.Namespace) -> int:
+    from common.bus import Bus, BusUnavailable
+    from common.config import ConfigError, load_site
+    from common.sensors import build_cameras
+
+    setup_logging(args.log_level)
+    out = sys.stdout
+    if not args.site:
+        print("doctor: give --site FILE", file=sys.stderr)
+        return exitcodes.BAD_CONFIG
+    try:
+        site = load_site(args.site)
+    except ConfigError as err:
+        print(f"[FAIL] config {args.site}", file=out)
+        for path, reason in err.problems:
+            print(f"         {path}: {reason}", file=out)
+        return exitcodes.BAD_CONFIG
+    name = site.site.name
+    print(f"[ ok ] config {args.site}: site {name}, {len(site.rooftops)} rooftops, {len(site.cameras)} cameras, "
+          f"{len(site.radars)} radars", file=out)
+    settings = site.bus.model_copy(update={"connect_timeout_ms": 3000, **({"connect": list(args.connect)}
+                                                                       if args.connect else {})})
+    try:
+        bus = Bus(settings).open()
+    except BusUnavailable as err:
+        print(f"[FAIL] router {', '.join(settings.connect)} unreachable: {err}", file=out)
+        return exitcodes.BUS_UNAVAILABLE
+    problems = 0
+    try:
+        print(f"[ ok ] router {', '.join(settings.connect)} (routers seen: {len(bus.routers())})", file=out)
+        expected = {keys.presence(name, s.rooftop, "camera", s.id): f"camera {s.id} on {s.rooftop}" for s in site.cameras}
+        expected.update({keys.presence(name, s.rooftop, "radar", s.id): f"radar {s.id} on {s.rooftop}"
+                         for s in site.radars})
+        expected[keys.fusion(name, "service")] = "fusion service"
+        alive = set(bus.alive(keys.all_presence(name), timeout_s=2.0)) | set(bus.alive(keys.fusion(name, "service")))
+        for key, what in expected.items():
+            ok = key in alive
+            problems += not ok
+            print(f"[{' ok ' if ok else 'MISS'}] {what}: {'alive' if ok else 'NOT alive'} ({key})", file=out)
+        for key in sorted(alive - set(expected)):
+            print(f"[warn] unexpected token {key} (not in the site file)", file=out)
+        problems += _calibration(bus, site, build_cameras(site), args, out)
+    finally:
+        bus.close()
+    print(f"doctor: {'all checks passed' if not problems else f'{problems} problem(s)'}", file=out)
+    return exitcodes.OK if not problems else exitcodes.CHECK_FAILED
+
+
+def _calibration(bus, site, cameras, args, out) -> int:
+    from common.codec import WireError, decode
+    from common.messages import CameraDetections, RadarDetections
+
+    if not site.cameras or not site.radars:
+        print("[skip] calibration: needs at least one camera and one radar", file=out)
+        return 0
+    rejects = RejectCounter(log)
+    check = CalibrationCheck(cameras, site.fusion.time_window_s)
+    inbox = bus.subscribe(keys.all_detections(site.site.name))
+    radar_batches = []
+    deadline = time.monotonic() + args.listen
+    while time.monotonic() < deadline:
+        item = inbox.get(0.2)
+        for r in ([item] if item else []) + inbox.drain():
+            try:
+                kind = keys.parse_sensor_key(r.key).kind
+                msg = decode(r.payload, CameraDetections if kind == "camera" else RadarDetections)
+            except (WireError, ValueError) as err:
+                rejects.reject(getattr(err, "reason", "bad_key"), str(err), r.key)
+                continue
+            if kind == "camera":
+                check.add_camera(msg.camera_id, msg.stamp_ns, [d.center_uv_px for d in msg.detections])
+            else:
+                radar_batches.append((msg.stamp_ns, [d.p_enu_m for d in msg.detections]))
+    for stamp, pts in radar_batches:  # after the window: every camera frame of the window is in
+        check.add_radar(stamp, pts)
+    flagged = 0
+    for cid, res in check.result(args.max_offset_px).items():
+        if "mean_offset_px" not in res:
+            print(f"[skip] calibration {cid}: {res['verdict']}", file=out)
+            continue
+        bad = res["verdict"] != "ok"
+        flagged += bad
+        du, dv = res["mean_offset_px"]
+        print(f"[{'FAIL' if bad else ' ok '}] calibration {cid}: mean offset camera - projected radar "
+              f"({du:+.1f}, {dv:+.1f}) px = {res['mean_offset_norm_px']:.1f} px over {res['pairs']} pairs "
+              f"(spread {res['spread_px'][0]:.1f}, {res['spread_px'][1]:.1f} px){': ' + res['verdict'] if bad else ''}",
+              file=out)
+    return flagged
