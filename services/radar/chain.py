@@ -22,7 +22,7 @@ from services.radar.direction import Direction, estimate_direction
 from services.radar.dwell_check import Dwell
 from services.radar.gabor import Spectrogram, gabor_spectrogram
 from services.radar.microdoppler import MicroFeatures, blade_count_and_rate, microdoppler_features
-from services.radar.range_profile import range_fft
+from services.radar.range_profile import fast_time_window, range_fft
 from services.radar.separation import beamform, slow_time_signals
 
 __all__ = ["TargetReport", "ChainResult", "process_dwell", "STAGES"]
@@ -56,6 +56,14 @@ class ChainResult:
     timings_ms: dict[str, float] = field(default_factory=dict)
 
 
+def _known_noise(dwell: Dwell) -> float | None:
+    """Thermal noise per range bin after the windowed FFT, if the dwell states its noise."""
+    if dwell.noise_power_w is None or dwell.noise_power_w <= 0:
+        return None
+    w = fast_time_window(dwell.samples.shape[2])
+    return float(dwell.noise_power_w * np.sum(w.astype(np.float64) ** 2))
+
+
 def process_dwell(dwell: Dwell, settings: RadarDetectionSettings, classifier: Classifier | None,
                   beamwidth_az_rad: float = np.radians(60.0), beamwidth_el_rad: float = np.radians(40.0),
                   workers: int | None = None) -> ChainResult:
@@ -71,7 +79,7 @@ def process_dwell(dwell: Dwell, settings: RadarDetectionSettings, classifier: Cl
     M, K, N = Xc.shape
     dets = detect_targets(prof, axis, guard=settings.cfar_guard_cells, train=settings.cfar_training_cells,
                           pfa=settings.cfar_pfa, looks=M * K, min_snr_db=settings.min_snr_db,
-                          max_targets=settings.max_targets)
+                          max_targets=settings.max_targets, known_noise=_known_noise(dwell))
     t2 = time.perf_counter()
     tm["clutter_cfar"] = (t2 - t1) * 1e3
     out = []

@@ -103,9 +103,20 @@ def _gamma_factors(looks: int, pfa: float) -> tuple[float, float]:
 
 
 def detect_targets(profile: np.ndarray, range_axis_m: np.ndarray, *, guard: int, train: int, pfa: float,
-                   looks: int, min_snr_db: float, max_targets: int) -> list[RangeDetection]:
-    """CFAR detections on an integrated profile (N,), strongest first."""
+                   looks: int, min_snr_db: float, max_targets: int,
+                   known_noise: float | None = None) -> list[RangeDetection]:
+    """CFAR detections on an integrated profile (N,), strongest first.
+
+    ``known_noise`` is the calibrated thermal noise per bin (from the dwell's
+    ``noise_power_w``), when the producer states it: SNRs are then measured against it
+    (the OS estimate is biased upward next to a strong target's range sidelobes), and
+    the threshold uses the larger of the two levels.
+    """
     noise, thr = os_cfar(profile, guard, train, pfa, looks)
+    if known_noise is not None and known_noise > 0:
+        factor = _gamma_factors(max(1, int(looks)), float(pfa))[1]
+        thr = np.maximum(thr, known_noise * factor)
+        noise = np.full_like(noise, known_noise)
     n = profile.size
     snr = (profile - noise) / np.maximum(noise, 1e-300)
     is_max = profile == scipy.ndimage.maximum_filter1d(profile, size=2 * MAINLOBE_BINS + 1, mode="nearest")

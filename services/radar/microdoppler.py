@@ -75,6 +75,39 @@ def _body_spectrum(x_kb: np.ndarray, prf_hz: float, noise_per_sample: float):
     return np.maximum(P, 0.0), f
 
 
+def _body_doppler(P: np.ndarray, prf_hz: float) -> float:
+    """Body Doppler: the centre of symmetry of the Doppler spectrum P (K,), Hz.
+
+    A rotor's micro-Doppler is symmetric about the body line, and the body line itself is
+    its own centre, so the peak of the circular autoconvolution of P sits at twice the
+    body Doppler; this also works when the clutter notch has removed a hovering body.
+    The two solutions half a PRF apart are told apart by the power near each.
+    """
+    K = P.size
+    A = np.fft.fft(P)
+    conv = np.fft.ifft(A * A).real  # conv[n] = sum_m P[m] P[n - m]
+    n = int(np.argmax(conv))
+    df = prf_hz / K
+    k1 = (n / 2.0) % K
+    k2 = (k1 + K / 2.0) % K
+    w = max(2, K // 256)
+
+    def near(k):
+        idx = (np.arange(-w, w + 1) + int(round(k))) % K
+        return P[idx].sum()
+
+    k = k1 if near(k1) >= near(k2) else k2
+    # refine on a local maximum of the line, if there is one close by
+    idx = (np.arange(-3, 4) + int(round(k))) % K
+    j = idx[int(np.argmax(P[idx]))]
+    if P[j] > 4 * np.median(P) and 0 < j < K - 1:
+        a, b, c = np.log(P[[j - 1, j, j + 1]] + 1e-30)
+        den = a - 2 * b + c
+        k = j + (float(np.clip(0.5 * (a - c) / den, -0.5, 0.5)) if den < 0 else 0.0)
+    f = k * df
+    return float(f - prf_hz if f >= prf_hz / 2 else f)
+
+
 def _tip_edge(tmax: np.ndarray, frel: np.ndarray, side: float, thr: float) -> float:
     """Outer edge of the flash band on one side of the body line, Hz (0 when none).
 
@@ -132,13 +165,7 @@ def microdoppler_features(x_kb: np.ndarray, spec: Spectrogram, prf_hz: float, wa
                           noise_per_sample: float, el_rad: float) -> MicroFeatures:
     """Features of one target from its beamformed slow time (K, B) and Gabor spectrogram."""
     P, f_long = _body_spectrum(x_kb, prf_hz, noise_per_sample)
-    kb = int(np.argmax(P))
-    body_f = float(f_long[kb])
-    if 0 < kb < P.size - 1:  # parabolic refinement
-        a, b, c = np.log(P[[kb - 1, kb, kb + 1]] + 1e-30)
-        den = a - 2 * b + c
-        if den < 0:
-            body_f += float(np.clip(0.5 * (a - c) / den, -0.5, 0.5)) * prf_hz / P.size
+    body_f = _body_doppler(P, prf_hz)
     v_r = -body_f * wavelength_m / 2
     frel_long = _wrap(f_long - body_f, prf_hz)
     body_sel = np.abs(frel_long) <= 3 * prf_hz / P.size

@@ -1,0 +1,241 @@
+"""``uavfuse radar``: the radar agent service, and ``uavfuse radar analyze FILE.npz``.
+
+    uavfuse radar --site SITE.toml --radar ID [--replay DIR] [--connect EP]
+    uavfuse radar analyze FILE.npz [--json] [--plot OUT.png] [--site SITE.toml --radar ID]
+
+The agent takes :class:`RadarDwell` messages from its frames key (or ``.npz`` files
+from ``--replay``), runs the chain on each and publishes :class:`RadarDetections` on
+its detections key, with a liveliness token and a status queryable. Every bad input
+(undecodable payload, invalid schema, wrong radar, unusable dwell: wrong shape, NaN
+samples, aliasing parameters) is counted by reason and logged at a limited rate; the
+agent carries on. SIGINT/SIGTERM stop it within 2 s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import statistics
+import sys
+import time
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+
+from common import exitcodes, keys
+from common.codec import WireError, decode, encode
+from common.config import RadarConfig, RadarDetectionSettings
+from common.dwell_file import DwellFileError, load_dwell
+from common.logs import RejectCounter, kv, setup_logging
+from common.messages import RadarDwell
+from services.common_args import add_service_arguments, load_site_or_exit
+from services.radar.chain import ChainResult, process_dwell
+from services.radar.classifier import DEFAULT_MODEL_PATH, Classifier
+from services.radar.dwell_check import DwellError, check_dwell
+from services.radar.report import target_row, to_message
+
+log = logging.getLogger("uavfuse.radar")
+MAX_DWELL_BYTES = 72 * 2**20
+STATUS_EVERY_S = 5.0
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_service_arguments(p, site_required=False)
+    p.add_argument("--radar", help="radar id in the site config")
+    p.add_argument("--replay", metavar="DIR", help="process the .npz dwells in DIR instead of the Zenoh stream")
+    p.add_argument("--model", default=str(DEFAULT_MODEL_PATH), help="classifier ONNX model")
+    sub = p.add_subparsers(dest="action", metavar="analyze")
+    a = sub.add_parser("analyze", help="run the chain on one .npz dwell and print one entry per target")
+    a.add_argument("file", help="dwell .npz file")
+    a.add_argument("--json", action="store_true", help="print a JSON list")
+    a.add_argument("--plot", metavar="OUT.png", help="write range profile, Gabor spectrogram and cepstrum")
+    a.add_argument("--site", dest="a_site", help="site TOML (detection settings and beamwidths of --radar)")
+    a.add_argument("--radar", dest="a_radar")
+    a.add_argument("--model", dest="a_model", default=None)
+
+
+class RadarAgent:
+    """Processing state of one radar: classifier, counters, timings (no I/O of its own)."""
+
+    def __init__(self, site_name: str, radar: RadarConfig, classifier: Classifier | None):
+        self.site_name = site_name
+        self.radar = radar
+        self.classifier = classifier
+        self.rejects = RejectCounter(log)
+        self.dwells = 0
+        self.published = 0
+        self.detections = 0
+        self.times_ms: deque[float] = deque(maxlen=200)
+        self.started = time.monotonic()
+        self.last_result: ChainResult | None = None
+
+    def handle(self, msg: RadarDwell, source: str) -> bytes | None:
+        """Process one dwell message; the encoded RadarDetections, or None if rejected."""
+        if msg.radar_id != self.radar.id:
+            self.rejects.reject("wrong_radar", f"dwell from {msg.radar_id!r}", source)
+            return None
+        t0 = time.perf_counter()
+        try:
+            dwell = check_dwell(msg)
+        except DwellError as err:
+            self.rejects.reject(err.reason, str(err), source)
+            return None
+        try:
+            res = process_dwell(dwell, self.radar.detection, self.classifier,
+                                np.radians(self.radar.link.beamwidth_az_deg),
+                                np.radians(self.radar.link.beamwidth_el_deg))
+            ms = (time.perf_counter() - t0) * 1e3
+            out = encode(to_message(self.site_name, self.radar.rooftop, dwell, res, ms))
+        except Exception as err:  # a chain failure on odd data must not kill the agent
+            self.rejects.reject("processing_error", f"{type(err).__name__}: {err}", source)
+            log.debug("processing error", exc_info=True)
+            return None
+        self.dwells += 1
+        self.detections += len(res.targets)
+        self.times_ms.append(ms)
+        self.last_result = res
+        return out
+
+    def handle_payload(self, payload: bytes, source: str) -> bytes | None:
+        try:
+            msg = decode(payload, RadarDwell, max_bytes=MAX_DWELL_BYTES)
+        except WireError as err:
+            self.rejects.reject(err.reason, str(err), source)
+            return None
+        return self.handle(msg, source)
+
+    def status(self, dropped: int = 0) -> dict:
+        t = list(self.times_ms)
+        return {"radar_id": self.radar.id, "dwells": self.dwells, "published": self.published,
+                "detections": self.detections, "rejected": self.rejects.as_dict(), "dropped": dropped,
+                "median_processing_ms": round(statistics.median(t), 3) if t else None,
+                "uptime_s": round(time.monotonic() - self.started, 1)}
+
+
+def _load_classifier(path: str | None) -> Classifier | None:
+    p = Path(path) if path else DEFAULT_MODEL_PATH
+    if not p.is_file():
+        log.warning("no classifier model %s: class scores will be uniform", kv(path=p))
+        return None
+    return Classifier(p)
+
+
+def _run_agent(args: argparse.Namespace) -> int:
+    from common.bus import Bus, BusUnavailable, stop_event_on_signals
+
+    if not args.site or not args.radar:
+        print("uavfuse radar: --site and --radar are required (or use 'radar analyze FILE.npz')", file=sys.stderr)
+        return exitcodes.BAD_CONFIG
+    site = load_site_or_exit(args)
+    if site is None:
+        return exitcodes.BAD_CONFIG
+    try:
+        radar = site.radar(args.radar)
+    except KeyError as err:
+        log.error("bad config %s", kv(error=err))
+        return exitcodes.BAD_CONFIG
+    replay_files = None
+    if args.replay:
+        d = Path(args.replay)
+        if not d.is_dir():
+            log.error("replay folder missing %s", kv(path=d))
+            return exitcodes.INPUT_UNAVAILABLE
+        replay_files = sorted(d.glob("*.npz"))
+    stop = stop_event_on_signals()
+    agent = RadarAgent(site.site.name, radar, _load_classifier(args.model))
+    name = site.site.name
+    k_in = keys.frames(name, radar.rooftop, "radar", radar.id)
+    k_out = keys.detections(name, radar.rooftop, "radar", radar.id)
+    try:
+        bus = Bus(site.bus).open()
+    except BusUnavailable as err:
+        log.error("bus unavailable %s", kv(error=err))
+        return exitcodes.BUS_UNAVAILABLE
+    inbox = None
+    try:
+        bus.declare_presence(keys.presence(name, radar.rooftop, "radar", radar.id))
+        bus.serve(keys.status(name, radar.rooftop, "radar", radar.id),
+                  lambda _k, _p: json.dumps(agent.status(inbox.dropped if inbox else 0)).encode(), name="status")
+        pub = bus.publisher(k_out)
+        log.info("radar agent up %s", kv(radar=radar.id, listen=k_in if replay_files is None else args.replay,
+                                        publish=k_out, model=agent.classifier.path if agent.classifier else None))
+        if replay_files is None:
+            inbox = bus.subscribe(k_in, capacity=4)  # dwells are MBs: keep the newest few, count the rest
+        last_status = time.monotonic()
+
+        def publish(out: bytes | None) -> None:
+            if out is not None:
+                pub.put(out)
+                agent.published += 1
+
+        while not stop.is_set():
+            if replay_files is not None:
+                if not replay_files:
+                    break
+                f = replay_files.pop(0)
+                try:
+                    publish(agent.handle(load_dwell(f, MAX_DWELL_BYTES), str(f)))
+                except DwellFileError as err:
+                    agent.rejects.reject(err.reason, str(err), str(f))
+            else:
+                item = inbox.get(0.2)
+                if item is not None:
+                    publish(agent.handle_payload(item.payload, item.key))
+            now = time.monotonic()
+            if now - last_status >= STATUS_EVERY_S:
+                last_status = now
+                st = agent.status(inbox.dropped if inbox else 0)
+                log.info("status %s", kv(dwells=st["dwells"], published=st["published"], detections=st["detections"],
+                                         rejected=sum(st["rejected"].values()), dropped=st["dropped"],
+                                         median_ms=st["median_processing_ms"]))
+    finally:
+        bus.close()
+    st = agent.status(inbox.dropped if inbox else 0)
+    log.info("radar agent stopped %s", kv(dwells=st["dwells"], published=st["published"],
+                                           rejected=sum(st["rejected"].values())))
+    return exitcodes.OK
+
+
+def _run_analyze(args: argparse.Namespace) -> int:
+    setup_logging(args.log_level)
+    settings = RadarDetectionSettings()
+    bw_az, bw_el = np.radians(60.0), np.radians(40.0)
+    site_path, radar_id = args.a_site or args.site, args.a_radar or args.radar
+    if site_path and radar_id:
+        from common.config import ConfigError, load_site
+
+        try:
+            r = load_site(site_path).radar(radar_id)
+        except (ConfigError, KeyError) as err:
+            log.error("bad config %s", kv(error=str(err).replace("\n", " |")))
+            return exitcodes.BAD_CONFIG
+        settings, bw_az, bw_el = r.detection, np.radians(r.link.beamwidth_az_deg), np.radians(r.link.beamwidth_el_deg)
+    try:
+        dwell = check_dwell(load_dwell(args.file))
+    except (DwellFileError, DwellError) as err:
+        log.error("cannot use dwell %s", kv(file=args.file, reason=err.reason, detail=str(err)))
+        return exitcodes.INPUT_UNAVAILABLE
+    res = process_dwell(dwell, settings, _load_classifier(args.a_model or args.model), bw_az, bw_el)
+    rows = [target_row(t) for t in res.targets]
+    if args.json:
+        print(json.dumps(rows, indent=2))
+    else:
+        print(f"{args.file}: {len(rows)} target(s), {res.timings_ms['total']:.1f} ms")
+        for i, r in enumerate(rows):
+            scores = " ".join(f"{k}={v:.2f}" for k, v in r["class_scores"].items())
+            print(f"  [{i}] range={r['range_m']:.2f} m az={r['az_deg']:.2f} deg el={r['el_deg']:.2f} deg "
+                  f"v_r={r['radial_velocity_mps']:+.2f} m/s snr={r['snr_db']:.1f} dB flash={r['flash_rate_hz']} Hz "
+                  f"rotation={r['rotation_rate_hz']} rev/s blades={r['blade_count']} {scores} -> {r['label']}")
+    if args.plot:
+        from services.radar.plot import render_analysis
+
+        render_analysis(res, args.plot)
+    return exitcodes.OK
+
+
+def run(args: argparse.Namespace) -> int:
+    if getattr(args, "action", None) == "analyze":
+        return _run_analyze(args)
+    return _run_agent(args)
