@@ -64,8 +64,11 @@ class RunPlan:
 
 
 def plan_run(scenario, run_dir: Path, port: int, rooftops: int | None = None,
-             speed: float = 1.0, log_level: str = "info") -> RunPlan:
-    """Decide which processes a run starts (pure: nothing is started here)."""
+             speed: float = 1.0, log_level: str = "info", without: frozenset[str] = frozenset()) -> RunPlan:
+    """Decide which processes a run starts (pure: nothing is started here).
+
+    ``without`` leaves out agent kinds ("camera", "radar", "fusion"), e.g. to run radar only.
+    """
     from services.cli import COMMANDS
 
     site = scenario.site
@@ -82,13 +85,18 @@ def plan_run(scenario, run_dir: Path, port: int, rooftops: int | None = None,
         for s in sensors:
             if s.rooftop not in roofs:
                 continue
+            if kind in without:
+                plan.missing.append(f"{kind} agent for {s.id} (left out: --without {kind})")
+                continue
             if kind not in COMMANDS:
                 plan.missing.append(f"{kind} agent for {s.id} (no `uavfuse {kind}` command installed)")
                 continue
             extra = ["--source", "zenoh"] if kind == "camera" else []
             plan.agents[f"{kind}-{s.id}"] = _uavfuse(kind, *common, flag, s.id, *extra)
             plan.tokens[keys.presence(name, s.rooftop, kind, s.id)] = f"{kind}-{s.id}"
-    if "fusion" in COMMANDS:
+    if "fusion" in without:
+        plan.missing.append("fusion service (left out: --without fusion)")
+    elif "fusion" in COMMANDS:
         plan.agents["fusion"] = _uavfuse("fusion", *common)
         plan.tokens[keys.fusion(name, "service")] = "fusion"
     else:
@@ -161,12 +169,12 @@ def _wait_ready(sup: Supervisor, bus: Bus, plan: RunPlan, recorder: str, timeout
 
 def run_deployment(scenario, run_dir: str | Path, *, rooftops: int | None = None, speed: float = 1.0,
                    log_level: str = "info", ready_timeout_s: float = 90.0, drain_s: float = 2.0,
-                   progress: bool = True, stop=None) -> RunResult:
+                   progress: bool = True, stop=None, without: frozenset[str] = frozenset()) -> RunResult:
     """Run the whole system on one scenario; returns a :class:`RunResult` (never leaves children)."""
     run_dir = Path(run_dir).resolve()
     run_dir.mkdir(parents=True, exist_ok=True)
     port = free_port()
-    plan = plan_run(scenario, run_dir, port, rooftops, speed, log_level)
+    plan = plan_run(scenario, run_dir, port, rooftops, speed, log_level, frozenset(without))
     result = RunResult(run_dir, plan, recorded=run_dir / "recorded.jsonl")
     for m in plan.missing:
         log.warning("not started: %s", m)

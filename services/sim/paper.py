@@ -74,21 +74,13 @@ def paper_table(scenario, t0_ns: int, truth_records: list[dict], recorded: list[
     Returns {"cells": [{row: text}], "values": [{numbers}]} in the paper's column order.
     """
     from common.sensors import build_cameras
-    from services.sim.scoring import alert_gate_m, match_alert, match_tick
+    from services.sim.scoring import MessageIndex, alert_gate_m, match_alert, match_tick, tick_tolerance_ns
 
     site = scenario.site
     cam_id, radar_id = site.cameras[0].id, site.radars[0].id
     camera = build_cameras(site)[cam_id]
-    det_by = {}
-    alerts = []
-    for rec in recorded:
-        m = rec.get("msg")
-        if rec.get("type") == "camera_detections":
-            det_by[(m["camera_id"], m["stamp_ns"])] = m
-        elif rec.get("type") == "radar_detections":
-            det_by[(m["radar_id"], m["stamp_ns"])] = m
-        elif rec.get("type") == "alert" and m["event"] != "lost":
-            alerts.append(m)
+    index, tol = MessageIndex(recorded), tick_tolerance_ns(scenario)
+    alerts = [r["msg"] for r in recorded if r.get("type") == "alert" and r["msg"]["event"] != "lost"]
     # each target's appearance window, split in two halves = the paper's two groups
     spans: dict[str, tuple[int, float, float]] = {}
     for tid, (cls, start_s, end_s) in scenario.appearances.items():
@@ -109,7 +101,7 @@ def paper_table(scenario, t0_ns: int, truth_records: list[dict], recorded: list[
         kind = "camera" if sid == cam_id else "radar" if sid == radar_id else None
         if kind is None:
             continue
-        for tgt, det, _err in match_tick(kind, tr, det_by.get((sid, tr["stamp_ns"]))):
+        for tgt, det, _err in match_tick(kind, tr, index.find(sid, tr["stamp_ns"], tol[sid])):
             g = group_of(tgt["cls"], tr["t_s"])
             if g is None:
                 continue

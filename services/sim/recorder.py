@@ -53,15 +53,18 @@ def main(argv: list[str] | None = None) -> int:
         return 3
     counts = {"camera_detections": 0, "radar_detections": 0, "alert": 0, "track_list": 0}
     try:
-        det_box = bus.subscribe(keys.all_detections(site))
-        alert_box = bus.subscribe(keys.fusion(site, "alerts"), inbox=det_box)
-        bus.subscribe(keys.fusion(site, "tracks"), inbox=det_box)
+        # one inbox per subscription (Bus.subscribe(inbox=...) treats an empty Inbox as None)
+        boxes = [bus.subscribe(keys.all_detections(site)), bus.subscribe(keys.fusion(site, "alerts")),
+                 bus.subscribe(keys.fusion(site, "tracks"))]
         print("recorder ready", flush=True)
         alerts_key, tracks_key = keys.fusion(site, "alerts"), keys.fusion(site, "tracks")
         with open(args.out, "w", encoding="utf-8") as f:
             while True:
-                item = alert_box.get(0.2)
-                batch = ([] if item is None else [item]) + alert_box.drain()
+                batch = [r for b in boxes for r in b.drain()]
+                item = batch[0] if batch else None
+                if not batch:
+                    item = boxes[0].get(0.1)
+                    batch = [] if item is None else [item]
                 for r in batch:
                     try:
                         if r.key == alerts_key:
@@ -80,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
                 if stop.is_set() and item is None:
                     break
             f.write(json.dumps({"type": "recorder_summary", "counts": counts, "rejected": rejects.as_dict(),
-                                "dropped": det_box.dropped}) + "\n")
+                                "dropped": sum(b.dropped for b in boxes)}) + "\n")
     finally:
         bus.close()
     log.info("recorder stopped %s", counts)

@@ -25,7 +25,8 @@ from collections import defaultdict
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-__all__ = ["score_run", "percentile", "match_tick", "match_alert", "alert_gate_m"]
+__all__ = ["score_run", "percentile", "match_tick", "match_alert", "alert_gate_m", "MessageIndex",
+           "tick_tolerance_ns"]
 
 
 def percentile(values, q: float) -> float | None:
@@ -95,6 +96,43 @@ def _score_sensor_tick(kind: str, truth: dict, det_msg: dict | None, acc: dict) 
             acc["per_class"][cls][1] += 1
 
 
+class MessageIndex:
+    """Detections messages by sensor, found by the nearest capture stamp within a tolerance.
+
+    Agents may stamp a dwell at its start or its middle; a frame or dwell is the message of
+    the same sensor whose stamp lies within ``0.45 x`` the sensor's tick period.
+    """
+
+    def __init__(self, recorded: list[dict]):
+        by: dict[str, list[tuple[int, dict]]] = defaultdict(list)
+        for rec in recorded:
+            typ = rec.get("type")
+            if typ in ("camera_detections", "radar_detections"):
+                m = rec["msg"]
+                by[m["camera_id"] if typ == "camera_detections" else m["radar_id"]].append((m["stamp_ns"], m))
+        self._stamps, self._msgs = {}, {}
+        for sid, items in by.items():
+            items.sort(key=lambda x: x[0])
+            self._stamps[sid] = np.array([x[0] for x in items], np.int64)
+            self._msgs[sid] = [x[1] for x in items]
+
+    def find(self, sensor_id: str, stamp_ns: int, tol_ns: int) -> dict | None:
+        st = self._stamps.get(sensor_id)
+        if st is None or not len(st):
+            return None
+        i = int(np.searchsorted(st, stamp_ns))
+        best = None
+        for j in (i - 1, i):
+            if 0 <= j < len(st) and abs(int(st[j]) - stamp_ns) <= tol_ns:
+                if best is None or abs(int(st[j]) - stamp_ns) < abs(int(st[best]) - stamp_ns):
+                    best = j
+        return None if best is None else self._msgs[sensor_id][best]
+
+
+def tick_tolerance_ns(scenario) -> dict[str, int]:
+    return {sid: int(0.45e9 / hz) for sid, hz in scenario.sensor_rates_hz.items()}
+
+
 def _new_acc() -> dict:
     return {"ticks": 0, "ticks_with_message": 0, "in_fov": 0, "matched": 0, "false_alarms": 0, "classified": 0,
             "correct": 0, "error": [], "true_score": defaultdict(list), "per_class": defaultdict(lambda: [0, 0])}
@@ -148,15 +186,14 @@ def score_run(scenario, t0_ns: int, truth_records: list[dict], recorded: list[di
     """The run summary (see the module docstring); JSON-ready."""
     site = scenario.site
     kinds = {c.id: "camera" for c in site.cameras} | {r.id: "radar" for r in site.radars}
-    det_by = {}
+    index = MessageIndex(recorded)
+    tol = tick_tolerance_ns(scenario)
     alerts, arrivals = [], {"alert": [], "camera_detections": [], "radar_detections": []}
     counts = defaultdict(int)
     for rec in recorded:
         typ = rec.get("type")
         if typ in ("camera_detections", "radar_detections"):
             m = rec["msg"]
-            sid = m["camera_id"] if typ == "camera_detections" else m["radar_id"]
-            det_by[(sid, m["stamp_ns"])] = m
             arrivals[typ].append((rec["arrival_ns"] - m["stamp_ns"]) / 1e6)
             counts[typ] += 1
         elif typ == "alert":
@@ -173,7 +210,7 @@ def score_run(scenario, t0_ns: int, truth_records: list[dict], recorded: list[di
         if sid not in kinds:
             continue
         acc = accs.setdefault(sid, _new_acc())
-        _score_sensor_tick(kinds[sid], tr, det_by.get((sid, tr["stamp_ns"])), acc)
+        _score_sensor_tick(kinds[sid], tr, index.find(sid, tr["stamp_ns"], tol[sid]), acc)
         for t in tr["targets"]:
             if t["in_fov"].get(sid):
                 fov_bins[(t["target_id"], int(tr["t_s"]))] = t["cls"]
