@@ -21,6 +21,14 @@ What each may do (flows are seen from the router: *ingress* is what a client sen
     alerts, ops   subscribe, liveliness subscribe/query, query   uavfuse/<site>/**  (nothing else)
     simulator     put          every configured sensor's .../frames key
 
+Every publisher (rooftops, fusion, simulator) also receives the site's *subscriber
+declarations* (egress ``declare_subscriber`` on ``uavfuse/<site>/**``), and fusion and the
+read-only tools the queryable declarations: Zenoh publishers filter on the writer side and
+stop sending after the first sample when they never learn of a matching subscriber, and an
+egress declaration passes only if its key expression is *included* in the rule's (fusion's
+``uavfuse/<site>/*/*/*/detections`` is not inside one rooftop's prefix). This reveals which
+key expressions are subscribed, never any data.
+
 The ACL is what ``uavfuse router --acl FILE`` loads (the bare ``access_control`` object);
 ``--format router`` writes a whole router configuration (JSON5) for a standalone Zenoh router.
 """
@@ -47,6 +55,7 @@ ROUTER_CN = "router"
 _PUT = ["put", "delete"]
 _READ_IN = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query", "query"]
 _READ_OUT = ["put", "delete", "liveliness_token", "reply"]
+_MATCHING = ["declare_subscriber", "declare_queryable"]  # so its publishers/queriers learn of matches
 
 
 def rooftop_identity(rooftop_id: str) -> str:
@@ -96,6 +105,11 @@ def build_access_control(site: SiteConfig) -> dict[str, Any]:
             _rule(f"{rid}_queried", ["egress"], ["query"], status),
             _rule(f"{rid}_frames_sub", ["ingress"], ["declare_subscriber"], frames),
             _rule(f"{rid}_frames_in", ["egress"], ["put"], frames),
+            # write-side filtering: a publisher sends only once it has learnt of a matching
+            # subscriber, so the router must forward subscriber declarations to it (egress
+            # declarations must be INCLUDED in the rule's keys: fusion's wildcard subscription is
+            # not inside this rooftop's prefix, so the whole site is named; it reveals no data)
+            _rule(f"{rid}_matching", ["egress"], ["declare_subscriber"], everything),
         ]
         subjects.append({"id": rid, "cert_common_names": [rooftop_identity(roof.id)]})
         policies.append({"id": rid, "rules": [r["id"] for r in rules if r["id"].startswith(rid + "_")],
@@ -106,10 +120,11 @@ def build_access_control(site: SiteConfig) -> dict[str, Any]:
               fusion_own + fusion_adv),
         _rule("fusion_queried", ["egress"], ["query"], fusion_own + fusion_adv),
         _rule("fusion_read_in", ["ingress"], _READ_IN, everything),
-        _rule("fusion_read_out", ["egress"], _READ_OUT, everything),
+        _rule("fusion_read_out", ["egress"], _READ_OUT + _MATCHING, everything),
         _rule("ro_read_in", ["ingress"], _READ_IN, everything + fusion_adv),
-        _rule("ro_read_out", ["egress"], _READ_OUT, everything + fusion_adv),
+        _rule("ro_read_out", ["egress"], _READ_OUT + ["declare_queryable"], everything + fusion_adv),
         _rule("sim_frames", ["ingress"], ["put"], [keys.frames(name, r, k, s) for r, k, s in _sensors(site)]),
+        _rule("sim_matching", ["egress"], ["declare_subscriber"], everything),
     ]
     subjects += [
         {"id": "fusion", "cert_common_names": [FUSION_CN]},
@@ -120,7 +135,7 @@ def build_access_control(site: SiteConfig) -> dict[str, Any]:
         {"id": "fusion", "rules": ["fusion_put", "fusion_queried", "fusion_read_in", "fusion_read_out"],
          "subjects": ["fusion"]},
         {"id": "readonly", "rules": ["ro_read_in", "ro_read_out"], "subjects": ["readonly"]},
-        {"id": "simulator", "rules": ["sim_frames"], "subjects": ["simulator"]},
+        {"id": "simulator", "rules": ["sim_frames", "sim_matching"], "subjects": ["simulator"]},
     ]
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}

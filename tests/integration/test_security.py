@@ -104,6 +104,17 @@ def sessions(secure):
             b.close()
 
 
+def _burst(bus: Bus, key: str, tag: bytes, n: int = 5) -> list[bytes]:
+    """Put ``n`` messages ``tag0 … tag{n-1}`` (a stream, not one put: a publisher that never
+    learns of its subscribers stops sending after the first; see services.acl)."""
+    out = []
+    for i in range(n):
+        out.append(tag + str(i).encode())
+        bus.put(key, out[-1])
+        time.sleep(0.03)
+    return out
+
+
 def _collect_until(inbox, want, timeout_s: float = 5.0) -> list:
     """Drain ``inbox`` until an item satisfying ``want`` arrived, then GRACE_S more."""
     got, deadline, seen_at = [], time.monotonic() + timeout_s, None
@@ -152,9 +163,10 @@ def test_rooftop_cannot_publish_detections_as_another_rooftop(sessions):
     time.sleep(0.3)
     west.put(keys.detections(SITE, "east", "camera", "east-cam1"), b"spoofed")
     west.put(keys.detections(SITE, "north", "camera", "north-cam1"), b"spoofed")
-    west.put(keys.detections(SITE, "west", "camera", "west-cam1"), b"own")
-    got = _collect_until(inbox, lambda r: r.payload == b"own")
-    assert [r.key for r in got] == [keys.detections(SITE, "west", "camera", "west-cam1")]
+    own = _burst(west, keys.detections(SITE, "west", "camera", "west-cam1"), b"own")
+    got = _collect_until(inbox, lambda r: r.payload == own[-1])
+    assert [r.payload for r in got] == own
+    assert {r.key for r in got} == {keys.detections(SITE, "west", "camera", "west-cam1")}
 
 
 def test_rooftop_cannot_publish_for_a_sensor_not_in_the_site(sessions):
@@ -162,9 +174,9 @@ def test_rooftop_cannot_publish_for_a_sensor_not_in_the_site(sessions):
     inbox = fusion.subscribe(keys.all_detections(SITE))
     time.sleep(0.3)
     west.put(keys.detections(SITE, "west", "camera", "ghost-cam"), b"ghost")
-    west.put(keys.detections(SITE, "west", "radar", "west-radar"), b"own")
-    got = _collect_until(inbox, lambda r: r.payload == b"own")
-    assert all(r.payload != b"ghost" for r in got)
+    own = _burst(west, keys.detections(SITE, "west", "radar", "west-radar"), b"own")
+    got = _collect_until(inbox, lambda r: r.payload == own[-1])
+    assert [r.payload for r in got] == own
 
 
 def test_only_fusion_may_publish_alerts_and_tracks(sessions):
@@ -175,9 +187,9 @@ def test_only_fusion_may_publish_alerts_and_tracks(sessions):
     for spoofer in (west, alerts, sim):
         spoofer.put(keys.fusion(SITE, "alerts"), b"spoofed-alert")
         spoofer.put(keys.fusion(SITE, "tracks"), b"spoofed-tracks")
-    fusion.put(keys.fusion(SITE, "alerts"), b"real-alert")
-    got = _collect_until(inbox, lambda r: r.payload == b"real-alert")
-    assert [r.payload for r in got] == [b"real-alert"]
+    real = _burst(fusion, keys.fusion(SITE, "alerts"), b"real-alert")
+    got = _collect_until(inbox, lambda r: r.payload == real[-1])
+    assert [r.payload for r in got] == real
 
 
 def test_rooftop_cannot_declare_another_rooftops_liveliness(sessions):
@@ -199,14 +211,15 @@ def test_alerts_identity_can_only_subscribe_and_query(sessions):
     time.sleep(0.3)
     alerts.put(keys.detections(SITE, "west", "camera", "west-cam1"), b"from-alerts")
     alerts.declare_presence(keys.presence(SITE, "north", "camera", "north-cam1"))
-    west.put(keys.detections(SITE, "west", "camera", "west-cam1"), b"own")
     west.declare_presence(keys.presence(SITE, "west", "camera", "west-cam1"))
-    got = _collect_until(det, lambda r: r.payload == b"own")
-    assert [r.payload for r in got] == [b"own"]
+    own = _burst(west, keys.detections(SITE, "west", "camera", "west-cam1"), b"own")
+    got = _collect_until(det, lambda r: r.payload == own[-1])
+    assert [r.payload for r in got] == own
     pres = _collect_until(events, lambda e: e.key.endswith("/west-cam1"))
     assert all(not e.key.endswith("/north-cam1") for e in pres)
     # what it may do: query the fusion history
-    assert [r.payload for r in alerts.query(keys.fusion(SITE, "history"), timeout_s=3)] == [b"history"]
+    for _ in range(3):
+        assert [r.payload for r in alerts.query(keys.fusion(SITE, "history"), timeout_s=3)] == [b"history"]
 
 
 def test_agents_get_their_frames_and_answer_status(sessions):
@@ -214,11 +227,12 @@ def test_agents_get_their_frames_and_answer_status(sessions):
     frames = west.subscribe(keys.frames(SITE, "west", "camera", "west-cam1"))
     west.serve(keys.status(SITE, "west", "camera", "west-cam1"), lambda k, p: b"status-ok")
     time.sleep(0.3)
-    sim.put(keys.frames(SITE, "west", "camera", "west-cam1"), b"frame-1")
-    got = _collect_until(frames, lambda r: r.payload == b"frame-1")
-    assert [r.payload for r in got] == [b"frame-1"]
-    replies = ops.query(keys.status(SITE, "west", "camera", "west-cam1"), timeout_s=3)
-    assert [r.payload for r in replies] == [b"status-ok"]
+    sent = _burst(sim, keys.frames(SITE, "west", "camera", "west-cam1"), b"frame-")
+    got = _collect_until(frames, lambda r: r.payload == sent[-1])
+    assert [r.payload for r in got] == sent
+    for _ in range(3):
+        replies = ops.query(keys.status(SITE, "west", "camera", "west-cam1"), timeout_s=3)
+        assert [r.payload for r in replies] == [b"status-ok"]
 
 
 def test_rooftop_cannot_read_other_rooftops_or_feed_frames(sessions):
@@ -228,9 +242,9 @@ def test_rooftop_cannot_read_other_rooftops_or_feed_frames(sessions):
     time.sleep(0.3)
     east.put(keys.detections(SITE, "east", "camera", "east-cam1"), b"east-det")
     west.put(keys.frames(SITE, "east", "camera", "east-cam1"), b"west-frame")  # only the simulator feeds frames
-    sim.put(keys.frames(SITE, "east", "camera", "east-cam1"), b"sim-frame")
-    got = _collect_until(frames, lambda r: r.payload == b"sim-frame")
-    assert [r.payload for r in got] == [b"sim-frame"]
+    sent = _burst(sim, keys.frames(SITE, "east", "camera", "east-cam1"), b"sim-frame")
+    got = _collect_until(frames, lambda r: r.payload == sent[-1])
+    assert [r.payload for r in got] == sent
     assert spy.drain() == []
 
 
@@ -251,3 +265,62 @@ def test_shipped_demo_acl_matches_the_demo_site(tmp_path):
     res = _run("deploy", "acl", "--site", str(ROOT / "deploy/sites/demo.toml"))
     assert res.returncode == 0, res.stderr
     assert json.loads(res.stdout) == shipped, "regenerate with `uavfuse deploy acl --site deploy/sites/demo.toml`"
+
+
+# -- the real fusion service in secure mode ---------------------------------------------------
+
+@pytest.mark.slow
+def test_secure_stack_fuses_real_rooftops_and_ignores_a_spoofing_one(secure, sessions, tmp_path):
+    """Fusion (its own certificate via UAVFUSE_TLS_*) behind the TLS+ACL router: real alerts flow;
+    rooftop-west posing as east-cam1 with a ghost target never reaches it."""
+    import numpy as np
+
+    from common.codec import decode, encode
+    from common.messages import Alert
+    from services.evaluation.synthetic import DetectionSynth, SyntheticTarget
+
+    certs = secure["certs"]
+    log = (tmp_path / "fusion.log").open("w")
+    fusion = subprocess.Popen(
+        uavfuse_cmd("fusion", "--site", str(secure["dir"] / "site.toml"), "--history-db", str(tmp_path / "h.sqlite")),
+        cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
+        env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin", "UAVFUSE_TLS_CERT": str(certs / "fusion.crt"),
+             "UAVFUSE_TLS_KEY": str(certs / "fusion.key")})
+    try:
+        west, east, alerts, ops = (sessions(cn) for cn in ("rooftop-west", "rooftop-east", "alerts", "ops"))
+        inbox = alerts.subscribe(keys.fusion(SITE, "alerts"))
+        deadline = time.monotonic() + 30
+        while not ops.alive(keys.fusion(SITE, "service"), 0.5):
+            assert time.monotonic() < deadline and fusion.poll() is None, "secure fusion did not come up"
+            time.sleep(0.2)
+        synth = DetectionSynth(secure["site"], np.random.default_rng(5))
+        t0 = time.time_ns()
+        real = SyntheticTarget(1, "quadrotor", np.array([100.0, 70.0, 60.0]), np.array([1.0, 0.5, 0.0]), t0)
+        ghost = SyntheticTarget(2, "helicopter", np.array([60.0, 110.0, 50.0]), np.zeros(3), t0)
+        for roof, sess, kind, sid in (("west", west, "camera", "west-cam1"), ("east", east, "camera", "east-cam1"),
+                                      ("west", west, "radar", "west-radar")):
+            sess.declare_presence(keys.presence(SITE, roof, kind, sid))
+        t_end, t = time.time() + 4.0, t0
+        while time.time() < t_end:
+            west.put(keys.detections(SITE, "west", "camera", "west-cam1"), encode(synth.camera("west-cam1", t, [real])))
+            east.put(keys.detections(SITE, "east", "camera", "east-cam1"), encode(synth.camera("east-cam1", t, [real])))
+            west.put(keys.detections(SITE, "west", "radar", "west-radar"), encode(synth.radar("west-radar", t, [real])))
+            # the spoof: rooftop-west speaks for east-cam1 and invents a second target
+            west.put(keys.detections(SITE, "east", "camera", "east-cam1"),
+                     encode(synth.camera("east-cam1", t, [ghost])))
+            t += 200_000_000
+            time.sleep(max(0.0, (t - time.time_ns()) / 1e9))
+        time.sleep(1.0)
+        got = [decode(r.payload, Alert) for r in inbox.drain()]
+        st = json.loads(ops.query(keys.fusion(SITE, "status"), timeout_s=3)[0].payload)
+        print(f"\nsecure stack: {len(got)} alerts, labels {sorted({a.label for a in got})}, "
+              f"fusion rejected {st['rejected']}, accepted {st['counters'].get('accepted')}")
+        assert any(a.event == "new" and a.label == "quadrotor" for a in got), "no alert through the secure stack"
+        near_ghost = [a for a in got if a.p_enu_m is not None
+                      and np.linalg.norm(np.array(a.p_enu_m) - ghost.p0_enu_m) < 15.0]
+        assert not near_ghost, "the spoofed target reached the fusion service"
+        assert st["rejected_total"] == 0  # dropped at the router: fusion never even saw the spoof
+    finally:
+        stop_process(fusion)
+        log.close()
+        print((tmp_path / "fusion.log").read_text()[-2000:])
