@@ -297,8 +297,20 @@ def _garbage(i: int, t_ns: int) -> tuple[str, bytes]:
     """A rotating mix of every kind of bad input, on real detection keys."""
     import msgpack
 
+    from common.codec import encode
+    from common.messages import CameraDetections
+
     cam = keys.detections(SITE, "west", "camera", "west-cam1")
+
+    def valid(**kw) -> bytes:  # a well-formed message that must still be refused
+        base = dict(site=SITE, rooftop="west", camera_id="west-cam1", stamp_ns=t_ns, seq=i, image_size_px=[1280, 720],
+                    detections=[])
+        return encode(CameraDetections(**{**base, **kw}))
+
     kinds = [
+        (keys.detections(SITE, "west", "camera", "ghost-cam"), valid(camera_id="ghost-cam")),  # not in the site
+        (cam, valid(camera_id="west-cam2")),  # key and payload disagree
+        (cam, valid(stamp_ns=t_ns + 60 * 10**9)),  # a minute in the future
         (cam, os.urandom(64)),
         (cam, msgpack.packb({"schema_version": 9, "kind": "camera_detections"})),
         (cam, msgpack.packb({"schema_version": 1, "kind": "radar_detections"})),
@@ -309,8 +321,31 @@ def _garbage(i: int, t_ns: int) -> tuple[str, bytes]:
     return kinds[i % len(kinds)]
 
 
+def _garbage_rejected(st1: dict, st0: dict) -> int:
+    """Rejections between two status snapshots, less ``late`` (real messages on a loaded box)."""
+    return sum(n - st0["rejected"].get(r, 0) for r, n in st1["rejected"].items() if r != "late")
+
+
 def _alert_latency_ms(samples) -> list[float]:
     return [(arrival - a.stamp_ns) / 1e6 for a, arrival in samples if a.event == "update"]
+
+
+def _paired_delay_ms(base, flood) -> list[float]:
+    """Flood minus baseline latency, per phase of the capture grid.
+
+    The stand-in agents stamp on a fixed grid (5 Hz cameras, 4 Hz radar: the pattern repeats
+    every second), and how long a window waits for its sensors depends on that phase, so
+    alerts are compared with alerts of the same phase (50 ms buckets), medians per bucket.
+    """
+    def buckets(samples):
+        out: dict[int, list[float]] = {}
+        for a, arrival in samples:
+            if a.event == "update":
+                out.setdefault(int((a.stamp_ns % 10**9) // 50_000_000), []).append((arrival - a.stamp_ns) / 1e6)
+        return out
+
+    b, f = buckets(base), buckets(flood)
+    return [float(np.median(f[k]) - np.median(b[k])) for k in sorted(set(b) & set(f))]
 
 
 def test_garbage_flood_does_not_delay_alerts_and_is_counted(tmp_path):
@@ -323,12 +358,12 @@ def test_garbage_flood_does_not_delay_alerts_and_is_counted(tmp_path):
             for s in SENSORS:
                 d.start_agent(s)
             alerts_until(inbox, lambda a: a.event == "update", 15)
-            base = alerts_until(inbox, lambda a: False, 5.0)[0]
+            base = alerts_until(inbox, lambda a: False, 6.0)[0]
             st0 = status(bus)
             # the demo site's normal rate: 4 cameras x 5 fps + 2 radars x 4 Hz = 28 msg/s; flood at 10x
             rate_hz, sent = 280.0, 0
             flood_seen = []
-            t_end = time.monotonic() + 5.0
+            t_end = time.monotonic() + 6.0
             next_t = time.monotonic()
             while time.monotonic() < t_end:
                 key, payload = _garbage(sent, time.time_ns())
@@ -344,21 +379,24 @@ def test_garbage_flood_does_not_delay_alerts_and_is_counted(tmp_path):
                     flood_seen.append((decode(r.payload, Alert), r.arrival_ns))
                 time.sleep(max(0.0, next_t - time.monotonic()))
             flood_seen += alerts_until(inbox, lambda a: False, 1.0)[0]
-            st1 = wait_for(lambda: (s := status(bus)) and s["rejected_total"] - st0["rejected_total"] >= sent and s,
-                           5, 0.2) or status(bus)
+            st1 = wait_for(lambda: (s := status(bus)) and _garbage_rejected(s, st0) >= sent and s, 5, 0.2) or status(bus)
         lb, lf = np.array(_alert_latency_ms(base)), np.array(_alert_latency_ms(flood_seen))
-        rejected = st1["rejected_total"] - st0["rejected_total"]
+        paired = np.array(_paired_delay_ms(base, flood_seen))
+        rejected = _garbage_rejected(st1, st0)
         log_text = "".join(p.read_text() for p in d.logs)
         reject_lines = log_text.count(" rejected ")
         print(f"\nflood: {sent} garbage at {rate_hz:.0f}/s, rejected {rejected} ({st1['rejected']}), inbox dropped "
               f"{st1['inbox_dropped']}, reject log lines {reject_lines}; alert latency ms baseline p50/p90/max "
               f"{np.median(lb):.1f}/{np.percentile(lb, 90):.1f}/{lb.max():.1f} (n={lb.size}), flood "
-              f"{np.median(lf):.1f}/{np.percentile(lf, 90):.1f}/{lf.max():.1f} (n={lf.size})")
+              f"{np.median(lf):.1f}/{np.percentile(lf, 90):.1f}/{lf.max():.1f} (n={lf.size}); delay by the flood "
+              f"at the same capture phase: median {np.median(paired):.1f} ms, max {paired.max():.1f} ms "
+              f"over {paired.size} phases")
         assert rejected == sent, "not every rejection was counted"
         assert st1["inbox_dropped"] == 0
         assert lb.size >= 20 and lf.size >= 20
-        assert np.percentile(lf, 90) - np.percentile(lb, 90) <= 50.0, "the flood delayed real alerts"
-        assert reject_lines <= 6 * 3, "rejections are logged per message, not rate-limited per reason"
+        assert paired.size >= 5
+        assert np.median(paired) <= 50.0, "the flood delayed real alerts"
+        assert reject_lines <= 9 * 3, "rejections are logged per message, not rate-limited per reason"
     finally:
         d.close()
 
