@@ -89,3 +89,70 @@ def test_sigint_exits_cleanly(router):
     t = time.monotonic()
     p.wait(5)
     assert p.returncode == 0 and time.monotonic() - t < 2.5
+
+
+@pytest.mark.slow
+def test_with_the_real_fusion_service(router, tmp_path):
+    """The real fusion service fed detections over TCP; the CLI's replay + live equals its history."""
+    import threading
+
+    import msgpack
+    import numpy as np
+
+    from common import keys
+    from common.bus import Bus
+    from common.codec import decode, encode
+    from common.config import BusSettings, load_site
+    from common.messages import Alert
+    from services.evaluation.synthetic import DetectionSynth, SyntheticTarget
+    from tests.conftest import SITES
+
+    site = load_site(SITES / "demo.toml")
+    fusion = subprocess.Popen(uavfuse_cmd("fusion", "--site", str(SITES / "demo.toml"), "--connect", router,
+                                          "--history-db", str(tmp_path / "h.sqlite")), cwd=ROOT, env=ENV,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    synth = DetectionSynth(site, np.random.default_rng(3), camera_score=0.9, radar_score=0.8)
+    t0 = time.time_ns()
+    targets = [SyntheticTarget(i + 1, cls, np.array(p0), np.array(v), t0) for i, (cls, p0, v) in enumerate([
+        ("quadrotor", [80.0, 60.0, 50.0], [3.0, 1.0, 0.0]), ("helicopter", [120.0, 90.0, 55.0], [-2.0, 0.5, 0.0]),
+        ("bird", [100.0, 40.0, 45.0], [0.0, 4.0, 0.0])])]
+    stop = threading.Event()
+
+    def feed(bus):
+        next_cam = next_rad = time.time_ns()
+        while not stop.is_set():
+            now = time.time_ns()
+            if now >= next_cam:
+                for cam in ("west-cam1", "west-cam2", "east-cam1", "north-cam1"):
+                    bus.put(keys.detections("demo", synth.suite.rooftop_of[cam], "camera", cam),
+                            encode(synth.camera(cam, next_cam, targets)))
+                next_cam += 200_000_000
+            if now >= next_rad:
+                for rad in ("west-radar", "east-radar"):
+                    bus.put(keys.detections("demo", synth.suite.rooftop_of[rad], "radar", rad),
+                            encode(synth.radar(rad, next_rad, targets)))
+                next_rad += 250_000_000
+            time.sleep(0.01)
+
+    try:
+        with Bus(BusSettings(connect=[router])) as bus:
+            deadline = time.monotonic() + 30
+            while not bus.alive(keys.fusion("demo", "service"), timeout_s=0.5):
+                assert time.monotonic() < deadline, "fusion never came up"
+            th = threading.Thread(target=feed, args=(bus,), daemon=True)
+            th.start()
+            time.sleep(4.0)  # alerts accumulate in the history
+            res = _alerts("--connect", router, "--site-name", "demo", "--since", "10m", "--json", "--duration", "3.0")
+            stop.set()
+            th.join()
+            replies = bus.query(keys.fusion("demo", "history"), timeout_s=5.0)
+            history = [decode(b, Alert) for b in msgpack.unpackb(replies[0].payload)]
+    finally:
+        stop_process(fusion)
+    assert res.returncode == 0, res.stderr
+    got = [json.loads(line) for line in res.stdout.splitlines()]
+    ids = [a["alert_id"] for a in got]
+    assert len(ids) >= 6 and len(set(ids)) == len(ids)
+    hist_ids = sorted(a.alert_id for a in history)
+    assert sorted(ids) == [i for i in hist_ids if i <= max(ids)]  # history + live, nothing missing
+    assert {a["label"] for a in got} >= {"quadrotor"}
