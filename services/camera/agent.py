@@ -70,6 +70,9 @@ class CameraAgent:
         self.camera_id = camera_id
         self.image_size_px = (int(cam.image_size_px[0]), int(cam.image_size_px[1]))
         self.detector = detector
+        det_classes = list(getattr(detector, "classes", CLASSES))
+        # column of the detector's class_probs for each of CLASSES (None: the model lacks it)
+        self._class_cols = [det_classes.index(c) if c in det_classes else None for c in CLASSES]
         self.tracker = tracker or Tracker(TrackerParams())
         self.publish_appearance = publish_appearance
         self.preview = preview
@@ -95,7 +98,9 @@ class CameraAgent:
         out = self.detector.detect(frame.bgr)
         boxes = np.asarray(out.boxes_px, float).reshape(-1, 4)
         scores = np.clip(np.nan_to_num(np.asarray(out.scores, float).ravel()), 0.0, 1.0)
-        probs = np.clip(np.nan_to_num(np.asarray(out.class_probs, float).reshape(len(boxes), -1)), 0.0, 1.0)
+        probs = np.asarray(out.class_probs, float)
+        probs = probs.reshape(len(boxes), probs.shape[-1] if probs.ndim == 2 else len(CLASSES))
+        probs = np.clip(np.nan_to_num(probs), 0.0, 1.0)
         finite = np.all(np.isfinite(boxes), axis=1)
         boxes, scores, probs = boxes[finite], scores[finite], probs[finite]
         boxes = np.clip(boxes, 0.0, [w, h, w, h])
@@ -110,8 +115,8 @@ class CameraAgent:
             items.append(CameraDetection(
                 bbox_px=[float(v) for v in b],
                 center_uv_px=[float(0.5 * (b[0] + b[2])), float(0.5 * (b[1] + b[3]))],
-                class_scores={c: float(d.class_probs[i]) if i < len(d.class_probs) else 0.0
-                              for i, c in enumerate(CLASSES)},
+                class_scores={c: float(d.class_probs[j]) if j is not None and j < len(d.class_probs) else 0.0
+                              for c, j in zip(CLASSES, self._class_cols)},
                 score=float(d.score), track_id=tid,
                 appearance=[float(x) for x in d.feature] if self.publish_appearance else None))
         msg = CameraDetections(site=self.site_name, rooftop=self.rooftop, camera_id=self.camera_id,

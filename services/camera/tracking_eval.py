@@ -16,7 +16,7 @@ from services.camera.deepsort import Detection, Tracker, TrackerParams
 from services.camera.deepsort.iou_matching import iou
 from services.camera.tracking_sequences import Sequence
 
-__all__ = ["Hypotheses", "run_deepsort", "score", "METRICS"]
+__all__ = ["Hypotheses", "detections_for", "run_deepsort", "score", "METRICS"]
 
 Hypotheses = list[list[tuple[int, np.ndarray]]]
 METRICS = ["mota", "idf1", "num_switches", "num_false_positives", "num_misses", "mostly_tracked", "num_objects"]
@@ -29,8 +29,13 @@ def detections_for(frame, with_appearance: bool = True) -> list[Detection]:
                                                          frame.det_class_probs, feats)]
 
 
-def run_deepsort(seq: Sequence, params: TrackerParams | None = None) -> tuple[Hypotheses, float]:
+def run_deepsort(seq: Sequence, params: TrackerParams | None = None,
+                 detections: list[list[Detection]] | None = None) -> tuple[Hypotheses, float]:
     """Run this project's DeepSORT over a sequence.
+
+    Parameters
+    ----------
+    detections : per-frame detections (from :func:`detections_for`) to reuse; computed if None.
 
     Returns
     -------
@@ -42,8 +47,8 @@ def run_deepsort(seq: Sequence, params: TrackerParams | None = None) -> tuple[Hy
     tracker = Tracker(params)
     hyps: Hypotheses = []
     times = []
-    for frame in seq.frames:
-        dets = detections_for(frame, params.use_appearance)
+    for k, frame in enumerate(seq.frames):
+        dets = detections_for(frame, params.use_appearance) if detections is None else detections[k]
         t0 = time.perf_counter()
         ids = tracker.step(dets, frame.stamp_s)
         times.append(time.perf_counter() - t0)

@@ -94,6 +94,19 @@ def test_bad_detector_output_is_sanitised(site):
     assert msg.detections[1].bbox_px == [1270.0, 700.0, 1280.0, 720.0] and msg.detections[1].score == 0.0
 
 
+def test_frame_without_detections_still_gives_one_message(site):
+    class Empty:
+        classes = ["bird", "quadrotor", "helicopter"]  # another class order: mapped by name
+
+        def detect(self, bgr):
+            return _Out(np.zeros((0, 4)), np.zeros(0), np.zeros((0, 3)), np.zeros(0, int))
+
+    agent = CameraAgent(site, "west-cam1", Empty())
+    msgs = [agent.process(Frame(np.zeros((720, 1280, 3), np.uint8), 10 + k, k)) for k in range(3)]
+    assert [m.seq for m in msgs] == [0, 1, 2] and all(m.detections == [] for m in msgs)
+    assert agent._class_cols == [2, 1, 0]
+
+
 def test_unknown_camera_is_a_key_error(site):
     with pytest.raises(KeyError):
         CameraAgent(site, "no-such-cam", ContrastDetector())

@@ -1,0 +1,139 @@
+"""The camera agent as a real process: router + agent + this test over TCP.
+
+Frames rendered by the camera simulator are published as ``CameraFrame`` JPEGs on the
+agent's frame key; the agent runs the shipped ONNX detector and DeepSORT and must publish
+one ``CameraDetections`` per frame, keep its liveliness token while up, count garbage on
+its frame key without dying, answer status queries, and exit within 2 s of SIGTERM with
+its token gone.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+
+import cv2
+import numpy as np
+import pytest
+
+from common import keys
+from common.bus import Bus
+from common.codec import decode, encode
+from common.config import load_site
+from common.messages import CameraDetections, CameraFrame
+from common.sensors import build_cameras
+from services.camera.agent import default_model_path
+from tests.conftest import ROOT, SITES, uavfuse_cmd
+
+pytestmark = pytest.mark.slow
+CAMERA = "west-cam1"
+
+
+def _frames(n: int = 3) -> list[bytes]:
+    from simulators.camera_render import render_frame
+    from simulators.environment import Environment
+    from simulators.targets import TargetState, draw_params
+
+    site = load_site(SITES / "demo.toml")
+    cam = build_cameras(site)[CAMERA]
+    rng = np.random.default_rng(7)
+    params = draw_params("quadrotor", rng)
+    out = []
+    for k in range(n):
+        p = cam.position_enu_m + cam.R_enu_from_cam @ np.array([-1.0 + 0.3 * k, -1.0, 28.0])
+        img, _ = render_frame(cam, [TargetState(1, params, 0.1 * k, p, np.zeros(3))], Environment.preset("day"),
+                              0.1 * k, rng)
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 90])
+        assert ok
+        out.append(buf.tobytes())
+    return out
+
+
+def _wait(pred, timeout_s: float, step_s: float = 0.05):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        v = pred()
+        if v:
+            return v
+        time.sleep(step_s)
+    return pred()
+
+
+def test_camera_agent_process(router, tmp_path):
+    model = default_model_path()
+    if model is None or not model.is_file():
+        pytest.skip("no detector model in deploy/models (set UAVFUSE_CAMERA_MODEL to run against another)")
+    site = load_site(SITES / "demo.toml")
+    cam_cfg = site.camera(CAMERA)
+    name, roof = site.site.name, cam_cfg.rooftop
+    k_frames = keys.frames(name, roof, "camera", CAMERA)
+    k_det = keys.detections(name, roof, "camera", CAMERA)
+    k_presence = keys.presence(name, roof, "camera", CAMERA)
+    jpegs = _frames()
+    preview = tmp_path / "preview"
+    log_path = tmp_path / "agent.log"
+    bus_settings = site.bus.model_copy(update={"connect": [router]})
+    with Bus(bus_settings) as bus, open(log_path, "w") as log:
+        presence = bus.watch_presence(k_presence)
+        dets = bus.subscribe(k_det)
+        agent = subprocess.Popen(
+            uavfuse_cmd("camera", "--site", str(SITES / "demo.toml"), "--camera", CAMERA, "--connect", router,
+                        "--model", str(model), "--preview", str(preview), "--status-every", "1"),
+            cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONPATH": str(ROOT)})
+        try:
+            ev = presence.get(30.0)
+            assert ev is not None and ev.alive and ev.key == k_presence, log_path.read_text()
+            assert bus.alive(k_presence) == [k_presence]
+
+            def send(seq: int, jpeg: bytes) -> int:
+                stamp = time.time_ns()
+                bus.put(k_frames, encode(CameraFrame(camera_id=CAMERA, stamp_ns=stamp, seq=seq, jpeg=jpeg)))
+                return stamp
+
+            stamps = []
+            for i in range(20):
+                stamps.append(send(i, jpegs[i % len(jpegs)]))
+                time.sleep(0.1)
+            got = []
+            _wait(lambda: got.extend(dets.drain()) or len(got) >= 20, 10.0)
+            msgs = [decode(r.payload, CameraDetections) for r in got]
+            assert len(msgs) >= 18, f"{len(msgs)} detection messages for 20 frames\n" + log_path.read_text()[-3000:]
+            assert {m.stamp_ns for m in msgs} <= set(stamps)  # capture stamps carried through
+            assert [m.seq for m in msgs] == sorted(m.seq for m in msgs)
+            assert all(m.image_size_px == [1280, 720] and m.camera_id == CAMERA for m in msgs)
+
+            # garbage on the frame key: counted, not fatal
+            bus.put(k_frames, b"\x00\x01 not msgpack")
+            bus.put(k_frames, encode(CameraFrame(camera_id=CAMERA, stamp_ns=time.time_ns(), seq=99,
+                                                 jpeg=b"\xff\xd8 broken")))
+            time.sleep(0.3)
+            for i in range(5):
+                stamps.append(send(100 + i, jpegs[i % len(jpegs)]))
+                time.sleep(0.1)
+            later = []
+            _wait(lambda: later.extend(dets.drain()) or len(later) >= 5, 10.0)
+            assert len(later) >= 4 and agent.poll() is None
+
+            replies = bus.query(keys.status(name, roof, "camera", CAMERA), timeout_s=5.0)
+            assert len(replies) == 1
+            status = json.loads(replies[0].payload)
+            assert status["rejects"].get("malformed", 0) >= 1 and status["rejects"].get("corrupt_image", 0) >= 1
+            assert status["counters"]["published"] >= 22 and status["uptime_s"] > 0
+            assert len(list(preview.glob(f"{CAMERA}_*.jpg"))) >= 22
+
+            t0 = time.monotonic()
+            agent.send_signal(signal.SIGTERM)
+            rc = agent.wait(5.0)
+            exit_s = time.monotonic() - t0
+            assert rc == 0 and exit_s < 2.0, (rc, exit_s)
+            gone = _wait(lambda: any(not e.alive for e in presence.drain()), 5.0)
+            assert gone, "liveliness token still there after the agent exited"
+        finally:
+            if agent.poll() is None:
+                agent.kill()
+                agent.wait()
+    text = log_path.read_text()
+    assert "status fps=" in text and "rejected reason=malformed" in text
