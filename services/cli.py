@@ -18,6 +18,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "router": ("services.router", "run the site's Zenoh router"),
     "config": ("services.config_cmd", "validate or show a site configuration"),
     "radar": ("services.radar.agent", "run a radar agent; 'radar analyze FILE.npz' for one dwell"),
+    "detector": ("services.detector.cli", "train, export and evaluate the camera detector"),
     "camera": ("services.camera.agent", "run a camera agent"),
     "fusion": ("services.fusion.service", "run the fusion service"),
     "eval": ("services.evaluation.command", "score a run against ground truth"),

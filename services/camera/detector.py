@@ -1,0 +1,221 @@
+"""Runtime detector: a YOLOv3 ONNX model run by onnxruntime (no torch), configured by its card.
+
+:class:`OnnxDetector` reads the model card (JSON beside the ``.onnx``: same stem,
+``.json``), letterboxes a BGR frame to the model input (RGB, 0-1, N x 3 x H x W, centred
+padding of grey 114), runs onnxruntime, decodes the output, applies per-class NMS
+(``cv2.dnn.NMSBoxesBatched``) and maps boxes back to source pixels.
+
+Output layouts the card can name (``outputs.layout``):
+
+* ``raw_heads`` (the shipped model; darknet / most YOLOv3 ports): one tensor per scale,
+  (N, A*(5+C), H/s, W/s), per anchor (tx, ty, tw, th, objectness, class logits), no
+  activation applied. Decoded as YOLOv3 does: centre ``(sigmoid(t) + cell) * stride``,
+  size ``anchor * exp(t)``, scores sigmoid. ``anchors_px`` lists every anchor (A per scale,
+  small to large); the stride of each output is inferred from its grid size, so output
+  order does not matter.
+* ``concat`` (ultralytics-style exports): one tensor (N, B, 4+1+C) of decoded boxes in
+  input pixels (``box_format`` cxcywh or xyxy; ``normalized`` if 0-1), objectness and class
+  probabilities with the sigmoid already applied (``activations_applied``; else logits);
+  ``transposed`` for (N, 4+1+C, B); ``objectness: false`` for (N, B, 4+C) layouts.
+
+Scores: ``score = objectness * max class probability``; ``class_probs`` are the class
+sigmoids normalised to sum to one.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+__all__ = ["Detections", "OnnxDetector", "letterbox", "card_path_for"]
+
+
+@dataclass(frozen=True)
+class Detections:
+    """Detections in one frame.
+
+    Attributes
+    ----------
+    boxes_px : (N, 4) float, x1 y1 x2 y2 in source-image pixels.
+    scores : (N,) float in [0, 1], objectness x best class probability.
+    class_probs : (N, C) float, class probabilities (rows sum to 1), card class order.
+    class_ids : (N,) int, argmax of ``class_probs``.
+    """
+
+    boxes_px: np.ndarray
+    scores: np.ndarray
+    class_probs: np.ndarray
+    class_ids: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.scores)
+
+
+def card_path_for(model_path: str | Path) -> Path:
+    """The model card beside an ONNX file (``x.onnx`` -> ``x.json``; ``x-int8.onnx`` may share ``x.json``)."""
+    p = Path(model_path)
+    own = p.with_suffix(".json")
+    if own.exists():
+        return own
+    if p.stem.endswith("-int8"):
+        return p.with_name(p.stem[:-5] + ".json")
+    return own
+
+
+def letterbox(bgr: np.ndarray, size_hw: tuple[int, int], pad_value: int = 114):
+    """Resize keeping aspect and pad to ``size_hw`` (centred).
+
+    Returns
+    -------
+    img : (H, W, 3) uint8 BGR letterboxed image.
+    scale : input pixels per source pixel.
+    pad_xy : (dx, dy) left / top padding, input pixels. Source = (input - pad) / scale.
+    """
+    h, w = bgr.shape[:2]
+    H, W = size_hw
+    s = min(W / w, H / h)
+    nw, nh = int(round(w * s)), int(round(h * s))
+    interp = cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR
+    img = cv2.resize(bgr, (nw, nh), interpolation=interp) if (nw, nh) != (w, h) else bgr
+    dx, dy = (W - nw) // 2, (H - nh) // 2
+    img = cv2.copyMakeBorder(img, dy, H - nh - dy, dx, W - nw - dx, cv2.BORDER_CONSTANT,
+                             value=(pad_value, pad_value, pad_value))
+    return img, s, (dx, dy)
+
+
+def _sigmoid(x):
+    return 1.0 / (1.0 + np.exp(-x))
+
+
+class OnnxDetector:
+    """YOLOv3 inference with onnxruntime.
+
+    Parameters
+    ----------
+    model_path : the ONNX file; its model card (JSON) must sit beside it.
+    threads : onnxruntime intra-op threads.
+    score_threshold, nms_iou : override the card's thresholds.
+    """
+
+    def __init__(self, model_path: str | Path, threads: int = 2, score_threshold: float | None = None,
+                 nms_iou: float | None = None):
+        import onnxruntime as ort
+
+        self.model_path = Path(model_path)
+        self.card = json.loads(card_path_for(self.model_path).read_text())
+        self.classes = list(self.card["classes"])
+        inp = self.card["input"]
+        self.input_name = inp.get("name", "images")
+        self.size_hw = (int(inp["size_hw"][0]), int(inp["size_hw"][1]))
+        self.pad_value = int(inp.get("pad_value", 114))
+        self.rgb = inp.get("color", "RGB").upper() == "RGB"
+        self.out = self.card["outputs"]
+        self.layout = self.out.get("layout", "raw_heads")
+        if self.layout not in ("raw_heads", "concat"):
+            raise ValueError(f"unknown output layout {self.layout!r}")
+        th = self.card.get("thresholds", {})
+        self.score_threshold = float(score_threshold if score_threshold is not None else th.get("score", 0.25))
+        self.nms_iou = float(nms_iou if nms_iou is not None else th.get("nms_iou", 0.45))
+        self.anchors = np.asarray(self.out.get("anchors_px", []), np.float32).reshape(-1, 2)
+        self.anchors_per_scale = int(self.out.get("anchors_per_scale", 3))
+        so = ort.SessionOptions()
+        so.intra_op_num_threads = int(threads)
+        so.inter_op_num_threads = 1
+        so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        self.session = ort.InferenceSession(str(self.model_path), so, providers=["CPUExecutionProvider"])
+
+    # -- pieces ---------------------------------------------------------------------
+    def preprocess(self, bgr: np.ndarray):
+        """BGR uint8 frame -> (blob (1, 3, H, W) float32 0-1, scale, pad_xy)."""
+        img, s, pad = letterbox(bgr, self.size_hw, self.pad_value)
+        blob = cv2.dnn.blobFromImage(img, 1.0 / 255.0, swapRB=self.rgb)
+        return blob, s, pad
+
+    def infer(self, blob: np.ndarray) -> list[np.ndarray]:
+        return self.session.run(None, {self.input_name: blob})
+
+    def decode(self, outputs: list[np.ndarray], min_score: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Model outputs (batch of 1) -> (boxes x1y1x2y2 input px (M, 4), objectness (M,), class sigmoids (M, C))."""
+        C = len(self.classes)
+        if self.layout == "raw_heads":
+            return self._decode_raw(outputs, C, min_score)
+        return self._decode_concat(outputs[0], C, min_score)
+
+    def _decode_raw(self, outputs, C, min_score):
+        H = self.size_hw[0]
+        A = self.anchors_per_scale
+        grids = sorted(outputs, key=lambda o: -o.shape[2])  # finest grid (smallest stride) first
+        boxes, objs, clss = [], [], []
+        for s_idx, o in enumerate(grids):
+            gh, gw = o.shape[2], o.shape[3]
+            stride = H / gh
+            p = o[0].reshape(A, 5 + C, gh, gw)
+            obj = _sigmoid(p[:, 4])
+            keep = obj > min_score
+            if not np.any(keep):
+                continue
+            a_idx, gy, gx = np.nonzero(keep)
+            t = p[a_idx, :, gy, gx]  # (m, 5+C)
+            anc = self.anchors[s_idx * A + a_idx]
+            cx = (_sigmoid(t[:, 0]) + gx) * stride
+            cy = (_sigmoid(t[:, 1]) + gy) * stride
+            w = np.exp(np.minimum(t[:, 2], 10.0)) * anc[:, 0]
+            h = np.exp(np.minimum(t[:, 3], 10.0)) * anc[:, 1]
+            boxes.append(np.column_stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2]))
+            objs.append(obj[keep])
+            clss.append(_sigmoid(t[:, 5:5 + C]))
+        if not boxes:
+            return np.zeros((0, 4), np.float32), np.zeros(0, np.float32), np.zeros((0, C), np.float32)
+        return np.vstack(boxes), np.concatenate(objs), np.vstack(clss)
+
+    def _decode_concat(self, o, C, min_score):
+        o = np.asarray(o)[0]
+        if self.out.get("transposed", False):
+            o = o.T
+        has_obj = bool(self.out.get("objectness", True))
+        applied = bool(self.out.get("activations_applied", True))
+        b = o[:, :4].astype(np.float32)
+        sc = o[:, 4:].astype(np.float32)
+        if not applied:
+            sc = _sigmoid(sc)
+        obj = sc[:, 0] if has_obj else np.ones(len(o), np.float32)
+        cls = sc[:, 1:1 + C] if has_obj else sc[:, :C]
+        if self.out.get("normalized", False):
+            b = b * np.array([self.size_hw[1], self.size_hw[0]] * 2, np.float32)
+        if self.out.get("box_format", "cxcywh") == "cxcywh":
+            b = np.column_stack([b[:, 0] - b[:, 2] / 2, b[:, 1] - b[:, 3] / 2, b[:, 0] + b[:, 2] / 2,
+                                 b[:, 1] + b[:, 3] / 2])
+        keep = obj * cls.max(1) > min_score
+        return b[keep], obj[keep], cls[keep]
+
+    # -- the whole thing ------------------------------------------------------------
+    def detect(self, bgr: np.ndarray, score_threshold: float | None = None) -> Detections:
+        """Detect targets in one BGR uint8 frame (H, W, 3); boxes in its pixels."""
+        thr = self.score_threshold if score_threshold is None else float(score_threshold)
+        if bgr is None or bgr.ndim != 3 or bgr.shape[2] != 3 or bgr.dtype != np.uint8:
+            raise ValueError("detect expects an (H, W, 3) uint8 BGR frame")
+        blob, s, (dx, dy) = self.preprocess(bgr)
+        boxes, obj, cls = self.decode(self.infer(blob), thr)
+        C = len(self.classes)
+        if len(boxes) == 0:
+            return Detections(np.zeros((0, 4)), np.zeros(0), np.zeros((0, C)), np.zeros(0, int))
+        scores = obj * cls.max(1)
+        ids = cls.argmax(1)
+        keep = scores > thr
+        boxes, scores, cls, ids = boxes[keep], scores[keep], cls[keep], ids[keep]
+        if len(boxes):
+            xywh = np.column_stack([boxes[:, :2], boxes[:, 2:] - boxes[:, :2]]).astype(np.float32)
+            idx = cv2.dnn.NMSBoxesBatched(xywh.tolist(), scores.astype(np.float32).tolist(), ids.astype(np.int32).tolist(),
+                                          thr, self.nms_iou)
+            idx = np.asarray(idx, int).ravel()
+            idx = idx[np.argsort(-scores[idx])]
+            boxes, scores, cls, ids = boxes[idx], scores[idx], cls[idx], ids[idx]
+        h, w = bgr.shape[:2]
+        boxes = (boxes - np.array([dx, dy, dx, dy], np.float32)) / s
+        boxes = np.clip(boxes, 0, [w, h, w, h]).astype(np.float64)
+        probs = cls / np.maximum(cls.sum(1, keepdims=True), 1e-9)
+        return Detections(boxes, scores.astype(np.float64), probs.astype(np.float64), ids.astype(int))

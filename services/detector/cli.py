@@ -1,0 +1,116 @@
+"""``uavfuse detector``: train, export and evaluate the camera detector.
+
+Sub-actions:
+
+* ``train``: render (or reuse) the simulated training set, train with progress and ETA,
+  resume from ``OUT/last.pt``; then evaluate on the held-out set unless ``--no-eval``.
+* ``export``: checkpoint -> ONNX (opset 17) + model card JSON beside it; optional int8
+  static quantisation calibrated on simulated training frames (``--int8``).
+* ``evaluate``: held-out metrics (AP50, AP50-95 by size and light, confusion) of an ONNX
+  model through the runtime detector (the agent's own inference path).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+
+from common.exitcodes import FAILURE, OK
+from common.logs import kv, setup_logging
+
+log = logging.getLogger("uavfuse.detector")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+    sub = p.add_subparsers(dest="action", required=True)
+    t = sub.add_parser("train", help="train the detector on simulated frames")
+    t.add_argument("--out", default="runs/detector", help="run directory (checkpoints, dataset cache)")
+    t.add_argument("--backbone", default="tiny", choices=["tiny", "darknet53"])
+    t.add_argument("--frames", type=int, default=4000, help="training frames to render")
+    t.add_argument("--eval-frames", type=int, default=600, help="held-out frames (different seed)")
+    t.add_argument("--seed", type=int, default=1, help="training data seed (held-out uses seed + 1000)")
+    t.add_argument("--epochs", type=int, default=8)
+    t.add_argument("--batch", type=int, default=32)
+    t.add_argument("--crop", type=int, default=160, help="training crop side, pixels at the working scale")
+    t.add_argument("--lr", type=float, default=2e-3)
+    t.add_argument("--threads", type=int, default=2)
+    t.add_argument("--max-minutes", type=float, default=0.0, help="wall-time limit (the lr schedule follows it)")
+    t.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint")
+    t.add_argument("--no-eval", action="store_true", help="skip the held-out evaluation")
+    e = sub.add_parser("export", help="export a checkpoint to ONNX with its model card")
+    e.add_argument("--checkpoint", default="runs/detector/last.pt")
+    e.add_argument("--out", default="deploy/models/uavfuse-yolov3-tiny.onnx")
+    e.add_argument("--int8", action="store_true", help="also write <out>-int8.onnx (static quantisation)")
+    e.add_argument("--calib-frames", type=int, default=64)
+    e.add_argument("--metrics", default=None, help="held-out metrics JSON to put into the card")
+    v = sub.add_parser("evaluate", help="held-out metrics of an ONNX model")
+    v.add_argument("--model", default="deploy/models/uavfuse-yolov3-tiny.onnx")
+    v.add_argument("--data", default=None, help="held-out dataset dir (default: the run's eval set)")
+    v.add_argument("--out-dir", default="runs/detector", help="where the default held-out set lives")
+    v.add_argument("--frames", type=int, default=600)
+    v.add_argument("--seed", type=int, default=1001)
+    v.add_argument("--threads", type=int, default=2)
+    v.add_argument("--json", default=None, help="write the metrics here")
+    v.add_argument("--update-card", action="store_true", help="store the metrics in the model card")
+
+
+def run(args: argparse.Namespace) -> int:
+    setup_logging(args.log_level)
+    try:
+        if args.action == "train":
+            return _train(args)
+        if args.action == "export":
+            return _export(args)
+        return _evaluate(args)
+    except (FileNotFoundError, ValueError) as err:
+        log.error("detector %s failed %s", args.action, kv(error=err))
+        return FAILURE
+
+
+def _train(args) -> int:
+    from services.detector.train import TrainConfig, train
+
+    cfg = TrainConfig(out_dir=args.out, train_frames=args.frames, train_seed=args.seed, eval_frames=args.eval_frames,
+                      eval_seed=args.seed + 1000, backbone=args.backbone, epochs=args.epochs, batch=args.batch,
+                      crop_px=args.crop, lr=args.lr, threads=args.threads, max_minutes=args.max_minutes)
+    if args.backbone == "darknet53":
+        cfg.widths = ()
+    ckpt = train(cfg, resume=not args.fresh)
+    log.info("trained %s", kv(checkpoint=ckpt))
+    if args.no_eval:
+        return OK
+    from services.detector.evaluate import evaluate_checkpoint
+
+    metrics = evaluate_checkpoint(ckpt, cfg)
+    (Path(args.out) / "heldout_metrics.json").write_text(json.dumps(metrics, indent=1))
+    log.info("held-out %s", kv(ap50_day_ge16=metrics["summary"]["ap50_day_ge16px"],
+                               ap50_all=metrics["summary"]["ap50_all"]))
+    return OK
+
+
+def _export(args) -> int:
+    from services.detector.export import export_onnx, quantise_int8
+
+    metrics = json.loads(Path(args.metrics).read_text()) if args.metrics else None
+    card = export_onnx(args.checkpoint, args.out, metrics=metrics)
+    log.info("exported %s", kv(onnx=args.out, card=card))
+    if args.int8:
+        q = quantise_int8(args.out, n_frames=args.calib_frames)
+        log.info("quantised %s", kv(onnx=q))
+    return OK
+
+
+def _evaluate(args) -> int:
+    from services.detector.evaluate import evaluate_onnx, heldout_dir, update_card
+
+    data = Path(args.data) if args.data else heldout_dir(args.out_dir, args.frames, args.seed)
+    metrics = evaluate_onnx(args.model, data, threads=args.threads)
+    if args.json:
+        Path(args.json).write_text(json.dumps(metrics, indent=1))
+    if args.update_card:
+        update_card(args.model, metrics)
+    print(json.dumps(metrics["summary"], indent=1))
+    return OK

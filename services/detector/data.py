@@ -1,0 +1,109 @@
+"""Training samples for the detector: augmented crops from a rendered dataset, and anchors.
+
+Frames are stored at the detector's working scale (see :mod:`simulators.frame_dataset`);
+the network is fully convolutional, so it trains on ``crop_px`` square crops (most centred
+near a target, the rest anywhere: sky, skyline, empty frames) and runs on the whole
+letterboxed frame. Augmentation: crop position, scale jitter, horizontal flip, exposure
+and colour gain jitter. Boxes are in crop pixels; targets that are not ``detectable``
+become ignore regions.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from common.messages import CLASSES
+from simulators.frame_dataset import load_labels
+
+__all__ = ["CropDataset", "collate", "kmeans_anchors"]
+
+
+class CropDataset(torch.utils.data.Dataset):
+    """Random augmented crops; ``len`` is the number of crops per epoch."""
+
+    def __init__(self, data_dir: str | Path, crop_px: int = 256, crops_per_frame: int = 2, seed: int = 0,
+                 scale_jitter=(0.7, 1.4), augment: bool = True):
+        self.meta, self.records = load_labels(data_dir)
+        self.frames = np.load(Path(data_dir) / "frames.npy", mmap_mode="r")
+        self.scale = float(self.meta["scale"])
+        self.crop = crop_px
+        self.cpf = crops_per_frame
+        self.rng = np.random.default_rng(seed)
+        self.jitter = scale_jitter
+        self.augment = augment
+        self.boxes = []
+        for rec in self.records:
+            b = [(CLASSES.index(lab["cls"]), *(np.asarray(lab["bbox_px"]) * self.scale), lab["detectable"])
+                 for lab in rec["labels"]]
+            self.boxes.append(np.array(b, np.float32).reshape(-1, 6))
+
+    def __len__(self) -> int:
+        return len(self.records) * self.cpf
+
+    def __getitem__(self, idx: int):
+        k = idx % len(self.records)
+        img = self.frames[k]
+        boxes = self.boxes[k]
+        rng = self.rng
+        H, W = img.shape[:2]
+        s = float(np.exp(rng.uniform(*np.log(self.jitter)))) if self.augment else 1.0
+        win = self.crop / s  # crop window in frame pixels
+        if len(boxes) and rng.random() < 0.7:
+            b = boxes[rng.integers(len(boxes))]
+            cx, cy = 0.5 * (b[1] + b[3]), 0.5 * (b[2] + b[4])
+            x0 = cx - rng.uniform(0.1, 0.9) * win
+            y0 = cy - rng.uniform(0.1, 0.9) * win
+        else:
+            x0, y0 = rng.uniform(-0.1 * win, max(W - 0.9 * win, 1)), rng.uniform(-0.1 * win, max(H - 0.9 * win, 1))
+        M = np.array([[s, 0, -x0 * s], [0, s, -y0 * s]], np.float32)
+        out = cv2.warpAffine(np.ascontiguousarray(img), M, (self.crop, self.crop), flags=cv2.INTER_LINEAR,
+                             borderMode=cv2.BORDER_CONSTANT, borderValue=(114, 114, 114))
+        bx = boxes.copy()
+        bx[:, [1, 3]] = (bx[:, [1, 3]] - x0) * s
+        bx[:, [2, 4]] = (bx[:, [2, 4]] - y0) * s
+        if self.augment and rng.random() < 0.5:
+            out = out[:, ::-1]
+            bx[:, [1, 3]] = self.crop - bx[:, [3, 1]]
+        if self.augment:
+            gain = rng.uniform(0.75, 1.25) * rng.uniform(0.92, 1.08, 3)
+            out = np.clip(out.astype(np.float32) * gain + rng.uniform(-8, 8), 0, 255)
+        full_area = (bx[:, 3] - bx[:, 1]) * (bx[:, 4] - bx[:, 2])
+        clipped = bx.copy()
+        clipped[:, 1:5] = np.clip(bx[:, 1:5], 0, self.crop)
+        area = (clipped[:, 3] - clipped[:, 1]) * (clipped[:, 4] - clipped[:, 2])
+        keep = area > 0.4 * np.maximum(full_area, 1e-6)
+        clipped = clipped[keep]
+        x = torch.from_numpy(np.ascontiguousarray(np.asarray(out, np.float32)[..., ::-1].transpose(2, 0, 1)) / 255.0)
+        pos = clipped[clipped[:, 5] > 0.5][:, :5]
+        ign = clipped[clipped[:, 5] < 0.5][:, 1:5]
+        return x, torch.from_numpy(pos), torch.from_numpy(ign)
+
+
+def collate(batch):
+    """Stack images; targets (M, 6) [i, cls, x1, y1, x2, y2] and ignores (K, 5) [i, x1..y2]."""
+    xs, ts, igs = [], [], []
+    for i, (x, t, g) in enumerate(batch):
+        xs.append(x)
+        ts.append(torch.cat([torch.full((len(t), 1), float(i)), t], 1))
+        igs.append(torch.cat([torch.full((len(g), 1), float(i)), g], 1))
+    return torch.stack(xs), torch.cat(ts).float(), torch.cat(igs).float()
+
+
+def kmeans_anchors(wh: np.ndarray, k: int = 9, seed: int = 0, iters: int = 50) -> np.ndarray:
+    """YOLOv3 anchors: k-means of box (w, h) with 1 - IoU distance; (k, 2) sorted by area."""
+    rng = np.random.default_rng(seed)
+    wh = np.asarray(wh, float)
+    c = wh[rng.choice(len(wh), k, replace=False)]
+    for _ in range(iters):
+        inter = np.minimum(wh[:, None], c[None]).prod(-1)
+        iou = inter / (wh.prod(-1)[:, None] + c.prod(-1)[None] - inter)
+        a = iou.argmax(1)
+        new = np.array([np.median(wh[a == j], 0) if np.any(a == j) else c[j] for j in range(k)])
+        if np.allclose(new, c):
+            break
+        c = new
+    return c[np.argsort(c.prod(-1))]

@@ -1,0 +1,125 @@
+"""Checkpoint -> ONNX (opset 17) + model card; int8 static quantisation calibrated on simulated frames.
+
+The exported graph (``raw_heads`` layout, see :mod:`services.camera.detector`):
+
+* input ``images``: float32 (1, 3, H, W), RGB, 0-1, letterboxed (centred, grey 114 padding);
+* outputs ``head_s8``, ``head_s16``, ``head_s32``: float32 (1, 3*(5+C), H/s, W/s), raw
+  (tx, ty, tw, th, objectness logit, class logits) per anchor, anchors in the card.
+
+The model card (same stem, ``.json``) holds everything the runtime needs (classes, input,
+layout, anchors, strides, thresholds) and the provenance: training data seed and size,
+epochs / steps, and the held-out metrics when given.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from common.messages import CLASSES
+from services.detector.model import STRIDES
+from services.detector.train import load_checkpoint
+
+__all__ = ["export_onnx", "quantise_int8", "write_card", "OPSET"]
+
+OPSET = 17
+
+
+def build_card(ck: dict, onnx_name: str) -> dict:
+    cfg = ck["config"]
+    H, W = cfg["input_size_hw"]
+    return {
+        "format": "uavfuse-yolov3-card/1",
+        "model_file": onnx_name,
+        "architecture": f"YOLOv3 ({cfg['backbone']} backbone), heads at strides {list(STRIDES)}",
+        "backbone": cfg["backbone"],
+        "widths": list(cfg.get("widths") or []),
+        "classes": list(CLASSES),
+        "input": {"name": "images", "shape": [1, 3, H, W], "size_hw": [H, W], "dtype": "float32", "layout": "NCHW",
+                  "color": "RGB", "range": [0.0, 1.0], "letterbox": "centred", "pad_value": 114,
+                  "source_scale_note": "a 1280x720 frame is letterboxed at scale 0.5 (the training scale)"},
+        "outputs": {"layout": "raw_heads", "names": ["head_s8", "head_s16", "head_s32"], "strides": list(STRIDES),
+                    "anchors_per_scale": 3, "anchors_px": ck["anchors"],
+                    "per_anchor": ["tx", "ty", "tw", "th", "objectness_logit"] + [f"logit_{c}" for c in CLASSES]},
+        "thresholds": {"score": 0.25, "nms_iou": 0.45},
+        "training": {"train_frames": cfg["train_frames"], "train_seed": cfg["train_seed"],
+                     "heldout_frames": cfg["eval_frames"], "heldout_seed": cfg["eval_seed"],
+                     "steps": ck["step"], "batch": cfg["batch"], "crop_px": cfg["crop_px"],
+                     "epochs": round(ck["step"] * cfg["batch"] / (cfg["train_frames"] * cfg["crops_per_frame"]), 2),
+                     "crops_per_epoch": cfg["train_frames"] * cfg["crops_per_frame"],
+                     "wall_minutes": round(float(ck.get("elapsed_s", 0.0)) / 60, 1),
+                     "data_scale": cfg["data_scale"], "labels": "targets with contrast-to-noise >= 1 and >= 3 px "
+                     "tall are positives; fainter drawn targets are ignore regions"},
+        "metrics": {},
+    }
+
+
+def write_card(card: dict, onnx_path: str | Path) -> Path:
+    p = Path(onnx_path).with_suffix(".json")
+    p.write_text(json.dumps(card, indent=1))
+    return p
+
+
+def export_onnx(checkpoint: str | Path, out_path: str | Path, metrics: dict | None = None) -> Path:
+    """Export a checkpoint; returns the model card path."""
+    model, ck = load_checkpoint(checkpoint)
+    H, W = ck["config"]["input_size_hw"]
+    out = Path(out_path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    x = torch.zeros(1, 3, H, W)
+    with torch.no_grad():
+        torch.onnx.export(model, x, str(out), opset_version=OPSET, input_names=["images"],
+                          output_names=["head_s8", "head_s16", "head_s32"], dynamo=False)
+    card = build_card(ck, out.name)
+    if metrics:
+        card["metrics"] = metrics
+    return write_card(card, out)
+
+
+def _calibration_frames(card: dict, n_frames: int, data_dir: str | Path | None) -> np.ndarray:
+    """Letterboxed training-set frames (never the held-out set), (n, 3, H, W) float32."""
+    from services.camera.detector import letterbox
+
+    H, W = card["input"]["size_hw"]
+    t = card["training"]
+    d = Path(data_dir) if data_dir else Path("runs/detector/data") / f"train_seed{t['train_seed']}_n{t['train_frames']}"
+    frames = np.load(d / "frames.npy", mmap_mode="r")
+    idx = np.random.default_rng(7).choice(len(frames), min(n_frames, len(frames)), replace=False)
+    out = []
+    for k in np.sort(idx):
+        img, _, _ = letterbox(np.ascontiguousarray(frames[k]), (H, W))
+        out.append(img[..., ::-1].transpose(2, 0, 1).astype(np.float32) / 255.0)
+    return np.stack(out)
+
+
+def quantise_int8(onnx_path: str | Path, n_frames: int = 64, data_dir: str | Path | None = None) -> Path:
+    """Static int8 quantisation (QDQ, per-channel weights) calibrated on simulated frames.
+
+    Writes ``<stem>-int8.onnx`` beside the fp32 model; it shares the fp32 model card.
+    """
+    from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    src = Path(onnx_path)
+    card = json.loads(src.with_suffix(".json").read_text())
+    calib = _calibration_frames(card, n_frames, data_dir)
+
+    class Reader(CalibrationDataReader):
+        def __init__(self):
+            self.it = iter(calib)
+
+        def get_next(self):
+            x = next(self.it, None)
+            return None if x is None else {"images": x[None]}
+
+    pre = src.with_name(src.stem + "-pre.onnx")
+    quant_pre_process(str(src), str(pre), skip_symbolic_shape=True)
+    dst = src.with_name(src.stem + "-int8.onnx")
+    quantize_static(str(pre), str(dst), Reader(), quant_format=QuantFormat.QDQ, per_channel=True,
+                    activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
+                    extra_options={"ActivationSymmetric": False, "WeightSymmetric": True})
+    pre.unlink(missing_ok=True)
+    return dst

@@ -1,0 +1,180 @@
+"""Training loop for the detector: dataset cache, anchors, progress with ETA, checkpoints.
+
+``train(cfg)`` renders the training set with the camera simulator if it is not cached
+(``runs/detector/data/``), fits the nine anchors by k-means on the training boxes, and runs
+AdamW with a warm-up and cosine decay on augmented crops. Every ``log_every`` steps it logs
+loss terms, throughput and the ETA; every ``ckpt_every`` steps and at the end it writes
+``last.pt`` (model, optimiser, step, anchors, config) so an interrupted run resumes where
+it stopped. torch runs on ``threads`` CPU threads (2 on the shared build machine).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from common.logs import kv
+from common.messages import CLASSES
+from services.detector.data import CropDataset, collate, kmeans_anchors
+from services.detector.loss import yolo_loss
+from services.detector.model import build_model
+from simulators.frame_dataset import build_dataset, load_labels
+
+__all__ = ["TrainConfig", "train", "dataset_dir", "load_checkpoint"]
+
+log = logging.getLogger("uavfuse.detector.train")
+
+
+@dataclass
+class TrainConfig:
+    out_dir: str = "runs/detector"
+    train_frames: int = 4000
+    train_seed: int = 1
+    eval_frames: int = 600
+    eval_seed: int = 1001
+    backbone: str = "tiny"
+    widths: tuple = (16, 24, 48, 96, 128, 256)
+    input_size_hw: tuple = (384, 640)  # inference input (letterboxed full frame)
+    crop_px: int = 160
+    crops_per_frame: int = 2
+    batch: int = 32
+    epochs: int = 10
+    lr: float = 2e-3
+    weight_decay: float = 5e-4
+    warmup_steps: int = 200
+    threads: int = 2
+    seed: int = 0
+    log_every: int = 20
+    ckpt_every: int = 200
+    max_minutes: float = 0.0  # 0: no time limit
+    data_scale: float = 0.5
+    extra: dict = field(default_factory=dict)
+
+
+def dataset_dir(cfg: TrainConfig, split: str) -> Path:
+    n, seed = (cfg.train_frames, cfg.train_seed) if split == "train" else (cfg.eval_frames, cfg.eval_seed)
+    return Path(cfg.out_dir) / "data" / f"{split}_seed{seed}_n{n}"
+
+
+def ensure_dataset(cfg: TrainConfig, split: str) -> Path:
+    d = dataset_dir(cfg, split)
+    if (d / "meta.json").exists():
+        return d
+    log.info("rendering dataset %s", kv(split=split, dir=d))
+    if split == "train":
+        build_dataset(d, cfg.train_frames, cfg.train_seed, store="array", scale=cfg.data_scale, frames_per_camera=4,
+                      progress=log.info)
+    else:
+        build_dataset(d, cfg.eval_frames, cfg.eval_seed, store="jpeg", frames_per_camera=4, progress=log.info)
+    return d
+
+
+def fit_anchors(data_dir: Path) -> np.ndarray:
+    meta, recs = load_labels(data_dir)
+    s = float(meta["scale"])
+    wh = [((b[2] - b[0]) * s, (b[3] - b[1]) * s) for r in recs for lab in r["labels"] if lab["detectable"]
+          for b in [lab["bbox_px"]]]
+    return np.round(kmeans_anchors(np.asarray(wh), 9), 1)
+
+
+def load_checkpoint(path: str | Path):
+    """(model in eval mode, checkpoint dict) from a ``.pt`` checkpoint."""
+    ck = torch.load(path, map_location="cpu", weights_only=False)
+    c = ck["config"]
+    model = build_model(len(CLASSES), c["backbone"], tuple(c["widths"]) if c["backbone"] == "tiny" else None)
+    model.load_state_dict(ck["model"])
+    return model.eval(), ck
+
+
+def train(cfg: TrainConfig, resume: bool = True) -> Path:
+    """Train; returns the path of the final checkpoint (``last.pt``)."""
+    torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    out = Path(cfg.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt_path = out / "last.pt"
+    data = ensure_dataset(cfg, "train")
+    ds = CropDataset(data, cfg.crop_px, cfg.crops_per_frame, seed=cfg.seed)
+    model = build_model(len(CLASSES), cfg.backbone, tuple(cfg.widths) if cfg.backbone == "tiny" else None)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    steps_per_epoch = len(ds) // cfg.batch
+    total = steps_per_epoch * cfg.epochs
+    step, history, elapsed0 = 0, [], 0.0
+    if resume and ckpt_path.exists():
+        ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        step, anchors, history = ck["step"], np.asarray(ck["anchors"]), ck.get("history", [])
+        elapsed0 = float(ck.get("elapsed_s", 0.0))
+        log.info("resumed %s", kv(checkpoint=ckpt_path, step=step, of=total))
+    else:
+        anchors = fit_anchors(data)
+        log.info("anchors %s", kv(anchors_px=anchors.tolist()))
+    anchors_t = torch.tensor(anchors, dtype=torch.float32)
+
+    def progress(k: int) -> float:
+        # fraction done: by steps, or by wall time when a time limit is set (whichever is further)
+        frac = k / max(total, 1)
+        if cfg.max_minutes:
+            frac = max(frac, (elapsed0 + time.monotonic() - t_start) / (cfg.max_minutes * 60))
+        return min(1.0, frac)
+
+    def lr_at(k: int) -> float:
+        if k < cfg.warmup_steps:
+            return cfg.lr * (k + 1) / cfg.warmup_steps
+        return cfg.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * progress(k))))
+
+    def save() -> None:
+        tmp = ckpt_path.with_suffix(".tmp")
+        torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step,
+                    "anchors": anchors.tolist(), "config": asdict(cfg), "history": history,
+                    "steps_total": total, "elapsed_s": elapsed0 + time.monotonic() - t_start}, tmp)
+        tmp.replace(ckpt_path)
+
+    t_start, step0 = time.monotonic(), step
+    g = torch.Generator().manual_seed(cfg.seed + step)
+    model.train()
+    running = None
+    while step < total:
+        loader = torch.utils.data.DataLoader(ds, batch_size=cfg.batch, shuffle=True, collate_fn=collate,
+                                             num_workers=0, drop_last=True, generator=g)
+        for x, t, ign in loader:
+            if step >= total:
+                break
+            for pg in opt.param_groups:
+                pg["lr"] = lr_at(step)
+            loss, parts = yolo_loss(model(x), t, anchors_t, ign, len(CLASSES))
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+            opt.step()
+            step += 1
+            running = float(loss) if running is None else 0.95 * running + 0.05 * float(loss)
+            if step % cfg.log_every == 0 or step == total:
+                el = time.monotonic() - t_start
+                rate = (step - step0) / max(el, 1e-9)
+                eta_s = (total - step) / max(rate, 1e-9)
+                if cfg.max_minutes:
+                    eta_s = min(eta_s, max(0.0, cfg.max_minutes * 60 - elapsed0 - el))
+                history.append({"step": step, "loss": running, **parts})
+                log.info("train %s", kv(step=step, of=total, epoch=f"{step / steps_per_epoch:.2f}", loss=running,
+                                        box=parts["box"], obj=parts["obj"], cls=parts["cls"], lr=lr_at(step),
+                                        img_per_s=rate * cfg.batch, eta_min=eta_s / 60))
+            if step % cfg.ckpt_every == 0:
+                save()
+            if cfg.max_minutes and elapsed0 + (time.monotonic() - t_start) > cfg.max_minutes * 60:
+                log.warning("time limit reached %s", kv(step=step, of=total))
+                total = step
+                break
+    save()
+    (out / "train_summary.json").write_text(json.dumps({"steps": step, "config": asdict(cfg),
+                                                        "anchors_px": anchors.tolist(),
+                                                        "history_tail": history[-5:]}, indent=1))
+    return ckpt_path

@@ -1,0 +1,146 @@
+"""Detector datasets from the camera simulator: random scenes, rendered frames, labels on disk.
+
+A scene is a random camera pose and field of view, a random light level and weather, and
+0-5 targets (helicopters, quadrotors, birds) placed in front of the camera at ranges that
+give a log-uniform spread of pixel sizes. Frames go through a JPEG round trip (the camera
+agent receives JPEG) before they are stored.
+
+Each label carries ``detectable``: the target's contrast-to-noise ratio is at least
+``MIN_CNR`` and it is at least ``MIN_HEIGHT_PX`` tall. Training uses only detectable
+targets as positives and the others as *ignore* regions (neither object nor background),
+so night frames teach nothing that the physics does not show; evaluation reports every
+target, so detection weakens in poor light as the physics says.
+
+Layout of a dataset directory:
+
+* ``meta.json``: seed, frame count, source size, stored scale, generator version;
+* ``labels.json``: one record per frame: ``lux``, ``weather``, ``light`` (day/dusk/night),
+  ``labels`` (list of Label dicts, boxes in SOURCE pixels, plus ``detectable``);
+* ``frames.npy`` (``store="array"``): (N, h, w, 3) uint8 BGR at ``scale`` of the source;
+  or ``frames/NNNNN.jpg`` (``store="jpeg"``): full-resolution JPEG files.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from common.camera_model import K_from_fov, PinholeCamera
+from simulators.camera_render import render_frame
+from simulators.environment import Environment
+from simulators.targets import TargetState, draw_params
+
+__all__ = ["random_camera", "random_environment", "random_targets", "build_dataset", "load_labels",
+           "MIN_CNR", "MIN_HEIGHT_PX", "CLASS_MIX"]
+
+MIN_CNR = 1.0
+MIN_HEIGHT_PX = 3.0
+CLASS_MIX = {"helicopter": 0.33, "quadrotor": 0.37, "bird": 0.30}
+JPEG_QUALITY = 90
+
+
+def random_camera(rng: np.random.Generator, image_size_px=(1280, 720)) -> PinholeCamera:
+    """A rooftop camera with random heading, pitch 0-35 deg, hfov 45-100 deg, square pixels."""
+    w, h = image_size_px
+    hfov = np.radians(rng.uniform(45, 100))
+    vfov = 2 * np.arctan(np.tan(hfov / 2) * h / w)
+    K = K_from_fov(w, h, hfov, vfov)
+    pos = np.array([0.0, 0.0, rng.uniform(10, 40)])
+    return PinholeCamera.from_pose(K, pos, rng.uniform(0, 2 * np.pi), np.radians(rng.uniform(0, 35)),
+                                   np.radians(rng.uniform(-3, 3)), (w, h))
+
+
+def random_environment(rng: np.random.Generator) -> Environment:
+    """Light log-uniform within day (300-30000 lux, 55 %), dusk (10-300, 25 %), night (0.3-10)."""
+    r = rng.random()
+    lo, hi = (300, 30000) if r < 0.55 else (10, 300) if r < 0.8 else (0.3, 10)
+    weather = rng.choice(["clear", "haze", "rain"], p=[0.6, 0.25, 0.15])
+    return Environment(float(np.exp(rng.uniform(np.log(lo), np.log(hi)))), str(weather))
+
+
+def random_targets(camera: PinholeCamera, rng: np.random.Generator, t_s: float, n_max: int = 5,
+                   height_px=(4.0, 160.0)) -> list[TargetState]:
+    """0..n_max targets in front of ``camera``; pixel span log-uniform within ``height_px``."""
+    n = int(rng.integers(0, n_max + 1)) if rng.random() > 0.1 else 0
+    w, h = camera.image_size_px
+    out = []
+    classes = list(CLASS_MIX)
+    for i in range(n):
+        cls = classes[int(rng.choice(3, p=list(CLASS_MIX.values())))]
+        params = draw_params(cls, rng)
+        span_px = float(np.exp(rng.uniform(np.log(height_px[0] * 2), np.log(height_px[1] * 2))))
+        range_m = camera.focal_px * params.size_m / span_px
+        uv = rng.uniform((0.02 * w, 0.02 * h), (0.98 * w, 0.98 * h))
+        origin, d = camera.pixel_to_ray(uv)
+        p = origin + d[0] * range_m
+        v = rng.normal(0, 5, 3) * (0.3 if cls == "bird" else 1.0)
+        out.append(TargetState(i, params, t_s, p, v, float(rng.uniform(0, 2 * np.pi))))
+    return out
+
+
+def _record(env: Environment, labels) -> dict:
+    labs = []
+    for lab in labels:
+        d = lab.as_dict()
+        d["detectable"] = bool(lab.cnr >= MIN_CNR and lab.height_px >= MIN_HEIGHT_PX)
+        labs.append(d)
+    return {"lux": env.light_lux, "weather": env.weather, "light": env.light_name, "labels": labs}
+
+
+def build_dataset(out_dir: str | Path, n_frames: int, seed: int, store: str = "array", scale: float = 0.5,
+                  image_size_px=(1280, 720), frames_per_camera: int = 3, progress=None) -> Path:
+    """Render ``n_frames`` random scenes into ``out_dir`` (see the module docstring).
+
+    ``store="array"`` keeps frames resized by ``scale`` in one ``frames.npy`` (training);
+    ``store="jpeg"`` keeps full-resolution JPEG files (held-out evaluation).
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    w, h = image_size_px
+    sw, sh = int(round(w * scale)), int(round(h * scale))
+    arr = None
+    if store == "array":
+        arr = np.lib.format.open_memmap(out / "frames.npy.tmp", mode="w+", dtype=np.uint8, shape=(n_frames, sh, sw, 3))
+    else:
+        (out / "frames").mkdir(exist_ok=True)
+    records = []
+    camera, bg_seed = None, 0
+    t0 = time.monotonic()
+    for k in range(n_frames):
+        if k % frames_per_camera == 0:
+            camera = random_camera(rng, image_size_px)
+            bg_seed = int(rng.integers(1 << 30))
+        env = random_environment(rng)
+        t_s = float(rng.uniform(0, 100))
+        states = random_targets(camera, rng, t_s)
+        bgr, labels = render_frame(camera, states, env, t_s, rng, background=bg_seed)
+        ok, jpg = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+        if store == "array":
+            arr[k] = cv2.resize(cv2.imdecode(jpg, cv2.IMREAD_COLOR), (sw, sh), interpolation=cv2.INTER_AREA)
+        else:
+            (out / "frames" / f"{k:05d}.jpg").write_bytes(jpg.tobytes())
+        records.append(_record(env, labels))
+        if progress and (k + 1) % 200 == 0:
+            el = time.monotonic() - t0
+            progress(f"rendered {k + 1}/{n_frames} frames eta_s={el / (k + 1) * (n_frames - k - 1):.0f}")
+    if arr is not None:
+        arr.flush()
+        del arr
+        (out / "frames.npy.tmp").rename(out / "frames.npy")
+    (out / "labels.json").write_text(json.dumps(records))
+    (out / "meta.json").write_text(json.dumps({"seed": seed, "n_frames": n_frames, "source_size_px": [w, h],
+                                               "scale": scale if store == "array" else 1.0, "store": store,
+                                               "min_cnr": MIN_CNR, "min_height_px": MIN_HEIGHT_PX,
+                                               "version": 1}))
+    return out
+
+
+def load_labels(data_dir: str | Path) -> tuple[dict, list[dict]]:
+    """(meta, per-frame records) of a dataset directory."""
+    d = Path(data_dir)
+    return json.loads((d / "meta.json").read_text()), json.loads((d / "labels.json").read_text())
