@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -59,11 +60,13 @@ class PlayStats:
     max_lag_s: float = 0.0
     produce_s: dict[str, float] = field(default_factory=dict)  # CPU wall per sensor id, seconds
     wall_s: float = 0.0
+    cpu_s: float = 0.0  # this process's user + system CPU over the playback, seconds
 
     def as_dict(self) -> dict:
         return {"frames": self.frames, "dwells": self.dwells, "bytes_out": self.bytes_out,
                 "late_skipped": self.late_skipped, "max_lag_s": round(self.max_lag_s, 4),
-                "produce_s": {k: round(v, 3) for k, v in self.produce_s.items()}, "wall_s": round(self.wall_s, 3)}
+                "produce_s": {k: round(v, 3) for k, v in self.produce_s.items()}, "wall_s": round(self.wall_s, 3),
+                "cpu_s": round(self.cpu_s, 3)}
 
 
 class Player:
@@ -104,6 +107,18 @@ class Player:
         wanted = set(self.sensor_ids)
         self.ticks = [t for t in sensor_schedule(site, scenario.duration_s, self.rate_scale, scenario.sensor_rates_hz)
                       if t.sensor_id in wanted and t.kind not in self.missing]
+
+    def ready_offset_s(self, tick: SensorTick) -> float:
+        """When the data of a tick exists after its capture stamp: 0 for a frame, the dwell length for a dwell."""
+        return 0.0 if tick.kind == "camera" else self._rad_cfg[tick.sensor_id].waveform.dwell_s
+
+    def warm_up(self) -> None:
+        """Produce each played sensor's first tick once (builds renderer caches before the clock starts)."""
+        seen = set()
+        for tick in self.ticks:
+            if tick.sensor_id not in seen:
+                seen.add(tick.sensor_id)
+                self.produce(tick, 0)
 
     def key(self, tick: SensorTick) -> str:
         return keys.frames(self.scenario.site.site.name, tick.rooftop, tick.kind, tick.sensor_id)
@@ -149,6 +164,22 @@ class Player:
         return msg, []
 
 
+def _sleep_until(t_mono: float, stop) -> bool:
+    """Sleep until the monotonic instant ``t_mono``; False if ``stop`` was set meanwhile."""
+    while True:
+        if stop is not None and stop.is_set():
+            return False
+        now = time.monotonic()
+        if now >= t_mono:
+            return True
+        time.sleep(min(0.05, t_mono - now))
+
+
+def _cpu_s() -> float:
+    t = os.times()
+    return t.user + t.system
+
+
 def play(player: Player, put: Callable[[str, bytes], None], *, t0_ns: int | None = None, speed: float = 1.0,
          truth_path: str | Path | None = None, stop=None, max_lag_s: float = 0.5,
          on_progress: Callable[[float, float], None] | None = None) -> PlayStats:
@@ -172,19 +203,18 @@ def play(player: Player, put: Callable[[str, bytes], None], *, t0_ns: int | None
     truth = TruthWriter(truth_path, player.scenario, t0) if truth_path else None
     wall0 = time.monotonic() + (t0 - time.time_ns()) / 1e9  # monotonic instant of scenario t = 0
     last_progress = 0.0
+    cpu0 = _cpu_s()
     try:
+        est_s: dict[str, float] = {}  # running estimate of each sensor's produce time, seconds
         for tick in player.ticks:
-            slot = wall0 + tick.t_s / speed
-            while True:
-                now = time.monotonic()
-                if stop is not None and stop.is_set():
-                    return stats
-                if now >= slot:
-                    break
-                time.sleep(min(0.05, slot - now))
-            lag = time.monotonic() - slot
-            stats.max_lag_s = max(stats.max_lag_s, lag)
+            # a real sensor delivers a frame at its capture time and a dwell once it is complete
+            deliver = wall0 + (tick.t_s + player.ready_offset_s(tick)) / speed
+            start = deliver - min(1.0, 1.5 * est_s.get(tick.sensor_id, 0.05) + 0.01)
+            if not _sleep_until(start, stop):
+                return stats
+            lag = time.monotonic() - deliver
             if lag > max_lag_s:
+                stats.max_lag_s = max(stats.max_lag_s, lag)
                 stats.late_skipped += 1
                 continue
             stamp = t0 + int(round(tick.t_s * 1e9))
@@ -192,7 +222,12 @@ def play(player: Player, put: Callable[[str, bytes], None], *, t0_ns: int | None
             c0 = time.perf_counter()
             msg, _ = player.produce(tick, stamp, states)
             payload = encode(msg)
-            stats.produce_s[tick.sensor_id] = stats.produce_s.get(tick.sensor_id, 0.0) + time.perf_counter() - c0
+            took = time.perf_counter() - c0
+            est_s[tick.sensor_id] = took if tick.sensor_id not in est_s else 0.7 * est_s[tick.sensor_id] + 0.3 * took
+            stats.produce_s[tick.sensor_id] = stats.produce_s.get(tick.sensor_id, 0.0) + took
+            if not _sleep_until(deliver, stop):
+                return stats
+            stats.max_lag_s = max(stats.max_lag_s, time.monotonic() - deliver)
             put(player.key(tick), payload)
             stats.bytes_out += len(payload)
             if tick.kind == "camera":
@@ -213,6 +248,7 @@ def play(player: Player, put: Callable[[str, bytes], None], *, t0_ns: int | None
         return stats
     finally:
         stats.wall_s = time.monotonic() - wall0
+        stats.cpu_s = _cpu_s() - cpu0
         if truth is not None:
             truth.close()
 

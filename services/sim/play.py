@@ -85,6 +85,7 @@ def run_play(args: argparse.Namespace) -> int:
             if args.t0_from_stdin:
                 for key in {player.key(t) for t in player.ticks}:
                     bus.publisher(key)  # declare every publisher before the start signal
+                player.warm_up()
                 log.info("connected; waiting for t0 on stdin")
                 line = _read_start_line(stop)
                 if not line.strip():

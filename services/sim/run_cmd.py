@@ -60,6 +60,9 @@ def execute(scenario, run_dir: Path, *, rooftops=None, speed=1.0, log_level="war
     recorded = load_jsonl(result.recorded) if result.recorded else []
     summary = score_run(scenario, result.t0_ns or 0, truth, recorded, result.play_wall_s or None)
     rec_tail = [r for r in recorded if r.get("type") == "recorder_summary"]
+    for name, st in result.statuses.items():  # playbacks measure their own CPU (they exit first)
+        if name.startswith("playback:") and isinstance(st, dict) and "cpu_s" in st:
+            result.cpu_s["play-" + name.split("playback-", 1)[-1]] = st["cpu_s"]
     summary["run"] = {
         "run_dir": str(result.run_dir), "rooftops": result.plan.rooftops, "speed": speed,
         "processes": result.exits, "not_started": result.plan.missing, "crashed": result.crashed,
