@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from common.config import RadarDetectionSettings
-from services.radar.classifier import UNIFORM, Classifier
+from services.radar.classifier import Classifier, feature_vector, gated_scores, probs_to_scores
 from services.radar.detection import RangeDetection, detect_targets, integrate, suppress_clutter
 from services.radar.direction import Direction, estimate_direction
 from services.radar.dwell_check import Dwell
@@ -95,10 +95,8 @@ def process_dwell(dwell: Dwell, settings: RadarDetectionSettings, classifier: Cl
         tc = time.perf_counter()
         feats = microdoppler_features(x_kb, spec, dwell.prf_hz, dwell.wavelength_m, noise, dirn.el_rad)
         td = time.perf_counter()
-        if classifier is None or det.snr_db < settings.microdoppler_min_snr_db:
-            scores = dict(UNIFORM)
-        else:
-            scores = classifier.scores(feats, det.snr_db)
+        scores = probs_to_scores(gated_scores(classifier, feature_vector(feats, det.snr_db)[None],
+                                              np.array([det.snr_db]), settings.microdoppler_min_snr_db)[0])
         label = max(scores, key=scores.get)
         blades, rate = blade_count_and_rate(label, feats) if max(scores.values()) > 0.5 else (None, None)
         range_std = dwell.range_bin_m * max(0.15, 1.0 / np.sqrt(10 ** (det.snr_db / 10)))

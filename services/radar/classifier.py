@@ -17,7 +17,8 @@ import numpy as np
 from common.messages import CLASSES
 from services.radar.microdoppler import MicroFeatures
 
-__all__ = ["FEATURE_NAMES", "feature_vector", "Classifier", "UNIFORM", "DEFAULT_MODEL_PATH"]
+__all__ = ["FEATURE_NAMES", "feature_vector", "Classifier", "UNIFORM", "DEFAULT_MODEL_PATH", "gated_scores",
+           "probs_to_scores"]
 
 UNIFORM = {c: 1.0 / len(CLASSES) for c in CLASSES}
 DEFAULT_MODEL_PATH = Path(__file__).resolve().parents[2] / "deploy" / "models" / "radar_classifier.onnx"
@@ -60,7 +61,25 @@ class Classifier:
         return self._sess.run(None, {self._input: np.asarray(X, np.float32)})[0]
 
     def scores(self, feats: MicroFeatures, snr_db: float) -> dict[str, float]:
-        p = self.probs(feature_vector(feats, snr_db)[None])[0]
-        p = np.clip(p.astype(float), 0.0, 1.0)
-        p = p / p.sum()
-        return {c: float(v) for c, v in zip(CLASSES, p)}
+        return probs_to_scores(self.probs(feature_vector(feats, snr_db)[None])[0])
+
+
+def probs_to_scores(p: np.ndarray) -> dict[str, float]:
+    p = np.clip(np.asarray(p, float), 0.0, 1.0)
+    p = p / p.sum()
+    return {c: float(v) for c, v in zip(CLASSES, p)}
+
+
+def gated_scores(classifier: "Classifier | None", X: np.ndarray, snr_db: np.ndarray,
+                 microdoppler_min_snr_db: float) -> np.ndarray:
+    """(n, 3) scores as the agent reports them: uniform below the micro-Doppler SNR.
+
+    Below ``microdoppler_min_snr_db`` (or with no model) the blade signature is not
+    extracted reliably and the radar says so with uninformative scores.
+    """
+    X = np.atleast_2d(X)
+    out = np.full((X.shape[0], len(CLASSES)), 1.0 / len(CLASSES))
+    ok = np.asarray(snr_db) >= microdoppler_min_snr_db
+    if classifier is not None and ok.any():
+        out[ok] = classifier.probs(X[ok])
+    return out
