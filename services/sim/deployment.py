@@ -91,7 +91,8 @@ def plan_run(scenario, run_dir: Path, port: int, rooftops: int | None = None,
             if kind not in COMMANDS:
                 plan.missing.append(f"{kind} agent for {s.id} (no `uavfuse {kind}` command installed)")
                 continue
-            extra = ["--source", "zenoh"] if kind == "camera" else []
+            # cameras share two cores: one onnxruntime thread each
+            extra = ["--source", "zenoh", "--threads", "1"] if kind == "camera" else []
             plan.agents[f"{kind}-{s.id}"] = _uavfuse(kind, *common, flag, s.id, *extra)
             plan.tokens[keys.presence(name, s.rooftop, kind, s.id)] = f"{kind}-{s.id}"
     if "fusion" in without:
