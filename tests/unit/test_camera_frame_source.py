@@ -125,3 +125,72 @@ def test_unreachable_stream_retries_with_backoff_and_closes_fast():
     # 0.05, 0.1, 0.2, 0.2, ... : several attempts in 0.8 s, but not a busy loop
     assert 3 <= src.stats["reconnects"] <= 12, src.stats
     assert rej.counts["source_down"] == src.stats["reconnects"]
+
+
+class _MjpegServer:
+    """A real HTTP MJPEG camera (multipart/x-mixed-replace) that can drop and refuse streams."""
+
+    def __init__(self):
+        import threading
+        from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+        ok, buf = cv2.imencode(".jpg", np.full((60, 80, 3), 90, np.uint8))
+        jpg = buf.tobytes()
+        self.drop = threading.Event()
+        self.refuse = threading.Event()
+        outer = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def log_message(self, *a):
+                pass
+
+            def do_GET(self):
+                if outer.refuse.is_set():
+                    self.send_error(503)
+                    return
+                self.send_response(200)
+                self.send_header("Content-Type", "multipart/x-mixed-replace; boundary=frame")
+                self.end_headers()
+                try:
+                    while not outer.drop.is_set():
+                        self.wfile.write(b"--frame\r\nContent-Type: image/jpeg\r\nContent-Length: %d\r\n\r\n"
+                                         % len(jpg) + jpg + b"\r\n")
+                        time.sleep(0.03)
+                except (BrokenPipeError, ConnectionResetError):
+                    pass
+
+        self.srv = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.srv.daemon_threads = True
+        threading.Thread(target=self.srv.serve_forever, daemon=True).start()
+        self.url = f"http://127.0.0.1:{self.srv.server_address[1]}/cam.mjpg"
+
+    def close(self):
+        self.srv.shutdown()
+        self.srv.server_close()
+
+
+def _frames_within(src, seconds):
+    n, deadline = 0, time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        if src.read(0.1) is not None:
+            n += 1
+    return n
+
+
+def test_live_stream_that_drops_is_reopened_with_backoff():
+    cam = _MjpegServer()
+    rej = RejectCounter(LOG)
+    src = CaptureSource(cam.url, rej, backoff_s=(0.05, 0.2))
+    try:
+        assert _frames_within(src, 0.6) >= 3
+        cam.refuse.set()   # the camera goes away: the open stream ends, reconnects are refused
+        cam.drop.set()
+        time.sleep(0.6)
+        assert rej.counts["read_failed"] >= 1 and src.stats["reconnects"] >= 1
+        _frames_within(src, 0.1)
+        cam.drop.clear()   # and comes back
+        cam.refuse.clear()
+        assert _frames_within(src, 2.0) >= 3, (src.stats, rej.as_dict())
+    finally:
+        src.close()
+        cam.close()
