@@ -137,3 +137,34 @@ def test_camera_agent_process(router, tmp_path):
                 agent.wait()
     text = log_path.read_text()
     assert "status fps=" in text and "rejected reason=malformed" in text
+
+
+def test_camera_agent_video_file_source(router, tmp_path):
+    """``--source FILE``: OpenCV capture, paced at the file's rate, wall-clock stamps, exit 0 at its end."""
+    model = default_model_path()
+    if model is None or not model.is_file():
+        pytest.skip("no detector model in deploy/models (set UAVFUSE_CAMERA_MODEL to run against another)")
+    site = load_site(SITES / "demo.toml")
+    roof = site.camera(CAMERA).rooftop
+    clip = tmp_path / "clip.avi"
+    writer = cv2.VideoWriter(str(clip), cv2.VideoWriter_fourcc(*"MJPG"), 10, (1280, 720))
+    frames = [cv2.imdecode(np.frombuffer(j, np.uint8), cv2.IMREAD_COLOR) for j in _frames(2)]
+    for k in range(15):
+        writer.write(frames[k % 2])
+    writer.release()
+    with Bus(site.bus.model_copy(update={"connect": [router]})) as bus:
+        dets = bus.subscribe(keys.detections(site.site.name, roof, "camera", CAMERA))
+        t_start = time.time_ns()
+        agent = subprocess.run(
+            uavfuse_cmd("camera", "--site", str(SITES / "demo.toml"), "--camera", CAMERA, "--connect", router,
+                        "--model", str(model), "--source", str(clip)),
+            cwd=ROOT, capture_output=True, text=True, timeout=60, env={**os.environ, "PYTHONPATH": str(ROOT)})
+        assert agent.returncode == 0, agent.stdout + agent.stderr
+        time.sleep(0.3)
+        msgs = [decode(r.payload, CameraDetections) for r in dets.drain()]
+    assert len(msgs) >= 10, agent.stderr[-2000:]
+    stamps = np.array([m.stamp_ns for m in msgs])
+    assert stamps[0] > t_start and np.all(np.diff(stamps) > 0)
+    # paced at the file's 10 fps, not decoded as fast as possible
+    assert np.median(np.diff(stamps)) / 1e9 > 0.07
+    assert "video file ended" in agent.stderr
