@@ -19,14 +19,18 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import pickle
 import statistics
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
-import scipy.signal
+# as in the radar agent: single-threaded BLAS (worker threads only spin on a shared 2-core box)
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+import scipy.signal  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -46,13 +50,15 @@ RESULTS = ROOT / "benchmarks" / "results"
 
 
 def _median_ms(f, n):
+    """(median wall ms, median CPU ms) of ``n`` calls after one warm-up."""
     f()
-    ts = []
+    ts, cs = [], []
     for _ in range(n):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         f()
         ts.append((time.perf_counter() - t) * 1e3)
-    return statistics.median(ts), ts
+        cs.append((time.process_time() - c) * 1e3)
+    return statistics.median(ts), statistics.median(cs)
 
 
 def performance(n_rep: int) -> dict:
@@ -66,7 +72,13 @@ def performance(n_rep: int) -> dict:
     dwell = check_dwell(dwell_message(r, g, x, 0, 0))
     clf = Classifier() if DEFAULT_MODEL_PATH.is_file() else None
     bw = (np.radians(r.link.beamwidth_az_deg), np.radians(r.link.beamwidth_el_deg))
-    runs = [process_dwell(dwell, r.detection, clf, *bw) for _ in range(n_rep + 1)][1:]
+    runs, cpu_ms = [], []
+    for i in range(n_rep + 1):
+        c0 = time.process_time()
+        res = process_dwell(dwell, r.detection, clf, *bw)
+        if i:
+            cpu_ms.append((time.process_time() - c0) * 1e3)
+            runs.append(res)
     total = [res.timings_ms["total"] for res in runs]
     stages = {s: statistics.median(res.timings_ms[s] for res in runs) for s in STAGES}
     med_total = statistics.median(total)
@@ -83,12 +95,12 @@ def performance(n_rep: int) -> dict:
     sft = gabor_transform(dwell.prf_hz)
     K = xin.shape[-1]
     p0, p1 = sft.lower_border_end[1], sft.upper_border_begin(K)[1]
-    gab_lib, _ = _median_ms(lambda: sft.spectrogram(xin, p0=p0, p1=p1, axis=-1), n_rep)
-    gab_batched, _ = _median_ms(lambda: stft_frames_power(sft, xin, p0, p1), n_rep)
+    gab_lib, gab_lib_cpu = _median_ms(lambda: sft.spectrogram(xin, p0=p0, p1=p1, axis=-1), n_rep)
+    gab_batched, gab_batched_cpu = _median_ms(lambda: stft_frames_power(sft, xin, p0, p1), n_rep)
     sigma = float(np.sqrt(np.sum(np.arange(sft.m_num) ** 2 * sft.win ** 2) / np.sum(sft.win ** 2)
                           - (np.sum(np.arange(sft.m_num) * sft.win ** 2) / np.sum(sft.win ** 2)) ** 2) * np.sqrt(2))
     win = scipy.signal.windows.gaussian(sft.m_num, std=sigma)
-    plain, _ = _median_ms(lambda: scipy.signal.stft(xin, fs=dwell.prf_hz, window=win, nperseg=sft.m_num,
+    plain, plain_cpu = _median_ms(lambda: scipy.signal.stft(xin, fs=dwell.prf_hz, window=win, nperseg=sft.m_num,
                                                     noverlap=sft.m_num - sft.hop, nfft=sft.mfft,
                                                     return_onesided=False, boundary=None, padded=False), n_rep)
     synth = {}
@@ -99,19 +111,21 @@ def performance(n_rep: int) -> dict:
         sts = [TargetState(i, draw_params(c, rng), 0.0, gg.rae_to_enu(
             rr.waveform.range_offset_m + (10 + 15 * i) * rr.waveform.range_bin_m, rr.yaw_rad, rr.pitch_rad),
             np.ones(3)) for i, c in enumerate(CLASSES)]
-        ms, _ = _median_ms(lambda: synthesize_dwell(rr, gg, sts, 0.0, rng), max(3, n_rep // 5))
+        ms, ms_cpu = _median_ms(lambda: synthesize_dwell(rr, gg, sts, 0.0, rng), max(3, n_rep // 5))
         wf = rr.waveform
         synth[rid] = {"targets": 3, "shape": [len(wf.rx_positions_m), wf.chirps_per_dwell, wf.samples_per_chirp],
-                      "median_ms": round(ms, 2),
+                      "median_ms": round(ms, 2), "median_cpu_ms": round(ms_cpu, 2),
                       "stream_mb_per_s": round(8 * len(wf.rx_positions_m) * wf.chirps_per_dwell * wf.samples_per_chirp
                                                * rr.dwell_rate_hz / 1e6, 2)}
     return {"dwell_shape": list(dwell.samples.shape), "repeats": n_rep, "chain_median_ms": round(med_total, 2),
+            "chain_median_cpu_ms": round(statistics.median(cpu_ms), 2), "load_average_1min": os.getloadavg()[0],
             "chain_p90_ms": round(float(np.percentile(total, 90)), 2),
             "stage_median_ms": {k: round(v, 3) for k, v in stages.items()},
             "stage_share": {k: round(v / max(sum(stages.values()), 1e-9), 3) for k, v in stages.items()},
-            "gabor_compare_ms": {"ShortTimeFFT.spectrogram": round(gab_lib, 3),
-                                 "chain batched frames (same transform)": round(gab_batched, 3),
-                                 "scipy.signal.stft (same window/hop/nfft)": round(plain, 3)},
+            "gabor_compare_ms": {"ShortTimeFFT.spectrogram": [round(gab_lib, 3), round(gab_lib_cpu, 3)],
+                                 "chain batched frames (same transform)": [round(gab_batched, 3),
+                                                                           round(gab_batched_cpu, 3)],
+                                 "scipy.signal.stft (same window/hop/nfft)": [round(plain, 3), round(plain_cpu, 3)]},
             "gabor_input_shape": list(xin.shape), "synthesis": synth}
 
 
@@ -184,20 +198,22 @@ def accuracy(samples, clf, gate_db: dict[str, float]) -> dict:
 def _md(perf: dict | None, acc: dict | None) -> str:
     out = ["## Radar (FMCW chain, micro-Doppler classifier)\n"]
     if perf:
-        out.append(f"One demo-radar dwell {tuple(perf['dwell_shape'])} through the whole chain: median "
-                   f"**{perf['chain_median_ms']} ms** (p90 {perf['chain_p90_ms']} ms, {perf['repeats']} repeats; "
-                   "target <= 10 ms).\n")
+        out.append(f"One demo-radar dwell {tuple(perf['dwell_shape'])} through the whole chain: median wall "
+                   f"**{perf['chain_median_ms']} ms**, median CPU **{perf['chain_median_cpu_ms']} ms** (p90 wall "
+                   f"{perf['chain_p90_ms']} ms, {perf['repeats']} repeats, 1-min load average "
+                   f"{perf['load_average_1min']:.1f} on {os.cpu_count()} cores; target <= 10 ms).\n")
         out.append("| stage | median ms | share |\n|---|---|---|")
         for k, v in perf["stage_median_ms"].items():
             out.append(f"| {k} | {v} | {perf['stage_share'][k]:.0%} |")
         out.append(f"\nGabor stage on the same {tuple(perf['gabor_input_shape'])} input (median ms):\n")
-        out.append("| implementation | ms |\n|---|---|")
+        out.append("| implementation | wall ms | CPU ms |\n|---|---|---|")
         for k, v in perf["gabor_compare_ms"].items():
-            out.append(f"| {k} | {v} |")
+            out.append(f"| {k} | {v[0]} | {v[1]} |")
         out.append("\nEcho synthesis (3 targets, clutter, noise; target < 100 ms):\n")
-        out.append("| radar | dwell shape | median ms | raw stream MB/s |\n|---|---|---|---|")
+        out.append("| radar | dwell shape | median wall ms | median CPU ms | raw stream MB/s |\n|---|---|---|---|---|")
         for k, v in perf["synthesis"].items():
-            out.append(f"| {k} | {tuple(v['shape'])} | {v['median_ms']} | {v['stream_mb_per_s']} |")
+            out.append(f"| {k} | {tuple(v['shape'])} | {v['median_ms']} | {v['median_cpu_ms']} | "
+                       f"{v['stream_mb_per_s']} |")
     if acc:
         out.append(f"\nAccuracy on {acc['n_samples']} held-out simulated dwells (classifier trained on another "
                    f"seed): detection rate {acc['detection_rate']}, class accuracy at SNR >= 10 dB "

@@ -1,0 +1,57 @@
+"""The radar agent's processing edge without the bus: decode, reject, publish; the analyze command."""
+
+import json
+
+import numpy as np
+
+from common.codec import decode, encode
+from common.config import load_site
+from common.dwell_file import save_dwell
+from common.messages import RadarDetections
+from common.sensors import build_radar_geometry
+from services.cli import main
+from services.radar.agent import RadarAgent
+from simulators.radar_echo import dwell_message, synthesize_dwell
+from simulators.targets import TargetState, draw_params
+from tests.conftest import SITES
+
+
+def _dwell():
+    site = load_site(SITES / "demo.toml")
+    r = site.radar("west-radar")
+    g = build_radar_geometry(site, r)
+    rng = np.random.default_rng(4)
+    st = TargetState(1, draw_params("helicopter", rng), 0.0, g.rae_to_enu(110.0, r.yaw_rad, r.pitch_rad),
+                     np.array([3.0, 3.0, 0.0]))
+    return site, r, dwell_message(r, g, synthesize_dwell(r, g, [st], 0.0, rng), 2_000_000_000, 3)
+
+
+def test_agent_rejects_bad_input_by_reason_and_publishes_good_dwells():
+    site, r, msg = _dwell()
+    agent = RadarAgent(site.site.name, r, None)
+    assert agent.handle_payload(b"\xc1not msgpack", "t") is None
+    assert agent.handle_payload(encode(msg.model_copy(update={"radar_id": "east-radar"})), "t") is None
+    x = np.frombuffer(msg.samples, np.complex64).copy()
+    x[0] = np.inf
+    assert agent.handle_payload(encode(msg.model_copy(update={"samples": x.tobytes()})), "t") is None
+    out = agent.handle_payload(encode(msg), "t")
+    assert agent.rejects.as_dict() == {"malformed": 1, "wrong_radar": 1, "nan_samples": 1}
+    det = decode(out, RadarDetections)
+    assert det.rooftop == "west" and det.seq == 3 and len(det.detections) == 1
+    assert det.stamp_ns == 2_000_000_000 + round(r.waveform.dwell_s / 2 * 1e9)  # the dwell centre
+    assert abs(det.detections[0].range_m - 110.0) < r.waveform.range_bin_m
+    assert agent.status()["dwells"] == 1
+
+
+def test_analyze_command_prints_json_and_plots(tmp_path, capsys):
+    _, _, msg = _dwell()
+    save_dwell(tmp_path / "d.npz", msg)
+    rc = main(["radar", "analyze", str(tmp_path / "d.npz"), "--json", "--plot", str(tmp_path / "p.png"),
+               "--site", str(SITES / "demo.toml"), "--radar", "west-radar"])
+    assert rc == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert len(rows) == 1 and abs(rows[0]["range_m"] - 110.0) < 3.0
+    assert set(rows[0]) >= {"range_m", "az_deg", "el_deg", "radial_velocity_mps", "snr_db", "flash_rate_hz",
+                            "rotation_rate_hz", "blade_count", "class_scores"}
+    assert (tmp_path / "p.png").stat().st_size > 10_000
+    assert main(["radar", "analyze", str(tmp_path / "missing.npz")]) == 4

@@ -1,0 +1,54 @@
+"""The radar classifier: an ONNX model trained here, run by onnxruntime, on fresh simulated dwells."""
+
+import json
+
+import numpy as np
+import onnx
+
+from common.config import load_site
+from common.messages import CLASSES
+from common.sensors import build_radar_geometry
+from services.radar.chain import process_dwell
+from services.radar.classifier import DEFAULT_MODEL_PATH, FEATURE_NAMES, Classifier
+from services.radar.dwell_check import check_dwell
+from simulators.radar_echo import dwell_message, synthesize_dwell
+from simulators.targets import TargetState, draw_params
+from tests.conftest import ROOT, SITES
+
+
+def test_model_is_an_onnx_graph_over_the_feature_vector():
+    model = onnx.load(str(DEFAULT_MODEL_PATH))
+    onnx.checker.check_model(model)
+    assert [i.name for i in model.graph.input] == ["features"]
+    clf = Classifier()
+    rng = np.random.default_rng(0)
+    p = clf.probs(rng.normal(size=(5, len(FEATURE_NAMES))).astype(np.float32))
+    assert p.shape == (5, 3) and np.allclose(p.sum(axis=1), 1, atol=1e-5) and (p >= 0).all()
+
+
+def test_classifies_fresh_high_snr_dwells():
+    site = load_site(SITES / "demo.toml")
+    r = site.radar("east-radar")  # the model was trained on west-radar and rad0 dwells only
+    g = build_radar_geometry(site, r)
+    clf = Classifier()
+    rng = np.random.default_rng(777)
+    right = 0
+    for k in range(9):
+        cls = CLASSES[k % 3]
+        st = TargetState(k, draw_params(cls, rng), 0.0,
+                         g.rae_to_enu(rng.uniform(70, 150), r.yaw_rad + rng.uniform(-0.3, 0.3), r.pitch_rad),
+                         rng.uniform(-6, 6, 3))
+        x = synthesize_dwell(r, g, [st], 0.0, rng)
+        res = process_dwell(check_dwell(dwell_message(r, g, x, 0, k)), r.detection, clf)
+        assert len(res.targets) >= 1
+        t = max(res.targets, key=lambda t: t.detection.snr_db)
+        right += t.label == cls
+        assert abs(sum(t.class_scores.values()) - 1) < 1e-6
+    assert right >= 8
+
+
+def test_recall_precision_table_for_fusion():
+    table = json.loads((ROOT / "deploy" / "models" / "radar_recall_precision.json").read_text())
+    for key in ("recall", "precision"):
+        assert set(table[key]) == set(CLASSES)
+        assert all(0.0 <= v <= 1.0 for v in table[key].values())
