@@ -32,15 +32,15 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from common import keys  # noqa: E402
-from common.bus import Bus  # noqa: E402
-from common.codec import decode, encode  # noqa: E402
-from common.config import load_site  # noqa: E402
-from common.messages import CameraDetections, CameraFrame  # noqa: E402
-from common.sensors import build_cameras  # noqa: E402
-from services.camera.agent import CameraAgent, default_model_path  # noqa: E402
-from services.camera.frame_source import Frame  # noqa: E402
-from tests.conftest import free_port, start_router, stop_process, uavfuse_cmd  # noqa: E402
+from common import keys
+from common.bus import Bus
+from common.codec import decode, encode
+from common.config import load_site
+from common.messages import CameraDetections, CameraFrame
+from common.sensors import build_cameras
+from services.camera.agent import CameraAgent, default_model_path
+from services.camera.frame_source import Frame
+from tests.conftest import free_port, start_router, stop_process, uavfuse_cmd
 
 RESULTS = ROOT / "benchmarks" / "results"
 SITE = ROOT / "deploy" / "sites" / "demo.toml"
@@ -63,7 +63,7 @@ def render_jpegs(n: int = 6) -> list[bytes]:
             p = cam.position_enu_m + cam.R_enu_from_cam @ (np.array(p_cam) + np.array([0.4 * k, 0.0, 0.0]))
             states.append(TargetState(i + 1, par, 0.1 * k, p, np.array([4.0, 0.0, 0.0])))
         img, _ = render_frame(cam, states, Environment.preset("day"), 0.1 * k, rng)
-        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 90])
+        _, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 90])
         out.append(buf.tobytes())
     return out
 
@@ -84,7 +84,7 @@ def in_process(model: Path, jpegs: list[bytes], n_frames: int = 200) -> dict:
         msg_in = decode(p, CameraFrame, max_bytes=17 * 2**20)
         bgr = cv2.imdecode(np.frombuffer(msg_in.jpeg, np.uint8), cv2.IMREAD_COLOR)
         t1 = time.perf_counter()
-        blob, s, pad = det.preprocess(bgr)
+        blob, _, _ = det.preprocess(bgr)
         t2 = time.perf_counter()
         outs = det.infer(blob)
         t3 = time.perf_counter()
@@ -216,20 +216,20 @@ def main() -> int:
     st = a["stages_ms_median"]
     c, o = b["closed_loop"], b["open_loop"]
     md = ["## camera_agent", "",
-          f"Whole camera pipeline, single camera `{CAMERA}` (1280x720, simulator frames, three targets, JPEG "
-          f"~{res['jpeg_kb_mean']:.0f} kB), model `{a['model']}` at input {a['input_size_hw'][0]}x"
-          f"{a['input_size_hw'][1]}, onnxruntime 2 threads. Load average at start {load[0]:.1f} (shared "
-          "machine: other engineers' jobs run alongside, so these are upper bounds on time).", "",
+          (f"Whole camera pipeline, single camera `{CAMERA}` (1280x720, simulator frames, three targets, JPEG "
+           f"~{res['jpeg_kb_mean']:.0f} kB), model `{a['model']}` at input {a['input_size_hw'][0]}x"
+           f"{a['input_size_hw'][1]}, onnxruntime 2 threads. Load average at start {load[0]:.1f} (shared "
+           "machine: other engineers' jobs run alongside, so these are upper bounds on time)."), "",
           "| stage (in process) | median ms |", "|---|---|"]
     for k, v in st.items():
         md.append(f"| {k} | {v:.2f} |")
     md += [f"| **total** | **{a['total_ms']:.2f}** ({a['fps']:.1f} frames/s) |", "",
            "| real processes (router + `uavfuse camera` + publisher, TCP loopback) | value |", "|---|---|",
            f"| closed loop: sustained rate | {c['fps']:.1f} frames/s |",
-           f"| closed loop: capture -> detections latency median / p90 | {c['latency_ms_median']:.1f} / "
-           f"{c['latency_ms_p90']:.1f} ms |",
-           f"| open loop at {o['sent_fps']:.0f} fps: delivered | {o['delivered']} of {o['sent']} "
-           f"({o['delivered_fps']:.1f} frames/s), agent skipped {o['skipped_by_agent']} |",
+           (f"| closed loop: capture -> detections latency median / p90 | {c['latency_ms_median']:.1f} / "
+            f"{c['latency_ms_p90']:.1f} ms |"),
+           (f"| open loop at {o['sent_fps']:.0f} fps: delivered | {o['delivered']} of {o['sent']} "
+            f"({o['delivered_fps']:.1f} frames/s), agent skipped {o['skipped_by_agent']} |"),
            f"| open loop latency median / p90 | {o['latency_ms_median']:.1f} / {o['latency_ms_p90']:.1f} ms |",
            f"| SIGTERM to exit | {b['sigterm_exit_s']:.2f} s (exit code {b['exit_code']}) |", ""]
     (RESULTS / "camera_agent.md").write_text("\n".join(md))

@@ -35,7 +35,7 @@ from services.camera.frame_source import CaptureSource, Frame, SourceUnavailable
 from services.camera.preview import PreviewWriter
 from services.common_args import add_service_arguments, load_site_or_exit
 
-__all__ = ["CameraAgent", "add_arguments", "run", "default_model_path"]
+__all__ = ["CameraAgent", "add_arguments", "default_model_path", "run"]
 
 log = logging.getLogger("uavfuse.camera")
 ROOT = Path(__file__).resolve().parents[2]
@@ -177,13 +177,13 @@ class CameraAgent:
             self.counters["frames"] += 1
             try:
                 msg = self.process(frame)
-            except Exception as err:  # a detector or tracker failure on one frame must not stop the agent
+            except Exception as err:  # noqa: BLE001 - a detector/tracker failure on one frame must not stop the agent
                 self.last_error = f"{type(err).__name__}: {err}"
                 self.rejects.reject("processing_error", self.last_error, source=self.camera_id)
                 continue
             try:
                 publisher.put(encode(msg))
-            except Exception as err:
+            except Exception as err:  # noqa: BLE001 - zenoh errors on a closing session: count, go on
                 self.last_error = f"publish: {type(err).__name__}: {err}"
                 self.rejects.reject("publish_failed", self.last_error, source=self.key_detections)
                 continue
@@ -197,7 +197,7 @@ class CameraAgent:
                 try:
                     self.preview.write(frame.bgr, msg)
                     self.counters["preview_written"] += 1
-                except Exception as err:
+                except Exception as err:  # noqa: BLE001 - a full disk must not stop detection
                     self.rejects.reject("preview_failed", str(err), source=str(self.preview.dir))
         self._log_status()
         return exitcodes.OK
@@ -245,7 +245,7 @@ def run(args: argparse.Namespace) -> int:
     stop = stop_event_on_signals()
     try:
         detector = OnnxDetector(str(model), threads=args.threads)
-    except Exception as err:
+    except Exception as err:  # noqa: BLE001 - any load failure (bad file, bad card) is INPUT_UNAVAILABLE
         log.error("cannot load detector %s", kv(model=model, error=err))
         return exitcodes.INPUT_UNAVAILABLE
     preview = PreviewWriter(args.preview) if args.preview else None

@@ -31,7 +31,7 @@ from common.codec import WireError, decode
 from common.logs import RejectCounter, kv
 from common.messages import CameraFrame
 
-__all__ = ["Frame", "SourceUnavailable", "ZenohFrameSource", "CaptureSource", "parse_source"]
+__all__ = ["CaptureSource", "Frame", "SourceUnavailable", "ZenohFrameSource", "parse_source"]
 
 log = logging.getLogger("uavfuse.camera.source")
 FRAME_MAX_BYTES = 17 * 2**20  # a CameraFrame may carry up to 16 MiB of JPEG

@@ -9,7 +9,7 @@ import numpy as np
 
 from common.messages import CameraDetections
 
-__all__ = ["annotate", "PreviewWriter"]
+__all__ = ["PreviewWriter", "annotate"]
 
 _COLOURS = {"helicopter": (0, 165, 255), "quadrotor": (0, 0, 255), "bird": (255, 160, 0)}
 
@@ -20,7 +20,7 @@ def annotate(bgr: np.ndarray, msg: CameraDetections) -> np.ndarray:
     for d in msg.detections:
         cls = max(d.class_scores, key=d.class_scores.get)
         colour = _COLOURS.get(cls, (0, 255, 0))
-        x1, y1, x2, y2 = (int(round(v)) for v in d.bbox_px)
+        x1, y1, x2, y2 = (round(v) for v in d.bbox_px)
         cv2.rectangle(out, (x1, y1), (x2, y2), colour, 2)
         label = f"{cls} {d.score:.2f}" + ("" if d.track_id is None else f" id {d.track_id}")
         (tw, th), _ = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, 0.5, 1)

@@ -16,7 +16,7 @@ from services.camera.deepsort import Detection, Tracker, TrackerParams
 from services.camera.deepsort.iou_matching import iou
 from services.camera.tracking_sequences import Sequence
 
-__all__ = ["Hypotheses", "detections_for", "run_deepsort", "score", "METRICS"]
+__all__ = ["METRICS", "Hypotheses", "detections_for", "run_deepsort", "score"]
 
 Hypotheses = list[list[tuple[int, np.ndarray]]]
 METRICS = ["mota", "idf1", "num_switches", "num_false_positives", "num_misses", "mostly_tracked", "num_objects"]

@@ -21,8 +21,15 @@ from scipy.interpolate import CubicSpline
 
 from common.camera_model import PinholeCamera
 
-__all__ = ["SimTarget", "SequenceFrame", "Sequence", "make_sequence", "crossing_bounce", "crossing_pass",
-           "multi_target"]
+__all__ = [
+    "Sequence",
+    "SequenceFrame",
+    "SimTarget",
+    "crossing_bounce",
+    "crossing_pass",
+    "make_sequence",
+    "multi_target",
+]
 
 
 @dataclass(frozen=True)
@@ -83,7 +90,7 @@ def _draw(img: np.ndarray, shape: str, uv: np.ndarray, half_px: float, colour) -
     u, v = float(uv[0]), float(uv[1])
     r = max(half_px, 1.5)
     c = tuple(int(x) for x in colour)
-    ctr = (int(round(u)), int(round(v)))
+    ctr = (round(u), round(v))
     if shape == "quadrotor":
         t = max(1, int(r / 5))
         for sx, sy in ((1, 1), (1, -1)):

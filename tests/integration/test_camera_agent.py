@@ -158,7 +158,7 @@ def test_camera_agent_video_file_source(router, tmp_path):
         agent = subprocess.run(
             uavfuse_cmd("camera", "--site", str(SITES / "demo.toml"), "--camera", CAMERA, "--connect", router,
                         "--model", str(model), "--source", str(clip)),
-            cwd=ROOT, capture_output=True, text=True, timeout=60, env={**os.environ, "PYTHONPATH": str(ROOT)})
+            cwd=ROOT, capture_output=True, text=True, timeout=60, check=False, env={**os.environ, "PYTHONPATH": str(ROOT)})
         assert agent.returncode == 0, agent.stdout + agent.stderr
         time.sleep(0.3)
         msgs = [decode(r.payload, CameraDetections) for r in dets.drain()]

@@ -38,7 +38,7 @@ class ContrastDetector:
         diff = cv2.absdiff(grey, cv2.blur(grey, (41, 41)))
         _, mask = cv2.threshold(diff, 30, 255, cv2.THRESH_BINARY)
         mask = cv2.dilate(mask, np.ones((3, 3), np.uint8))
-        n, _, stats, _ = cv2.connectedComponentsWithStats(mask)
+        _, _, stats, _ = cv2.connectedComponentsWithStats(mask)
         boxes = [[x, y, x + w, y + h] for x, y, w, h, a in stats[1:] if a >= 6]
         k = len(boxes)
         return _Out(np.asarray(boxes, float).reshape(-1, 4), np.full(k, 0.8), np.tile([0.2, 0.7, 0.1], (k, 1)),
@@ -96,7 +96,7 @@ def test_bad_detector_output_is_sanitised(site):
 
 def test_frame_without_detections_still_gives_one_message(site):
     class Empty:
-        classes = ["bird", "quadrotor", "helicopter"]  # another class order: mapped by name
+        classes = ("bird", "quadrotor", "helicopter")  # another class order: mapped by name
 
         def detect(self, bgr):
             return _Out(np.zeros((0, 4)), np.zeros(0), np.zeros((0, 3)), np.zeros(0, int))

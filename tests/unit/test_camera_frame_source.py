@@ -1,5 +1,6 @@
 """Frame sources: Zenoh CameraFrame decoding and rejection, OpenCV capture of files and streams."""
 
+import logging
 import time
 
 import cv2
@@ -10,9 +11,12 @@ from common.bus import Inbox, Received
 from common.codec import encode
 from common.logs import RejectCounter
 from common.messages import CameraFrame
-from services.camera.frame_source import CaptureSource, SourceUnavailable, ZenohFrameSource, parse_source
-
-import logging
+from services.camera.frame_source import (
+    CaptureSource,
+    SourceUnavailable,
+    ZenohFrameSource,
+    parse_source,
+)
 
 LOG = logging.getLogger("test.camera.source")
 
@@ -134,7 +138,7 @@ class _MjpegServer:
         import threading
         from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
-        ok, buf = cv2.imencode(".jpg", np.full((60, 80, 3), 90, np.uint8))
+        _, buf = cv2.imencode(".jpg", np.full((60, 80, 3), 90, np.uint8))
         jpg = buf.tobytes()
         self.drop = threading.Event()
         self.refuse = threading.Event()

@@ -1,5 +1,7 @@
 """Box Kalman filter: time in seconds, noise model, chi-square gate."""
 
+import itertools
+
 import numpy as np
 import pytest
 from scipy.stats import chi2
@@ -19,7 +21,7 @@ def test_predict_zero_dt_is_identity_and_covariance_grows_with_dt():
     np.testing.assert_allclose(m0, mean)
     np.testing.assert_allclose(c0, cov)
     traces = [np.trace(kf.predict(mean, cov, dt)[1][:4, :4]) for dt in (0.05, 0.1, 0.5, 1.0)]
-    assert all(a < b for a, b in zip(traces, traces[1:]))
+    assert all(a < b for a, b in itertools.pairwise(traces))
 
 
 def _run_constant_velocity(kf, seed=3):

@@ -5,10 +5,10 @@ import pytest
 
 from common.config import load_site
 from common.sensors import build_cameras
-from tests.conftest import SITES
 from services.camera.deepsort import Detection, Tracker, TrackerParams
 from services.camera.tracking_eval import run_deepsort, score
 from services.camera.tracking_sequences import crossing_bounce, crossing_pass, multi_target
+from tests.conftest import SITES
 
 
 @pytest.fixture(scope="module")

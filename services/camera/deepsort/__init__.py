@@ -16,10 +16,10 @@ acceleration model whose variance scales with ``dt``. Pure numpy/scipy, no I/O.
 """
 
 from services.camera.deepsort.detection import Detection
-from services.camera.deepsort.kalman_filter import KalmanFilter, KalmanParams, CHI2INV95
+from services.camera.deepsort.kalman_filter import CHI2INV95, KalmanFilter, KalmanParams
 from services.camera.deepsort.nn_matching import NearestNeighborDistanceMetric
 from services.camera.deepsort.track import Track, TrackState
 from services.camera.deepsort.tracker import Tracker, TrackerParams
 
-__all__ = ["Detection", "KalmanFilter", "KalmanParams", "CHI2INV95", "NearestNeighborDistanceMetric",
-           "Track", "TrackState", "Tracker", "TrackerParams"]
+__all__ = ["CHI2INV95", "Detection", "KalmanFilter", "KalmanParams", "NearestNeighborDistanceMetric", "Track",
+           "TrackState", "Tracker", "TrackerParams"]

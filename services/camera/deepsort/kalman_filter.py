@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["KalmanFilter", "KalmanParams", "CHI2INV95"]
+__all__ = ["CHI2INV95", "KalmanFilter", "KalmanParams"]
 
 # 0.95 quantile of the chi-square distribution with N degrees of freedom (scipy.stats.chi2.ppf)
 CHI2INV95 = {1: 3.8415, 2: 5.9915, 3: 7.8147, 4: 9.4877, 5: 11.070, 6: 12.592, 7: 14.067, 8: 15.507, 9: 16.919}

@@ -11,7 +11,7 @@ from scipy.optimize import linear_sum_assignment
 
 from services.camera.deepsort.kalman_filter import CHI2INV95
 
-__all__ = ["INFTY_COST", "min_cost_matching", "matching_cascade", "gate_cost_matrix"]
+__all__ = ["INFTY_COST", "gate_cost_matrix", "matching_cascade", "min_cost_matching"]
 
 INFTY_COST = 1e5
 

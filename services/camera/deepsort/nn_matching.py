@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["cosine_distance", "NearestNeighborDistanceMetric"]
+__all__ = ["NearestNeighborDistanceMetric", "cosine_distance"]
 
 
 def cosine_distance(a, b, data_is_normalized: bool = False) -> np.ndarray:
@@ -38,7 +38,7 @@ class NearestNeighborDistanceMetric:
             gallery.append(np.asarray(feature, np.float32))
             if self.budget is not None and len(gallery) > self.budget:
                 del gallery[: len(gallery) - self.budget]
-        active = set(int(t) for t in active_targets)
+        active = {int(t) for t in active_targets}
         self.samples = {k: v for k, v in self.samples.items() if k in active}
 
     def distance(self, features, targets) -> np.ndarray:

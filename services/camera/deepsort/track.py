@@ -9,7 +9,7 @@ import numpy as np
 from services.camera.deepsort.detection import Detection, xyah_to_tlbr
 from services.camera.deepsort.kalman_filter import KalmanFilter
 
-__all__ = ["TrackState", "Track"]
+__all__ = ["Track", "TrackState"]
 
 
 class TrackState(enum.IntEnum):
@@ -75,9 +75,7 @@ class Track:
 
     def mark_missed(self) -> None:
         """No detection this frame: a tentative track dies, a confirmed one after ``max_age_s``."""
-        if self.state == TrackState.TENTATIVE:
-            self.state = TrackState.DELETED
-        elif self.stamp_s - self.last_update_s > self._max_age_s:
+        if self.state == TrackState.TENTATIVE or self.stamp_s - self.last_update_s > self._max_age_s:
             self.state = TrackState.DELETED
 
     def is_tentative(self) -> bool:

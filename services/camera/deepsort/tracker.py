@@ -12,7 +12,7 @@ from services.camera.deepsort.kalman_filter import CHI2INV95, KalmanFilter, Kalm
 from services.camera.deepsort.nn_matching import NearestNeighborDistanceMetric
 from services.camera.deepsort.track import Track
 
-__all__ = ["TrackerParams", "Tracker"]
+__all__ = ["Tracker", "TrackerParams"]
 
 
 @dataclass(frozen=True)
