@@ -71,13 +71,20 @@ def main(argv: list[str] | None = None) -> int:
         prc = run_paper(pargs)
         rc = rc or prc
         paper_md = reports / "paper" / "paper_tables.md"
-    f = summary["fused"]
-    lat = summary["latency"]["alert"]
+    ev = summary.get("evaluation") or {}
     print("\n== headline")
-    print(f"fused classification accuracy {_fmt_pct(f['classification_accuracy'])}, detection rate "
-          f"{_fmt_pct(f['detection_rate'])}, localisation error p50 {_fmt(f['localisation_error_m']['p50'], ' m')}, "
-          f"identity switches {f['identity_switches']}, capture->alert latency p50 {_fmt(lat['p50_ms'], ' ms')} "
-          f"p99 {_fmt(lat['p99_ms'], ' ms')}")
+    if "fused" in ev:
+        f, lat = ev["fused"], ev["latency"]["capture_to_arrival_ms"]
+        print(f"fused classification correct {_fmt_pct(f['fraction_correct'])} (recognition accuracy "
+              f"{_fmt(f['recognition_accuracy'])}), detection rate {_fmt_pct(f['detection_rate'])}, localisation "
+              f"error p50 {_fmt(f['localisation_p50_m'], ' m')}, identity switches {f['identity_switches']}, "
+              f"capture->alert latency p50 {_fmt(lat['p50'], ' ms')} p99 {_fmt(lat['p99'], ' ms')}")
+    else:
+        f, lat = summary["fused"], summary["latency"]["alert"]
+        print(f"fused classification accuracy {_fmt_pct(f['classification_accuracy'])}, detection rate "
+              f"{_fmt_pct(f['detection_rate'])}, localisation error p50 {_fmt(f['localisation_error_m']['p50'], ' m')}, "
+              f"identity switches {f['identity_switches']}, capture->alert latency p50 {_fmt(lat['p50_ms'], ' ms')} "
+              f"p99 {_fmt(lat['p99_ms'], ' ms')}")
     if result.crashed:
         print(f"demo run FAILED: {result.crashed.splitlines()[0]}")
     for m in summary["run"]["not_started"]:
@@ -86,7 +93,9 @@ def main(argv: list[str] | None = None) -> int:
     if paper_md:
         print(f"paper tables: {paper_md}")
     print(f"total {time.monotonic() - t_start:.0f} s")
-    (reports / "demo" / "headline.json").write_text(json.dumps({"fused": f, "latency_alert": lat}, default=str))
+    (reports / "demo" / "headline.json").write_text(json.dumps({"fused": f, "latency_alert_ms": lat,
+                                                                     "cpu": summary["run"]["cpu_share_of_one_core"]},
+                                                                    default=str))
     return rc
 
 

@@ -59,6 +59,7 @@ def execute(scenario, run_dir: Path, *, rooftops=None, speed=1.0, log_level="war
                    key=lambda r: (r["stamp_ns"], r["sensor"]))
     recorded = load_jsonl(result.recorded) if result.recorded else []
     summary = score_run(scenario, result.t0_ns or 0, truth, recorded, result.play_wall_s or None)
+    summary["evaluation"] = evaluate(scenario, truth, recorded)
     rec_tail = [r for r in recorded if r.get("type") == "recorder_summary"]
     for name, st in result.statuses.items():  # playbacks measure their own CPU (they exit first)
         if name.startswith("playback:") and isinstance(st, dict) and "cpu_s" in st:
@@ -75,6 +76,61 @@ def execute(scenario, run_dir: Path, *, rooftops=None, speed=1.0, log_level="war
     return summary, result
 
 
+def evaluate(scenario, truth: list[dict], recorded: list[dict]) -> dict | None:
+    """The evaluation engineer's scores (:func:`services.evaluation.score.score_run`) of the run.
+
+    Detection messages are matched to truth ticks by exact stamp there; an agent that stamps
+    a dwell at its middle rather than its start is snapped here to the tick it came from
+    (nearest stamp of the same sensor within 0.45 tick periods).
+    """
+    try:
+        from services.evaluation.score import score_run as eval_score_run
+    except ImportError:
+        return None
+    import copy
+
+    from services.sim.scoring import tick_tolerance_ns
+
+    tol = tick_tolerance_ns(scenario)
+    stamps: dict[str, list[int]] = {}
+    for r in truth:
+        stamps.setdefault(r["sensor"], []).append(r["stamp_ns"])
+    for v in stamps.values():
+        v.sort()
+
+    def snapped(msg: dict, sid: str) -> dict:
+        import bisect
+
+        st = stamps.get(sid, [])
+        i = bisect.bisect_left(st, msg["stamp_ns"])
+        near = [st[j] for j in (i - 1, i) if 0 <= j < len(st)]
+        best = min(near, key=lambda x: abs(x - msg["stamp_ns"]), default=None)
+        if best is None or abs(best - msg["stamp_ns"]) > tol.get(sid, 0):
+            return msg
+        m = copy.copy(msg)
+        m["stamp_ns"] = best
+        return m
+
+    kinds = {"camera_detections": ("camera_id", []), "radar_detections": ("radar_id", [])}
+    alerts, tracks, arrival = [], [], {}
+    for rec in recorded:
+        typ = rec.get("type")
+        if typ in kinds:
+            key, out = kinds[typ]
+            out.append(snapped(rec["msg"], rec["msg"][key]))
+        elif typ == "alert":
+            alerts.append(rec["msg"])
+            arrival[rec["msg"]["alert_id"]] = rec["arrival_ns"]
+        elif typ == "track_list":
+            tracks.append(rec["msg"])
+    try:
+        return eval_score_run(truth, alerts, kinds["camera_detections"][1], kinds["radar_detections"][1],
+                              scenario.site, tracks, arrival)
+    except Exception as err:  # their scoring must not lose the run's summary
+        log.warning("evaluation scoring failed: %s", err)
+        return {"error": str(err)}
+
+
 def _fmt(x, pct=False, unit=""):
     if x is None:
         return "-"
@@ -89,6 +145,10 @@ def summary_lines(s: dict) -> list[str]:
         out.append(f"RUN FAILED: {run['crashed']}")
     for m in run.get("not_started", []):
         out.append(f"not started: {m}")
+    ev = s.get("evaluation") if isinstance(s.get("evaluation"), dict) and "fused" in s.get("evaluation", {}) else None
+    if ev is not None:
+        out += _evaluation_lines(s, ev)
+        return out + _run_lines(s)
     out.append(f"{'sensor':<14} {'kind':<7} {'msgs':>5} {'det rate':>9} {'class acc':>9} {'false al':>8} {'err p50':>9}")
     for sid, v in s["sensors"].items():
         err = v.get("pixel_error_px", v.get("position_error_m"))
@@ -101,10 +161,42 @@ def summary_lines(s: dict) -> list[str]:
                f"{_fmt(f['classification_accuracy'], True)}, detection rate {_fmt(f['detection_rate'], True)}, "
                f"localisation error p50 {_fmt(loc['p50'], unit=' m')} p90 {_fmt(loc['p90'], unit=' m')}, "
                f"identity switches {f['identity_switches']}, targets tracked {f['targets_tracked']}")
+    return out + _latency_line(s) + _run_lines(s)
+
+
+def _latency_line(s: dict) -> list[str]:
     lat = s["latency"]
-    out.append("latency capture->alert p50 {} p99 {}; capture->detections camera p50 {} radar p50 {}".format(
+    return ["latency capture->alert p50 {} p99 {}; capture->detections camera p50 {} radar p50 {}".format(
         _fmt(lat["alert"]["p50_ms"], unit=" ms"), _fmt(lat["alert"]["p99_ms"], unit=" ms"),
-        _fmt(lat["camera_detections"]["p50_ms"], unit=" ms"), _fmt(lat["radar_detections"]["p50_ms"], unit=" ms")))
+        _fmt(lat["camera_detections"]["p50_ms"], unit=" ms"), _fmt(lat["radar_detections"]["p50_ms"], unit=" ms"))]
+
+
+def _evaluation_lines(s: dict, ev: dict) -> list[str]:
+    """Per-sensor and fused lines from the evaluation scores (services.evaluation)."""
+    out = [f"{'sensor':<14} {'kind':<7} {'msgs':>5} {'det rate':>9} {'correct':>8} {'recog acc':>9} {'false al':>8}"]
+    for sid, mine in s["sensors"].items():
+        v = ev["sensors"].get(sid, {})
+        out.append(f"{sid:<14} {mine['kind']:<7} {mine['messages_received']:>5} "
+                   f"{_fmt(v.get('detection_rate'), True):>9} {_fmt(v.get('fraction_correct'), True):>8} "
+                   f"{_fmt(v.get('recognition_accuracy')):>9} {v.get('false_alarms', '-'):>8}")
+    f = ev["fused"]
+    out.append(f"fused: alerts {f['alerts']} (matched {f['alerts_matched']}), classification correct "
+               f"{_fmt(f['fraction_correct'], True)}, recognition accuracy {_fmt(f['recognition_accuracy'])}, "
+               f"detection rate {_fmt(f['detection_rate'], True)}, localisation error p50 "
+               f"{_fmt(f['localisation_p50_m'], unit=' m')} rmse {_fmt(f['localisation_rmse_m'], unit=' m')}, "
+               f"identity switches {f['identity_switches']}, targets tracked {f['targets_tracked']}/{f['targets']}")
+    arr, pub = ev["latency"]["capture_to_arrival_ms"], ev["latency"]["capture_to_publish_ms"]
+    lat = s["latency"]
+    out.append(f"latency capture->alert at a subscriber p50 {_fmt(arr['p50'], unit=' ms')} p99 "
+               f"{_fmt(arr['p99'], unit=' ms')} (at publish p50 {_fmt(pub['p50'], unit=' ms')}); capture->detections "
+               f"camera p50 {_fmt(lat['camera_detections']['p50_ms'], unit=' ms')} radar p50 "
+               f"{_fmt(lat['radar_detections']['p50_ms'], unit=' ms')}")
+    return out
+
+
+def _run_lines(s: dict) -> list[str]:
+    out = []
+    run = s["run"]
     rates = ", ".join(f"{k} {v:.1f}/s" for k, v in s["messages_per_s"].items() if v is not None)
     out.append(f"messages: {rates or 'none'}")
     counters = []
