@@ -26,7 +26,7 @@ from common.config import load_site
 from common.messages import CameraDetections, CameraFrame
 from common.sensors import build_cameras
 from services.camera.agent import default_model_path
-from tests.conftest import ROOT, SITES, uavfuse_cmd
+from tests.conftest import ROOT, SITES, free_port, start_router, stop_process, uavfuse_cmd
 
 pytestmark = pytest.mark.slow
 CAMERA = "west-cam1"
@@ -168,3 +168,51 @@ def test_camera_agent_video_file_source(router, tmp_path):
     # paced at the file's 10 fps, not decoded as fast as possible
     assert np.median(np.diff(stamps)) / 1e9 > 0.07
     assert "video file ended" in agent.stderr
+
+
+def test_camera_agent_survives_a_router_restart(tmp_path):
+    """The frame stream drops with the router; the agent keeps running and resumes when it is back."""
+    model = default_model_path()
+    if model is None or not model.is_file():
+        pytest.skip("no detector model in deploy/models (set UAVFUSE_CAMERA_MODEL to run against another)")
+    site = load_site(SITES / "demo.toml")
+    roof = site.camera(CAMERA).rooftop
+    name = site.site.name
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    router = start_router(port)
+    k_frames = keys.frames(name, roof, "camera", CAMERA)
+    k_presence = keys.presence(name, roof, "camera", CAMERA)
+    jpeg = _frames(1)[0]
+    log_path = tmp_path / "agent.log"
+    with open(log_path, "w") as log:
+        agent = subprocess.Popen(
+            uavfuse_cmd("camera", "--site", str(SITES / "demo.toml"), "--camera", CAMERA, "--connect", ep,
+                        "--model", str(model)),
+            cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    try:
+        def exchange(n: int) -> int:
+            """Open a session, wait for the agent's token, send n frames, count detections back."""
+            with Bus(site.bus.model_copy(update={"connect": [ep]})) as bus:
+                presence = bus.watch_presence(k_presence)
+                ev = presence.get(30.0)
+                assert ev is not None and ev.alive, log_path.read_text()[-2000:]
+                dets = bus.subscribe(keys.detections(name, roof, "camera", CAMERA))
+                for i in range(n):
+                    bus.put(k_frames, encode(CameraFrame(camera_id=CAMERA, stamp_ns=time.time_ns(), seq=i,
+                                                         jpeg=jpeg)))
+                    time.sleep(0.1)
+                got = []
+                _wait(lambda: got.extend(dets.drain()) or len(got) >= n, 5.0)
+                return len(got)
+
+        assert exchange(5) >= 4
+        stop_process(router)
+        time.sleep(1.0)
+        assert agent.poll() is None
+        router = start_router(port)
+        assert exchange(5) >= 4, log_path.read_text()[-2000:]
+        assert agent.poll() is None
+    finally:
+        stop_process(agent)
+        stop_process(router)
