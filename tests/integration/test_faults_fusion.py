@@ -256,6 +256,43 @@ def test_fusion_killed_and_restarted_keeps_ids_and_history(deployment):
         assert ids == list(range(ids[0], ids[0] + len(ids))), "a gap in the stored alert ids"
 
 
+def test_router_restart_no_alert_lost_with_history_recovery(deployment):
+    """Router SIGKILLed for 3 s: everyone reconnects on their own; alerts published during the
+    outage (the track is lost meanwhile) are missed live and recovered from the history."""
+    d = deployment
+    d.start_fusion()
+    with Bus(BusSettings(connect=[d.endpoint])) as bus:
+        inbox = bus.subscribe(keys.fusion(SITE, "alerts"))
+        assert wait_for(lambda: bus.alive(keys.fusion(SITE, "service"), 0.5), 30)
+        for s in SENSORS:
+            d.start_agent(s)
+        live, _ = alerts_until(inbox, lambda a: a.event == "update", 15)
+        d.router.kill()
+        d.router.wait()
+        time.sleep(3.0)  # longer than fusion.lose_after_s: the track is dropped with nobody listening
+        d.router = start_router(d.port)
+        back_ns = time.time_ns()
+        token = wait_for(lambda: bus.alive(keys.fusion(SITE, "service"), 0.5), 10, 0.05)
+        token_s = (time.time_ns() - back_ns) / 1e9
+        after, fresh = alerts_until(inbox, lambda a: a.published_ns > back_ns, 10)
+        alert_s = (time.time_ns() - back_ns) / 1e9
+        live += after
+        seen_ids = {a.alert_id for a, _ in live}
+        # recovery: ask the history for everything after the last alert seen before the gap
+        stored = history(bus)
+        ids = [a.alert_id for a in stored]
+        missed = sorted(set(ids) - seen_ids)
+        print(f"\nrouter restart: fusion token back {token_s:.2f} s, first new alert {alert_s:.2f} s after the router; "
+              f"{len(seen_ids)} alerts live, {len(missed)} missed live {[(a.alert_id, a.event) for a in stored if a.alert_id in missed]}"
+              f", all {len(ids)} in the history")
+        assert token and token_s < 5.0, "fusion did not reconnect within 5 s"
+        assert fresh is not None and alert_s < 5.0 + 1.0, "no fresh alert within 5 s (+1 s alert period)"
+        assert ids == list(range(ids[0], ids[0] + len(ids))), "a gap in the stored alert ids"
+        assert seen_ids <= set(ids), "an alert seen live is not in the history"
+        assert missed, "the outage should have cost the live subscriber an alert (the lost-track alert)"
+        assert any(a.event == "lost" for a in stored if a.alert_id in missed)
+
+
 def _skew_run(d: Deployment, skews: dict[str, float]) -> tuple[dict, list]:
     d.start_fusion()
     with Bus(BusSettings(connect=[d.endpoint])) as bus:
