@@ -128,14 +128,16 @@ class CameraAgent:
     # -- status ---------------------------------------------------------------------
     def fps(self, window_s: float = 5.0) -> float:
         now = time.monotonic()
-        recent = [t for t in self._published_at if now - t <= window_s]
+        # tuple() copies in one C call: safe while the loop thread appends (status runs on a bus thread)
+        recent = [t for t in tuple(self._published_at) if now - t <= window_s]
         if len(recent) < 2:
             return 0.0
         return (len(recent) - 1) / max(recent[-1] - recent[0], 1e-9)
 
     def status(self) -> dict:
         def med(d):
-            return float(np.median(d)) if d else None
+            v = tuple(d)
+            return float(np.median(v)) if v else None
         src = self.source
         return {
             "kind": "camera_status", "camera_id": self.camera_id, "rooftop": self.rooftop,
