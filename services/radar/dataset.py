@@ -26,7 +26,7 @@ from simulators.targets import TargetState, draw_params
 __all__ = ["Sample", "draw_sample", "make_dataset", "RCS_SCALE_DB"]
 
 CLASS_LIST = ("helicopter", "quadrotor", "bird")
-RCS_SCALE_DB = (-25.0, 10.0)
+RCS_SCALE_DB = (-15.0, 10.0)
 
 
 @dataclass

@@ -37,11 +37,14 @@ def gabor_transform(prf_hz: float, sigma_s: float = GABOR_SIGMA_S, hop_s: float 
 class Spectrogram:
     """Power spectrogram ``power`` (F, T) of one target, Doppler axis ``f_hz`` (F,), times ``t_s`` (T,).
 
-    ``noise_cell`` is the mean noise power per cell (so ``power / noise_cell`` has noise mean 1).
+    ``noise_cell`` is the mean noise power per cell (so ``power / noise_cell`` has noise mean 1);
+    a line at Doppler f0 leaks into f as ``exp(-(2 pi (f - f0) sigma_s)^2)`` of its peak.
     """
 
-    def __init__(self, power: np.ndarray, f_hz: np.ndarray, t_s: np.ndarray, noise_cell: float, looks: int):
+    def __init__(self, power: np.ndarray, f_hz: np.ndarray, t_s: np.ndarray, noise_cell: float, looks: int,
+                 sigma_s: float = GABOR_SIGMA_S):
         self.power, self.f_hz, self.t_s, self.noise_cell, self.looks = power, f_hz, t_s, noise_cell, looks
+        self.sigma_s = sigma_s  # the Gaussian window's standard deviation, seconds
 
     @property
     def normalised(self) -> np.ndarray:

@@ -35,6 +35,7 @@ FLASH_MIN_HZ = 25.0
 FLASH_MAX_HZ = 450.0
 BODY_HALF_WIDTH_HZ = 600.0  # spectrogram body line (window resolution) excluded from the blade band
 GAP_BINS = 2
+LEAK_MARGIN = 10.0  # flash band must exceed the body line's window leakage by 10 dB
 SHS_DECAY = 0.85  # harmonic weights of the subharmonic summation
 
 
@@ -108,7 +109,7 @@ def _body_doppler(P: np.ndarray, prf_hz: float) -> float:
     return float(f - prf_hz if f >= prf_hz / 2 else f)
 
 
-def _tip_edge(tmax: np.ndarray, frel: np.ndarray, side: float, thr: float) -> float:
+def _tip_edge(tmax: np.ndarray, frel: np.ndarray, side: float, thr_f: np.ndarray) -> float:
     """Outer edge of the flash band on one side of the body line, Hz (0 when none).
 
     The flash band is contiguous from the hub (body Doppler) to the tip Doppler, so the
@@ -118,10 +119,11 @@ def _tip_edge(tmax: np.ndarray, frel: np.ndarray, side: float, thr: float) -> fl
     sel = side * frel > BODY_HALF_WIDTH_HZ
     if not sel.any():
         return 0.0
-    fr, tv = side * frel[sel], tmax[sel]
+    fr, tv, th = side * frel[sel], tmax[sel], thr_f[sel]
     order = np.argsort(fr)
-    fr, tv = fr[order], tv[order]
-    above = tv > thr
+    fr, tv, th = fr[order], tv[order], th[order]
+    above = tv > th
+    thr = float(th.min())
     if not above[: GAP_BINS + 1].any():
         return 0.0
     end, gap = -1, 0
@@ -180,8 +182,13 @@ def microdoppler_features(x_kb: np.ndarray, spec: Spectrogram, prf_hz: float, wa
     looks = spec.looks
     thr = _cell_threshold(F * T, looks)
     tmax = S.max(axis=1)
-    tip_pos = _tip_edge(tmax, frel, +1.0, thr)
-    tip_neg = _tip_edge(tmax, frel, -1.0, thr)
+    # the body line's own leakage through the Gaussian window is not micro-Doppler:
+    # require the flash band to stand LEAK_MARGIN above it as well as above the noise
+    kb_s = int(np.argmin(np.abs(frel)))
+    leak = tmax[kb_s] * np.exp(-(2 * np.pi * frel * spec.sigma_s) ** 2)
+    thr_f = np.maximum(thr, LEAK_MARGIN * leak)
+    tip_pos = _tip_edge(tmax, frel, +1.0, thr_f)
+    tip_neg = _tip_edge(tmax, frel, -1.0, thr_f)
     tip = max(tip_pos, tip_neg)
     tip_speed = tip * wavelength_m / (2 * max(np.cos(el_rad), 0.2)) if tip > 0 else None
 
