@@ -235,7 +235,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         cam = site.camera(args.camera)
     except KeyError as err:
-        log.error("bad camera %s", kv(error=str(err).strip("'\"")))
+        log.error("bad camera %s", kv(error=err.args[0] if err.args else err))
         return exitcodes.BAD_CONFIG
     model = Path(args.model) if args.model else default_model_path()
     if model is None or not model.is_file():
