@@ -48,8 +48,8 @@ def test_every_shipped_scenario_loads_and_has_targets():
 
 
 def test_paper_scenarios_ranges_and_light():
-    expect = {"paper-good-short": (3.5, 4.6, "day"), "paper-poor-short": (3.5, 4.6, "night"),
-              "paper-good-long": (7.5, 8.6, "day")}
+    expect = {"paper-good-short": (2.6, 3.5, "day"), "paper-poor-short": (2.6, 3.5, "night"),
+              "paper-good-long": (7.5, 8.5, "day")}
     for name, (lo, hi, light) in expect.items():
         sc = load_scenario(SCEN / f"{name}.toml")
         assert sc.spec.scenario.light == light
