@@ -18,6 +18,7 @@ Writes ``benchmarks/results/radar.json`` and ``benchmarks/results/radar.md``.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import pickle
@@ -29,20 +30,20 @@ from pathlib import Path
 # as in the radar agent: single-threaded BLAS (worker threads only spin on a shared 2-core box)
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import numpy as np  # noqa: E402
-import scipy.signal  # noqa: E402
+import numpy as np
+import scipy.signal
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from common.config import load_site  # noqa: E402
-from common.sensors import build_radar_geometry  # noqa: E402
-from services.radar.chain import STAGES, process_dwell  # noqa: E402
-from services.radar.classifier import DEFAULT_MODEL_PATH, Classifier, gated_scores  # noqa: E402
-from services.radar.dwell_check import check_dwell  # noqa: E402
-from services.radar.gabor import gabor_transform, stft_frames_power  # noqa: E402
-from simulators.radar_echo import dwell_message, synthesize_dwell  # noqa: E402
-from simulators.targets import TargetState, draw_params  # noqa: E402
+from common.config import load_site
+from common.sensors import build_radar_geometry
+from services.radar.chain import STAGES, process_dwell
+from services.radar.classifier import DEFAULT_MODEL_PATH, Classifier, gated_scores
+from services.radar.dwell_check import check_dwell
+from services.radar.gabor import gabor_transform, stft_frames_power
+from simulators.radar_echo import dwell_message, synthesize_dwell
+from simulators.targets import TargetState, draw_params
 
 CLASSES = ("helicopter", "quadrotor", "bird")
 SNR_BINS = [-np.inf, 0, 5, 10, 15, 20, 30, np.inf]
@@ -111,7 +112,7 @@ def performance(n_rep: int) -> dict:
         sts = [TargetState(i, draw_params(c, rng), 0.0, gg.rae_to_enu(
             rr.waveform.range_offset_m + (10 + 15 * i) * rr.waveform.range_bin_m, rr.yaw_rad, rr.pitch_rad),
             np.ones(3)) for i, c in enumerate(CLASSES)]
-        ms, ms_cpu = _median_ms(lambda: synthesize_dwell(rr, gg, sts, 0.0, rng), max(3, n_rep // 5))
+        ms, ms_cpu = _median_ms(lambda rr=rr, gg=gg, sts=sts: synthesize_dwell(rr, gg, sts, 0.0, rng), max(3, n_rep // 5))
         wf = rr.waveform
         synth[rid] = {"targets": 3, "shape": [len(wf.rx_positions_m), wf.chirps_per_dwell, wf.samples_per_chirp],
                       "median_ms": round(ms, 2), "median_cpu_ms": round(ms_cpu, 2),
@@ -146,7 +147,7 @@ def accuracy(samples, clf, gate_db: dict[str, float]) -> dict:
     informative = snr >= gates
     pred = np.where(informative, P.argmax(axis=1), -1)  # -1: no class reported
     curve = []
-    for lo, hi in zip(SNR_BINS[:-1], SNR_BINS[1:]):
+    for lo, hi in itertools.pairwise(SNR_BINS):
         m = (snr >= lo) & (snr < hi)
         curve.append({"snr_db": f"[{lo:g}, {hi:g})", "n": int(m.sum()),
                       "accuracy_reported": round(float((pred[m] == y[m]).mean()), 3) if m.any() else None,
@@ -195,7 +196,37 @@ def accuracy(samples, clf, gate_db: dict[str, float]) -> dict:
     }
 
 
-def _md(perf: dict | None, acc: dict | None) -> str:
+def paper_ranges(clf, n: int = 12) -> list[dict]:
+    """The paper's short (~4 m) and long (~8 m) ranges on the paper site's radar (Table 3)."""
+    sp = load_site(ROOT / "deploy" / "sites" / "paper.toml")
+    r = sp.radar("rad0")
+    g = build_radar_geometry(sp, r)
+    bw = (np.radians(r.link.beamwidth_az_deg), np.radians(r.link.beamwidth_el_deg))
+    rng = np.random.default_rng(4242)
+    rows = []
+    for cls in ("helicopter", "quadrotor"):
+        for rng_m in (4.0, 8.0):
+            det, right, top, md = 0, 0, [], 0
+            for i in range(n):
+                st = TargetState(i, draw_params(cls, rng), 0.0,
+                                 g.rae_to_enu(rng_m, r.yaw_rad + rng.uniform(-0.2, 0.2),
+                                              r.pitch_rad + rng.uniform(-0.1, 0.1)), rng.uniform(-1.5, 1.5, 3))
+                res = process_dwell(check_dwell(dwell_message(r, g, synthesize_dwell(r, g, [st], 0.0, rng), 0, i)),
+                                    r.detection, clf, *bw)
+                near = [t for t in res.targets if abs(t.detection.range_m - rng_m) < 0.6]
+                if not near:
+                    continue
+                t = max(near, key=lambda t: t.detection.snr_db)
+                det += 1
+                top.append(max(t.class_scores.values()))
+                md += t.detection.snr_db >= r.detection.microdoppler_min_snr_db
+                right += t.label == cls and max(t.class_scores.values()) > 0.34
+            rows.append({"class": cls, "range_m": rng_m, "n": n, "detected": det, "micro_doppler_reported": md,
+                         "correct": right, "mean_max_score": round(float(np.mean(top)), 3) if top else None})
+    return rows
+
+
+def _md(perf: dict | None, acc: dict | None, paper: list | None = None) -> str:
     out = ["## Radar (FMCW chain, micro-Doppler classifier)\n"]
     if perf:
         out.append(f"One demo-radar dwell {tuple(perf['dwell_shape'])} through the whole chain: median wall "
@@ -233,6 +264,14 @@ def _md(perf: dict | None, acc: dict | None) -> str:
             out.append(f"| {name} | " + " | ".join(str(v) for v in row) + " |")
         out.append(f"\nRecall {acc['recall']}; precision {acc['precision']} (dwells above the micro-Doppler SNR gate "
                    f"{acc['microdoppler_min_snr_db']}).\n")
+    if paper:
+        out.append("\nPaper site, short vs long range (rotor targets at ~4 m and ~8 m, slow drift; Table 3's "
+                   "'radar almost failed'):\n")
+        out.append("| class | range m | dwells | detected | micro-Doppler reported | correct | mean max score |\n"
+                   "|---|---|---|---|---|---|---|")
+        for p in paper:
+            out.append(f"| {p['class']} | {p['range_m']} | {p['n']} | {p['detected']} | {p['micro_doppler_reported']} "
+                       f"| {p['correct']} | {p['mean_max_score']} |")
     return "\n".join(out) + "\n"
 
 
@@ -246,7 +285,7 @@ def main() -> int:
     args = ap.parse_args()
     RESULTS.mkdir(parents=True, exist_ok=True)
     perf = None if args.skip_performance else performance(args.repeats)
-    acc = None
+    acc = paper = None
     if not args.skip_accuracy:
         sp = load_site(ROOT / "deploy" / "sites" / "paper.toml")
         sd = load_site(ROOT / "deploy" / "sites" / "demo.toml")
@@ -260,13 +299,16 @@ def main() -> int:
                 Path(args.cache).write_bytes(pickle.dumps(samples))
         gates = {"rad0": sp.radar("rad0").detection.microdoppler_min_snr_db,
                  "west-radar": sd.radar("west-radar").detection.microdoppler_min_snr_db}
-        acc = accuracy(samples, Classifier() if DEFAULT_MODEL_PATH.is_file() else None, gates)
+        clf = Classifier() if DEFAULT_MODEL_PATH.is_file() else None
+        acc = accuracy(samples, clf, gates)
+        paper = paper_ranges(clf)
         table = {"recall": acc["recall"], "precision": acc["precision"],
                  "source": "benchmarks/radar.py on held-out simulated dwells (seed 2), SNR above the micro-Doppler gate"}
         (ROOT / "deploy" / "models" / "radar_recall_precision.json").write_text(json.dumps(table, indent=2) + "\n")
-    (RESULTS / "radar.json").write_text(json.dumps({"performance": perf, "accuracy": acc}, indent=2) + "\n")
-    (RESULTS / "radar.md").write_text(_md(perf, acc))
-    print(_md(perf, acc))
+    (RESULTS / "radar.json").write_text(json.dumps({"performance": perf, "accuracy": acc, "paper_ranges": paper},
+                                                   indent=2) + "\n")
+    (RESULTS / "radar.md").write_text(_md(perf, acc, paper))
+    print(_md(perf, acc, paper))
     return 0
 
 

@@ -17,7 +17,7 @@ from pydantic import ValidationError
 
 from common.messages import RadarDwell
 
-__all__ = ["DwellFileError", "save_dwell", "load_dwell", "dwell_samples"]
+__all__ = ["DwellFileError", "dwell_samples", "load_dwell", "save_dwell"]
 
 _SCALARS = ("radar_id", "stamp_ns", "seq", "carrier_hz", "bandwidth_hz", "chirp_duration_s", "chirp_interval_s",
             "sample_rate_hz", "range_offset_m", "boresight_az_rad", "boresight_el_rad", "noise_power_w",

@@ -34,8 +34,14 @@ from simulators.radar_scatterers import line_echo, target_scatterers
 from simulators.targets import TargetState
 
 __all__ = [
-    "BOLTZMANN", "T0_K", "CLUTTER_SIGMA0", "noise_power_w", "received_power_w", "beam_gain",
-    "synthesize_dwell", "dwell_message",
+    "BOLTZMANN",
+    "CLUTTER_SIGMA0",
+    "T0_K",
+    "beam_gain",
+    "dwell_message",
+    "noise_power_w",
+    "received_power_w",
+    "synthesize_dwell",
 ]
 
 BOLTZMANN = 1.380649e-23

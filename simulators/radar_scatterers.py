@@ -23,7 +23,7 @@ import numpy as np
 from common.rotations import R_enu_from_boresight
 from simulators.targets import TargetState
 
-__all__ = ["Scatterers", "target_scatterers", "line_echo", "WING_FLAP_AMPLITUDE_RAD", "WING_RCS_FRACTION"]
+__all__ = ["WING_FLAP_AMPLITUDE_RAD", "WING_RCS_FRACTION", "Scatterers", "line_echo", "target_scatterers"]
 
 WING_FLAP_AMPLITUDE_RAD = 0.7  # +-40 degrees of flapping
 WING_RCS_FRACTION = 0.6  # broadside RCS of one wing relative to the bird's body

@@ -20,28 +20,28 @@ import os
 # filter was measured on the loaded 2-core box). Must be set before numpy loads BLAS.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import argparse  # noqa: E402
-import json  # noqa: E402
-import logging  # noqa: E402
-import statistics  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from collections import deque  # noqa: E402
-from pathlib import Path  # noqa: E402
+import argparse
+import json
+import logging
+import statistics
+import sys
+import time
+from collections import deque
+from pathlib import Path
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from common import exitcodes, keys  # noqa: E402
-from common.codec import WireError, decode, encode  # noqa: E402
-from common.config import RadarConfig, RadarDetectionSettings  # noqa: E402
-from common.dwell_file import DwellFileError, load_dwell  # noqa: E402
-from common.logs import RejectCounter, kv, setup_logging  # noqa: E402
-from common.messages import RadarDwell  # noqa: E402
-from services.common_args import add_service_arguments, load_site_or_exit  # noqa: E402
-from services.radar.chain import ChainResult, process_dwell  # noqa: E402
-from services.radar.classifier import DEFAULT_MODEL_PATH, Classifier  # noqa: E402
-from services.radar.dwell_check import DwellError, check_dwell  # noqa: E402
-from services.radar.report import target_row, to_message  # noqa: E402
+from common import exitcodes, keys
+from common.codec import WireError, decode, encode
+from common.config import RadarConfig, RadarDetectionSettings
+from common.dwell_file import DwellFileError, load_dwell
+from common.logs import RejectCounter, kv, setup_logging
+from common.messages import RadarDwell
+from services.common_args import add_service_arguments, load_site_or_exit
+from services.radar.chain import ChainResult, process_dwell
+from services.radar.classifier import DEFAULT_MODEL_PATH, Classifier
+from services.radar.dwell_check import DwellError, check_dwell
+from services.radar.report import target_row, to_message
 
 log = logging.getLogger("uavfuse.radar")
 MAX_DWELL_BYTES = 72 * 2**20

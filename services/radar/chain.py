@@ -25,7 +25,7 @@ from services.radar.microdoppler import MicroFeatures, blade_count_and_rate, mic
 from services.radar.range_profile import fast_time_window, range_fft
 from services.radar.separation import beamform, slow_time_signals
 
-__all__ = ["TargetReport", "ChainResult", "process_dwell", "STAGES"]
+__all__ = ["STAGES", "ChainResult", "TargetReport", "process_dwell"]
 
 STAGES = ("range_fft", "clutter_cfar", "direction", "gabor", "microdoppler", "classify")
 
@@ -76,7 +76,7 @@ def process_dwell(dwell: Dwell, settings: RadarDetectionSettings, classifier: Cl
     Xc = suppress_clutter(X)
     prof = integrate(Xc)
     axis = dwell.range_axis_m()
-    M, K, N = Xc.shape
+    M, K, _ = Xc.shape
     dets = detect_targets(prof, axis, guard=settings.cfar_guard_cells, train=settings.cfar_training_cells,
                           pfa=settings.cfar_pfa, looks=M * K, min_snr_db=settings.min_snr_db,
                           max_targets=settings.max_targets, known_noise=_known_noise(dwell))

@@ -17,8 +17,15 @@ import numpy as np
 from common.messages import CLASSES
 from services.radar.microdoppler import MicroFeatures
 
-__all__ = ["FEATURE_NAMES", "feature_vector", "Classifier", "UNIFORM", "DEFAULT_MODEL_PATH", "gated_scores",
-           "probs_to_scores"]
+__all__ = [
+    "DEFAULT_MODEL_PATH",
+    "FEATURE_NAMES",
+    "UNIFORM",
+    "Classifier",
+    "feature_vector",
+    "gated_scores",
+    "probs_to_scores",
+]
 
 UNIFORM = {c: 1.0 / len(CLASSES) for c in CLASSES}
 DEFAULT_MODEL_PATH = Path(__file__).resolve().parents[2] / "deploy" / "models" / "radar_classifier.onnx"
@@ -70,7 +77,7 @@ def probs_to_scores(p: np.ndarray) -> dict[str, float]:
     return {c: float(v) for c, v in zip(CLASSES, p)}
 
 
-def gated_scores(classifier: "Classifier | None", X: np.ndarray, snr_db: np.ndarray,
+def gated_scores(classifier: Classifier | None, X: np.ndarray, snr_db: np.ndarray,
                  microdoppler_min_snr_db: float) -> np.ndarray:
     """(n, 3) scores as the agent reports them: uniform below the micro-Doppler SNR.
 

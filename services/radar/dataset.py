@@ -23,7 +23,7 @@ from services.radar.dwell_check import check_dwell
 from simulators.radar_echo import dwell_message, synthesize_dwell
 from simulators.targets import TargetState, draw_params
 
-__all__ = ["Sample", "draw_sample", "make_dataset", "RCS_SCALE_DB"]
+__all__ = ["RCS_SCALE_DB", "Sample", "draw_sample", "make_dataset"]
 
 CLASS_LIST = ("helicopter", "quadrotor", "bird")
 RCS_SCALE_DB = (-15.0, 10.0)

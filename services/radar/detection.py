@@ -26,7 +26,7 @@ import numpy as np
 import scipy.ndimage
 import scipy.stats
 
-__all__ = ["RangeDetection", "suppress_clutter", "integrate", "os_cfar", "detect_targets"]
+__all__ = ["RangeDetection", "detect_targets", "integrate", "os_cfar", "suppress_clutter"]
 
 MAINLOBE_BINS = 2  # Hann mainlobe half-width
 SIDELOBE_BINS = 8
@@ -83,7 +83,6 @@ def os_cfar(profile: np.ndarray, guard: int, train: int, pfa: float, looks: int)
     noise : (N,) local noise estimate (median of up to ``2 * train`` training cells).
     threshold : (N,) detection threshold, same units as ``profile``.
     """
-    n = profile.size
     pad = guard + train
     padded = np.pad(profile, pad, mode="constant", constant_values=np.nan)
     win = np.lib.stride_tricks.sliding_window_view(padded, 2 * pad + 1)  # (n, 2 pad + 1)

@@ -21,7 +21,7 @@ import numpy as np
 
 from common.radar_model import RadarGeometry
 
-__all__ = ["Direction", "estimate_direction", "ANGLE_FLOOR_RAD"]
+__all__ = ["ANGLE_FLOOR_RAD", "Direction", "estimate_direction"]
 
 ANGLE_FLOOR_RAD = np.radians(0.2)  # array calibration floor
 

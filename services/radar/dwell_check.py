@@ -16,7 +16,7 @@ from common.config import C_MPS
 from common.messages import RadarDwell
 from common.radar_model import RadarGeometry
 
-__all__ = ["DwellError", "Dwell", "check_dwell", "MIN_UNAMBIGUOUS_SPEED_MPS", "MIN_DWELL_S"]
+__all__ = ["MIN_DWELL_S", "MIN_UNAMBIGUOUS_SPEED_MPS", "Dwell", "DwellError", "check_dwell"]
 
 # blade tips reach ~150 m/s: a chirp rate that cannot resolve that would fold the
 # micro-Doppler spectrum onto itself and the features would be nonsense

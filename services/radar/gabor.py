@@ -15,8 +15,14 @@ import numpy as np
 import scipy.fft
 import scipy.signal
 
-__all__ = ["GABOR_SIGMA_S", "GABOR_HOP_S", "gabor_transform", "Spectrogram", "gabor_spectrogram",
-           "stft_frames_power"]
+__all__ = [
+    "GABOR_HOP_S",
+    "GABOR_SIGMA_S",
+    "Spectrogram",
+    "gabor_spectrogram",
+    "gabor_transform",
+    "stft_frames_power",
+]
 
 GABOR_SIGMA_S = 0.25e-3
 GABOR_HOP_S = 0.25e-3

@@ -29,7 +29,7 @@ import scipy.stats
 
 from services.radar.gabor import Spectrogram
 
-__all__ = ["MicroFeatures", "microdoppler_features", "blade_count_and_rate", "FLASH_MIN_HZ", "FLASH_MAX_HZ"]
+__all__ = ["FLASH_MAX_HZ", "FLASH_MIN_HZ", "MicroFeatures", "blade_count_and_rate", "microdoppler_features"]
 
 FLASH_MIN_HZ = 25.0
 FLASH_MAX_HZ = 450.0

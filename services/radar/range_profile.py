@@ -10,7 +10,7 @@ import numpy as np
 import scipy.fft
 import scipy.signal
 
-__all__ = ["range_fft", "fast_time_window"]
+__all__ = ["fast_time_window", "range_fft"]
 
 
 def fast_time_window(n: int) -> np.ndarray:

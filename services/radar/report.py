@@ -8,7 +8,7 @@ from common.messages import MicroDoppler, RadarDetection, RadarDetections
 from services.radar.chain import ChainResult, TargetReport
 from services.radar.dwell_check import Dwell
 
-__all__ = ["to_detection", "to_message", "target_row", "measurement_stamp_ns"]
+__all__ = ["measurement_stamp_ns", "target_row", "to_detection", "to_message"]
 
 
 def _opt(v, lo, hi):

@@ -11,7 +11,7 @@ import numpy as np
 
 from services.radar.detection import RangeDetection
 
-__all__ = ["slow_time_signals", "beamform"]
+__all__ = ["beamform", "slow_time_signals"]
 
 
 def slow_time_signals(spectra: np.ndarray, det: RangeDetection) -> np.ndarray:

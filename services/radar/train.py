@@ -35,7 +35,7 @@ def train(samples, out: Path, seed: int = 0, epochs: int = 400) -> dict:
     import torch
 
     torch.manual_seed(seed)
-    X, y, snr = _arrays(samples)
+    X, y, _snr = _arrays(samples)
     rng = np.random.default_rng(seed)
     idx = rng.permutation(len(y))
     n_val = len(y) // 5
@@ -82,7 +82,7 @@ def train(samples, out: Path, seed: int = 0, epochs: int = 400) -> dict:
     net.eval()
     torch.onnx.export(net, torch.zeros(1, X.shape[1]), str(out), input_names=["features"], output_names=["probs"],
                       dynamic_axes={"features": {0: "n"}, "probs": {0: "n"}}, opset_version=17, dynamo=False)
-    meta = {"features": list(FEATURE_NAMES), "classes": list(CLASS_LIST), "n_train": int(len(tr)),
+    meta = {"features": list(FEATURE_NAMES), "classes": list(CLASS_LIST), "n_train": len(tr),
             "n_validation": int(n_val), "temperature": float(np.exp(float(net.log_t))),
             "validation_accuracy": acc_val, "seed": seed}
     out.with_suffix(".json").write_text(json.dumps(meta, indent=2) + "\n")
@@ -91,7 +91,7 @@ def train(samples, out: Path, seed: int = 0, epochs: int = 400) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--n", type=int, default=2400)
+    ap.add_argument("--n", type=int, default=2000)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--cache", help="pickle of samples (written if missing)")
     ap.add_argument("--out", default=str(DEFAULT_MODEL_PATH))
