@@ -11,8 +11,10 @@ Two sinks: :func:`play` publishes on Zenoh in real time (``speed`` x) -- ``Camer
 ``keys.frames(site, rooftop, "camera", id)``, ``RadarDwell`` on ``keys.frames(..., "radar",
 id)`` -- and :func:`render_to_disk` writes frames, labels, dwells and truth to a folder.
 
-Time: capture stamps are on the scenario clock, ``stamp_ns = t0_ns + t_s * 1e9``; ``t0_ns``
-is chosen by the caller (the supervisor gives every playback process the same one). A
+Time: capture stamps follow the wall clock, ``stamp_ns = t0_ns + t_s / speed * 1e9``; ``t0_ns``
+is chosen by the caller (the supervisor gives every playback process the same one). At
+``speed`` > 1 the agents therefore see the scenario compressed in time (targets ``speed``
+times faster), which keeps every service's lateness and future-stamp checks meaningful. A
 real camera drops frames when it falls behind; so does playback: a tick more than
 ``max_lag_s`` behind its wall-clock slot is skipped and counted (``late_skipped``), and
 its truth line is not written (no data was delivered for it).
@@ -217,7 +219,7 @@ def play(player: Player, put: Callable[[str, bytes], None], *, t0_ns: int | None
                 stats.max_lag_s = max(stats.max_lag_s, lag)
                 stats.late_skipped += 1
                 continue
-            stamp = t0 + int(round(tick.t_s * 1e9))
+            stamp = t0 + int(round(tick.t_s / speed * 1e9))  # capture time on the wall clock
             states = player.scenario.states_at(tick.t_s)
             c0 = time.perf_counter()
             msg, _ = player.produce(tick, stamp, states)

@@ -122,6 +122,7 @@ class RunResult:
     run_dir: Path
     plan: RunPlan
     t0_ns: int | None = None
+    speed: float = 1.0
     recorded: Path | None = None
     exits: dict[str, str] = field(default_factory=dict)
     statuses: dict[str, dict] = field(default_factory=dict)
@@ -176,7 +177,7 @@ def run_deployment(scenario, run_dir: str | Path, *, rooftops: int | None = None
     run_dir.mkdir(parents=True, exist_ok=True)
     port = free_port()
     plan = plan_run(scenario, run_dir, port, rooftops, speed, log_level, frozenset(without))
-    result = RunResult(run_dir, plan, recorded=run_dir / "recorded.jsonl")
+    result = RunResult(run_dir, plan, recorded=run_dir / "recorded.jsonl", speed=speed)
     for m in plan.missing:
         log.warning("not started: %s", m)
     sup = Supervisor(run_dir / "logs", env={"PYTHONPATH": str(ROOT), "PYTHONUNBUFFERED": "1"})

@@ -160,17 +160,18 @@ def _snapshots(scenario, result, recorded: list[dict], out: Path) -> dict[str, s
         if r.get("type") == "camera_detections":
             cam_msgs[(r["msg"]["camera_id"], r["msg"]["stamp_ns"])] = r["msg"]
     t0 = result.t0_ns or 0
+    speed = float(getattr(result, "speed", 1.0) or 1.0)
     for cc in scenario.site.cameras:
         ticks = [t for t in player.ticks if t.sensor_id == cc.id]
         if not ticks:
             continue
 
         def richness(t):
-            m = cam_msgs.get((cc.id, t0 + int(round(t.t_s * 1e9))))
+            m = cam_msgs.get((cc.id, t0 + int(round(t.t_s / speed * 1e9))))
             return (len(m["detections"]) if m else 0, -abs(t.t_s - scenario.duration_s / 2))
 
         tick = max(ticks, key=richness)
-        stamp = t0 + int(round(tick.t_s * 1e9))
+        stamp = t0 + int(round(tick.t_s / speed * 1e9))
         near = [m for m in radar_msgs if abs(m["stamp_ns"] - stamp) < 0.6e9]
         best: dict[str, dict] = {}
         for m in near:  # the dwell of each radar closest in time

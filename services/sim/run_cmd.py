@@ -58,8 +58,8 @@ def execute(scenario, run_dir: Path, *, rooftops=None, speed=1.0, log_level="war
     truth = sorted((r for f in result.plan.truth_files for r in load_jsonl(f) if not r.get("header")),
                    key=lambda r: (r["stamp_ns"], r["sensor"]))
     recorded = load_jsonl(result.recorded) if result.recorded else []
-    summary = score_run(scenario, result.t0_ns or 0, truth, recorded, result.play_wall_s or None)
-    summary["evaluation"] = evaluate(scenario, truth, recorded)
+    summary = score_run(scenario, result.t0_ns or 0, truth, recorded, result.play_wall_s or None, speed)
+    summary["evaluation"] = evaluate(scenario, truth, recorded, speed)
     rec_tail = [r for r in recorded if r.get("type") == "recorder_summary"]
     for name, st in result.statuses.items():  # playbacks measure their own CPU (they exit first)
         if name.startswith("playback:") and isinstance(st, dict) and "cpu_s" in st:
@@ -76,7 +76,7 @@ def execute(scenario, run_dir: Path, *, rooftops=None, speed=1.0, log_level="war
     return summary, result
 
 
-def evaluate(scenario, truth: list[dict], recorded: list[dict]) -> dict | None:
+def evaluate(scenario, truth: list[dict], recorded: list[dict], speed: float = 1.0) -> dict | None:
     """The evaluation engineer's scores (:func:`services.evaluation.score.score_run`) of the run.
 
     Detection messages are matched to truth ticks by exact stamp there; an agent that stamps
@@ -91,7 +91,7 @@ def evaluate(scenario, truth: list[dict], recorded: list[dict]) -> dict | None:
 
     from services.sim.scoring import tick_tolerance_ns
 
-    tol = tick_tolerance_ns(scenario)
+    tol = tick_tolerance_ns(scenario, speed)
     stamps: dict[str, list[int]] = {}
     for r in truth:
         stamps.setdefault(r["sensor"], []).append(r["stamp_ns"])

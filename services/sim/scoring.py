@@ -129,8 +129,9 @@ class MessageIndex:
         return None if best is None else self._msgs[sensor_id][best]
 
 
-def tick_tolerance_ns(scenario) -> dict[str, int]:
-    return {sid: int(0.45e9 / hz) for sid, hz in scenario.sensor_rates_hz.items()}
+def tick_tolerance_ns(scenario, speed: float = 1.0) -> dict[str, int]:
+    """Half (0.45 x) each sensor's tick period on the capture clock, ns."""
+    return {sid: int(0.45e9 / (hz * speed)) for sid, hz in scenario.sensor_rates_hz.items()}
 
 
 def _new_acc() -> dict:
@@ -163,9 +164,12 @@ def alert_gate_m(site) -> float:
     return max(1.0, 3.0 * site.fusion.ray_gate_m)
 
 
-def match_alert(scenario, t0_ns: int, alert: dict, gate_m: float):
-    """The true target an alert is about: (TargetState, distance m, scenario t_s) or None."""
-    t_s = (alert["stamp_ns"] - t0_ns) / 1e9
+def match_alert(scenario, t0_ns: int, alert: dict, gate_m: float, speed: float = 1.0):
+    """The true target an alert is about: (TargetState, distance m, scenario t_s) or None.
+
+    ``speed``: the playback speed (capture stamps advance ``1 / speed`` ns per scenario ns).
+    """
+    t_s = (alert["stamp_ns"] - t0_ns) / 1e9 * speed
     states = scenario.states_at(t_s)
     if not states:
         return None
@@ -182,12 +186,12 @@ def match_alert(scenario, t0_ns: int, alert: dict, gate_m: float):
 
 
 def score_run(scenario, t0_ns: int, truth_records: list[dict], recorded: list[dict],
-              play_wall_s: float | None = None) -> dict:
+              play_wall_s: float | None = None, speed: float = 1.0) -> dict:
     """The run summary (see the module docstring); JSON-ready."""
     site = scenario.site
     kinds = {c.id: "camera" for c in site.cameras} | {r.id: "radar" for r in site.radars}
     index = MessageIndex(recorded)
-    tol = tick_tolerance_ns(scenario)
+    tol = tick_tolerance_ns(scenario, speed)
     alerts, arrivals = [], {"alert": [], "camera_detections": [], "radar_detections": []}
     counts = defaultdict(int)
     for rec in recorded:
@@ -225,7 +229,7 @@ def score_run(scenario, t0_ns: int, truth_records: list[dict], recorded: list[di
     for a in sorted(alerts, key=lambda x: (x["stamp_ns"], x["alert_id"])):
         if a["event"] == "lost":
             continue
-        m = match_alert(scenario, t0_ns, a, gate_m)
+        m = match_alert(scenario, t0_ns, a, gate_m, speed)
         if m is None:
             unmatched += 1
             continue
