@@ -35,7 +35,7 @@ from common.codec import WireError, decode
 from common.logs import RejectCounter, kv, setup_logging
 from common.messages import CLASSES, Alert
 
-__all__ = ["AlertFilter", "AlertMerger", "AlertTable", "parse_duration_s", "parse_polygon", "add_arguments", "run"]
+__all__ = ["AlertFilter", "AlertMerger", "AlertTable", "add_arguments", "parse_duration_s", "parse_polygon", "run"]
 
 log = logging.getLogger("uavfuse.alerts")
 BELL = "\a"

@@ -201,7 +201,7 @@ class Supervisor:
                     pass
         return [c.proc.returncode for c in children]
 
-    def __enter__(self) -> "Supervisor":
+    def __enter__(self) -> Supervisor:
         return self
 
     def __exit__(self, *exc) -> None:

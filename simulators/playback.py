@@ -26,9 +26,9 @@ import json
 import logging
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import cv2
 import numpy as np
@@ -39,7 +39,7 @@ from common.messages import CameraFrame, RadarDwell
 from common.sensors import build_cameras, build_radars
 from simulators.truth import SensorTick, TruthWriter, sensor_schedule
 
-__all__ = ["Player", "PlayStats", "play", "render_to_disk", "dwell_message"]
+__all__ = ["PlayStats", "Player", "dwell_message", "play", "render_to_disk"]
 
 log = logging.getLogger("uavfuse.sim.playback")
 

@@ -41,16 +41,23 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Literal, Union
+from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from common.config import ConfigError, SiteConfig, _problems, load_site, load_toml
 from simulators.targets import TargetParams, TargetState, draw_params
-from simulators.trajectories import Circle, Hover, StraightPass, Trajectory, Waypoints, random_manoeuvres
+from simulators.trajectories import (
+    Circle,
+    Hover,
+    StraightPass,
+    Trajectory,
+    Waypoints,
+    random_manoeuvres,
+)
 
-__all__ = ["LIGHT_PRESETS_LUX", "ScenarioFile", "Scenario", "load_scenario", "validate_scenario"]
+__all__ = ["LIGHT_PRESETS_LUX", "Scenario", "ScenarioFile", "load_scenario", "validate_scenario"]
 
 # Illuminance of the named light conditions, lux: the camera simulator's presets when it is
 # installed (one definition), else the same values (overcast day, civil twilight, urban night).
@@ -75,7 +82,7 @@ class WaypointsSpec(_Strict):
     loop: bool = False
 
     @model_validator(mode="after")
-    def _speeds(self) -> "WaypointsSpec":
+    def _speeds(self) -> WaypointsSpec:
         legs = len(self.points_enu_m) - 1 + (1 if self.loop else 0)
         if isinstance(self.speed_mps, list):
             if len(self.speed_mps) != legs:
@@ -122,7 +129,7 @@ class StraightSpec(_Strict):
     climb_mps: float = Field(0.0, ge=-50, le=50)
 
     @model_validator(mode="after")
-    def _direction(self) -> "StraightSpec":
+    def _direction(self) -> StraightSpec:
         if (self.heading_deg is None) == (self.end_enu_m is None):
             raise ValueError("give exactly one of heading_deg or end_enu_m")
         return self
@@ -148,7 +155,7 @@ class RandomSpec(_Strict):
     speed_mps: Annotated[list[Annotated[float, Field(gt=0, le=150)]], Field(min_length=2, max_length=2)] = [3.0, 8.0]
 
     @model_validator(mode="after")
-    def _box(self) -> "RandomSpec":
+    def _box(self) -> RandomSpec:
         if any(lo > hi for lo, hi in zip(self.box_min_enu_m, self.box_max_enu_m)):
             raise ValueError("box_min_enu_m must be <= box_max_enu_m on every axis")
         if self.speed_mps[0] > self.speed_mps[1]:
@@ -160,7 +167,7 @@ class RandomSpec(_Strict):
                                  tuple(self.speed_mps), duration_s, rng)
 
 
-TrajectorySpec = Annotated[Union[WaypointsSpec, HoverSpec, CircleSpec, StraightSpec, RandomSpec],
+TrajectorySpec = Annotated[WaypointsSpec | HoverSpec | CircleSpec | StraightSpec | RandomSpec,
                            Field(discriminator="type")]
 
 
@@ -190,7 +197,7 @@ class TargetSpec(_Strict):
     trajectory: TrajectorySpec
 
     @model_validator(mode="after")
-    def _consistent(self) -> "TargetSpec":
+    def _consistent(self) -> TargetSpec:
         given = {k for k, v in self.params.model_dump().items() if v is not None}
         bad = given - _CLASS_KEYS[self.cls]
         if bad:
@@ -224,7 +231,7 @@ class ScenarioFile(_Strict):
     targets: Annotated[list[TargetSpec], Field(min_length=1, max_length=256)]
 
     @model_validator(mode="after")
-    def _ids(self) -> "ScenarioFile":
+    def _ids(self) -> ScenarioFile:
         ids = [t.id if t.id is not None else i + 1 for i, t in enumerate(self.targets)]
         if len(set(ids)) != len(ids):
             raise ValueError("target ids must be unique")

@@ -22,8 +22,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Trajectory", "Waypoints", "Hover", "Circle", "StraightPass", "random_manoeuvres",
-           "heading_rad"]
+__all__ = [
+    "Circle",
+    "Hover",
+    "StraightPass",
+    "Trajectory",
+    "Waypoints",
+    "heading_rad",
+    "random_manoeuvres",
+]
 
 
 def heading_rad(v_enu_mps: np.ndarray, default_rad: float = 0.0) -> float:

@@ -39,8 +39,15 @@ import numpy as np
 from common.config import RadarConfig, SiteConfig
 from common.sensors import build_cameras, build_radars
 
-__all__ = ["SensorTick", "FovModel", "radar_max_range_m", "sensor_schedule", "truth_record", "TruthWriter",
-           "read_truth"]
+__all__ = [
+    "FovModel",
+    "SensorTick",
+    "TruthWriter",
+    "radar_max_range_m",
+    "read_truth",
+    "sensor_schedule",
+    "truth_record",
+]
 
 
 @dataclass(frozen=True)
@@ -172,7 +179,7 @@ class TruthWriter:
         if not self._f.closed:
             self._f.close()
 
-    def __enter__(self) -> "TruthWriter":
+    def __enter__(self) -> TruthWriter:
         return self
 
     def __exit__(self, *exc) -> None:

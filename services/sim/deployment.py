@@ -33,7 +33,7 @@ from common.config import BusSettings
 from services.sim.progress import ProgressBar
 from services.supervisor import ChildCrashed, Supervisor, describe_exit
 
-__all__ = ["RunPlan", "RunResult", "plan_run", "run_deployment", "free_port"]
+__all__ = ["RunPlan", "RunResult", "free_port", "plan_run", "run_deployment"]
 
 log = logging.getLogger("uavfuse.sim.run")
 ROOT = Path(__file__).resolve().parents[2]

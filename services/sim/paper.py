@@ -30,7 +30,7 @@ import numpy as np
 
 from common import exitcodes
 
-__all__ = ["PAPER_TABLES", "paper_table", "format_table", "add_paper_arguments", "run_paper"]
+__all__ = ["PAPER_TABLES", "add_paper_arguments", "format_table", "paper_table", "run_paper"]
 
 SCENARIOS = (("Table 1", "paper-good-short", "good light and short distance"),
              ("Table 2", "paper-poor-short", "poor light and short distance"),
@@ -74,7 +74,13 @@ def paper_table(scenario, t0_ns: int, truth_records: list[dict], recorded: list[
     Returns {"cells": [{row: text}], "values": [{numbers}]} in the paper's column order.
     """
     from common.sensors import build_cameras
-    from services.sim.scoring import MessageIndex, alert_gate_m, match_alert, match_tick, tick_tolerance_ns
+    from services.sim.scoring import (
+        MessageIndex,
+        alert_gate_m,
+        match_alert,
+        match_tick,
+        tick_tolerance_ns,
+    )
 
     site = scenario.site
     cam_id, radar_id = site.cameras[0].id, site.radars[0].id

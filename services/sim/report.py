@@ -19,7 +19,7 @@ import numpy as np
 from common.sensors import build_cameras, build_radars
 from simulators.truth import radar_max_range_m
 
-__all__ = ["write_report", "draw_map", "draw_snapshot"]
+__all__ = ["draw_map", "draw_snapshot", "write_report"]
 
 CLASS_BGR = {"helicopter": (40, 40, 220), "quadrotor": (200, 90, 20), "bird": (30, 160, 30), "unknown": (128, 128, 128)}
 
@@ -166,7 +166,7 @@ def _snapshots(scenario, result, recorded: list[dict], out: Path) -> dict[str, s
         if not ticks:
             continue
 
-        def richness(t):
+        def richness(t, cc=cc):
             m = cam_msgs.get((cc.id, t0 + int(round(t.t_s / speed * 1e9))))
             return (len(m["detections"]) if m else 0, -abs(t.t_s - scenario.duration_s / 2))
 

@@ -25,8 +25,15 @@ from collections import defaultdict
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-__all__ = ["score_run", "percentile", "match_tick", "match_alert", "alert_gate_m", "MessageIndex",
-           "tick_tolerance_ns"]
+__all__ = [
+    "MessageIndex",
+    "alert_gate_m",
+    "match_alert",
+    "match_tick",
+    "percentile",
+    "score_run",
+    "tick_tolerance_ns",
+]
 
 
 def percentile(values, q: float) -> float | None:

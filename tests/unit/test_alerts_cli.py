@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 
 from common.messages import Alert
-from services.alerts_cli import AlertFilter, AlertMerger, AlertTable, parse_duration_s, parse_polygon
+from services.alerts_cli import (
+    AlertFilter,
+    AlertMerger,
+    AlertTable,
+    parse_duration_s,
+    parse_polygon,
+)
 
 
 def _alert(i: int, label="quadrotor", conf=0.8, p=(0.0, 0.0, 50.0), event="update", published=None) -> Alert:

@@ -18,7 +18,7 @@ def test_plan_for_the_demo_site(tmp_path):
     assert set(plan.rooftops) == {"north", "west", "east"}
     sensors = [c.id for c in sc.site.cameras] + [r.id for r in sc.site.radars]
     assert sorted(plan.playbacks) == sorted(f"play-{s}" for s in sensors)  # one playback per sensor
-    for name, argv in plan.playbacks.items():
+    for argv in plan.playbacks.values():
         assert "--t0-from-stdin" in argv and argv[argv.index("--connect") + 1] == plan.endpoint
     expected = {keys.presence("demo", c.rooftop, "camera", c.id) for c in sc.site.cameras}
     expected |= {keys.presence("demo", r.rooftop, "radar", r.id) for r in sc.site.radars}

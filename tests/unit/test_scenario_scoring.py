@@ -73,7 +73,7 @@ def test_match_tick_gates_camera_by_pixels():
 def test_score_run_perfect_system():
     sc, truth = _world("city-demo")
     s = score_run(sc, T0, truth, _recorded(sc, truth), play_wall_s=sc.duration_s)
-    for sid, v in s["sensors"].items():
+    for v in s["sensors"].values():
         if v["detection_rate"] is not None:
             assert v["detection_rate"] == pytest.approx(1.0) and v["classification_accuracy"] == pytest.approx(1.0)
     f = s["fused"]
