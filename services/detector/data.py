@@ -96,7 +96,11 @@ def collate(batch):
 def kmeans_anchors(wh: np.ndarray, k: int = 9, seed: int = 0, iters: int = 50) -> np.ndarray:
     """YOLOv3 anchors: k-means of box (w, h) with 1 - IoU distance; (k, 2) sorted by area."""
     rng = np.random.default_rng(seed)
-    wh = np.asarray(wh, float)
+    wh = np.asarray(wh, float).reshape(-1, 2)
+    if len(wh) == 0:
+        wh = np.array([[4.0, 3.0], [16.0, 8.0], [64.0, 32.0]])
+    if len(wh) < 2 * k:  # too few boxes (smoke runs): spread copies over scale
+        wh = np.vstack([wh * f for f in np.geomspace(0.5, 2.0, 2 * k)])
     c = wh[rng.choice(len(wh), k, replace=False)]
     for _ in range(iters):
         inter = np.minimum(wh[:, None], c[None]).prod(-1)

@@ -63,6 +63,19 @@ def yolo_loss(preds: list[torch.Tensor], targets: torch.Tensor, anchors: torch.T
     all_boxes = targets[:, [0, 2, 3, 4, 5]]
     if ignore is not None and len(ignore):
         all_boxes = torch.cat([all_boxes, ignore], 0)
+    # ground truth and ignore boxes per image, padded to (N, G, 4) with empty boxes
+    counts = torch.bincount(all_boxes[:, 0].long(), minlength=n) if len(all_boxes) else torch.zeros(n, dtype=torch.long)
+    g_max = int(counts.max()) if len(all_boxes) else 0
+    gt_pad = torch.zeros((n, g_max, 4), device=device)
+    if g_max:
+        order = torch.argsort(all_boxes[:, 0], stable=True)
+        ab = all_boxes[order]
+        img = ab[:, 0].long()
+        start = torch.cumsum(counts, 0) - counts
+        slot = torch.arange(len(ab), device=device) - start[img]
+        gt_pad[img, slot] = ab[:, 1:]
+    else:
+        gt_pad = gt_pad[:0]
     l_box = torch.zeros((), device=device)
     l_obj = torch.zeros((), device=device)
     l_cls = torch.zeros((), device=device)
@@ -79,11 +92,15 @@ def yolo_loss(preds: list[torch.Tensor], targets: torch.Tensor, anchors: torch.T
             ph = torch.exp(p[..., 3].clamp(max=8)) * anc[:, 1].view(1, 3, 1, 1)
             pbox = torch.stack([px - pw / 2, py - ph / 2, px + pw / 2, py + ph / 2], -1)
             noobj = torch.ones(p.shape[:4], dtype=torch.bool, device=device)
-            for b in range(n):
-                gt = all_boxes[all_boxes[:, 0] == b, 1:]
-                if len(gt):
-                    iou = box_iou(pbox[b].reshape(-1, 4), gt).max(1).values
-                    noobj[b] &= (iou <= ignore_iou).view(3, gh, gw)
+            if len(gt_pad):
+                flat = pbox.reshape(n, -1, 1, 4)
+                lt = torch.maximum(flat[..., :2], gt_pad[:, None, :, :2])
+                rb = torch.minimum(flat[..., 2:], gt_pad[:, None, :, 2:])
+                inter = (rb - lt).clamp(min=0).prod(-1)
+                a_p = (flat[..., 2:] - flat[..., :2]).prod(-1)
+                a_g = (gt_pad[:, None, :, 2:] - gt_pad[:, None, :, :2]).prod(-1)
+                iou = (inter / (a_p + a_g - inter + 1e-9)).amax(-1)  # (N, P)
+                noobj = (iou <= ignore_iou).view(p.shape[:4])
         obj_t = torch.zeros(p.shape[:4], device=device)
         sel = (best // 3) == s
         if sel.any():
