@@ -201,7 +201,7 @@ def _run_lines(s: dict) -> list[str]:
     out.append(f"messages: {rates or 'none'}")
     counters = []
     for name, st in run.get("statuses", {}).items():
-        for key in ("rejected", "late", "dropped", "late_skipped"):
+        for key in ("rejected", "rejects", "late", "dropped", "inbox_dropped", "late_skipped"):
             val = st.get(key) if isinstance(st, dict) else None
             if val:
                 counters.append(f"{name}.{key}={val if not isinstance(val, dict) else sum(val.values())}")
