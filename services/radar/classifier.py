@@ -30,7 +30,7 @@ __all__ = [
 UNIFORM = {c: 1.0 / len(CLASSES) for c in CLASSES}
 DEFAULT_MODEL_PATH = Path(__file__).resolve().parents[2] / "deploy" / "models" / "radar_classifier.onnx"
 FEATURE_NAMES = ("log2_flash_rate", "has_flash", "tip_speed", "v_spread", "periodicity", "parity",
-                 "blade_ratio", "cepstral_prominence", "snr", "has_tip")
+                 "blade_ratio", "cepstral_prominence", "snr", "has_tip", "side_periodicity")
 
 
 def feature_vector(f: MicroFeatures, snr_db: float) -> np.ndarray:
@@ -47,6 +47,7 @@ def feature_vector(f: MicroFeatures, snr_db: float) -> np.ndarray:
         np.clip(f.cepstral_prominence, -5, 30) / 10.0,
         np.clip(snr_db, -10, 60) / 30.0,
         1.0 if f.tip_doppler_hz > 0 else 0.0,
+        f.side_periodicity,
     ], dtype=np.float32)
 
 

@@ -35,6 +35,7 @@ FLASH_MIN_HZ = 25.0
 FLASH_MAX_HZ = 450.0
 BODY_HALF_WIDTH_HZ = 600.0  # spectrogram body line (window resolution) excluded from the blade band
 GAP_BINS = 2
+ODD_SIDE_PERIODICITY = 0.5  # per-side periodicity below half the combined one: odd blade count
 LEAK_MARGIN = 10.0  # flash band must exceed the body line's window leakage by 10 dB
 SHS_DECAY = 0.85  # harmonic weights of the subharmonic summation
 
@@ -51,6 +52,7 @@ class MicroFeatures:
     cepstral_prominence: float
     blade_power_ratio_db: float
     v_spread_mps: float
+    side_periodicity: float  # per-side envelope autocorrelation at one flash period
     envelope_t_s: np.ndarray
     envelope: np.ndarray
     cepstrum_q_s: np.ndarray
@@ -109,25 +111,30 @@ def _body_doppler(P: np.ndarray, prf_hz: float) -> float:
     return float(f - prf_hz if f >= prf_hz / 2 else f)
 
 
-def _tip_edge(tmax: np.ndarray, frel: np.ndarray, side: float, thr_f: np.ndarray) -> float:
+def _tip_edge(tmax: np.ndarray, frel: np.ndarray, side: float, thr_f: np.ndarray,
+              masked: np.ndarray) -> float:
     """Outer edge of the flash band on one side of the body line, Hz (0 when none).
 
     The flash band is contiguous from the hub (body Doppler) to the tip Doppler, so the
     band is the run of above-noise bins that starts next to the body line (gaps of up
-    to ``GAP_BINS`` allowed); its edge is where the level falls to half the band's level.
+    to ``GAP_BINS`` allowed, the bins swamped by the body line's window leakage,
+    ``masked``, skipped); its edge is where the level falls to half the band's level.
     """
     sel = side * frel > BODY_HALF_WIDTH_HZ
     if not sel.any():
         return 0.0
-    fr, tv, th = side * frel[sel], tmax[sel], thr_f[sel]
+    fr, tv, th, mk = side * frel[sel], tmax[sel], thr_f[sel], masked[sel]
     order = np.argsort(fr)
-    fr, tv, th = fr[order], tv[order], th[order]
-    above = tv > th
+    fr, tv, th, mk = fr[order], tv[order], th[order], mk[order]
+    above = (tv > th) & ~mk
     thr = float(th.min())
-    if not above[: GAP_BINS + 1].any():
+    start = int(np.argmax(~mk)) if (~mk).any() else mk.size  # first bin clear of the body's leakage
+    if not above[: start + GAP_BINS + 1].any():
         return 0.0
     end, gap = -1, 0
     for i, a in enumerate(above):
+        if mk[i] and i < start:
+            continue  # inside the body line's leakage: neither band nor gap
         if a:
             end, gap = i, 0
         else:
@@ -147,6 +154,18 @@ def _tip_edge(tmax: np.ndarray, frel: np.ndarray, side: float, thr_f: np.ndarray
     if i + 1 < fr.size and tv[i] > tv[i + 1]:  # linear interpolation to the level crossing
         return float(fr[i] + (tv[i] - level) / (tv[i] - tv[i + 1]) * (fr[i + 1] - fr[i]))
     return float(fr[i])
+
+
+def _autocorr_at(d: np.ndarray, lag: float) -> float:
+    """Normalised autocorrelation of a zero-mean series at a fractional lag, in [0, 1]."""
+    ac0 = float(d @ d)
+    if ac0 <= 0 or lag >= d.size - 2:
+        return 0.0
+    l0 = int(np.floor(lag))
+    w1 = lag - l0
+    a0 = float(d[:-l0] @ d[l0:]) if l0 > 0 else ac0
+    a1 = float(d[:-(l0 + 1)] @ d[l0 + 1:])
+    return float(np.clip(((1 - w1) * a0 + w1 * a1) / ac0 * d.size / (d.size - lag), 0.0, 1.0))
 
 
 def _shs(spec_mag: np.ndarray, df: float, F: np.ndarray, f_max: float, n_harm: int = 12) -> np.ndarray:
@@ -187,8 +206,9 @@ def microdoppler_features(x_kb: np.ndarray, spec: Spectrogram, prf_hz: float, wa
     kb_s = int(np.argmin(np.abs(frel)))
     leak = tmax[kb_s] * np.exp(-(2 * np.pi * frel * spec.sigma_s) ** 2)
     thr_f = np.maximum(thr, LEAK_MARGIN * leak)
-    tip_pos = _tip_edge(tmax, frel, +1.0, thr_f)
-    tip_neg = _tip_edge(tmax, frel, -1.0, thr_f)
+    masked = LEAK_MARGIN * leak > thr
+    tip_pos = _tip_edge(tmax, frel, +1.0, thr_f, masked)
+    tip_neg = _tip_edge(tmax, frel, -1.0, thr_f, masked)
     tip = max(tip_pos, tip_neg)
     tip_speed = tip * wavelength_m / (2 * max(np.cos(el_rad), 0.2)) if tip > 0 else None
 
@@ -216,6 +236,7 @@ def microdoppler_features(x_kb: np.ndarray, spec: Spectrogram, prf_hz: float, wa
     flash = None
     prominence = 0.0
     periodicity = 0.0
+    side_periodicity = 0.0
     if tip > 0 and rng_q.sum() >= 3 and np.any(d != 0):
         cq = ceps[rng_q]
         i = int(np.argmax(cq))
@@ -235,15 +256,12 @@ def microdoppler_features(x_kb: np.ndarray, spec: Spectrogram, prf_hz: float, wa
         fr = float(g2[int(np.argmax(_shs(mag, df, g2, fmax)))])
         flash = fr
         lag = 1.0 / fr / hop
-        ac0 = float(d @ d)
-        if ac0 > 0 and lag < d.size - 2:
-            l0 = int(np.floor(lag))
-            w1 = lag - l0
-            a0 = float(d[:-l0] @ d[l0:]) if l0 > 0 else ac0
-            a1 = float(d[:-(l0 + 1)] @ d[l0 + 1:])
-            periodicity = float(np.clip(((1 - w1) * a0 + w1 * a1) / ac0 * d.size / (d.size - lag), 0.0, 1.0))
+        periodicity = _autocorr_at(d, lag)
+        # even blade counts flash on both sides every 1/F; odd counts alternate, so each
+        # side alone repeats only every 2/F
+        side_periodicity = 0.5 * (_autocorr_at(ep, lag) + _autocorr_at(en, lag))
     return MicroFeatures(body_f, float(v_r), float(tip), tip_speed, flash, periodicity, parity, prominence,
-                         ratio_db, v_spread, t, env, q, ceps)
+                         ratio_db, v_spread, side_periodicity, t, env, q, ceps)
 
 
 def blade_count_and_rate(cls: str, feats: MicroFeatures) -> tuple[int | None, float | None]:
@@ -254,6 +272,6 @@ def blade_count_and_rate(cls: str, feats: MicroFeatures) -> tuple[int | None, fl
     """
     if cls == "bird" or feats.flash_rate_hz is None:
         return None, None
-    if cls == "helicopter" and feats.parity < 0.0:
+    if cls == "helicopter" and feats.side_periodicity < ODD_SIDE_PERIODICITY * feats.periodicity:
         return 3, feats.flash_rate_hz / 6.0
     return 2, feats.flash_rate_hz / 2.0

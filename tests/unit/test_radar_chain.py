@@ -9,6 +9,7 @@ from common.sensors import build_radar_geometry
 from services.radar.chain import process_dwell
 from services.radar.dwell_check import DwellError, check_dwell
 from services.radar.gabor import GABOR_SIGMA_S, gabor_transform, stft_frames_power
+from services.radar.microdoppler import blade_count_and_rate
 from simulators.radar_echo import dwell_message, synthesize_dwell
 from simulators.targets import Rotor, TargetParams, TargetState
 from tests.conftest import SITES
@@ -81,7 +82,7 @@ def test_two_targets_at_different_ranges_give_two_signals():
         r_true = np.linalg.norm(_mid(st, dwell_s) - g.position_enu_m)
         assert abs(t.detection.range_m - r_true) <= r.waveform.range_bin_m
         assert t.features.flash_rate_hz == pytest.approx(flash, rel=0.03)
-        assert (t.features.parity < 0) == parity_odd
+        assert (blade_count_and_rate("helicopter", t.features)[0] == 3) == parity_odd
         vr = g.radial_velocity_mps(_mid(st, dwell_s), st.v_enu_mps)[0]
         assert t.features.radial_velocity_mps == pytest.approx(vr, abs=0.3)
 

@@ -9,7 +9,7 @@ from common.config import load_site
 from common.sensors import build_radar_geometry
 from services.radar.detection import detect_targets, integrate, suppress_clutter
 from services.radar.gabor import gabor_spectrogram
-from services.radar.microdoppler import microdoppler_features
+from services.radar.microdoppler import blade_count_and_rate, microdoppler_features
 from services.radar.range_profile import range_fft
 from simulators.radar_echo import noise_power_w, synthesize_dwell
 from simulators.targets import Rotor, TargetParams, TargetState, draw_params
@@ -92,7 +92,8 @@ def test_blade_flashes_repeat_at_n_omega_or_2n_omega_for_odd_n(blades, rate, fla
     # and the chain's cepstrum-based estimate agrees
     f = microdoppler_features(xs, spec, prf, radar.waveform.wavelength_m, noise, 0.5)
     assert f.flash_rate_hz is not None and abs(f.flash_rate_hz - flash) / flash < 0.03
-    assert (f.parity < 0) == (blades % 2 == 1)
+    assert (blade_count_and_rate("helicopter", f)[0] == 3) == (blades % 2 == 1)
+    assert blade_count_and_rate("helicopter", f)[1] == pytest.approx(rate, rel=0.03)
 
 
 def test_snr_falls_12_db_when_range_doubles():
