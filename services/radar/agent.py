@@ -245,4 +245,11 @@ def _run_analyze(args: argparse.Namespace) -> int:
 def run(args: argparse.Namespace) -> int:
     if getattr(args, "action", None) == "analyze":
         return _run_analyze(args)
-    return _run_agent(args)
+    code = _run_agent(args)
+    # The session is closed and the last line logged: leave without the interpreter's
+    # module teardown, which took 2-3 s on the loaded 2-core machine (zenoh, scipy,
+    # onnxruntime finalisers) and would break the 2 s SIGTERM budget.
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
