@@ -4,7 +4,9 @@ Policy (``fusion.alerts`` in the site config):
 
 * ``new`` once a track is confirmed and its class belief reaches ``min_confidence``;
 * ``update`` when the label changes, and otherwise every ``1 / update_rate_hz`` seconds of
-  capture time while the track is seen;
+  capture time while the track is seen (the first period of each track is shortened by a
+  track-dependent fraction of up to a half, so tracks confirmed together do not all
+  alert in the same window);
 * ``lost`` when an alerted track is dropped (unseen for ``lose_after_s``, or merged into
   another track).
 
@@ -21,6 +23,7 @@ import numpy as np
 
 from common.config import FusionSettings
 from common.messages import CLASSES, Alert, FusedTrack
+from services.fusion.data_association import image_pairs
 from services.fusion.observations import SensorSuite
 from services.fusion.track import CONFIRMED, Track
 
@@ -94,6 +97,12 @@ class AlertPolicy:
                 out.append(s)
         return out
 
+    def _image_pairs(self, tr: Track) -> dict[str, list[float]]:
+        if tr.last_pair_obs is None:
+            return {}
+        pairs = image_pairs(*tr.last_pair_obs, self.suite.cameras)
+        return {c: [*_vec(uv), *_vec(up)] for c, (uv, up, _) in pairs.items() if np.all(np.isfinite(up))}
+
     def _alert(self, tr: Track, event: str, offline: set[str], now_ns: int) -> Alert:
         fused = tr.belief.last_fused
         msg = Alert(
@@ -103,8 +112,7 @@ class AlertPolicy:
             sensor_scores={s: scores_dict(v) for s, v in tr.sensor_scores.items()}, rule=self.settings.rule,
             sensors=_recent_sensors(tr, self.window_ns), degraded=self.degraded(tr, offline),
             belief=scores_dict(tr.belief.belief),
-            image_pairs={c: [*_vec(uv), *_vec(up)] for c, (uv, up, _) in tr.image_pairs.items()
-                         if np.all(np.isfinite(up))},
+            image_pairs=self._image_pairs(tr),
             **_geometry(tr))
         self.next_alert_id += 1
         tr.last_alert_ns = tr.newest_measurement_ns
@@ -121,6 +129,8 @@ class AlertPolicy:
                 if tr.belief.label != "unknown" and tr.belief.confidence >= self.settings.alerts.min_confidence:
                     out.append(self._alert(tr, "new", offline, now_ns))
                     tr.alerted = True
+                    # spread the periodic updates of tracks confirmed together over the period
+                    tr.last_alert_ns -= int(((tr.track_id * 0.6180339887) % 1.0) * 0.5 * self.period_ns)
                 continue
             changed = tr.belief.label != tr.last_alert_label
             due = tr.track_id in updated_ids and tr.newest_measurement_ns - tr.last_alert_ns >= self.period_ns

@@ -27,7 +27,8 @@ from services.fusion.assignment import gated_assignment
 from services.fusion.observations import CameraObs, RadarObs
 
 __all__ = ["RayGroup", "RadarCameraMatch", "class_distance", "ray_miss_matrix", "pair_camera_rays",
-           "associate_radar_camera", "pixel_mahalanobis"]
+           "associate_radar_camera", "pixel_mahalanobis", "pixel_mahalanobis_many",
+           "projection_jacobians", "image_pairs"]
 
 
 @dataclass
@@ -73,6 +74,24 @@ def class_distance(a: np.ndarray | None, b: np.ndarray | None) -> float:
     return float(0.5 * np.abs(a / sa - b / sb).sum())
 
 
+def _normalised(scores: list) -> tuple[np.ndarray, np.ndarray]:
+    M = np.zeros((len(scores), 3))
+    has = np.zeros(len(scores), bool)
+    for i, v in enumerate(scores):
+        if v is not None and v.sum() > 0:
+            M[i, :len(v)] = v / v.sum()
+            has[i] = True
+    return M, has
+
+
+def _class_distance_matrix(a: list, b: list) -> np.ndarray:
+    """:func:`class_distance` for every pair, (len(a), len(b))."""
+    A, ha = _normalised(a)
+    B, hb = _normalised(b)
+    D = 0.5 * np.abs(A[:, None] - B[None]).sum(-1)
+    return np.where(ha[:, None] & hb[None], D, 0.0)
+
+
 def ray_miss_matrix(o_a, D_a, o_b, D_b, min_range_m: float = 0.5) -> np.ndarray:
     """Closest-approach distance between every ray of camera a and every ray of camera b.
 
@@ -99,8 +118,48 @@ def ray_miss_matrix(o_a, D_a, o_b, D_b, min_range_m: float = 0.5) -> np.ndarray:
     return np.where(bad, np.inf, miss)
 
 
+def _triangulate_group(obs: list[CameraObs], members: list[int], gate_m: float) -> RayGroup | None:
+    """Triangulate; drop the worst ray while any ray misses the point by more than ``gate_m``."""
+    members = list(members)
+    while len(members) >= 2 and len({obs[i].rooftop for i in members}) >= 2:
+        tri = triangulate_rays([obs[i].origin_enu_m for i in members], [obs[i].dir_enu for i in members],
+                               [obs[i].sigma_rad for i in members])
+        if not tri.valid:
+            return None
+        rel = tri.p_enu_m - np.array([obs[i].origin_enu_m for i in members])
+        D = np.array([obs[i].dir_enu for i in members])
+        dist = np.linalg.norm(rel - np.einsum("ni,ni->n", rel, D)[:, None] * D, axis=1)
+        worst = int(np.argmax(dist))
+        if dist[worst] <= gate_m:
+            return RayGroup(members, tri)
+        members.pop(worst)
+    return None
+
+
+def _unsupported(group: RayGroup, obs: list[CameraObs], evidence: dict[str, np.ndarray],
+                 cameras: dict[str, PinholeCamera], gate_m: float) -> int:
+    """Cameras that reported this window and see the point, yet detected nothing near it."""
+    p = group.tri.p_enu_m[None]
+    members = {obs[i].sensor_id for i in group.members}
+    misses = 0
+    for cam_id, uv in evidence.items():
+        if cam_id in members:
+            continue
+        cam = cameras[cam_id]
+        if not cam.in_view(p, margin_px=10.0)[0]:
+            continue
+        uvp, _ = cam.project(p)
+        rng_m = float(np.linalg.norm(group.tri.p_enu_m - cam.position_enu_m))
+        tol_px = max(10.0, cam.focal_px * gate_m / max(rng_m, 1.0))
+        if len(uv) == 0 or np.min(np.linalg.norm(uv - uvp[0], axis=1)) > tol_px:
+            misses += 1
+    return misses
+
+
 def pair_camera_rays(obs: list[CameraObs], gate_m: float, max_class_distance: float = 0.8,
-                     class_weight: float = 1.0, max_speed_mps: float = 20.0) -> list[RayGroup]:
+                     class_weight: float = 1.0, max_speed_mps: float = 20.0,
+                     cameras: dict[str, PinholeCamera] | None = None,
+                     evidence: dict[str, np.ndarray] | None = None) -> list[RayGroup]:
     """Pair and group camera detections from different rooftops; triangulate each group.
 
     Parameters
@@ -109,11 +168,16 @@ def pair_camera_rays(obs: list[CameraObs], gate_m: float, max_class_distance: fl
     gate_m : largest acceptable miss distance between two rays (``ray_gate_m``), metres; it
         grows by ``max_speed_mps * |dt|`` for frames captured ``dt`` apart.
     max_class_distance : pairs whose class scores differ more (total variation) are refused.
+    cameras, evidence : optional ghost test. ``evidence`` maps each camera that reported
+        in this window to its (K, 2) detection centres (all of them, tracked or not). A
+        group is dropped when more cameras see its point without a detection near it
+        than there are rays in the group: with many cameras, two rays of different
+        objects often cross (a "ghost"), but then the other cameras see nothing there.
 
     Returns
     -------
     Groups of two or more detections from at least two rooftops whose triangulated point
-    lies within ``gate_m`` (RMS miss) of every member ray.
+    lies within ``gate_m`` of every member ray (outlying rays are dropped first).
     """
     by_cam: dict[str, list[int]] = {}
     for i, o in enumerate(obs):
@@ -131,7 +195,7 @@ def pair_camera_rays(obs: list[CameraObs], gate_m: float, max_class_distance: fl
             dt = np.abs(np.array([obs[i].stamp_ns for i in A])[:, None]
                         - np.array([obs[j].stamp_ns for j in B])[None, :]) * 1e-9
             gate = gate_m + max_speed_mps * dt
-            cls = np.array([[class_distance(obs[i].scores, obs[j].scores) for j in B] for i in A])
+            cls = _class_distance_matrix([obs[i].scores for i in A], [obs[j].scores for j in B])
             cost = (miss / gate) ** 2 + class_weight * cls
             cost[(miss > gate) | (cls > max_class_distance)] = np.inf
             matches, _, _ = gated_assignment(cost, np.inf)
@@ -157,12 +221,15 @@ def pair_camera_rays(obs: list[CameraObs], gate_m: float, max_class_distance: fl
         groups.setdefault(find(i), []).append(i)
     out = []
     for members in groups.values():
-        if len(members) < 2 or len({obs[i].rooftop for i in members}) < 2:
+        if len(members) < 2:
             continue
-        tri = triangulate_rays([obs[i].origin_enu_m for i in members], [obs[i].dir_enu for i in members],
-                               [obs[i].sigma_rad for i in members])
-        if tri.valid and tri.miss_m <= gate_m:
-            out.append(RayGroup(members, tri))
+        g = _triangulate_group(obs, members, gate_m)
+        if g is None:
+            continue
+        if cameras is not None and evidence is not None and _unsupported(g, obs, evidence, cameras,
+                                                                          gate_m) > len(g.members):
+            continue
+        out.append(g)
     return out
 
 
@@ -189,6 +256,45 @@ def pixel_mahalanobis(camera: PinholeCamera, p_enu_m, cov_enu_m2, uv_px, sigma_p
     r = uv_det - uv_proj[0]
     d2 = np.einsum("ni,ij,nj->n", r, np.linalg.inv(S), r)
     return uv_proj[0], d2, S
+
+
+def projection_jacobians(camera: PinholeCamera, p_enu_m) -> np.ndarray:
+    """d(u, v)/d(e, n, u) at many ENU points at once, (T, 2, 3) pixels per metre.
+
+    Central differences of :meth:`PinholeCamera.project` (the one camera model, lens
+    distortion included), with a step of 1e-5 of the range: the error is far below a
+    pixel's noise. Points behind the camera give NaN.
+    """
+    p = np.atleast_2d(np.asarray(p_enu_m, float))
+    T = len(p)
+    eps = 1e-5 * np.maximum(np.linalg.norm(p - camera.position_enu_m, axis=1), 1.0)   # (T,)
+    steps = np.zeros((3, T, 3))
+    for k in range(3):
+        steps[k, :, k] = eps
+    plus, _ = camera.project((p[None] + steps).reshape(-1, 3))
+    minus, _ = camera.project((p[None] - steps).reshape(-1, 3))
+    J = (plus - minus).reshape(3, T, 2) / (2 * eps)[None, :, None]                      # (3, T, 2)
+    return J.transpose(1, 2, 0)
+
+
+def pixel_mahalanobis_many(camera: PinholeCamera, p_enu_m, cov_enu_m2, uv_px, sigma_px: float):
+    """:func:`pixel_mahalanobis` for T points against D detections at once.
+
+    Returns uv_proj_px (T, 2) and d2 (T, D) (inf for points behind the camera).
+    """
+    p = np.atleast_2d(np.asarray(p_enu_m, float))
+    uv = np.atleast_2d(np.asarray(uv_px, float))
+    uvp, front = camera.project(p)
+    J = projection_jacobians(camera, p)
+    S = np.einsum("tij,tjk,tlk->til", J, np.asarray(cov_enu_m2, float), J) + sigma_px**2 * np.eye(2)
+    a, b, c = S[:, 0, 0], S[:, 0, 1], S[:, 1, 1]
+    det = a * c - b * b
+    r = uv[None] - uvp[:, None]                                                          # (T, D, 2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d2 = (c[:, None] * r[..., 0] ** 2 - 2 * b[:, None] * r[..., 0] * r[..., 1]
+              + a[:, None] * r[..., 1] ** 2) / det[:, None]
+    d2 = np.where(front[:, None] & np.isfinite(d2), d2, np.inf)
+    return uvp, d2
 
 
 def associate_radar_camera(radar_obs: list[RadarObs], camera_obs: list[CameraObs],
@@ -226,4 +332,25 @@ def associate_radar_camera(radar_obs: list[RadarObs], camera_obs: list[CameraObs
             for a, c in matches:
                 out.append(RadarCameraMatch(ridx[a], idx[c], cam_id, radar_id, uv[c].copy(), proj[a],
                                             float(cost[a, c])))
+    return out
+
+
+def image_pairs(cams: list[CameraObs], rads: list[RadarObs], cameras: dict[str, PinholeCamera]
+                ) -> dict[str, tuple[np.ndarray, np.ndarray, str]]:
+    """Per camera: (its detection pixel, the object's radar position projected into it, radar
+    id) -- the paper's Table 1 "coordinate in the image" vs "transformed coordinate". A radar
+    on the camera's own rooftop is preferred (the paper's side-by-side set-up), else the most
+    precise radar detection."""
+    out: dict[str, tuple[np.ndarray, np.ndarray, str]] = {}
+    if not cams or not rads:
+        return out
+    best = min(rads, key=lambda r: float(np.trace(r.cov_enu_m2)))
+    for c in cams:
+        if c.sensor_id in out:
+            continue
+        same = [r for r in rads if r.rooftop == c.rooftop]
+        r = min(same, key=lambda r: float(np.trace(r.cov_enu_m2))) if same else best
+        uvp, front = cameras[c.sensor_id].project(r.p_enu_m[None])
+        if front[0]:
+            out[c.sensor_id] = (c.uv_px.copy(), uvp[0], r.sensor_id)
     return out

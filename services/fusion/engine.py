@@ -137,11 +137,12 @@ class FusionEngine:
         out = EngineOutput()
         offline = self.offline(now_ns)
         for w in self.aligner.release(now_ns, self.expected(now_ns)):
-            cams, rads = [], []
-            for _, _, (kind, obs) in w.items:
+            cams, rads, reporting = [], [], set()
+            for _, sensor_id, (kind, obs) in w.items:
                 (cams if kind == "camera" else rads).extend(obs)
+                reporting.add(sensor_id)
             t_ref = max((o.stamp_ns for o in [*cams, *rads]), default=w.end_ns)
-            res = self.tracker.step(cams, rads, t_ref)
+            res = self.tracker.step(cams, rads, t_ref, reporting)
             out.steps.append(res)
             updated = {t.track_id for t in self.tracker.tracks if t.last_update_ns >= w.start_ns}
             confirmed, removed = self.tracker.maintain(w.end_ns)

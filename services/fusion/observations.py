@@ -121,6 +121,17 @@ class SensorSuite:
                     and abs(az) <= np.radians(cfg.link.beamwidth_az_deg) / 2
                     and abs(el) <= np.radians(cfg.link.beamwidth_el_deg) / 2)
 
+    def sees_many(self, sensor_id: str, p_enu_m) -> np.ndarray:
+        """:meth:`sees` for (T, 3) points at once, (T,) bool."""
+        p = np.atleast_2d(np.asarray(p_enu_m, float))
+        if sensor_id in self.cameras:
+            return self.cameras[sensor_id].in_view(p)
+        cfg = self.radar_cfg[sensor_id]
+        rae = self.radars[sensor_id].enu_to_boresight(p)
+        return ((rae[:, 0] <= self.radar_max_range_m[sensor_id])
+                & (np.abs(rae[:, 1]) <= np.radians(cfg.link.beamwidth_az_deg) / 2)
+                & (np.abs(rae[:, 2]) <= np.radians(cfg.link.beamwidth_el_deg) / 2))
+
     def sees_ray(self, sensor_id: str, origin_enu_m, dir_enu, ranges_m=(5.0, 20.0, 50.0, 100.0, 200.0)) -> bool:
         """For a track known only as a ray: does any point along it fall in the sensor's view?"""
         o, d = np.asarray(origin_enu_m, float), np.asarray(dir_enu, float)
@@ -150,13 +161,12 @@ def camera_observations(msg: CameraDetections, suite: SensorSuite) -> list[Camer
 
 def radar_observations(msg: RadarDetections) -> list[RadarObs]:
     """Turn one radar message into ENU points with covariance (as the agent computed them)."""
-    out = []
-    for d in msg.detections:
-        cov = np.asarray(d.cov_enu_m2, float).reshape(3, 3)
-        cov = 0.5 * (cov + cov.T) + 1e-6 * np.eye(3)
-        out.append(RadarObs(
-            sensor_id=msg.radar_id, rooftop=msg.rooftop, stamp_ns=msg.stamp_ns,
-            p_enu_m=np.asarray(d.p_enu_m, float), cov_enu_m2=cov, range_m=d.range_m, az_rad=d.az_rad,
-            el_rad=d.el_rad, radial_velocity_mps=d.radial_velocity_mps, scores=scores_vector(d.class_scores),
-            snr_db=d.snr_db))
-    return out
+    if not msg.detections:
+        return []
+    P = np.array([d.p_enu_m for d in msg.detections], float)
+    C = np.array([d.cov_enu_m2 for d in msg.detections], float).reshape(-1, 3, 3)
+    C = 0.5 * (C + C.transpose(0, 2, 1)) + 1e-6 * np.eye(3)
+    return [RadarObs(sensor_id=msg.radar_id, rooftop=msg.rooftop, stamp_ns=msg.stamp_ns, p_enu_m=P[i],
+                     cov_enu_m2=C[i], range_m=d.range_m, az_rad=d.az_rad, el_rad=d.el_rad,
+                     radial_velocity_mps=d.radial_velocity_mps, scores=scores_vector(d.class_scores), snr_db=d.snr_db)
+            for i, d in enumerate(msg.detections)]

@@ -32,8 +32,8 @@ class Track:
     sensor_scores : {sensor_id: (M,) class scores} of the newest window it was seen in.
     sensors_seen_ns : {sensor_id: newest capture stamp that contributed}.
     camera_tracks : {camera_id: the camera agent's own track id} for identity continuity.
-    image_pairs : {camera_id: (uv_det_px, uv_proj_px, radar_id)} from the newest window
-        with both a radar and a camera detection (paper Table 1).
+    last_pair_obs : (camera obs, radar obs) of the newest window with both kinds, from
+        which the alert's radar->image pairs (paper Table 1) are computed.
     """
 
     track_id: int
@@ -51,12 +51,13 @@ class Track:
     sensor_scores: dict[str, np.ndarray] = field(default_factory=dict)
     sensors_seen_ns: dict[str, int] = field(default_factory=dict)
     camera_tracks: dict[str, int] = field(default_factory=dict)
-    image_pairs: dict[str, tuple] = field(default_factory=dict)
     newest_measurement_ns: int = 0
     alerted: bool = False
     last_alert_ns: int = 0
     last_alert_label: str = "unknown"
     range_prior_m: float | None = None
+    quality: float = 1.0  # smoothed detection ratio over the sensors that should see it
+    last_pair_obs: tuple | None = None  # (camera obs, radar obs) of the newest window with both
 
     @property
     def p_enu_m(self) -> np.ndarray:

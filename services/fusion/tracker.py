@@ -33,11 +33,40 @@ from common.triangulation import triangulate_rays
 from services.fusion.assignment import gated_assignment
 from services.fusion.classification import ClassBelief, SensorFusion
 from services.fusion.data_association import (RadarCameraMatch, associate_radar_camera, class_distance,
-                                              pair_camera_rays, pixel_mahalanobis)
+                                              pair_camera_rays, pixel_mahalanobis_many)
+
+
+def _radar_links(rads: list[RadarObs], gate_chi2: float) -> list[tuple[int, int]]:
+    """Pairs of detections from different radars that are one point (3D Mahalanobis, Hungarian)."""
+    by: dict[str, list[int]] = {}
+    for i, r in enumerate(rads):
+        by.setdefault(r.sensor_id, []).append(i)
+    ids, out = sorted(by), []
+    for ia, a in enumerate(ids):
+        for b in ids[ia + 1:]:
+            A, B = by[a], by[b]
+            r = np.array([rads[i].p_enu_m for i in A])[:, None] - np.array([rads[j].p_enu_m for j in B])[None]
+            S = np.array([rads[i].cov_enu_m2 for i in A])[:, None] + np.array([rads[j].cov_enu_m2 for j in B])[None]
+            d2 = np.einsum("abi,abi->ab", r, np.linalg.solve(S, r[..., None])[..., 0])
+            m, _, _ = gated_assignment(d2, gate_chi2)
+            out += [(A[x], B[y]) for x, y in m]
+    return out
 from services.fusion.observations import CameraObs, RadarObs, SensorSuite
 from services.fusion.track import CONFIRMED, LOST, TENTATIVE, Track
 
 __all__ = ["TrackerParams", "StepResult", "Tracker"]
+
+
+def _combine_points(ps, covs) -> tuple[np.ndarray, np.ndarray]:
+    """Information-weighted mean of independent 3D points taken at one instant (exact for a
+    position-only linear update, and one Kalman step instead of many)."""
+    if len(ps) == 1:
+        return np.asarray(ps[0], float), np.asarray(covs[0], float)
+    infos = np.linalg.inv(np.asarray(covs, float))
+    info = infos.sum(0)
+    cov = np.linalg.inv(info)
+    p = cov @ np.einsum("nij,nj->i", infos, np.asarray(ps, float))
+    return p, 0.5 * (cov + cov.T)
 
 
 @dataclass(frozen=True)
@@ -52,6 +81,9 @@ class TrackerParams:
     motion_sigma_mps : radar->camera covariance inflation per second between captures.
     camera_track_bonus : cost bonus for keeping the camera agent's own track id.
     max_class_distance : class scores further apart (total variation) never pair.
+    belief_tau_s, label_margin, label_sustain_s : class belief smoothing and label hysteresis.
+    min_quality : tracks whose detection ratio (see ``Tracker._score_quality``) falls
+        below this are dropped; quality_min_sensors : only where this many should see it.
     """
 
     q_m2ps3: float = 4.0
@@ -65,6 +97,8 @@ class TrackerParams:
     belief_tau_s: float = 0.5
     label_margin: float = 0.1
     label_sustain_s: float = 0.6
+    min_quality: float = 0.25
+    quality_min_sensors: int = 3
 
 
 @dataclass
@@ -99,28 +133,25 @@ class Tracker:
         frames: dict[tuple[str, int], list[int]] = {}
         for i, o in enumerate(cam_obs):
             frames.setdefault((o.sensor_id, o.stamp_ns), []).append(i)
+        keep = [t.camera_tracks for t in self.tracks]
         for (cam_id, stamp), idx in frames.items():
             cam = self.suite.cameras[cam_id]
             dt = (stamp - t_ref_ns) * 1e-9
             p = Xp[:, :3] + Xp[:, 3:] * dt
-            cand = np.flatnonzero(cam.in_view(p, margin_px=-0.1 * max(cam.image_size_px)))
-            if len(cand) == 0:
-                continue
             uv = np.array([cam_obs[i].uv_px for i in idx])
-            cost = np.full((len(cand), len(idx)), np.inf)
-            for a, ti in enumerate(cand):
-                Ppos = Pp[ti, :3, :3] + q * abs(dt) ** 3 / 3 * np.eye(3)
-                _, d2, _ = pixel_mahalanobis(cam, p[ti], Ppos, uv, cam_obs[idx[0]].sigma_px)
-                ok = d2 <= self.settings.pixel_gate_chi2
-                row = np.where(ok, d2, np.inf)
-                keep_id = self.tracks[ti].camera_tracks.get(cam_id)
-                if keep_id is not None:
-                    same = np.array([cam_obs[i].camera_track_id == keep_id for i in idx])
-                    row = np.where(same & ok, row - self.params.camera_track_bonus, row)
-                cost[a] = row
+            Ppos = Pp[:, :3, :3] + q * abs(dt) ** 3 / 3 * np.eye(3)
+            _, d2 = pixel_mahalanobis_many(cam, p, Ppos, uv, cam_obs[idx[0]].sigma_px)
+            ok = d2 <= self.settings.pixel_gate_chi2
+            if not ok.any():
+                continue
+            cost = np.where(ok, d2, np.inf)
+            det_ids = np.array([-1 if cam_obs[i].camera_track_id is None else cam_obs[i].camera_track_id
+                                for i in idx])
+            keep_ids = np.array([k.get(cam_id, -2) for k in keep])
+            cost = np.where(ok & (det_ids[None] == keep_ids[:, None]), cost - self.params.camera_track_bonus, cost)
             matches, _, _ = gated_assignment(cost, np.inf)
-            for a, c in matches:
-                out.setdefault(int(cand[a]), []).append(idx[c])
+            for t, c in matches:
+                out.setdefault(t, []).append(idx[c])
         return out
 
     def _gate_radars(self, radar_obs: list[RadarObs], Xp, Pp, t_ref_ns) -> dict[int, list[int]]:
@@ -128,19 +159,17 @@ class Tracker:
         if not self.tracks or not radar_obs:
             return out
         q = self.params.q_m2ps3
+        dt = (np.array([o.stamp_ns for o in radar_obs]) - t_ref_ns) * 1e-9          # (D,)
+        p = Xp[:, None, :3] + Xp[:, None, 3:] * dt[None, :, None]                      # (T, D, 3)
+        S = (Pp[:, None, :3, :3] + (q * np.abs(dt) ** 3 / 3)[None, :, None, None] * np.eye(3)
+             + np.array([o.cov_enu_m2 for o in radar_obs])[None])                      # (T, D, 3, 3)
+        r = np.array([o.p_enu_m for o in radar_obs])[None] - p
+        d2 = np.einsum("tdi,tdi->td", r, np.linalg.solve(S, r[..., None])[..., 0])
         frames: dict[tuple[str, int], list[int]] = {}
         for i, o in enumerate(radar_obs):
             frames.setdefault((o.sensor_id, o.stamp_ns), []).append(i)
-        for (_, stamp), idx in frames.items():
-            dt = (stamp - t_ref_ns) * 1e-9
-            p = Xp[:, :3] + Xp[:, 3:] * dt                               # (T, 3)
-            Ppos = Pp[:, :3, :3] + q * abs(dt) ** 3 / 3 * np.eye(3)      # (T, 3, 3)
-            Z = np.array([radar_obs[i].p_enu_m for i in idx])            # (D, 3)
-            R = np.array([radar_obs[i].cov_enu_m2 for i in idx])         # (D, 3, 3)
-            S = Ppos[:, None] + R[None]                                  # (T, D, 3, 3)
-            r = Z[None] - p[:, None]                                     # (T, D, 3)
-            d2 = np.einsum("tdi,tdi->td", r, np.linalg.solve(S, r[..., None])[..., 0])
-            matches, _, _ = gated_assignment(d2, self.settings.track_gate_chi2)
+        for idx in frames.values():  # one detection per track per radar dwell
+            matches, _, _ = gated_assignment(d2[:, idx], self.settings.track_gate_chi2)
             for t, c in matches:
                 out.setdefault(t, []).append(idx[c])
         return out
@@ -164,7 +193,11 @@ class Tracker:
                 result.triangulated += 1
         if not used_tri:
             meas.extend((c.stamp_ns, "ray", c) for c in cams)
-        meas.extend((r.stamp_ns, "p", r.p_enu_m, r.cov_enu_m2) for r in rads)
+        by_stamp: dict[int, list[RadarObs]] = {}
+        for r in rads:
+            by_stamp.setdefault(r.stamp_ns, []).append(r)
+        for stamp, rs in by_stamp.items():  # radars of one stamp: one information-weighted point
+            meas.append((stamp, "p", *_combine_points([r.p_enu_m for r in rs], [r.cov_enu_m2 for r in rs])))
         for m in sorted(meas, key=lambda m: m[0]):
             if m[1] == "p":
                 tr.update_point(m[0], m[2], m[3], q)
@@ -185,24 +218,14 @@ class Tracker:
         for c in cams:
             if c.camera_track_id is not None:
                 tr.camera_tracks[c.sensor_id] = c.camera_track_id
-        scores = {s: np.mean(v, axis=0) for s, v in per_sensor.items()}
+        scores = {s: (v[0] if len(v) == 1 else np.mean(v, axis=0)) for s, v in per_sensor.items()}
         if scores:
             tr.sensor_scores = scores
             fused = self.fusion.fuse(scores, self.suite.kind_of)
             if fused is not None:
                 tr.belief.update(fused, tr.newest_measurement_ns)
         if cams and rads:
-            pairs = {}
-            for c in cams:
-                for r in rads:
-                    uvp, d2, _ = pixel_mahalanobis(self.suite.cameras[c.sensor_id], r.p_enu_m, r.cov_enu_m2,
-                                                   c.uv_px[None], c.sigma_px)
-                    if np.isfinite(d2[0]) and (c.sensor_id not in pairs or d2[0] < pairs[c.sensor_id].d2):
-                        pairs[c.sensor_id] = RadarCameraMatch(-1, -1, c.sensor_id, r.sensor_id, c.uv_px.copy(),
-                                                              uvp, float(d2[0]))
-            for m in pairs.values():
-                tr.image_pairs[m.camera_id] = (m.uv_det_px, m.uv_proj_px, m.radar_id)
-                result.radar_camera.append(m)
+            tr.last_pair_obs = (list(cams), list(rads))
 
     # -- initiation --------------------------------------------------------------------
     def _new_track(self, stamp_ns: int, p, cov) -> Track:
@@ -232,22 +255,19 @@ class Tracker:
         return c.origin_enu_m + r * d, cov
 
     def _initiate(self, cams: list[CameraObs], rads: list[RadarObs], result: StepResult) -> None:
-        for ci, ri in self._clusters(cams, rads, result):
+        """Start a tentative track per cluster of detections no track took."""
+        for ci, ri, seed in self._clusters(cams, rads, result):
             cc = [cams[i] for i in ci]
-            rr = sorted((rads[i] for i in ri), key=lambda r: r.stamp_ns)
-            if rr:  # a radar point seeds the track; the rest updates it
-                seed = rr[0]
-                tr = self._new_track(seed.stamp_ns, seed.p_enu_m, seed.cov_enu_m2)
+            rr = [rads[i] for i in ri]
+            if seed is not None:  # a triangulated and/or radar point
+                p, cov, stamp = seed
+                tr = self._new_track(stamp, p, cov)
                 tr.ranged = True
-                self._apply(tr, cc, rr[1:], result, seed=([], [seed]))
-            elif len({c.rooftop for c in cc}) >= 2:  # a triangulated point seeds it
-                tri = triangulate_rays([c.origin_enu_m for c in cc], [c.dir_enu for c in cc],
-                                       [c.sigma_rad for c in cc])
-                tr = self._new_track(max(c.stamp_ns for c in cc), tri.p_enu_m, tri.cov_enu_m2)
-                tr.ranged = True
-                result.triangulated += 1
-                self._bookkeep(tr, cc, [], result)
-            else:  # one rooftop: a ray with a range prior
+                if len({c.rooftop for c in cc}) >= 2 or not cc:
+                    self._bookkeep(tr, cc, rr, result)
+                else:  # radar seed plus camera(s) of one rooftop: the rays refine it
+                    self._apply(tr, cc, [], result, seed=([], rr))
+            else:  # one rooftop, no radar: a ray with a range prior
                 first = min(cc, key=lambda c: c.stamp_ns)
                 p, cov = self._ray_prior(first)
                 tr = self._new_track(first.stamp_ns, p, cov)
@@ -257,36 +277,105 @@ class Tracker:
                 self._apply(tr, [c for c in cc if c is not first], [], result, seed=([first], []))
             result.new_track_ids.append(tr.track_id)
 
-    def _clusters(self, cams, rads, result) -> list[tuple[list[int], list[int]]]:
-        """Connected components of camera-camera groups and radar-camera matches."""
-        n = len(cams)
-        parent = list(range(n + len(rads)))
+    def _clusters(self, cams: list[CameraObs], rads: list[RadarObs], result: StepResult
+                  ) -> list[tuple[list[int], list[int], tuple | None]]:
+        """Group leftover detections into objects, without chaining different objects.
 
-        def find(i):
-            while parent[i] != i:
-                parent[i] = parent[parent[i]]
-                i = parent[i]
-            return i
+        1. camera groups (pairing + triangulation, ghosts dropped) are the first seeds;
+        2. each radar's detections join the groups by 3D Mahalanobis distance (Hungarian);
+        3. the remaining radar detections seed radar clusters, most precise first, each
+           taking at most one detection per other radar within the gate of the seed;
+        4. the remaining camera detections join radar clusters by Mahalanobis distance in
+           pixels (the radar point projected into the camera; Hungarian per camera);
+        5. what is left of the cameras becomes single-ray clusters.
 
-        for g in pair_camera_rays(cams, self.settings.ray_gate_m, self.params.max_class_distance,
-                                  max_speed_mps=self.params.max_speed_mps):
-            for m in g.members[1:]:
-                parent[find(m)] = find(g.members[0])
-        matches = associate_radar_camera(rads, cams, self.suite.cameras, self.settings.pixel_gate_chi2,
-                                         self.params.motion_sigma_mps)
-        result.radar_camera.extend(matches)
-        for m in matches:
-            parent[find(n + m.radar_index)] = find(m.camera_index)
-        comps: dict[int, tuple[list[int], list[int]]] = {}
-        for i in range(n + len(rads)):
-            ci, ri = comps.setdefault(find(i), ([], []))
-            (ci if i < n else ri).append(i if i < n else i - n)
-        return list(comps.values())
+        Returns (camera indices, radar indices, seed) with seed = (p_enu_m, cov_enu_m2,
+        stamp_ns) of the combined point, or None for a ray-only cluster.
+        """
+        gate3 = self.settings.track_gate_chi2
+        groups = pair_camera_rays(cams, self.settings.ray_gate_m, self.params.max_class_distance,
+                                  max_speed_mps=self.params.max_speed_mps, cameras=self.suite.cameras,
+                                  evidence=self._evidence)
+        clusters = [[list(g.members), [], g.tri.p_enu_m, g.tri.cov_enu_m2] for g in groups]
+        result.triangulated += len(groups)
+        by_radar: dict[str, list[int]] = {}
+        for i, r in enumerate(rads):
+            by_radar.setdefault(r.sensor_id, []).append(i)
+        left_r: list[int] = []
+        for idx in by_radar.values():
+            if not clusters:
+                left_r += idx
+                continue
+            P = np.array([c[2] for c in clusters])
+            C = np.array([c[3] for c in clusters])
+            Z = np.array([rads[i].p_enu_m for i in idx])
+            R = np.array([rads[i].cov_enu_m2 for i in idx])
+            r = Z[None] - P[:, None]
+            d2 = np.einsum("gdi,gdi->gd", r, np.linalg.solve(C[:, None] + R[None], r[..., None])[..., 0])
+            m, _, um = gated_assignment(d2, gate3)
+            for g, d in m:
+                clusters[g][1].append(idx[d])
+            left_r += [idx[d] for d in um]
+        # radar-only clusters, seeded by the most precise detection
+        left_r.sort(key=lambda i: float(np.trace(rads[i].cov_enu_m2)))
+        radar_clusters: list[list[int]] = []
+        taken: set[int] = set()
+        for i in left_r:
+            if i in taken:
+                continue
+            taken.add(i)
+            members, seen = [i], {rads[i].sensor_id}
+            for j in left_r:
+                if j in taken or rads[j].sensor_id in seen:
+                    continue
+                r = rads[j].p_enu_m - rads[i].p_enu_m
+                if r @ np.linalg.solve(rads[i].cov_enu_m2 + rads[j].cov_enu_m2, r) <= gate3:
+                    members.append(j)
+                    seen.add(rads[j].sensor_id)
+                    taken.add(j)
+            radar_clusters.append(members)
+        # leftover cameras -> radar clusters (pixel Mahalanobis), else their own ray cluster
+        used_c = {i for c in clusters for i in c[0]}
+        left_c = [i for i in range(len(cams)) if i not in used_c]
+        seeds = [_combine_points([rads[j].p_enu_m for j in m], [rads[j].cov_enu_m2 for j in m])
+                 for m in radar_clusters]
+        cam_of: dict[int, list[int]] = {k: [] for k in range(len(radar_clusters))}
+        if seeds and left_c:
+            pseudo = [RadarObs(rads[m[0]].sensor_id, rads[m[0]].rooftop, rads[m[0]].stamp_ns, p, cov, 0.0, 0.0, 0.0,
+                               0.0, None, 0.0) for m, (p, cov) in zip(radar_clusters, seeds)]
+            sub = [cams[i] for i in left_c]
+            for mt in associate_radar_camera(pseudo, sub, self.suite.cameras, self.settings.pixel_gate_chi2,
+                                             self.params.motion_sigma_mps):
+                cam_of[mt.radar_index].append(left_c[mt.camera_index])
+                result.radar_camera.append(mt)
+        used_c |= {i for v in cam_of.values() for i in v}
+        out: list[tuple[list[int], list[int], tuple | None]] = []
+        for ci, ri, p, cov in clusters:
+            stamps = [cams[i].stamp_ns for i in ci] + [rads[j].stamp_ns for j in ri]
+            if ri:
+                p, cov = _combine_points([p] + [rads[j].p_enu_m for j in ri], [cov] + [rads[j].cov_enu_m2 for j in ri])
+            out.append((ci, ri, (p, cov, max(stamps))))
+        for k, m in enumerate(radar_clusters):
+            stamps = [rads[j].stamp_ns for j in m]
+            out.append((cam_of[k], m, (seeds[k][0], seeds[k][1], max(stamps))))
+        out += [([i], [], None) for i in range(len(cams)) if i not in used_c]
+        return out
 
     # -- the window step ---------------------------------------------------------------
-    def step(self, cam_obs: list[CameraObs], radar_obs: list[RadarObs], t_ref_ns: int) -> StepResult:
-        """Associate, initiate and update with one window's detections (see module doc)."""
+    def step(self, cam_obs: list[CameraObs], radar_obs: list[RadarObs], t_ref_ns: int,
+             reporting: set[str] | None = None) -> StepResult:
+        """Associate, initiate and update with one window's detections (see module doc).
+
+        ``reporting``: sensors that sent a message in this window (with or without
+        detections). A camera's silence where a new triangulated point would be is evidence
+        of a ghost (see :func:`pair_camera_rays`), and each track's detection ratio over
+        the reporting sensors that should see it is its quality (see :meth:`_score_quality`).
+        """
         result = StepResult()
+        ev: dict[str, list] = {c: [] for c in (reporting or ()) if c in self.suite.cameras}
+        for o in cam_obs:
+            ev.setdefault(o.sensor_id, []).append(o.uv_px)
+        self._evidence = {c: np.array(v, float).reshape(-1, 2) for c, v in ev.items()}
         q = self.params.q_m2ps3
         if self.tracks:
             preds = [t.predicted(t_ref_ns, q) for t in self.tracks]
@@ -302,12 +391,34 @@ class Tracker:
         for ti in sorted(set(cam_of) | set(rad_of)):
             self._apply(tracks[ti], [cam_obs[i] for i in cam_of.get(ti, [])],
                         [radar_obs[i] for i in rad_of.get(ti, [])], result)
+        self._score_quality(tracks, cam_of, rad_of, cam_obs, radar_obs, reporting or set())
         left_c = [o for i, o in enumerate(cam_obs) if i not in used_c]
         left_r = [o for i, o in enumerate(radar_obs) if i not in used_r]
         if left_c or left_r:
             self._initiate(left_c, left_r, result)
         result.merged_track_ids = self._merge_duplicates()
         return result
+
+    _evidence: dict = {}
+
+    def _score_quality(self, tracks: list[Track], cam_of, rad_of, cam_obs, radar_obs, reporting: set[str]) -> None:
+        """Track quality: smoothed share of the reporting sensors that should see a track and
+        did detect it. A track that most sensors looking at it never confirm (a ghost living
+        off other objects' detections) falls below ``min_quality`` and is dropped by
+        :meth:`maintain`. Only applied where at least ``quality_min_sensors`` should see it."""
+        if not tracks or not reporting:
+            return
+        X = np.array([t.x[:3] for t in tracks])
+        expected = np.zeros(len(tracks))
+        for s in reporting:
+            if s in self.suite.kind_of:
+                expected += self.suite.sees_many(s, X)
+        for ti, t in enumerate(tracks):
+            if expected[ti] < self.params.quality_min_sensors or not t.ranged:
+                continue
+            got = {cam_obs[i].sensor_id for i in cam_of.get(ti, [])} | {radar_obs[i].sensor_id for i in rad_of.get(ti, [])}
+            ratio = min(1.0, len(got) / expected[ti])
+            t.quality = 0.7 * t.quality + 0.3 * ratio
 
     def _merge_duplicates(self) -> list[int]:
         """Drop the younger of two tracks that are one object (position and class agree)."""
@@ -351,7 +462,7 @@ class Tracker:
                 t.state = CONFIRMED
                 confirmed.append(t)
             if (t.state == TENTATIVE and quiet_s > 0.5 * s.lose_after_s) or (
-                    t.state == CONFIRMED and quiet_s > s.lose_after_s):
+                    t.state == CONFIRMED and quiet_s > s.lose_after_s) or t.quality < self.params.min_quality:
                 t.state = LOST
                 self.removed.append(t)
             else:

@@ -1,0 +1,262 @@
+"""Fusion engine benchmark: time per fusion step, scaling, and Stone Soup side by side.
+
+A ring of N rooftops (radius 200 m, 30 m high), each with one camera (1280x720, 60 deg)
+and one X-band radar, all looking at the centre; T targets fly at 40-80 m within 60 m of
+the centre at 3-8 m/s. Every sensor runs at 10 Hz, so the engine ingests N x T camera
+detections and N x T radar detections (where in view) per 0.1 s window. Detections come
+from the shared sensor models with noise (``services.evaluation.synthetic``).
+
+* **uavfuse**: the whole engine per window (camera->track gating in pixels, radar gating,
+  camera<->camera pairing + triangulation, radar->camera projection, CV Kalman updates,
+  decision fusion, alerts), fed the raw camera and radar detections.
+* **Stone Soup** (``stonesoup``, GNN with 2D assignment + Kalman, CV model,
+  Mahalanobis hypothesiser, multi-measurement initiator): fed the same window's 3D points,
+  i.e. the radar positions plus the camera triangulations (made by our data-association
+  code outside its timed region, since Stone Soup has no camera model).
+
+Both are scored by GOSPA (c = 10 m, p = 2) against the truth at every window, on the
+confirmed tracks. Writes ``results/fusion.json`` and ``results/fusion.md``.
+
+Run: ``.venv/bin/python benchmarks/fusion.py [--quick]`` (needs the ``bench`` extra).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):  # one core per engine, as deployed
+    os.environ.setdefault(_v, "1")
+
+import numpy as np  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from common.config import validate_site  # noqa: E402
+from services.evaluation.metrics import gospa  # noqa: E402
+from services.evaluation.synthetic import DetectionSynth, SyntheticTarget  # noqa: E402
+from services.fusion.data_association import pair_camera_rays  # noqa: E402
+from services.fusion.engine import build_engine  # noqa: E402
+from services.fusion.observations import camera_observations, radar_observations  # noqa: E402
+
+RESULTS = ROOT / "benchmarks" / "results"
+T0 = 1_700_000_000_000_000_000
+TICK_NS = 100_000_000
+WAVEFORM = {"carrier_hz": 10e9, "bandwidth_hz": 150e6, "chirp_duration_s": 32e-6, "chirp_interval_s": 40e-6,
+            "sample_rate_hz": 8e6, "samples_per_chirp": 256, "chirps_per_dwell": 2048,
+            "rx_positions_m": [[0.0, 0.0], [0.015, 0.0], [0.0, 0.015]]}
+
+
+def ring_site(n_rooftops: int, radius_m: float = 200.0) -> dict:
+    roofs, cams, rads = [], [], []
+    for i in range(n_rooftops):
+        a = 2 * math.pi * i / n_rooftops
+        e, n = radius_m * math.sin(a), radius_m * math.cos(a)
+        yaw = (math.degrees(a) + 180.0) % 360.0  # looking at the centre
+        roofs.append({"id": f"r{i}", "enu_m": [e, n, 30.0]})
+        cams.append({"id": f"r{i}-cam", "rooftop": f"r{i}", "yaw_deg": yaw, "pitch_deg": 10.0,
+                     "image_size_px": [1280, 720], "hfov_deg": 60.0, "vfov_deg": 36.0, "fps": 10.0})
+        rads.append({"id": f"r{i}-radar", "rooftop": f"r{i}", "yaw_deg": yaw, "pitch_deg": 10.0,
+                     "dwell_rate_hz": 10.0, "waveform": WAVEFORM,
+                     "link": {"beamwidth_az_deg": 90.0, "beamwidth_el_deg": 60.0}})
+    return {"site": {"name": "bench", "origin": {"lat_deg": 51.5, "lon_deg": -0.12, "alt_m": 10.0}},
+            "rooftops": roofs, "cameras": cams, "radars": rads,
+            "fusion": {"time_window_s": 0.1, "late_allowance_s": 0.3, "ray_gate_m": 3.0}}
+
+
+def make_targets(n: int, rng) -> list[SyntheticTarget]:
+    out = []
+    classes = ("helicopter", "quadrotor", "bird")
+    for i in range(n):
+        r, a = 60 * np.sqrt(rng.uniform()), rng.uniform(0, 2 * np.pi)
+        p = np.array([r * np.sin(a), r * np.cos(a), rng.uniform(40, 80)])
+        h = rng.uniform(0, 2 * np.pi)
+        v = rng.uniform(3, 8) * np.array([np.sin(h), np.cos(h), 0.0])
+        out.append(SyntheticTarget(i + 1, classes[i % 3], p, v, T0))
+    return out
+
+
+def scenario(n_rooftops: int, n_targets: int, n_windows: int, seed: int = 1):
+    """Pre-generate every window's messages (outside any timed region)."""
+    site = validate_site(ring_site(n_rooftops))
+    rng = np.random.default_rng(seed)
+    targets = make_targets(n_targets, rng)
+    synth = DetectionSynth(site, rng, range_std_m=0.5, angle_std_rad=0.01)
+    windows = []
+    for k in range(n_windows):
+        t = T0 + k * TICK_NS
+        msgs = [synth.camera(c, t, targets) for c in synth.suite.cameras]
+        msgs += [synth.radar(r, t, targets) for r in synth.suite.radars]
+        windows.append((t, msgs))
+    return site, synth, targets, windows
+
+
+def run_uavfuse(site, targets, windows) -> dict:
+    eng = build_engine(site)
+    step_s, cpu_s, gos, dets = [], [], [], 0
+    for t, msgs in windows:
+        a, c = time.perf_counter(), time.thread_time()
+        for m in msgs:
+            (eng.admit_camera if m.kind == "camera_detections" else eng.admit_radar)(m, t + 10_000_000)
+        out = eng.step(t + 20_000_000)
+        step_s.append(time.perf_counter() - a)
+        cpu_s.append(time.thread_time() - c)
+        dets += sum(len(m.detections) for m in msgs)
+        if out.tracks is not None:
+            tl = out.tracks
+            est = [tr.p_enu_m for tr in tl.tracks if tr.state == "confirmed" and tr.p_enu_m is not None]
+            t_w = max(tr.stamp_ns for tr in tl.tracks) if tl.tracks else t
+            gos.append(gospa(est, [g.p_at(t_w) for g in targets])["distance"])
+    return {"step_s": step_s, "cpu_s": cpu_s, "gospa": gos, "detections": dets,
+            "tracks_end": len(eng.tracker.tracks)}
+
+
+def stonesoup_points(synth, windows) -> list[tuple[int, list[list[tuple[np.ndarray, np.ndarray]]]]]:
+    """Per window, a list of scans (at most one detection per target in each, as a
+    sequential tracker expects): one scan per radar dwell, plus one scan of the camera
+    triangulations (made by our data association, outside the timed region)."""
+    out = []
+    for t, msgs in windows:
+        scans, cams = [], []
+        for m in msgs:
+            if m.kind == "camera_detections":
+                cams += camera_observations(m, synth.suite)
+            else:
+                scans.append([(o.p_enu_m, o.cov_enu_m2) for o in radar_observations(m)])
+        scans.append([(g.tri.p_enu_m, g.tri.cov_enu_m2) for g in pair_camera_rays(
+            cams, 3.0, cameras=synth.suite.cameras, evidence={c: np.array([o.uv_px for o in cams if o.sensor_id == c])
+                                                             .reshape(-1, 2) for c in synth.suite.cameras})])
+        out.append((t, scans))
+    return out
+
+
+def run_stonesoup(points, targets) -> dict:
+    from stonesoup.dataassociator.neighbour import GNNWith2DAssignment
+    from stonesoup.deleter.time import UpdateTimeDeleter
+    from stonesoup.hypothesiser.distance import DistanceHypothesiser
+    from stonesoup.initiator.simple import MultiMeasurementInitiator
+    from stonesoup.measures import Mahalanobis
+    from stonesoup.models.measurement.linear import LinearGaussian
+    from stonesoup.models.transition.linear import CombinedLinearGaussianTransitionModel, ConstantVelocity
+    from stonesoup.predictor.kalman import KalmanPredictor
+    from stonesoup.tracker.simple import MultiTargetTracker
+    from stonesoup.types.detection import Detection
+    from stonesoup.types.state import GaussianState, StateVector
+    from stonesoup.updater.kalman import KalmanUpdater
+
+    transition = CombinedLinearGaussianTransitionModel([ConstantVelocity(4.0)] * 3)
+    default_mm = LinearGaussian(ndim_state=6, mapping=(0, 2, 4), noise_covar=np.eye(3))
+    predictor = KalmanPredictor(transition)
+    updater = KalmanUpdater(default_mm)
+    hyp = DistanceHypothesiser(predictor, updater, measure=Mahalanobis(), missed_distance=math.sqrt(16.3))
+    assoc = GNNWith2DAssignment(hyp)
+    deleter = UpdateTimeDeleter(dt.timedelta(seconds=2.0))
+    init_assoc = GNNWith2DAssignment(DistanceHypothesiser(predictor, updater, Mahalanobis(),
+                                                          missed_distance=math.sqrt(16.3)))
+    initiator = MultiMeasurementInitiator(
+        GaussianState(StateVector(np.zeros(6)), np.diag([1e4, 225.0] * 3)), deleter, init_assoc, updater,
+        default_mm, min_points=3)
+    epoch = dt.datetime(2023, 11, 14, 22, 13, 20)
+    frames = []  # (window index, stamp, detections) per scan
+    for k, (t, scans) in enumerate(points):
+        stamp = epoch + dt.timedelta(microseconds=(t - T0) / 1000)
+        for pts in scans:
+            dets = {Detection(StateVector(p), timestamp=stamp,
+                              measurement_model=LinearGaussian(ndim_state=6, mapping=(0, 2, 4), noise_covar=c))
+                    for p, c in pts}
+            frames.append((k, stamp, dets))
+    per_window = np.zeros(len(points))
+    per_window_cpu = np.zeros(len(points))
+    gos = []
+    timer = {"t": 0.0, "c": 0.0}
+
+    class Source:  # the tracker pulls (time, detections); time each pull-to-pull cycle
+        def __iter__(self):
+            for _, stamp, dets in frames:
+                timer["t"], timer["c"] = time.perf_counter(), time.thread_time()
+                yield stamp, dets
+
+    tracker = MultiTargetTracker(initiator=initiator, deleter=deleter, detector=Source(), data_associator=assoc,
+                                 updater=updater)
+    for i, ((_, tracks), (k, _, _)) in enumerate(zip(tracker, frames)):
+        per_window[k] += time.perf_counter() - timer["t"]
+        per_window_cpu[k] += time.thread_time() - timer["c"]
+        if i + 1 < len(frames) and frames[i + 1][0] == k:
+            continue  # score once per window, after its last scan
+        est = [np.asarray(tr.state_vector, float).ravel()[[0, 2, 4]] for tr in tracks if len(tr) >= 3]
+        gos.append(gospa(est, [g.p_at(points[k][0]) for g in targets])["distance"])
+    return {"step_s": list(per_window), "cpu_s": list(per_window_cpu), "gospa": gos}
+
+
+def stats(run: dict, skip: int) -> dict:
+    """Per-window time: wall clock and this thread's CPU time (the machine is shared)."""
+    w = np.asarray(run["step_s"][skip:], float) * 1e3
+    c = np.asarray(run["cpu_s"][skip:], float) * 1e3
+    return {"median_ms": float(np.median(w)), "p99_ms": float(np.percentile(w, 99)), "max_ms": float(w.max()),
+            "cpu_median_ms": float(np.median(c)), "cpu_p99_ms": float(np.percentile(c, 99)),
+            "gospa_mean_m": float(np.mean(run["gospa"][skip:]))}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true", help="fewer windows and no Stone Soup scaling runs")
+    args = ap.parse_args(argv)
+    n_windows = 60 if args.quick else 200
+    warm = 20  # the first windows initiate tracks: keep them out of the steady-state figures
+    results = {"headline": None, "scaling": [], "peer": []}
+    grid = [(20, 10)] + ([] if args.quick else [(5, 10), (10, 10), (20, 2), (20, 5), (20, 20), (30, 10)])
+    for n_roof, n_tg in grid:
+        nw = n_windows if (n_roof, n_tg) == (20, 10) else min(n_windows, 80)
+        site, synth, targets, windows = scenario(n_roof, n_tg, nw)
+        ours = run_uavfuse(site, targets, windows)
+        row = {"rooftops": n_roof, "targets": n_tg, "windows": nw,
+               "detections_per_s": ours["detections"] / (nw * TICK_NS * 1e-9),
+               "load_average_1min": os.getloadavg()[0], "uavfuse": stats(ours, warm),
+               "uavfuse_tracks_at_end": ours["tracks_end"]}
+        if (n_roof, n_tg) == (20, 10) or (not args.quick and n_roof <= 20 and n_tg <= 10):
+            ss = run_stonesoup(stonesoup_points(synth, windows), targets)
+            row["stonesoup"] = stats(ss, warm)
+        results["scaling"].append(row)
+        print(json.dumps(row), flush=True)
+    results["headline"] = results["scaling"][0]
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / "fusion.json").write_text(json.dumps(results, indent=2))
+    h = results["headline"]
+    lines = ["## Fusion engine", "",
+             f"Ring of rooftops (one camera + one radar each, all at 10 Hz) looking at targets near the centre; "
+             f"{n_windows} windows of 0.1 s for the headline (80 for the other rows), the first {warm} (track "
+             "initiation) excluded; Stone Soup only up to 20 rooftops x 10 targets (it takes seconds per window). Time per fusion step = "
+             "ingest of the window's messages + one engine step, single-threaded numpy; 'CPU' is the thread's CPU "
+             "time, 'wall' the elapsed time on this shared machine (1-min load average in the JSON). Stone Soup "
+             "(GNN with 2D assignment + Kalman, CV, Mahalanobis gate, multi-measurement initiator) gets the same "
+             "windows as 3D points: one scan per radar dwell plus one scan of camera triangulations made by our "
+             "data association outside its timed region (it has no camera model). GOSPA: c = 10 m, p = 2, over "
+             "confirmed tracks, mean per window.", "",
+             f"Headline (20 rooftops x 10 targets, {h['detections_per_s']:.0f} detections/s): uavfuse p99 "
+             f"{h['uavfuse']['cpu_p99_ms']:.1f} ms CPU / {h['uavfuse']['p99_ms']:.1f} ms wall per fusion step "
+             f"(target < 20 ms), GOSPA {h['uavfuse']['gospa_mean_m']:.2f} m." +
+             (f" Stone Soup p99 {h['stonesoup']['cpu_p99_ms']:.1f} ms CPU / {h['stonesoup']['p99_ms']:.1f} ms wall,"
+              f" GOSPA {h['stonesoup']['gospa_mean_m']:.2f} m." if "stonesoup" in h else ""), "",
+             "| rooftops | targets | detections/s | uavfuse CPU median / p99 ms | uavfuse wall p99 ms | "
+             "uavfuse GOSPA m | Stone Soup CPU median / p99 ms | Stone Soup wall p99 ms | Stone Soup GOSPA m |",
+             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in results["scaling"]:
+        u, st = r["uavfuse"], r.get("stonesoup")
+        lines.append(f"| {r['rooftops']} | {r['targets']} | {r['detections_per_s']:.0f} | "
+                     f"{u['cpu_median_ms']:.1f} / {u['cpu_p99_ms']:.1f} | {u['p99_ms']:.1f} | {u['gospa_mean_m']:.2f} | "
+                     + (f"{st['cpu_median_ms']:.1f} / {st['cpu_p99_ms']:.1f} | {st['p99_ms']:.1f} | "
+                        f"{st['gospa_mean_m']:.2f} |" if st else "- | - | - |"))
+    (RESULTS / "fusion.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
