@@ -34,17 +34,17 @@ from pathlib import Path
 for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):  # one core per engine, as deployed
     os.environ.setdefault(_v, "1")
 
-import numpy as np  # noqa: E402
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from common.config import validate_site  # noqa: E402
-from services.evaluation.metrics import gospa  # noqa: E402
-from services.evaluation.synthetic import DetectionSynth, SyntheticTarget  # noqa: E402
-from services.fusion.data_association import pair_camera_rays  # noqa: E402
-from services.fusion.engine import build_engine  # noqa: E402
-from services.fusion.observations import camera_observations, radar_observations  # noqa: E402
+from common.config import validate_site
+from services.evaluation.metrics import gospa
+from services.evaluation.synthetic import DetectionSynth, SyntheticTarget
+from services.fusion.data_association import pair_camera_rays
+from services.fusion.engine import build_engine
+from services.fusion.observations import camera_observations, radar_observations
 
 RESULTS = ROOT / "benchmarks" / "results"
 T0 = 1_700_000_000_000_000_000
@@ -144,7 +144,10 @@ def run_stonesoup(points, targets) -> dict:
     from stonesoup.initiator.simple import MultiMeasurementInitiator
     from stonesoup.measures import Mahalanobis
     from stonesoup.models.measurement.linear import LinearGaussian
-    from stonesoup.models.transition.linear import CombinedLinearGaussianTransitionModel, ConstantVelocity
+    from stonesoup.models.transition.linear import (
+        CombinedLinearGaussianTransitionModel,
+        ConstantVelocity,
+    )
     from stonesoup.predictor.kalman import KalmanPredictor
     from stonesoup.tracker.simple import MultiTargetTracker
     from stonesoup.types.detection import Detection
@@ -230,22 +233,23 @@ def main(argv=None) -> int:
     (RESULTS / "fusion.json").write_text(json.dumps(results, indent=2))
     h = results["headline"]
     lines = ["## Fusion engine", "",
-             f"Ring of rooftops (one camera + one radar each, all at 10 Hz) looking at targets near the centre; "
-             f"{n_windows} windows of 0.1 s for the headline (80 for the other rows), the first {warm} (track "
-             "initiation) excluded; Stone Soup only up to 20 rooftops x 10 targets (it takes seconds per window). Time per fusion step = "
+             (f"Ring of rooftops (one camera + one radar each, all at 10 Hz) looking at targets near the centre; "
+              f"{n_windows} windows of 0.1 s for the headline (80 for the other rows), the first {warm} (track "
+              "initiation) excluded; Stone Soup only up to 20 rooftops x 10 targets (seconds per window). "
+              "Time per fusion step = "
              "ingest of the window's messages + one engine step, single-threaded numpy; 'CPU' is the thread's CPU "
              "time, 'wall' the elapsed time on this shared machine (1-min load average in the JSON). Stone Soup "
              "(GNN with 2D assignment + Kalman, CV, Mahalanobis gate, multi-measurement initiator) gets the same "
              "windows as 3D points: one scan per radar dwell plus one scan of camera triangulations made by our "
              "data association outside its timed region (it has no camera model). GOSPA: c = 10 m, p = 2, over "
-             "confirmed tracks, mean per window.", "",
-             f"Headline (20 rooftops x 10 targets, {h['detections_per_s']:.0f} detections/s): uavfuse p99 "
+             "confirmed tracks, mean per window."), "",
+             (f"Headline (20 rooftops x 10 targets, {h['detections_per_s']:.0f} detections/s): uavfuse p99 "
              f"{h['uavfuse']['cpu_p99_ms']:.1f} ms CPU / {h['uavfuse']['p99_ms']:.1f} ms wall per fusion step "
              f"(target < 20 ms), GOSPA {h['uavfuse']['gospa_mean_m']:.2f} m." +
              (f" Stone Soup p99 {h['stonesoup']['cpu_p99_ms']:.1f} ms CPU / {h['stonesoup']['p99_ms']:.1f} ms wall,"
-              f" GOSPA {h['stonesoup']['gospa_mean_m']:.2f} m." if "stonesoup" in h else ""), "",
-             "| rooftops | targets | detections/s | uavfuse CPU median / p99 ms | uavfuse wall p99 ms | "
-             "uavfuse GOSPA m | Stone Soup CPU median / p99 ms | Stone Soup wall p99 ms | Stone Soup GOSPA m |",
+              f" GOSPA {h['stonesoup']['gospa_mean_m']:.2f} m." if "stonesoup" in h else "")), "",
+             ("| rooftops | targets | detections/s | uavfuse CPU median / p99 ms | uavfuse wall p99 ms | "
+              "uavfuse GOSPA m | Stone Soup CPU median / p99 ms | Stone Soup wall p99 ms | Stone Soup GOSPA m |"),
              "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in results["scaling"]:
         u, st = r["uavfuse"], r.get("stonesoup")

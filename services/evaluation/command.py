@@ -62,11 +62,11 @@ def summary_text(score: dict) -> str:
     for sid, s in score["sensors_from_alerts"].items():
         lines.append(f"  {sid:<12} (alerts) correct {g(s['fraction_correct'])}  "
                      f"recognition {g(s['recognition_accuracy'])}")
-    lines += [f"  fused: correct {g(f['fraction_correct'])}  recognition {g(f['recognition_accuracy'])}  "
-              f"detection rate {g(f['detection_rate'])}",
-              f"  localisation RMSE {g(f['localisation_rmse_m'])} m (covariance predicts "
-              f"{g(f['predicted_rmse_m'])} m)  GOSPA {g(f['gospa_mean_m'])} m  "
-              f"identity switches {f['identity_switches']}",
+    lines += [(f"  fused: correct {g(f['fraction_correct'])}  recognition {g(f['recognition_accuracy'])}  "
+               f"detection rate {g(f['detection_rate'])}"),
+              (f"  localisation RMSE {g(f['localisation_rmse_m'])} m (covariance predicts "
+               f"{g(f['predicted_rmse_m'])} m)  GOSPA {g(f['gospa_mean_m'])} m  "
+               f"identity switches {f['identity_switches']}"),
               f"  latency capture->alert p50 {g(lat['p50'], '{:.1f}')} ms  p99 {g(lat['p99'], '{:.1f}')} ms"]
     return "\n".join(lines)
 

@@ -8,10 +8,12 @@ parts (the same decomposition Stone Soup reports).
 
 from __future__ import annotations
 
+from itertools import pairwise
+
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-__all__ = ["gospa", "rmse", "identity_switches"]
+__all__ = ["gospa", "identity_switches", "rmse"]
 
 
 def gospa(estimates_enu_m, truths_enu_m, c_m: float = 10.0, p: int = 2) -> dict:
@@ -61,5 +63,5 @@ def identity_switches(assignments: dict[int, list[tuple[int, int]]]) -> int:
     n = 0
     for seq in assignments.values():
         ids = [tid for _, tid in sorted(seq)]
-        n += sum(1 for a, b in zip(ids, ids[1:]) if a != b)
+        n += sum(1 for a, b in pairwise(ids) if a != b)
     return n

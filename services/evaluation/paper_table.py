@@ -22,7 +22,7 @@ from common.config import SiteConfig
 from common.decision import improvement
 from common.sensors import build_cameras
 
-__all__ = ["paper_columns", "format_paper_table", "PAPER_NAMES"]
+__all__ = ["PAPER_NAMES", "format_paper_table", "paper_columns"]
 
 PAPER_NAMES = {"helicopter": "Helicopter", "quadrotor": "4-rotor drone", "bird": "Bird"}
 ROWS = ("UAV type", "Coordinate in the image", "Recognition accuracy by YOLOv3", "Coordinate by radar",

@@ -33,7 +33,7 @@ from common.messages import CLASSES
 from services.evaluation.metrics import gospa, identity_switches, rmse
 from services.evaluation.truth import TruthTracks
 
-__all__ = ["score_run", "match_detections", "percentile"]
+__all__ = ["match_detections", "percentile", "score_run"]
 
 BIN_NS = 1_000_000_000
 
@@ -154,7 +154,7 @@ def score_run(truth_records: list[dict], alert_records: list[dict], camera_recor
         if arrival_ns and a["alert_id"] in arrival_ns:
             arr_ms.append((arrival_ns[a["alert_id"]] - a["stamp_ns"]) / 1e6)
         per_bin_alerts[a["stamp_ns"] // BIN_NS][a["track_id"]] = a
-        tid, dist = _match_alert(a, truth.present(a["stamp_ns"]), gate_m)
+        tid, _ = _match_alert(a, truth.present(a["stamp_ns"]), gate_m)
         if tid is None:
             unmatched += 1
             continue

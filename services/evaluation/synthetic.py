@@ -15,10 +15,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from common.config import SiteConfig
-from common.messages import CLASSES, CameraDetection, CameraDetections, RadarDetection, RadarDetections
+from common.messages import (
+    CLASSES,
+    CameraDetection,
+    CameraDetections,
+    RadarDetection,
+    RadarDetections,
+)
 from services.fusion.observations import SensorSuite
 
-__all__ = ["SyntheticTarget", "DetectionSynth", "class_scores_for"]
+__all__ = ["DetectionSynth", "SyntheticTarget", "class_scores_for"]
 
 
 @dataclass

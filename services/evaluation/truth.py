@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["read_truth", "read_records", "RunRecords", "TruthTracks"]
+__all__ = ["RunRecords", "TruthTracks", "read_records", "read_truth"]
 
 
 def read_truth(path: str | Path) -> tuple[dict, list[dict]]:

@@ -27,7 +27,7 @@ from services.fusion.data_association import image_pairs
 from services.fusion.observations import SensorSuite
 from services.fusion.track import CONFIRMED, Track
 
-__all__ = ["AlertPolicy", "scores_dict", "fused_track"]
+__all__ = ["AlertPolicy", "fused_track", "scores_dict"]
 
 
 def scores_dict(v: np.ndarray | None) -> dict[str, float]:

@@ -17,7 +17,7 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass, field
 
-__all__ = ["Window", "TimeAligner"]
+__all__ = ["TimeAligner", "Window"]
 
 
 @dataclass
@@ -39,8 +39,8 @@ class TimeAligner:
     """
 
     def __init__(self, window_s: float, late_allowance_s: float):
-        self.window_ns = max(1, int(round(window_s * 1e9)))
-        self.allowance_ns = int(round(late_allowance_s * 1e9))
+        self.window_ns = max(1, round(window_s * 1e9))
+        self.allowance_ns = round(late_allowance_s * 1e9)
         self._buffers: dict[int, list] = {}          # window index -> items
         self.high_water_ns: dict[str, int] = {}      # newest stamp per sensor
         self.released_until_ns: int | None = None    # end of the last released window

@@ -11,7 +11,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.stats import chi2
 
-__all__ = ["gated_assignment", "chi2_gate", "gate_probability"]
+__all__ = ["chi2_gate", "gate_probability", "gated_assignment"]
 
 _BIG = 1e12
 

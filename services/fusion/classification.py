@@ -27,7 +27,7 @@ import numpy as np
 from common.decision import fuse
 from common.messages import CLASSES
 
-__all__ = ["WeightTable", "load_weight_table", "SensorFusion", "ClassBelief"]
+__all__ = ["ClassBelief", "SensorFusion", "WeightTable", "load_weight_table"]
 
 
 class WeightTable:
@@ -54,7 +54,7 @@ def load_weight_table(path: str | Path, which: str, base_dir: str | Path | None 
         p = Path(base_dir) / p
     data = json.loads(p.read_text())
     if not isinstance(data, dict):
-        raise ValueError(f"{p}: expected a JSON object")
+        raise TypeError(f"{p}: expected a JSON object")
     rows = data.get(which, data) if which in data else {k: v for k, v in data.items()
                                                          if k not in ("recall", "precision")}
     if not rows or not all(isinstance(v, dict) for v in rows.values()):

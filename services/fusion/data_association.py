@@ -26,9 +26,18 @@ from common.triangulation import Triangulation, triangulate_rays
 from services.fusion.assignment import gated_assignment
 from services.fusion.observations import CameraObs, RadarObs
 
-__all__ = ["RayGroup", "RadarCameraMatch", "class_distance", "ray_miss_matrix", "pair_camera_rays",
-           "associate_radar_camera", "pixel_mahalanobis", "pixel_mahalanobis_many",
-           "projection_jacobians", "image_pairs"]
+__all__ = [
+    "RadarCameraMatch",
+    "RayGroup",
+    "associate_radar_camera",
+    "class_distance",
+    "image_pairs",
+    "pair_camera_rays",
+    "pixel_mahalanobis",
+    "pixel_mahalanobis_many",
+    "projection_jacobians",
+    "ray_miss_matrix",
+]
 
 
 @dataclass

@@ -29,8 +29,10 @@ from services.fusion.classification import SensorFusion, load_weight_table
 from services.fusion.observations import SensorSuite, camera_observations, radar_observations
 from services.fusion.tracker import StepResult, Tracker, TrackerParams
 
-__all__ = ["FusionEngine", "EngineOutput", "Rejected", "build_engine"]
+__all__ = ["EngineOutput", "FusionEngine", "Rejected", "build_engine"]
 
+
+DEFAULT_PARAMS = TrackerParams()
 
 class Rejected(ValueError):
     """A message the engine refuses; ``reason`` is the counter label."""
@@ -54,7 +56,7 @@ class EngineOutput:
 class FusionEngine:
     """Time alignment + data-level association + tracking + decision fusion + alerts."""
 
-    def __init__(self, site: SiteConfig, fusion: SensorFusion, params: TrackerParams = TrackerParams(),
+    def __init__(self, site: SiteConfig, fusion: SensorFusion, params: TrackerParams = DEFAULT_PARAMS,
                  first_alert_id: int = 1, first_track_id: int = 1):
         self.site = site
         self.settings = site.fusion
@@ -115,9 +117,7 @@ class FusionEngine:
         quiet_ns = self.settings.offline_after_s * 1e9
         for s in self.suite.kind_of:
             alive = self.presence.get(s)
-            if alive is False:
-                out.add(s)
-            elif alive is None and s in self.last_arrival_ns and now_ns - self.last_arrival_ns[s] > quiet_ns:
+            if alive is False or alive is None and s in self.last_arrival_ns and now_ns - self.last_arrival_ns[s] > quiet_ns:
                 out.add(s)
         return out
 
@@ -145,7 +145,7 @@ class FusionEngine:
             res = self.tracker.step(cams, rads, t_ref, reporting)
             out.steps.append(res)
             updated = {t.track_id for t in self.tracker.tracks if t.last_update_ns >= w.start_ns}
-            confirmed, removed = self.tracker.maintain(w.end_ns)
+            _, removed = self.tracker.maintain(w.end_ns)
             self._maintained_ns = max(self._maintained_ns, w.end_ns)
             out.alerts += self.policy.on_window(self.tracker.tracks, updated, offline, now_ns)
             out.alerts += self.policy.on_removed(removed, offline, now_ns)
@@ -169,7 +169,7 @@ class FusionEngine:
 
 
 def build_engine(site: SiteConfig, site_dir: str | Path | None = None, first_alert_id: int = 1,
-                 params: TrackerParams = TrackerParams(), first_track_id: int = 1) -> FusionEngine:
+                 params: TrackerParams = DEFAULT_PARAMS, first_track_id: int = 1) -> FusionEngine:
     """Wire an engine from the site config (weight tables resolved against ``site_dir``)."""
     s = site.fusion
     recall = load_weight_table(s.recall_table, "recall", site_dir) if s.recall_table else None

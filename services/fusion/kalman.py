@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["predict", "update", "innovation", "perpendicular_basis", "ray_measurement", "H_POS"]
+__all__ = ["H_POS", "innovation", "perpendicular_basis", "predict", "ray_measurement", "update"]
 
 H_POS = np.hstack([np.eye(3), np.zeros((3, 3))])
 

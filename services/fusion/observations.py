@@ -19,8 +19,14 @@ from common.messages import CLASSES, CameraDetections, RadarDetections
 from common.radar_model import RadarGeometry
 from common.sensors import build_cameras, build_radars
 
-__all__ = ["CameraObs", "RadarObs", "SensorSuite", "scores_vector", "camera_observations",
-           "radar_observations"]
+__all__ = [
+    "CameraObs",
+    "RadarObs",
+    "SensorSuite",
+    "camera_observations",
+    "radar_observations",
+    "scores_vector",
+]
 
 C_MPS = 299_792_458.0
 

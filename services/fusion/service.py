@@ -36,8 +36,8 @@ import msgpack
 from common import exitcodes, keys
 from common.bus import Bus, BusUnavailable, PresenceEvent, Received, stop_event_on_signals
 from common.codec import WireError, decode, encode
-from common.messages import CameraDetections, RadarDetections
 from common.logs import RejectCounter, kv
+from common.messages import CameraDetections, RadarDetections
 from services.common_args import add_service_arguments, load_site_or_exit
 from services.fusion.engine import FusionEngine, Rejected, build_engine
 from services.fusion.history import AlertHistory, parse_history_parameters
@@ -93,7 +93,7 @@ class FusionService:
         except Rejected as e:
             self.rejects.reject(e.reason, e.detail, r.key)
             return
-        except Exception as e:  # a message the engine cannot use must not stop the service
+        except Exception as e:  # noqa: BLE001 -- a message the engine cannot use must not stop the service
             self.rejects.reject("processing", f"{type(e).__name__}: {e}", r.key)
             return
         if not ok:

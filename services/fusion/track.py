@@ -13,7 +13,7 @@ import numpy as np
 from services.fusion import kalman
 from services.fusion.classification import ClassBelief
 
-__all__ = ["Track", "TENTATIVE", "CONFIRMED", "LOST"]
+__all__ = ["CONFIRMED", "LOST", "TENTATIVE", "Track"]
 
 TENTATIVE, CONFIRMED, LOST = "tentative", "confirmed", "lost"
 

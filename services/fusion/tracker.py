@@ -32,8 +32,13 @@ from common.config import FusionSettings
 from common.triangulation import triangulate_rays
 from services.fusion.assignment import gated_assignment
 from services.fusion.classification import ClassBelief, SensorFusion
-from services.fusion.data_association import (RadarCameraMatch, associate_radar_camera, class_distance,
-                                              pair_camera_rays, pixel_mahalanobis_many)
+from services.fusion.data_association import (
+    RadarCameraMatch,
+    associate_radar_camera,
+    class_distance,
+    pair_camera_rays,
+    pixel_mahalanobis_many,
+)
 
 
 def _radar_links(rads: list[RadarObs], gate_chi2: float) -> list[tuple[int, int]]:
@@ -54,7 +59,7 @@ def _radar_links(rads: list[RadarObs], gate_chi2: float) -> list[tuple[int, int]
 from services.fusion.observations import CameraObs, RadarObs, SensorSuite
 from services.fusion.track import CONFIRMED, LOST, TENTATIVE, Track
 
-__all__ = ["TrackerParams", "StepResult", "Tracker"]
+__all__ = ["StepResult", "Tracker", "TrackerParams"]
 
 
 def _combine_points(ps, covs) -> tuple[np.ndarray, np.ndarray]:
@@ -115,14 +120,15 @@ class Tracker:
     """Owns the tracks and the track id counter."""
 
     def __init__(self, suite: SensorSuite, settings: FusionSettings, fusion: SensorFusion,
-                 params: TrackerParams = TrackerParams(), first_track_id: int = 1):
+                 params: TrackerParams | None = None, first_track_id: int = 1):
         self.suite = suite
         self.settings = settings
         self.fusion = fusion
-        self.params = params
+        self.params = params or TrackerParams()
         self.tracks: list[Track] = []
         self.next_id = first_track_id
         self.removed: list[Track] = []  # dropped or merged since the last maintain() call
+        self._evidence: dict[str, np.ndarray] = {}  # this window's camera detections, for the ghost test
 
     # -- association -----------------------------------------------------------------
     def _gate_cameras(self, cam_obs: list[CameraObs], Xp, Pp, t_ref_ns) -> dict[int, list[int]]:
@@ -399,7 +405,6 @@ class Tracker:
         result.merged_track_ids = self._merge_duplicates()
         return result
 
-    _evidence: dict = {}
 
     def _score_quality(self, tracks: list[Track], cam_of, rad_of, cam_obs, radar_obs, reporting: set[str]) -> None:
         """Track quality: smoothed share of the reporting sensors that should see a track and
@@ -424,7 +429,6 @@ class Tracker:
         """Drop the younger of two tracks that are one object (position and class agree)."""
         if len(self.tracks) < 2:
             return []
-        T = len(self.tracks)
         t_ref = max(t.stamp_ns for t in self.tracks)
         X = np.array([t.predicted(t_ref, self.params.q_m2ps3)[0][:3] for t in self.tracks])
         P = np.array([t.P[:3, :3] for t in self.tracks])

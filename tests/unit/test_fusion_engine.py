@@ -7,11 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from common.config import load_site, validate_site, load_toml
+from common.config import load_site, load_toml, validate_site
 from common.messages import CLASSES
 from services.evaluation.synthetic import DetectionSynth, SyntheticTarget, run_synthetic
 from services.fusion.engine import Rejected, build_engine
-
 from tests.conftest import SITES
 
 T0 = 1_700_000_000_000_000_000

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sqlite3
+
 import numpy as np
 import pytest
 
@@ -12,7 +14,11 @@ from services.fusion import kalman
 from services.fusion.alignment import TimeAligner
 from services.fusion.assignment import chi2_gate, gate_probability, gated_assignment
 from services.fusion.classification import ClassBelief
-from services.fusion.data_association import associate_radar_camera, pair_camera_rays, ray_miss_matrix
+from services.fusion.data_association import (
+    associate_radar_camera,
+    pair_camera_rays,
+    ray_miss_matrix,
+)
 from services.fusion.history import AlertHistory, parse_history_parameters
 from services.fusion.observations import camera_observations, radar_observations
 from tests.conftest import SITES
@@ -171,7 +177,7 @@ def test_history_survives_reopen_and_filters(tmp_path):
     assert h.next_ids() == (4, 14)
     assert len(h.query(label="helicopter")) == 2
     assert len(h.query(since_ns=T0 + 2005)) == 2 and len(h.query(until_ns=T0 + 2005)) == 1
-    with pytest.raises(Exception):
+    with pytest.raises(sqlite3.IntegrityError):
         h.append(_alert(2, "bird", T0))  # ids are unique
     assert parse_history_parameters("since_ns=5;label=bird") == {"since_ns": 5, "label": "bird"}
     for bad in ("since_ns=x", "label=cat", "colour=red"):
