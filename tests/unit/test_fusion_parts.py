@@ -31,7 +31,7 @@ MS = 1_000_000
 def test_window_waits_for_every_expected_sensor_then_releases_in_stamp_order():
     al = TimeAligner(0.1, 0.5)
     al.add("a", T0 + 60 * MS, "a2")
-    al.add("a", T0 + 10 * MS, "a1")  # arrives out of order
+    al.add("a", T0 + 10 * MS, "a1")  # arrives out of order (no period learnt from it)
     al.add("b", T0 + 30 * MS, "b1")
     assert al.release(T0 + 120 * MS, {"a", "b"}) == []  # nobody past the window's end yet
     al.add("a", T0 + 110 * MS, "a3")
@@ -40,6 +40,24 @@ def test_window_waits_for_every_expected_sensor_then_releases_in_stamp_order():
     (w,) = al.release(T0 + 140 * MS, {"a", "b"})
     assert [p for _, _, p in w.items] == ["a1", "b1", "a2"]
     assert (w.start_ns, w.end_ns) == (T0, T0 + 100 * MS)
+
+
+def test_window_closes_once_each_sensor_next_frame_falls_after_it():
+    """With known frame periods, fusion need not wait for the next frame to arrive."""
+    al = TimeAligner(0.1, 0.5)
+    for k in range(3):  # a: 5 Hz, b: 4 Hz, both learnt
+        al.add("a", T0 + k * 200 * MS, f"a{k}")
+        al.add("b", T0 + k * 250 * MS, f"b{k}")
+    ready = al.release(T0 + 510 * MS, {"a", "b"})
+    # a's next frame (600 ms) is past 500 ms and b's (750) too: [400, 500) closes without waiting
+    assert [w.end_ns - T0 for w in ready] == [100 * MS, 300 * MS, 500 * MS]
+    al.add("a", T0 + 600 * MS, "a3")
+    assert [w.end_ns - T0 for w in al.release(T0 + 610 * MS, {"a", "b"})] == [600 * MS]
+    al.add("a", T0 + 790 * MS, "a4")
+    # b's next dwell (due ~750 ms; only 0.75 of a period is trusted) may still land in [600, 700)
+    assert al.release(T0 + 800 * MS, {"a", "b"}) == []
+    al.add("b", T0 + 750 * MS, "b3")
+    assert [w.end_ns - T0 for w in al.release(T0 + 800 * MS, {"a", "b"})] == [700 * MS, 800 * MS]
 
 
 def test_silent_sensor_cannot_hold_a_window_past_the_allowance_and_late_is_counted():
