@@ -14,7 +14,8 @@ For each (group, UAV) cell, from the recorded messages matched to the truth
 * proposed system -- mean fused score of the true class in the matched alerts;
 * improved accuracy -- (fused - weaker) / weaker, the paper's definition (both sensors working).
 
-"Failed" where a sensor produced nothing matching; "(almost failed)" below 0.2. Then the
+"Failed" where a sensor produced nothing matching; "(almost failed)" below 0.2 and "(chance:
+failed)" at the uninformative 1/3 a sensor reports when it cannot classify. Then the
 paper's published values and a check of the paper's claims on this system's numbers.
 """
 
@@ -62,10 +63,20 @@ PAPER_TABLES = {
 ROWS = list(PAPER_TABLES["Table 1"])
 
 
+CHANCE = 1.0 / 3.0  # the true-class score of an uninformative sensor (three classes)
+
+
+def _failed(x: float | None) -> bool:
+    """The paper's "failed" / "almost failed": nothing, or no better than chance."""
+    return x is None or x < 0.2 or x <= CHANCE + 0.02
+
+
 def _score_txt(x: float | None) -> str:
     if x is None:
         return "Failed"
-    return f"{x:.2f}" + (" (almost failed)" if x < 0.2 else "")
+    if x < 0.2:
+        return f"{x:.2f} (almost failed)"
+    return f"{x:.2f}" + (" (chance: failed)" if x <= CHANCE + 0.02 else "")
 
 
 def paper_table(scenario, t0_ns: int, truth_records: list[dict], recorded: list[dict]) -> dict:
@@ -140,7 +151,7 @@ def paper_table(scenario, t0_ns: int, truth_records: list[dict], recorded: list[
         rad = float(np.mean(a["rad"])) if a["rad"] else None
         fused = float(np.mean(a["fused"])) if a["fused"] else None
         improved = None
-        if cam is not None and rad is not None and fused is not None and min(cam, rad) > 0:
+        if not _failed(cam) and not _failed(rad) and fused is not None:
             improved = (fused - min(cam, rad)) / min(cam, rad)
         values.append({"uv_px": None if uv is None else uv.tolist(), "camera": cam, "radar_enu_m":
                        None if enu is None else enu.tolist(), "projected_uv_px": None if proj is None else proj.tolist(),
@@ -179,24 +190,24 @@ def claims(tables: dict[str, dict]) -> list[str]:
     t1 = tables.get("Table 1")
     if t1:
         v = t1["values"]
-        both = all(x["camera"] is not None and x["radar"] is not None for x in v)
+        both = all(not _failed(x["camera"]) and not _failed(x["radar"]) for x in v)
         out.append(f"Table 1 (good light, short): both sensors identify every UAV -- {ok(both)}")
     t2 = tables.get("Table 2")
     if t2:
         v = t2["values"]
-        cam_fail = all(x["camera"] is None or x["camera"] < 0.2 for x in v)
-        rad_ok = all(x["radar"] is not None and x["radar"] >= 0.5 for x in v)
+        cam_fail = all(_failed(x["camera"]) for x in v)
+        rad_ok = all(not _failed(x["radar"]) and x["radar"] >= 0.5 for x in v)
         out.append(f"Table 2 (poor light, short): the camera fails -- {ok(cam_fail)}; the radar works -- {ok(rad_ok)}")
     t3 = tables.get("Table 3")
     if t3:
         v = t3["values"]
-        rad_fail = all(x["radar"] is None or x["radar"] < 0.2 for x in v)
-        cam_ok = all(x["camera"] is not None and x["camera"] >= 0.5 for x in v)
+        rad_fail = all(_failed(x["radar"]) for x in v)
+        cam_ok = all(not _failed(x["camera"]) and x["camera"] >= 0.5 for x in v)
         out.append(f"Table 3 (good light, long): the radar fails -- {ok(rad_fail)}; the camera works -- {ok(cam_ok)}")
     never_worse = []
     for t in tables.values():
         for x in t["values"]:
-            singles = [s for s in (x["camera"], x["radar"]) if s is not None]
+            singles = [s for s in (x["camera"], x["radar"]) if not _failed(s)]
             if singles and x["fused"] is not None:
                 never_worse.append(x["fused"] >= max(singles) - 0.05)
             elif singles:
@@ -211,6 +222,8 @@ def add_paper_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenarios", default=None, metavar="DIR", help="folder with paper-*.toml (default: deploy/scenarios)")
     p.add_argument("--report", default=None, metavar="DIR", help="write tables (JSON + Markdown) and run reports here")
     p.add_argument("--only", default=None, choices=[s[1] for s in SCENARIOS], help="run one of the three")
+    p.add_argument("--without", action="append", default=[], choices=["camera", "radar", "fusion"],
+                   help="leave out this kind of agent (repeatable)")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"])
 
@@ -236,7 +249,8 @@ def run_paper(args: argparse.Namespace) -> int:
         except ConfigError as err:
             print(str(err), file=sys.stderr)
             return exitcodes.BAD_CONFIG
-        summary, result = execute(scenario, report / name, progress=not args.no_progress, stop=stop)
+        summary, result = execute(scenario, report / name, progress=not args.no_progress, stop=stop,
+                                  without=args.without)
         if result.crashed or result.interrupted:
             failed = True
             print("\n".join(summary_lines(summary)), file=sys.stderr)
