@@ -147,3 +147,39 @@ def test_below_the_microdoppler_snr_scores_are_uninformative():
     t = res.targets[0]
     assert max(t.class_scores.values()) == pytest.approx(1 / 3)
     assert t.blade_count is None and t.rotation_rate_hz is None
+
+
+def test_chain_survives_odd_but_valid_dwells():
+    """Random layouts, waveforms, tones and all-zero dwells: checked or refused, never a crash."""
+    from common.messages import RadarDwell
+    from services.radar.report import to_message
+
+    rng = np.random.default_rng(0)
+    processed = 0
+    for i in range(40):
+        fc = float(10 ** rng.uniform(9, 10.4))
+        ti = 299_792_458.0 / fc / 600 * rng.uniform(0.3, 0.95)  # just inside the 150 m/s rule
+        tc = ti * rng.uniform(0.5, 1.0)
+        M, N = int(rng.integers(1, 5)), int(rng.choice([8, 9, 33]))
+        K = int(np.ceil(0.021 / ti)) + int(rng.integers(0, 50))
+        fs = N / (tc * rng.uniform(0.5, 1.0))
+        x = (rng.standard_normal((M, K, N)) + 1j * rng.standard_normal((M, K, N))).astype(np.complex64)
+        if i % 3 == 0:
+            x += (30 * np.exp(2j * np.pi * 0.3 * np.arange(N))[None, None, :]
+                  * np.exp(2j * np.pi * 0.1 * np.arange(K))[None, :, None]).astype(np.complex64)
+        if i % 7 == 0:
+            x[:] = 0
+        msg = RadarDwell(radar_id="r", stamp_ns=0, seq=i, carrier_hz=fc,
+                         bandwidth_hz=float(10 ** rng.uniform(6.5, 9.5)), chirp_duration_s=tc,
+                         chirp_interval_s=ti, sample_rate_hz=fs,
+                         rx_positions_m=rng.uniform(-0.05, 0.05, (M, 2)).tolist(), shape=[M, K, N],
+                         samples=x.tobytes(), noise_power_w=None if i % 2 else 2.0)
+        try:
+            d = check_dwell(msg)
+        except DwellError as e:
+            assert e.reason in ("aliasing", "bad_shape")
+            continue
+        res = process_dwell(d, SETTINGS, None)
+        to_message("s", "r", d, res, 1.0)  # every report fits the wire schema
+        processed += 1
+    assert processed >= 30
