@@ -206,12 +206,24 @@ class CameraAgent:
 
 
 # -- command line ----------------------------------------------------------------------
+def _is_detector(onnx_path: Path) -> bool:
+    """True when the model card beside ``onnx_path`` describes a YOLO detector (not, say, the radar model)."""
+    from services.camera.detector import card_path_for
+
+    try:
+        card = json.loads(card_path_for(onnx_path).read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(card, dict) and str(card.get("format", "")).startswith("uavfuse-yolov3-card")
+
+
 def default_model_path() -> Path | None:
-    """``$UAVFUSE_CAMERA_MODEL``, else the shipped model in ``deploy/models`` (int8 first)."""
+    """``$UAVFUSE_CAMERA_MODEL``, else the shipped detector in ``deploy/models`` (int8 first)."""
     env = os.environ.get("UAVFUSE_CAMERA_MODEL")
     if env:
         return Path(env)
-    models = sorted(MODELS_DIR.glob("*.onnx"), key=lambda p: (0 if "int8" in p.name else 1, p.name))
+    models = sorted((p for p in MODELS_DIR.glob("*.onnx") if _is_detector(p)),
+                    key=lambda p: (0 if "int8" in p.name else 1, p.name))
     return models[0] if models else None
 
 

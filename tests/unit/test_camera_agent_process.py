@@ -110,3 +110,23 @@ def test_frame_without_detections_still_gives_one_message(site):
 def test_unknown_camera_is_a_key_error(site):
     with pytest.raises(KeyError):
         CameraAgent(site, "no-such-cam", ContrastDetector())
+
+
+def test_default_model_is_the_shipped_detector_int8_first(tmp_path, monkeypatch):
+    import json
+
+    import services.camera.agent as agent_mod
+
+    monkeypatch.delenv("UAVFUSE_CAMERA_MODEL", raising=False)
+    monkeypatch.setattr(agent_mod, "MODELS_DIR", tmp_path)
+    assert agent_mod.default_model_path() is None
+    (tmp_path / "radar_classifier.onnx").write_bytes(b"x")
+    (tmp_path / "radar_classifier.json").write_text(json.dumps({"classes": ["helicopter"], "features": []}))
+    assert agent_mod.default_model_path() is None  # another kind of model is never picked
+    (tmp_path / "yolo.onnx").write_bytes(b"x")
+    (tmp_path / "yolo.json").write_text(json.dumps({"format": "uavfuse-yolov3-card/1"}))
+    assert agent_mod.default_model_path() == tmp_path / "yolo.onnx"
+    (tmp_path / "yolo-int8.onnx").write_bytes(b"x")  # shares yolo.json
+    assert agent_mod.default_model_path() == tmp_path / "yolo-int8.onnx"
+    monkeypatch.setenv("UAVFUSE_CAMERA_MODEL", "/somewhere/else.onnx")
+    assert str(agent_mod.default_model_path()) == "/somewhere/else.onnx"
