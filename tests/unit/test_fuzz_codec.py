@@ -112,7 +112,10 @@ def alerts(draw):
                  ray_origin_enu_m=draw(st.none() | vec3), ray_dir_enu=draw(st.none() | vec3), label=draw(label),
                  confidence=draw(prob), class_scores=draw(scores),
                  sensor_scores=draw(st.dictionaries(ident, scores, max_size=3)), rule=draw(rule),
-                 sensors=draw(st.lists(ident, max_size=4)), degraded=draw(st.lists(ident, max_size=4)))
+                 sensors=draw(st.lists(ident, max_size=4)), degraded=draw(st.lists(ident, max_size=4)),
+                 belief=draw(scores),
+                 image_pairs=draw(st.dictionaries(ident, st.lists(st.floats(-1e4, 1e4), min_size=4, max_size=4),
+                                                  max_size=3)))
 
 
 VALID = {CameraDetections: camera_detections(), RadarDetections: radar_detections(), CameraFrame: camera_frames(),
