@@ -50,6 +50,14 @@ CLUTTER_SIGMA0 = 0.01  # ground reflectivity (m^2 per m^2), -20 dB: urban ground
 CLUTTER_DOPPLER_STD_HZ = 0.1  # swaying structures: near zero Doppler (wind-blown trees not modelled)
 
 
+def _cis(phase_rad: np.ndarray) -> np.ndarray:
+    """exp(j phase) for a float32 phase array, complex64 (SIMD cos/sin; ~20x faster than complex exp)."""
+    out = np.empty(phase_rad.shape, np.complex64)
+    out.real = np.cos(phase_rad)
+    out.imag = np.sin(phase_rad)
+    return out
+
+
 def noise_power_w(radar: RadarConfig) -> float:
     """Thermal noise power per complex beat sample, watts (k T0 F fs)."""
     f = 10 ** (radar.link.noise_figure_db / 10)
@@ -119,7 +127,7 @@ def _clutter(radar: RadarConfig, geom: RadarGeometry, t_k: np.ndarray, ground_z_
         return None
     r = r[ok]
     el_g = -np.arcsin(h / r)
-    n_az = 3
+    n_az = 1  # one patch scatterer per range bin across the beam (its RCS is the whole patch)
     bw_az = np.radians(radar.link.beamwidth_az_deg)
     az_off = (np.arange(n_az) - (n_az - 1) / 2) * bw_az / n_az
     az = radar.yaw_rad + az_off[None, :] + np.zeros_like(r)[:, None]  # (J, A)
@@ -135,10 +143,11 @@ def _clutter(radar: RadarConfig, geom: RadarGeometry, t_k: np.ndarray, ground_z_
     u_b /= np.linalg.norm(u_b, axis=-1, keepdims=True)
     c = _channel_phases(radar, u_b)  # (M, J, A)
     tt = (t_k - t_k[0])[:, None, None]
-    slow = amp[None] * np.exp(1j * (phase0[None] + 2 * np.pi * f_d[None] * tt))  # (K, J, A)
+    slow = amp[None].astype(np.float32) * _cis((phase0[None] + 2 * np.pi * f_d[None] * tt).astype(np.float32))
     fb = 2 * wf.slope_hz_per_s * (r - wf.range_offset_m) / C_MPS
-    F = np.exp(2j * np.pi * fb[:, None] * n_fast[None, :] / wf.sample_rate_hz)  # (J, N)
-    out = np.empty((c.shape[0], len(t_k), nb), np.complex128)
+    F = _cis((2 * np.pi * fb[:, None] * n_fast[None, :] / wf.sample_rate_hz).astype(np.float32))  # (J, N)
+    c = c.astype(np.complex64)
+    out = np.empty((c.shape[0], len(t_k), nb), np.complex64)
     for m in range(c.shape[0]):
         g = np.einsum("kja,ja->kj", slow, c[m])
         out[m] = g @ F
@@ -175,9 +184,10 @@ def synthesize_dwell(radar: RadarConfig, geom: RadarGeometry, states: list[Targe
         inband = (fb >= 0) & (fb < wf.sample_rate_hz)
         if not inband.any():
             continue
-        s = np.where(inband, s, 0.0)
-        beat = np.exp(2j * np.pi * np.outer(fb / wf.sample_rate_hz, n_fast))  # (K, N)
-        tk = (s[:, None] * beat).astype(np.complex64)
+        s = np.where(inband, s, 0.0).astype(np.complex64)
+        # fast-time beat tone per chirp; its phase stays below 2 pi N, so float32 is exact enough
+        phase = (2 * np.pi * np.outer(fb / wf.sample_rate_hz, n_fast)).astype(np.float32)  # (K, N)
+        tk = s[:, None] * _cis(phase)
         c = _channel_phases(radar, u_b[None, :])[:, 0].astype(np.complex64)  # (M,)
         for m in range(M):
             out[m] += c[m] * tk
