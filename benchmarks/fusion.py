@@ -207,30 +207,7 @@ def stats(run: dict, skip: int) -> dict:
             "gospa_mean_m": float(np.mean(run["gospa"][skip:]))}
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--quick", action="store_true", help="fewer windows and no Stone Soup scaling runs")
-    args = ap.parse_args(argv)
-    n_windows = 60 if args.quick else 200
-    warm = 20  # the first windows initiate tracks: keep them out of the steady-state figures
-    results = {"headline": None, "scaling": [], "peer": []}
-    grid = [(20, 10)] + ([] if args.quick else [(5, 10), (10, 10), (20, 2), (20, 5), (20, 20), (30, 10)])
-    for n_roof, n_tg in grid:
-        nw = n_windows if (n_roof, n_tg) == (20, 10) else min(n_windows, 80)
-        site, synth, targets, windows = scenario(n_roof, n_tg, nw)
-        ours = run_uavfuse(site, targets, windows)
-        row = {"rooftops": n_roof, "targets": n_tg, "windows": nw,
-               "detections_per_s": ours["detections"] / (nw * TICK_NS * 1e-9),
-               "load_average_1min": os.getloadavg()[0], "uavfuse": stats(ours, warm),
-               "uavfuse_tracks_at_end": ours["tracks_end"]}
-        if (n_roof, n_tg) == (20, 10) or (not args.quick and n_roof <= 20 and n_tg <= 10):
-            ss = run_stonesoup(stonesoup_points(synth, windows), targets)
-            row["stonesoup"] = stats(ss, warm)
-        results["scaling"].append(row)
-        print(json.dumps(row), flush=True)
-    results["headline"] = results["scaling"][0]
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "fusion.json").write_text(json.dumps(results, indent=2))
+def write_markdown(results: dict, n_windows: int, warm: int) -> None:
     h = results["headline"]
     lines = ["## Fusion engine", "",
              (f"Ring of rooftops (one camera + one radar each, all at 10 Hz) looking at targets near the centre; "
@@ -251,14 +228,53 @@ def main(argv=None) -> int:
              ("| rooftops | targets | detections/s | uavfuse CPU median / p99 ms | uavfuse wall p99 ms | "
               "uavfuse GOSPA m | Stone Soup CPU median / p99 ms | Stone Soup wall p99 ms | Stone Soup GOSPA m |"),
              "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    lines_tail = ["", ("Reading the table: the uavfuse figure is what a fusion step costs the engine's own core "
+                  "(CPU time); wall time on this 2-core machine shared by several engineers' runs is inflated by "
+                  "the other processes. Stone Soup's GOSPA grows with the number of targets because, in this "
+                  "configuration (its stock components, no track-quality deletion), tracks started from outlying "
+                  "detections near real targets keep being fed and are never deleted (false tracks; misses stay "
+                  "at 0); uavfuse drops such tracks by their detection ratio over the sensors that should see them.")]
     for r in results["scaling"]:
         u, st = r["uavfuse"], r.get("stonesoup")
         lines.append(f"| {r['rooftops']} | {r['targets']} | {r['detections_per_s']:.0f} | "
                      f"{u['cpu_median_ms']:.1f} / {u['cpu_p99_ms']:.1f} | {u['p99_ms']:.1f} | {u['gospa_mean_m']:.2f} | "
                      + (f"{st['cpu_median_ms']:.1f} / {st['cpu_p99_ms']:.1f} | {st['p99_ms']:.1f} | "
                         f"{st['gospa_mean_m']:.2f} |" if st else "- | - | - |"))
+    lines += lines_tail
     (RESULTS / "fusion.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true", help="fewer windows and no Stone Soup scaling runs")
+    ap.add_argument("--markdown-only", action="store_true", help="rewrite fusion.md from fusion.json")
+    args = ap.parse_args(argv)
+    if args.markdown_only:
+        res = json.loads((RESULTS / "fusion.json").read_text())
+        write_markdown(res, res["headline"]["windows"], res.get("warm", 20))
+        return 0
+    n_windows = 60 if args.quick else 200
+    warm = 20  # the first windows initiate tracks: keep them out of the steady-state figures
+    results = {"headline": None, "scaling": [], "warm": warm}
+    grid = [(20, 10)] + ([] if args.quick else [(5, 10), (10, 10), (20, 2), (20, 5), (20, 20), (30, 10)])
+    for n_roof, n_tg in grid:
+        nw = n_windows if (n_roof, n_tg) == (20, 10) else min(n_windows, 80)
+        site, synth, targets, windows = scenario(n_roof, n_tg, nw)
+        ours = run_uavfuse(site, targets, windows)
+        row = {"rooftops": n_roof, "targets": n_tg, "windows": nw,
+               "detections_per_s": ours["detections"] / (nw * TICK_NS * 1e-9),
+               "load_average_1min": os.getloadavg()[0], "uavfuse": stats(ours, warm),
+               "uavfuse_tracks_at_end": ours["tracks_end"]}
+        if (n_roof, n_tg) == (20, 10) or (not args.quick and n_roof <= 20 and n_tg <= 10):
+            ss = run_stonesoup(stonesoup_points(synth, windows), targets)
+            row["stonesoup"] = stats(ss, warm)
+        results["scaling"].append(row)
+        print(json.dumps(row), flush=True)
+    results["headline"] = results["scaling"][0]
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / "fusion.json").write_text(json.dumps(results, indent=2))
+    write_markdown(results, n_windows, warm)
+    print((RESULTS / "fusion.md").read_text())
     return 0
 
 
