@@ -33,10 +33,10 @@ def gabor_transform(prf_hz: float, sigma_s: float = GABOR_SIGMA_S, hop_s: float 
                     ) -> scipy.signal.ShortTimeFFT:
     """The ShortTimeFFT object for a slow-time rate ``prf_hz`` (cached)."""
     sigma = sigma_s * prf_hz
-    nwin = max(8, int(round(8 * sigma)) | 1)  # +-4 sigma: truncation sidelobes below -60 dB
+    nwin = max(8, round(8 * sigma) | 1)  # +-4 sigma: truncation sidelobes below -60 dB
     win = scipy.signal.windows.gaussian(nwin, std=sigma, sym=True)
     mfft = 1 << int(np.ceil(np.log2(nwin)))
-    hop = max(1, int(round(hop_s * prf_hz)))
+    hop = max(1, round(hop_s * prf_hz))
     return scipy.signal.ShortTimeFFT(win, hop, fs=prf_hz, fft_mode="centered", mfft=mfft)
 
 

@@ -96,12 +96,12 @@ def _body_doppler(P: np.ndarray, prf_hz: float) -> float:
     w = max(2, K // 256)
 
     def near(k):
-        idx = (np.arange(-w, w + 1) + int(round(k))) % K
+        idx = (np.arange(-w, w + 1) + round(k)) % K
         return P[idx].sum()
 
     k = k1 if near(k1) >= near(k2) else k2
     # refine on a local maximum of the line, if there is one close by
-    idx = (np.arange(-3, 4) + int(round(k))) % K
+    idx = (np.arange(-3, 4) + round(k)) % K
     j = idx[int(np.argmax(P[idx]))]
     if P[j] > 4 * np.median(P) and 0 < j < K - 1:
         a, b, c = np.log(P[[j - 1, j, j + 1]] + 1e-30)

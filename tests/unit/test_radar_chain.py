@@ -110,9 +110,9 @@ def test_range_and_angles_at_high_snr():
 def test_another_radar_with_other_parameters_works_from_metadata_alone():
     site, r, _ = _site_radar()
     lam = 299_792_458.0 / 77e9
-    wf = dict(carrier_hz=77e9, bandwidth_hz=300e6, chirp_duration_s=5e-6, chirp_interval_s=6e-6,
-              sample_rate_hz=12.8e6, samples_per_chirp=64, chirps_per_dwell=4096, range_offset_m=10.0,
-              rx_positions_m=[[0, 0], [lam / 2, 0], [lam, 0], [0, lam / 2]])
+    wf = {"carrier_hz": 77e9, "bandwidth_hz": 300e6, "chirp_duration_s": 5e-6, "chirp_interval_s": 6e-6,
+              "sample_rate_hz": 12.8e6, "samples_per_chirp": 64, "chirps_per_dwell": 4096, "range_offset_m": 10.0,
+              "rx_positions_m": [[0, 0], [lam / 2, 0], [lam, 0], [0, lam / 2]]}
     r77 = RadarConfig.model_validate({**r.model_dump(), "id": "r77", "waveform": wf})
     g = build_radar_geometry(site, r77)
     assert r77.waveform.range_bin_m == pytest.approx(299_792_458.0 / (2 * 300e6), rel=1e-9)

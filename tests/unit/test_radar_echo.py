@@ -46,7 +46,7 @@ def test_range_fft_peak_at_true_range_bin():
         x = synthesize_dwell(radar, geom, [st], 0.0, np.random.default_rng(0), clutter=False, noise=False)
         prof = integrate(range_fft(x))
         r_mid = r_true + 5.0 * wf.dwell_s / 2
-        assert int(np.argmax(prof)) == int(round((r_mid - wf.range_offset_m) / wf.range_bin_m))
+        assert int(np.argmax(prof)) == round((r_mid - wf.range_offset_m) / wf.range_bin_m)
 
 
 @pytest.mark.parametrize("blades,L,rate", [(2, 0.5, 25.0), (3, 0.35, 38.0)])
