@@ -11,8 +11,13 @@ Admission checks (reason strings double as reject-counter labels): ``unknown_sen
 (sensor id not in the site config), ``rooftop_mismatch`` (message rooftop differs from
 the config), ``site_mismatch``, ``future_stamp`` (stamp more than ``max_future_s``
 ahead of arrival), ``late`` (stamp before the last released window: counted per sensor
-and kept in the books, not fused). Clock skew per sensor is the smoothed arrival - stamp
-difference; a sensor is flagged when it lies outside ``[-0.05 s, late_allowance_s]``.
+and kept in the books, not fused), ``clock_ahead``. Clock skew per sensor is the smoothed
+arrival - stamp difference; a sensor is flagged when it lies outside
+``[-CLOCK_AHEAD_S, late_allowance_s]``. A message stamped more than ``CLOCK_AHEAD_S`` after its
+arrival is refused (``clock_ahead``; delay can only make a stamp look older, so this is a
+sensor clock running ahead) and that sensor is no longer waited for, since its
+positions would be fused at the wrong time; one stamping behind is refused as ``late``
+by the time alignment.
 """
 
 from __future__ import annotations
@@ -33,6 +38,7 @@ __all__ = ["EngineOutput", "FusionEngine", "Rejected", "build_engine"]
 
 
 DEFAULT_PARAMS = TrackerParams()
+CLOCK_AHEAD_S = 0.1  # stamps this far ahead of arrival (smoothed) mean a wrong sensor clock
 
 class Rejected(ValueError):
     """A message the engine refuses; ``reason`` is the counter label."""
@@ -67,6 +73,7 @@ class FusionEngine:
         self.presence: dict[str, bool] = {}           # from liveliness; absent = not reported
         self.last_arrival_ns: dict[str, int] = {}
         self.skew_s: dict[str, float] = {}
+        self.clock_ahead: set[str] = set()          # refused until their clock agrees again
         self.rejected = Counter()
         self.alerts_out = Counter()
         self.detections_in = Counter()
@@ -89,6 +96,10 @@ class FusionEngine:
         old = self.skew_s.get(sensor_id)
         self.skew_s[sensor_id] = skew if old is None else 0.9 * old + 0.1 * skew
         self.detections_in[sensor_id] += n
+        if skew < -CLOCK_AHEAD_S:  # transport delay only ever adds: this clock is ahead
+            self.clock_ahead.add(sensor_id)
+            raise Rejected("clock_ahead", f"{sensor_id} stamped {-skew:.3f} s ahead of arrival")
+        self.clock_ahead.discard(sensor_id)
         if not self.aligner.add(sensor_id, stamp_ns, payload):
             self.rejected["late"] += 1
             return False
@@ -125,10 +136,10 @@ class FusionEngine:
         """Sensors a window waits for: online and heard from within ``offline_after_s``."""
         quiet_ns = self.settings.offline_after_s * 1e9
         return {s for s, t in self.last_arrival_ns.items()
-                if self.presence.get(s, True) and now_ns - t <= quiet_ns}
+                if self.presence.get(s, True) and now_ns - t <= quiet_ns and s not in self.clock_ahead}
 
     def skewed(self) -> dict[str, float]:
-        lo, hi = -0.05, self.settings.late_allowance_s
+        lo, hi = -CLOCK_AHEAD_S, self.settings.late_allowance_s
         return {s: v for s, v in self.skew_s.items() if not lo <= v <= hi}
 
     # -- processing ----------------------------------------------------------------------

@@ -172,6 +172,24 @@ def test_rejections_and_late_messages_are_counted(demo):
     assert eng.aligner.late["west-cam1"] == 1 and eng.rejected["late"] == 1
 
 
+def test_sensor_with_clock_ahead_is_flagged_refused_and_not_waited_for(demo):
+    eng = build_engine(demo)
+    synth = DetectionSynth(demo, np.random.default_rng(8))
+    tg = two_targets()[:1]
+    refused = 0
+    for k in range(10):
+        t = T0 + k * 200_000_000
+        assert eng.admit_camera(synth.camera("west-cam1", t, tg), t + 30_000_000)
+        try:  # east-cam1's clock runs 1.2 s ahead: inside max_future_s, yet wrong
+            eng.admit_camera(synth.camera("east-cam1", t + 1_200_000_000, tg), t + 30_000_000)
+        except Rejected as e:
+            assert e.reason == "clock_ahead"
+            refused += 1
+    assert refused == 10
+    assert "east-cam1" in eng.skewed() and "west-cam1" not in eng.skewed()
+    assert eng.expected(T0 + 2 * 10**9) == {"west-cam1"}
+
+
 def test_label_changes_only_on_sustained_evidence(paper):
     eng = build_engine(paper)
     tg = [SyntheticTarget(1, "helicopter", np.array([0.5, 4.0, 2.5]), np.zeros(3), T0)]
