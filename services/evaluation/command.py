@@ -27,7 +27,7 @@ SITES = Path(__file__).resolve().parents[2] / "deploy" / "sites"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("truth", help="truth JSON lines written by the simulator")
+    p.add_argument("truth", help="truth JSON lines written by the simulator, or a folder of truth*.jsonl files")
     p.add_argument("alerts", help="alerts JSON lines (uavfuse alerts --json) or a run recorder file")
     p.add_argument("--site", help="site TOML (default: deploy/sites/<truth header site>.toml)")
     p.add_argument("--json", action="store_true", help="print the scores as one JSON object")
@@ -74,7 +74,14 @@ def summary_text(score: dict) -> str:
 def run(args: argparse.Namespace) -> int:
     setup_logging(args.log_level)
     try:
-        header, truth = read_truth(args.truth)
+        paths = sorted(Path(args.truth).glob("truth*.jsonl")) if Path(args.truth).is_dir() else [Path(args.truth)]
+        if not paths:
+            raise ValueError(f"no truth*.jsonl in {args.truth}")
+        header, truth = {}, []
+        for path in paths:
+            h, recs = read_truth(path)
+            header = header or h
+            truth += recs
         records = read_records(args.alerts)
     except (OSError, ValueError) as err:
         print(f"uavfuse eval: {err}", file=sys.stderr)

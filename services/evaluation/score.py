@@ -3,7 +3,7 @@
 :func:`score_run` is the engine-level API (``uavfuse eval`` and ``uavfuse sim`` call it):
 
 * **per sensor, from detections** -- each detection message is matched to the truth tick
-  of the same sensor and ``stamp_ns``; its in-view targets are assigned by Hungarian
+  of the same sensor nearest its ``stamp_ns`` (within half a tick spacing); its in-view targets are assigned by Hungarian
   (camera: pixel distance to the true projected centre, gate ``max(25 px, 3 x box)``;
   radar: ENU distance, gate ``max(1 m, 0.2 x range)``). Detection rate = matched /
   in view; fraction correct = argmax class is the true class; recognition accuracy (the
@@ -76,13 +76,34 @@ def match_detections(msg: dict, tick: dict, kind: str) -> list[tuple[dict, dict]
     return [(dets[i], targets[j]) for i, j in _assign(cost, gate)]
 
 
+class _Ticks:
+    """Truth ticks per sensor; a detection message belongs to the nearest tick within half a
+    tick spacing (an agent may stamp a dwell at its middle rather than its start)."""
+
+    def __init__(self, truth_records):
+        by: dict[str, list[dict]] = defaultdict(list)
+        for r in truth_records:
+            by[r["sensor"]].append(r)
+        self.recs = {s: sorted(v, key=lambda r: int(r["stamp_ns"])) for s, v in by.items()}
+        self.t = {s: np.array([int(r["stamp_ns"]) for r in v], dtype=np.int64) for s, v in self.recs.items()}
+        self.tol = {s: (0.5 * float(np.median(np.diff(t))) if len(t) > 1 else 1e8) for s, t in self.t.items()}
+
+    def get(self, sensor: str, stamp_ns: int) -> dict | None:
+        t = self.t.get(sensor)
+        if t is None or len(t) == 0:
+            return None
+        i = int(np.clip(np.searchsorted(t, stamp_ns), 1, len(t) - 1)) if len(t) > 1 else 0
+        j = min((i - 1, i) if len(t) > 1 else (0,), key=lambda k: abs(int(t[k]) - stamp_ns))
+        return self.recs[sensor][j] if abs(int(t[j]) - stamp_ns) <= self.tol[sensor] else None
+
+
 def _sensor_scores_from_detections(truth_records, camera_records, radar_records, per_target) -> dict:
-    ticks = {(r["sensor"], int(r["stamp_ns"])): r for r in truth_records}
+    ticks = _Ticks(truth_records)
     acc: dict[str, dict] = {}
     for kind, recs, sid_key in (("camera", camera_records, "camera_id"), ("radar", radar_records, "radar_id")):
         for m in recs:
             sid = m[sid_key]
-            tick = ticks.get((sid, int(m["stamp_ns"])))
+            tick = ticks.get(sid, int(m["stamp_ns"]))
             if tick is None:
                 continue
             a = acc.setdefault(sid, {"kind": kind, "in_view": 0, "matched": 0, "classified": 0, "correct": 0,

@@ -100,7 +100,7 @@ class ClassBelief:
     min_confidence : belief needed for any label; below it the label is "unknown".
     """
 
-    def __init__(self, tau_s: float = 0.5, margin: float = 0.1, sustain_s: float = 0.6,
+    def __init__(self, tau_s: float = 0.4, margin: float = 0.1, sustain_s: float = 0.4,
                  min_confidence: float = 0.5):
         self.tau_s, self.margin, self.sustain_s = tau_s, margin, sustain_s
         self.min_confidence = min_confidence

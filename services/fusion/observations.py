@@ -31,11 +31,20 @@ __all__ = [
 C_MPS = 299_792_458.0
 
 
+UNINFORMATIVE_SPREAD = 0.02  # scores this flat (max - min) say nothing about the class
+
+
 def scores_vector(class_scores: dict) -> np.ndarray | None:
-    """Class-score mapping -> (M,) vector in :data:`CLASSES` order; None if no class was given."""
+    """Class-score mapping -> (M,) vector in :data:`CLASSES` order.
+
+    None when the sensor gave no class, or gave scores that are flat (every class within
+    ``UNINFORMATIVE_SPREAD``, e.g. the radar's "uninformative" scores below its
+    micro-Doppler SNR gate): such a detection still counts for position, not for class.
+    """
     if not class_scores:
         return None
-    return np.array([float(class_scores.get(c, 0.0)) for c in CLASSES])
+    v = np.array([float(class_scores.get(c, 0.0)) for c in CLASSES])
+    return None if v.max() - v.min() < UNINFORMATIVE_SPREAD else v
 
 
 @dataclass

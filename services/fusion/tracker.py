@@ -99,9 +99,9 @@ class TrackerParams:
     motion_sigma_mps: float = 10.0
     camera_track_bonus: float = 4.0
     max_class_distance: float = 0.8
-    belief_tau_s: float = 0.5
+    belief_tau_s: float = 0.4
     label_margin: float = 0.1
-    label_sustain_s: float = 0.6
+    label_sustain_s: float = 0.4
     min_quality: float = 0.25
     quality_min_sensors: int = 3
 

@@ -190,6 +190,21 @@ def test_sensor_with_clock_ahead_is_flagged_refused_and_not_waited_for(demo):
     assert eng.expected(T0 + 2 * 10**9) == {"west-cam1"}
 
 
+def test_uninformative_scores_count_for_position_not_class(paper):
+    """The radar's flat 'uninformative' scores (below its micro-Doppler gate) carry no class."""
+    eng = build_engine(paper)
+    tg = [SyntheticTarget(1, "quadrotor", np.array([-0.5, 3.0, 1.5]), np.zeros(3), T0)]
+    informative = DetectionSynth(paper, np.random.default_rng(3), radar_score=0.9, range_std_m=0.05)
+    flat = DetectionSynth(paper, np.random.default_rng(4), radar_score=1 / 3, range_std_m=0.05)
+    alerts = []
+    for k in range(30):
+        t = T0 + k * 200_000_000
+        eng.admit_radar((informative if k % 2 == 0 else flat).radar("rad0", t, tg), t + 10_000_000)
+        alerts += eng.step(t + 20_000_000).alerts
+    assert alerts and all(a.class_scores["quadrotor"] == pytest.approx(0.9) for a in alerts)
+    assert eng.tracker.tracks[0].hits >= 25  # the flat dwells still updated the position
+
+
 def test_label_changes_only_on_sustained_evidence(paper):
     eng = build_engine(paper)
     tg = [SyntheticTarget(1, "helicopter", np.array([0.5, 4.0, 2.5]), np.zeros(3), T0)]
