@@ -23,6 +23,7 @@ __all__ = ["MIN_DWELL_S", "MIN_UNAMBIGUOUS_SPEED_MPS", "Dwell", "DwellError", "c
 MIN_UNAMBIGUOUS_SPEED_MPS = 150.0
 MIN_DWELL_S = 0.02  # shorter than one flash period of the slowest rotor
 MIN_CHIRPS = 64
+MAX_ABS_SAMPLE = 1e12  # any unit (volts, ADC counts): beyond this |FFT|^2 overflows float32
 
 
 class DwellError(ValueError):
@@ -90,8 +91,12 @@ def check_dwell(msg: RadarDwell) -> Dwell:
         raise DwellError("bad_shape", f"dwell of {K * msg.chirp_interval_s * 1e3:.1f} ms is shorter than "
                                       f"{MIN_DWELL_S * 1e3:.0f} ms")
     x = np.frombuffer(msg.samples, dtype="<c8").reshape(M, K, N)
-    if not np.isfinite(x.view(np.float32)).all():
+    amax = float(np.abs(x.view(np.float32)).max())  # NaN and inf propagate through max
+    if not np.isfinite(amax):
         raise DwellError("nan_samples", "samples contain NaN or infinity")
+    if amax > MAX_ABS_SAMPLE:
+        raise DwellError("out_of_range", f"sample magnitude {amax:.3g} exceeds {MAX_ABS_SAMPLE:g} "
+                                         "(the FFT power would overflow float32)")
     slope = msg.bandwidth_hz / msg.chirp_duration_s
     range_bin = C_MPS / (2 * slope * sampled_s)
     geom = RadarGeometry.from_pose(msg.position_enu_m, msg.boresight_az_rad, msg.boresight_el_rad, 0.0)

@@ -49,6 +49,9 @@ def test_malformed_dwells_are_rejected_with_a_reason():
                                           "chirp_duration_s": 1e-3, "sample_rate_hz": 1e8}),
     }
     cases["aliasing_ramp"] = m.model_copy(update={"sample_rate_hz": 1.0e6})  # 64 samples outlast 32 us
+    big = np.frombuffer(m.samples, np.complex64).copy()
+    big[5] = 3e30
+    cases["out_of_range"] = m.model_copy(update={"samples": big.tobytes()})
     for want, msg in cases.items():
         with pytest.raises(DwellError) as e:
             check_dwell(msg)
