@@ -11,7 +11,7 @@
   angle errors; per-class recall/precision written to
   ``deploy/models/radar_recall_precision.json`` for the fusion recall/accuracy rules.
 
-Run: ``.venv/bin/python benchmarks/radar.py [--n-eval 1200] [--cache FILE.pkl] [--quick]``.
+Run: ``.venv/bin/python benchmarks/radar.py [--n-eval 900] [--cache FILE.pkl] [--quick]``.
 Writes ``benchmarks/results/radar.json`` and ``benchmarks/results/radar.md``.
 """
 
@@ -277,7 +277,7 @@ def _md(perf: dict | None, acc: dict | None, paper: list | None = None) -> str:
 
 def main() -> int:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--n-eval", type=int, default=1200)
+    ap.add_argument("--n-eval", type=int, default=900)
     ap.add_argument("--cache", help="pickle of evaluation samples (written if missing)")
     ap.add_argument("--repeats", type=int, default=40)
     ap.add_argument("--skip-accuracy", action="store_true")
