@@ -11,7 +11,7 @@
   angle errors; per-class recall/precision written to
   ``deploy/models/radar_recall_precision.json`` for the fusion recall/accuracy rules.
 
-Run: ``.venv/bin/python benchmarks/radar.py [--n-eval 900] [--cache FILE.pkl] [--quick]``.
+Run: ``.venv/bin/python benchmarks/radar.py [--n-eval 900] [--cache FILE.pkl] [--repeats 40] [--skip-accuracy | --skip-performance]``.
 Writes ``benchmarks/results/radar.json`` and ``benchmarks/results/radar.md``.
 """
 
