@@ -131,7 +131,7 @@ class RadarDetections(_Msg):
     site: Ident
     rooftop: Ident
     radar_id: Ident
-    stamp_ns: StampNs = Field(description="capture time of the dwell start, ns since the Unix epoch")
+    stamp_ns: StampNs = Field(description="capture time of the dwell centre (start + half a dwell), ns since the Unix epoch")
     seq: Annotated[int, Field(ge=0, lt=2**63)]
     detections: Annotated[list[RadarDetection], Field(max_length=256)]
     processing_ms: Annotated[float, Field(ge=0, le=1e6)] = 0.0
