@@ -226,22 +226,22 @@ def write_markdown(r: dict) -> None:
     rss = r["rss_mb"]
     lines = [
         "## Load (reliability)\n",
-        f"{r['rooftops']} rooftops x {r['targets']} targets, one camera + one radar per rooftop at 10 Hz, "
-        f"{r['duration_s']:.0f} s through a real router into the real fusion service "
-        f"({r['publisher_processes']} publisher processes; 1-min load average at the end {r['load_1min']:.1f} "
-        "on this shared 2-core machine). `benchmarks/load.py`.\n",
+        (f"{r['rooftops']} rooftops x {r['targets']} targets, one camera + one radar per rooftop at 10 Hz, "
+         f"{r['duration_s']:.0f} s through a real router into the real fusion service "
+         f"({r['publisher_processes']} publisher processes; 1-min load average at the end {r['load_1min']:.1f} "
+         "on this shared 2-core machine). `benchmarks/load.py`.\n"),
         "| figure | value |", "|---|---:|",
         f"| messages sent / received by fusion | {r['messages_sent']} / {r['messages_received_by_fusion']} |",
         f"| detections per second into fusion | {r['detections_per_s']:.0f} |",
         f"| inbox drops / rejected / late | {r['inbox_dropped']} / {sum(r['rejected'].values())} / {r['late']} |",
         f"| publisher ticks more than 50 ms late | {r['publisher_late_ticks']} |",
-        f"| alerts live / in history / lost for the live subscriber | {r['alerts_live']} / {r['alerts_in_history']} / "
-        f"{r['alerts_lost_for_live_subscriber']} |",
-        f"| capture -> alert p50 / p99 ms (n) | {lat['p50'] or float('nan'):.0f} / {lat['p99'] or float('nan'):.0f} "
-        f"({lat['n']}) |",
+        (f"| alerts live / in history / lost for the live subscriber | {r['alerts_live']} / "
+         f"{r['alerts_in_history']} / {r['alerts_lost_for_live_subscriber']} |"),
+        (f"| capture -> alert p50 / p99 ms (n) | {lat['p50'] or float('nan'):.0f} / "
+         f"{lat['p99'] or float('nan'):.0f} ({lat['n']}) |"),
         f"| fusion service CPU (cores) | {r['fusion_cpu_share']:.2f} |",
-        f"| fusion RSS after warm-up / end MB (growth) | {rss['after_warmup'] or 0:.0f} / {rss['end'] or 0:.0f} "
-        f"({rss['growth_pct'] if rss['growth_pct'] is not None else float('nan'):.1f} %) |",
+        (f"| fusion RSS after warm-up / end MB (growth) | {rss['after_warmup'] or 0:.0f} / {rss['end'] or 0:.0f} "
+         f"({rss['growth_pct'] if rss['growth_pct'] is not None else float('nan'):.1f} %) |"),
         "",
     ]
     (RESULTS / "load.md").write_text("\n".join(lines) + "\n")

@@ -43,8 +43,16 @@ from typing import Any
 from common import exitcodes, keys
 from common.config import ConfigError, SiteConfig, load_site
 
-__all__ = ["identities", "rooftop_identity", "build_access_control", "build_router_config",
-           "FUSION_CN", "ALERTS_CNS", "SIMULATOR_CN", "ROUTER_CN"]
+__all__ = [
+    "ALERTS_CNS",
+    "FUSION_CN",
+    "ROUTER_CN",
+    "SIMULATOR_CN",
+    "build_access_control",
+    "build_router_config",
+    "identities",
+    "rooftop_identity",
+]
 
 FUSION_CN = "fusion"
 ALERTS_CNS = ("alerts", "ops")

@@ -31,7 +31,7 @@ from pathlib import Path
 from common import exitcodes
 from common.config import ConfigError, load_toml, validate_site
 
-__all__ = ["init_ca", "issue", "issue_site", "CertError", "DEFAULT_SANS"]
+__all__ = ["DEFAULT_SANS", "CertError", "init_ca", "issue", "issue_site"]
 
 DEFAULT_SANS = ("DNS:localhost", "IP:127.0.0.1")
 _CN = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
@@ -45,7 +45,7 @@ def _openssl(*args: str) -> None:
     exe = shutil.which("openssl")
     if exe is None:
         raise CertError("the openssl command is not installed")
-    res = subprocess.run([exe, *args], capture_output=True, text=True)
+    res = subprocess.run([exe, *args], capture_output=True, text=True, check=False)
     if res.returncode != 0:
         raise CertError(f"openssl {args[0]} failed: {res.stderr.strip()[-400:]}")
 

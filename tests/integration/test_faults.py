@@ -24,7 +24,7 @@ import pytest
 
 from common.bus import Bus
 from common.config import BusSettings
-from tests.conftest import ROOT, free_port, start_router, stop_process, wait_port
+from tests.conftest import ROOT, free_port, start_router, stop_process
 
 SELF = [sys.executable, str(Path(__file__).resolve())]
 ENV = {**os.environ, "PYTHONPATH": str(ROOT)}

@@ -192,7 +192,7 @@ def test_agent_killed_hung_and_restarted(deployment):
         st = wait_for(lambda: (s := status(bus)) and "west-radar" in s["sensors_offline"] and s, 5, 0.05)
         offline_s = time.monotonic() - t_kill
         assert st, "killed agent never marked offline"
-        seen, deg = alerts_until(inbox, lambda a: "west-radar" in a.degraded, 5)
+        _, deg = alerts_until(inbox, lambda a: "west-radar" in a.degraded, 5)
         assert deg is not None, "alerts after the kill do not carry degraded"
         assert deg.p_enu_m is not None and {"west-cam1", "east-cam1"} <= set(deg.sensors)
         assert "west-radar" not in deg.sensors
@@ -340,8 +340,8 @@ def _garbage(i: int, t_ns: int) -> tuple[str, bytes]:
     cam = keys.detections(SITE, "west", "camera", "west-cam1")
 
     def valid(**kw) -> bytes:  # a well-formed message that must still be refused
-        base = dict(site=SITE, rooftop="west", camera_id="west-cam1", stamp_ns=t_ns, seq=i, image_size_px=[1280, 720],
-                    detections=[])
+        base = {"site": SITE, "rooftop": "west", "camera_id": "west-cam1", "stamp_ns": t_ns, "seq": i,
+                "image_size_px": [1280, 720], "detections": []}
         return encode(CameraDetections(**{**base, **kw}))
 
     kinds = [

@@ -159,7 +159,7 @@ def net():
 def _wait_port(net: Net, ns: str, port: int, timeout_s: float = 15.0) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        res = subprocess.run(["ip", "netns", "exec", ns, "ss", "-ltn"], capture_output=True, text=True)
+        res = subprocess.run(["ip", "netns", "exec", ns, "ss", "-ltn"], capture_output=True, text=True, check=False)
         if f":{port} " in res.stdout:
             return
         time.sleep(0.1)
@@ -230,7 +230,7 @@ def test_rooftop_link_cut_gives_offline_degraded_recovered(net, tmp_path):
         _agent(net, west, f"tcp/{host_w}:{PORT}", "west-cam1", t0)
         _agent(net, west, f"tcp/{host_w}:{PORT}", "west-radar", t0)
         _agent(net, east, f"tcp/{host_e}:{PORT}", "east-cam1", t0)
-        both = lambda e: {"west-cam1", "east-cam1"} <= set(e.get("sensors", []))  # noqa: E731
+        both = lambda e: {"west-cam1", "east-cam1"} <= set(e.get("sensors", []))
         assert obs.wait(both, 20), "no alert fused across the two rooftop hosts"
 
         t_cut = time.monotonic()
@@ -283,7 +283,7 @@ def test_two_router_topology_district_router_peers_with_the_site(net, tmp_path):
         _agent(net, west, f"tcp/{dist_w}:{PORT}", "west-cam1", t0)
         _agent(net, west, f"tcp/{dist_w}:{PORT}", "west-radar", t0)
         _agent(net, east, f"tcp/{dist_e}:{PORT}", "east-cam1", t0)
-        full = lambda e: {"west-cam1", "east-cam1", "west-radar"} <= set(e.get("sensors", []))  # noqa: E731
+        full = lambda e: {"west-cam1", "east-cam1", "west-radar"} <= set(e.get("sensors", []))
         first = obs.wait(full, 25)
         assert first, "no alert fused through the district router"
         t_cut = time.monotonic()

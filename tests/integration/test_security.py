@@ -27,7 +27,7 @@ GRACE_S = 0.5  # after the control message arrived, how long a denied one gets t
 
 
 def _run(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(uavfuse_cmd(*args), cwd=ROOT, capture_output=True, text=True, timeout=60,
+    return subprocess.run(uavfuse_cmd(*args), cwd=ROOT, capture_output=True, text=True, timeout=60, check=False,
                           env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
 
 

@@ -60,7 +60,7 @@ GOOD_JPEG = _jpeg(W, H)
 
 
 def _frame(jpeg: bytes = GOOD_JPEG, **kw) -> bytes:
-    base = dict(camera_id=CAM.id, stamp_ns=time.time_ns(), seq=1, jpeg=jpeg)
+    base = {"camera_id": CAM.id, "stamp_ns": time.time_ns(), "seq": 1, "jpeg": jpeg}
     return encode(CameraFrame(**{**base, **kw}))
 
 
@@ -119,12 +119,12 @@ def _dwell(shape=(3, 512, 32), seed: int = 1, samples: np.ndarray | None = None,
     if samples is None:
         rng = np.random.default_rng(seed)
         samples = (rng.normal(size=shape) + 1j * rng.normal(size=shape)).astype(np.complex64) * 1e-3
-    base = dict(radar_id=RADAR.id, stamp_ns=time.time_ns(), seq=1, carrier_hz=wf.carrier_hz,
-                bandwidth_hz=wf.bandwidth_hz, chirp_duration_s=wf.chirp_duration_s,
-                chirp_interval_s=wf.chirp_interval_s, sample_rate_hz=wf.sample_rate_hz,
-                rx_positions_m=[list(p) for p in wf.rx_positions_m][: shape[0]], shape=list(shape),
-                samples=np.ascontiguousarray(samples, np.complex64).tobytes(),
-                boresight_az_rad=RADAR.yaw_rad, boresight_el_rad=RADAR.pitch_rad)
+    base = {"radar_id": RADAR.id, "stamp_ns": time.time_ns(), "seq": 1, "carrier_hz": wf.carrier_hz,
+            "bandwidth_hz": wf.bandwidth_hz, "chirp_duration_s": wf.chirp_duration_s,
+            "chirp_interval_s": wf.chirp_interval_s, "sample_rate_hz": wf.sample_rate_hz,
+            "rx_positions_m": [list(p) for p in wf.rx_positions_m][: shape[0]], "shape": list(shape),
+            "samples": np.ascontiguousarray(samples, np.complex64).tobytes(),
+            "boresight_az_rad": RADAR.yaw_rad, "boresight_el_rad": RADAR.pitch_rad}
     return RadarDwell(**{**base, **kw})
 
 

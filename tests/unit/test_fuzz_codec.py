@@ -18,9 +18,27 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from common.codec import DEFAULT_MAX_BYTES, MalformedPayload, SchemaVersionError, WireError, decode, encode
-from common.messages import (CLASSES, Alert, CameraDetection, CameraDetections, CameraFrame, FusedTrack,
-                             MicroDoppler, RadarDetection, RadarDetections, RadarDwell, TrackList)
+from common.codec import (
+    DEFAULT_MAX_BYTES,
+    MalformedPayload,
+    SchemaVersionError,
+    WireError,
+    decode,
+    encode,
+)
+from common.messages import (
+    CLASSES,
+    Alert,
+    CameraDetection,
+    CameraDetections,
+    CameraFrame,
+    FusedTrack,
+    MicroDoppler,
+    RadarDetection,
+    RadarDetections,
+    RadarDwell,
+    TrackList,
+)
 
 TOP_MODELS = (CameraDetections, RadarDetections, CameraFrame, RadarDwell, TrackList, Alert)
 FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
