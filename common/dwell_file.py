@@ -1,6 +1,6 @@
 """Radar dwells as ``.npz`` files: the same fields as :class:`common.messages.RadarDwell`.
 
-A file holds one dwell (see ``common/DWELL_FORMAT.md``): the array ``samples``
+A file holds one dwell (see ``common/README.md``, "Radar dwell format"): the array ``samples``
 (complex64, shape (rx channels, chirps, samples per chirp)) plus one array per metadata
 field of the wire message (0-d arrays for scalars, ``rx_positions_m`` as (M, 2) float64,
 ``position_enu_m`` as (3,)). Loading validates through the same pydantic model as the

@@ -1,6 +1,6 @@
 """FMCW radar echo synthesis: targets -> complex beat samples of one dwell.
 
-Signal model (the contract documented in ``common/DWELL_FORMAT.md``): complex (I/Q)
+Signal model (the contract documented in ``common/README.md``, "Radar dwell format"): complex (I/Q)
 dechirped beat samples ``x[m, k, n]`` for receive channel m, chirp k (slow time,
 ``t_k = t0 + k * chirp_interval_s``) and fast-time sample n (``n / sample_rate_hz`` after
 the ramp start). A scatterer at range R contributes

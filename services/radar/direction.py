@@ -2,7 +2,7 @@
 
 For a plane wave from boresight-frame direction u (x right, y forward, z up), channel m
 at antenna-plane position (h_m, v_m) sees phase ``2 pi (h_m u_x + v_m u_z) / lambda``
-relative to the origin (the sign of ``common/DWELL_FORMAT.md``). The phase of the
+relative to the origin (the sign of ``common/README.md``, "Radar dwell format"). The phase of the
 cross-correlation of channel m with channel 0 over the target's samples gives the
 differences; a least-squares fit over all baselines gives (u_x, u_z). With a layout
 that spans only one direction, the other component is taken from the beam pointing
