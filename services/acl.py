@@ -5,7 +5,7 @@ which are not authenticated). For a site with rooftops ``r1 … rn`` they are::
 
     rooftop-<id>   every agent on that rooftop (camera and radar agents share it)
     fusion         the fusion service
-    alerts, ops    read-only operator tools (the alerts CLI, doctor): subscribe and query only
+    alerts, ops    read-only operator tools (the alerts CLI; doctor): subscribe and query only
     simulator      scenario playback: puts raw frame/dwell streams to the agents
     router         the router's own listening certificate (no rights as a client)
 
@@ -18,7 +18,8 @@ What each may do (flows are seen from the router: *ingress* is what a client sen
                   subscribe    its own sensors' .../frames (and receives those puts)
     fusion        put/delete, token, queryable   uavfuse/<site>/fusion/**
                   subscribe, liveliness subscribe/query, query   uavfuse/<site>/**
-    alerts, ops   subscribe, liveliness subscribe/query, query   uavfuse/<site>/**  (nothing else)
+    ops           subscribe, liveliness subscribe/query, query   uavfuse/<site>/**  (nothing else)
+    alerts        the same, but subscribe only to uavfuse/<site>/fusion/**
     simulator     put          every configured sensor's .../frames key
 
 Every publisher (rooftops, fusion, simulator) also receives the site's *subscriber
@@ -44,7 +45,9 @@ from common import exitcodes, keys
 from common.config import ConfigError, SiteConfig, load_site
 
 __all__ = [
+    "ALERTS_CN",
     "ALERTS_CNS",
+    "OPS_CN",
     "FUSION_CN",
     "ROUTER_CN",
     "SIMULATOR_CN",
@@ -55,7 +58,9 @@ __all__ = [
 ]
 
 FUSION_CN = "fusion"
-ALERTS_CNS = ("alerts", "ops")
+ALERTS_CN = "alerts"
+OPS_CN = "ops"
+ALERTS_CNS = (ALERTS_CN, OPS_CN)  # the read-only identities
 SIMULATOR_CN = "simulator"
 ROUTER_CN = "router"
 
@@ -129,20 +134,27 @@ def build_access_control(site: SiteConfig) -> dict[str, Any]:
         _rule("fusion_queried", ["egress"], ["query"], fusion_own + fusion_adv),
         _rule("fusion_read_in", ["ingress"], _READ_IN, everything),
         _rule("fusion_read_out", ["egress"], _READ_OUT + _MATCHING, everything),
+        # ops (doctor) may subscribe to everything; the alerts CLI only to fusion's output, so a
+        # CLI frozen in a terminal (Ctrl-Z) can never hold up the BLOCK detection stream
         _rule("ro_read_in", ["ingress"], _READ_IN, everything + fusion_adv),
+        _rule("alerts_read_in", ["ingress"], ["declare_liveliness_subscriber", "liveliness_query", "query"],
+              everything + fusion_adv),
+        _rule("alerts_sub", ["ingress"], ["declare_subscriber"], fusion_own + fusion_adv),
         _rule("ro_read_out", ["egress"], _READ_OUT + ["declare_queryable"], everything + fusion_adv),
         _rule("sim_frames", ["ingress"], ["put"], [keys.frames(name, r, k, s) for r, k, s in _sensors(site)]),
         _rule("sim_matching", ["egress"], ["declare_subscriber"], everything),
     ]
     subjects += [
         {"id": "fusion", "cert_common_names": [FUSION_CN]},
-        {"id": "readonly", "cert_common_names": list(ALERTS_CNS)},
+        {"id": "ops", "cert_common_names": [OPS_CN]},
+        {"id": "alerts", "cert_common_names": [ALERTS_CN]},
         {"id": "simulator", "cert_common_names": [SIMULATOR_CN]},
     ]
     policies += [
         {"id": "fusion", "rules": ["fusion_put", "fusion_queried", "fusion_read_in", "fusion_read_out"],
          "subjects": ["fusion"]},
-        {"id": "readonly", "rules": ["ro_read_in", "ro_read_out"], "subjects": ["readonly"]},
+        {"id": "ops", "rules": ["ro_read_in", "ro_read_out"], "subjects": ["ops"]},
+        {"id": "alerts", "rules": ["alerts_read_in", "alerts_sub", "ro_read_out"], "subjects": ["alerts"]},
         {"id": "simulator", "rules": ["sim_frames", "sim_matching"], "subjects": ["simulator"]},
     ]
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,

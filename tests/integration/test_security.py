@@ -217,6 +217,12 @@ def test_alerts_identity_can_only_subscribe_and_query(sessions):
     assert [r.payload for r in got] == own
     pres = _collect_until(events, lambda e: e.key.endswith("/west-cam1"))
     assert all(not e.key.endswith("/north-cam1") for e in pres)
+    # it may not even listen to the detections (only fusion's output), so a frozen CLI cannot stall them
+    spy = alerts.subscribe(keys.all_detections(SITE))
+    time.sleep(0.3)
+    own = _burst(west, keys.detections(SITE, "west", "camera", "west-cam1"), b"again")
+    _collect_until(det, lambda r: r.payload == own[-1])
+    assert spy.drain() == []
     # what it may do: query the fusion history
     for _ in range(3):
         assert [r.payload for r in alerts.query(keys.fusion(SITE, "history"), timeout_s=3)] == [b"history"]
