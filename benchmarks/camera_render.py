@@ -22,12 +22,12 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from common.config import load_site  # noqa: E402
-from common.sensors import build_cameras  # noqa: E402
-from simulators import camera_render  # noqa: E402
-from simulators.camera_render import render_frame  # noqa: E402
-from simulators.environment import Environment  # noqa: E402
-from simulators.targets import TargetState, draw_params  # noqa: E402
+from common.config import load_site
+from common.sensors import build_cameras
+from simulators import camera_render
+from simulators.camera_render import render_frame
+from simulators.environment import Environment
+from simulators.targets import TargetState, draw_params
 
 RESULTS = ROOT / "benchmarks" / "results"
 N = 60
@@ -63,7 +63,7 @@ def main() -> int:
         for weather in ("clear", "haze", "rain"):
             env = Environment.preset(light, weather)
             render_frame(cam, states, env, 0.0, rng, background=1)  # warm the cache
-            med, p90 = timed(lambda k: render_frame(cam, states, env, 0.1 * k, rng, background=1))
+            med, p90 = timed(lambda k, env=env: render_frame(cam, states, env, 0.1 * k, rng, background=1))
             rows.append({"light": light, "weather": weather, "median_ms": round(med, 2), "p90_ms": round(p90, 2)})
     # peer: the same renderer with per-frame numpy Gaussian noise over the whole frame
     env = Environment.preset("day")

@@ -15,6 +15,7 @@ Run: ``.venv/bin/python benchmarks/detector.py`` (needs the ``train`` extra for 
 from __future__ import annotations
 
 import json
+import os
 import sys
 import tempfile
 import time
@@ -26,11 +27,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from services.camera.detector import OnnxDetector  # noqa: E402
+from services.camera.detector import OnnxDetector
 
 RESULTS = ROOT / "benchmarks" / "results"
-MODEL = ROOT / "deploy" / "models" / "uavfuse-yolov3-tiny.onnx"
-N = 100
+MODEL = Path(sys.argv[1]).resolve() if len(sys.argv) > 1 else ROOT / "deploy" / "models" / "uavfuse-yolov3-tiny.onnx"
+N = int(os.environ.get("BENCH_N", "100"))
 
 
 def frames(n=20):
@@ -40,24 +41,6 @@ def frames(n=20):
         return [cv2.imread(str(f)) for f in files]
     rng = np.random.default_rng(0)
     return [rng.integers(0, 255, (720, 1280, 3), dtype=np.uint8) for _ in range(n)]
-
-
-def time_detector(det: OnnxDetector, imgs) -> dict:
-    blobs = [det.preprocess(im)[0] for im in imgs]
-    for b in blobs[:5]:
-        det.infer(b)
-    ti, td = [], []
-    for k in range(N):
-        b = blobs[k % len(blobs)]
-        t0 = time.perf_counter()
-        det.infer(b)
-        ti.append(time.perf_counter() - t0)
-    for k in range(N // 2):
-        t0 = time.perf_counter()
-        det.detect(imgs[k % len(imgs)])
-        td.append(time.perf_counter() - t0)
-    return {"infer_ms_median": round(1e3 * float(np.median(ti)), 2), "infer_ms_p90": round(1e3 * float(np.percentile(ti, 90)), 2),
-            "detect_ms_median": round(1e3 * float(np.median(td)), 2)}
 
 
 def cpu_peak_gflops(threads: int = 2) -> tuple[float, str]:
@@ -123,6 +106,40 @@ def peer_tiny_416(tmp: Path) -> tuple[Path, float]:
     return p, fc.get_total_flops() / 1e9
 
 
+def metric_tables(card: dict) -> list[str]:
+    """Markdown tables of the card's held-out metrics (fp32 and int8 side by side)."""
+    mets = card.get("metrics", {})
+    if not mets:
+        return ["No held-out metrics in the model card.\n"]
+    names = [n for n in ("fp32", "int8") if n in mets]
+    out = ["### Held-out AP by target size (box height in source pixels, all light levels)\n",
+           "| size | n targets | " + " | ".join(f"{n} AP50 | {n} AP50-95" for n in names) + " |",
+           "|---|---|" + "---|---|" * len(names)]
+    for size, v in mets[names[0]]["by_size"].items():
+        out.append(f"| {size} | {v['n_gt']} | " + " | ".join(
+            f"{mets[n]['by_size'][size]['ap50']} | {mets[n]['by_size'][size]['ap50_95']}" for n in names) + " |")
+    out += ["", "### Held-out AP by light level (all sizes; `detectable` ignores targets with contrast-to-noise < 1)\n",
+            "| light | frames | targets | detectable | " + " | ".join(
+                f"{n} AP50 | {n} AP50-95 | {n} AP50 detectable | {n} AP50 <8px | {n} AP50 8-16px | {n} AP50 >=16px"
+                for n in names) + " |",
+            "|---|---|---|---|" + "---|" * 6 * len(names)]
+    for light, v in mets[names[0]]["by_light"].items():
+        cells = []
+        for n in names:
+            b, bs = mets[n]["by_light"][light], mets[n]["by_light_size"][light]
+            cells.append(f"{b['ap50']} | {b['ap50_95']} | {b['ap50_detectable_only']} | {bs['lt8']} | {bs['8to16']} | "
+                         f"{bs['ge16']}")
+        out.append(f"| {light} | {v['frames']} | {v['n_gt']} | {v['n_detectable']} | " + " | ".join(cells) + " |")
+    for key, title in (("confusion_day_ge16", "day, targets >= 16 px"), ("confusion_all", "all frames")):
+        c = mets[names[0]][key]
+        out += ["", f"### Confusion ({names[0]}, {title}; detections with score >= the card threshold, "
+                    "matched at IoU 0.5 class-agnostically)\n",
+                "| true \\ predicted | " + " | ".join(c["cols_pred"]) + " |", "|---|" + "---|" * len(c["cols_pred"])]
+        for row_name, row in zip(c["rows_gt"], c["matrix"]):
+            out.append(f"| {row_name} | " + " | ".join(str(x) for x in row) + " |")
+    return out + [""]
+
+
 def main() -> int:
     import onnxruntime
 
@@ -130,33 +147,54 @@ def main() -> int:
     card = json.loads(MODEL.with_suffix(".json").read_text())
     gflop = count_gflop(card)
     peak, peak_note = cpu_peak_gflops(2)
-    rows = {}
-    for name, path in (("fp32", MODEL), ("int8", MODEL.with_name(MODEL.stem + "-int8.onnx"))):
-        if not path.exists():
-            continue
-        det = OnnxDetector(path, threads=2)
-        t = time_detector(det, imgs)
-        met = card.get("metrics", {}).get(name, {})
-        s = met.get("summary", {})
-        rows[name] = {**t, "ap50_day_ge16px": s.get("ap50_day_ge16px"), "ap50_all": s.get("ap50_all"),
-                      "ap50_95_all": s.get("ap50_95_all"), "ap50_night": s.get("ap50_night"),
-                      "size_mb": round(path.stat().st_size / 1e6, 2)}
-        if gflop:
-            rows[name]["gflop_per_s"] = round(gflop / (t["infer_ms_median"] / 1e3), 1)
+    models = {name: OnnxDetector(path, threads=2) for name, path in
+              (("fp32", MODEL), ("int8", MODEL.with_name(MODEL.stem + "-int8.onnx"))) if path.exists()}
     with tempfile.TemporaryDirectory() as tmp:
         peer_path, peer_gflop = peer_tiny_416(Path(tmp))
-        pdet = OnnxDetector(peer_path, threads=2)
-        blob = np.random.default_rng(0).random((1, 3, 416, 416), dtype=np.float32)
-        for _ in range(5):
-            pdet.infer(blob)
-        ts = []
-        for _ in range(N // 2):
-            t0 = time.perf_counter()
-            pdet.infer(blob)
-            ts.append(time.perf_counter() - t0)
-        peer = {"infer_ms_median": round(1e3 * float(np.median(ts)), 2), "gflop": round(peer_gflop, 2),
-                "gflop_per_s": round(peer_gflop / float(np.median(ts)), 1)}
+        models["peer"] = OnnxDetector(peer_path, threads=2)
+        # interleaved: every round times each model once, so all share the machine's load equally
+        blobs = {name: [d.preprocess(im)[0] for im in imgs] for name, d in models.items()}
+        times = {name: [] for name in models}
+        for k in range(N + 5):
+            for name, d in models.items():
+                b = blobs[name][k % len(imgs)]
+                t0 = time.perf_counter()
+                d.infer(b)
+                if k >= 5:
+                    times[name].append(time.perf_counter() - t0)
+        detect_ms = {}
+        for name in ("fp32", "int8"):
+            if name in models:
+                ts = []
+                for k in range(N // 2):
+                    t0 = time.perf_counter()
+                    models[name].detect(imgs[k % len(imgs)])
+                    ts.append(time.perf_counter() - t0)
+                detect_ms[name] = round(1e3 * float(np.median(ts)), 2)
+
+    def stats(ts):
+        ts = 1e3 * np.asarray(ts)
+        return {"infer_ms_median": round(float(np.median(ts)), 2), "infer_ms_p90": round(float(np.percentile(ts, 90)), 2),
+                "infer_ms_min": round(float(ts.min()), 2)}
+
+    rows = {}
+    for name in ("fp32", "int8"):
+        if name not in models:
+            continue
+        path = models[name].model_path
+        t = stats(times[name])
+        s = card.get("metrics", {}).get(name, {}).get("summary", {})
+        rows[name] = {**t, "detect_ms_median": detect_ms[name], "ap50_day_ge16px": s.get("ap50_day_ge16px"),
+                      "ap50_all": s.get("ap50_all"), "ap50_95_all": s.get("ap50_95_all"),
+                      "ap50_night": s.get("ap50_night"), "size_mb": round(path.stat().st_size / 1e6, 2)}
+        if gflop:
+            rows[name]["gflop_per_s"] = round(gflop / (t["infer_ms_median"] / 1e3), 1)
+            rows[name]["gflop_per_s_at_min"] = round(gflop / (t["infer_ms_min"] / 1e3), 1)
+    pt = stats(times["peer"])
+    peer = {**pt, "gflop": round(peer_gflop, 2), "gflop_per_s": round(peer_gflop / (pt["infer_ms_median"] / 1e3), 1)}
+    load = Path("/proc/loadavg").read_text().split()[:3]
     out = {"model": MODEL.name, "input_hw": card["input"]["size_hw"], "gflop": round(gflop, 3) if gflop else None,
+           "load_average_after": load,
            "cpu_fp32_peak_gflop_per_s": round(peak, 1), "peak_note": peak_note, "onnxruntime": onnxruntime.__version__,
            "results": rows, "peer_yolov3_tiny_416_fp32": peer}
     RESULTS.mkdir(parents=True, exist_ok=True)
@@ -168,17 +206,24 @@ def main() -> int:
              f"threads, {N} runs on letterboxed held-out frames. AP from the model card (held-out set, seed "
              f"{card['training']['heldout_seed']}, {card['training']['heldout_frames']} frames). CPU fp32 peak "
              f"{out['cpu_fp32_peak_gflop_per_s']} GFLOP/s ({peak_note}).\n",
-             "| model | infer ms median | p90 | detect() ms median | GFLOP/s | % fp32 peak | AP50 day >=16 px | "
-             "AP50 all | AP50-95 all | AP50 night | MB |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+             f"Timings interleaved round-robin (each round times every model once). Load average after the run: "
+             f"{' '.join(load)} on 2 cores (other engineers' jobs), so medians are inflated; `min` is the least "
+             "contended run.\n",
+             "| model | infer ms median | p90 | min | detect() ms median | GFLOP/s (median) | % fp32 peak | "
+             "AP50 day >=16 px | AP50 all | AP50-95 all | AP50 night | MB |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, r in rows.items():
         pct = round(100 * r.get("gflop_per_s", 0) / peak, 1) if r.get("gflop_per_s") else "-"
-        lines.append(f"| {name} | {r['infer_ms_median']} | {r['infer_ms_p90']} | {r['detect_ms_median']} | "
+        lines.append(f"| {name} | {r['infer_ms_median']} | {r['infer_ms_p90']} | {r['infer_ms_min']} | "
+                     f"{r['detect_ms_median']} | "
                      f"{r.get('gflop_per_s', '-')} | {pct} | {r['ap50_day_ge16px']} | {r['ap50_all']} | "
                      f"{r['ap50_95_all']} | {r['ap50_night']} | {r['size_mb']} |")
-    lines.append(f"| peer: full-width YOLOv3-tiny 416x416 fp32 (random weights) | {peer['infer_ms_median']} | - | - | "
+    lines.append(f"| peer: full-width YOLOv3-tiny 416x416 fp32 (random weights) | {peer['infer_ms_median']} | "
+                 f"{peer['infer_ms_p90']} | {peer['infer_ms_min']} | - | "
                  f"{peer['gflop_per_s']} | {round(100 * peer['gflop_per_s'] / peak, 1)} | - | - | - | - | - |")
     lines.append(f"\nPeer GFLOP per frame: {peer['gflop']}. int8 GFLOP/s counts the same multiply-adds as fp32 "
                  "(operations, not fp32 FLOPs).\n")
+    lines += metric_tables(card)
     (RESULTS / "detector.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

@@ -34,8 +34,16 @@ from simulators.camera_render import render_frame
 from simulators.environment import Environment
 from simulators.targets import TargetState, draw_params
 
-__all__ = ["random_camera", "random_environment", "random_targets", "build_dataset", "load_labels",
-           "MIN_CNR", "MIN_HEIGHT_PX", "CLASS_MIX"]
+__all__ = [
+    "CLASS_MIX",
+    "MIN_CNR",
+    "MIN_HEIGHT_PX",
+    "build_dataset",
+    "load_labels",
+    "random_camera",
+    "random_environment",
+    "random_targets",
+]
 
 MIN_CNR = 1.0
 MIN_HEIGHT_PX = 3.0
@@ -119,7 +127,7 @@ def build_dataset(out_dir: str | Path, n_frames: int, seed: int, store: str = "a
         t_s = float(rng.uniform(0, 100))
         states = random_targets(camera, rng, t_s)
         bgr, labels = render_frame(camera, states, env, t_s, rng, background=bg_seed)
-        ok, jpg = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+        _, jpg = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
         if store == "array":
             arr[k] = cv2.resize(cv2.imdecode(jpg, cv2.IMREAD_COLOR), (sw, sh), interpolation=cv2.INTER_AREA)
         else:

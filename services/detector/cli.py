@@ -43,6 +43,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     e = sub.add_parser("export", help="export a checkpoint to ONNX with its model card")
     e.add_argument("--checkpoint", default="runs/detector/last.pt")
     e.add_argument("--out", default="deploy/models/uavfuse-yolov3-tiny.onnx")
+    e.add_argument("--input-hw", type=int, nargs=2, default=None, metavar=("H", "W"),
+                   help="export at another input size (multiples of 32), e.g. 256 416")
     e.add_argument("--int8", action="store_true", help="also write <out>-int8.onnx (static quantisation)")
     e.add_argument("--calib-frames", type=int, default=64)
     e.add_argument("--metrics", default=None, help="held-out metrics JSON to put into the card")
@@ -95,7 +97,8 @@ def _export(args) -> int:
     from services.detector.export import export_onnx, quantise_int8
 
     metrics = json.loads(Path(args.metrics).read_text()) if args.metrics else None
-    card = export_onnx(args.checkpoint, args.out, metrics=metrics)
+    card = export_onnx(args.checkpoint, args.out, metrics=metrics,
+                       input_hw=tuple(args.input_hw) if args.input_hw else None)
     log.info("exported %s", kv(onnx=args.out, card=card))
     if args.int8:
         q = quantise_int8(args.out, n_frames=args.calib_frames)

@@ -54,9 +54,14 @@ class CropDataset(torch.utils.data.Dataset):
         win = self.crop / s  # crop window in frame pixels
         if len(boxes) and rng.random() < 0.7:
             b = boxes[rng.integers(len(boxes))]
+            # a large target is shrunk to fit the crop whole (inference sees it whole)
+            s = min(s, 0.85 * self.crop / max(b[3] - b[1], b[4] - b[2], 1.0))
+            win = self.crop / s
             cx, cy = 0.5 * (b[1] + b[3]), 0.5 * (b[2] + b[4])
             x0 = cx - rng.uniform(0.1, 0.9) * win
             y0 = cy - rng.uniform(0.1, 0.9) * win
+            x0 = float(np.clip(x0, min(b[1], b[3] - win), max(b[1], b[3] - win))) if win > b[3] - b[1] else x0
+            y0 = float(np.clip(y0, min(b[2], b[4] - win), max(b[2], b[4] - win))) if win > b[4] - b[2] else y0
         else:
             x0, y0 = rng.uniform(-0.1 * win, max(W - 0.9 * win, 1)), rng.uniform(-0.1 * win, max(H - 0.9 * win, 1))
         M = np.array([[s, 0, -x0 * s], [0, s, -y0 * s]], np.float32)

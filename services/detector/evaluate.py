@@ -24,8 +24,14 @@ import numpy as np
 
 from common.messages import CLASSES
 
-__all__ = ["evaluate_onnx", "evaluate_checkpoint", "heldout_dir", "average_precision", "update_card",
-           "SIZE_BINS_PX"]
+__all__ = [
+    "SIZE_BINS_PX",
+    "average_precision",
+    "evaluate_checkpoint",
+    "evaluate_onnx",
+    "heldout_dir",
+    "update_card",
+]
 
 SIZE_BINS_PX = {"lt8": (0, 8), "8to16": (8, 16), "16to32": (16, 32), "ge32": (32, 1e9), "ge16": (16, 1e9),
                 "all": (0, 1e9)}
@@ -141,7 +147,7 @@ def collect(detector, data_dir: str | Path, score_threshold: float = 0.01, limit
     """Run ``detector`` over a held-out dataset; returns (frames, records, timing)."""
     from simulators.frame_dataset import load_labels
 
-    meta, recs = load_labels(data_dir)
+    _, recs = load_labels(data_dir)
     frames, t_infer, t_total = [], [], []
     for k, rec in enumerate(recs[:limit]):
         bgr = cv2.imread(str(Path(data_dir) / "frames" / f"{k:05d}.jpg"), cv2.IMREAD_COLOR)
@@ -198,7 +204,7 @@ def evaluate_onnx(model_path: str | Path, data_dir: str | Path, threads: int = 2
     from services.camera.detector import OnnxDetector
 
     det = OnnxDetector(model_path, threads=threads)
-    frames, recs, timing = collect(det, data_dir, limit=limit)
+    frames, _, timing = collect(det, data_dir, limit=limit)
     m = metrics_from(frames, det.score_threshold)
     meta = json.loads((Path(data_dir) / "meta.json").read_text())
     m["heldout"] = {"dir": str(data_dir), "seed": meta["seed"], "frames": len(frames)}

@@ -23,14 +23,14 @@ from common.messages import CLASSES
 from services.detector.model import STRIDES
 from services.detector.train import load_checkpoint
 
-__all__ = ["export_onnx", "quantise_int8", "write_card", "OPSET"]
+__all__ = ["OPSET", "export_onnx", "quantise_int8", "write_card"]
 
 OPSET = 17
 
 
-def build_card(ck: dict, onnx_name: str) -> dict:
+def build_card(ck: dict, onnx_name: str, input_hw=None) -> dict:
     cfg = ck["config"]
-    H, W = cfg["input_size_hw"]
+    H, W = input_hw or cfg["input_size_hw"]
     return {
         "format": "uavfuse-yolov3-card/1",
         "model_file": onnx_name,
@@ -63,17 +63,20 @@ def write_card(card: dict, onnx_path: str | Path) -> Path:
     return p
 
 
-def export_onnx(checkpoint: str | Path, out_path: str | Path, metrics: dict | None = None) -> Path:
-    """Export a checkpoint; returns the model card path."""
+def export_onnx(checkpoint: str | Path, out_path: str | Path, metrics: dict | None = None,
+                input_hw: tuple[int, int] | None = None) -> Path:
+    """Export a checkpoint (at ``input_hw``, multiples of 32; default the training config's); returns the card path."""
     model, ck = load_checkpoint(checkpoint)
-    H, W = ck["config"]["input_size_hw"]
+    H, W = input_hw or ck["config"]["input_size_hw"]
+    if H % 32 or W % 32:
+        raise ValueError(f"input size must be a multiple of 32, got {H}x{W}")
     out = Path(out_path)
     out.parent.mkdir(parents=True, exist_ok=True)
     x = torch.zeros(1, 3, H, W)
     with torch.no_grad():
         torch.onnx.export(model, x, str(out), opset_version=OPSET, input_names=["images"],
                           output_names=["head_s8", "head_s16", "head_s32"], dynamo=False)
-    card = build_card(ck, out.name)
+    card = build_card(ck, out.name, (H, W))
     if metrics:
         card["metrics"] = metrics
     return write_card(card, out)
@@ -100,7 +103,12 @@ def quantise_int8(onnx_path: str | Path, n_frames: int = 64, data_dir: str | Pat
 
     Writes ``<stem>-int8.onnx`` beside the fp32 model; it shares the fp32 model card.
     """
-    from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
+    from onnxruntime.quantization import (
+        CalibrationDataReader,
+        QuantFormat,
+        QuantType,
+        quantize_static,
+    )
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
     src = Path(onnx_path)

@@ -1,7 +1,10 @@
 """The YOLOv3 loss: anchor assignment, box regression, objectness with ignore, class scores.
 
 For each ground-truth box the best of the nine anchors by shape IoU picks the scale and the
-anchor; the grid cell holding the box centre is responsible. Terms (summed, divided by the
+anchor (YOLOv3), and so does every other anchor whose width and height are both within a
+factor ``multi_anchor_ratio`` of the box's (YOLOv4/v5-style multi-anchor positives: several
+positives per target converge faster on a small compute budget; 1.0 gives plain YOLOv3);
+the grid cell holding the box centre is responsible at each scale. Terms (summed, divided by the
 batch size, as in darknet):
 
 * box: BCE of sigmoid(tx, ty) against the centre offset in the cell, squared error of
@@ -19,7 +22,7 @@ import torch.nn.functional as F
 
 from services.detector.model import STRIDES
 
-__all__ = ["yolo_loss", "box_iou"]
+__all__ = ["box_iou", "yolo_loss"]
 
 
 def box_iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -39,7 +42,7 @@ def _wh_iou(wh: torch.Tensor, anchors: torch.Tensor) -> torch.Tensor:
 
 def yolo_loss(preds: list[torch.Tensor], targets: torch.Tensor, anchors: torch.Tensor,
               ignore: torch.Tensor | None = None, n_classes: int = 3, ignore_iou: float = 0.5,
-              box_weight: float = 2.0) -> tuple[torch.Tensor, dict[str, float]]:
+              box_weight: float = 2.0, multi_anchor_ratio: float = 2.0) -> tuple[torch.Tensor, dict[str, float]]:
     """YOLOv3 loss.
 
     Parameters
@@ -59,7 +62,16 @@ def yolo_loss(preds: list[torch.Tensor], targets: torch.Tensor, anchors: torch.T
     area = float(in_h * in_w)
     wh = (targets[:, 4:6] - targets[:, 2:4]).clamp(min=1.0)
     cxy = 0.5 * (targets[:, 2:4] + targets[:, 4:6])
-    best = _wh_iou(wh, anchors).argmax(1) if len(targets) else torch.zeros(0, dtype=torch.long)
+    # positives: the best of the nine anchors by shape IoU (YOLOv3), plus every other anchor whose
+    # shape is within a factor ``multi_anchor_ratio`` in width and height (more positives per
+    # target: faster convergence on a small compute budget)
+    if len(targets):
+        best = _wh_iou(wh, anchors).argmax(1)
+        ratio = torch.maximum(wh[:, None] / anchors[None], anchors[None] / wh[:, None]).amax(-1)  # (M, 9)
+        pos = ratio < multi_anchor_ratio
+        pos[torch.arange(len(targets)), best] = True
+    else:
+        pos = torch.zeros((0, 9), dtype=torch.bool)
     all_boxes = targets[:, [0, 2, 3, 4, 5]]
     if ignore is not None and len(ignore):
         all_boxes = torch.cat([all_boxes, ignore], 0)
@@ -102,19 +114,18 @@ def yolo_loss(preds: list[torch.Tensor], targets: torch.Tensor, anchors: torch.T
                 iou = (inter / (a_p + a_g - inter + 1e-9)).amax(-1)  # (N, P)
                 noobj = (iou <= ignore_iou).view(p.shape[:4])
         obj_t = torch.zeros(p.shape[:4], device=device)
-        sel = (best // 3) == s
-        if sel.any():
-            t = targets[sel]
-            a = best[sel] % 3
+        ti, a = torch.nonzero(pos[:, 3 * s:3 * s + 3], as_tuple=True)
+        if len(ti):
+            t = targets[ti]
             b = t[:, 0].long()
-            cx, cy = cxy[sel, 0] / stride, cxy[sel, 1] / stride
+            cx, cy = cxy[ti, 0] / stride, cxy[ti, 1] / stride
             gi = cx.long().clamp(0, gw - 1)
             gj = cy.long().clamp(0, gh - 1)
             ps = p[b, a, gj, gi]  # (m, 5+C)
-            w_box = 2.0 - (wh[sel, 0] * wh[sel, 1]) / area
+            w_box = 2.0 - (wh[ti, 0] * wh[ti, 1]) / area
             txy = torch.stack([cx - gi, cy - gj], 1).clamp(1e-4, 1 - 1e-4)
             l_xy = F.binary_cross_entropy_with_logits(ps[:, :2], txy, reduction="none").sum(1)
-            twh = torch.log(wh[sel] / anc[a])
+            twh = torch.log(wh[ti] / anc[a])
             l_wh = ((ps[:, 2:4] - twh) ** 2).sum(1)
             l_box = l_box + (w_box * (l_xy + l_wh)).sum()
             cls_t = F.one_hot(t[:, 1].long(), n_classes).float()

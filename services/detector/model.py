@@ -22,7 +22,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-__all__ = ["YoloV3", "build_model", "STRIDES"]
+__all__ = ["STRIDES", "YoloV3", "build_model"]
 
 STRIDES = (8, 16, 32)
 

@@ -27,7 +27,7 @@ from services.detector.loss import yolo_loss
 from services.detector.model import build_model
 from simulators.frame_dataset import build_dataset, load_labels
 
-__all__ = ["TrainConfig", "train", "dataset_dir", "load_checkpoint"]
+__all__ = ["TrainConfig", "dataset_dir", "load_checkpoint", "train"]
 
 log = logging.getLogger("uavfuse.detector.train")
 

@@ -45,7 +45,7 @@ def test_loss_fits_one_box_and_ignore_regions_cost_nothing():
     opt = torch.optim.Adam(m.parameters(), 3e-3)
     first = None
     for _ in range(40):
-        loss, parts = yolo_loss(m(x), t, ANCHORS)
+        loss, _ = yolo_loss(m(x), t, ANCHORS)
         first = first if first is not None else float(loss.detach())
         opt.zero_grad()
         loss.backward()
@@ -115,6 +115,6 @@ def test_raw_heads_decode_places_box_at_the_anchor(tmp_path):
     p[2, 2:4, 2, 3] = np.log(2.0)
     p[2, 4, 2, 3] = 10.0
     p[2, 5 + 1, 2, 3] = 10.0
-    boxes, obj, cls = det.decode([heads[2], heads[0], heads[1]], 0.5)  # any output order
+    boxes, _, cls = det.decode([heads[2], heads[0], heads[1]], 0.5)  # any output order
     assert len(boxes) == 1 and cls[0].argmax() == 1
     np.testing.assert_allclose(boxes[0], [56 - 20, 40 - 9, 56 + 20, 40 + 9], atol=1e-4)
