@@ -83,20 +83,22 @@ def class_distance(a: np.ndarray | None, b: np.ndarray | None) -> float:
     return float(0.5 * np.abs(a / sa - b / sb).sum())
 
 
-def _normalised(scores: list) -> tuple[np.ndarray, np.ndarray]:
-    M = np.zeros((len(scores), 3))
-    has = np.zeros(len(scores), bool)
-    for i, v in enumerate(scores):
-        if v is not None and v.sum() > 0:
-            M[i, :len(v)] = v / v.sum()
-            has[i] = True
-    return M, has
+_NO_CLASS = np.zeros(3)
 
 
-def _class_distance_matrix(a: list, b: list) -> np.ndarray:
-    """:func:`class_distance` for every pair, (len(a), len(b))."""
-    A, ha = _normalised(a)
-    B, hb = _normalised(b)
+def normalised_scores(scores: list) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of class scores scaled to sum 1, (N, 3), and (N,) "has a class" flags."""
+    M = np.array([_NO_CLASS if v is None else v for v in scores], float).reshape(len(scores), 3)
+    tot = M.sum(1)
+    has = tot > 0
+    return M / np.where(has, tot, 1.0)[:, None], has
+
+
+def class_distance_matrix(a, b) -> np.ndarray:
+    """:func:`class_distance` for every pair, (len(a), len(b)); ``a``/``b`` are lists of
+    score vectors (or None) or the output of :func:`normalised_scores`."""
+    A, ha = a if isinstance(a, tuple) else normalised_scores(a)
+    B, hb = b if isinstance(b, tuple) else normalised_scores(b)
     D = 0.5 * np.abs(A[:, None] - B[None]).sum(-1)
     return np.where(ha[:, None] & hb[None], D, 0.0)
 
@@ -204,7 +206,7 @@ def pair_camera_rays(obs: list[CameraObs], gate_m: float, max_class_distance: fl
             dt = np.abs(np.array([obs[i].stamp_ns for i in A])[:, None]
                         - np.array([obs[j].stamp_ns for j in B])[None, :]) * 1e-9
             gate = gate_m + max_speed_mps * dt
-            cls = _class_distance_matrix([obs[i].scores for i in A], [obs[j].scores for j in B])
+            cls = class_distance_matrix([obs[i].scores for i in A], [obs[j].scores for j in B])
             cost = (miss / gate) ** 2 + class_weight * cls
             cost[(miss > gate) | (cls > max_class_distance)] = np.inf
             matches, _, _ = gated_assignment(cost, np.inf)

@@ -156,7 +156,7 @@ class FusionEngine:
             res = self.tracker.step(cams, rads, t_ref, reporting)
             out.steps.append(res)
             updated = {t.track_id for t in self.tracker.tracks if t.last_update_ns >= w.start_ns}
-            _, removed = self.tracker.maintain(w.end_ns)
+            _, removed = self.tracker.maintain(w.end_ns, self.aligner.period_ns)
             self._maintained_ns = max(self._maintained_ns, w.end_ns)
             out.alerts += self.policy.on_window(self.tracker.tracks, updated, offline, now_ns)
             out.alerts += self.policy.on_removed(removed, offline, now_ns)
@@ -164,7 +164,7 @@ class FusionEngine:
         # with nothing arriving, capture time still passes: drop tracks nobody sees any more
         quiet_ns = now_ns - self.aligner.allowance_ns
         if not out.windows and quiet_ns > self._maintained_ns and self.aligner.pending() == 0:
-            _, removed = self.tracker.maintain(quiet_ns)
+            _, removed = self.tracker.maintain(quiet_ns, self.aligner.period_ns)
             self._maintained_ns = quiet_ns
             out.alerts += self.policy.on_removed(removed, offline, now_ns)
         if out.windows:

@@ -36,6 +36,8 @@ from services.fusion.data_association import (
     RadarCameraMatch,
     associate_radar_camera,
     class_distance,
+    class_distance_matrix,
+    normalised_scores,
     pair_camera_rays,
     pixel_mahalanobis_many,
 )
@@ -87,6 +89,9 @@ class TrackerParams:
     camera_track_bonus : cost bonus for keeping the camera agent's own track id.
     max_class_distance : class scores further apart (total variation) never pair.
     belief_tau_s, label_margin, label_sustain_s : class belief smoothing and label hysteresis.
+    class_cost_weight, max_track_class_distance : class disagreement in track association
+        (see ``Tracker._class_cost``).
+    confirm_hits : updates a tentative track needs (besides ``confirm_after_s``) to confirm.
     min_quality : tracks whose detection ratio (see ``Tracker._score_quality``) falls
         below this are dropped; quality_min_sensors : only where this many should see it.
     """
@@ -102,6 +107,9 @@ class TrackerParams:
     belief_tau_s: float = 0.4
     label_margin: float = 0.1
     label_sustain_s: float = 0.4
+    class_cost_weight: float = 4.0
+    max_track_class_distance: float = 0.9
+    confirm_hits: int = 3
     min_quality: float = 0.25
     quality_min_sensors: int = 3
 
@@ -129,6 +137,7 @@ class Tracker:
         self.next_id = first_track_id
         self.removed: list[Track] = []  # dropped or merged since the last maintain() call
         self._evidence: dict[str, np.ndarray] = {}  # this window's camera detections, for the ghost test
+        self._beliefs: tuple = normalised_scores([])  # the tracks' class beliefs at the start of this window
 
     # -- association -----------------------------------------------------------------
     def _gate_cameras(self, cam_obs: list[CameraObs], Xp, Pp, t_ref_ns) -> dict[int, list[int]]:
@@ -150,7 +159,7 @@ class Tracker:
             ok = d2 <= self.settings.pixel_gate_chi2
             if not ok.any():
                 continue
-            cost = np.where(ok, d2, np.inf)
+            cost = np.where(ok, d2, np.inf) + self._class_cost([cam_obs[i].scores for i in idx])
             det_ids = np.array([-1 if cam_obs[i].camera_track_id is None else cam_obs[i].camera_track_id
                                 for i in idx])
             keep_ids = np.array([k.get(cam_id, -2) for k in keep])
@@ -174,11 +183,21 @@ class Tracker:
         frames: dict[tuple[str, int], list[int]] = {}
         for i, o in enumerate(radar_obs):
             frames.setdefault((o.sensor_id, o.stamp_ns), []).append(i)
+        ok = d2 <= self.settings.track_gate_chi2
+        cost = np.where(ok, d2, np.inf) + self._class_cost([o.scores for o in radar_obs])
         for idx in frames.values():  # one detection per track per radar dwell
-            matches, _, _ = gated_assignment(d2[:, idx], self.settings.track_gate_chi2)
+            matches, _, _ = gated_assignment(cost[:, idx], np.inf)
             for t, c in matches:
                 out.setdefault(t, []).append(idx[c])
         return out
+
+    def _class_cost(self, det_scores: list) -> np.ndarray:
+        """(T, D) association cost from class disagreement between each track's belief and
+        each detection's scores: ``class_cost_weight`` x total-variation distance, and
+        impossible beyond ``max_track_class_distance`` (two near-certain, different
+        classes). Where objects cross, this keeps each track on the object of its class."""
+        D = class_distance_matrix(self._beliefs, det_scores)
+        return np.where(D > self.params.max_track_class_distance, np.inf, self.params.class_cost_weight * D)
 
     # -- measurement application -------------------------------------------------------
     def _apply(self, tr: Track, cams: list[CameraObs], rads: list[RadarObs], result: StepResult,
@@ -378,6 +397,7 @@ class Tracker:
         the reporting sensors that should see it is its quality (see :meth:`_score_quality`).
         """
         result = StepResult()
+        self._beliefs = normalised_scores([t.belief.belief if t.belief.belief.any() else None for t in self.tracks])
         ev: dict[str, list] = {c: [] for c in (reporting or ()) if c in self.suite.cameras}
         for o in cam_obs:
             ev.setdefault(o.sensor_id, []).append(o.uv_px)
@@ -453,20 +473,28 @@ class Tracker:
         return [t.track_id for t in merged]
 
     # -- lifecycle ---------------------------------------------------------------------
-    def maintain(self, now_ns: int) -> tuple[list[Track], list[Track]]:
+    def maintain(self, now_ns: int, periods_ns: dict[str, float] | None = None) -> tuple[list[Track], list[Track]]:
         """Confirm and drop tracks at capture time ``now_ns``.
+
+        A confirmed track is lost after ``lose_after_s`` without an update, a tentative one
+        after half of that; both at least a few revisits of the fastest sensor that has seen
+        it (``periods_ns``: each sensor's measured frame period), so a 1 Hz radar's tracks
+        are not dropped between two dwells.
 
         Returns (newly confirmed tracks, tracks removed since the last call: lost or merged).
         """
         s = self.settings
+        periods_ns = periods_ns or {}
         confirmed, keep = [], []
         for t in self.tracks:
             quiet_s = (now_ns - t.last_update_ns) * 1e-9
-            if t.state == TENTATIVE and t.hits >= 2 and (t.last_update_ns - t.first_ns) * 1e-9 >= s.confirm_after_s:
+            revisit_s = min((periods_ns[x] for x in t.sensors_seen_ns if x in periods_ns), default=0.0) * 1e-9
+            if t.state == TENTATIVE and t.hits >= self.params.confirm_hits and (t.last_update_ns - t.first_ns) * 1e-9 >= s.confirm_after_s:
                 t.state = CONFIRMED
                 confirmed.append(t)
-            if (t.state == TENTATIVE and quiet_s > 0.5 * s.lose_after_s) or (
-                    t.state == CONFIRMED and quiet_s > s.lose_after_s) or t.quality < self.params.min_quality:
+            if (t.state == TENTATIVE and quiet_s > max(0.5 * s.lose_after_s, 2.5 * revisit_s)) or (
+                    t.state == CONFIRMED and quiet_s > max(s.lose_after_s, 3.5 * revisit_s)) or (
+                    t.quality < self.params.min_quality):
                 t.state = LOST
                 self.removed.append(t)
             else:
