@@ -330,3 +330,33 @@ def test_secure_stack_fuses_real_rooftops_and_ignores_a_spoofing_one(secure, ses
         stop_process(fusion)
         log.close()
         print((tmp_path / "fusion.log").read_text()[-2000:])
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="KNOWN GAP (alerts CLI): it builds its bus from the site file without "
+                   "services.common_args.apply_bus_overrides / common.bus.tls_identity_from_env, so UAVFUSE_TLS_CERT "
+                   "is ignored and it presents the site's (router) certificate, which the ACL gives no rights")
+def test_alerts_cli_with_its_own_certificate_shows_alerts(secure, sessions):
+    from common.codec import encode
+    from common.messages import Alert
+
+    certs = secure["certs"]
+    cli = subprocess.Popen(uavfuse_cmd("alerts", "--site", str(secure["dir"] / "site.toml"), "--json",
+                                       "--duration", "6"), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                           text=True, env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin",
+                                           "UAVFUSE_TLS_CERT": str(certs / "alerts.crt"),
+                                           "UAVFUSE_TLS_KEY": str(certs / "alerts.key")})
+    try:
+        fusion = sessions("fusion")
+        time.sleep(3.0)  # the CLI is up and subscribed
+        for i in range(5):
+            a = Alert(site=SITE, alert_id=100 + i, track_id=1, event="update", stamp_ns=time.time_ns(),
+                      published_ns=time.time_ns(), p_enu_m=[100.0, 70.0, 60.0], label="quadrotor", confidence=0.9,
+                      class_scores={"quadrotor": 0.9}, rule="max", sensors=["west-cam1"])
+            fusion.put(keys.fusion(SITE, "alerts"), encode(a))
+            time.sleep(0.1)
+        out, err = cli.communicate(timeout=15)
+    finally:
+        stop_process(cli)
+    shown = [json.loads(line) for line in out.splitlines() if line.startswith("{")]
+    assert len(shown) == 5, f"the CLI showed {len(shown)} of 5 alerts (stderr: {err[-300:]})"
