@@ -3,9 +3,9 @@
 Two measurements on the demo site's ``west-cam1`` (1280 x 720), frames rendered by the
 camera simulator (day, three targets) and JPEG-encoded once, then cycled:
 
-A. In process, per stage: wire decode + JPEG decode, detector preprocess (letterbox +
-   blob), onnxruntime inference, output decode + NMS, appearance + DeepSORT + message, msgpack
-   encode. Medians over the frames; the pipeline rate is 1 / median(sum of stages).
+A. In process, per stage: wire decode + JPEG decode; the detector (letterbox + blob,
+   onnxruntime, output decode + NMS; split out on a subset); appearance + DeepSORT + message;
+   msgpack encode. Medians over the frames; the pipeline rate is 1 / (sum of the medians).
 B. Real processes: a Zenoh router, ``uavfuse camera`` (the CLI, Zenoh source) and this
    script as the frame publisher, over loopback TCP. Closed loop (the next frame is sent
    when the previous frame's detections arrive) gives the sustained pipeline rate including
@@ -68,14 +68,26 @@ def render_jpegs(n: int = 6) -> list[bytes]:
     return out
 
 
+class _Cached:
+    """Hands the agent the detections already computed (and timed) for this frame."""
+
+    def __init__(self, det):
+        self.classes = det.classes
+        self.result = None
+
+    def detect(self, bgr):
+        return self.result
+
+
 def in_process(model: Path, jpegs: list[bytes], n_frames: int = 200) -> dict:
     from services.camera.detector import OnnxDetector
 
     site = load_site(SITE)
     det = OnnxDetector(str(model), threads=2)
-    agent = CameraAgent(site, CAMERA, det)
+    cached = _Cached(det)
+    agent = CameraAgent(site, CAMERA, cached)
     payloads = [encode(CameraFrame(camera_id=CAMERA, stamp_ns=1, seq=0, jpeg=j)) for j in jpegs]
-    stages = {k: [] for k in ("decode", "preprocess", "infer", "postprocess_nms", "track_and_message", "encode")}
+    stages = {k: [] for k in ("decode", "detect", "track_and_message", "encode")}
     t0_ns = time.time_ns()
     n_dets = []
     for k in range(n_frames + 10):
@@ -84,30 +96,35 @@ def in_process(model: Path, jpegs: list[bytes], n_frames: int = 200) -> dict:
         msg_in = decode(p, CameraFrame, max_bytes=17 * 2**20)
         bgr = cv2.imdecode(np.frombuffer(msg_in.jpeg, np.uint8), cv2.IMREAD_COLOR)
         t1 = time.perf_counter()
-        blob, _, _ = det.preprocess(bgr)
+        cached.result = det.detect(bgr)  # letterbox + blob, onnxruntime, decode + NMS
         t2 = time.perf_counter()
-        outs = det.infer(blob)
+        msg = agent.process(Frame(bgr, t0_ns + int(k * 1e8), k))  # appearance + DeepSORT + message
         t3 = time.perf_counter()
-        det.decode(outs, det.score_threshold)
+        encode(msg)
         t4 = time.perf_counter()
-        # the agent's own path (its detect() repeats preprocess/infer/NMS: subtract those)
-        tp = time.perf_counter()
-        msg = agent.process(Frame(bgr, t0_ns + int(k * 1e8), k))
-        tq = time.perf_counter()
-        payload = encode(msg)
-        t5 = time.perf_counter()
         if k >= 10:  # warm-up
-            stages["decode"].append(t1 - t)
-            stages["preprocess"].append(t2 - t1)
-            stages["infer"].append(t3 - t2)
-            stages["postprocess_nms"].append(t4 - t3)
-            stages["track_and_message"].append(max((tq - tp) - (t4 - t1), 0.0))
-            stages["encode"].append(t5 - tq)
+            for name, v in zip(stages, (t1 - t, t2 - t1, t3 - t2, t4 - t3)):
+                stages[name].append(v)
             n_dets.append(len(msg.detections))
-        del payload
+    # the detector's own split, on a subset of the same frames
+    split = {"preprocess": [], "infer": [], "postprocess_nms": []}
+    for k in range(60):
+        bgr = cv2.imdecode(np.frombuffer(jpegs[k % len(jpegs)], np.uint8), cv2.IMREAD_COLOR)
+        t = time.perf_counter()
+        blob, _, _ = det.preprocess(bgr)
+        t1 = time.perf_counter()
+        outs = det.infer(blob)
+        t2 = time.perf_counter()
+        det.decode(outs, det.score_threshold)
+        t3 = time.perf_counter()
+        if k >= 10:
+            split["preprocess"].append(t1 - t)
+            split["infer"].append(t2 - t1)
+            split["postprocess_nms"].append(t3 - t2)
     med = {k: 1e3 * float(np.median(v)) for k, v in stages.items()}
     total = sum(med.values())
-    return {"stages_ms_median": med, "total_ms": total, "fps": 1e3 / total, "frames": n_frames,
+    return {"stages_ms_median": med, "detect_split_ms_median": {k: 1e3 * float(np.median(v)) for k, v in split.items()},
+            "total_ms": total, "fps": 1e3 / total, "frames": n_frames,
             "detections_per_frame_mean": float(np.mean(n_dets)), "model": model.name,
             "input_size_hw": list(det.size_hw), "ort_threads": 2}
 
@@ -223,6 +240,9 @@ def main() -> int:
           "| stage (in process) | median ms |", "|---|---|"]
     for k, v in st.items():
         md.append(f"| {k} | {v:.2f} |")
+        if k == "detect":
+            for k2, v2 in a["detect_split_ms_median"].items():
+                md.append(f"| &nbsp;&nbsp;of which {k2} | {v2:.2f} |")
     md += [f"| **total** | **{a['total_ms']:.2f}** ({a['fps']:.1f} frames/s) |", "",
            "| real processes (router + `uavfuse camera` + publisher, TCP loopback) | value |", "|---|---|",
            f"| closed loop: sustained rate | {c['fps']:.1f} frames/s |",
