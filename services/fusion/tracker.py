@@ -8,8 +8,8 @@ Per fusion window (:meth:`Tracker.step`):
    agent's track id gets a bonus) and radar detections against the tracks in 3D
    (``track_gate_chi2``, 3 dof); Hungarian per sensor frame;
 3. the detections no track took are fused at data level (camera<->camera pairing and
-   triangulation, radar<->camera projection) and each resulting cluster starts a
-   tentative track (from a radar point, a triangulated point, or a single camera's ray
+   triangulation, radar<->camera projection; :mod:`services.fusion.initiation`) and each
+   resulting cluster starts a tentative track (from a radar point, a triangulated point, or a single camera's ray
    with a range prior from the box size and a large along-ray uncertainty);
 4. each track is updated, in capture-time order and predicted to each measurement's own
    stamp, by its triangulated point (cameras on >= 2 rooftops, ray origins shifted by the
@@ -34,46 +34,16 @@ from services.fusion.assignment import gated_assignment
 from services.fusion.classification import ClassBelief, SensorFusion
 from services.fusion.data_association import (
     RadarCameraMatch,
-    associate_radar_camera,
     class_distance,
     class_distance_matrix,
     normalised_scores,
-    pair_camera_rays,
     pixel_mahalanobis_many,
 )
-
-
-def _radar_links(rads: list[RadarObs], gate_chi2: float) -> list[tuple[int, int]]:
-    """Pairs of detections from different radars that are one point (3D Mahalanobis, Hungarian)."""
-    by: dict[str, list[int]] = {}
-    for i, r in enumerate(rads):
-        by.setdefault(r.sensor_id, []).append(i)
-    ids, out = sorted(by), []
-    for ia, a in enumerate(ids):
-        for b in ids[ia + 1:]:
-            A, B = by[a], by[b]
-            r = np.array([rads[i].p_enu_m for i in A])[:, None] - np.array([rads[j].p_enu_m for j in B])[None]
-            S = np.array([rads[i].cov_enu_m2 for i in A])[:, None] + np.array([rads[j].cov_enu_m2 for j in B])[None]
-            d2 = np.einsum("abi,abi->ab", r, np.linalg.solve(S, r[..., None])[..., 0])
-            m, _, _ = gated_assignment(d2, gate_chi2)
-            out += [(A[x], B[y]) for x, y in m]
-    return out
+from services.fusion.initiation import cluster_detections, combine_points
 from services.fusion.observations import CameraObs, RadarObs, SensorSuite
 from services.fusion.track import CONFIRMED, LOST, TENTATIVE, Track
 
 __all__ = ["StepResult", "Tracker", "TrackerParams"]
-
-
-def _combine_points(ps, covs) -> tuple[np.ndarray, np.ndarray]:
-    """Information-weighted mean of independent 3D points taken at one instant (exact for a
-    position-only linear update, and one Kalman step instead of many)."""
-    if len(ps) == 1:
-        return np.asarray(ps[0], float), np.asarray(covs[0], float)
-    infos = np.linalg.inv(np.asarray(covs, float))
-    info = infos.sum(0)
-    cov = np.linalg.inv(info)
-    p = cov @ np.einsum("nij,nj->i", infos, np.asarray(ps, float))
-    return p, 0.5 * (cov + cov.T)
 
 
 @dataclass(frozen=True)
@@ -222,7 +192,7 @@ class Tracker:
         for r in rads:
             by_stamp.setdefault(r.stamp_ns, []).append(r)
         for stamp, rs in by_stamp.items():  # radars of one stamp: one information-weighted point
-            meas.append((stamp, "p", *_combine_points([r.p_enu_m for r in rs], [r.cov_enu_m2 for r in rs])))
+            meas.append((stamp, "p", *combine_points([r.p_enu_m for r in rs], [r.cov_enu_m2 for r in rs])))
         for m in sorted(meas, key=lambda m: m[0]):
             if m[1] == "p":
                 tr.update_point(m[0], m[2], m[3], q)
@@ -281,7 +251,11 @@ class Tracker:
 
     def _initiate(self, cams: list[CameraObs], rads: list[RadarObs], result: StepResult) -> None:
         """Start a tentative track per cluster of detections no track took."""
-        for ci, ri, seed in self._clusters(cams, rads, result):
+        clusters, matches, n_tri = cluster_detections(cams, rads, self.suite, self.settings, self.params,
+                                                      self._evidence)
+        result.radar_camera.extend(matches)
+        result.triangulated += n_tri
+        for ci, ri, seed in clusters:
             cc = [cams[i] for i in ci]
             rr = [rads[i] for i in ri]
             if seed is not None:  # a triangulated and/or radar point
@@ -301,90 +275,6 @@ class Tracker:
                 tr.ray_only_window = True
                 self._apply(tr, [c for c in cc if c is not first], [], result, seed=([first], []))
             result.new_track_ids.append(tr.track_id)
-
-    def _clusters(self, cams: list[CameraObs], rads: list[RadarObs], result: StepResult
-                  ) -> list[tuple[list[int], list[int], tuple | None]]:
-        """Group leftover detections into objects, without chaining different objects.
-
-        1. camera groups (pairing + triangulation, ghosts dropped) are the first seeds;
-        2. each radar's detections join the groups by 3D Mahalanobis distance (Hungarian);
-        3. the remaining radar detections seed radar clusters, most precise first, each
-           taking at most one detection per other radar within the gate of the seed;
-        4. the remaining camera detections join radar clusters by Mahalanobis distance in
-           pixels (the radar point projected into the camera; Hungarian per camera);
-        5. what is left of the cameras becomes single-ray clusters.
-
-        Returns (camera indices, radar indices, seed) with seed = (p_enu_m, cov_enu_m2,
-        stamp_ns) of the combined point, or None for a ray-only cluster.
-        """
-        gate3 = self.settings.track_gate_chi2
-        groups = pair_camera_rays(cams, self.settings.ray_gate_m, self.params.max_class_distance,
-                                  max_speed_mps=self.params.max_speed_mps, cameras=self.suite.cameras,
-                                  evidence=self._evidence)
-        clusters = [[list(g.members), [], g.tri.p_enu_m, g.tri.cov_enu_m2] for g in groups]
-        result.triangulated += len(groups)
-        by_radar: dict[str, list[int]] = {}
-        for i, r in enumerate(rads):
-            by_radar.setdefault(r.sensor_id, []).append(i)
-        left_r: list[int] = []
-        for idx in by_radar.values():
-            if not clusters:
-                left_r += idx
-                continue
-            P = np.array([c[2] for c in clusters])
-            C = np.array([c[3] for c in clusters])
-            Z = np.array([rads[i].p_enu_m for i in idx])
-            R = np.array([rads[i].cov_enu_m2 for i in idx])
-            r = Z[None] - P[:, None]
-            d2 = np.einsum("gdi,gdi->gd", r, np.linalg.solve(C[:, None] + R[None], r[..., None])[..., 0])
-            m, _, um = gated_assignment(d2, gate3)
-            for g, d in m:
-                clusters[g][1].append(idx[d])
-            left_r += [idx[d] for d in um]
-        # radar-only clusters, seeded by the most precise detection
-        left_r.sort(key=lambda i: float(np.trace(rads[i].cov_enu_m2)))
-        radar_clusters: list[list[int]] = []
-        taken: set[int] = set()
-        for i in left_r:
-            if i in taken:
-                continue
-            taken.add(i)
-            members, seen = [i], {rads[i].sensor_id}
-            for j in left_r:
-                if j in taken or rads[j].sensor_id in seen:
-                    continue
-                r = rads[j].p_enu_m - rads[i].p_enu_m
-                if r @ np.linalg.solve(rads[i].cov_enu_m2 + rads[j].cov_enu_m2, r) <= gate3:
-                    members.append(j)
-                    seen.add(rads[j].sensor_id)
-                    taken.add(j)
-            radar_clusters.append(members)
-        # leftover cameras -> radar clusters (pixel Mahalanobis), else their own ray cluster
-        used_c = {i for c in clusters for i in c[0]}
-        left_c = [i for i in range(len(cams)) if i not in used_c]
-        seeds = [_combine_points([rads[j].p_enu_m for j in m], [rads[j].cov_enu_m2 for j in m])
-                 for m in radar_clusters]
-        cam_of: dict[int, list[int]] = {k: [] for k in range(len(radar_clusters))}
-        if seeds and left_c:
-            pseudo = [RadarObs(rads[m[0]].sensor_id, rads[m[0]].rooftop, rads[m[0]].stamp_ns, p, cov, 0.0, 0.0, 0.0,
-                               0.0, None, 0.0) for m, (p, cov) in zip(radar_clusters, seeds)]
-            sub = [cams[i] for i in left_c]
-            for mt in associate_radar_camera(pseudo, sub, self.suite.cameras, self.settings.pixel_gate_chi2,
-                                             self.params.motion_sigma_mps):
-                cam_of[mt.radar_index].append(left_c[mt.camera_index])
-                result.radar_camera.append(mt)
-        used_c |= {i for v in cam_of.values() for i in v}
-        out: list[tuple[list[int], list[int], tuple | None]] = []
-        for ci, ri, p, cov in clusters:
-            stamps = [cams[i].stamp_ns for i in ci] + [rads[j].stamp_ns for j in ri]
-            if ri:
-                p, cov = _combine_points([p] + [rads[j].p_enu_m for j in ri], [cov] + [rads[j].cov_enu_m2 for j in ri])
-            out.append((ci, ri, (p, cov, max(stamps))))
-        for k, m in enumerate(radar_clusters):
-            stamps = [rads[j].stamp_ns for j in m]
-            out.append((cam_of[k], m, (seeds[k][0], seeds[k][1], max(stamps))))
-        out += [([i], [], None) for i in range(len(cams)) if i not in used_c]
-        return out
 
     # -- the window step ---------------------------------------------------------------
     def step(self, cam_obs: list[CameraObs], radar_obs: list[RadarObs], t_ref_ns: int,
