@@ -316,10 +316,9 @@ def test_clock_behind_is_flagged_and_not_fused(deployment):
     assert all("west-radar" not in a.sensors for a in alerts), "a sensor with a wrong clock was fused"
 
 
-@pytest.mark.xfail(strict=True, reason="KNOWN DEFECT (fusion engine): a sensor whose clock runs ahead by less "
-                   "than max_future_s is flagged in status but its detections are still fused")
 def test_clock_ahead_is_flagged_and_not_fused(deployment):
-    _, alerts = _skew_run(deployment, {"east-radar": +1.2})  # 1.2 s ahead: inside max_future_s (2 s)
+    st, alerts = _skew_run(deployment, {"east-radar": +1.2})  # 1.2 s ahead: inside max_future_s (2 s)
+    assert st["rejected"].get("clock_ahead", 0) > 0  # refused and counted …
     assert all("east-radar" not in a.sensors for a in alerts), "a sensor with a wrong clock was fused"
 
 
