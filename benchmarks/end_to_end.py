@@ -1,0 +1,288 @@
+"""End to end (issue 7): the demo site at real time, and the fusion service's ingest rate.
+
+Two figures, each beside its peer measured in the same run:
+
+1. **Capture -> alert latency at real time.** ``uavfuse sim run deploy/scenarios/city-demo.toml
+   --json`` as a child process: the router, every rooftop's camera and radar agents, the
+   fusion service, the recorder and one playback per sensor, all separate processes over Zenoh
+   on loopback TCP. From its summary: capture -> alert latency p50/p99 at a subscriber (the
+   recorder; the evaluation's ``capture_to_arrival_ms``) and at publish, the capture ->
+   detections latency of each agent kind (the peer: what the agents alone add), each process's
+   CPU share of one core (the budget), and whether playback kept real time (ticks skipped,
+   worst lag, playback wall time against the scenario's duration). Target p99 <= 150 ms.
+2. **Fusion ingest rate vs raw zenoh-python.** A real ``uavfuse router``; a flood publisher
+   process (:mod:`benchmarks.e2e_probe`) putting valid ``CameraDetections`` /
+   ``RadarDetections`` for the site's sensors, stamped at send time, at increasing rates; the
+   subscriber is either the real ``uavfuse fusion`` process (its processing rate read from its
+   own status queryable ``keys.fusion(site, "status")``: ``rates.messages_per_s``, which the
+   service computes over >= 1 s intervals, and the ``messages``/``accepted`` counters) or a raw
+   zenoh-python subscriber that only counts (same router, same publisher, same payloads). The
+   two never run at the same time. Target: fusion >= 50 % of raw.
+
+The machine is shared: the 1-minute load average is recorded before and after, and the
+ingest ladder is repeated (``--repeats``) with medians quoted.
+
+    python benchmarks/end_to_end.py [--skip-demo] [--skip-ingest] [--repeats 2] [--step-s 3]
+
+Writes ``benchmarks/results/end_to_end.json`` and ``end_to_end.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+RESULTS = ROOT / "benchmarks" / "results"
+ENV = {**os.environ, "PYTHONPATH": str(ROOT), "PYTHONUNBUFFERED": "1"}
+SCENARIO = ROOT / "deploy" / "scenarios" / "city-demo.toml"
+RATES = (250, 500, 1000, 2000, 4000, 8000, 16000, 0)  # messages/s offered; 0: as fast as the publisher can
+
+
+# -- 1. the demo at real time ---------------------------------------------------------------
+
+def _uavfuse(*args: str) -> list[str]:
+    return [sys.executable, "-m", "services.cli", *args]
+
+
+def run_demo(scenario: Path, timeout_s: float, without: tuple[str, ...] = ()) -> dict:
+    """``uavfuse sim run SCENARIO --json`` as a child; the figures from its summary."""
+    run_dir = Path(tempfile.mkdtemp(prefix="uavfuse-e2e-demo-"))
+    t = time.monotonic()
+    extra = [x for kind in without for x in ("--without", kind)]
+    proc = subprocess.run(_uavfuse("sim", "run", str(scenario), "--json", "--no-progress", "--run-dir", str(run_dir),
+                                   *extra), check=False, cwd=ROOT, env=ENV, capture_output=True, text=True,
+                          timeout=timeout_s)
+    wall_s = time.monotonic() - t
+    try:
+        s = json.loads(proc.stdout[proc.stdout.index("{"):])
+    except ValueError:
+        return {"error": f"sim run exited {proc.returncode} without a summary", "stderr_tail": proc.stderr[-3000:],
+                "run_dir": str(run_dir)}
+    run = s["run"]
+    ev = s.get("evaluation") if isinstance(s.get("evaluation"), dict) and "latency" in s.get("evaluation", {}) else None
+    plays = {k: v for k, v in run["statuses"].items() if k.startswith("playback:")}
+    from simulators.scenario import load_scenario
+
+    duration_s = load_scenario(scenario).duration_s / run["speed"]
+    lat = s["latency"]
+    out = {
+        "scenario": s["scenario"], "run_dir": run["run_dir"], "exit_code": proc.returncode, "crashed": run["crashed"],
+        "not_started": run["not_started"], "wall_s": round(wall_s, 1), "startup_s": run["startup_s"],
+        "play_wall_s": run["play_wall_s"], "scenario_duration_s": duration_s,
+        "capture_to_alert_ms": {"p50": lat["alert"].get("p50_ms"), "p99": lat["alert"].get("p99_ms"),
+                                "n": lat["alert"].get("n")},
+        "capture_to_camera_detections_ms": lat["camera_detections"], "capture_to_radar_detections_ms":
+            lat["radar_detections"],
+        "cpu_share_of_one_core": run["cpu_share_of_one_core"],
+        "cpu_total_cores": round(sum(run["cpu_share_of_one_core"].values()), 3),
+        "playback": {"late_skipped": sum(v.get("late_skipped", 0) for v in plays.values()),
+                     "max_lag_s": max((v.get("max_lag_s", 0.0) for v in plays.values()), default=None),
+                     "frames": sum(v.get("frames", 0) for v in plays.values()),
+                     "dwells": sum(v.get("dwells", 0) for v in plays.values())},
+        "messages_per_s": s.get("messages_per_s"),
+        "agents": {k: _agent_counters(v) for k, v in run["statuses"].items() if not k.startswith("playback:")},
+    }
+    if ev is not None:
+        arr, pub = ev["latency"]["capture_to_arrival_ms"], ev["latency"]["capture_to_publish_ms"]
+        out["capture_to_alert_at_subscriber_ms"] = {k: arr.get(k) for k in ("p50", "p99", "n")}
+        out["capture_to_alert_at_publish_ms"] = {k: pub.get(k) for k in ("p50", "p99", "n")}
+        out["fused"] = {k: ev["fused"].get(k) for k in ("alerts", "alerts_matched", "fraction_correct",
+                                                        "detection_rate", "localisation_p50_m", "identity_switches")}
+    pl = out["playback"]
+    out["kept_real_time"] = bool(pl["late_skipped"] == 0 and (pl["max_lag_s"] or 0.0) < 0.25 and duration_s is not None
+                                 and run["play_wall_s"] <= duration_s + 2.0 and not run["crashed"])
+    return out
+
+
+def _agent_counters(st: dict) -> dict:
+    """The counters of an agent's status that say whether it kept up (drops, lates, rejects)."""
+    if not isinstance(st, dict):
+        return {}
+    out = {}
+    for k in ("dropped", "inbox_dropped", "late", "late_skipped", "rejected_total", "frames_skipped", "skipped"):
+        v = st.get(k)
+        if isinstance(v, dict):
+            v = sum(x for x in v.values() if isinstance(x, (int, float)))
+        if isinstance(v, (int, float)):
+            out[k] = v
+    if isinstance(st.get("error"), str):
+        out["error"] = st["error"]
+    return out
+
+
+def alert_latency_from_recording(run_dir: str) -> dict:
+    """Capture -> arrival at the recorder per alert event, from the run's ``recorded.jsonl``, ms."""
+    import numpy as np
+
+    by_event: dict[str, list[float]] = {}
+    path = Path(run_dir) / "recorded.jsonl"
+    if not path.is_file():
+        return {}
+    for line in path.read_text().splitlines():
+        try:
+            rec = json.loads(line)
+        except ValueError:
+            continue
+        if rec.get("type") == "alert":
+            by_event.setdefault(rec["msg"]["event"], []).append((rec["arrival_ns"] - rec["msg"]["stamp_ns"]) / 1e6)
+    out = {}
+    for ev, v in sorted(by_event.items()):
+        a = np.asarray(v)
+        out[ev] = {"p50": round(float(np.median(a)), 1), "p99": round(float(np.percentile(a, 99)), 1), "n": int(a.size)}
+    live = np.asarray(by_event.get("new", []) + by_event.get("update", []))
+    if live.size:
+        out["new+update"] = {"p50": round(float(np.median(live)), 1), "p99": round(float(np.percentile(live, 99)), 1),
+                             "n": int(live.size)}
+    return out
+
+
+# -- report ---------------------------------------------------------------------------------
+
+def _f(x, fmt="{:.0f}") -> str:
+    return "-" if x is None else fmt.format(x)
+
+
+def _demo_md(d: dict) -> list[str]:
+    if "error" in d:
+        return ["### Demo site at real time", "", f"**Not measured: {d['error']}**", "", "```",
+                d.get("stderr_tail", "")[-1500:], "```", ""]
+    by_ev = d.get("alert_latency_by_event_ms", {})
+    lat, lost = by_ev.get("new+update", {}), by_ev.get("lost", {})
+    cam, rad = d["capture_to_camera_detections_ms"], d["capture_to_radar_detections_ms"]
+    sub = d.get("capture_to_alert_at_subscriber_ms", {})
+    pl = d["playback"]
+    rows = [
+        ("capture -> alert at a subscriber, new + update alerts, p50 / p99 ms (n)",
+         f"{_f(lat.get('p50'))} / {_f(lat.get('p99'))} ({lat.get('n', 0)})", "p99 <= 150"),
+        ("the same from the evaluation's scoring, p50 / p99 ms", f"{_f(sub.get('p50'))} / {_f(sub.get('p99'))}", ""),
+        ("peer: capture -> camera detections p50 / p99 ms", f"{_f(cam.get('p50_ms'))} / {_f(cam.get('p99_ms'))}", ""),
+        ("peer: capture -> radar detections p50 / p99 ms", f"{_f(rad.get('p50_ms'))} / {_f(rad.get('p99_ms'))}", ""),
+        ("`lost` alerts (raised by silence) p50 ms (n)", f"{_f(lost.get('p50'))} ({lost.get('n', 0)})",
+         "fusion.lose_after_s"),
+        ("kept real time", "yes" if d["kept_real_time"] else "NO",
+         (f"ticks skipped {pl['late_skipped']}, worst lag {_f(pl['max_lag_s'], '{:.3f}')} s, played "
+          f"{_f(d['play_wall_s'], '{:.1f}')} s for {_f(d['scenario_duration_s'], '{:.1f}')} s")),
+        ("CPU, all processes (cores)", f"{d['cpu_total_cores']:.2f}", f"{os.cpu_count()} cores"),
+    ]
+    md = [f"### Demo site at real time ({d['scenario']}, every part its own process over Zenoh on loopback TCP)", "",
+          "| figure | value | target / peer |", "|---|---:|---:|"]
+    md += [f"| {a} | {b} | {c} |" for a, b, c in rows]
+    cpu = sorted(d["cpu_share_of_one_core"].items(), key=lambda kv: -kv[1])
+    drops = {k: v for k, v in d["agents"].items() if any(isinstance(x, (int, float)) and x for x in v.values())}
+    return [*md, "", "CPU share of one core per process over the playback (the budget): "
+            + ", ".join(f"{k} {v:.2f}" for k, v in cpu) + ".", "",
+            f"Agents' drop/late/reject counters: {json.dumps(drops) if drops else 'all zero'}.", ""]
+
+
+def _ingest_md(g: dict) -> list[str]:
+    sizes = g["message_sizes"]
+    cam_b = "/".join(str(b) for b in sorted({v["bytes"] for v in sizes.values() if v["kind"] == "camera"}))
+    rad_b = "/".join(str(b) for b in sorted({v["bytes"] for v in sizes.values() if v["kind"] == "radar"}))
+    cap = g["max_messages_per_step"]
+    cap = cap["fusion"] if isinstance(cap, dict) else cap
+    intro = (f"Flood of valid detections for the {len(sizes)} sensors of `{g['site']}`, round-robin (camera "
+             f"{cam_b} B, radar {rad_b} B, 3 detections each), stamped at send time, reliable + BLOCK; "
+             f"{g['step_s']:g} s per step (a fusion step at most {cap:,} messages); ladder repeated "
+             f"{g['repeats']}x, medians. Fusion's rates come from its status queryable (counters `messages` = "
+             "handled, `accepted` = admitted for fusion) between the first and the last snapshot that changed "
+             "in the step, backlog included; raw's is counted in its callback. A ladder stops after two steps "
+             "under 80 % of the send rate.")
+    md = ["### Fusion ingest rate vs raw zenoh-python (same router, publisher and payloads)", "", intro, "",
+          ("| offered msgs/s | publisher sent/s | fusion handled/s | fusion accepted/s (share) | fusion CPU (cores) "
+           "| raw zenoh recv/s | fusion accepted / raw |"), "|---:|---:|---:|---:|---:|---:|---:|"]
+
+    def med(rows, k):
+        v = [x[k] for x in rows if x.get(k) is not None]
+        return statistics.median(v) if v else None
+
+    for rate in sorted({x["offered_per_s"] for run in g["runs"] for part in ("fusion", "raw") for x in run[part]},
+                       key=lambda r: r or float("inf")):
+        fr = [x for run in g["runs"] for x in run["fusion"] if x["offered_per_s"] == rate]
+        rr = [x for run in g["runs"] for x in run["raw"] if x["offered_per_s"] == rate]
+        fh, fa, rv = med(fr, "processed_per_s"), med(fr, "accepted_per_s"), med(rr, "processed_per_s")
+        cells = ["max" if rate == 0 else f"{rate:,}", _f(med(fr + rr, "send_rate_per_s"), "{:,.0f}"),
+                 _f(fh, "{:,.0f}"), f"{_f(fa, '{:,.0f}')} ({_f(med(fr, 'accepted_share'), '{:.2f}')})",
+                 _f(med(fr, "fusion_cpu_cores"), "{:.2f}"), _f(rv, "{:,.0f}"),
+                 _f(fa / rv if fa and rv else None, "{:.3f}")]
+        md.append("| " + " | ".join(cells) + " |")
+    ratio = g["ratio"]
+    verdict = "met" if ratio and ratio >= 0.5 else "NOT met"
+    line = (f"**Fusion ingest (accepted for fusion) {_f(g['fusion_ingest_per_s_median'], '{:,.0f}')} msgs/s vs raw "
+            f"zenoh-python {_f(g['raw_per_s_median'], '{:,.0f}')} msgs/s: {_f(100 * ratio if ratio else None, '{:.1f}')}"
+            f" % (target >= 50 %: {verdict}).** Per repeat: fusion {g['fusion_capacity_per_s']}, raw "
+            f"{g['raw_capacity_per_s']}; fusion's highest handled rate, `late` refusals included, "
+            f"{g.get('fusion_handled_max_per_s')}.")
+    if g["raw_publisher_bound"]:
+        line += (" The raw subscriber kept up with the publisher's fastest rate, so raw's figure is the "
+                 "publisher's ceiling and the true ratio is lower still.")
+    return [*md, "", line, ""]
+
+
+def write_markdown(r: dict) -> str:
+    md = ["## End to end", "",
+          (f"`benchmarks/end_to_end.py`, run {r['run_utc']}; 1-minute load average {r['load_1min_before']:.1f} "
+           f"before, {r['load_1min_after']:.1f} after, on this shared {os.cpu_count()}-core machine."), ""]
+    if r.get("demo"):
+        md += _demo_md(r["demo"])
+    if r.get("ingest"):
+        md += _ingest_md(r["ingest"])
+    if r.get("notes"):
+        md += ["Notes:", "", *[f"- {n}" for n in r["notes"]], ""]
+    text = "\n".join(md)
+    (RESULTS / "end_to_end.md").write_text(text)
+    return text
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default=str(SCENARIO))
+    ap.add_argument("--skip-demo", action="store_true")
+    ap.add_argument("--skip-ingest", action="store_true")
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--step-s", type=float, default=3.0)
+    ap.add_argument("--rates", default=",".join(map(str, RATES)), help="offered msgs/s per step; 0: unpaced")
+    ap.add_argument("--without", action="append", default=[], choices=["camera", "radar"],
+                    help="demo without this agent kind (e.g. no detector model yet); noted in the results")
+    a = ap.parse_args(argv)
+    r = {"run_utc": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "load_1min_before": os.getloadavg()[0],
+         "cpus": os.cpu_count(), "notes": []}
+    scenario = Path(a.scenario).resolve()
+    if not a.skip_demo:
+        r["demo"] = run_demo(scenario, timeout_s=300, without=tuple(a.without))
+        if a.without:
+            r["notes"].append(f"demo run without {', '.join(a.without)} agents: NOT the full demo")
+        if "run_dir" in r["demo"] and "error" not in r["demo"]:
+            r["demo"]["alert_latency_by_event_ms"] = alert_latency_from_recording(r["demo"]["run_dir"])
+        print(json.dumps({"demo": r["demo"]}, default=str)[:3000], flush=True)
+    if not a.skip_ingest:
+        from simulators.scenario import load_scenario
+
+        site_path = Path(load_scenario(scenario).site_path).resolve()
+        rates = [int(x) for x in a.rates.split(",")]
+        from benchmarks.e2e_probe import run_ingest
+
+        r["ingest"] = run_ingest(site_path, rates, a.step_s, a.repeats)
+    r["load_1min_after"] = os.getloadavg()[0]
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    old = json.loads((RESULTS / "end_to_end.json").read_text()) if (RESULTS / "end_to_end.json").is_file() else {}
+    for part in ("demo", "ingest"):  # a partial run keeps the other part's last results
+        if part not in r and part in old:
+            r[part] = old[part]
+            r["notes"].append(f"{part}: figures from the run of {old.get('run_utc', '?')} (not re-run this time)")
+    (RESULTS / "end_to_end.json").write_text(json.dumps(r, indent=1, default=str) + "\n")
+    print(write_markdown(r))
+    failed = ("demo" in r and "error" in r["demo"]) or ("ingest" in r and r["ingest"].get("ratio") is None)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
