@@ -43,7 +43,7 @@ import threading
 import time
 from pathlib import Path
 
-__all__ = ["build_templates", "fusion_ladder", "main", "raw_ladder", "run_ingest"]
+__all__ = ["build_templates", "fusion_ladder", "main", "per_message_costs", "raw_ladder", "run_ingest"]
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": str(ROOT), "PYTHONUNBUFFERED": "1"}
@@ -190,6 +190,50 @@ def role_count(endpoint: str, key_expr: str) -> int:
                 state.update(n=0, first_ns=0, last_ns=0, bytes=0)
         sub.undeclare()
     return 0
+
+
+def per_message_costs(site_path: Path, rate_per_s: float = 2000.0, n: int = 3000) -> dict:
+    """Where a fusion message's time goes, in this process: decode, admit, and the engine steps.
+
+    The flood's templates are replayed through :func:`common.codec.decode` and the real
+    engine (:func:`services.fusion.engine.build_engine`) on a simulated clock: message ``i`` is
+    stamped and arrives at ``t0 + i / rate_per_s``, the engine steps every 20 ms of that clock
+    (as the service's loop does). Returns microseconds of CPU per message for each stage.
+    """
+    from common.codec import decode
+    from common.config import load_site
+    from common.messages import CameraDetections, RadarDetections
+    from services.fusion.engine import build_engine
+
+    site = load_site(site_path)
+    engine = build_engine(site, Path(site_path).resolve().parent)
+    templates = build_templates(site)
+    t0 = time.time_ns()
+    dt_ns, step_ns = int(1e9 / rate_per_s), 20_000_000
+    cost = {"decode": 0.0, "admit": 0.0, "step": 0.0}
+    next_step = t0 + step_ns
+    clock = time.thread_time
+    for i in range(n):
+        t = templates[i % len(templates)]
+        stamp = t0 + i * dt_ns
+        buf = t["payload"]
+        struct.pack_into(">Q", buf, t["stamp_at"], stamp)
+        struct.pack_into(">Q", buf, t["seq_at"], SEQ_BASE + i)
+        a = clock()
+        msg = decode(bytes(buf), CameraDetections if t["kind"] == "camera" else RadarDetections)
+        b = clock()
+        (engine.admit_camera if t["kind"] == "camera" else engine.admit_radar)(msg, stamp)
+        c = clock()
+        cost["decode"] += b - a
+        cost["admit"] += c - b
+        if stamp >= next_step:
+            engine.step(stamp)
+            cost["step"] += clock() - c
+            next_step += step_ns
+    out = {k: round(v / n * 1e6, 1) for k, v in cost.items()}
+    out["total"] = round(sum(cost.values()) / n * 1e6, 1)
+    out.update(rate_per_s=rate_per_s, messages=n, tracks_end=len(engine.tracker.tracks))
+    return out
 
 
 # -- the ingest ladders (run in the benchmark process) ---------------------------------------
@@ -444,6 +488,7 @@ def run_ingest(site_path: Path, rates, step_s: float, repeats: int) -> dict:
             "runs": runs, "fusion_capacity_per_s": cap_f, "fusion_handled_max_per_s": cap_h, "raw_capacity_per_s": cap_r,
             "fusion_ingest_per_s_median": fus, "raw_per_s_median": raw,
             "ratio": round(fus / raw, 4) if fus and raw else None, "raw_publisher_bound": pub_bound,
+            "per_message_cpu_us": per_message_costs(site_path),
             "logs": str(tmp)}
 
 

@@ -78,8 +78,8 @@ def run_demo(scenario: Path, timeout_s: float, without: tuple[str, ...] = ()) ->
         "scenario": s["scenario"], "run_dir": run["run_dir"], "exit_code": proc.returncode, "crashed": run["crashed"],
         "not_started": run["not_started"], "wall_s": round(wall_s, 1), "startup_s": run["startup_s"],
         "play_wall_s": run["play_wall_s"], "scenario_duration_s": duration_s,
-        "capture_to_alert_ms": {"p50": lat["alert"].get("p50_ms"), "p99": lat["alert"].get("p99_ms"),
-                                "n": lat["alert"].get("n")},
+        "capture_to_alert_all_events_ms": {"p50": lat["alert"].get("p50_ms"), "p99": lat["alert"].get("p99_ms"),
+                                           "n": lat["alert"].get("n")},
         "capture_to_camera_detections_ms": lat["camera_detections"], "capture_to_radar_detections_ms":
             lat["radar_detections"],
         "cpu_share_of_one_core": run["cpu_share_of_one_core"],
@@ -108,8 +108,9 @@ def _agent_counters(st: dict) -> dict:
     if not isinstance(st, dict):
         return {}
     out = {}
-    for k in ("dropped", "inbox_dropped", "late", "late_skipped", "rejected_total", "frames_skipped", "skipped"):
-        v = st.get(k)
+    flat = {**st, "frames_skipped": (st.get("source") or {}).get("skipped") if isinstance(st.get("source"), dict) else None}
+    for k in ("dropped", "inbox_dropped", "late", "late_skipped", "rejected", "rejects", "frames_skipped"):
+        v = flat.get(k)
         if isinstance(v, dict):
             v = sum(x for x in v.values() if isinstance(x, (int, float)))
         if isinstance(v, (int, float)):
@@ -160,6 +161,7 @@ def _demo_md(d: dict) -> list[str]:
     cam, rad = d["capture_to_camera_detections_ms"], d["capture_to_radar_detections_ms"]
     sub = d.get("capture_to_alert_at_subscriber_ms", {})
     pl = d["playback"]
+    drops = {k: v for k, v in d["agents"].items() if any(isinstance(x, (int, float)) and x for x in v.values())}
     rows = [
         ("capture -> alert at a subscriber, new + update alerts, p50 / p99 ms (n)",
          f"{_f(lat.get('p50'))} / {_f(lat.get('p99'))} ({lat.get('n', 0)})", "p99 <= 150"),
@@ -171,13 +173,13 @@ def _demo_md(d: dict) -> list[str]:
         ("kept real time", "yes" if d["kept_real_time"] else "NO",
          (f"ticks skipped {pl['late_skipped']}, worst lag {_f(pl['max_lag_s'], '{:.3f}')} s, played "
           f"{_f(d['play_wall_s'], '{:.1f}')} s for {_f(d['scenario_duration_s'], '{:.1f}')} s")),
+        ("agents kept up (nothing dropped, late or refused)", "yes" if not drops else "NO", ""),
         ("CPU, all processes (cores)", f"{d['cpu_total_cores']:.2f}", f"{os.cpu_count()} cores"),
     ]
     md = [f"### Demo site at real time ({d['scenario']}, every part its own process over Zenoh on loopback TCP)", "",
           "| figure | value | target / peer |", "|---|---:|---:|"]
     md += [f"| {a} | {b} | {c} |" for a, b, c in rows]
     cpu = sorted(d["cpu_share_of_one_core"].items(), key=lambda kv: -kv[1])
-    drops = {k: v for k, v in d["agents"].items() if any(isinstance(x, (int, float)) and x for x in v.values())}
     return [*md, "", "CPU share of one core per process over the playback (the budget): "
             + ", ".join(f"{k} {v:.2f}" for k, v in cpu) + ".", "",
             f"Agents' drop/late/reject counters: {json.dumps(drops) if drops else 'all zero'}.", ""]
@@ -224,7 +226,14 @@ def _ingest_md(g: dict) -> list[str]:
     if g["raw_publisher_bound"]:
         line += (" The raw subscriber kept up with the publisher's fastest rate, so raw's figure is the "
                  "publisher's ceiling and the true ratio is lower still.")
-    return [*md, "", line, ""]
+    md += ["", line, ""]
+    c = g.get("per_message_cpu_us")
+    if c:
+        md += [(f"Where a fusion message's time goes (the same messages replayed in one process through `decode` and "
+                f"the real engine at {c['rate_per_s']:,.0f} msgs/s of capture time, thread CPU): decode "
+                f"{c['decode']:.0f} us, admit {c['admit']:.0f} us, engine steps {c['step']:.0f} us per message; "
+                f"{c['total']:.0f} us in all, i.e. at most {1e6 / c['total']:,.0f} msgs/s on one free core."), ""]
+    return md
 
 
 def write_markdown(r: dict) -> str:
