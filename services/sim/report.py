@@ -100,7 +100,8 @@ def draw_map(scenario, alerts: list[dict], size_px: tuple[int, int] = (1000, 800
     legend = "true paths: helicopter red, quadrotor blue, bird green | dots: fused tracks (#id label) | " \
              "shaded: radar beams | grey lines: camera fields of view"
     cv2.putText(img, legend, (10, h - 30), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (30, 30, 30), 1, cv2.LINE_AA)
-    bar_m = 10 ** np.floor(np.log10(max(span / 4, 1e-3)))
+    mag = 10 ** np.floor(np.log10(max(span / 4, 1e-3)))
+    bar_m = max(m * mag for m in (1, 2, 5) if m * mag <= max(span / 4, 1e-3))
     cv2.line(img, (10, h - 12), (10 + int(bar_m * scale), h - 12), (0, 0, 0), 2)
     cv2.putText(img, f"{bar_m:g} m   scenario {scenario.name}", (16 + int(bar_m * scale), h - 8),
                 cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
