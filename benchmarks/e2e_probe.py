@@ -380,8 +380,10 @@ def fusion_ladder(flood: Child, endpoint: str, site_path: Path, site_name: str, 
 def _fusion_row(rate, sent, st0, st1, series, samples, cpu_s) -> dict:
     """One step's figures from the status snapshots seen (``series``: (s after the step began, messages)).
 
-    The busy rate is counted between the first and the last snapshot that changed (each
-    snapshot lags the service's work by up to one loop, similarly at both ends); the
+    When the service handled every message within 0.8 s of the last one sent, it kept the
+    publisher's pace and its rate is that pace. Otherwise (a backlog) the busy rate is counted
+    between the first and the last snapshot that changed (each lags the service's work by up
+    to one loop, 0.5 s, at either end); the
     accepted rate is that times the share of handled messages the engine accepted (a
     message the service handles after its window was released is refused ``late``: cheap,
     and not fused).
@@ -399,13 +401,18 @@ def _fusion_row(rate, sent, st0, st1, series, samples, cpu_s) -> dict:
         rate_span = handled / t_done
     inner = [r for t, r in samples if t >= 1.5 and (t_done is None or t < t_done)]  # the service's own >= 1 s rates
     share = accepted / handled if handled else 0.0
+    # kept up: everything handled within a snapshot period (0.5 s) + a poll of the last send, so
+    # the service went at the publisher's pace (the span would count the idle tail as busy)
+    kept_up = bool(sent and handled >= n_sent and t_done is not None and t_done <= sent["wall_s"] + 0.8)
+    if kept_up:
+        rate_span = handled / sent["wall_s"]
     return {"offered_per_s": rate, "sent": n_sent, "send_rate_per_s": sent["send_rate_per_s"] if sent else None,
             "handled": handled, "accepted": accepted, "handled_share": round(handled / n_sent, 3) if n_sent else 0.0,
             "accepted_share": round(share, 3),
             "processed_per_s": round(rate_span, 1) if rate_span else 0.0,
             "accepted_per_s": round(rate_span * share, 1) if rate_span else 0.0,
             "status_rate_median_per_s": statistics.median(inner) if inner else None, "rate_samples": len(inner),
-            "busy_s": round(t_done, 2) if t_done else None,
+            "kept_up": kept_up, "busy_s": round(t_done, 2) if t_done else None,
             "fusion_cpu_cores": round(cpu_s / t_done, 2) if t_done else None,
             "inbox_dropped": st1.get("inbox_dropped", 0) - st0.get("inbox_dropped", 0),
             "rejected": {k: v - st0["rejected"].get(k, 0) for k, v in st1["rejected"].items()

@@ -44,7 +44,7 @@ sys.path.insert(0, str(ROOT))
 RESULTS = ROOT / "benchmarks" / "results"
 ENV = {**os.environ, "PYTHONPATH": str(ROOT), "PYTHONUNBUFFERED": "1"}
 SCENARIO = ROOT / "deploy" / "scenarios" / "city-demo.toml"
-RATES = (250, 500, 1000, 2000, 4000, 8000, 16000, 0)  # messages/s offered; 0: as fast as the publisher can
+RATES = (250, 1000, 2000, 3000, 4000, 6000, 8000, 16000, 0)  # messages/s offered; 0: as fast as the publisher can
 
 
 # -- 1. the demo at real time ---------------------------------------------------------------
@@ -196,11 +196,12 @@ def _ingest_md(g: dict) -> list[str]:
              f"{g['step_s']:g} s per step (a fusion step at most {cap:,} messages); ladder repeated "
              f"{g['repeats']}x, medians. Fusion's rates come from its status queryable (counters `messages` = "
              "handled, `accepted` = admitted for fusion) between the first and the last snapshot that changed "
-             "in the step, backlog included; raw's is counted in its callback. A ladder stops after two steps "
-             "under 80 % of the send rate.")
+             "in the step, backlog included, or the publisher's pace where the service kept it (everything "
+             "handled within 0.8 s of the last send); raw's is counted in its callback. A ladder stops after two "
+             "steps under 80 % of the send rate.")
     md = ["### Fusion ingest rate vs raw zenoh-python (same router, publisher and payloads)", "", intro, "",
-          ("| offered msgs/s | publisher sent/s | fusion handled/s | fusion accepted/s (share) | fusion CPU (cores) "
-           "| raw zenoh recv/s | fusion accepted / raw |"), "|---:|---:|---:|---:|---:|---:|---:|"]
+          ("| offered msgs/s | publisher sent/s | fusion kept pace | fusion handled/s | fusion accepted/s (share) "
+           "| fusion CPU (cores) | raw zenoh recv/s | fusion accepted / raw |"), "|---:|---:|---:|---:|---:|---:|---:|---:|"]
 
     def med(rows, k):
         v = [x[k] for x in rows if x.get(k) is not None]
@@ -211,7 +212,8 @@ def _ingest_md(g: dict) -> list[str]:
         fr = [x for run in g["runs"] for x in run["fusion"] if x["offered_per_s"] == rate]
         rr = [x for run in g["runs"] for x in run["raw"] if x["offered_per_s"] == rate]
         fh, fa, rv = med(fr, "processed_per_s"), med(fr, "accepted_per_s"), med(rr, "processed_per_s")
-        cells = ["max" if rate == 0 else f"{rate:,}", _f(med(fr + rr, "send_rate_per_s"), "{:,.0f}"),
+        kept = f"{sum(bool(x.get('kept_up')) for x in fr)}/{len(fr)}" if fr else "-"
+        cells = ["max" if rate == 0 else f"{rate:,}", _f(med(fr + rr, "send_rate_per_s"), "{:,.0f}"), kept,
                  _f(fh, "{:,.0f}"), f"{_f(fa, '{:,.0f}')} ({_f(med(fr, 'accepted_share'), '{:.2f}')})",
                  _f(med(fr, "fusion_cpu_cores"), "{:.2f}"), _f(rv, "{:,.0f}"),
                  _f(fa / rv if fa and rv else None, "{:.3f}")]
