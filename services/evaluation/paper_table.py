@@ -22,7 +22,7 @@ from common.config import SiteConfig
 from common.decision import improvement
 from common.sensors import build_cameras
 
-__all__ = ["PAPER_NAMES", "format_paper_table", "paper_columns"]
+__all__ = ["PAPER_NAMES", "format_paper_table", "paper_columns", "paper_table"]
 
 PAPER_NAMES = {"helicopter": "Helicopter", "quadrotor": "4-rotor drone", "bird": "Bird"}
 ROWS = ("UAV type", "Coordinate in the image", "Recognition accuracy by YOLOv3", "Coordinate by radar",
@@ -89,3 +89,8 @@ def format_paper_table(title: str, columns: list[dict]) -> str:
     for name, row in zip(ROWS, cells):
         lines.append(f"{name:<{w0}}  " + "  ".join(f"{v:>{w}}" for v, w in zip(row, widths)))
     return "\n".join(lines)
+
+
+def paper_table(score: dict, site: SiteConfig, title: str) -> str:
+    """:func:`paper_columns` then :func:`format_paper_table`: the table text for one scenario."""
+    return format_paper_table(title, paper_columns(score, site))

@@ -10,7 +10,7 @@ import pytest
 from common.config import load_site
 from services.cli import main as cli_main
 from services.evaluation.metrics import gospa, identity_switches, rmse
-from services.evaluation.paper_table import format_paper_table, paper_columns
+from services.evaluation.paper_table import format_paper_table, paper_columns, paper_table
 from services.evaluation.score import score_run
 from services.evaluation.synthetic import DetectionSynth, SyntheticTarget, run_synthetic
 from services.fusion.engine import build_engine
@@ -72,6 +72,7 @@ def test_paper_scenarios_fused_never_worse(scenario):
     cols = paper_columns(score, site)
     assert [c["cls"] for c in cols] == ["helicopter", "quadrotor"]
     text = format_paper_table(scenario, cols)
+    assert paper_table(score, site, scenario) == text
     if scenario == "good-short":
         for c in cols:
             assert np.hypot(*(np.array(c["image_px"]) - c["transformed_px"])) < 30
