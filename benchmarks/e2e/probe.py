@@ -5,7 +5,7 @@ repeat, a ladder of offered rates into the real ``uavfuse fusion`` process
 (:func:`fusion_ladder`, figures read from its status queryable) and the same ladder into a
 raw counting subscriber (:func:`raw_ladder`); the two subscribers never run at once.
 
-Two child roles (``python benchmarks/e2e_probe.py ROLE ...``), both clients of the router:
+Two child roles (``python -m benchmarks.e2e.probe ROLE ...``), both clients of the router:
 
 * ``flood`` -- the publisher. Builds one valid :class:`CameraDetections` or
   :class:`RadarDetections` template per sensor of the site (detections of a few targets over
@@ -45,7 +45,7 @@ from pathlib import Path
 
 __all__ = ["build_templates", "fusion_ladder", "main", "per_message_costs", "raw_ladder", "run_ingest"]
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 ENV = {**os.environ, "PYTHONPATH": str(ROOT), "PYTHONUNBUFFERED": "1"}
 MAX_PER_STEP = {"fusion": 60_000, "raw": 2_000_000}  # a saturated fusion step drains its backlog before the next
 SATURATED = 0.8  # a step is saturated when the subscriber takes less than this share of the send rate
@@ -298,11 +298,15 @@ def _wait_port(port: int, timeout_s: float = 15.0) -> None:
     raise TimeoutError(f"router not listening on {port}")
 
 
-def _status(bus, site_name: str) -> dict | None:
+def _status(bus, site_name: str, tries: int = 1) -> dict | None:
+    """The fusion service's status (JSON), or None when it did not answer in ``tries`` x 2 s."""
     from common import keys
 
-    replies = bus.query(keys.fusion(site_name, "status"), timeout_s=2.0)
-    return json.loads(replies[0].payload) if replies else None
+    for _ in range(tries):
+        replies = bus.query(keys.fusion(site_name, "status"), timeout_s=2.0)
+        if replies:
+            return json.loads(replies[0].payload)
+    return None
 
 
 def fusion_ladder(flood: Child, endpoint: str, site_path: Path, site_name: str, rates, step_s: float,
@@ -324,11 +328,13 @@ def fusion_ladder(flood: Child, endpoint: str, site_path: Path, site_name: str, 
                     raise RuntimeError("fusion did not come up: " + (tmp / f"fusion-{tag}.log").read_text()[-2000:])
             time.sleep(1.0)  # the subscriber's declaration reaches the flood's publishers
             for rate in rates:
-                st0 = _status(bus, site_name)
+                st0 = _status(bus, site_name, tries=5)
+                if st0 is None:
+                    raise RuntimeError("the fusion service's status queryable does not answer")
                 cpu0 = _cpu_s(proc.pid)
                 t0 = time.monotonic()
                 flood.send(f"step {rate} {step_s} {MAX_PER_STEP['fusion']}")
-                samples, sent, series = [], None, [(0.0, st0["counters"].get("messages", 0))]
+                st1, samples, sent, series = st0, [], None, [(0.0, st0["counters"].get("messages", 0))]
                 last_rates, stable_since = st0["rates"], None
                 while time.monotonic() - t0 < step_s + 60:
                     time.sleep(0.2)
@@ -336,6 +342,7 @@ def fusion_ladder(flood: Child, endpoint: str, site_path: Path, site_name: str, 
                     t = time.monotonic() - t0
                     if st is None:
                         continue
+                    st1 = st
                     m = st["counters"].get("messages", 0)
                     if m != series[-1][1]:
                         series.append((t, m))
@@ -361,7 +368,6 @@ def fusion_ladder(flood: Child, endpoint: str, site_path: Path, site_name: str, 
                 if sent is None:
                     sent = json.loads(flood.reply(30))
                 cpu_s = (_cpu_s(proc.pid) or 0.0) - (cpu0 or 0.0)
-                st1 = st
                 rows.append(_fusion_row(rate, sent, st0, st1, series, samples, cpu_s))
                 print(json.dumps({"fusion": rows[-1]}), flush=True)
                 row = rows[-1]
@@ -369,7 +375,7 @@ def fusion_ladder(flood: Child, endpoint: str, site_path: Path, site_name: str, 
                     else 0
                 if saturated >= 2:
                     break
-            final = _status(bus, site_name)
+            final = _status(bus, site_name, tries=5) or {}
     finally:
         _stop(proc)
     if rows:
@@ -423,7 +429,7 @@ def raw_ladder(flood: Child, endpoint: str, site_name: str, rates, step_s: float
     """The counting raw zenoh-python subscriber under the same flood."""
     from common import keys
 
-    sub = Child([sys.executable, str(ROOT / "benchmarks" / "e2e_probe.py"), "count", endpoint,
+    sub = Child([sys.executable, "-m", "benchmarks.e2e.probe", "count", endpoint,
                  keys.all_detections(site_name)], tmp / f"count-{tag}.log")
     rows, saturated = [], 0
     try:
@@ -470,7 +476,7 @@ def run_ingest(site_path: Path, rates, step_s: float, repeats: int) -> dict:
     runs = []
     try:
         _wait_port(port)
-        flood = Child([sys.executable, str(ROOT / "benchmarks" / "e2e_probe.py"), "flood", endpoint, str(site_path)],
+        flood = Child([sys.executable, "-m", "benchmarks.e2e.probe", "flood", endpoint, str(site_path)],
                       tmp / "flood.log")
         ready = flood.reply(60)
         if not ready.startswith("ready "):
@@ -504,7 +510,7 @@ def main(argv: list[str]) -> int:
         return role_flood(argv[1], argv[2])
     if argv[:1] == ["count"]:
         return role_count(argv[1], argv[2])
-    print("usage: e2e_probe.py flood ENDPOINT SITE | count ENDPOINT KEY_EXPR", file=sys.stderr)
+    print("usage: python -m benchmarks.e2e.probe flood ENDPOINT SITE | count ENDPOINT KEY_EXPR", file=sys.stderr)
     return 2
 
 
