@@ -6,6 +6,8 @@ JSON files measured by the camera and radar evaluations. Accepted layouts::
     {"recall": {"camera": {"helicopter": 0.93, ...}, "radar": {...}},
      "precision": {"camera": {...}, "radar": {...}}}        # one file for both tables
     {"camera": {"helicopter": 0.93, ...}, "radar": {...}}    # one file per table
+    {"recall": {"helicopter": 0.98, ...}, "precision": {...}}  # one file per sensor kind,
+                                   # named as "camera=cam.json,radar=radar.json" in the config
 
 A key naming a sensor id (e.g. ``"cam0"``) overrides its kind's row. A class missing from
 a row weighs 0. Relative paths are resolved against the site file's folder.
@@ -47,18 +49,33 @@ class WeightTable:
         raise KeyError(f"weight table has no row for sensor {sensor_id!r} or kind {kind!r}")
 
 
-def load_weight_table(path: str | Path, which: str, base_dir: str | Path | None = None) -> WeightTable:
-    """Load the ``which`` ("recall" or "precision") table from a JSON file (layouts above)."""
-    p = Path(path)
-    if not p.is_absolute() and base_dir is not None:
-        p = Path(base_dir) / p
-    data = json.loads(p.read_text())
-    if not isinstance(data, dict):
-        raise TypeError(f"{p}: expected a JSON object")
-    rows = data.get(which, data) if which in data else {k: v for k, v in data.items()
-                                                         if k not in ("recall", "precision")}
-    if not rows or not all(isinstance(v, dict) for v in rows.values()):
-        raise ValueError(f"{p}: no {which!r} table of per-sensor-kind class weights")
+def load_weight_table(spec: str | Path, which: str, base_dir: str | Path | None = None) -> WeightTable:
+    """Load the ``which`` ("recall" or "precision") table (layouts in the module doc).
+
+    ``spec`` is one path, or comma-separated ``kind=path`` items for per-kind files such as
+    ``"camera=models/camera_rp.json,radar=models/radar_rp.json"``.
+    """
+    rows: dict[str, dict] = {}
+    for item in str(spec).split(","):
+        kind, _, path = item.strip().rpartition("=") if "=" in item else ("", "", item.strip())
+        p = Path(path)
+        if not p.is_absolute() and base_dir is not None:
+            p = Path(base_dir) / p
+        data = json.loads(p.read_text())
+        if not isinstance(data, dict):
+            raise TypeError(f"{p}: expected a JSON object")
+        table = data[which] if which in data else {k: v for k, v in data.items() if k not in ("recall", "precision")}
+        if not isinstance(table, dict):
+            raise TypeError(f"{p}: {which!r} must be a JSON object")
+        per_class = {k: v for k, v in table.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+        nested = {k: v for k, v in table.items() if isinstance(v, dict)}
+        if per_class and any(k in CLASSES for k in per_class):
+            if not kind:
+                raise ValueError(f"{p}: a per-class table needs its sensor kind: write kind={path}")
+            rows[kind] = per_class
+        rows.update(nested)
+    if not rows:
+        raise ValueError(f"{spec}: no {which!r} table of class weights")
     return WeightTable(rows)
 
 

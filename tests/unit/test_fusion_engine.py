@@ -264,6 +264,21 @@ def test_rules_and_weight_tables(paper, tmp_path, rule):
     assert a.rule == rule
 
 
+def test_per_kind_weight_files(tmp_path):
+    from services.fusion.classification import load_weight_table
+
+    (tmp_path / "radar.json").write_text(json.dumps({"recall": {"helicopter": 0.98, "quadrotor": 0.99, "bird": 1.0},
+                                                     "precision": {"helicopter": 0.9, "quadrotor": 1.0, "bird": 0.97},
+                                                     "source": "radar evaluation"}))
+    (tmp_path / "cam.json").write_text(json.dumps({"recall": {"helicopter": 0.8, "quadrotor": 0.7, "bird": 0.6},
+                                                   "precision": {"helicopter": 0.5, "quadrotor": 0.6, "bird": 0.7}}))
+    t = load_weight_table("camera=cam.json, radar=radar.json", "precision", tmp_path)
+    np.testing.assert_allclose(t.row("rad0", "radar"), [0.9, 1.0, 0.97])
+    np.testing.assert_allclose(t.row("cam0", "camera"), [0.5, 0.6, 0.7])
+    with pytest.raises(ValueError):
+        load_weight_table("radar.json", "recall", tmp_path)  # whose table is it?
+
+
 def test_rule_needing_a_table_without_one_is_refused(paper):
     data = load_toml(SITES / "paper.toml")
     data["fusion"]["rule"] = "recall"
