@@ -19,7 +19,8 @@ Output layouts the card can name (``outputs.layout``):
   ``transposed`` for (N, 4+1+C, B); ``objectness: false`` for (N, B, 4+C) layouts.
 
 Scores: ``score = objectness * max class probability``; ``class_probs`` are the class
-sigmoids normalised to sum to one.
+sigmoids normalised to sum to one. NMS is per class unless the card sets
+``thresholds.nms_class_agnostic`` (one box per object whatever its class).
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-__all__ = ["Detections", "OnnxDetector", "letterbox", "card_path_for"]
+__all__ = ["Detections", "OnnxDetector", "card_path_for", "letterbox"]
 
 
 @dataclass(frozen=True)
@@ -120,6 +121,7 @@ class OnnxDetector:
         th = self.card.get("thresholds", {})
         self.score_threshold = float(score_threshold if score_threshold is not None else th.get("score", 0.25))
         self.nms_iou = float(nms_iou if nms_iou is not None else th.get("nms_iou", 0.45))
+        self.nms_class_agnostic = bool(th.get("nms_class_agnostic", False))
         self.anchors = np.asarray(self.out.get("anchors_px", []), np.float32).reshape(-1, 2)
         self.anchors_per_scale = int(self.out.get("anchors_per_scale", 3))
         so = ort.SessionOptions()
@@ -209,8 +211,9 @@ class OnnxDetector:
         boxes, scores, cls, ids = boxes[keep], scores[keep], cls[keep], ids[keep]
         if len(boxes):
             xywh = np.column_stack([boxes[:, :2], boxes[:, 2:] - boxes[:, :2]]).astype(np.float32)
-            idx = cv2.dnn.NMSBoxesBatched(xywh.tolist(), scores.astype(np.float32).tolist(), ids.astype(np.int32).tolist(),
-                                          thr, self.nms_iou)
+            groups = np.zeros_like(ids) if self.nms_class_agnostic else ids
+            idx = cv2.dnn.NMSBoxesBatched(xywh.tolist(), scores.astype(np.float32).tolist(),
+                                          groups.astype(np.int32).tolist(), thr, self.nms_iou)
             idx = np.asarray(idx, int).ravel()
             idx = idx[np.argsort(-scores[idx])]
             boxes, scores, cls, ids = boxes[idx], scores[idx], cls[idx], ids[idx]
