@@ -162,15 +162,20 @@ def _demo_md(d: dict) -> list[str]:
     sub = d.get("capture_to_alert_at_subscriber_ms", {})
     pl = d["playback"]
     drops = {k: v for k, v in d["agents"].items() if any(isinstance(x, (int, float)) and x for x in v.values())}
+    runs = d.get("runs", [])
     rows = [
-        ("capture -> alert at a subscriber, new + update alerts, p50 / p99 ms (n)",
+        (f"**capture -> alert p50 / p99 ms, median of {len(runs)} runs**",
+         f"**{_f(d.get('alert_p50_ms_median_of_runs'))} / {_f(d.get('alert_p99_ms_median_of_runs'))}**",
+         "p99 <= 150; runs: " + ", ".join(f"{_f(h['p50'])} / {_f(h['p99'])}" for h in runs)),
+        ("capture -> alert at a subscriber, new + update alerts, p50 / p99 ms (n), last run",
          f"{_f(lat.get('p50'))} / {_f(lat.get('p99'))} ({lat.get('n', 0)})", "p99 <= 150"),
         ("the same from the evaluation's scoring, p50 / p99 ms", f"{_f(sub.get('p50'))} / {_f(sub.get('p99'))}", ""),
         ("peer: capture -> camera detections p50 / p99 ms", f"{_f(cam.get('p50_ms'))} / {_f(cam.get('p99_ms'))}", ""),
         ("peer: capture -> radar detections p50 / p99 ms", f"{_f(rad.get('p50_ms'))} / {_f(rad.get('p99_ms'))}", ""),
         ("`lost` alerts (raised by silence) p50 ms (n)", f"{_f(lost.get('p50'))} ({lost.get('n', 0)})",
          "fusion.lose_after_s"),
-        ("kept real time", "yes" if d["kept_real_time"] else "NO",
+        ("kept real time (last run; all runs)", ("yes" if d["kept_real_time"] else "NO")
+         + ("; " + ("yes" if d["kept_real_time_all_runs"] else "NO") if "kept_real_time_all_runs" in d else ""),
          (f"ticks skipped {pl['late_skipped']}, worst lag {_f(pl['max_lag_s'], '{:.3f}')} s, played "
           f"{_f(d['play_wall_s'], '{:.1f}')} s for {_f(d['scenario_duration_s'], '{:.1f}')} s")),
         ("agents kept up (nothing dropped, late or refused)", "yes" if not drops else "NO", ""),
@@ -253,12 +258,32 @@ def write_markdown(r: dict) -> str:
     return text
 
 
+def _demo_summary(runs: list[dict]) -> dict:
+    """The last good run's details, with every run's headline figures and their medians."""
+    good = [d for d in runs if "error" not in d]
+    if not good:
+        return runs[-1]
+    out = dict(good[-1])
+    heads = []
+    for d in runs:
+        lat = d.get("alert_latency_by_event_ms", {}).get("new+update", {})
+        heads.append({"p50": lat.get("p50"), "p99": lat.get("p99"), "n": lat.get("n"), "error": d.get("error"),
+                      "kept_real_time": d.get("kept_real_time"), "load_1min_after": d.get("load_1min_after")})
+    out["runs"] = heads
+    for k in ("p50", "p99"):
+        v = [h[k] for h in heads if h[k] is not None]
+        out[f"alert_{k}_ms_median_of_runs"] = statistics.median(v) if v else None
+    out["kept_real_time_all_runs"] = all(h["kept_real_time"] for h in heads)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default=str(SCENARIO))
     ap.add_argument("--skip-demo", action="store_true")
     ap.add_argument("--skip-ingest", action="store_true")
-    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=2, help="ingest ladders (fusion, then raw) to run")
+    ap.add_argument("--demo-runs", type=int, default=2, help="demo runs (medians quoted)")
     ap.add_argument("--step-s", type=float, default=3.0)
     ap.add_argument("--rates", default=",".join(map(str, RATES)), help="offered msgs/s per step; 0: unpaced")
     ap.add_argument("--without", action="append", default=[], choices=["camera", "radar"],
@@ -268,12 +293,17 @@ def main(argv: list[str] | None = None) -> int:
          "cpus": os.cpu_count(), "notes": []}
     scenario = Path(a.scenario).resolve()
     if not a.skip_demo:
-        r["demo"] = run_demo(scenario, timeout_s=300, without=tuple(a.without))
+        runs = []
+        for _ in range(max(1, a.demo_runs)):
+            d = run_demo(scenario, timeout_s=300, without=tuple(a.without))
+            if "error" not in d:
+                d["alert_latency_by_event_ms"] = alert_latency_from_recording(d["run_dir"])
+            d["load_1min_after"] = os.getloadavg()[0]
+            print(json.dumps({"demo": d}, default=str)[:3000], flush=True)
+            runs.append(d)
+        r["demo"] = _demo_summary(runs)
         if a.without:
             r["notes"].append(f"demo run without {', '.join(a.without)} agents: NOT the full demo")
-        if "run_dir" in r["demo"] and "error" not in r["demo"]:
-            r["demo"]["alert_latency_by_event_ms"] = alert_latency_from_recording(r["demo"]["run_dir"])
-        print(json.dumps({"demo": r["demo"]}, default=str)[:3000], flush=True)
     if not a.skip_ingest:
         from simulators.scenario import load_scenario
 
