@@ -94,8 +94,16 @@ def test_camera_agent_process(router, tmp_path):
                 return stamp
 
             stamps = []
+            # routes take a moment to settle after the token appears (puts before that are lost
+            # by design): wait for the first reply, then count
+            for i in range(100):
+                stamps.append(send(1000 + i, jpegs[0]))
+                if dets.get(0.3) is not None:
+                    break
+            time.sleep(0.3)
+            dets.drain()
             for i in range(20):
-                stamps.append(send(i, jpegs[i % len(jpegs)]))
+                stamps.append(send(2000 + i, jpegs[i % len(jpegs)]))
                 time.sleep(0.1)
             got = []
             _wait(lambda: got.extend(dets.drain()) or len(got) >= 20, 10.0)
@@ -107,11 +115,11 @@ def test_camera_agent_process(router, tmp_path):
 
             # garbage on the frame key: counted, not fatal
             bus.put(k_frames, b"\x00\x01 not msgpack")
-            bus.put(k_frames, encode(CameraFrame(camera_id=CAMERA, stamp_ns=time.time_ns(), seq=99,
+            bus.put(k_frames, encode(CameraFrame(camera_id=CAMERA, stamp_ns=time.time_ns(), seq=2999,
                                                  jpeg=b"\xff\xd8 broken")))
             time.sleep(0.3)
             for i in range(5):
-                stamps.append(send(100 + i, jpegs[i % len(jpegs)]))
+                stamps.append(send(3000 + i, jpegs[i % len(jpegs)]))
                 time.sleep(0.1)
             later = []
             _wait(lambda: later.extend(dets.drain()) or len(later) >= 5, 10.0)
@@ -192,12 +200,26 @@ def test_camera_agent_survives_a_router_restart(tmp_path):
             cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONPATH": str(ROOT)})
     try:
         def exchange(n: int) -> int:
-            """Open a session, wait for the agent's token, send n frames, count detections back."""
+            """Open a session, wait for the agent's token and a first reply, send n frames, count replies.
+
+            Declarations take a moment to reach the router (more so right after it restarted), and
+            puts before the routes exist are lost by design, so the first reply is awaited first.
+            """
             with Bus(site.bus.model_copy(update={"connect": [ep]})) as bus:
                 presence = bus.watch_presence(k_presence)
                 ev = presence.get(30.0)
                 assert ev is not None and ev.alive, log_path.read_text()[-2000:]
                 dets = bus.subscribe(keys.detections(name, roof, "camera", CAMERA))
+                deadline = time.monotonic() + 10.0
+                while time.monotonic() < deadline:
+                    bus.put(k_frames, encode(CameraFrame(camera_id=CAMERA, stamp_ns=time.time_ns(), seq=0,
+                                                         jpeg=jpeg)))
+                    if dets.get(0.3) is not None:
+                        break
+                else:
+                    raise AssertionError("no detections within 10 s\n" + log_path.read_text()[-2000:])
+                time.sleep(0.3)
+                dets.drain()
                 for i in range(n):
                     bus.put(k_frames, encode(CameraFrame(camera_id=CAMERA, stamp_ns=time.time_ns(), seq=i,
                                                          jpeg=jpeg)))
