@@ -119,8 +119,8 @@ def draw_snapshot(player, camera_id: str, tick, t0_ns: int, cam_msg: dict | None
         x1, y1, x2, y2 = (int(round(v)) for v in d["bbox_px"])
         cv2.rectangle(img, (x1 - 3, y1 - 3), (x2 + 3, y2 + 3), (0, 220, 0), 2)
         best = max(d["class_scores"].items(), key=lambda kv: kv[1]) if d["class_scores"] else ("?", 0.0)
-        cv2.putText(img, f"cam {best[0]} {best[1]:.2f} ({d['center_uv_px'][0]:.0f},{d['center_uv_px'][1]:.0f})",
-                    (x1, max(12, y1 - 8)), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 220, 0), 1, cv2.LINE_AA)
+        cv2.putText(img, f"{best[0][:4]} {best[1]:.2f}", (x1, max(12, y1 - 8)), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
+                    (0, 220, 0), 1, cv2.LINE_AA)
         focus = focus or (d["center_uv_px"][0], d["center_uv_px"][1])
     for m in radar_msgs:
         for d in m["detections"]:
@@ -130,8 +130,8 @@ def draw_snapshot(player, camera_id: str, tick, t0_ns: int, cam_msg: dict | None
             u, v = (int(round(x)) for x in uv[0])
             cv2.drawMarker(img, (u, v), (0, 0, 255), cv2.MARKER_TILTED_CROSS, 16, 2)
             best = max(d["class_scores"].items(), key=lambda kv: kv[1]) if d["class_scores"] else ("?", 0.0)
-            cv2.putText(img, f"{m['radar_id']} {best[0]} {best[1]:.2f} ({u},{v})", (u + 10, v + 18),
-                        cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 255), 1, cv2.LINE_AA)
+            cv2.putText(img, f"{best[0][:4]} {best[1]:.2f}", (u + 8, v + 16), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
+                        (0, 0, 255), 1, cv2.LINE_AA)
             focus = focus or (u, v)
     if focus is None and labels:
         focus = labels[0].center_uv_px
@@ -143,7 +143,9 @@ def draw_snapshot(player, camera_id: str, tick, t0_ns: int, cam_msg: dict | None
         z = cv2.resize(crop, (min(w, h) // 3, min(w, h) // 3), interpolation=cv2.INTER_NEAREST)
         img[5:5 + z.shape[0], 5:5 + z.shape[1]] = z
         cv2.rectangle(img, (5, 5), (5 + z.shape[1], 5 + z.shape[0]), (255, 255, 255), 1)
-    cv2.putText(img, f"{camera_id}  t={tick.t_s:.1f} s  green: camera detections, red: radar detections projected",
+    radars = ", ".join(sorted({m["radar_id"] for m in radar_msgs})) or "none"
+    cv2.putText(img, f"{camera_id}  t={tick.t_s:.1f} s  green: camera detections (class, score), red: radar "
+                f"detections projected ({radars})",
                 (10, h - 12), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 1, cv2.LINE_AA)
     return img
 
