@@ -133,7 +133,8 @@ def metric_tables(card: dict) -> list[str]:
     for key, title in (("confusion_day_ge16", "day, targets >= 16 px"), ("confusion_all", "all frames")):
         c = mets[names[0]][key]
         out += ["", f"### Confusion ({names[0]}, {title}; detections with score >= the card threshold, "
-                    "matched at IoU 0.5 class-agnostically)\n",
+                    "matched at IoU 0.5 class-agnostically; `background` = detections matching no target of the table, "
+                    "which in the >= 16 px table includes hits on smaller targets, and duplicates)\n",
                 "| true \\ predicted | " + " | ".join(c["cols_pred"]) + " |", "|---|" + "---|" * len(c["cols_pred"])]
         for row_name, row in zip(c["rows_gt"], c["matrix"]):
             out.append(f"| {row_name} | " + " | ".join(str(x) for x in row) + " |")
@@ -223,7 +224,27 @@ def main() -> int:
                  f"{peer['gflop_per_s']} | {round(100 * peer['gflop_per_s'] / peak, 1)} | - | - | - | - | - |")
     lines.append(f"\nPeer GFLOP per frame: {peer['gflop']}. int8 GFLOP/s counts the same multiply-adds as fp32 "
                  "(operations, not fp32 FLOPs).\n")
+    ev = {n: card.get("metrics", {}).get(n, {}).get("timing") for n in ("fp32", "int8")}
+    if all(ev.values()):
+        lines.append(f"Timing during the held-out evaluation (`uavfuse detector evaluate`, {ev['fp32']['frames']} frames, "
+                     f"a quieter moment on the same machine): fp32 infer median {ev['fp32']['infer_ms_median']} ms, "
+                     f"detect() {ev['fp32']['detect_ms_median']} ms; int8 infer {ev['int8']['infer_ms_median']} ms, "
+                     f"detect() {ev['int8']['detect_ms_median']} ms.\n")
     lines += metric_tables(card)
+    extra = ROOT / "runs" / "detector" / "heldout_416.json"
+    if extra.exists():
+        m416 = json.loads(extra.read_text())
+        fp = card.get("metrics", {}).get("fp32", {})
+        lines += ["### Input size, measured (same weights, fp32, same held-out set)\n",
+                  "| input | AP50 <8 px | 8-16 px | 16-32 px | >=32 px | all | AP50 day >=16 px | infer ms median |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for name, m in (("640x384 (shipped)", fp), ("416x256", m416)):
+            if m:
+                b = m["by_size"]
+                lines.append(f"| {name} | {b['lt8']['ap50']} | {b['8to16']['ap50']} | {b['16to32']['ap50']} | "
+                             f"{b['ge32']['ap50']} | {b['all']['ap50']} | {m['summary']['ap50_day_ge16px']} | "
+                             f"{m['timing']['infer_ms_median']} |")
+        lines.append("")
     (RESULTS / "detector.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
