@@ -42,7 +42,7 @@ class TrainConfig:
     backbone: str = "tiny"
     widths: tuple = (16, 24, 48, 96, 128, 256)
     input_size_hw: tuple = (384, 640)  # inference input (letterboxed full frame)
-    crop_px: int = 160
+    crop_px: int = 128
     crops_per_frame: int = 2
     batch: int = 32
     epochs: int = 10
