@@ -115,6 +115,7 @@ def test_camera_agent_process(router, tmp_path):
 
             # garbage on the frame key: counted, not fatal
             bus.put(k_frames, b"\x00\x01 not msgpack")
+            time.sleep(0.3)  # the agent takes only the newest waiting frame: let it read this one
             bus.put(k_frames, encode(CameraFrame(camera_id=CAMERA, stamp_ns=time.time_ns(), seq=2999,
                                                  jpeg=b"\xff\xd8 broken")))
             time.sleep(0.3)
