@@ -32,8 +32,15 @@ from common.camera_model import PinholeCamera
 from simulators.environment import Environment
 from simulators.targets import TargetState
 
-__all__ = ["Label", "render_frame", "exposure", "E_PER_LUX", "AE_TARGET_E", "READ_NOISE_E",
-           "GAIN_MAX_DN_PER_E"]
+__all__ = [
+    "AE_TARGET_E",
+    "E_PER_LUX",
+    "GAIN_MAX_DN_PER_E",
+    "READ_NOISE_E",
+    "Label",
+    "exposure",
+    "render_frame",
+]
 
 E_PER_LUX = 2.0  # sky photo-electrons per lux at the longest exposure (1/30 s)
 AE_TARGET_E = 5000.0  # auto-exposure target for the sky, electrons

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Environment", "PRESETS", "WEATHERS", "VISIBILITY_M", "environment"]
+__all__ = ["PRESETS", "VISIBILITY_M", "WEATHERS", "Environment", "environment"]
 
 WEATHERS = ("clear", "haze", "rain")
 
@@ -46,7 +46,7 @@ class Environment:
             raise ValueError(f"weather must be one of {WEATHERS}, got {self.weather!r}")
 
     @classmethod
-    def preset(cls, name: str, weather: str = "clear") -> "Environment":
+    def preset(cls, name: str, weather: str = "clear") -> Environment:
         """Environment from a named light level (day, dusk, night)."""
         if name not in PRESETS:
             raise ValueError(f"unknown light preset {name!r}; choose from {tuple(PRESETS)}")
