@@ -227,7 +227,7 @@ class Bus:
     # -- receiving -----------------------------------------------------------------
     def subscribe(self, key_expr: str, capacity: int = 65536, inbox: Inbox | None = None) -> Inbox:
         """Subscribe; samples arrive as :class:`Received` in the returned inbox."""
-        box = inbox or Inbox(capacity)
+        box = inbox if inbox is not None else Inbox(capacity)
 
         def _on_sample(sample, _push=box._push):
             _push(Received(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
@@ -243,7 +243,7 @@ class Bus:
 
     def watch_presence(self, key_expr: str, capacity: int = 4096, inbox: Inbox | None = None) -> Inbox:
         """Liveliness subscriber with history; events arrive as :class:`PresenceEvent`."""
-        box = inbox or Inbox(capacity)
+        box = inbox if inbox is not None else Inbox(capacity)
 
         def _on_token(sample, _push=box._push):
             _push(PresenceEvent(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT, time.time_ns()))
