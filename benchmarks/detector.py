@@ -44,13 +44,22 @@ def frames(n=20):
 
 
 def cpu_peak_gflops(threads: int = 2) -> tuple[float, str]:
-    """fp32 peak: threads x GHz x 32 FLOP/cycle (Zen4: two 256-bit FMA pipes; AVX-512 is double-pumped)."""
-    mhz = 0.0
-    for line in Path("/proc/cpuinfo").read_text().splitlines():
+    """fp32 peak: threads x GHz x FLOP/cycle.
+
+    FLOP/cycle per core: 64 on an Intel Xeon with AVX-512 (two 512-bit FMA ports), 32 on AMD
+    Zen 4 (two 256-bit FMA pipes; AVX-512 double-pumped), 32 with AVX2 only. GHz is the
+    nominal clock that /proc/cpuinfo reports (turbo would raise the peak).
+    """
+    text = Path("/proc/cpuinfo").read_text()
+    mhz, model = 0.0, "unknown CPU"
+    for line in text.splitlines():
         if line.startswith("cpu MHz"):
             mhz = max(mhz, float(line.split(":")[1]))
+        elif line.startswith("model name"):
+            model = line.split(":", 1)[1].strip()
     ghz = mhz / 1e3 if mhz else 3.0
-    return threads * ghz * 32, f"{threads} cores x {ghz:.2f} GHz x 32 fp32 FLOP/cycle"
+    per_cycle = 64 if ("Intel" in model and " avx512f" in text) else 32
+    return threads * ghz * per_cycle, f"{model}: {threads} cores x {ghz:.2f} GHz x {per_cycle} fp32 FLOP/cycle"
 
 
 def count_gflop(card: dict) -> float | None:
