@@ -201,7 +201,9 @@ def _settings_and_site(args):
             site = load_site(args.site)
         except ConfigError as err:
             raise ValueError(str(err)) from None
-        settings, name = site.bus, site.site.name
+        from common.bus import tls_identity_from_env
+
+        settings, name = tls_identity_from_env(site.bus), site.site.name
     elif args.connect and args.site_name:
         settings, name = BusSettings(), args.site_name
     else:

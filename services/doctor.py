@@ -129,7 +129,9 @@ def run(args: argparse.Namespace) -> int:
     name = site.site.name
     print(f"[ ok ] config {args.site}: site {name}, {len(site.rooftops)} rooftops, {len(site.cameras)} cameras, "
           f"{len(site.radars)} radars", file=out)
-    settings = site.bus.model_copy(update={"connect_timeout_ms": 3000, **({"connect": list(args.connect)}
+    from common.bus import tls_identity_from_env
+
+    settings = tls_identity_from_env(site.bus).model_copy(update={"connect_timeout_ms": 3000, **({"connect": list(args.connect)}
                                                                        if args.connect else {})})
     try:
         bus = Bus(settings).open()

@@ -9,7 +9,7 @@ import sys
 import time
 
 from common import exitcodes
-from common.bus import Bus, BusUnavailable, stop_event_on_signals
+from common.bus import Bus, BusUnavailable, stop_event_on_signals, tls_identity_from_env
 from common.config import ConfigError
 from common.logs import kv, setup_logging
 from services.sim.progress import ProgressBar
@@ -76,7 +76,8 @@ def run_play(args: argparse.Namespace) -> int:
     if player is None:
         return exitcodes.BAD_CONFIG
     site = player.scenario.site
-    settings = site.bus if not args.connect else site.bus.model_copy(update={"connect": list(args.connect)})
+    bus_settings = tls_identity_from_env(site.bus)
+    settings = bus_settings if not args.connect else bus_settings.model_copy(update={"connect": list(args.connect)})
     stop = stop_event_on_signals()
     bar = None if args.no_progress else ProgressBar(f"play {player.scenario.name}")
     try:

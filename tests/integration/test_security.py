@@ -333,9 +333,6 @@ def test_secure_stack_fuses_real_rooftops_and_ignores_a_spoofing_one(secure, ses
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="KNOWN GAP (alerts CLI): it builds its bus from the site file without "
-                   "services.common_args.apply_bus_overrides / common.bus.tls_identity_from_env, so UAVFUSE_TLS_CERT "
-                   "is ignored and it presents the site's (router) certificate, which the ACL gives no rights")
 def test_alerts_cli_with_its_own_certificate_shows_alerts(secure, sessions):
     from common.codec import encode
     from common.messages import Alert
