@@ -185,6 +185,11 @@ def _demo_md(d: dict) -> list[str]:
           "| figure | value | target / peer |", "|---|---:|---:|"]
     md += [f"| {a} | {b} | {c} |" for a, b, c in rows]
     cpu = sorted(d["cpu_share_of_one_core"].items(), key=lambda kv: -kv[1])
+    slow = max((x for x in (cam.get("p50_ms"), rad.get("p50_ms")) if x is not None), default=None)
+    if slow is not None and lat.get("p50") is not None:
+        md += ["", (f"An alert cannot leave before the detections it fuses arrive: the slower agent's capture -> "
+                    f"detections p50 is {slow:.0f} ms against the alerts' {lat['p50']:.0f} ms, so most of the "
+                    "latency is the agents' own; the p99 follows the agents' tails, which grow with the load.")]
     return [*md, "", "CPU share of one core per process over the playback (the budget): "
             + ", ".join(f"{k} {v:.2f}" for k, v in cpu) + ".", "",
             f"Agents' drop/late/reject counters: {json.dumps(drops) if drops else 'all zero'}.", ""]
@@ -239,7 +244,9 @@ def _ingest_md(g: dict) -> list[str]:
         md += [(f"Where a fusion message's time goes (the same messages replayed in one process through `decode` and "
                 f"the real engine at {c['rate_per_s']:,.0f} msgs/s of capture time, thread CPU): decode "
                 f"{c['decode']:.0f} us, admit {c['admit']:.0f} us, engine steps {c['step']:.0f} us per message; "
-                f"{c['total']:.0f} us in all, i.e. at most {1e6 / c['total']:,.0f} msgs/s on one free core."), ""]
+                f"{c['total']:.0f} us in all, i.e. at most {1e6 / c['total']:,.0f} msgs/s on one free core.")
+               + (f" Half the raw rate would leave {2e6 / g['raw_per_s_median']:.0f} us per message for decoding, "
+                  "admitting and fusing it." if g.get("raw_per_s_median") else ""), ""]
     return md
 
 
