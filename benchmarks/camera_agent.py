@@ -47,7 +47,9 @@ SITE = ROOT / "deploy" / "sites" / "demo.toml"
 CAMERA = "west-cam1"
 
 
-def render_jpegs(n: int = 6) -> list[bytes]:
+def render_jpegs(n: int = 40) -> list[bytes]:
+    """``n`` frames at 10 fps of three targets swaying sinusoidally (2 m, period n frames), so the
+    cycle wraps smoothly and accelerations stay physical (under 5 m/s^2 at n = 40)."""
     from simulators.camera_render import render_frame
     from simulators.environment import Environment
     from simulators.targets import TargetState, draw_params
@@ -57,12 +59,15 @@ def render_jpegs(n: int = 6) -> list[bytes]:
     specs = [("quadrotor", [-4.0, -1.5, 40.0]), ("helicopter", [5.0, -3.0, 70.0]), ("bird", [1.0, -0.5, 25.0])]
     params = [draw_params(c, rng) for c, _ in specs]
     out = []
+    w = 2 * np.pi / (n * 0.1)
     for k in range(n):
+        t = 0.1 * k
+        dx, vx = 2.0 * np.sin(w * t), 2.0 * w * np.cos(w * t)
         states = []
         for i, ((_, p_cam), par) in enumerate(zip(specs, params)):
-            p = cam.position_enu_m + cam.R_enu_from_cam @ (np.array(p_cam) + np.array([0.4 * k, 0.0, 0.0]))
-            states.append(TargetState(i + 1, par, 0.1 * k, p, np.array([4.0, 0.0, 0.0])))
-        img, _ = render_frame(cam, states, Environment.preset("day"), 0.1 * k, rng)
+            p = cam.position_enu_m + cam.R_enu_from_cam @ (np.array(p_cam) + np.array([dx, 0.0, 0.0]))
+            states.append(TargetState(i + 1, par, t, p, cam.R_enu_from_cam @ np.array([vx, 0.0, 0.0])))
+        img, _ = render_frame(cam, states, Environment.preset("day"), t, rng)
         _, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 90])
         out.append(buf.tobytes())
     return out
@@ -233,7 +238,7 @@ def main() -> int:
     st = a["stages_ms_median"]
     c, o = b["closed_loop"], b["open_loop"]
     md = ["## camera_agent", "",
-          (f"Whole camera pipeline, single camera `{CAMERA}` (1280x720, simulator frames, three targets, JPEG "
+          (f"Whole camera pipeline, single camera `{CAMERA}` (1280x720, 40 simulator frames of three targets swaying, cycled; JPEG "
            f"~{res['jpeg_kb_mean']:.0f} kB), model `{a['model']}` at input {a['input_size_hw'][0]}x"
            f"{a['input_size_hw'][1]}, onnxruntime 2 threads. Load average at start {load[0]:.1f} (shared "
            "machine: other engineers' jobs run alongside, so these are upper bounds on time)."), "",

@@ -22,6 +22,7 @@ from collections import deque
 from pathlib import Path
 from typing import Protocol
 
+import cv2
 import numpy as np
 
 from common import exitcodes, keys
@@ -49,6 +50,22 @@ class DetectorLike(Protocol):
         ...
 
 
+def merge_duplicates(boxes_px: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.ndarray:
+    """Indices kept by class-agnostic NMS (highest score first).
+
+    A per-class NMS (the detector's) leaves one box per class on an object the model is unsure
+    about; tracking and fusion want one detection per object, whose ``class_probs`` already spread
+    over every class. ``iou_threshold >= 1`` keeps everything.
+    """
+    if len(boxes_px) == 0 or iou_threshold >= 1.0:
+        return np.arange(len(boxes_px))
+    xywh = np.column_stack([boxes_px[:, :2], boxes_px[:, 2:] - boxes_px[:, :2]]).astype(np.float32)
+    shifted = (scores.astype(np.float32) + 1.0).tolist()  # > 0: NMSBoxes drops scores at its threshold
+    idx = cv2.dnn.NMSBoxes(xywh.tolist(), shifted, 0.0, float(iou_threshold))
+    idx = np.asarray(idx, int).ravel()
+    return idx[np.argsort(-scores[idx], kind="stable")]
+
+
 class CameraAgent:
     """Detector + tracker + message building for one camera; I/O is passed to :meth:`run`.
 
@@ -60,10 +77,12 @@ class CameraAgent:
     tracker : DeepSORT tracker (a fresh default one if None).
     publish_appearance : include each detection's appearance vector in the message.
     preview : optional writer of annotated frames.
+    agnostic_nms_iou : class-agnostic NMS before tracking (see :func:`merge_duplicates`).
     """
 
     def __init__(self, site: SiteConfig, camera_id: str, detector: DetectorLike, tracker: Tracker | None = None,
-                 publish_appearance: bool = True, preview: PreviewWriter | None = None):
+                 publish_appearance: bool = True, preview: PreviewWriter | None = None,
+                 agnostic_nms_iou: float = 0.45):
         cam = site.camera(camera_id)
         self.site_name = site.site.name
         self.rooftop = cam.rooftop
@@ -76,6 +95,7 @@ class CameraAgent:
         self.tracker = tracker or Tracker(TrackerParams())
         self.publish_appearance = publish_appearance
         self.preview = preview
+        self.agnostic_nms_iou = float(agnostic_nms_iou)
         self.rejects = RejectCounter(log)
         self.key_detections = keys.detections(self.site_name, self.rooftop, "camera", camera_id)
         self.key_frames = keys.frames(self.site_name, self.rooftop, "camera", camera_id)
@@ -105,7 +125,9 @@ class CameraAgent:
         boxes, scores, probs = boxes[finite], scores[finite], probs[finite]
         boxes = np.clip(boxes, 0.0, [w, h, w, h])
         keep = (boxes[:, 2] > boxes[:, 0]) & (boxes[:, 3] > boxes[:, 1])
-        boxes, scores, probs = boxes[keep][:256], scores[keep][:256], probs[keep][:256]
+        boxes, scores, probs = boxes[keep], scores[keep], probs[keep]
+        keep = merge_duplicates(boxes, scores, self.agnostic_nms_iou)[:256]
+        boxes, scores, probs = boxes[keep], scores[keep], probs[keep]
         feats = describe_crops(frame.bgr, boxes)
         dets = [Detection(b, s, p, f) for b, s, p, f in zip(boxes, scores, probs, feats)]
         ids = self.tracker.step(dets, frame.stamp_ns * 1e-9)
@@ -237,6 +259,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--preview", default=None, metavar="DIR", help="write annotated frames to DIR")
     p.add_argument("--loop", action="store_true", help="restart a video file at its end")
     p.add_argument("--no-appearance", action="store_true", help="leave appearance vectors out of the messages")
+    p.add_argument("--agnostic-nms", type=float, default=0.45, metavar="IOU",
+                   help="class-agnostic NMS IoU before tracking (one detection per object; 1 disables)")
     p.add_argument("--status-every", type=float, default=5.0, help="seconds between status log lines")
 
 
@@ -263,7 +287,8 @@ def run(args: argparse.Namespace) -> int:
         log.error("cannot load detector %s", kv(model=model, error=err))
         return exitcodes.INPUT_UNAVAILABLE
     preview = PreviewWriter(args.preview) if args.preview else None
-    agent = CameraAgent(site, args.camera, detector, publish_appearance=not args.no_appearance, preview=preview)
+    agent = CameraAgent(site, args.camera, detector, publish_appearance=not args.no_appearance, preview=preview,
+                        agnostic_nms_iou=args.agnostic_nms)
     try:
         bus = Bus(site.bus).open()
     except BusUnavailable as err:

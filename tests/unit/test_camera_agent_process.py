@@ -130,3 +130,21 @@ def test_default_model_is_the_shipped_detector_int8_first(tmp_path, monkeypatch)
     assert agent_mod.default_model_path() == tmp_path / "yolo-int8.onnx"
     monkeypatch.setenv("UAVFUSE_CAMERA_MODEL", "/somewhere/else.onnx")
     assert str(agent_mod.default_model_path()) == "/somewhere/else.onnx"
+
+
+def test_class_agnostic_merge_keeps_one_detection_per_object(site):
+    from services.camera.agent import merge_duplicates
+
+    boxes = np.array([[521, 315, 539, 320], [521, 316, 539, 321], [700, 300, 720, 312], [0, 0, 5, 5]], float)
+    scores = np.array([0.45, 0.50, 0.8, 0.3])
+    assert merge_duplicates(boxes, scores, 0.45).tolist() == [2, 1, 3]
+    assert sorted(merge_duplicates(boxes, scores, 1.0).tolist()) == [0, 1, 2, 3]
+
+    class Dup:
+        def detect(self, bgr):  # the same object reported once per class by a per-class NMS
+            b = np.array([[100, 100, 130, 120], [101, 100, 131, 121]], float)
+            return _Out(b, np.array([0.5, 0.6]), np.array([[0.5, 0.4, 0.1], [0.45, 0.5, 0.05]]), np.array([0, 1]))
+
+    msg = CameraAgent(site, "west-cam1", Dup()).process(Frame(np.zeros((720, 1280, 3), np.uint8), 1, 0))
+    assert len(msg.detections) == 1 and msg.detections[0].score == pytest.approx(0.6)
+    assert msg.detections[0].class_scores["quadrotor"] == pytest.approx(0.5)
