@@ -11,7 +11,7 @@ Two figures, each beside its peer measured in the same run:
    CPU share of one core (the budget), and whether playback kept real time (ticks skipped,
    worst lag, playback wall time against the scenario's duration). Target p99 <= 150 ms.
 2. **Fusion ingest rate vs raw zenoh-python.** A real ``uavfuse router``; a flood publisher
-   process (:mod:`benchmarks.e2e.probe`) putting valid ``CameraDetections`` /
+   process (:mod:`benchmarks.e2e.probe`, driven by :mod:`benchmarks.e2e.ladders`) putting valid ``CameraDetections`` /
    ``RadarDetections`` for the site's sensors, stamped at send time, at increasing rates; the
    subscriber is either the real ``uavfuse fusion`` process (its processing rate read from its
    own status queryable ``keys.fusion(site, "status")``: ``rates.messages_per_s``, which the
@@ -316,7 +316,7 @@ def main(argv: list[str] | None = None) -> int:
 
         site_path = Path(load_scenario(scenario).site_path).resolve()
         rates = [int(x) for x in a.rates.split(",")]
-        from benchmarks.e2e.probe import run_ingest
+        from benchmarks.e2e.ladders import run_ingest
 
         r["ingest"] = run_ingest(site_path, rates, a.step_s, a.repeats)
     r["load_1min_after"] = os.getloadavg()[0]
