@@ -185,11 +185,11 @@ def _demo_md(d: dict) -> list[str]:
           "| figure | value | target / peer |", "|---|---:|---:|"]
     md += [f"| {a} | {b} | {c} |" for a, b, c in rows]
     cpu = sorted(d["cpu_share_of_one_core"].items(), key=lambda kv: -kv[1])
-    slow = max((x for x in (cam.get("p50_ms"), rad.get("p50_ms")) if x is not None), default=None)
-    if slow is not None and lat.get("p50") is not None:
-        md += ["", (f"An alert cannot leave before the detections it fuses arrive: the slower agent's capture -> "
-                    f"detections p50 is {slow:.0f} ms against the alerts' {lat['p50']:.0f} ms, so most of the "
-                    "latency is the agents' own; the p99 follows the agents' tails, which grow with the load.")]
+    if lat.get("p50") is not None and (cam.get("p50_ms") is not None or rad.get("p50_ms") is not None):
+        md += ["", (f"An alert leaves only after the detections it fuses arrive: the agents' own capture -> detections "
+                    f"p50 is {_f(cam.get('p50_ms'))} ms (camera) and {_f(rad.get('p50_ms'))} ms (radar) against the "
+                    f"alerts' {lat['p50']:.0f} ms, so most of the latency is the agents'; the p99 follows the agents' "
+                    "tails, which grow with the machine's load.")]
     return [*md, "", "CPU share of one core per process over the playback (the budget): "
             + ", ".join(f"{k} {v:.2f}" for k, v in cpu) + ".", "",
             f"Agents' drop/late/reject counters: {json.dumps(drops) if drops else 'all zero'}.", ""]
