@@ -43,7 +43,7 @@ def machine() -> str:
 
 def main(argv: list[str]) -> int:
     only = set(argv)
-    scripts = sorted(p.stem for p in HERE.glob("*.py") if p.stem not in ("run", "__init__"))
+    scripts = sorted(p.stem for p in HERE.glob("*.py") if p.stem != "run" and not p.stem.startswith("_"))
     scripts.sort(key=lambda s: ORDER.index(s) if s in ORDER else len(ORDER))
     failed = []
     for name in scripts:

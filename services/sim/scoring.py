@@ -209,7 +209,8 @@ def score_run(scenario, t0_ns: int, truth_records: list[dict], recorded: list[di
             counts[typ] += 1
         elif typ == "alert":
             alerts.append(rec["msg"])
-            arrivals["alert"].append((rec["arrival_ns"] - rec["msg"]["stamp_ns"]) / 1e6)
+            if rec["msg"].get("event") != "lost":  # 'lost' is raised on purpose seconds after the last capture
+                arrivals["alert"].append((rec["arrival_ns"] - rec["msg"]["stamp_ns"]) / 1e6)
             counts[typ] += 1
         elif typ == "track_list":
             counts[typ] += 1
