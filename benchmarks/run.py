@@ -38,16 +38,17 @@ def machine() -> str:
     import onnxruntime
 
     return (f"- CPU: {cpu} ({os.cpu_count()} cores; {flags})\n- Python {platform.python_version()}, numpy "
-            f"{numpy.__version__}, onnxruntime {onnxruntime.__version__}\n- Run: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}\n")
+            f"{numpy.__version__}, onnxruntime {onnxruntime.__version__}\n- Assembled: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}\n")
 
 
 def main(argv: list[str]) -> int:
-    only = set(argv)
+    assemble_only = "--assemble-only" in argv  # rebuild BENCHMARKS.md from the last fragments
+    only = set(a for a in argv if not a.startswith("--"))
     scripts = sorted(p.stem for p in HERE.glob("*.py") if p.stem != "run" and not p.stem.startswith("_"))
     scripts.sort(key=lambda s: ORDER.index(s) if s in ORDER else len(ORDER))
     failed = []
     for name in scripts:
-        if only and name not in only:
+        if assemble_only or (only and name not in only):
             continue
         print(f"== benchmark {name}", flush=True)
         env = {**os.environ, "PYTHONPATH": str(ROOT)}
@@ -55,7 +56,9 @@ def main(argv: list[str]) -> int:
         if rc != 0:
             failed.append(name)
     parts = ["# Benchmarks\n", "Written by `make bench` (`benchmarks/run.py`). Timings are medians over repeated "
-             "runs on a noisy shared machine; compare ratios measured in the same run.\n", "## Machine\n", machine()]
+             "runs on a noisy shared machine; compare ratios measured in the same run. Each area's "
+             "section comes from that area's last run (its own timestamp and load are in the section); "
+             "the peer in each section was measured in the same run as uavfuse's figure.\n", "## Machine\n", machine()]
     for name in scripts:
         frag = HERE / "results" / f"{name}.md"
         if frag.exists():
