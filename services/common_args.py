@@ -15,6 +15,8 @@ __all__ = ["add_service_arguments", "load_site_or_exit", "apply_bus_overrides"]
 def add_service_arguments(p: argparse.ArgumentParser, site_required: bool = True) -> None:
     p.add_argument("--site", required=site_required, help="site configuration TOML (env UAVFUSE_SITE)")
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+    p.add_argument("--metrics-port", type=int, default=None, metavar="PORT",
+                   help="serve Prometheus metrics on this port (off by default)")
     p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
                    help="override the bus endpoints, e.g. tcp/127.0.0.1:7447 (repeatable)")
     p.add_argument("--tls-cert", default=None, metavar="FILE",

@@ -190,6 +190,10 @@ def run(args: argparse.Namespace) -> int:
             alerts_pub = bus.publisher(keys.fusion(name, "alerts"), fanout=True)
             tracks_pub = bus.publisher(keys.fusion(name, "tracks"), fanout=True)
             svc.refresh_status(0)
+            if args.metrics_port:
+                from services.metrics import start_metrics_endpoint
+
+                start_metrics_endpoint(args.metrics_port, "fusion", lambda: json.loads(svc.answer_status("", "")))
             bus.declare_presence(keys.fusion(name, "service"))
             log.info("fusion up %s", kv(site=name, history=db_path, next_alert_id=first_alert, rule=site.fusion.rule,
                                         sensors=len(engine.suite.kind_of)))

@@ -166,6 +166,11 @@ def _run_agent(args: argparse.Namespace) -> int:
         bus.serve(keys.status(name, radar.rooftop, "radar", radar.id),
                   lambda _k, _p: json.dumps(agent.status(inbox.dropped if inbox else 0)).encode(), name="status")
         pub = bus.publisher(k_out)
+        if getattr(args, "metrics_port", None):
+            from services.metrics import start_metrics_endpoint
+
+            start_metrics_endpoint(args.metrics_port, f"radar-{radar.id}",
+                                   lambda: agent.status(inbox.dropped if inbox else 0))
         log.info("radar agent up %s", kv(radar=radar.id, listen=k_in if replay_files is None else args.replay,
                                         publish=k_out, model=agent.classifier.path if agent.classifier else None))
         if replay_files is None:
