@@ -192,7 +192,7 @@ class CameraAgent:
             if time.monotonic() >= next_status:
                 self._log_status()
                 next_status += status_every_s
-            frame = source.read(0.2)
+            frame = source.read(0.1)  # short: SIGTERM is noticed within 0.1 s
             if frame is None:
                 if source.ended:
                     log.info("source ended %s", kv(source=getattr(source, "spec", "?")))
@@ -306,6 +306,8 @@ def run(args: argparse.Namespace) -> int:
         log.error("source unavailable %s", kv(source=args.source, error=err))
         return exitcodes.INPUT_UNAVAILABLE
     finally:
+        t_stop = time.monotonic()
         if source is not None:
             source.close()
         bus.close()
+        log.info("camera agent stopped %s", kv(close_s=round(time.monotonic() - t_stop, 3)))

@@ -7,8 +7,8 @@ through a :class:`common.logs.RejectCounter`, counted in ``stats`` and recovered
 
 - :class:`ZenohFrameSource`: ``CameraFrame`` messages (JPEG) on the camera's ``frames`` key,
   decoded with :func:`common.codec.decode` then ``cv2.imdecode``; stamped with the message's
-  capture stamp. Only the newest waiting frame is processed; older ones are counted as
-  skipped.
+  capture stamp. When more than one frame waits behind the one being read, the agent has
+  fallen behind: only the newest is processed and the others are counted as skipped.
 - :class:`CaptureSource`: ``cv2.VideoCapture`` on a video file, an RTSP/HTTP URL or a device
   (``device:N``); stamped with the wall clock at read. Live sources are read on a thread of
   their own that keeps only the newest frame and reopens the stream with exponential backoff
@@ -78,17 +78,22 @@ class ZenohFrameSource:
         self.image_size_px = (int(image_size_px[0]), int(image_size_px[1]))
         self.rejects = rejects
         self._inbox = bus.subscribe(key, capacity=8)
+        self._pending: list = []
+        self.max_backlog = 1  # frames allowed to wait behind the one being read before we skip
         self._last_stamp_ns = -1
         self.stats = {"frames": 0, "skipped": 0}
 
     def read(self, timeout_s: float = 0.2) -> Frame | None:
-        item = self._inbox.get(timeout_s)
+        item = self._pending.pop(0) if self._pending else self._inbox.get(timeout_s)
         if item is None:
             return None
-        newer = self._inbox.drain()
-        if newer:  # we fell behind: process only the newest frame
+        newer = self._pending + self._inbox.drain()
+        self._pending = []
+        if len(newer) > self.max_backlog:  # we fell behind: process only the newest frame
             self.stats["skipped"] += len(newer)
             item = newer[-1]
+        else:  # one frame of jitter is not falling behind: keep it for the next read
+            self._pending = newer
         try:
             msg = decode(item.payload, CameraFrame, max_bytes=FRAME_MAX_BYTES)
         except WireError as err:
@@ -166,7 +171,7 @@ class CaptureSource:
             raise SourceUnavailable(f"OpenCV cannot open video file {self.target}")
         fps = self._cap.get(cv2.CAP_PROP_FPS) if self._cap is not None else 0.0
         self.period_s = 1.0 / (fps if fps and 0 < fps <= 240 else fallback_fps)
-        self._next_due = time.monotonic()
+        self._next_due: float | None = None  # the file's clock starts at the first read
         self._newest: Frame | None = None
         self._cond = threading.Condition()
         self._thread = None
@@ -236,6 +241,8 @@ class CaptureSource:
         if self.ended:
             self._stop.wait(timeout_s)
             return None
+        if self._next_due is None:
+            self._next_due = time.monotonic()
         wait = self._next_due - time.monotonic()
         if wait > timeout_s:
             self._stop.wait(timeout_s)

@@ -72,6 +72,10 @@ def test_zenoh_source_processes_only_the_newest_frame():
         bus.inbox._push(Received("k", _frame(k, 1_000 + k), 0))
     f = src.read(0.1)
     assert f.seq == 4 and src.stats["skipped"] == 4
+    # one frame of jitter (a single frame waiting behind) is not falling behind: both are read
+    for k in (5, 6):
+        bus.inbox._push(Received("k", _frame(k, 1_000 + k), 0))
+    assert [src.read(0.1).seq, src.read(0.1).seq] == [5, 6] and src.stats["skipped"] == 4
 
 
 def test_parse_source():
