@@ -82,8 +82,9 @@ class CameraAgent:
 
     def __init__(self, site: SiteConfig, camera_id: str, detector: DetectorLike, tracker: Tracker | None = None,
                  publish_appearance: bool = True, preview: PreviewWriter | None = None,
-                 agnostic_nms_iou: float = 0.45):
+                 agnostic_nms_iou: float = 0.45, metrics_port: int | None = None):
         cam = site.camera(camera_id)
+        self.metrics_port = metrics_port
         self.site_name = site.site.name
         self.rooftop = cam.rooftop
         self.camera_id = camera_id
@@ -184,6 +185,10 @@ class CameraAgent:
         self.source = source
         bus.declare_presence(self.key_presence)
         bus.serve(self.key_status, lambda _k, _p: json.dumps(self.status()).encode(), name="camera-status")
+        if self.metrics_port:
+            from services.metrics import start_metrics_endpoint
+
+            start_metrics_endpoint(self.metrics_port, f"camera-{self.camera_id}", self.status)
         publisher = bus.publisher(self.key_detections)
         log.info("camera agent up %s", kv(camera=self.camera_id, detections=self.key_detections,
                                           presence=self.key_presence))
@@ -288,7 +293,7 @@ def run(args: argparse.Namespace) -> int:
         return exitcodes.INPUT_UNAVAILABLE
     preview = PreviewWriter(args.preview) if args.preview else None
     agent = CameraAgent(site, args.camera, detector, publish_appearance=not args.no_appearance, preview=preview,
-                        agnostic_nms_iou=args.agnostic_nms)
+                        agnostic_nms_iou=args.agnostic_nms, metrics_port=args.metrics_port)
     try:
         bus = Bus(site.bus).open()
     except BusUnavailable as err:

@@ -105,7 +105,10 @@ class ZenohFrameSource:
         if msg.stamp_ns <= self._last_stamp_ns:
             self.rejects.reject("out_of_order", f"stamp {msg.stamp_ns} <= {self._last_stamp_ns}", source=item.key)
             return None
-        bgr = cv2.imdecode(np.frombuffer(msg.jpeg, np.uint8), cv2.IMREAD_COLOR)
+        try:  # imdecode returns None for most garbage but raises on some (an empty buffer)
+            bgr = cv2.imdecode(np.frombuffer(msg.jpeg, np.uint8), cv2.IMREAD_COLOR) if msg.jpeg else None
+        except cv2.error:
+            bgr = None
         if bgr is None:
             self.rejects.reject("corrupt_image", f"{len(msg.jpeg)} bytes do not decode", source=item.key)
             return None

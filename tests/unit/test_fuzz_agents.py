@@ -90,9 +90,6 @@ def test_frames_that_are_not_usable_images_are_rejected_and_counted(payload):
         assert frame.bgr.shape == (H, W, 3) and rejects.total == 0
 
 
-@pytest.mark.xfail(strict=True, raises=cv2.error, reason="KNOWN DEFECT (camera frame source): an empty jpeg field "
-                   "makes cv2.imdecode raise instead of returning None, and ZenohFrameSource.read is called outside "
-                   "the agent loop's try, so one such frame stops the camera agent")
 def test_a_frame_with_an_empty_jpeg_is_rejected_not_raised():
     bus, rejects = _InboxBus(), RejectCounter(__import__("logging").getLogger("fuzz"))
     src = ZenohFrameSource(bus, "k", CAM.id, CAM.image_size_px, rejects)
