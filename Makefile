@@ -22,7 +22,7 @@ demo: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) -m pip install -q --disable-pip-version-check -e '.[bench]'
-	$(PY) -m benchmarks.run
+	$(PY) -m tests.benchmarks.run
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check common services simulators tests

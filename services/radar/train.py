@@ -6,7 +6,7 @@ A small MLP (features -> 32 -> 32 -> 3) with the feature standardisation and a
 calibration temperature folded into the exported graph, so the ONNX model maps raw
 feature vectors (:func:`services.radar.classifier.feature_vector`) to probabilities.
 80 % of the samples train, 20 % (never seen by the optimiser) fit the temperature by
-minimising their negative log-likelihood. The evaluation set of ``benchmarks/radar.py``
+minimising their negative log-likelihood. The evaluation set of ``tests/benchmarks/radar.py``
 uses another seed and is never trained on. torch is used here only, never at runtime.
 """
 

@@ -1,6 +1,6 @@
 """``make bench``: run every benchmark script, then assemble BENCHMARKS.md.
 
-Each ``benchmarks/<area>.py`` is run as its own process (so one area's imports and
+Each ``tests/benchmarks/<area>.py`` is run as its own process (so one area's imports and
 threads do not disturb another's timings) and must write ``results/<area>.md``; this
 script prepends the machine description and concatenates the fragments in order.
 """
@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-ROOT = HERE.parent
+ROOT = HERE.parents[1]
 ORDER = ["camera_render", "detector", "tracker", "radar", "fusion", "bus", "end_to_end"]
 
 
@@ -55,7 +55,7 @@ def main(argv: list[str]) -> int:
         rc = subprocess.call([sys.executable, str(HERE / f"{name}.py")], cwd=ROOT, env=env)
         if rc != 0:
             failed.append(name)
-    parts = ["# Benchmarks\n", "Written by `make bench` (`benchmarks/run.py`). Timings are medians over repeated "
+    parts = ["# Benchmarks\n", "Written by `make bench` (`tests/benchmarks/run.py`). Timings are medians over repeated "
              "runs on a noisy shared machine; compare ratios measured in the same run. Each area's "
              "section comes from that area's last run (its own timestamp and load are in the section); "
              "the peer in each section was measured in the same run as uavfuse's figure.\n", "## Machine\n", machine()]

@@ -17,7 +17,7 @@ from the shared sensor models with noise (``services.evaluation.synthetic``).
 Both are scored by GOSPA (c = 10 m, p = 2) against the truth at every window, on the
 confirmed tracks. Writes ``results/fusion.json`` and ``results/fusion.md``.
 
-Run: ``.venv/bin/python benchmarks/fusion.py [--quick]`` (needs the ``bench`` extra).
+Run: ``.venv/bin/python tests/benchmarks/fusion.py [--quick]`` (needs the ``bench`` extra).
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):  # one
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from common.config import validate_site
@@ -46,7 +46,7 @@ from services.fusion.data_association import pair_camera_rays
 from services.fusion.engine import build_engine
 from services.fusion.observations import camera_observations, radar_observations
 
-RESULTS = ROOT / "benchmarks" / "results"
+RESULTS = ROOT / "tests" / "benchmarks" / "results"
 T0 = 1_700_000_000_000_000_000
 TICK_NS = 100_000_000
 WAVEFORM = {"carrier_hz": 10e9, "bandwidth_hz": 150e6, "chirp_duration_s": 32e-6, "chirp_interval_s": 40e-6,

@@ -1,7 +1,7 @@
-"""The fusion-ingest ladders of the end-to-end benchmark (``benchmarks/end_to_end.py``).
+"""The fusion-ingest ladders of the end-to-end benchmark (``tests/benchmarks/end_to_end.py``).
 
 :func:`run_ingest` starts a real ``uavfuse router`` and the flood publisher
-(:mod:`benchmarks.e2e.probe`), then, per repeat, a ladder of offered rates into the real
+(:mod:`tests.benchmarks.e2e.probe`), then, per repeat, a ladder of offered rates into the real
 ``uavfuse fusion`` process (:func:`fusion_ladder`, figures read from its status queryable)
 and the same ladder into the raw counting subscriber (:func:`raw_ladder`); the two
 subscribers never run at once, and share the router, the publisher and the payloads.
@@ -22,11 +22,11 @@ import threading
 import time
 from pathlib import Path
 
-from benchmarks.e2e.probe import per_message_costs
+from tests.benchmarks.e2e.probe import per_message_costs
 
 __all__ = ["fusion_ladder", "raw_ladder", "run_ingest"]
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 ENV = {**os.environ, "PYTHONPATH": str(ROOT), "PYTHONUNBUFFERED": "1"}
 MAX_PER_STEP = {"fusion": 60_000, "raw": 2_000_000}  # a saturated fusion step drains its backlog before the next
 SATURATED = 0.8  # a step is saturated when the subscriber takes less than this share of the send rate
@@ -223,7 +223,7 @@ def raw_ladder(flood: Child, endpoint: str, site_name: str, rates, step_s: float
     """The counting raw zenoh-python subscriber under the same flood."""
     from common import keys
 
-    sub = Child([sys.executable, "-m", "benchmarks.e2e.probe", "count", endpoint,
+    sub = Child([sys.executable, "-m", "tests.benchmarks.e2e.probe", "count", endpoint,
                  keys.all_detections(site_name)], tmp / f"count-{tag}.log")
     rows, saturated = [], 0
     try:
@@ -270,7 +270,7 @@ def run_ingest(site_path: Path, rates, step_s: float, repeats: int) -> dict:
     runs = []
     try:
         _wait_port(port)
-        flood = Child([sys.executable, "-m", "benchmarks.e2e.probe", "flood", endpoint, str(site_path)],
+        flood = Child([sys.executable, "-m", "tests.benchmarks.e2e.probe", "flood", endpoint, str(site_path)],
                       tmp / "flood.log")
         ready = flood.reply(60)
         if not ready.startswith("ready "):

@@ -3,17 +3,17 @@
 Separate processes on loopback TCP: the router (``uavfuse router``), the real fusion
 service (``uavfuse fusion``), and P publisher processes, each playing N/P rooftops (one
 camera + one radar per rooftop, both at 10 Hz, detections from the shared sensor models via
-:mod:`services.evaluation.synthetic`, the ring site of ``benchmarks/fusion.py``). This
+:mod:`services.evaluation.synthetic`, the ring site of ``tests/benchmarks/fusion.py``). This
 process subscribes to the alerts and samples the fusion process's RSS once a second.
 
 Reported: messages sent vs received by fusion (reliable BLOCK delivery: nothing may be
 missing), inbox drops, rejections and late messages; alerts received live vs in the
 history (none may be lost); capture -> alert latency p50/p99 at the subscriber; the fusion
 service's CPU share; RSS after warm-up and at the end (growth must stay under 10 %).
-The per-step fusion time is the engine benchmark's (``benchmarks/fusion.py``); the service
+The per-step fusion time is the engine benchmark's (``tests/benchmarks/fusion.py``); the service
 does not expose it.
 
-Run: ``.venv/bin/python benchmarks/load.py [--rooftops 20] [--targets 10] [--duration 60]
+Run: ``.venv/bin/python tests/benchmarks/load.py [--rooftops 20] [--targets 10] [--duration 60]
 [--publishers 4]``. Writes ``results/load.json`` and ``results/load.md``.
 """
 
@@ -29,9 +29,9 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
-RESULTS = ROOT / "benchmarks" / "results"
+RESULTS = ROOT / "tests" / "benchmarks" / "results"
 ENV = {**os.environ, "PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
 TICK_NS = 100_000_000
 
@@ -51,7 +51,7 @@ def _toml_value(v) -> str:
 
 
 def write_site(path: Path, n_rooftops: int, endpoint: str, db: Path) -> None:
-    from benchmarks.fusion import ring_site
+    from tests.benchmarks.fusion import ring_site
 
     site = ring_site(n_rooftops)
     site["bus"] = {"connect": [endpoint]}
@@ -64,7 +64,7 @@ def write_site(path: Path, n_rooftops: int, endpoint: str, db: Path) -> None:
 def publish(site_path: str, rooftops: list[str], n_targets: int, t_start_ns: int, t_end_ns: int, seed: int) -> int:
     import numpy as np
 
-    from benchmarks.fusion import make_targets
+    from tests.benchmarks.fusion import make_targets
     from common import keys
     from common.bus import Bus, stop_event_on_signals
     from common.codec import encode
@@ -229,7 +229,7 @@ def write_markdown(r: dict) -> None:
         (f"{r['rooftops']} rooftops x {r['targets']} targets, one camera + one radar per rooftop at 10 Hz, "
          f"{r['duration_s']:.0f} s through a real router into the real fusion service "
          f"({r['publisher_processes']} publisher processes; 1-min load average at the end {r['load_1min']:.1f} "
-         "on this shared 2-core machine). `benchmarks/load.py`.\n"),
+         "on this shared 2-core machine). `tests/benchmarks/load.py`.\n"),
         "| figure | value |", "|---|---:|",
         f"| messages sent / received by fusion | {r['messages_sent']} / {r['messages_received_by_fusion']} |",
         f"| detections per second into fusion | {r['detections_per_s']:.0f} |",

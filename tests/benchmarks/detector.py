@@ -9,7 +9,7 @@ Peer in the same run: a full-width YOLOv3-tiny (darknet cfg: 16..1024 channels, 
 heads) at 416x416, random weights (timing only), exported and run the same way.
 
 Writes ``results/detector.json`` and ``results/detector.md``.
-Run: ``.venv/bin/python benchmarks/detector.py`` (needs the ``train`` extra for the FLOP count).
+Run: ``.venv/bin/python tests/benchmarks/detector.py`` (needs the ``train`` extra for the FLOP count).
 """
 
 from __future__ import annotations
@@ -24,12 +24,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from services.camera.detector import OnnxDetector
 
-RESULTS = ROOT / "benchmarks" / "results"
+RESULTS = ROOT / "tests" / "benchmarks" / "results"
 MODEL = Path(sys.argv[1]).resolve() if len(sys.argv) > 1 else ROOT / "deploy" / "models" / "uavfuse-yolov3-tiny.onnx"
 N = int(os.environ.get("BENCH_N", "100"))
 

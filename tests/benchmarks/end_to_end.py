@@ -11,7 +11,7 @@ Two figures, each beside its peer measured in the same run:
    CPU share of one core (the budget), and whether playback kept real time (ticks skipped,
    worst lag, playback wall time against the scenario's duration). Target p99 <= 150 ms.
 2. **Fusion ingest rate vs raw zenoh-python.** A real ``uavfuse router``; a flood publisher
-   process (:mod:`benchmarks.e2e.probe`, driven by :mod:`benchmarks.e2e.ladders`) putting valid ``CameraDetections`` /
+   process (:mod:`tests.benchmarks.e2e.probe`, driven by :mod:`tests.benchmarks.e2e.ladders`) putting valid ``CameraDetections`` /
    ``RadarDetections`` for the site's sensors, stamped at send time, at increasing rates; the
    subscriber is either the real ``uavfuse fusion`` process (its processing rate read from its
    own status queryable ``keys.fusion(site, "status")``: ``rates.messages_per_s``, which the
@@ -22,9 +22,9 @@ Two figures, each beside its peer measured in the same run:
 The machine is shared: the 1-minute load average is recorded before and after, and the
 ingest ladder is repeated (``--repeats``) with medians quoted.
 
-    python benchmarks/end_to_end.py [--skip-demo] [--skip-ingest] [--repeats 2] [--step-s 3]
+    python tests/benchmarks/end_to_end.py [--skip-demo] [--skip-ingest] [--repeats 2] [--step-s 3]
 
-Writes ``benchmarks/results/end_to_end.json`` and ``end_to_end.md``.
+Writes ``tests/benchmarks/results/end_to_end.json`` and ``end_to_end.md``.
 """
 
 from __future__ import annotations
@@ -39,9 +39,9 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
-RESULTS = ROOT / "benchmarks" / "results"
+RESULTS = ROOT / "tests" / "benchmarks" / "results"
 ENV = {**os.environ, "PYTHONPATH": str(ROOT), "PYTHONUNBUFFERED": "1"}
 SCENARIO = ROOT / "deploy" / "scenarios" / "city-demo.toml"
 RATES = (250, 1000, 2000, 3000, 4000, 6000, 8000, 16000, 0)  # messages/s offered; 0: as fast as the publisher can
@@ -252,7 +252,7 @@ def _ingest_md(g: dict) -> list[str]:
 
 def write_markdown(r: dict) -> str:
     md = ["## End to end", "",
-          (f"`benchmarks/end_to_end.py`, run {r['run_utc']}; 1-minute load average {r['load_1min_before']:.1f} "
+          (f"`tests/benchmarks/end_to_end.py`, run {r['run_utc']}; 1-minute load average {r['load_1min_before']:.1f} "
            f"before, {r['load_1min_after']:.1f} after, on this shared {os.cpu_count()}-core machine."), ""]
     if r.get("demo"):
         md += _demo_md(r["demo"])
@@ -316,7 +316,7 @@ def main(argv: list[str] | None = None) -> int:
 
         site_path = Path(load_scenario(scenario).site_path).resolve()
         rates = [int(x) for x in a.rates.split(",")]
-        from benchmarks.e2e.ladders import run_ingest
+        from tests.benchmarks.e2e.ladders import run_ingest
 
         r["ingest"] = run_ingest(site_path, rates, a.step_s, a.repeats)
     r["load_1min_after"] = os.getloadavg()[0]

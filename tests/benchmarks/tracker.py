@@ -8,7 +8,7 @@ IoU gate 0.7, max age 3 s = 30 frames at the nominal 10 fps). The peer counts ti
 frames; ours uses the capture stamps. Scores by motmetrics (IoU >= 0.5). Writes
 ``results/tracker.json`` and ``results/tracker.md``.
 
-Run: ``.venv/bin/python benchmarks/tracker.py`` (needs the ``bench`` extra).
+Run: ``.venv/bin/python tests/benchmarks/tracker.py`` (needs the ``bench`` extra).
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from common.config import load_site
@@ -36,7 +36,7 @@ from services.camera.deepsort import TrackerParams
 from services.camera.tracking_eval import detections_for, run_deepsort, score
 from services.camera.tracking_sequences import crossing_bounce, crossing_pass, multi_target
 
-RESULTS = ROOT / "benchmarks" / "results"
+RESULTS = ROOT / "tests" / "benchmarks" / "results"
 FAMILIES = {
     "crossing_bounce": (crossing_bounce, range(1, 9)),
     "crossing_pass": (crossing_pass, range(1, 9)),

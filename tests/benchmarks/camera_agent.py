@@ -29,7 +29,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from common import keys
@@ -42,7 +42,7 @@ from services.camera.agent import CameraAgent, default_model_path
 from services.camera.frame_source import Frame
 from tests.conftest import free_port, start_router, stop_process, uavfuse_cmd
 
-RESULTS = ROOT / "benchmarks" / "results"
+RESULTS = ROOT / "tests" / "benchmarks" / "results"
 SITE = ROOT / "deploy" / "sites" / "demo.toml"
 CAMERA = "west-cam1"
 

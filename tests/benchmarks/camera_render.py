@@ -7,7 +7,7 @@ same run, the same frame with fresh full-frame Gaussian noise drawn per frame by
 (``rng.standard_normal``) instead of the renderer's noise bank. Writes
 ``results/camera_render.json`` and ``results/camera_render.md``.
 
-Run: ``.venv/bin/python benchmarks/camera_render.py``.
+Run: ``.venv/bin/python tests/benchmarks/camera_render.py``.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from common.config import load_site
@@ -29,7 +29,7 @@ from simulators.camera_render import render_frame
 from simulators.environment import Environment
 from simulators.targets import TargetState, draw_params
 
-RESULTS = ROOT / "benchmarks" / "results"
+RESULTS = ROOT / "tests" / "benchmarks" / "results"
 N = 60
 
 

@@ -14,7 +14,7 @@ rate is counted at the subscriber between its first and last sample.
   Bus's cost is: copying out vs its queue and worker thread.
 
 Sizes: 200 B (an alert), 2 kB (a detections message), 20 kB, 200 kB (a JPEG frame) and
-3 MB (a radar dwell). Writes ``benchmarks/results/bus.json`` and ``bus.md``.
+3 MB (a radar dwell). Writes ``tests/benchmarks/results/bus.json`` and ``bus.md``.
 
     python -m benchmarks.bus [--seconds 2] [--sizes 200,2000,...]
 """
@@ -34,7 +34,7 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-ROOT = HERE.parent
+ROOT = HERE.parents[1]
 KEY = "uavfuse/bench/roof/camera/c0/detections"
 SIZES = (200, 2_000, 20_000, 200_000, 3_000_000)
 

@@ -1,6 +1,6 @@
-"""Child processes of the fusion-ingest probe (driven by :mod:`benchmarks.e2e.ladders`).
+"""Child processes of the fusion-ingest probe (driven by :mod:`tests.benchmarks.e2e.ladders`).
 
-Two child roles (``python -m benchmarks.e2e.probe ROLE ...``), both clients of the router:
+Two child roles (``python -m tests.benchmarks.e2e.probe ROLE ...``), both clients of the router:
 
 * ``flood`` -- the publisher. Builds one valid :class:`CameraDetections` or
   :class:`RadarDetections` template per sensor of the site (detections of a few targets over
@@ -225,7 +225,7 @@ def main(argv: list[str]) -> int:
         return role_flood(argv[1], argv[2])
     if argv[:1] == ["count"]:
         return role_count(argv[1], argv[2])
-    print("usage: python -m benchmarks.e2e.probe flood ENDPOINT SITE | count ENDPOINT KEY_EXPR", file=sys.stderr)
+    print("usage: python -m tests.benchmarks.e2e.probe flood ENDPOINT SITE | count ENDPOINT KEY_EXPR", file=sys.stderr)
     return 2
 
 

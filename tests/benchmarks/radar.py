@@ -11,8 +11,8 @@
   angle errors; per-class recall/precision written to
   ``deploy/models/radar_recall_precision.json`` for the fusion recall/accuracy rules.
 
-Run: ``.venv/bin/python benchmarks/radar.py [--n-eval 900] [--cache FILE.pkl] [--repeats 40] [--skip-accuracy | --skip-performance]``.
-Writes ``benchmarks/results/radar.json`` and ``benchmarks/results/radar.md``.
+Run: ``.venv/bin/python tests/benchmarks/radar.py [--n-eval 900] [--cache FILE.pkl] [--repeats 40] [--skip-accuracy | --skip-performance]``.
+Writes ``tests/benchmarks/results/radar.json`` and ``tests/benchmarks/results/radar.md``.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np
 import scipy.signal
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from common.config import load_site
@@ -47,7 +47,7 @@ from simulators.targets import TargetState, draw_params
 
 CLASSES = ("helicopter", "quadrotor", "bird")
 SNR_BINS = [-np.inf, 0, 5, 10, 15, 20, 30, np.inf]
-RESULTS = ROOT / "benchmarks" / "results"
+RESULTS = ROOT / "tests" / "benchmarks" / "results"
 
 
 def _median_ms(f, n):
@@ -303,7 +303,7 @@ def main() -> int:
         acc = accuracy(samples, clf, gates)
         paper = paper_ranges(clf)
         table = {"recall": acc["recall"], "precision": acc["precision"],
-                 "source": "benchmarks/radar.py on held-out simulated dwells (seed 2), SNR above the micro-Doppler gate"}
+                 "source": "tests/benchmarks/radar.py on held-out simulated dwells (seed 2), SNR above the micro-Doppler gate"}
         (ROOT / "deploy" / "models" / "radar_recall_precision.json").write_text(json.dumps(table, indent=2) + "\n")
     (RESULTS / "radar.json").write_text(json.dumps({"performance": perf, "accuracy": acc, "paper_ranges": paper},
                                                    indent=2) + "\n")

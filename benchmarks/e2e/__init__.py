@@ -1,1 +1,0 @@
-"""Helpers of benchmarks/end_to_end.py (a folder, so that `make bench` does not run them as benchmarks)."""
