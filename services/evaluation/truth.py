@@ -25,25 +25,30 @@ import numpy as np
 __all__ = ["RunRecords", "TruthTracks", "read_records", "read_truth"]
 
 
-def read_truth(path: str | Path) -> tuple[dict, list[dict]]:
-    """Read a truth file -> (header, tick records in file order)."""
-    header: dict = {}
-    records: list[dict] = []
+def _json_lines(path: str | Path):
+    """Yield (line number, parsed object) for each non-blank line; ValueError names the bad line."""
     with open(path, encoding="utf-8") as f:
         for n, line in enumerate(f, 1):
             line = line.strip()
             if not line:
                 continue
             try:
-                obj = json.loads(line)
+                yield n, json.loads(line)
             except json.JSONDecodeError as e:
                 raise ValueError(f"{path}:{n}: not JSON ({e})") from None
-            if obj.get("header"):
-                header = obj
-            elif "stamp_ns" in obj and "targets" in obj:
-                records.append(obj)
-            else:
-                raise ValueError(f"{path}:{n}: not a truth record (needs stamp_ns and targets)")
+
+
+def read_truth(path: str | Path) -> tuple[dict, list[dict]]:
+    """Read a truth file -> (header, tick records in file order)."""
+    header: dict = {}
+    records: list[dict] = []
+    for n, obj in _json_lines(path):
+        if obj.get("header"):
+            header = obj
+        elif "stamp_ns" in obj and "targets" in obj:
+            records.append(obj)
+        else:
+            raise ValueError(f"{path}:{n}: not a truth record (needs stamp_ns and targets)")
     return header, records
 
 
@@ -61,29 +66,21 @@ class RunRecords:
 def read_records(path: str | Path) -> RunRecords:
     """Read alerts (``uavfuse alerts --json``) or a recorder file (see module doc)."""
     out = RunRecords([], [], [], [], {})
-    with open(path, encoding="utf-8") as f:
-        for n, line in enumerate(f, 1):
-            line = line.strip()
-            if not line:
-                continue
-            try:
-                obj = json.loads(line)
-            except json.JSONDecodeError as e:
-                raise ValueError(f"{path}:{n}: not JSON ({e})") from None
-            msg, arrival = (obj.get("msg"), obj.get("arrival_ns")) if "msg" in obj else (obj, None)
-            if not isinstance(msg, dict):
-                continue
-            kind = msg.get("kind")
-            if kind == "alert":
-                out.alerts.append(msg)
-                if arrival is not None:
-                    out.arrival_ns[msg["alert_id"]] = int(arrival)
-            elif kind == "camera_detections":
-                out.camera.append(msg)
-            elif kind == "radar_detections":
-                out.radar.append(msg)
-            elif kind == "track_list":
-                out.tracks.append(msg)
+    for _n, obj in _json_lines(path):
+        msg, arrival = (obj.get("msg"), obj.get("arrival_ns")) if "msg" in obj else (obj, None)
+        if not isinstance(msg, dict):
+            continue
+        kind = msg.get("kind")
+        if kind == "alert":
+            out.alerts.append(msg)
+            if arrival is not None:
+                out.arrival_ns[msg["alert_id"]] = int(arrival)
+        elif kind == "camera_detections":
+            out.camera.append(msg)
+        elif kind == "radar_detections":
+            out.radar.append(msg)
+        elif kind == "track_list":
+            out.tracks.append(msg)
     return out
 
 
