@@ -13,7 +13,6 @@ import json
 import os
 import queue
 import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -80,16 +79,6 @@ class Child:
         except OSError:
             pass
         _stop(self.proc)
-
-
-def _wait_port(port: int, timeout_s: float = 15.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.05)
-    raise TimeoutError(f"router not listening on {port}")
 
 
 def _status(bus, site_name: str, tries: int = 1) -> dict | None:
@@ -258,6 +247,7 @@ def raw_ladder(flood: Child, endpoint: str, site_name: str, rates, step_s: float
 def run_ingest(site_path: Path, rates, step_s: float, repeats: int) -> dict:
     from common.config import load_site
     from services.sim.deployment import free_port
+    from tests.conftest import wait_port
 
     site = load_site(site_path)
     name = site.site.name
@@ -269,7 +259,7 @@ def run_ingest(site_path: Path, rates, step_s: float, repeats: int) -> dict:
     flood = None
     runs = []
     try:
-        _wait_port(port)
+        wait_port(port, timeout_s=15.0)
         flood = Child([sys.executable, "-m", "tests.benchmarks.e2e.probe", "flood", endpoint, str(site_path)],
                       tmp / "flood.log")
         ready = flood.reply(60)
