@@ -10,7 +10,7 @@ import pytest
 
 from common.bus import Bus, BusUnavailable
 from common.config import BusSettings
-from tests.conftest import ROOT, free_port
+from tests.conftest import ROOT, free_port, stop_process
 
 PEER = [sys.executable, str(ROOT / "tests" / "integration" / "bus_peer.py")]
 ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
@@ -123,5 +123,5 @@ def test_fanout_publisher_is_not_blocked_by_a_frozen_subscriber(router):
             assert got == 300
     finally:
         os.kill(frozen.pid, signal.SIGCONT)
-        frozen.terminate()
-        frozen.wait(5)
+        # a peer thawed after its lease expired can take over 5 s to close: kill it if so
+        stop_process(frozen)
