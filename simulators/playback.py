@@ -39,7 +39,7 @@ from common.messages import CameraFrame, RadarDwell
 from common.sensors import build_cameras, build_radars
 from simulators.truth import SensorTick, TruthWriter, sensor_schedule
 
-__all__ = ["PlayStats", "Player", "dwell_message", "play", "render_to_disk"]
+__all__ = ["PlayStats", "Player", "dwell_message", "play", "production_lead_s", "render_to_disk"]
 
 log = logging.getLogger("uavfuse.sim.playback")
 
@@ -182,6 +182,24 @@ def _cpu_s() -> float:
     return t.user + t.system
 
 
+def production_lead_s(produce_est_s: float, period_s: float, speed: float = 1.0) -> float:
+    """How long before a tick's delivery its playback process starts producing it, seconds.
+
+    The simulated hardware shares the machine with the system under test, and every
+    agent works just after the delivery instants. Producing a tick about half a sensor
+    period ahead (never less than 1.5 x the measured production time + 10 ms, at most
+    1 s) puts the renderer's and the echo synthesiser's CPU in the idle middle of the
+    period instead of in the agents' busy moments, and the message is ready on time.
+
+    Parameters
+    ----------
+    produce_est_s : running estimate of this sensor's production time, wall seconds.
+    period_s : scenario time since this sensor's previous tick (0 for its first tick), seconds.
+    speed : playback speed, scenario seconds per wall second.
+    """
+    return min(1.0, max(1.5 * produce_est_s + 0.01, 0.45 * period_s / speed))
+
+
 def play(player: Player, put: Callable[[str, bytes], None], *, t0_ns: int | None = None, speed: float = 1.0,
          truth_path: str | Path | None = None, stop=None, max_lag_s: float = 0.5,
          on_progress: Callable[[float, float], None] | None = None) -> PlayStats:
@@ -208,10 +226,13 @@ def play(player: Player, put: Callable[[str, bytes], None], *, t0_ns: int | None
     cpu0 = _cpu_s()
     try:
         est_s: dict[str, float] = {}  # running estimate of each sensor's produce time, seconds
+        prev_t_s: dict[str, float] = {}  # scenario time of each sensor's previous tick
         for tick in player.ticks:
             # a real sensor delivers a frame at its capture time and a dwell once it is complete
             deliver = wall0 + (tick.t_s + player.ready_offset_s(tick)) / speed
-            start = deliver - min(1.0, 1.5 * est_s.get(tick.sensor_id, 0.05) + 0.01)
+            start = deliver - production_lead_s(est_s.get(tick.sensor_id, 0.05),
+                                                tick.t_s - prev_t_s.get(tick.sensor_id, tick.t_s), speed)
+            prev_t_s[tick.sensor_id] = tick.t_s
             if not _sleep_until(start, stop):
                 return stats
             lag = time.monotonic() - deliver

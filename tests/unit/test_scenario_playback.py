@@ -12,7 +12,7 @@ import pytest
 from common import keys
 from common.codec import decode
 from common.messages import CameraFrame, RadarDwell
-from simulators.playback import Player, play, render_to_disk
+from simulators.playback import Player, play, production_lead_s, render_to_disk
 from simulators.scenario import load_scenario
 from simulators.truth import read_truth
 
@@ -88,3 +88,14 @@ def test_unknown_sensor_is_refused(tmp_path):
     with pytest.raises(ValueError, match="unknown sensors"):
         Player(sc, ["nope"])
     assert [t.sensor_id for t in Player(sc, ["rad0"]).ticks] == ["rad0", "rad0"]
+
+
+def test_production_starts_about_half_a_period_ahead_but_never_too_late():
+    # half a period ahead of delivery (the idle middle), at speed x faster in wall time
+    assert production_lead_s(0.02, 0.5) == pytest.approx(0.225)
+    assert production_lead_s(0.02, 0.5, speed=2.0) == pytest.approx(0.1125)
+    # a slow producer (or a sensor's first tick, period 0) still starts early enough to be on time
+    assert production_lead_s(0.2, 0.1) == pytest.approx(0.31)
+    assert production_lead_s(0.05, 0.0) == pytest.approx(0.085)
+    # never more than a second ahead
+    assert production_lead_s(0.02, 10.0) == 1.0
