@@ -35,13 +35,13 @@ class _Msg(BaseModel):
 
 
 def _finite_coords(v: list[float]) -> list[float]:
-    if any(abs(x) > _BIG_M for x in v):
+    if max(v) > _BIG_M or min(v) < -_BIG_M:
         raise ValueError("coordinate out of range (|x| > 1e6 m)")
     return v
 
 
 def _check_cov(v: list[float]) -> list[float]:
-    if any(v[i * 3 + i] < 0 for i in range(3)):
+    if v[0] < 0 or v[4] < 0 or v[8] < 0:  # the diagonal of the row-major 3x3
         raise ValueError("covariance diagonal must be non-negative")
     return v
 
