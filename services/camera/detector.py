@@ -18,6 +18,15 @@ Output layouts the card can name (``outputs.layout``):
   probabilities with the sigmoid already applied (``activations_applied``; else logits);
   ``transposed`` for (N, 4+1+C, B); ``objectness: false`` for (N, B, 4+C) layouts.
 
+Input size: a model exported with free height / width (``input.dynamic_hw`` in the card)
+is never shrunk below its training scale ``input.source_scale`` (input pixels per source
+pixel): a frame whose letterbox to the nominal ``size_hw`` would scale it further (a
+1920x1080 frame into 640x384 is 1/3) runs at ``source_scale`` instead, padded up to a
+multiple of 32 (1920x1080 at 0.5: 960x544), with an onnxruntime session specialised to
+that size (free dimensions fixed, so it optimises as a static graph). Frames that fit the
+nominal size (1280x720 at 0.5 into 640x384) take the nominal path unchanged. Models with a
+fixed input (foreign exports) always use the card's ``size_hw``.
+
 Scores: ``score = objectness * max class probability``; ``class_probs`` are the class
 sigmoids normalised to sum to one. NMS is per class unless the card sets
 ``thresholds.nms_class_agnostic`` (one box per object whatever its class).
@@ -32,7 +41,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-__all__ = ["Detections", "OnnxDetector", "card_path_for", "letterbox"]
+__all__ = ["Detections", "OnnxDetector", "card_path_for", "decode_raw_heads", "letterbox"]
 
 
 @dataclass(frozen=True)
@@ -92,6 +101,50 @@ def _sigmoid(x):
     return 1.0 / (1.0 + np.exp(-x))
 
 
+def decode_raw_heads(outputs: list[np.ndarray], anchors_px: np.ndarray, input_h_px: int, n_classes: int,
+                     min_objectness: float, anchors_per_scale: int = 3, image_index: int = 0):
+    """Decode YOLOv3 raw heads (one image of a batch) to boxes in input pixels.
+
+    Parameters
+    ----------
+    outputs : per-scale raw tensors, each (N, A*(5+C), H/s, W/s), any order.
+    anchors_px : (S*A, 2) anchor (w, h), input pixels, small to large (A per scale).
+    input_h_px : network input height, pixels (the stride of a head is ``input_h_px / H``).
+    n_classes : C.
+    min_objectness : predictions with sigmoid(objectness) at or below this are dropped.
+    image_index : which image of the batch to decode.
+
+    Returns
+    -------
+    boxes : (M, 4) x1 y1 x2 y2, input pixels; objectness : (M,); class_sigmoids : (M, C).
+    """
+    C, A = n_classes, anchors_per_scale
+    anchors_px = np.asarray(anchors_px, np.float32).reshape(-1, 2)
+    grids = sorted(outputs, key=lambda o: -o.shape[2])  # finest grid (smallest stride) first
+    boxes, objs, clss = [], [], []
+    for s_idx, o in enumerate(grids):
+        gh, gw = o.shape[2], o.shape[3]
+        stride = input_h_px / gh
+        p = o[image_index].reshape(A, 5 + C, gh, gw)
+        obj = _sigmoid(p[:, 4])
+        keep = obj > min_objectness
+        if not np.any(keep):
+            continue
+        a_idx, gy, gx = np.nonzero(keep)
+        t = p[a_idx, :, gy, gx]  # (m, 5+C)
+        anc = anchors_px[s_idx * A + a_idx]
+        cx = (_sigmoid(t[:, 0]) + gx) * stride
+        cy = (_sigmoid(t[:, 1]) + gy) * stride
+        w = np.exp(np.minimum(t[:, 2], 10.0)) * anc[:, 0]
+        h = np.exp(np.minimum(t[:, 3], 10.0)) * anc[:, 1]
+        boxes.append(np.column_stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2]))
+        objs.append(obj[keep])
+        clss.append(_sigmoid(t[:, 5:5 + C]))
+    if not boxes:
+        return np.zeros((0, 4), np.float32), np.zeros(0, np.float32), np.zeros((0, C), np.float32)
+    return np.vstack(boxes), np.concatenate(objs), np.vstack(clss)
+
+
 class OnnxDetector:
     """YOLOv3 inference with onnxruntime.
 
@@ -104,8 +157,6 @@ class OnnxDetector:
 
     def __init__(self, model_path: str | Path, threads: int = 2, score_threshold: float | None = None,
                  nms_iou: float | None = None):
-        import onnxruntime as ort
-
         self.model_path = Path(model_path)
         self.card = json.loads(card_path_for(self.model_path).read_text())
         self.classes = list(self.card["classes"])
@@ -124,55 +175,65 @@ class OnnxDetector:
         self.nms_class_agnostic = bool(th.get("nms_class_agnostic", False))
         self.anchors = np.asarray(self.out.get("anchors_px", []), np.float32).reshape(-1, 2)
         self.anchors_per_scale = int(self.out.get("anchors_per_scale", 3))
+        self._threads = int(threads)
+        self.session = self._new_session()
+        self._sessions: dict[tuple[int, int], object] = {self.size_hw: self.session}
+        dims = self.session.get_inputs()[0].shape
+        free_hw = len(dims) == 4 and not all(isinstance(d, int) for d in dims[2:])
+        self._free_dims = [d if isinstance(d, str) else None for d in dims[2:]] if free_hw else None
+        if free_hw:  # even the nominal size runs on a session specialised to it
+            self.session = self._sessions[self.size_hw] = self._new_session(self.size_hw)
+        scale = inp.get("source_scale") if inp.get("dynamic_hw", False) else None
+        self.source_scale = float(scale) if (scale and free_hw) else None
+
+    def _new_session(self, size_hw: tuple[int, int] | None = None):
+        import onnxruntime as ort
+
         so = ort.SessionOptions()
-        so.intra_op_num_threads = int(threads)
+        so.intra_op_num_threads = self._threads
         so.inter_op_num_threads = 1
         so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-        self.session = ort.InferenceSession(str(self.model_path), so, providers=["CPUExecutionProvider"])
+        if size_hw is not None:
+            for name, value in zip(self._free_dims, size_hw):
+                if name:
+                    so.add_free_dimension_override_by_name(name, int(value))
+        return ort.InferenceSession(str(self.model_path), so, providers=["CPUExecutionProvider"])
 
     # -- pieces ---------------------------------------------------------------------
+    def input_size_for(self, frame_hw: tuple[int, int]) -> tuple[int, int]:
+        """Network input (H, W) pixels for a source frame of ``frame_hw`` (h, w) pixels (see the module notes)."""
+        if self.source_scale is None:
+            return self.size_hw
+        h, w = int(frame_hw[0]), int(frame_hw[1])
+        H0, W0 = self.size_hw
+        if min(W0 / w, H0 / h) >= self.source_scale:
+            return self.size_hw
+        return (-(-int(round(h * self.source_scale)) // 32) * 32, -(-int(round(w * self.source_scale)) // 32) * 32)
+
     def preprocess(self, bgr: np.ndarray):
         """BGR uint8 frame -> (blob (1, 3, H, W) float32 0-1, scale, pad_xy)."""
-        img, s, pad = letterbox(bgr, self.size_hw, self.pad_value)
+        img, s, pad = letterbox(bgr, self.input_size_for(bgr.shape[:2]), self.pad_value)
         blob = cv2.dnn.blobFromImage(img, 1.0 / 255.0, swapRB=self.rgb)
         return blob, s, pad
 
     def infer(self, blob: np.ndarray) -> list[np.ndarray]:
-        return self.session.run(None, {self.input_name: blob})
+        hw = (int(blob.shape[2]), int(blob.shape[3]))
+        session = self._sessions.get(hw)
+        if session is None:
+            session = self._sessions[hw] = self._new_session(hw)
+        return session.run(None, {self.input_name: blob})
 
-    def decode(self, outputs: list[np.ndarray], min_score: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Model outputs (batch of 1) -> (boxes x1y1x2y2 input px (M, 4), objectness (M,), class sigmoids (M, C))."""
+    def decode(self, outputs: list[np.ndarray], min_score: float,
+               input_h_px: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Model outputs (batch of 1) -> (boxes x1y1x2y2 input px (M, 4), objectness (M,), class sigmoids (M, C)).
+
+        ``input_h_px``: height of the input the outputs came from (default the card's ``size_hw``).
+        """
         C = len(self.classes)
         if self.layout == "raw_heads":
-            return self._decode_raw(outputs, C, min_score)
+            H = int(input_h_px) if input_h_px else self.size_hw[0]
+            return decode_raw_heads(outputs, self.anchors, H, C, min_score, self.anchors_per_scale)
         return self._decode_concat(outputs[0], C, min_score)
-
-    def _decode_raw(self, outputs, C, min_score):
-        H = self.size_hw[0]
-        A = self.anchors_per_scale
-        grids = sorted(outputs, key=lambda o: -o.shape[2])  # finest grid (smallest stride) first
-        boxes, objs, clss = [], [], []
-        for s_idx, o in enumerate(grids):
-            gh, gw = o.shape[2], o.shape[3]
-            stride = H / gh
-            p = o[0].reshape(A, 5 + C, gh, gw)
-            obj = _sigmoid(p[:, 4])
-            keep = obj > min_score
-            if not np.any(keep):
-                continue
-            a_idx, gy, gx = np.nonzero(keep)
-            t = p[a_idx, :, gy, gx]  # (m, 5+C)
-            anc = self.anchors[s_idx * A + a_idx]
-            cx = (_sigmoid(t[:, 0]) + gx) * stride
-            cy = (_sigmoid(t[:, 1]) + gy) * stride
-            w = np.exp(np.minimum(t[:, 2], 10.0)) * anc[:, 0]
-            h = np.exp(np.minimum(t[:, 3], 10.0)) * anc[:, 1]
-            boxes.append(np.column_stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2]))
-            objs.append(obj[keep])
-            clss.append(_sigmoid(t[:, 5:5 + C]))
-        if not boxes:
-            return np.zeros((0, 4), np.float32), np.zeros(0, np.float32), np.zeros((0, C), np.float32)
-        return np.vstack(boxes), np.concatenate(objs), np.vstack(clss)
 
     def _decode_concat(self, o, C, min_score):
         o = np.asarray(o)[0]
@@ -201,7 +262,7 @@ class OnnxDetector:
         if bgr is None or bgr.ndim != 3 or bgr.shape[2] != 3 or bgr.dtype != np.uint8:
             raise ValueError("detect expects an (H, W, 3) uint8 BGR frame")
         blob, s, (dx, dy) = self.preprocess(bgr)
-        boxes, obj, cls = self.decode(self.infer(blob), thr)
+        boxes, obj, cls = self.decode(self.infer(blob), thr, blob.shape[2])
         C = len(self.classes)
         if len(boxes) == 0:
             return Detections(np.zeros((0, 4)), np.zeros(0), np.zeros((0, C)), np.zeros(0, int))

@@ -2,8 +2,9 @@
 
 Frames are stored at the detector's working scale (see :mod:`simulators.frame_dataset`);
 the network is fully convolutional, so it trains on ``crop_px`` square crops (most centred
-near a target, the rest anywhere: sky, skyline, empty frames) and runs on the whole
-letterboxed frame. Augmentation: crop position, scale jitter, horizontal flip, exposure
+near a target, some centred on mined hard negatives (background the model took for a
+target, see :mod:`services.detector.hard_negatives`), the rest anywhere: sky, skyline, empty
+frames) and runs on the whole letterboxed frame. Augmentation: crop position, scale jitter, horizontal flip, exposure
 and colour gain jitter. Boxes are in crop pixels; targets that are not ``detectable``
 become ignore regions.
 """
@@ -23,10 +24,17 @@ __all__ = ["CropDataset", "collate", "kmeans_anchors"]
 
 
 class CropDataset(torch.utils.data.Dataset):
-    """Random augmented crops; ``len`` is the number of crops per epoch."""
+    """Random augmented crops; ``len`` is the number of crops per epoch.
+
+    A crop is centred near a target with probability ``target_fraction``, near a hard
+    negative (``hard_negatives``: (N, 5) rows ``[frame, cx_px, cy_px, h_px, score]``,
+    working-scale pixels, set by the trainer) with ``hard_fraction`` once there are any,
+    and anywhere otherwise.
+    """
 
     def __init__(self, data_dir: str | Path, crop_px: int = 256, crops_per_frame: int = 2, seed: int = 0,
-                 scale_jitter=(0.7, 1.4), augment: bool = True):
+                 scale_jitter=(0.7, 1.4), augment: bool = True, target_fraction: float = 0.7,
+                 hard_fraction: float = 0.0):
         self.meta, self.records = load_labels(data_dir)
         self.frames = np.load(Path(data_dir) / "frames.npy", mmap_mode="r")
         self.scale = float(self.meta["scale"])
@@ -35,6 +43,9 @@ class CropDataset(torch.utils.data.Dataset):
         self.rng = np.random.default_rng(seed)
         self.jitter = scale_jitter
         self.augment = augment
+        self.target_fraction = float(target_fraction)
+        self.hard_fraction = float(hard_fraction)
+        self.hard_negatives = np.zeros((0, 5))
         self.boxes = []
         for rec in self.records:
             b = [(CLASSES.index(lab["cls"]), *(np.asarray(lab["bbox_px"]) * self.scale), lab["detectable"])
@@ -52,7 +63,15 @@ class CropDataset(torch.utils.data.Dataset):
         H, W = img.shape[:2]
         s = float(np.exp(rng.uniform(*np.log(self.jitter)))) if self.augment else 1.0
         win = self.crop / s  # crop window in frame pixels
-        if len(boxes) and rng.random() < 0.7:
+        u = rng.random()
+        hard = len(self.hard_negatives) and self.target_fraction <= u < self.target_fraction + self.hard_fraction
+        if hard:
+            hn = self.hard_negatives[rng.integers(len(self.hard_negatives))]
+            k = int(hn[0])
+            img, boxes = self.frames[k], self.boxes[k]
+            x0 = hn[1] - rng.uniform(0.2, 0.8) * win
+            y0 = hn[2] - rng.uniform(0.2, 0.8) * win
+        elif len(boxes) and u < self.target_fraction:
             b = boxes[rng.integers(len(boxes))]
             # a large target is shrunk to fit the crop whole (inference sees it whole)
             s = min(s, 0.85 * self.crop / max(b[3] - b[1], b[4] - b[2], 1.0))

@@ -23,7 +23,7 @@ from common.messages import CLASSES
 from services.detector.model import STRIDES
 from services.detector.train import load_checkpoint
 
-__all__ = ["OPSET", "export_onnx", "quantise_int8", "write_card"]
+__all__ = ["OPSET", "export_onnx", "quantise_int8", "sensitive_nodes", "write_card"]
 
 OPSET = 17
 
@@ -52,7 +52,11 @@ def build_card(ck: dict, onnx_name: str, input_hw=None) -> dict:
                      "crops_per_epoch": cfg["train_frames"] * cfg["crops_per_frame"],
                      "wall_minutes": round(float(ck.get("elapsed_s", 0.0)) / 60, 1),
                      "data_scale": cfg["data_scale"], "labels": "targets with contrast-to-noise >= 1 and >= 3 px "
-                     "tall are positives; fainter drawn targets are ignore regions"},
+                     "tall are positives; fainter drawn targets are ignore regions",
+                     "weights": "ema" if ck.get("ema") is not None else "last",
+                     "recipe": {k: cfg[k] for k in ("lr", "weight_decay", "warmup_steps", "max_minutes", "ema_decay",
+                                                    "target_fraction", "hard_fraction", "mine_at", "mine_frames")
+                                if k in cfg}},
         "metrics": {},
     }
 
@@ -64,8 +68,14 @@ def write_card(card: dict, onnx_path: str | Path) -> Path:
 
 
 def export_onnx(checkpoint: str | Path, out_path: str | Path, metrics: dict | None = None,
-                input_hw: tuple[int, int] | None = None) -> Path:
-    """Export a checkpoint (at ``input_hw``, multiples of 32; default the training config's); returns the card path."""
+                input_hw: tuple[int, int] | None = None, dynamic_hw: bool = True) -> Path:
+    """Export a checkpoint; returns the card path.
+
+    ``input_hw``: the nominal input (multiples of 32; default the training config's, the
+    letterbox of a 1280x720 frame at the training scale). ``dynamic_hw``: leave height and
+    width free in the graph (``height``, ``width``) and say so in the card with the training
+    scale, so the runtime can run larger frames at that scale instead of shrinking them.
+    """
     model, ck = load_checkpoint(checkpoint)
     H, W = input_hw or ck["config"]["input_size_hw"]
     if H % 32 or W % 32:
@@ -74,9 +84,16 @@ def export_onnx(checkpoint: str | Path, out_path: str | Path, metrics: dict | No
     out.parent.mkdir(parents=True, exist_ok=True)
     x = torch.zeros(1, 3, H, W)
     with torch.no_grad():
-        torch.onnx.export(model, x, str(out), opset_version=OPSET, input_names=["images"],
-                          output_names=["head_s8", "head_s16", "head_s32"], dynamo=False)
+        heads = ["head_s8", "head_s16", "head_s32"]
+        axes = {"images": {2: "height", 3: "width"}, **{h: {2: f"{h}_h", 3: f"{h}_w"} for h in heads}}
+        torch.onnx.export(model, x, str(out), opset_version=OPSET, input_names=["images"], output_names=heads,
+                          dynamic_axes=axes if dynamic_hw else None, dynamo=False)
     card = build_card(ck, out.name, (H, W))
+    if dynamic_hw:
+        card["input"].update({"dynamic_hw": True, "source_scale": float(ck["config"]["data_scale"]),
+                              "source_scale_note": "frames that letterbox to size_hw at or above source_scale use "
+                              "size_hw (1280x720 at 0.5); larger ones run at source_scale, padded to multiples "
+                              "of 32 (1920x1080: 960x544)"})
     if metrics:
         card["metrics"] = metrics
     return write_card(card, out)
@@ -98,19 +115,49 @@ def _calibration_frames(card: dict, n_frames: int, data_dir: str | Path | None) 
     return np.stack(out)
 
 
-def quantise_int8(onnx_path: str | Path, n_frames: int = 64, data_dir: str | Path | None = None) -> Path:
-    """Static int8 quantisation (QDQ, per-channel weights) calibrated on simulated frames.
+def sensitive_nodes(onnx_path: str | Path, first: bool = True, heads: bool = True) -> list[str]:
+    """Names of the Conv nodes int8 hurts most: the one reading the image and those writing the outputs.
 
-    Writes ``<stem>-int8.onnx`` beside the fp32 model; it shares the fp32 model card.
+    The first conv sees the raw 0-1 image (three channels, every later feature depends on it);
+    the head convs write raw logits and box offsets whose useful range is wide and whose
+    steps (objectness, centre offsets) matter at fine resolution.
+    """
+    import onnx
+
+    g = onnx.load(str(onnx_path)).graph
+    ins, outs = {i.name for i in g.input}, {o.name for o in g.output}
+    names = []
+    for n in g.node:
+        if n.op_type != "Conv":
+            continue
+        if (first and n.input[0] in ins) or (heads and any(o in outs for o in n.output)):
+            names.append(n.name)
+    return names
+
+
+def quantise_int8(onnx_path: str | Path, n_frames: int = 64, data_dir: str | Path | None = None,
+                  calibrate_method: str = "minmax", exclude_nodes: list[str] | None = None,
+                  dst_path: str | Path | None = None) -> Path:
+    """Static int8 quantisation (QDQ, per-channel symmetric int8 weights, asymmetric uint8 activations).
+
+    Calibrated on ``n_frames`` simulated *training* frames (never the held-out set) with
+    ``calibrate_method`` (``minmax``, ``entropy`` or ``percentile``); ``exclude_nodes`` stay
+    in float (see :func:`sensitive_nodes`). Writes ``dst_path`` (default ``<stem>-int8.onnx``
+    beside the fp32 model, sharing its model card).
     """
     from onnxruntime.quantization import (
         CalibrationDataReader,
+        CalibrationMethod,
         QuantFormat,
         QuantType,
         quantize_static,
     )
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
+    methods = {"minmax": CalibrationMethod.MinMax, "entropy": CalibrationMethod.Entropy,
+               "percentile": CalibrationMethod.Percentile}
+    if calibrate_method not in methods:
+        raise ValueError(f"unknown calibration method {calibrate_method!r} ({', '.join(methods)})")
     src = Path(onnx_path)
     card = json.loads(src.with_suffix(".json").read_text())
     calib = _calibration_frames(card, n_frames, data_dir)
@@ -123,11 +170,15 @@ def quantise_int8(onnx_path: str | Path, n_frames: int = 64, data_dir: str | Pat
             x = next(self.it, None)
             return None if x is None else {"images": x[None]}
 
-    pre = src.with_name(src.stem + "-pre.onnx")
+    dst = Path(dst_path) if dst_path else src.with_name(src.stem + "-int8.onnx")
+    pre = dst.with_name(dst.stem + "-pre.onnx")
     quant_pre_process(str(src), str(pre), skip_symbolic_shape=True)
-    dst = src.with_name(src.stem + "-int8.onnx")
+    extra = {"ActivationSymmetric": False, "WeightSymmetric": True}
+    if calibrate_method == "percentile":
+        extra["CalibPercentile"] = 99.999
     quantize_static(str(pre), str(dst), Reader(), quant_format=QuantFormat.QDQ, per_channel=True,
                     activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
-                    extra_options={"ActivationSymmetric": False, "WeightSymmetric": True})
+                    calibrate_method=methods[calibrate_method], nodes_to_exclude=list(exclude_nodes or []),
+                    extra_options=extra)
     pre.unlink(missing_ok=True)
     return dst

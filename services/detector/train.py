@@ -6,10 +6,18 @@ AdamW with a warm-up and cosine decay on augmented crops. Every ``log_every`` st
 loss terms, throughput and the ETA; every ``ckpt_every`` steps and at the end it writes
 ``last.pt`` (model, optimiser, step, anchors, config) so an interrupted run resumes where
 it stopped. torch runs on ``threads`` CPU threads (2 on the shared build machine).
+
+Two additions for a short CPU schedule: an exponential moving average of the weights
+(``ema_decay``; the average, not the last iterate, is what :func:`load_checkpoint` returns
+and so what is evaluated and exported), and hard-negative mining at the fractions
+``mine_at`` of the run: the averaged model is run over ``mine_frames`` random training
+frames and its confident false detections become crop centres for ``hard_fraction`` of the
+crops (:mod:`services.detector.hard_negatives`).
 """
 
 from __future__ import annotations
 
+import copy
 import json
 import logging
 import math
@@ -23,11 +31,12 @@ import torch
 from common.logs import kv
 from common.messages import CLASSES
 from services.detector.data import CropDataset, collate, kmeans_anchors
+from services.detector.hard_negatives import mine_hard_negatives
 from services.detector.loss import yolo_loss
 from services.detector.model import build_model
 from simulators.frame_dataset import build_dataset, load_labels
 
-__all__ = ["TrainConfig", "dataset_dir", "load_checkpoint", "train"]
+__all__ = ["ModelEMA", "TrainConfig", "dataset_dir", "load_checkpoint", "train"]
 
 log = logging.getLogger("uavfuse.detector.train")
 
@@ -55,7 +64,38 @@ class TrainConfig:
     ckpt_every: int = 200
     max_minutes: float = 0.0  # 0: no time limit
     data_scale: float = 0.5
+    ema_decay: float = 0.999  # 0: no weight average
+    ema_ramp_steps: int = 500  # decay ramps up as 1 - exp(-updates / ramp)
+    target_fraction: float = 0.7  # crops centred near a target
+    hard_fraction: float = 0.15  # crops centred on mined hard negatives (once mined)
+    mine_at: tuple = (0.3, 0.55, 0.8)  # run fractions at which hard negatives are (re)mined
+    mine_frames: int = 500
     extra: dict = field(default_factory=dict)
+
+
+class ModelEMA:
+    """Exponential moving average of a model's weights and buffers (BN statistics included).
+
+    ``decay_k = decay * (1 - exp(-k / ramp_steps))`` after ``k`` updates, so the average
+    follows the fast early changes and smooths the late ones.
+    """
+
+    def __init__(self, model: torch.nn.Module, decay: float = 0.999, ramp_steps: int = 500, updates: int = 0):
+        self.module = copy.deepcopy(model).eval()
+        for p in self.module.parameters():
+            p.requires_grad_(False)
+        self.decay, self.ramp_steps, self.updates = float(decay), int(ramp_steps), int(updates)
+
+    @torch.no_grad()
+    def update(self, model: torch.nn.Module) -> None:
+        self.updates += 1
+        d = self.decay * (1.0 - math.exp(-self.updates / self.ramp_steps))
+        src = model.state_dict()
+        for name, v in self.module.state_dict().items():
+            if v.dtype.is_floating_point:
+                v.mul_(d).add_(src[name].detach(), alpha=1.0 - d)
+            else:
+                v.copy_(src[name])
 
 
 def dataset_dir(cfg: TrainConfig, split: str) -> Path:
@@ -85,11 +125,11 @@ def fit_anchors(data_dir: Path) -> np.ndarray:
 
 
 def load_checkpoint(path: str | Path):
-    """(model in eval mode, checkpoint dict) from a ``.pt`` checkpoint."""
+    """(model in eval mode, checkpoint dict) from a ``.pt`` checkpoint: the weight average when it has one."""
     ck = torch.load(path, map_location="cpu", weights_only=False)
     c = ck["config"]
     model = build_model(len(CLASSES), c["backbone"], tuple(c["widths"]) if c["backbone"] == "tiny" else None)
-    model.load_state_dict(ck["model"])
+    model.load_state_dict(ck["ema"] if ck.get("ema") is not None else ck["model"])
     return model.eval(), ck
 
 
@@ -101,19 +141,26 @@ def train(cfg: TrainConfig, resume: bool = True) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     ckpt_path = out / "last.pt"
     data = ensure_dataset(cfg, "train")
-    ds = CropDataset(data, cfg.crop_px, cfg.crops_per_frame, seed=cfg.seed)
+    ds = CropDataset(data, cfg.crop_px, cfg.crops_per_frame, seed=cfg.seed, target_fraction=cfg.target_fraction,
+                     hard_fraction=cfg.hard_fraction)
     model = build_model(len(CLASSES), cfg.backbone, tuple(cfg.widths) if cfg.backbone == "tiny" else None)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     steps_per_epoch = len(ds) // cfg.batch
     total = steps_per_epoch * cfg.epochs
-    step, history, elapsed0 = 0, [], 0.0
+    step, history, elapsed0, n_mined = 0, [], 0.0, 0
+    ema = ModelEMA(model, cfg.ema_decay, cfg.ema_ramp_steps) if cfg.ema_decay > 0 else None
     if resume and ckpt_path.exists():
         ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
         step, anchors, history = ck["step"], np.asarray(ck["anchors"]), ck.get("history", [])
         elapsed0 = float(ck.get("elapsed_s", 0.0))
-        log.info("resumed %s", kv(checkpoint=ckpt_path, step=step, of=total))
+        if ema is not None:
+            ema.module.load_state_dict(ck["ema"] if ck.get("ema") is not None else ck["model"])
+            ema.updates = int(ck.get("ema_updates", step))
+        ds.hard_negatives = np.asarray(ck.get("hard_negatives", np.zeros((0, 5))), float).reshape(-1, 5)
+        n_mined = int(ck.get("n_mined", 0))
+        log.info("resumed %s", kv(checkpoint=ckpt_path, step=step, of=total, hard_negatives=len(ds.hard_negatives)))
     else:
         anchors = fit_anchors(data)
         log.info("anchors %s", kv(anchors_px=anchors.tolist()))
@@ -134,6 +181,9 @@ def train(cfg: TrainConfig, resume: bool = True) -> Path:
     def save() -> None:
         tmp = ckpt_path.with_suffix(".tmp")
         torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step,
+                    "ema": ema.module.state_dict() if ema is not None else None,
+                    "ema_updates": ema.updates if ema is not None else 0,
+                    "hard_negatives": ds.hard_negatives.tolist(), "n_mined": n_mined,
                     "anchors": anchors.tolist(), "config": asdict(cfg), "history": history,
                     "steps_total": total, "elapsed_s": elapsed0 + time.monotonic() - t_start}, tmp)
         tmp.replace(ckpt_path)
@@ -155,8 +205,20 @@ def train(cfg: TrainConfig, resume: bool = True) -> Path:
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
             opt.step()
+            if ema is not None:
+                ema.update(model)
             step += 1
-            running = float(loss) if running is None else 0.95 * running + 0.05 * float(loss)
+            if n_mined < len(cfg.mine_at) and cfg.hard_fraction > 0 and progress(step) >= cfg.mine_at[n_mined]:
+                t_m = time.monotonic()
+                pick = np.random.default_rng(cfg.seed + step).choice(
+                    len(ds.records), min(cfg.mine_frames, len(ds.records)), replace=False)
+                ds.hard_negatives = mine_hard_negatives(ema.module if ema is not None else model, ds.frames, ds.boxes,
+                                                        np.sort(pick), anchors, len(CLASSES))
+                model.train()
+                n_mined += 1
+                log.info("hard negatives %s", kv(step=step, frames=len(pick), found=len(ds.hard_negatives),
+                                                 seconds=time.monotonic() - t_m))
+            running = float(loss.detach()) if running is None else 0.95 * running + 0.05 * float(loss.detach())
             if step % cfg.log_every == 0 or step == total:
                 el = time.monotonic() - t_start
                 rate = (step - step0) / max(el, 1e-9)

@@ -14,7 +14,7 @@ import torch
 from common.camera_model import K_from_fov, PinholeCamera
 from services.camera.detector import OnnxDetector
 from services.detector.evaluate import average_precision
-from services.detector.export import OPSET, export_onnx
+from services.detector.export import OPSET, export_onnx, quantise_int8, sensitive_nodes
 from services.detector.train import TrainConfig, load_checkpoint, train
 from simulators.camera_render import render_frame
 from simulators.environment import Environment
@@ -65,6 +65,58 @@ def test_torch_and_onnxruntime_agree(smoke, tmp_path):
     out = det.detect(np.full((720, 1280, 3), 128, np.uint8))
     assert out.boxes_px.shape[1] == 4 and out.class_probs.shape[1] == 3
     assert np.all(out.boxes_px[:, [0, 2]] <= 1280) and np.all(out.boxes_px[:, [1, 3]] <= 720)
+
+
+def test_checkpoint_carries_the_weight_average_and_export_uses_it(smoke):
+    _, ckpt = smoke
+    ck = torch.load(ckpt, weights_only=False)
+    assert ck["ema"] is not None and ck["ema_updates"] == ck["step"]
+    model, _ = load_checkpoint(ckpt)
+    for k, v in model.state_dict().items():
+        torch.testing.assert_close(v, ck["ema"][k])
+
+
+def test_free_input_size_keeps_the_training_scale_on_large_frames(smoke, tmp_path):
+    _, ckpt = smoke
+    card = json.loads(export_onnx(ckpt, tmp_path / "dyn.onnx").read_text())
+    assert card["input"]["dynamic_hw"] and card["input"]["source_scale"] == 0.5
+    det = OnnxDetector(tmp_path / "dyn.onnx", threads=1, score_threshold=0.0)
+    assert det.input_size_for((720, 1280)) == (384, 640)  # the nominal path, unchanged
+    assert det.input_size_for((480, 640)) == (384, 640)  # small frames still fill the nominal input
+    assert det.input_size_for((1080, 1920)) == (544, 960)  # not 1/3: the training scale 0.5
+    big = np.random.default_rng(0).integers(0, 255, (1080, 1920, 3), np.uint8)
+    blob, s, pad = det.preprocess(big)
+    assert blob.shape == (1, 3, 544, 960) and s == 0.5 and pad == (0, 2)
+    # torch and onnxruntime agree at the free size too
+    model, _ = load_checkpoint(ckpt)
+    with torch.no_grad():
+        ref = [t.numpy() for t in model(torch.from_numpy(blob))]
+    for a, b in zip(ref, det.infer(blob)):
+        np.testing.assert_allclose(b, a, rtol=1e-3, atol=1e-3)
+    out = det.detect(big)
+    assert np.all(out.boxes_px[:, [0, 2]] <= 1920) and np.all(out.boxes_px[:, [1, 3]] <= 1080)
+    # a fixed-size export (as a foreign model would be) always letterboxes into its card's size
+    export_onnx(ckpt, tmp_path / "fixed.onnx", dynamic_hw=False)
+    fixed = OnnxDetector(tmp_path / "fixed.onnx", threads=1)
+    assert fixed.source_scale is None and fixed.input_size_for((1080, 1920)) == (384, 640)
+    assert fixed.preprocess(big)[0].shape == (1, 3, 384, 640)
+
+
+def test_int8_keeps_the_sensitive_convs_in_float(smoke, tmp_path):
+    cfg, ckpt = smoke
+    export_onnx(ckpt, tmp_path / "m.onnx")
+    names = sensitive_nodes(tmp_path / "m.onnx")
+    assert len(names) == 4 and any("stem.0" in n for n in names)
+    data = Path(cfg.out_dir) / "data" / f"train_seed{cfg.train_seed}_n{cfg.train_frames}"
+    q = quantise_int8(tmp_path / "m.onnx", n_frames=2, data_dir=data, calibrate_method="percentile",
+                      exclude_nodes=names)
+    g = onnx.load(str(q)).graph
+    dq_out = {n.output[0] for n in g.node if n.op_type == "DequantizeLinear"}
+    convs = {n.name: n for n in g.node if n.op_type == "Conv"}
+    for name, node in convs.items():
+        assert (node.input[1] in dq_out) == (name not in names), name  # int8 weights except the excluded
+    with pytest.raises(ValueError):
+        quantise_int8(tmp_path / "m.onnx", n_frames=2, data_dir=data, calibrate_method="magic")
 
 
 def test_average_precision_counts_hits_misses_and_false_alarms():
