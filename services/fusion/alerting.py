@@ -25,6 +25,7 @@ from common.config import FusionSettings
 from common.messages import CLASSES, Alert, FusedTrack
 from services.fusion.data_association import image_pairs
 from services.fusion.observations import SensorSuite
+from services.fusion.sensor_bank import SensorBank
 from services.fusion.track import CONFIRMED, Track
 
 __all__ = ["AlertPolicy", "fused_track", "scores_dict"]
@@ -33,11 +34,11 @@ __all__ = ["AlertPolicy", "fused_track", "scores_dict"]
 def scores_dict(v: np.ndarray | None) -> dict[str, float]:
     if v is None:
         return {}
-    return {c: float(np.clip(x, 0.0, 1.0)) for c, x in zip(CLASSES, v)}
+    return dict(zip(CLASSES, np.clip(np.asarray(v, float), 0.0, 1.0).tolist()))
 
 
 def _vec(a) -> list[float]:
-    return [float(x) for x in np.asarray(a, float).ravel()]
+    return np.asarray(a, float).ravel().tolist()
 
 
 def _geometry(tr: Track) -> dict:
@@ -78,6 +79,7 @@ class AlertPolicy:
         self.site_name = site_name
         self.settings = settings
         self.suite = suite
+        self.bank = SensorBank(suite)
         self.next_alert_id = first_alert_id
         self.window_ns = int(settings.time_window_s * 1e9)
         self.period_ns = int(1e9 / settings.alerts.update_rate_hz)
@@ -100,7 +102,7 @@ class AlertPolicy:
     def _image_pairs(self, tr: Track) -> dict[str, list[float]]:
         if tr.last_pair_obs is None:
             return {}
-        pairs = image_pairs(*tr.last_pair_obs, self.suite.cameras)
+        pairs = image_pairs(*tr.last_pair_obs, self.bank)
         return {c: [*_vec(uv), *_vec(up)] for c, (uv, up, _) in pairs.items() if np.all(np.isfinite(up))}
 
     def _alert(self, tr: Track, event: str, offline: set[str], now_ns: int) -> Alert:

@@ -25,6 +25,7 @@ from common.camera_model import PinholeCamera
 from common.triangulation import Triangulation, triangulate_rays
 from services.fusion.assignment import gated_assignment
 from services.fusion.observations import CameraObs, RadarObs
+from services.fusion.sensor_bank import SensorBank
 
 __all__ = [
     "RadarCameraMatch",
@@ -34,8 +35,6 @@ __all__ = [
     "image_pairs",
     "pair_camera_rays",
     "pixel_mahalanobis",
-    "pixel_mahalanobis_many",
-    "projection_jacobians",
     "ray_miss_matrix",
 ]
 
@@ -269,45 +268,6 @@ def pixel_mahalanobis(camera: PinholeCamera, p_enu_m, cov_enu_m2, uv_px, sigma_p
     return uv_proj[0], d2, S
 
 
-def projection_jacobians(camera: PinholeCamera, p_enu_m) -> np.ndarray:
-    """d(u, v)/d(e, n, u) at many ENU points at once, (T, 2, 3) pixels per metre.
-
-    Central differences of :meth:`PinholeCamera.project` (the one camera model, lens
-    distortion included), with a step of 1e-5 of the range: the error is far below a
-    pixel's noise. Points behind the camera give NaN.
-    """
-    p = np.atleast_2d(np.asarray(p_enu_m, float))
-    T = len(p)
-    eps = 1e-5 * np.maximum(np.linalg.norm(p - camera.position_enu_m, axis=1), 1.0)   # (T,)
-    steps = np.zeros((3, T, 3))
-    for k in range(3):
-        steps[k, :, k] = eps
-    plus, _ = camera.project((p[None] + steps).reshape(-1, 3))
-    minus, _ = camera.project((p[None] - steps).reshape(-1, 3))
-    J = (plus - minus).reshape(3, T, 2) / (2 * eps)[None, :, None]                      # (3, T, 2)
-    return J.transpose(1, 2, 0)
-
-
-def pixel_mahalanobis_many(camera: PinholeCamera, p_enu_m, cov_enu_m2, uv_px, sigma_px: float):
-    """:func:`pixel_mahalanobis` for T points against D detections at once.
-
-    Returns uv_proj_px (T, 2) and d2 (T, D) (inf for points behind the camera).
-    """
-    p = np.atleast_2d(np.asarray(p_enu_m, float))
-    uv = np.atleast_2d(np.asarray(uv_px, float))
-    uvp, front = camera.project(p)
-    J = projection_jacobians(camera, p)
-    S = np.einsum("tij,tjk,tlk->til", J, np.asarray(cov_enu_m2, float), J) + sigma_px**2 * np.eye(2)
-    a, b, c = S[:, 0, 0], S[:, 0, 1], S[:, 1, 1]
-    det = a * c - b * b
-    r = uv[None] - uvp[:, None]                                                          # (T, D, 2)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        d2 = (c[:, None] * r[..., 0] ** 2 - 2 * b[:, None] * r[..., 0] * r[..., 1]
-              + a[:, None] * r[..., 1] ** 2) / det[:, None]
-    d2 = np.where(front[:, None] & np.isfinite(d2), d2, np.inf)
-    return uvp, d2
-
-
 def associate_radar_camera(radar_obs: list[RadarObs], camera_obs: list[CameraObs],
                            cameras: dict[str, PinholeCamera], gate_chi2: float,
                            motion_sigma_mps: float = 10.0) -> list[RadarCameraMatch]:
@@ -346,22 +306,30 @@ def associate_radar_camera(radar_obs: list[RadarObs], camera_obs: list[CameraObs
     return out
 
 
-def image_pairs(cams: list[CameraObs], rads: list[RadarObs], cameras: dict[str, PinholeCamera]
+def image_pairs(cams: list[CameraObs], rads: list[RadarObs], bank: SensorBank
                 ) -> dict[str, tuple[np.ndarray, np.ndarray, str]]:
     """Per camera: (its detection pixel, the object's radar position projected into it, radar
     id) -- the paper's Table 1 "coordinate in the image" vs "transformed coordinate". A radar
     on the camera's own rooftop is preferred (the paper's side-by-side set-up), else the most
-    precise radar detection."""
+    precise radar detection (ties: the first). All cameras are projected in one
+    :meth:`SensorBank.project` call."""
     out: dict[str, tuple[np.ndarray, np.ndarray, str]] = {}
     if not cams or not rads:
         return out
-    best = min(rads, key=lambda r: float(np.trace(r.cov_enu_m2)))
+    trace = [float(np.trace(r.cov_enu_m2)) for r in rads]
+    best = int(np.argmin(trace))
+    best_on_roof: dict[str, int] = {}
+    for k, r in enumerate(rads):
+        j = best_on_roof.get(r.rooftop)
+        if j is None or trace[k] < trace[j]:
+            best_on_roof[r.rooftop] = k
+    first: dict[str, CameraObs] = {}
     for c in cams:
-        if c.sensor_id in out:
-            continue
-        same = [r for r in rads if r.rooftop == c.rooftop]
-        r = min(same, key=lambda r: float(np.trace(r.cov_enu_m2))) if same else best
-        uvp, front = cameras[c.sensor_id].project(r.p_enu_m[None])
-        if front[0]:
-            out[c.sensor_id] = (c.uv_px.copy(), uvp[0], r.sensor_id)
+        first.setdefault(c.sensor_id, c)
+    chosen = [(c, rads[best_on_roof.get(c.rooftop, best)]) for c in first.values()]
+    uvp, front = bank.project([bank.camera_index[c.sensor_id] for c, _ in chosen],
+                              np.array([r.p_enu_m for _, r in chosen])[:, None])
+    for k, (c, r) in enumerate(chosen):
+        if front[k, 0]:
+            out[c.sensor_id] = (c.uv_px.copy(), uvp[k, 0], r.sensor_id)
     return out

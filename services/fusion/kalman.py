@@ -16,7 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["H_POS", "innovation", "perpendicular_basis", "predict", "ray_measurement", "update"]
+__all__ = ["H_POS", "innovation", "mahalanobis2_3d", "perpendicular_basis", "predict", "ray_measurement", "update",
+           "update_position"]
 
 H_POS = np.hstack([np.eye(3), np.zeros((3, 3))])
 
@@ -52,6 +53,40 @@ def update(x, P, z, H, R) -> tuple[np.ndarray, np.ndarray]:
     I_KH = np.eye(len(x)) - K @ H
     P_new = I_KH @ P @ I_KH.T + K @ R @ K.T
     return x_new, 0.5 * (P_new + P_new.T)
+
+
+def update_position(x, P, z, R) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`update` for a 3D position measurement (``H = H_POS``), without the products
+    with ``H``: ``S = P_pp + R``, ``K = P[:, :3] S^-1``, Joseph form as there."""
+    S = P[:3, :3] + R
+    K = np.linalg.solve(S, P[:3, :]).T
+    x_new = x + K @ (z - x[:3])
+    I_KH = np.eye(6)
+    I_KH[:, :3] -= K
+    P_new = I_KH @ P @ I_KH.T + K @ R @ K.T
+    return x_new, 0.5 * (P_new + P_new.T)
+
+
+def mahalanobis2_3d(r, S) -> np.ndarray:
+    """Squared Mahalanobis distances ``r^T S^-1 r`` for stacks of 3-vectors.
+
+    Parameters
+    ----------
+    r : (..., 3) residuals; S : (..., 3, 3) symmetric positive-definite covariances (only
+        the upper triangle is read), broadcast against ``r``.
+
+    Returns
+    -------
+    (...,) distances, by the adjugate of S; NaN or inf where S is singular.
+    """
+    r, S = np.asarray(r, float), np.asarray(S, float)
+    a, b, c = S[..., 0, 0], S[..., 0, 1], S[..., 0, 2]
+    d, e, f = S[..., 1, 1], S[..., 1, 2], S[..., 2, 2]
+    A, B, C = d * f - e * e, c * e - b * f, b * e - c * d
+    D, E, F = a * f - c * c, b * c - a * e, a * d - b * b
+    x, y, z = r[..., 0], r[..., 1], r[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return (A * x * x + D * y * y + F * z * z + 2 * (B * x * y + C * x * z + E * y * z)) / (a * A + b * B + c * C)
 
 
 def perpendicular_basis(dir_enu) -> np.ndarray:

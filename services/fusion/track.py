@@ -79,8 +79,8 @@ class Track:
 
     def update_point(self, stamp_ns: int, p_enu_m, cov_enu_m2, q_m2ps3: float) -> None:
         self.predict_to(stamp_ns, q_m2ps3)
-        self.x, self.P = kalman.update(self.x, self.P, np.asarray(p_enu_m, float), kalman.H_POS,
-                                       np.asarray(cov_enu_m2, float))
+        self.x, self.P = kalman.update_position(self.x, self.P, np.asarray(p_enu_m, float),
+                                                np.asarray(cov_enu_m2, float))
         self.ranged = True
         self._hit(stamp_ns)
 

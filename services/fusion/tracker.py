@@ -29,18 +29,19 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from common.config import FusionSettings
-from common.triangulation import triangulate_rays
-from services.fusion.assignment import gated_assignment
+from services.fusion import kalman
+from services.fusion.assignment import gated_assignment_blocks
+from services.fusion.batch_triangulation import triangulate_ray_groups
 from services.fusion.classification import ClassBelief, SensorFusion
 from services.fusion.data_association import (
     RadarCameraMatch,
     class_distance,
     class_distance_matrix,
     normalised_scores,
-    pixel_mahalanobis_many,
 )
 from services.fusion.initiation import cluster_detections, combine_points
 from services.fusion.observations import CameraObs, RadarObs, SensorSuite
+from services.fusion.sensor_bank import SensorBank
 from services.fusion.track import CONFIRMED, LOST, TENTATIVE, Track
 
 __all__ = ["StepResult", "Tracker", "TrackerParams"]
@@ -100,6 +101,7 @@ class Tracker:
     def __init__(self, suite: SensorSuite, settings: FusionSettings, fusion: SensorFusion,
                  params: TrackerParams | None = None, first_track_id: int = 1):
         self.suite = suite
+        self.bank = SensorBank(suite)
         self.settings = settings
         self.fusion = fusion
         self.params = params or TrackerParams()
@@ -111,6 +113,9 @@ class Tracker:
 
     # -- association -----------------------------------------------------------------
     def _gate_cameras(self, cam_obs: list[CameraObs], Xp, Pp, t_ref_ns) -> dict[int, list[int]]:
+        """Camera detections -> tracks: every track predicted to every frame's stamp and
+        projected into its camera at once (:class:`SensorBank`), pixel Mahalanobis gate,
+        then one Hungarian per frame. Returns {track index: [detection indices]}."""
         out: dict[int, list[int]] = {}
         if not self.tracks or not cam_obs:
             return out
@@ -118,47 +123,58 @@ class Tracker:
         frames: dict[tuple[str, int], list[int]] = {}
         for i, o in enumerate(cam_obs):
             frames.setdefault((o.sensor_id, o.stamp_ns), []).append(i)
-        keep = [t.camera_tracks for t in self.tracks]
-        for (cam_id, stamp), idx in frames.items():
-            cam = self.suite.cameras[cam_id]
-            dt = (stamp - t_ref_ns) * 1e-9
-            p = Xp[:, :3] + Xp[:, 3:] * dt
-            uv = np.array([cam_obs[i].uv_px for i in idx])
-            Ppos = Pp[:, :3, :3] + q * abs(dt) ** 3 / 3 * np.eye(3)
-            _, d2 = pixel_mahalanobis_many(cam, p, Ppos, uv, cam_obs[idx[0]].sigma_px)
-            ok = d2 <= self.settings.pixel_gate_chi2
-            if not ok.any():
-                continue
-            cost = np.where(ok, d2, np.inf) + self._class_cost([cam_obs[i].scores for i in idx])
-            det_ids = np.array([-1 if cam_obs[i].camera_track_id is None else cam_obs[i].camera_track_id
-                                for i in idx])
-            keep_ids = np.array([k.get(cam_id, -2) for k in keep])
-            cost = np.where(ok & (det_ids[None] == keep_ids[:, None]), cost - self.params.camera_track_bonus, cost)
-            matches, _, _ = gated_assignment(cost, np.inf)
-            for t, c in matches:
-                out.setdefault(t, []).append(idx[c])
+        keys = list(frames)
+        rows = np.array([self.bank.camera_index[c] for c, _ in keys])
+        dt = (np.array([s for _, s in keys], float) - t_ref_ns) * 1e-9                     # (F,)
+        p = Xp[None, :, :3] + Xp[None, :, 3:] * dt[:, None, None]                           # (F, T, 3)
+        Ppos = Pp[None, :, :3, :3] + (q * np.abs(dt) ** 3 / 3)[:, None, None, None] * np.eye(3)
+        uvp, front = self.bank.project(rows, p)                                              # (F, T, 2)
+        J = self.bank.projection_jacobians(rows, p)                                          # (F, T, 2, 3)
+        sigma2 = np.array([cam_obs[idx[0]].sigma_px for idx in frames.values()]) ** 2
+        S = J @ Ppos @ J.transpose(0, 1, 3, 2) + sigma2[:, None, None, None] * np.eye(2)    # (F, T, 2, 2)
+        order = [i for idx in frames.values() for i in idx]                                  # detections, by frame
+        f_of = np.repeat(np.arange(len(keys)), [len(idx) for idx in frames.values()])       # (D,)
+        uv = np.array([cam_obs[i].uv_px for i in order])                                     # (D, 2)
+        r = uv[:, None] - uvp[f_of]                                                          # (D, T, 2)
+        Sd = S[f_of]
+        a, b, c = Sd[..., 0, 0], Sd[..., 0, 1], Sd[..., 1, 1]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            d2 = ((c * r[..., 0] ** 2 - 2 * b * r[..., 0] * r[..., 1] + a * r[..., 1] ** 2) / (a * c - b * b)).T
+        d2 = np.where(front[f_of].T & np.isfinite(d2), d2, np.inf)                          # (T, D)
+        ok = d2 <= self.settings.pixel_gate_chi2
+        if not ok.any():
+            return out
+        cost = np.where(ok, d2, np.inf) + self._class_cost([cam_obs[i].scores for i in order])
+        det_ids = np.array([-1 if cam_obs[i].camera_track_id is None else cam_obs[i].camera_track_id for i in order])
+        keep_ids = np.array([[t.camera_tracks.get(c, -2) for c, _ in keys] for t in self.tracks])[:, f_of]
+        cost = np.where(ok & (det_ids[None] == keep_ids), cost - self.params.camera_track_bonus, cost)
+        for t, k in gated_assignment_blocks(cost, np.inf, [len(idx) for idx in frames.values()]):
+            out.setdefault(t, []).append(order[k])
         return out
 
     def _gate_radars(self, radar_obs: list[RadarObs], Xp, Pp, t_ref_ns) -> dict[int, list[int]]:
+        """Radar detections -> tracks: 3D Mahalanobis gate, one Hungarian per radar dwell
+        (one detection per track per dwell). Returns {track index: [detection indices]}."""
         out: dict[int, list[int]] = {}
         if not self.tracks or not radar_obs:
             return out
         q = self.params.q_m2ps3
-        dt = (np.array([o.stamp_ns for o in radar_obs]) - t_ref_ns) * 1e-9          # (D,)
-        p = Xp[:, None, :3] + Xp[:, None, 3:] * dt[None, :, None]                      # (T, D, 3)
-        S = (Pp[:, None, :3, :3] + (q * np.abs(dt) ** 3 / 3)[None, :, None, None] * np.eye(3)
-             + np.array([o.cov_enu_m2 for o in radar_obs])[None])                      # (T, D, 3, 3)
-        r = np.array([o.p_enu_m for o in radar_obs])[None] - p
-        d2 = np.einsum("tdi,tdi->td", r, np.linalg.solve(S, r[..., None])[..., 0])
         frames: dict[tuple[str, int], list[int]] = {}
         for i, o in enumerate(radar_obs):
             frames.setdefault((o.sensor_id, o.stamp_ns), []).append(i)
+        order = [i for idx in frames.values() for i in idx]                            # detections, by dwell
+        obs = [radar_obs[i] for i in order]
+        dt = (np.array([o.stamp_ns for o in obs], float) - t_ref_ns) * 1e-9              # (D,)
+        p = Xp[:, None, :3] + Xp[:, None, 3:] * dt[None, :, None]                       # (T, D, 3)
+        S = (Pp[:, None, :3, :3] + (q * np.abs(dt) ** 3 / 3)[None, :, None, None] * np.eye(3)
+             + np.array([o.cov_enu_m2 for o in obs])[None])                             # (T, D, 3, 3)
+        d2 = kalman.mahalanobis2_3d(np.array([o.p_enu_m for o in obs])[None] - p, S)    # (T, D)
         ok = d2 <= self.settings.track_gate_chi2
-        cost = np.where(ok, d2, np.inf) + self._class_cost([o.scores for o in radar_obs])
-        for idx in frames.values():  # one detection per track per radar dwell
-            matches, _, _ = gated_assignment(cost[:, idx], np.inf)
-            for t, c in matches:
-                out.setdefault(t, []).append(idx[c])
+        if not ok.any():
+            return out
+        cost = np.where(ok, d2, np.inf) + self._class_cost([o.scores for o in obs])
+        for t, k in gated_assignment_blocks(cost, np.inf, [len(idx) for idx in frames.values()]):
+            out.setdefault(t, []).append(order[k])
         return out
 
     def _class_cost(self, det_scores: list) -> np.ndarray:
@@ -170,46 +186,80 @@ class Tracker:
         return np.where(D > self.params.max_track_class_distance, np.inf, self.params.class_cost_weight * D)
 
     # -- measurement application -------------------------------------------------------
+    def _triangulate(self, work: list[tuple[Track, list[CameraObs]]]) -> list[tuple | None]:
+        """Triangulate each track's camera detections of one window, all tracks at once.
+
+        Ray origins are shifted by the track's velocity to the newest frame's stamp ``t_g``
+        so frames captured apart still meet. Returns, per (track, cams) item,
+        ``(t_g, p_enu_m, cov_enu_m2)`` where the cameras span >= 2 rooftops and the
+        triangulation is valid with a miss within ``2 * ray_gate_m``, else None.
+        """
+        out: list[tuple | None] = [None] * len(work)
+        todo = [k for k, (_, cams) in enumerate(work) if len({c.rooftop for c in cams}) >= 2]
+        if not todo:
+            return out
+        n = max(len(work[k][1]) for k in todo)
+        O, D = np.zeros((len(todo), n, 3)), np.zeros((len(todo), n, 3))
+        sig, mask = np.ones((len(todo), n)), np.zeros((len(todo), n), bool)
+        t_g = []
+        for g, k in enumerate(todo):
+            tr, cams = work[k]
+            t_g.append(max(c.stamp_ns for c in cams))
+            dt_s = (np.array([c.stamp_ns for c in cams], float) - t_g[-1]) * 1e-9
+            O[g, :len(cams)] = np.array([c.origin_enu_m for c in cams]) - dt_s[:, None] * tr.x[3:]
+            D[g, :len(cams)] = [c.dir_enu for c in cams]
+            sig[g, :len(cams)] = [c.sigma_rad for c in cams]
+            mask[g, :len(cams)] = True
+        tri = triangulate_ray_groups(O, D, sig, mask)
+        good = tri.valid & (tri.miss_m <= 2 * self.settings.ray_gate_m)
+        for g, k in enumerate(todo):
+            if good[g]:
+                out[k] = (t_g[g], tri.p_enu_m[g], tri.cov_enu_m2[g])
+        return out
+
     def _apply(self, tr: Track, cams: list[CameraObs], rads: list[RadarObs], result: StepResult,
-               seed: tuple[list[CameraObs], list[RadarObs]] = ([], [])) -> None:
+               seed: tuple[list[CameraObs], list[RadarObs]] = ([], []), tri=...) -> None:
         """Update ``tr`` with its detections of one window; ``seed`` (already used to start
-        the track) only counts for the books and the class decision."""
+        the track) only counts for the books and the class decision. ``tri``: this
+        track's item of :meth:`_triangulate` when the caller batched it (computed here if
+        not given).
+
+        Measurements are applied in capture-time order, each after a prediction to its
+        own stamp: the rays (where no triangulation was used), then the 3D points. Points
+        that share a stamp (the triangulated point and radar dwells) are one
+        information-weighted point (:func:`combine_points`), exactly the sequential
+        position updates of a linear Kalman filter, in one step."""
         q = self.params.q_m2ps3
-        meas: list[tuple] = []
-        used_tri = False
-        if len({c.rooftop for c in cams}) >= 2:
-            t_g = max(c.stamp_ns for c in cams)
-            v = tr.x[3:]
-            origins = [c.origin_enu_m - v * (c.stamp_ns - t_g) * 1e-9 for c in cams]
-            tri = triangulate_rays(origins, [c.dir_enu for c in cams], [c.sigma_rad for c in cams])
-            if tri.valid and tri.miss_m <= 2 * self.settings.ray_gate_m:
-                meas.append((t_g, "p", tri.p_enu_m, tri.cov_enu_m2))
-                used_tri = True
-                result.triangulated += 1
-        if not used_tri:
-            meas.extend((c.stamp_ns, "ray", c) for c in cams)
-        by_stamp: dict[int, list[RadarObs]] = {}
+        if tri is ...:
+            tri = self._triangulate([(tr, cams)])[0]
+        points: dict[int, tuple[list, list]] = {}
+        if tri is not None:
+            points[tri[0]] = ([tri[1]], [tri[2]])
+            result.triangulated += 1
         for r in rads:
-            by_stamp.setdefault(r.stamp_ns, []).append(r)
-        for stamp, rs in by_stamp.items():  # radars of one stamp: one information-weighted point
-            meas.append((stamp, "p", *combine_points([r.p_enu_m for r in rs], [r.cov_enu_m2 for r in rs])))
-        for m in sorted(meas, key=lambda m: m[0]):
-            if m[1] == "p":
-                tr.update_point(m[0], m[2], m[3], q)
+            ps, covs = points.setdefault(r.stamp_ns, ([], []))
+            ps.append(r.p_enu_m)
+            covs.append(r.cov_enu_m2)
+        meas: list[tuple] = [] if tri is not None else [(c.stamp_ns, 0, c) for c in cams]
+        meas += [(stamp, 1, pc) for stamp, pc in points.items()]
+        for stamp, kind, m in sorted(meas, key=lambda m: m[:2]):
+            if kind:
+                tr.update_point(stamp, *combine_points(*m), q)
             else:
-                c = m[2]
-                tr.update_ray(m[0], c.origin_enu_m, c.dir_enu, c.sigma_rad, q, self._box_range_m(c))
+                tr.update_ray(stamp, m.origin_enu_m, m.dir_enu, m.sigma_rad, q, self._box_range_m(m))
         if cams or rads:
-            tr.ray_only_window = bool(cams) and not used_tri and not rads
+            tr.ray_only_window = bool(cams) and tri is None and not rads
         self._bookkeep(tr, [*seed[0], *cams], [*seed[1], *rads], result)
 
     def _bookkeep(self, tr: Track, cams: list[CameraObs], rads: list[RadarObs], result: StepResult) -> None:
         per_sensor: dict[str, list[np.ndarray]] = {}
+        seen = tr.sensors_seen_ns
         for o in [*cams, *rads]:
-            tr.sensors_seen_ns[o.sensor_id] = max(tr.sensors_seen_ns.get(o.sensor_id, 0), o.stamp_ns)
-            tr.newest_measurement_ns = max(tr.newest_measurement_ns, o.stamp_ns)
+            seen[o.sensor_id] = max(seen.get(o.sensor_id, 0), o.stamp_ns)
             if o.scores is not None:
                 per_sensor.setdefault(o.sensor_id, []).append(o.scores)
+        tr.newest_measurement_ns = max([tr.newest_measurement_ns, *(o.stamp_ns for o in cams),
+                                        *(o.stamp_ns for o in rads)])
         for c in cams:
             if c.camera_track_id is not None:
                 tr.camera_tracks[c.sensor_id] = c.camera_track_id
@@ -304,9 +354,10 @@ class Tracker:
         used_c = {i for v in cam_of.values() for i in v}
         used_r = {i for v in rad_of.values() for i in v}
         tracks = list(self.tracks)
-        for ti in sorted(set(cam_of) | set(rad_of)):
-            self._apply(tracks[ti], [cam_obs[i] for i in cam_of.get(ti, [])],
-                        [radar_obs[i] for i in rad_of.get(ti, [])], result)
+        work = [(tracks[ti], [cam_obs[i] for i in cam_of.get(ti, [])], [radar_obs[i] for i in rad_of.get(ti, [])])
+                for ti in sorted(set(cam_of) | set(rad_of))]
+        for (tr, cams, rads), tri in zip(work, self._triangulate([(tr, cams) for tr, cams, _ in work])):
+            self._apply(tr, cams, rads, result, tri=tri)
         self._score_quality(tracks, cam_of, rad_of, cam_obs, radar_obs, reporting or set())
         left_c = [o for i, o in enumerate(cam_obs) if i not in used_c]
         left_r = [o for i, o in enumerate(radar_obs) if i not in used_r]
@@ -324,10 +375,7 @@ class Tracker:
         if not tracks or not reporting:
             return
         X = np.array([t.x[:3] for t in tracks])
-        expected = np.zeros(len(tracks))
-        for s in reporting:
-            if s in self.suite.kind_of:
-                expected += self.suite.sees_many(s, X)
+        expected = self.bank.sees_matrix(sorted(reporting), X).sum(0)
         for ti, t in enumerate(tracks):
             if expected[ti] < self.params.quality_min_sensors or not t.ranged:
                 continue
