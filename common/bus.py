@@ -32,7 +32,7 @@ import zenoh
 from common.config import BusSettings, TlsSettings
 
 __all__ = [
-    "Bus", "BusUnavailable", "Inbox", "Received", "PresenceEvent", "build_zenoh_config",
+    "Bus", "BusUnavailable", "Inbox", "Received", "PresenceEvent", "SampleStream", "build_zenoh_config",
     "stop_event_on_signals", "run_router", "with_tls_identity", "tls_identity_from_env",
 ]
 
@@ -109,6 +109,73 @@ class Inbox:
         return self._q.qsize()
 
 
+class SampleStream:
+    """One subscription's samples in a Zenoh channel, drained in bulk by the caller's thread.
+
+    No Python runs per sample on Zenoh's threads. A lossless (FIFO) stream never drops;
+    a ring stream drops the oldest when full without telling anyone (a consumer that
+    must account for that counts the gaps in its messages' sequence numbers).
+    ``received`` counts samples drained; ``lossless`` says which kind this is.
+    """
+
+    POLL_S = 0.001  # idle poll period of :meth:`drain_wait` (adds at most this much latency)
+
+    def __init__(self, subscriber, closed: threading.Event, lossless: bool):
+        self._sub = subscriber
+        self._closed = closed
+        self.lossless = lossless
+        self.received = 0
+        self.discarded_at_close = 0
+
+    def drain(self, limit: int = 4096) -> list[tuple[str, bytes, int]]:
+        """Up to ``limit`` waiting samples as ``(key, payload, arrival_ns)``, oldest first; never blocks.
+
+        ``arrival_ns`` is the wall clock when the sample was taken from the ring.
+        """
+        if self._closed.is_set():
+            return []
+        out = []
+        recv, now = self._sub.try_recv, time.time_ns
+        try:
+            for _ in range(limit):
+                s = recv()
+                if s is None:
+                    break
+                out.append((str(s.key_expr), s.payload.to_bytes(), now()))
+        except zenoh.ZError:  # the session closed under us: nothing more will come
+            pass
+        self.received += len(out)
+        return out
+
+    def drain_wait(self, timeout_s: float, limit: int = 4096) -> list[tuple[str, bytes, int]]:
+        """:meth:`drain`, waiting (polling every ``POLL_S``) up to ``timeout_s`` for a first sample."""
+        out = self.drain(limit)
+        if out or timeout_s <= 0:
+            return out
+        deadline = time.monotonic() + timeout_s
+        while not self._closed.is_set():
+            time.sleep(min(self.POLL_S, max(0.0, deadline - time.monotonic())))
+            out = self.drain(limit)
+            if out or time.monotonic() >= deadline:
+                return out
+        return []
+
+
+def _discard_until(streams: list[SampleStream], done: threading.Event) -> None:
+    """Empty the streams (counting what is thrown away) until ``done``: the bus is closing."""
+    while not done.is_set():
+        n = 0
+        for st in streams:
+            try:
+                while st._sub.try_recv() is not None:
+                    n += 1
+                    st.discarded_at_close += 1
+            except Exception:  # the session is gone: nothing left to empty
+                return
+        if not n:
+            done.wait(0.001)
+
+
 def _tls_json(tls: TlsSettings, listening: bool) -> dict:
     d: dict[str, Any] = {"root_ca_certificate": tls.root_ca_certificate, "enable_mtls": tls.enable_mtls}
     if listening:
@@ -166,6 +233,7 @@ class Bus:
         self._entities: list[Any] = []
         self._publishers: dict[tuple[str, bool], Any] = {}
         self._workers: list[threading.Thread] = []
+        self._streams: list[SampleStream] = []
         self._closed = threading.Event()
 
     # -- lifecycle ---------------------------------------------------------------
@@ -181,11 +249,21 @@ class Bus:
             return
         self._closed.set()
         s = self._session
+        # a full FIFO holds Zenoh's reader, and closing waits for it: empty them while closing
+        fifos = [st for st in self._streams if st.lossless]
+        done = threading.Event()
+        drainer = None
+        if fifos and s is not None:
+            drainer = threading.Thread(target=_discard_until, args=(fifos, done), name="bus-close-drain", daemon=True)
+            drainer.start()
         if s is not None:
             try:
                 s.close()
             except Exception:  # closing twice or after a router loss must not raise at exit
                 pass
+        done.set()
+        if drainer is not None:
+            drainer.join(1.0)
 
     def __enter__(self) -> "Bus":
         return self.open() if self._session is None else self
@@ -234,6 +312,19 @@ class Bus:
 
         self._entities.append(self.session.declare_subscriber(key_expr, _on_sample))
         return box
+
+    def subscribe_stream(self, key_expr: str, capacity: int = 16384, *, lossless: bool = True) -> SampleStream:
+        """Subscribe into Zenoh's own channel of ``capacity`` samples, drained by :class:`SampleStream`.
+
+        For high-rate inputs: no Python callback per sample. ``lossless``: a FIFO that
+        pushes back when full (see the module docs); else a ring that drops the oldest.
+        """
+        handler = (zenoh.handlers.FifoChannel if lossless else zenoh.handlers.RingChannel)(capacity)
+        sub = self.session.declare_subscriber(key_expr, handler)
+        self._entities.append(sub)
+        stream = SampleStream(sub, self._closed, lossless)
+        self._streams.append(stream)
+        return stream
 
     def declare_presence(self, key: str):
         """Declare a liveliness token (presence) that lives as long as the session."""

@@ -10,6 +10,12 @@ passes its end plus the late allowance (a sensor that went quiet cannot hold fus
 before the end of the last released window is *late*: it is counted per sensor and
 returned to the caller, never silently dropped from the books.
 
+Overload is bounded per sensor: with ``max_per_window`` a sensor keeps at most that many
+messages in any one window, the newest by stamp; every message beyond that (the one
+pushed out, or a newcomer older than all it would push out) is counted in ``over_rate``
+(:func:`max_per_window` derives the allowance from the sensor's configured rate). The books
+balance: ``accepted == released + over_rate + pending()`` per sensor.
+
 The clock passed to :meth:`TimeAligner.release` is the capture-time clock (the service
 passes wall time; tests and benchmarks pass simulated time). Pure Python; no I/O.
 """
@@ -19,7 +25,18 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass, field
 
-__all__ = ["TimeAligner", "Window"]
+__all__ = ["TimeAligner", "Window", "max_per_window", "RATE_SLACK"]
+
+RATE_SLACK = 0.25  # a sensor may run this much faster than configured before it is over rate
+
+
+def max_per_window(rate_hz: float, window_s: float) -> int:
+    """Messages a sensor at ``rate_hz`` can put in one window of ``window_s`` seconds.
+
+    ``floor(rate * window * (1 + RATE_SLACK)) + 1``: evenly spaced messages, one of them on
+    the window's start, with ``RATE_SLACK`` of jitter and clock drift allowed.
+    """
+    return int(rate_hz * window_s * (1.0 + RATE_SLACK)) + 1
 
 
 @dataclass
@@ -38,23 +55,28 @@ class TimeAligner:
     ----------
     window_s : window length on capture time, seconds.
     late_allowance_s : how long past a window's end to wait for a silent sensor, seconds.
+    max_per_window : sensor_id -> most messages kept per window (absent: no limit).
     """
 
-    def __init__(self, window_s: float, late_allowance_s: float):
+    def __init__(self, window_s: float, late_allowance_s: float, max_per_window: dict[str, int] | None = None):
         self.window_ns = max(1, round(window_s * 1e9))
         self.allowance_ns = round(late_allowance_s * 1e9)
-        self._buffers: dict[int, list] = {}          # window index -> items
+        self.max_per_window = dict(max_per_window or {})
+        self._buffers: dict[int, dict[str, list]] = {}  # window index -> sensor_id -> items
         self.high_water_ns: dict[str, int] = {}      # newest stamp per sensor
         self.period_ns: dict[str, float] = {}        # smoothed stamp spacing per sensor
         self.released_until_ns: int | None = None    # end of the last released window
         self.late = Counter()                        # sensor_id -> late messages
         self.accepted = Counter()                    # sensor_id -> buffered messages
-
-    def _index(self, stamp_ns: int) -> int:
-        return stamp_ns // self.window_ns
+        self.over_rate = Counter()                   # sensor_id -> messages beyond max_per_window
+        self.released = Counter()                    # sensor_id -> messages handed out in windows
+        self._pending = 0
 
     def add(self, sensor_id: str, stamp_ns: int, payload) -> bool:
-        """Buffer one measurement; returns False (and counts it) when it is late."""
+        """Buffer one measurement; returns False (and counts it) when it is late.
+
+        True means booked: it is buffered, or counted ``over_rate`` (see the class docs).
+        """
         hw = self.high_water_ns.get(sensor_id)
         if hw is None or stamp_ns > hw:
             if hw is not None:
@@ -65,8 +87,24 @@ class TimeAligner:
         if self.released_until_ns is not None and stamp_ns < self.released_until_ns:
             self.late[sensor_id] += 1
             return False
-        self._buffers.setdefault(self._index(stamp_ns), []).append((stamp_ns, sensor_id, payload))
         self.accepted[sensor_id] += 1
+        by_sensor = self._buffers.get(stamp_ns // self.window_ns)
+        if by_sensor is None:
+            by_sensor = self._buffers[stamp_ns // self.window_ns] = {}
+        slot = by_sensor.get(sensor_id)
+        if slot is None:
+            by_sensor[sensor_id] = [(stamp_ns, sensor_id, payload)]
+            self._pending += 1
+            return True
+        cap = self.max_per_window.get(sensor_id)
+        if cap is None or len(slot) < cap:
+            slot.append((stamp_ns, sensor_id, payload))
+            self._pending += 1
+            return True
+        self.over_rate[sensor_id] += 1  # full: keep the newest
+        oldest = min(range(len(slot)), key=lambda i: slot[i][0])
+        if slot[oldest][0] < stamp_ns:
+            slot[oldest] = (stamp_ns, sensor_id, payload)
         return True
 
     def _done_with(self, sensor_id: str, end_ns: int) -> bool:
@@ -78,7 +116,8 @@ class TimeAligner:
         return hw >= end_ns or (period is not None and hw + 0.75 * period >= end_ns)
 
     def pending(self) -> int:
-        return sum(len(v) for v in self._buffers.values())
+        """Messages buffered and not yet released."""
+        return self._pending
 
     def release(self, now_ns: int, expected: set[str] | frozenset[str] = frozenset()) -> list[Window]:
         """Windows ready for fusion, oldest first.
@@ -95,7 +134,11 @@ class TimeAligner:
             all_in = bool(expected) and all(self._done_with(s, end) for s in expected)
             if not (all_in or now_ns >= end + self.allowance_ns):
                 break
-            items = sorted(self._buffers.pop(k), key=lambda it: it[0])
+            items = [it for slot in self._buffers.pop(k).values() for it in slot]
+            items.sort(key=lambda it: it[0])
+            for _, sensor_id, _ in items:
+                self.released[sensor_id] += 1
+            self._pending -= len(items)
             out.append(Window(k * self.window_ns, end, items))
             self.released_until_ns = end
         if not self._buffers and now_ns - self.allowance_ns > (self.released_until_ns or 0):

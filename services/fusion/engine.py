@@ -18,6 +18,14 @@ arrival is refused (``clock_ahead``; delay can only make a stamp look older, so 
 sensor clock running ahead) and that sensor is no longer waited for, since its
 positions would be fused at the wrong time; one stamping behind is refused as ``late``
 by the time alignment.
+
+Admission only checks and books a message (the decoded message itself is buffered); the
+pixel -> ray conversion runs at release, vectorised per camera over the window
+(:func:`camera_observations_many`). A sensor sending faster than its configured rate
+(``fps`` / ``dwell_rate_hz``) keeps per window only what that rate allows, the newest, and
+the rest is counted ``over_rate`` (:class:`TimeAligner`), so an overloaded input cannot
+make fusion fall behind without bound. ``seq_gaps`` counts, per sensor, messages missing
+from its sequence numbers (lost on the way, dropped by a full receive ring, or never sent).
 """
 
 from __future__ import annotations
@@ -29,9 +37,9 @@ from pathlib import Path
 from common.config import SiteConfig
 from common.messages import CameraDetections, RadarDetections, TrackList
 from services.fusion.alerting import AlertPolicy, fused_track
-from services.fusion.alignment import TimeAligner
+from services.fusion.alignment import TimeAligner, max_per_window
 from services.fusion.classification import SensorFusion, load_weight_table
-from services.fusion.observations import SensorSuite, camera_observations, radar_observations
+from services.fusion.observations import SensorSuite, camera_observations_many, radar_observations
 from services.fusion.tracker import StepResult, Tracker, TrackerParams
 
 __all__ = ["EngineOutput", "FusionEngine", "Rejected", "build_engine"]
@@ -67,7 +75,10 @@ class FusionEngine:
         self.site = site
         self.settings = site.fusion
         self.suite = SensorSuite(site)
-        self.aligner = TimeAligner(self.settings.time_window_s, self.settings.late_allowance_s)
+        w_s = self.settings.time_window_s
+        caps = {**{c.id: max_per_window(c.fps, w_s) for c in site.cameras},
+                **{r.id: max_per_window(r.dwell_rate_hz, w_s) for r in site.radars}}
+        self.aligner = TimeAligner(w_s, self.settings.late_allowance_s, caps)
         self.tracker = Tracker(self.suite, self.settings, fusion, params, first_track_id)
         self.policy = AlertPolicy(site.site.name, self.settings, self.suite, first_alert_id)
         self.presence: dict[str, bool] = {}           # from liveliness; absent = not reported
@@ -77,6 +88,8 @@ class FusionEngine:
         self.rejected = Counter()
         self.alerts_out = Counter()
         self.detections_in = Counter()
+        self.seq_gaps = Counter()                   # sensor_id -> messages missing from its seq
+        self._last_seq: dict[str, int] = {}
         self._maintained_ns = 0
 
     # -- input ---------------------------------------------------------------------------
@@ -90,7 +103,11 @@ class FusionEngine:
         if stamp_ns - arrival_ns > self.settings.max_future_s * 1e9:
             raise Rejected("future_stamp", f"{(stamp_ns - arrival_ns) * 1e-9:.3f} s ahead")
 
-    def _book(self, sensor_id: str, stamp_ns: int, arrival_ns: int, n: int, payload) -> bool:
+    def _book(self, sensor_id: str, stamp_ns: int, arrival_ns: int, n: int, seq: int, payload) -> bool:
+        last = self._last_seq.get(sensor_id)
+        if last is not None and seq > last + 1:
+            self.seq_gaps[sensor_id] += seq - last - 1
+        self._last_seq[sensor_id] = seq  # lower than the last: the agent restarted
         self.last_arrival_ns[sensor_id] = arrival_ns
         skew = (arrival_ns - stamp_ns) * 1e-9
         old = self.skew_s.get(sensor_id)
@@ -106,16 +123,14 @@ class FusionEngine:
         return True
 
     def admit_camera(self, msg: CameraDetections, arrival_ns: int) -> bool:
-        """Buffer a camera message; raises :class:`Rejected`; returns False if it was late."""
+        """Book a camera message (model or codec view); raises :class:`Rejected`; False if it was late."""
         self._check(msg.camera_id, "camera", msg.site, msg.rooftop, msg.stamp_ns, arrival_ns)
-        return self._book(msg.camera_id, msg.stamp_ns, arrival_ns, len(msg.detections),
-                          ("camera", camera_observations(msg, self.suite)))
+        return self._book(msg.camera_id, msg.stamp_ns, arrival_ns, len(msg.detections), msg.seq, ("camera", msg))
 
     def admit_radar(self, msg: RadarDetections, arrival_ns: int) -> bool:
-        """Buffer a radar message; raises :class:`Rejected`; returns False if it was late."""
+        """Book a radar message (model or codec view); raises :class:`Rejected`; False if it was late."""
         self._check(msg.radar_id, "radar", msg.site, msg.rooftop, msg.stamp_ns, arrival_ns)
-        return self._book(msg.radar_id, msg.stamp_ns, arrival_ns, len(msg.detections),
-                          ("radar", radar_observations(msg)))
+        return self._book(msg.radar_id, msg.stamp_ns, arrival_ns, len(msg.detections), msg.seq, ("radar", msg))
 
     def set_online(self, sensor_id: str, alive: bool) -> None:
         """Liveliness: an offline sensor is no longer expected and marks tracks degraded."""
@@ -148,10 +163,7 @@ class FusionEngine:
         out = EngineOutput()
         offline = self.offline(now_ns)
         for w in self.aligner.release(now_ns, self.expected(now_ns)):
-            cams, rads, reporting = [], [], set()
-            for _, sensor_id, (kind, obs) in w.items:
-                (cams if kind == "camera" else rads).extend(obs)
-                reporting.add(sensor_id)
+            cams, rads, reporting = self._observations(w.items)
             t_ref = max((o.stamp_ns for o in [*cams, *rads]), default=w.end_ns)
             res = self.tracker.step(cams, rads, t_ref, reporting)
             out.steps.append(res)
@@ -172,6 +184,29 @@ class FusionEngine:
         for a in out.alerts:
             self.alerts_out[a.event] += 1
         return out
+
+    def _observations(self, items) -> tuple[list, list, set[str]]:
+        """A released window's messages -> (camera obs, radar obs, sensors reporting)."""
+        cam_msgs, rads, reporting = [], [], set()
+        for _, sensor_id, (kind, msg) in items:
+            reporting.add(sensor_id)
+            if kind == "camera":
+                cam_msgs.append(msg)
+                continue
+            try:
+                rads += radar_observations(msg)
+            except Exception:  # noqa: BLE001 -- one unusable message must not cost the window
+                self.rejected["processing"] += 1
+        try:
+            cams = camera_observations_many(cam_msgs, self.suite)
+        except Exception:  # noqa: BLE001 -- find the message at fault, keep the rest
+            cams = []
+            for m in cam_msgs:
+                try:
+                    cams += camera_observations_many([m], self.suite)
+                except Exception:  # noqa: BLE001
+                    self.rejected["processing"] += 1
+        return cams, rads, reporting
 
     def track_list(self, stamp_ns: int) -> TrackList:
         w = self.policy.window_ns

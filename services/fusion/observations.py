@@ -24,6 +24,7 @@ __all__ = [
     "RadarObs",
     "SensorSuite",
     "camera_observations",
+    "camera_observations_many",
     "radar_observations",
     "scores_vector",
 ]
@@ -155,22 +156,40 @@ class SensorSuite:
 
 def camera_observations(msg: CameraDetections, suite: SensorSuite) -> list[CameraObs]:
     """Turn one camera message into rays (the camera must be in the suite)."""
-    cam = suite.cameras[msg.camera_id]
-    cfg = suite.camera_cfg[msg.camera_id]
-    if not msg.detections:
-        return []
-    uv = np.array([d.center_uv_px for d in msg.detections], float)
-    sx, sy = msg.image_size_px[0] / cam.image_size_px[0], msg.image_size_px[1] / cam.image_size_px[1]
-    uv_cam = uv / np.array([sx, sy])  # detections given in a resized image map back to the model's pixels
-    origin, dirs = cam.pixel_to_ray(uv_cam)
-    sigma_rad = cfg.pixel_noise_px / cam.focal_px
-    out = []
-    for i, d in enumerate(msg.detections):
-        out.append(CameraObs(
-            sensor_id=msg.camera_id, rooftop=msg.rooftop, stamp_ns=msg.stamp_ns, uv_px=uv_cam[i],
-            sigma_px=cfg.pixel_noise_px, origin_enu_m=origin, dir_enu=dirs[i], sigma_rad=sigma_rad,
-            scores=scores_vector(d.class_scores), det_score=d.score,
-            bbox_px=np.asarray(d.bbox_px, float) / np.array([sx, sy, sx, sy]), camera_track_id=d.track_id))
+    return camera_observations_many([msg], suite)
+
+
+def camera_observations_many(msgs, suite: SensorSuite) -> list[CameraObs]:
+    """Turn camera messages (a fusion window's, any cameras of the suite) into rays.
+
+    One vectorised pixel -> ray conversion per camera for all its messages' detections.
+    Messages are read by attribute, so the codec's fast views and the pydantic models both
+    serve. Returns the observations camera by camera, each camera's in message order.
+    """
+    by_cam: dict[str, list] = {}
+    for m in msgs:
+        if m.detections:
+            by_cam.setdefault(m.camera_id, []).append(m)
+    out: list[CameraObs] = []
+    for cam_id, ms in by_cam.items():
+        cam, cfg = suite.cameras[cam_id], suite.camera_cfg[cam_id]
+        model_w, model_h = cam.image_size_px
+        scale = np.array([[m.image_size_px[0] / model_w, m.image_size_px[1] / model_h]
+                          for m in ms for _ in m.detections])  # (N, 2) message px per model px
+        uv = np.array([d.center_uv_px for m in ms for d in m.detections], float)
+        uv_cam = uv / scale  # detections given in a resized image map back to the model's pixels
+        bbox = np.array([d.bbox_px for m in ms for d in m.detections], float) / np.tile(scale, 2)
+        origin, dirs = cam.pixel_to_ray(uv_cam)
+        sigma_rad = cfg.pixel_noise_px / cam.focal_px
+        i = 0
+        for m in ms:
+            for d in m.detections:
+                out.append(CameraObs(
+                    sensor_id=cam_id, rooftop=m.rooftop, stamp_ns=m.stamp_ns, uv_px=uv_cam[i],
+                    sigma_px=cfg.pixel_noise_px, origin_enu_m=origin, dir_enu=dirs[i], sigma_rad=sigma_rad,
+                    scores=scores_vector(d.class_scores), det_score=d.score, bbox_px=bbox[i],
+                    camera_track_id=d.track_id))
+                i += 1
     return out
 
 

@@ -11,7 +11,8 @@ on capture time, and publishes:
   (on ``published_ns``), ``label``, ``limit``; the reply is ONE msgpack array whose
   items are encoded alerts (``bin``), in alert-id order;
 * ``uavfuse/<site>/fusion/status``  queryable; JSON with uptime, counters by reason,
-  sensors online/offline, late counts per sensor, clock skew, rates;
+  sensors online/offline, late / ``over_rate`` / ``seq_gaps`` counts per sensor, clock
+  skew, rates;
 * ``uavfuse/<site>/fusion/service`` liveliness token.
 
 Every bad input is rejected and counted (:class:`RejectCounter`), never fatal:
@@ -20,6 +21,13 @@ Every bad input is rejected and counted (:class:`RejectCounter`), never fatal:
 rooftop), the engine's (``unknown_sensor``, ``rooftop_mismatch``, ``site_mismatch``,
 ``future_stamp``, ``late``) and ``processing`` (an input the engine could not use).
 Stops within 2 s of SIGTERM/SIGINT; the session is closed by ``with``.
+
+Input path: detections arrive in a lossless Zenoh FIFO (:meth:`Bus.subscribe_stream`; no
+Python callback per sample) drained in bulk by the service thread, decoded by
+:func:`common.codec.decode_fast` and booked by the engine (which converts only the
+messages it fuses, per window). The books, all in the status: ``counters.messages``
+(received) = rejected (by reason) + ``late`` + ``counters.accepted`` (booked); booked =
+``fused_messages`` + ``over_rate`` + ``pending_in_windows``.
 """
 
 from __future__ import annotations
@@ -34,8 +42,8 @@ from pathlib import Path
 import msgpack
 
 from common import exitcodes, keys
-from common.bus import Bus, BusUnavailable, PresenceEvent, Received, stop_event_on_signals
-from common.codec import WireError, decode, encode
+from common.bus import Bus, BusUnavailable, PresenceEvent, stop_event_on_signals
+from common.codec import WireError, decode_fast, encode
 from common.logs import RejectCounter, kv
 from common.messages import CameraDetections, RadarDetections
 from services.common_args import add_service_arguments, load_site_or_exit
@@ -44,6 +52,9 @@ from services.fusion.history import AlertHistory, parse_history_parameters
 
 log = logging.getLogger("uavfuse.fusion")
 STATUS_EVERY_S = 5.0
+INGEST_CAPACITY = 16384  # samples the receive FIFO holds before Zenoh waits for the service
+INGEST_BATCH = 4096      # samples handled between engine steps at most
+KEY_CACHE = 4096         # parsed keys remembered (a flood of distinct bad keys only clears it)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -64,43 +75,66 @@ class FusionService:
         self.started = time.monotonic()
         self.counts = Counter()
         self._status_json = b"{}"
-        self._rate_mark = (time.monotonic(), 0, 0)
-        self.rates = {"messages_per_s": 0.0, "detections_per_s": 0.0}
+        self._rate_mark = (time.monotonic(), 0, 0, 0, 0)
+        self.rates = {"messages_per_s": 0.0, "detections_per_s": 0.0, "accepted_per_s": 0.0, "fused_per_s": 0.0}
+        self._keys: dict[str, tuple] = {}
 
     # -- input ------------------------------------------------------------------------
-    def on_detections(self, r: Received) -> None:
-        self.counts["messages"] += 1
+    def _route(self, key: str) -> tuple:
+        """``(kind, sensor_id, rooftop, model, admit)`` for a detections key, or ``(None, why)``."""
         try:
-            sk = keys.parse_sensor_key(r.key)
+            sk = keys.parse_sensor_key(key)
         except ValueError as e:
-            self.rejects.reject("bad_key", str(e), r.key)
+            route: tuple = (None, str(e))
+        else:
+            if sk.topic != "detections" or sk.site != self.name:
+                route = (None, "not a detections key of this site")
+            elif sk.kind == "camera":
+                route = ("camera", sk.sensor_id, sk.rooftop, CameraDetections, self.engine.admit_camera)
+            else:
+                route = ("radar", sk.sensor_id, sk.rooftop, RadarDetections, self.engine.admit_radar)
+        if len(self._keys) >= KEY_CACHE:
+            self._keys.clear()
+        self._keys[key] = route
+        return route
+
+    def on_detections(self, key: str, payload: bytes, arrival_ns: int) -> None:
+        """One received sample: route by key, decode, check against the key, book in the engine."""
+        self.counts["messages"] += 1
+        route = self._keys.get(key) or self._route(key)
+        kind = route[0]
+        if kind is None:
+            self.rejects.reject("bad_key", route[1], key)
             return
-        if sk.topic != "detections" or sk.site != self.name:
-            self.rejects.reject("bad_key", "not a detections key of this site", r.key)
-            return
-        model = CameraDetections if sk.kind == "camera" else RadarDetections
+        _, sensor_key, rooftop, model, admit = route
         try:
-            msg = decode(r.payload, model)
+            msg = decode_fast(payload, model)
         except WireError as e:
-            self.rejects.reject(e.reason, str(e), r.key)
+            self.rejects.reject(e.reason, str(e), key)
             return
-        sensor_id = msg.camera_id if sk.kind == "camera" else msg.radar_id
-        if sensor_id != sk.sensor_id or msg.rooftop != sk.rooftop:
-            self.rejects.reject("key_mismatch", f"payload {msg.rooftop}/{sensor_id} on key {r.key}", r.key)
+        sensor_id = msg.camera_id if kind == "camera" else msg.radar_id
+        if sensor_id != sensor_key or msg.rooftop != rooftop:
+            self.rejects.reject("key_mismatch", f"payload {msg.rooftop}/{sensor_id} on key {key}", key)
             return
         try:
-            ok = (self.engine.admit_camera if sk.kind == "camera" else self.engine.admit_radar)(msg, r.arrival_ns)
+            ok = admit(msg, arrival_ns)
         except Rejected as e:
-            self.rejects.reject(e.reason, e.detail, r.key)
+            self.rejects.reject(e.reason, e.detail, key)
             return
         except Exception as e:  # noqa: BLE001 -- a message the engine cannot use must not stop the service
-            self.rejects.reject("processing", f"{type(e).__name__}: {e}", r.key)
+            self.rejects.reject("processing", f"{type(e).__name__}: {e}", key)
             return
         if not ok:
-            self.rejects.reject("late", f"stamp {msg.stamp_ns} before the released window", r.key)
+            self.rejects.reject("late", f"stamp {msg.stamp_ns} before the released window", key)
             return
         self.counts["accepted"] += 1
         self.counts["detections"] += len(msg.detections)
+
+    def ingest(self, batch: list[tuple[str, bytes, int]]) -> None:
+        """Samples from :meth:`SampleStream.drain`, in order."""
+        on = self.on_detections
+        for key, payload, arrival_ns in batch:
+            on(key, payload, arrival_ns)
 
     def on_presence(self, ev: PresenceEvent) -> None:
         try:
@@ -141,12 +175,17 @@ class FusionService:
     def refresh_status(self, inbox_dropped: int) -> dict:
         """Snapshot the counters (main thread); the queryable serves the latest one."""
         now = time.monotonic()
-        t0, m0, d0 = self._rate_mark
-        if now - t0 >= 1.0:
-            self.rates = {"messages_per_s": round((self.counts["messages"] - m0) / (now - t0), 2),
-                          "detections_per_s": round((self.counts["detections"] - d0) / (now - t0), 2)}
-            self._rate_mark = (now, self.counts["messages"], self.counts["detections"])
         e = self.engine
+        fused = sum(e.aligner.released.values())
+        t0, m0, d0, a0, f0 = self._rate_mark
+        c = self.counts
+        if now - t0 >= 1.0:
+            dt = now - t0
+            self.rates = {"messages_per_s": round((c["messages"] - m0) / dt, 2),
+                          "detections_per_s": round((c["detections"] - d0) / dt, 2),
+                          "accepted_per_s": round((c["accepted"] - a0) / dt, 2),
+                          "fused_per_s": round((fused - f0) / dt, 2)}
+            self._rate_mark = (now, c["messages"], c["detections"], c["accepted"], fused)
         offline = sorted(e.offline(time.time_ns()))
         st = {
             "site": self.name, "uptime_s": round(now - self.started, 3),
@@ -158,7 +197,10 @@ class FusionService:
                 s: round(v, 4) for s, v in e.skew_s.items()}, "clock_skew_flagged": sorted(e.skewed()),
             "tracks": len(e.tracker.tracks), "confirmed": sum(t.state == "confirmed" for t in e.tracker.tracks),
             "next_alert_id": e.policy.next_alert_id, "rates": self.rates,
-            "pending_in_windows": e.aligner.pending(),
+            "pending_in_windows": e.aligner.pending(), "fused_messages": fused,
+            "over_rate": dict(e.aligner.over_rate), "over_rate_total": sum(e.aligner.over_rate.values()),
+            "max_per_window": e.aligner.max_per_window, "seq_gaps": dict(e.seq_gaps),
+            "engine_rejected": dict(e.rejected),
         }
         self._status_json = json.dumps(st).encode()
         return st
@@ -183,7 +225,7 @@ def run(args: argparse.Namespace) -> int:
     tick_s = min(0.02, site.fusion.time_window_s / 4)
     try:
         with Bus(site.bus) as bus:
-            inbox = bus.subscribe(keys.all_detections(name))
+            stream = bus.subscribe_stream(keys.all_detections(name), INGEST_CAPACITY)  # lossless: nothing dropped
             presence = bus.watch_presence(keys.all_presence(name))
             bus.serve(keys.fusion(name, "history"), svc.answer_history, name="history")
             bus.serve(keys.fusion(name, "status"), svc.answer_status, name="status")
@@ -199,16 +241,14 @@ def run(args: argparse.Namespace) -> int:
                                         sensors=len(engine.suite.kind_of)))
             last_log = last_status = time.monotonic()
             while not stop.is_set():
-                first = inbox.get(tick_s)
-                batch = ([] if first is None else [first]) + inbox.drain(5000)
+                batch = stream.drain_wait(tick_s, INGEST_BATCH)
                 for ev in presence.drain():
                     svc.on_presence(ev)
-                for r in batch:
-                    svc.on_detections(r)
+                svc.ingest(batch)
                 svc.step(alerts_pub, tracks_pub)
                 now = time.monotonic()
                 if now - last_status >= 0.5:
-                    st = svc.refresh_status(inbox.dropped)
+                    st = svc.refresh_status(0)  # the FIFO pushes back, it never drops
                     last_status = now
                     if now - last_log >= STATUS_EVERY_S:
                         last_log = now

@@ -3,6 +3,7 @@
 Usage: python bus_peer.py ENDPOINT MODE [ARG]
   publish N   publish N numbered payloads on uavfuse/t/r1/camera/c1/detections, then exit
   token       declare presence uavfuse/t/r1/camera/c1, subscribe and serve, wait for SIGTERM
+  stream      declare presence, drain a ring-channel subscription (Bus.subscribe_stream) until SIGTERM
 """
 
 import sys
@@ -31,6 +32,12 @@ def main() -> int:
             print("ready", flush=True)
             while not stop.wait(0.1):
                 pass
+        elif mode == "stream":
+            bus.declare_presence("uavfuse/t/r1/camera/c1")
+            stream = bus.subscribe_stream("uavfuse/t/**")
+            print("ready", flush=True)
+            while not stop.is_set():
+                stream.drain_wait(0.05)
     return 0
 
 

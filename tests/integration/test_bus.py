@@ -125,3 +125,82 @@ def test_fanout_publisher_is_not_blocked_by_a_frozen_subscriber(router):
         os.kill(frozen.pid, signal.SIGCONT)
         # a peer thawed after its lease expired can take over 5 s to close: kill it if so
         stop_process(frozen)
+
+
+def _drain_all(stream, n, timeout_s=5.0):
+    got, deadline = [], time.monotonic() + timeout_s
+    while len(got) < n and time.monotonic() < deadline:
+        got += stream.drain_wait(0.2)
+    return got
+
+
+def test_stream_subscription_gets_everything_in_order_without_callbacks(router):
+    with Bus(BusSettings(connect=[router])) as bus:
+        stream = bus.subscribe_stream("uavfuse/t/*/camera/*/detections")
+        proc = _spawn(router, "publish", "2000")
+        assert proc.wait(30) == 0
+        got = _drain_all(stream, 2000)
+        assert [int.from_bytes(p, "big") for _, p, _ in got] == list(range(2000))
+        assert {k for k, _, _ in got} == {"uavfuse/t/r1/camera/c1/detections"}
+        assert all(isinstance(t, int) and t > 0 for _, _, t in got) and stream.received == 2000
+        assert stream.drain() == []
+
+
+def test_stream_ring_keeps_the_newest_when_full(router):
+    with Bus(BusSettings(connect=[router])) as bus:
+        stream = bus.subscribe_stream("uavfuse/t/*/camera/*/detections", capacity=100, lossless=False)
+        proc = _spawn(router, "publish", "2000")
+        assert proc.wait(30) == 0  # nobody drains meanwhile: the ring overflows
+        got = _drain_all(stream, 100, timeout_s=1.0)
+        assert [int.from_bytes(p, "big") for _, p, _ in got] == list(range(1900, 2000))
+
+
+def test_lossless_stream_pushes_back_when_full_and_loses_nothing(router):
+    with Bus(BusSettings(connect=[router])) as bus:
+        stream = bus.subscribe_stream("uavfuse/t/*/camera/*/detections", capacity=100)
+        assert stream.lossless
+        proc = _spawn(router, "publish", "2000")
+        time.sleep(1.5)  # nobody drains: Zenoh holds the rest back (the ring above kept 100 of 2000)
+        got = _drain_all(stream, 2000, timeout_s=10.0)
+        assert [int.from_bytes(p, "big") for _, p, _ in got] == list(range(2000))
+        assert proc.wait(10) == 0
+
+
+def test_closing_with_a_full_lossless_stream_does_not_hang(router):
+    bus = Bus(BusSettings(connect=[router])).open()
+    stream = bus.subscribe_stream("uavfuse/t/*/camera/*/detections", capacity=10)
+    proc = _spawn(router, "publish", "2000")
+    try:
+        time.sleep(1.0)  # the FIFO is full and Zenoh's reader waits on it
+        assert len(stream.drain(5)) == 5
+        t0 = time.monotonic()
+        bus.close()
+        assert time.monotonic() - t0 < 2.0
+    finally:
+        stop_process(proc)
+
+
+def test_stream_after_close_and_wait_with_nothing_coming(router):
+    bus = Bus(BusSettings(connect=[router])).open()
+    stream = bus.subscribe_stream("uavfuse/t/**")
+    t0 = time.monotonic()
+    assert stream.drain_wait(0.1) == []
+    assert 0.09 <= time.monotonic() - t0 < 1.0
+    bus.close()
+    t0 = time.monotonic()
+    assert stream.drain() == [] and stream.drain_wait(5.0) == []
+    assert time.monotonic() - t0 < 0.5  # a closed bus never waits
+
+
+def test_client_draining_a_stream_exits_within_2s_of_sigterm(router):
+    proc = _spawn(router, "stream")
+    _wait_ready(proc)
+    pub = _spawn(router, "publish", "20000")  # samples keep arriving while it stops
+    try:
+        time.sleep(0.7)
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(5) == 0
+        assert time.monotonic() - t0 < 2.0
+    finally:
+        stop_process(pub)

@@ -284,3 +284,40 @@ def test_rule_needing_a_table_without_one_is_refused(paper):
     data["fusion"]["rule"] = "recall"
     with pytest.raises(ValueError):
         build_engine(validate_site(data))
+
+
+def test_a_sensor_far_over_its_rate_is_capped_per_window_counted_and_the_rest_fused(demo):
+    """west-cam1 (configured 5 fps) floods at 200 fps: fusion keeps 2 per 0.2 s window, counts the rest."""
+    from common.codec import decode_fast, encode
+    from common.messages import CameraDetections
+
+    eng = build_engine(demo)
+    synth = DetectionSynth(demo, np.random.default_rng(11))
+    tg = two_targets()
+    cap = eng.aligner.max_per_window["west-cam1"]
+    assert cap == 2 and eng.aligner.max_per_window["west-radar"] == 1
+    sent = 0
+    for k in range(200):  # 1 s at 200 fps; codec views, as the service books them
+        t = T0 + k * 5_000_000
+        msg = synth.camera("west-cam1", t, tg).model_copy(update={"seq": k})
+        assert eng.admit_camera(decode_fast(encode(msg), CameraDetections), t + 1_000_000)
+        sent += 1
+        if k % 40 == 0:  # east-cam1 at its own 5 fps
+            eng.admit_camera(synth.camera("east-cam1", t, tg).model_copy(update={"seq": k // 40}), t + 1_000_000)
+    out = eng.step(T0 + 3 * 10**9)
+    al = eng.aligner
+    assert out.windows == 5
+    assert al.released["west-cam1"] == 5 * cap and al.over_rate["west-cam1"] == sent - 5 * cap
+    assert al.over_rate["east-cam1"] == 0 and al.released["east-cam1"] == 5
+    assert al.accepted["west-cam1"] == al.released["west-cam1"] + al.over_rate["west-cam1"]
+    assert eng.tracker.tracks  # the capped messages were fused into tracks (newest kept: test_fusion_parts)
+    assert eng.seq_gaps == {}
+
+
+def test_sequence_gaps_are_counted_per_sensor(demo):
+    eng = build_engine(demo)
+    synth = DetectionSynth(demo, np.random.default_rng(12))
+    for k, seq in enumerate([0, 1, 2, 5, 6, 6, 9, 0, 1, 4]):  # 2 + 2 missing, a repeat, a restart, 2 more
+        t = T0 + k * 200_000_000
+        eng.admit_camera(synth.camera("west-cam1", t, []).model_copy(update={"seq": seq}), t + 1_000_000)
+    assert eng.seq_gaps == {"west-cam1": 6}

@@ -201,3 +201,45 @@ def test_history_survives_reopen_and_filters(tmp_path):
     for bad in ("since_ns=x", "label=cat", "colour=red"):
         with pytest.raises(ValueError):
             parse_history_parameters(bad)
+
+
+def test_over_rate_keeps_the_newest_per_sensor_and_window_and_the_books_balance():
+    from services.fusion.alignment import max_per_window
+
+    assert max_per_window(5.0, 0.2) == 2 and max_per_window(1.5, 0.2) == 1 and max_per_window(10.0, 0.2) == 3
+    al = TimeAligner(0.1, 0.3, {"a": 2, "b": 1})
+    order = [40, 10, 70, 20, 90, 60]  # six messages of a in [0, 100) ms, out of order
+    for t in order:
+        assert al.add("a", T0 + t * MS, f"a{t}") is True  # booked, not late
+    for t in (30, 5):
+        al.add("b", T0 + t * MS, f"b{t}")  # b's second, older one is the one not kept
+    al.add("c", T0 + 50 * MS, "c50")  # no limit for c
+    al.add("c", T0 + 55 * MS, "c55")
+    assert al.over_rate == {"a": 4, "b": 1} and al.pending() == 5
+    (w,) = al.release(T0 + 400 * MS, {"a", "b", "c"})
+    assert [p for _, _, p in w.items] == ["b30", "c50", "c55", "a70", "a90"]
+    assert al.released == {"a": 2, "b": 1, "c": 2}
+    for s in ("a", "b", "c"):
+        assert al.accepted[s] == al.released[s] + al.over_rate[s]
+    al.add("a", T0 + 150 * MS, "next window")  # a new window has its own allowance
+    assert al.pending() == 1 and al.over_rate["a"] == 4
+
+
+def test_window_conversion_matches_per_message_conversion():
+    from services.fusion.observations import camera_observations_many
+
+    site = load_site(SITES / "demo.toml")
+    synth = DetectionSynth(site, np.random.default_rng(4))
+    targets = [SyntheticTarget(1, "quadrotor", np.array([100.0, 80.0, 55.0]), np.zeros(3), T0),
+               SyntheticTarget(2, "bird", np.array([90.0, 70.0, 45.0]), np.zeros(3), T0)]
+    msgs = [synth.camera(c, T0 + k * 50 * MS, targets) for k in range(3) for c in synth.suite.cameras]
+    one_by_one = [o for m in msgs for o in camera_observations(m, synth.suite)]
+    batched = camera_observations_many(msgs, synth.suite)
+    assert len(batched) == len(one_by_one) > 0
+    key = lambda o: (o.sensor_id, o.stamp_ns, tuple(o.uv_px))  # noqa: E731
+    for a, b in zip(sorted(batched, key=key), sorted(one_by_one, key=key)):
+        np.testing.assert_allclose(a.dir_enu, b.dir_enu, atol=1e-12)
+        np.testing.assert_allclose(a.bbox_px, b.bbox_px)
+        np.testing.assert_allclose(a.origin_enu_m, b.origin_enu_m)
+        assert (a.sensor_id, a.stamp_ns, a.camera_track_id, a.det_score) == (b.sensor_id, b.stamp_ns,
+                                                                              b.camera_track_id, b.det_score)

@@ -179,12 +179,16 @@ def role_count(endpoint: str, key_expr: str) -> int:
 def per_message_costs(site_path: Path, rate_per_s: float = 2000.0, n: int = 3000) -> dict:
     """Where a fusion message's time goes, in this process: decode, admit, and the engine steps.
 
-    The flood's templates are replayed through :func:`common.codec.decode` and the real
-    engine (:func:`services.fusion.engine.build_engine`) on a simulated clock: message ``i`` is
+    The flood's templates are replayed through the service's decoder
+    (:func:`common.codec.decode_fast`) and the real engine
+    (:func:`services.fusion.engine.build_engine`) on a simulated clock: message ``i`` is
     stamped and arrives at ``t0 + i / rate_per_s``, the engine steps every 20 ms of that clock
-    (as the service's loop does). Returns microseconds of CPU per message for each stage.
+    (as the service's loop does). Returns microseconds of thread CPU per message for each
+    stage, the pydantic decoder's (:func:`common.codec.decode`, the former path) beside it,
+    and how many of the messages the engine fused (the rest are ``over_rate``: the site's
+    sensors are configured far slower than ``rate_per_s / 6``).
     """
-    from common.codec import decode
+    from common.codec import decode, decode_fast
     from common.config import load_site
     from common.messages import CameraDetections, RadarDetections
     from services.fusion.engine import build_engine
@@ -195,6 +199,7 @@ def per_message_costs(site_path: Path, rate_per_s: float = 2000.0, n: int = 3000
     t0 = time.time_ns()
     dt_ns, step_ns = int(1e9 / rate_per_s), 20_000_000
     cost = {"decode": 0.0, "admit": 0.0, "step": 0.0}
+    pydantic_s = 0.0
     next_step = t0 + step_ns
     clock = time.thread_time
     for i in range(n):
@@ -202,9 +207,11 @@ def per_message_costs(site_path: Path, rate_per_s: float = 2000.0, n: int = 3000
         stamp = t0 + i * dt_ns
         buf = t["payload"]
         struct.pack_into(">Q", buf, t["stamp_at"], stamp)
-        struct.pack_into(">Q", buf, t["seq_at"], SEQ_BASE + i)
+        struct.pack_into(">Q", buf, t["seq_at"], SEQ_BASE + i // len(templates))
+        payload = bytes(buf)
+        model = CameraDetections if t["kind"] == "camera" else RadarDetections
         a = clock()
-        msg = decode(bytes(buf), CameraDetections if t["kind"] == "camera" else RadarDetections)
+        msg = decode_fast(payload, model)
         b = clock()
         (engine.admit_camera if t["kind"] == "camera" else engine.admit_radar)(msg, stamp)
         c = clock()
@@ -214,9 +221,15 @@ def per_message_costs(site_path: Path, rate_per_s: float = 2000.0, n: int = 3000
             engine.step(stamp)
             cost["step"] += clock() - c
             next_step += step_ns
+        d = clock()
+        decode(payload, model)
+        pydantic_s += clock() - d
     out = {k: round(v / n * 1e6, 1) for k, v in cost.items()}
     out["total"] = round(sum(cost.values()) / n * 1e6, 1)
-    out.update(rate_per_s=rate_per_s, messages=n, tracks_end=len(engine.tracker.tracks))
+    al = engine.aligner
+    out.update(rate_per_s=rate_per_s, messages=n, tracks_end=len(engine.tracker.tracks),
+               decode_pydantic=round(pydantic_s / n * 1e6, 1), fused=sum(al.released.values()),
+               over_rate=sum(al.over_rate.values()), pending=al.pending())
     return out
 
 
