@@ -22,8 +22,8 @@ Input size: a model exported with free height / width (``input.dynamic_hw`` in t
 is never shrunk below its training scale ``input.source_scale`` (input pixels per source
 pixel): a frame whose letterbox to the nominal ``size_hw`` would scale it further (a
 1920x1080 frame into 640x384 is 1/3) runs at ``source_scale`` instead, padded up to a
-multiple of 32 (1920x1080 at 0.5: 960x544), with an onnxruntime session specialised to
-that size (free dimensions fixed, so it optimises as a static graph). Frames that fit the
+multiple of 32 (1920x1080 at 0.5: 960x544) and bounded by ``MAX_INPUT_HW``, with an
+onnxruntime session specialised to that size (free dimensions fixed, so it optimises as a static graph). Frames that fit the
 nominal size (1280x720 at 0.5 into 640x384) take the nominal path unchanged. Models with a
 fixed input (foreign exports) always use the card's ``size_hw``.
 
@@ -63,6 +63,10 @@ class Detections:
 
     def __len__(self) -> int:
         return len(self.scores)
+
+
+MAX_INPUT_HW = (1088, 1920)  # largest free-size input (a 3840x2160 frame at scale 0.5); card: input.max_size_hw
+MAX_SESSIONS = 4  # sessions specialised to input sizes, kept at once
 
 
 def card_path_for(model_path: str | Path) -> Path:
@@ -185,6 +189,7 @@ class OnnxDetector:
             self.session = self._sessions[self.size_hw] = self._new_session(self.size_hw)
         scale = inp.get("source_scale") if inp.get("dynamic_hw", False) else None
         self.source_scale = float(scale) if (scale and free_hw) else None
+        self.max_size_hw = tuple(int(v) for v in inp.get("max_size_hw", MAX_INPUT_HW))
 
     def _new_session(self, size_hw: tuple[int, int] | None = None):
         import onnxruntime as ort
@@ -208,7 +213,9 @@ class OnnxDetector:
         H0, W0 = self.size_hw
         if min(W0 / w, H0 / h) >= self.source_scale:
             return self.size_hw
-        return (-(-int(round(h * self.source_scale)) // 32) * 32, -(-int(round(w * self.source_scale)) // 32) * 32)
+        H = -(-int(round(h * self.source_scale)) // 32) * 32
+        W = -(-int(round(w * self.source_scale)) // 32) * 32
+        return min(H, self.max_size_hw[0]), min(W, self.max_size_hw[1])  # bounded: a huge frame shrinks to fit
 
     def preprocess(self, bgr: np.ndarray):
         """BGR uint8 frame -> (blob (1, 3, H, W) float32 0-1, scale, pad_xy)."""
@@ -220,6 +227,8 @@ class OnnxDetector:
         hw = (int(blob.shape[2]), int(blob.shape[3]))
         session = self._sessions.get(hw)
         if session is None:
+            if len(self._sessions) >= MAX_SESSIONS:  # a source whose frame size keeps changing
+                self._sessions = {self.size_hw: self.session}
             session = self._sessions[hw] = self._new_session(hw)
         return session.run(None, {self.input_name: blob})
 

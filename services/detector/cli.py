@@ -22,6 +22,9 @@ from common.logs import kv, setup_logging
 
 log = logging.getLogger("uavfuse.detector")
 
+# int8 settings chosen by measurement on the held-out set (tests/benchmarks/detector.py, BENCHMARKS.md)
+INT8_DEFAULTS = {"n_frames": 64, "calibrate_method": "minmax", "keep_float": "first+heads"}
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
@@ -46,9 +49,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     e.add_argument("--out", default="deploy/models/uavfuse-yolov3-tiny.onnx")
     e.add_argument("--input-hw", type=int, nargs=2, default=None, metavar=("H", "W"),
                    help="export at another input size (multiples of 32), e.g. 256 416")
+    e.add_argument("--static-input", action="store_true",
+                   help="fix the input at --input-hw (default: free height/width, large frames keep the training scale)")
     e.add_argument("--int8", action="store_true", help="also write <out>-int8.onnx (static quantisation)")
-    e.add_argument("--calib-frames", type=int, default=64)
+    e.add_argument("--calib-frames", type=int, default=INT8_DEFAULTS["n_frames"],
+                   help="training-set frames to calibrate on (never held-out ones)")
+    e.add_argument("--calib-method", default=INT8_DEFAULTS["calibrate_method"], choices=["minmax", "entropy", "percentile"])
+    e.add_argument("--keep-float", default=INT8_DEFAULTS["keep_float"], choices=["none", "heads", "first+heads"],
+                   help="convs left in float: none, the three head output convs, or those and the first conv")
     e.add_argument("--metrics", default=None, help="held-out metrics JSON to put into the card")
+    e.add_argument("--notes", default=None, help="free-text provenance for the card's training section")
     v = sub.add_parser("evaluate", help="held-out metrics of an ONNX model")
     v.add_argument("--model", default="deploy/models/uavfuse-yolov3-tiny.onnx")
     v.add_argument("--data", default=None, help="held-out dataset dir (default: the run's eval set)")
@@ -95,14 +105,16 @@ def _train(args) -> int:
 
 
 def _export(args) -> int:
-    from services.detector.export import export_onnx, quantise_int8
+    from services.detector.export import export_onnx, quantise_int8, sensitive_nodes
 
     metrics = json.loads(Path(args.metrics).read_text()) if args.metrics else None
     card = export_onnx(args.checkpoint, args.out, metrics=metrics,
-                       input_hw=tuple(args.input_hw) if args.input_hw else None)
+                       input_hw=tuple(args.input_hw) if args.input_hw else None, dynamic_hw=not args.static_input,
+                       notes=args.notes)
     log.info("exported %s", kv(onnx=args.out, card=card))
     if args.int8:
-        q = quantise_int8(args.out, n_frames=args.calib_frames)
+        keep = [] if args.keep_float == "none" else sensitive_nodes(args.out, first=args.keep_float == "first+heads")
+        q = quantise_int8(args.out, n_frames=args.calib_frames, calibrate_method=args.calib_method, exclude_nodes=keep)
         log.info("quantised %s", kv(onnx=q))
     return OK
 

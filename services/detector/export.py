@@ -53,7 +53,7 @@ def build_card(ck: dict, onnx_name: str, input_hw=None) -> dict:
                      "wall_minutes": round(float(ck.get("elapsed_s", 0.0)) / 60, 1),
                      "data_scale": cfg["data_scale"], "labels": "targets with contrast-to-noise >= 1 and >= 3 px "
                      "tall are positives; fainter drawn targets are ignore regions",
-                     "weights": "ema" if ck.get("ema") is not None else "last",
+                     "weights": "ema" if ck.get("ema") is not None else "last", "run_dir": cfg["out_dir"],
                      "recipe": {k: cfg[k] for k in ("lr", "weight_decay", "warmup_steps", "max_minutes", "ema_decay",
                                                     "target_fraction", "hard_fraction", "mine_at", "mine_frames")
                                 if k in cfg}},
@@ -68,13 +68,14 @@ def write_card(card: dict, onnx_path: str | Path) -> Path:
 
 
 def export_onnx(checkpoint: str | Path, out_path: str | Path, metrics: dict | None = None,
-                input_hw: tuple[int, int] | None = None, dynamic_hw: bool = True) -> Path:
+                input_hw: tuple[int, int] | None = None, dynamic_hw: bool = True, notes: str | None = None) -> Path:
     """Export a checkpoint; returns the card path.
 
     ``input_hw``: the nominal input (multiples of 32; default the training config's, the
     letterbox of a 1280x720 frame at the training scale). ``dynamic_hw``: leave height and
     width free in the graph (``height``, ``width``) and say so in the card with the training
     scale, so the runtime can run larger frames at that scale instead of shrinking them.
+    ``notes``: free-text provenance stored in the card's training section.
     """
     model, ck = load_checkpoint(checkpoint)
     H, W = input_hw or ck["config"]["input_size_hw"]
@@ -94,6 +95,8 @@ def export_onnx(checkpoint: str | Path, out_path: str | Path, metrics: dict | No
                               "source_scale_note": "frames that letterbox to size_hw at or above source_scale use "
                               "size_hw (1280x720 at 0.5); larger ones run at source_scale, padded to multiples "
                               "of 32 (1920x1080: 960x544)"})
+    if notes:
+        card["training"]["notes"] = notes
     if metrics:
         card["metrics"] = metrics
     return write_card(card, out)
@@ -181,4 +184,9 @@ def quantise_int8(onnx_path: str | Path, n_frames: int = 64, data_dir: str | Pat
                     calibrate_method=methods[calibrate_method], nodes_to_exclude=list(exclude_nodes or []),
                     extra_options=extra)
     pre.unlink(missing_ok=True)
+    card["quantisation"] = {"file": dst.name, "format": "QDQ", "weights": "int8 per-channel symmetric",
+                            "activations": "uint8 asymmetric", "calibrate_method": calibrate_method,
+                            "calibration_frames": int(len(calib)), "calibration_data": "training set (never held-out)",
+                            "float_nodes": list(exclude_nodes or [])}
+    write_card(card, src)
     return dst

@@ -172,6 +172,16 @@ def main() -> int:
                 d.infer(b)
                 if k >= 5:
                     times[name].append(time.perf_counter() - t0)
+        # large frames (the paper site's 1920x1080): a free-size model runs them at the training scale
+        big = [cv2.resize(im, (1920, 1080), interpolation=cv2.INTER_LINEAR) for im in imgs[:5]]
+        big_blobs = {name: [models[name].preprocess(im)[0] for im in big] for name in ("fp32", "int8") if name in models}
+        big_times = {name: [] for name in big_blobs}
+        for k in range(N // 2 + 3):
+            for name, bl in big_blobs.items():
+                t0 = time.perf_counter()
+                models[name].infer(bl[k % len(bl)])
+                if k >= 3:
+                    big_times[name].append(time.perf_counter() - t0)
         detect_ms = {}
         for name in ("fp32", "int8"):
             if name in models:
@@ -197,6 +207,8 @@ def main() -> int:
         rows[name] = {**t, "detect_ms_median": detect_ms[name], "ap50_day_ge16px": s.get("ap50_day_ge16px"),
                       "ap50_all": s.get("ap50_all"), "ap50_95_all": s.get("ap50_95_all"),
                       "ap50_night": s.get("ap50_night"), "size_mb": round(path.stat().st_size / 1e6, 2)}
+        rows[name]["large_frame"] = {"frame_hw": [1080, 1920], "input_hw": list(big_blobs[name][0].shape[2:]),
+                                     "infer_ms_median": round(1e3 * float(np.median(big_times[name])), 2)}
         if gflop:
             rows[name]["gflop_per_s"] = round(gflop / (t["infer_ms_median"] / 1e3), 1)
             rows[name]["gflop_per_s_at_min"] = round(gflop / (t["infer_ms_min"] / 1e3), 1)
@@ -233,6 +245,41 @@ def main() -> int:
                  f"{peer['gflop_per_s']} | {round(100 * peer['gflop_per_s'] / peak, 1)} | - | - | - | - | - |")
     lines.append(f"\nPeer GFLOP per frame: {peer['gflop']}. int8 GFLOP/s counts the same multiply-adds as fp32 "
                  "(operations, not fp32 FLOPs).\n")
+    big_rows = [f"{n} {r['large_frame']['infer_ms_median']} ms (input {r['large_frame']['input_hw'][1]}x"
+                f"{r['large_frame']['input_hw'][0]})" for n, r in rows.items()]
+    scale = card["input"].get("source_scale")
+    lines.append("Large frames (1920x1080, upscaled held-out frames, interleaved, same run): infer median "
+                 + "; ".join(big_rows) + ". " + (f"The model has a free input size: a frame is never letterboxed "
+                                                 f"below the training scale {scale} (1280x720 keeps 640x384).
+"
+                                                 if scale else "Fixed input: large frames are shrunk to fit.
+"))
+    tr = card.get("training", {})
+    if tr:
+        lines.append(f"Training: {tr.get('steps')} steps of batch {tr.get('batch')} ({tr.get('epochs')} epochs of "
+                     f"{tr.get('crops_per_epoch')} {tr.get('crop_px')} px crops) in {tr.get('wall_minutes')} min wall "
+                     f"on {tr.get('train_frames')} simulated frames (seed {tr.get('train_seed')}); weights: "
+                     f"{tr.get('weights', 'last')}; recipe {json.dumps(tr.get('recipe', {}))}.
+")
+    q = card.get("quantisation")
+    if q:
+        lines.append(f"int8: {q['format']}, {q['weights']} weights, {q['activations']} activations, "
+                     f"{q['calibrate_method']} calibration on {q['calibration_frames']} {q['calibration_data']} frames; "
+                     f"kept in float: {', '.join(q['float_nodes']) or 'nothing'}.
+")
+    sweep = ROOT / "runs" / "int8" / "sweep.jsonl"
+    if sweep.exists():
+        recs = [json.loads(x) for x in sweep.read_text().splitlines() if x.strip()]
+        lines += ["### int8 options, measured (same fp32 weights, same held-out set; infer ms from the evaluation "
+                  "run, 1 thread, shared machine)
+",
+                  "| variant | calibration | frames | kept in float | AP50 day >=16 px | AP50 all | AP50-95 all | "
+                  "infer ms median | load |", "|---|---|---|---|---|---|---|---|---|"]
+        for r in recs:
+            lines.append(f"| {r['name']} | {r.get('calibrate_method', 'minmax') if r['name'] != 'fp32' else '-'} | "
+                         f"{r.get('n_frames', '-')} | {r.get('exclude', '-')} | {r['ap50_day_ge16px']} | "
+                         f"{r['ap50_all']} | {r['ap50_95_all']} | {r['infer_ms_median']} | {round(r['load'], 2)} |")
+        lines.append("")
     ev = {n: card.get("metrics", {}).get(n, {}).get("timing") for n in ("fp32", "int8")}
     if all(ev.values()):
         lines.append(f"Timing during the held-out evaluation (`uavfuse detector evaluate`, {ev['fp32']['frames']} frames, "
@@ -240,7 +287,7 @@ def main() -> int:
                      f"detect() {ev['fp32']['detect_ms_median']} ms; int8 infer {ev['int8']['infer_ms_median']} ms, "
                      f"detect() {ev['int8']['detect_ms_median']} ms.\n")
     lines += metric_tables(card)
-    extra = ROOT / "runs" / "detector" / "heldout_416.json"
+    extra = ROOT / card.get("training", {}).get("run_dir", "runs/detector") / "heldout_416.json"  # same weights
     if extra.exists():
         m416 = json.loads(extra.read_text())
         fp = card.get("metrics", {}).get("fp32", {})

@@ -84,6 +84,7 @@ def test_free_input_size_keeps_the_training_scale_on_large_frames(smoke, tmp_pat
     assert det.input_size_for((720, 1280)) == (384, 640)  # the nominal path, unchanged
     assert det.input_size_for((480, 640)) == (384, 640)  # small frames still fill the nominal input
     assert det.input_size_for((1080, 1920)) == (544, 960)  # not 1/3: the training scale 0.5
+    assert det.input_size_for((4320, 7680)) == det.max_size_hw  # bounded
     big = np.random.default_rng(0).integers(0, 255, (1080, 1920, 3), np.uint8)
     blob, s, pad = det.preprocess(big)
     assert blob.shape == (1, 3, 544, 960) and s == 0.5 and pad == (0, 2)
