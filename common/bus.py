@@ -118,7 +118,7 @@ class SampleStream:
     ``received`` counts samples drained; ``lossless`` says which kind this is.
     """
 
-    POLL_S = 0.001  # idle poll period of :meth:`drain_wait` (adds at most this much latency)
+    POLL_S = 0.002  # idle poll period of :meth:`drain_wait` (adds at most this much latency; ~2 % of a core)
 
     def __init__(self, subscriber, closed: threading.Event, lossless: bool):
         self._sub = subscriber

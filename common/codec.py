@@ -25,7 +25,7 @@ from common.wire_structs import fast_validators, struct_for
 
 __all__ = [
     "WireError", "PayloadTooLarge", "MalformedPayload", "SchemaVersionError", "WrongKind",
-    "InvalidMessage", "encode", "decode", "decode_fast", "DEFAULT_MAX_BYTES",
+    "InvalidMessage", "encode", "decode", "decode_fast", "fast_decoder", "DEFAULT_MAX_BYTES",
 ]
 
 DEFAULT_MAX_BYTES = 1 << 20  # detections, tracks, alerts
@@ -91,7 +91,7 @@ def decode(payload: bytes | bytearray | memoryview, model: type[T], max_bytes: i
 
 
 def decode_fast(payload: bytes | bytearray | memoryview, model: type[T], max_bytes: int = DEFAULT_MAX_BYTES):
-    """:func:`decode` for the hot paths: the same checks, about four times faster, a read-only view.
+    """:func:`decode` for the hot paths: the same checks, about three times faster, a read-only view.
 
     Returns a frozen ``msgspec.Struct`` derived from ``model`` (:mod:`common.wire_structs`):
     the same field names and values as the model, so code reading attributes takes either.
@@ -99,19 +99,26 @@ def decode_fast(payload: bytes | bytearray | memoryview, model: type[T], max_byt
     :class:`WireError` (reason and message) that :func:`decode` gives; where the two ever
     disagreed, :func:`decode`'s verdict (the pydantic model, the contract) stands.
     """
-    n = len(payload)
-    if n > max_bytes:
-        raise PayloadTooLarge(f"payload of {n} bytes exceeds the {max_bytes}-byte limit")
-    dec, check = _fast_decoder(model)
-    try:
-        msg = dec.decode(payload)
-        if check is not None:
-            check(msg)
-        return msg
-    except (msgspec.ValidationError, msgspec.DecodeError, ValueError, TypeError, OverflowError, RecursionError):
-        return decode(payload, model, max_bytes)
+    return fast_decoder(model, max_bytes)(payload)
 
 
 @functools.cache
-def _fast_decoder(model: type[BaseModel]):
-    return msgspec.msgpack.Decoder(struct_for(model, top_level=True), strict=True), fast_validators(model)
+def fast_decoder(model: type[BaseModel], max_bytes: int = DEFAULT_MAX_BYTES):
+    """:func:`decode_fast` for one model, prepared once: ``payload -> view`` (for per-message loops)."""
+    dec = msgspec.msgpack.Decoder(struct_for(model, top_level=True), strict=True).decode
+    check = fast_validators(model)
+    refused = (msgspec.ValidationError, msgspec.DecodeError, ValueError, TypeError, OverflowError, RecursionError)
+
+    def decode_one(payload):
+        n = len(payload)
+        if n > max_bytes:
+            raise PayloadTooLarge(f"payload of {n} bytes exceeds the {max_bytes}-byte limit")
+        try:
+            msg = dec(payload)
+            if check is not None:
+                check(msg)
+            return msg
+        except refused:
+            return decode(payload, model, max_bytes)
+
+    return decode_one

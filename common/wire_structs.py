@@ -200,20 +200,40 @@ def fast_validators(model: type[BaseModel]) -> Callable[[Any], None] | None:
     if not (field_checks or model_checks or nested):
         return None
 
+    steps = [*(_nested_step(name, how, check) for name, how, check in nested),
+             *(_field_step(name, func) for name, func in field_checks), *model_checks]
+    if len(steps) == 1:
+        return steps[0]
+
     def run(obj) -> None:
-        for name, how, check in nested:
-            v = getattr(obj, name)
-            if v is None:
-                continue
-            for item in (v if how == "list" else v.values() if how == "dict" else (v,)):
-                if item is not None:
-                    check(item)
-        for name, func in field_checks:
-            v = getattr(obj, name)
-            out = func(v)
-            if out is not v:
-                msgspec.structs.force_setattr(obj, name, out)
-        for func in model_checks:
-            func(obj)
+        for step in steps:
+            step(obj)
 
     return run
+
+
+def _nested_step(name: str, how: str, check: Callable[[Any], None]) -> Callable[[Any], None]:
+    """Run ``check`` on the model(s) held in field ``name`` (one, a list's items or a dict's values)."""
+    if how == "one":
+        def step(obj) -> None:
+            v = getattr(obj, name)
+            if v is not None:
+                check(v)
+    else:
+        def step(obj) -> None:
+            v = getattr(obj, name)
+            if v:
+                for item in (v if how == "list" else v.values()):
+                    if item is not None:
+                        check(item)
+    return step
+
+
+def _field_step(name: str, func: Callable[[Any], Any]) -> Callable[[Any], None]:
+    """Run a field validator on field ``name``, keeping what it returns (as pydantic does)."""
+    def step(obj) -> None:
+        v = getattr(obj, name)
+        out = func(v)
+        if out is not v:
+            msgspec.structs.force_setattr(obj, name, out)
+    return step

@@ -22,12 +22,17 @@ passes wall time; tests and benchmarks pass simulated time). Pure Python; no I/O
 
 from __future__ import annotations
 
+import bisect
 from collections import Counter
 from dataclasses import dataclass, field
 
 __all__ = ["TimeAligner", "Window", "max_per_window", "RATE_SLACK"]
 
 RATE_SLACK = 0.25  # a sensor may run this much faster than configured before it is over rate
+
+
+def _stamp(item) -> int:
+    return item[0]
 
 
 def max_per_window(rate_hz: float, window_s: float) -> int:
@@ -88,23 +93,28 @@ class TimeAligner:
             self.late[sensor_id] += 1
             return False
         self.accepted[sensor_id] += 1
-        by_sensor = self._buffers.get(stamp_ns // self.window_ns)
+        k = stamp_ns // self.window_ns
+        by_sensor = self._buffers.get(k)
         if by_sensor is None:
-            by_sensor = self._buffers[stamp_ns // self.window_ns] = {}
-        slot = by_sensor.get(sensor_id)
+            by_sensor = self._buffers[k] = {}
+        item = (stamp_ns, sensor_id, payload)
+        slot = by_sensor.get(sensor_id)  # this sensor's items in the window, oldest first
         if slot is None:
-            by_sensor[sensor_id] = [(stamp_ns, sensor_id, payload)]
+            by_sensor[sensor_id] = [item]
             self._pending += 1
             return True
         cap = self.max_per_window.get(sensor_id)
-        if cap is None or len(slot) < cap:
-            slot.append((stamp_ns, sensor_id, payload))
+        if cap is not None and len(slot) >= cap:  # full: keep the newest
+            self.over_rate[sensor_id] += 1
+            if stamp_ns <= slot[0][0]:
+                return True
+            del slot[0]
+        else:
             self._pending += 1
-            return True
-        self.over_rate[sensor_id] += 1  # full: keep the newest
-        oldest = min(range(len(slot)), key=lambda i: slot[i][0])
-        if slot[oldest][0] < stamp_ns:
-            slot[oldest] = (stamp_ns, sensor_id, payload)
+        if stamp_ns >= slot[-1][0] if slot else True:
+            slot.append(item)
+        else:
+            bisect.insort(slot, item, key=_stamp)
         return True
 
     def _done_with(self, sensor_id: str, end_ns: int) -> bool:

@@ -88,19 +88,21 @@ class FusionEngine:
         self.rejected = Counter()
         self.alerts_out = Counter()
         self.detections_in = Counter()
+        self._site_name, self._kind_of, self._rooftop_of = site.site.name, self.suite.kind_of, self.suite.rooftop_of
+        self._max_future_ns = self.settings.max_future_s * 1e9
         self.seq_gaps = Counter()                   # sensor_id -> messages missing from its seq
         self._last_seq: dict[str, int] = {}
         self._maintained_ns = 0
 
     # -- input ---------------------------------------------------------------------------
     def _check(self, sensor_id: str, kind: str, site: str, rooftop: str, stamp_ns: int, arrival_ns: int) -> None:
-        if site != self.site.site.name:
-            raise Rejected("site_mismatch", f"{site!r} is not {self.site.site.name!r}")
-        if self.suite.kind_of.get(sensor_id) != kind:
+        if site != self._site_name:
+            raise Rejected("site_mismatch", f"{site!r} is not {self._site_name!r}")
+        if self._kind_of.get(sensor_id) != kind:
             raise Rejected("unknown_sensor", f"{kind} {sensor_id!r} is not in the site config")
-        if self.suite.rooftop_of[sensor_id] != rooftop:
-            raise Rejected("rooftop_mismatch", f"{sensor_id!r} belongs to {self.suite.rooftop_of[sensor_id]!r}")
-        if stamp_ns - arrival_ns > self.settings.max_future_s * 1e9:
+        if self._rooftop_of[sensor_id] != rooftop:
+            raise Rejected("rooftop_mismatch", f"{sensor_id!r} belongs to {self._rooftop_of[sensor_id]!r}")
+        if stamp_ns - arrival_ns > self._max_future_ns:
             raise Rejected("future_stamp", f"{(stamp_ns - arrival_ns) * 1e-9:.3f} s ahead")
 
     def _book(self, sensor_id: str, stamp_ns: int, arrival_ns: int, n: int, seq: int, payload) -> bool:

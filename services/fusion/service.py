@@ -43,7 +43,7 @@ import msgpack
 
 from common import exitcodes, keys
 from common.bus import Bus, BusUnavailable, PresenceEvent, stop_event_on_signals
-from common.codec import WireError, decode_fast, encode
+from common.codec import WireError, encode, fast_decoder
 from common.logs import RejectCounter, kv
 from common.messages import CameraDetections, RadarDetections
 from services.common_args import add_service_arguments, load_site_or_exit
@@ -81,7 +81,7 @@ class FusionService:
 
     # -- input ------------------------------------------------------------------------
     def _route(self, key: str) -> tuple:
-        """``(kind, sensor_id, rooftop, model, admit)`` for a detections key, or ``(None, why)``."""
+        """``(kind, sensor_id, rooftop, decode, admit)`` for a detections key, or ``(None, why)``."""
         try:
             sk = keys.parse_sensor_key(key)
         except ValueError as e:
@@ -90,9 +90,9 @@ class FusionService:
             if sk.topic != "detections" or sk.site != self.name:
                 route = (None, "not a detections key of this site")
             elif sk.kind == "camera":
-                route = ("camera", sk.sensor_id, sk.rooftop, CameraDetections, self.engine.admit_camera)
+                route = ("camera", sk.sensor_id, sk.rooftop, fast_decoder(CameraDetections), self.engine.admit_camera)
             else:
-                route = ("radar", sk.sensor_id, sk.rooftop, RadarDetections, self.engine.admit_radar)
+                route = ("radar", sk.sensor_id, sk.rooftop, fast_decoder(RadarDetections), self.engine.admit_radar)
         if len(self._keys) >= KEY_CACHE:
             self._keys.clear()
         self._keys[key] = route
@@ -106,9 +106,9 @@ class FusionService:
         if kind is None:
             self.rejects.reject("bad_key", route[1], key)
             return
-        _, sensor_key, rooftop, model, admit = route
+        _, sensor_key, rooftop, decode_view, admit = route
         try:
-            msg = decode_fast(payload, model)
+            msg = decode_view(payload)
         except WireError as e:
             self.rejects.reject(e.reason, str(e), key)
             return

@@ -204,14 +204,20 @@ def _ingest_md(g: dict) -> list[str]:
     intro = (f"Flood of valid detections for the {len(sizes)} sensors of `{g['site']}`, round-robin (camera "
              f"{cam_b} B, radar {rad_b} B, 3 detections each), stamped at send time, reliable + BLOCK; "
              f"{g['step_s']:g} s per step (a fusion step at most {cap:,} messages); ladder repeated "
-             f"{g['repeats']}x, medians. Fusion's rates come from its status queryable (counters `messages` = "
-             "handled, `accepted` = admitted for fusion) between the first and the last snapshot that changed "
-             "in the step, backlog included, or the publisher's pace where the service kept it (everything "
-             "handled within 0.8 s of the last send); raw's is counted in its callback. A ladder stops after two "
-             "steps under 80 % of the send rate.")
+             f"{g['repeats']}x, medians. Fusion's rates come from its status queryable between the first and the "
+             "last snapshot that changed in the step, backlog included, or the publisher's pace where the service "
+             "kept it (everything handled within 0.8 s of the last send); raw's is counted in its callback. "
+             "Counters: `messages` = received; `accepted` = **ingested**: received, decoded, validated (every "
+             "field and constraint of the wire model) and booked into a fusion window; `fused` = booked messages "
+             "the engine fused when their window was released; `over_rate` = booked messages beyond what the "
+             "sensor's configured rate allows per window (its newest are kept), counted and not fused. The "
+             "service's receive FIFO pushes back rather than drop, so a publisher faster than fusion is slowed "
+             "to fusion's pace (the 'publisher sent/s' column). A ladder stops after two steps under 80 % of "
+             "the send rate.")
     md = ["### Fusion ingest rate vs raw zenoh-python (same router, publisher and payloads)", "", intro, "",
-          ("| offered msgs/s | publisher sent/s | fusion kept pace | fusion handled/s | fusion accepted/s (share) "
-           "| fusion CPU (cores) | raw zenoh recv/s | fusion accepted / raw |"), "|---:|---:|---:|---:|---:|---:|---:|---:|"]
+          ("| offered msgs/s | publisher sent/s | fusion kept pace | fusion received/s | fusion ingested/s (share) "
+           "| fused/s | over_rate share | fusion CPU (cores) | raw zenoh recv/s | fusion ingested / raw |"),
+          "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
 
     def med(rows, k):
         v = [x[k] for x in rows if x.get(k) is not None]
@@ -222,31 +228,39 @@ def _ingest_md(g: dict) -> list[str]:
         fr = [x for run in g["runs"] for x in run["fusion"] if x["offered_per_s"] == rate]
         rr = [x for run in g["runs"] for x in run["raw"] if x["offered_per_s"] == rate]
         fh, fa, rv = med(fr, "processed_per_s"), med(fr, "accepted_per_s"), med(rr, "processed_per_s")
+        over = [x["over_rate"] / x["accepted"] for x in fr if x.get("accepted") and x.get("over_rate") is not None]
         kept = f"{sum(bool(x.get('kept_up')) for x in fr)}/{len(fr)}" if fr else "-"
         cells = ["max" if rate == 0 else f"{rate:,}", _f(med(fr + rr, "send_rate_per_s"), "{:,.0f}"), kept,
                  _f(fh, "{:,.0f}"), f"{_f(fa, '{:,.0f}')} ({_f(med(fr, 'accepted_share'), '{:.2f}')})",
+                 _f(med(fr, "fused_per_s"), "{:,.0f}"), _f(statistics.median(over) if over else None, "{:.2f}"),
                  _f(med(fr, "fusion_cpu_cores"), "{:.2f}"), _f(rv, "{:,.0f}"),
                  _f(fa / rv if fa and rv else None, "{:.3f}")]
         md.append("| " + " | ".join(cells) + " |")
     ratio = g["ratio"]
     verdict = "met" if ratio and ratio >= 0.5 else "NOT met"
-    line = (f"**Fusion ingest (accepted for fusion) {_f(g['fusion_ingest_per_s_median'], '{:,.0f}')} msgs/s vs raw "
-            f"zenoh-python {_f(g['raw_per_s_median'], '{:,.0f}')} msgs/s: {_f(100 * ratio if ratio else None, '{:.1f}')}"
-            f" % (target >= 50 %: {verdict}).** Per repeat: fusion {g['fusion_capacity_per_s']}, raw "
-            f"{g['raw_capacity_per_s']}; fusion's highest handled rate, `late` refusals included, "
-            f"{g.get('fusion_handled_max_per_s')}.")
+    line = (f"**Fusion ingest (received + decoded + validated + booked) {_f(g['fusion_ingest_per_s_median'], '{:,.0f}')}"
+            f" msgs/s vs raw zenoh-python {_f(g['raw_per_s_median'], '{:,.0f}')} msgs/s (counted, nothing else): "
+            f"{_f(100 * ratio if ratio else None, '{:.1f}')} % (target >= 50 %: {verdict}).** Per repeat: fusion "
+            f"{g['fusion_capacity_per_s']}, raw {g['raw_capacity_per_s']}; fusion's highest received rate, "
+            f"refusals included, {g.get('fusion_handled_max_per_s')}. Fused: what the site's sensors' configured "
+            "rates allow per window (a few dozen messages/s for this site); everything above is `over_rate`.")
     if g["raw_publisher_bound"]:
         line += (" The raw subscriber kept up with the publisher's fastest rate, so raw's figure is the "
                  "publisher's ceiling and the true ratio is lower still.")
     md += ["", line, ""]
     c = g.get("per_message_cpu_us")
     if c:
-        md += [(f"Where a fusion message's time goes (the same messages replayed in one process through `decode` and "
-                f"the real engine at {c['rate_per_s']:,.0f} msgs/s of capture time, thread CPU): decode "
-                f"{c['decode']:.0f} us, admit {c['admit']:.0f} us, engine steps {c['step']:.0f} us per message; "
-                f"{c['total']:.0f} us in all, i.e. at most {1e6 / c['total']:,.0f} msgs/s on one free core.")
-               + (f" Half the raw rate would leave {2e6 / g['raw_per_s_median']:.0f} us per message for decoding, "
-                  "admitting and fusing it." if g.get("raw_per_s_median") else ""), ""]
+        pyd = (f" (the pydantic `decode` it replaced: {c['decode_pydantic']:.0f} us)" if c.get("decode_pydantic")
+               else "")
+        fused = (f"; {c['fused']:,} of the {c['messages']:,} messages fused, {c['over_rate']:,} over rate"
+                 if c.get("fused") is not None else "")
+        md += [(f"Where a fusion message's CPU goes (the same messages replayed in one process through the service's "
+                f"decoder and the real engine at {c['rate_per_s']:,.0f} msgs/s of capture time, thread CPU; the "
+                f"Zenoh receive path is not in it): decode {c['decode']:.1f} us{pyd}, admit {c['admit']:.1f} us, "
+                f"engine steps {c['step']:.1f} us per message{fused}; {c['total']:.0f} us in all, i.e. at most "
+                f"{1e6 / c['total']:,.0f} msgs/s on one free core.")
+               + (f" Half the raw rate would leave {2e6 / g['raw_per_s_median']:.0f} us per message for receiving, "
+                  "decoding, admitting and fusing it." if g.get("raw_per_s_median") else ""), ""]
     return md
 
 

@@ -149,3 +149,67 @@ def test_fusion_service_end_to_end(router, tmp_path):
                 proc.kill()
         out = proc.stdout.read() if proc.stdout else ""
         print(out[-4000:])
+
+
+def test_a_sensor_flooding_far_over_its_rate_is_capped_counted_and_stop_stays_prompt(router, tmp_path):
+    """west-cam1 (configured 5 fps) sends ~2,000 msgs/s while the others keep their rates.
+
+    The service takes every message in (received = rejected + late + booked), keeps per
+    window only what west-cam1's configured rate allows (``over_rate`` counts the rest, in
+    the status), still tracks the target, and stops within 2 s of SIGTERM mid-flood.
+    """
+    site = load_site(SITES / "demo.toml")
+    proc = start_fusion(router, tmp_path / "history.sqlite")
+    synth = DetectionSynth(site, np.random.default_rng(12), camera_score=0.9, radar_score=0.8)
+    try:
+        with Bus(BusSettings(connect=[router])) as bus:
+            alerts = bus.subscribe(keys.fusion(SITE, "alerts"))
+            wait_alive(bus, keys.fusion(SITE, "service"))
+            target = SyntheticTarget(1, "quadrotor", np.array([100.0, 70.0, 60.0]), np.zeros(3), time.time_ns())
+            flood_key = keys.detections(SITE, "west", "camera", "west-cam1")
+            other_key = keys.detections(SITE, "east", "camera", "east-cam1")
+            radar_key = keys.detections(SITE, "west", "radar", "west-radar")
+            sent = seq = 0
+            t_end = time.time() + 3.0
+            next_other = time.time_ns()
+            while time.time() < t_end:
+                now = time.time_ns()
+                msg = synth.camera("west-cam1", now, [target]).model_copy(update={"seq": seq})
+                payload = encode(msg)
+                for _ in range(20):  # the same frame re-sent 20x: far over 5 fps
+                    bus.put(flood_key, payload)
+                    sent += 1
+                seq += 1
+                if now >= next_other:
+                    bus.put(other_key, encode(synth.camera("east-cam1", next_other, [target])))
+                    bus.put(radar_key, encode(synth.radar("west-radar", next_other, [target])))
+                    next_other += 200_000_000
+                time.sleep(0.01)
+            deadline = time.monotonic() + 10
+            while True:
+                st = status(bus)
+                if st["pending_in_windows"] == 0 and st["counters"].get("messages", 0) >= sent or \
+                        time.monotonic() > deadline:
+                    break
+                time.sleep(0.3)
+            c = st["counters"]
+            booked = c["accepted"]
+            assert c["messages"] == booked + st["rejected_total"]  # every message accounted for
+            assert booked == st["fused_messages"] + st["over_rate_total"] + st["pending_in_windows"]
+            cap = st["max_per_window"]["west-cam1"]
+            assert cap == 2
+            assert sent - cap * 20 <= st["over_rate"]["west-cam1"] < sent  # ~3 s: at most 20 windows of 0.2 s
+            assert st["over_rate"].get("east-cam1", 0) == 0 and st["inbox_dropped"] == 0
+            got = [decode(r.payload, Alert) for r in alerts.drain()]
+            assert any(a.event == "new" and a.label == "quadrotor" for a in got), [(a.event, a.label) for a in got]
+
+            for _ in range(3000):  # flood again, and stop the service in the middle of it
+                bus.put(flood_key, payload)
+            t_term = time.monotonic()
+            proc.send_signal(signal.SIGTERM)
+            assert proc.wait(timeout=5) == 0
+            assert time.monotonic() - t_term < 2.0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()

@@ -18,7 +18,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from pydantic import BaseModel, ConfigDict, field_validator
 
-from common.codec import WireError, _fast_decoder, decode, decode_fast, encode
+from common.codec import WireError, decode, decode_fast, encode
 from common.messages import CameraDetection, CameraDetections, RadarDetection, RadarDetections
 from common.wire_structs import constraints_of, fast_validators, struct_for
 from tests.unit.test_codec import cam_msg, radar_msg
@@ -53,7 +53,8 @@ def _both(data: bytes, model):
 
 def _fast_alone_accepts(data: bytes, model) -> bool:
     """The msgspec path by itself, without :func:`decode_fast`'s hand-over to :func:`decode`."""
-    dec, check = _fast_decoder(model)
+    dec = msgspec.msgpack.Decoder(struct_for(model, top_level=True), strict=True)
+    check = fast_validators(model)
     try:
         msg = dec.decode(data)
         if check is not None:

@@ -162,7 +162,8 @@ def fusion_ladder(flood: Child, endpoint: str, site_path: Path, site_name: str, 
     finally:
         _stop(proc)
     if rows:
-        rows[-1]["final_status"] = {k: final.get(k) for k in ("counters", "rejected", "inbox_dropped", "late")}
+        rows[-1]["final_status"] = {k: final.get(k) for k in ("counters", "rejected", "inbox_dropped", "late", "fused_messages",
+                                                              "over_rate", "seq_gaps", "pending_in_windows")}
     return rows
 
 
@@ -204,6 +205,10 @@ def _fusion_row(rate, sent, st0, st1, series, samples, cpu_s) -> dict:
             "kept_up": kept_up, "busy_s": round(t_done, 2) if t_done else None,
             "fusion_cpu_cores": round(cpu_s / t_done, 2) if t_done else None,
             "inbox_dropped": st1.get("inbox_dropped", 0) - st0.get("inbox_dropped", 0),
+            "fused": (fused := st1.get("fused_messages", 0) - st0.get("fused_messages", 0)),
+            "fused_per_s": round(fused / sent["wall_s"], 1) if sent and sent.get("wall_s") else None,
+            "over_rate": st1.get("over_rate_total", 0) - st0.get("over_rate_total", 0),
+            "seq_gaps": sum(st1.get("seq_gaps", {}).values()) - sum(st0.get("seq_gaps", {}).values()),
             "rejected": {k: v - st0["rejected"].get(k, 0) for k, v in st1["rejected"].items()
                          if v - st0["rejected"].get(k, 0)}}
 
