@@ -8,7 +8,9 @@ groups of up to N rays at once, padded (a mask says which rays are real), with t
 steps as :func:`~common.triangulation.triangulate_rays`: an unweighted first pass, two
 passes weighted by ``1 / (range * sigma_rad)^2``, the covariance ``(sum_i w_i P_i)^-1``,
 and the same validity rule (well-conditioned normal matrix, every foot of perpendicular
-in front of its camera). Tests check it against the single-group function. Pure numpy.
+in front of its camera). Tests check it against the single-group function.
+:func:`triangulate_tracks` is the tracker's use of it: one group per track, ray origins
+moved along the track's velocity to a common stamp. Pure numpy; no I/O.
 """
 
 from __future__ import annotations
@@ -17,7 +19,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["RayGroupsTriangulation", "triangulate_ray_groups"]
+from services.fusion.observations import CameraObs
+from services.fusion.track import Track
+
+__all__ = ["RayGroupsTriangulation", "triangulate_ray_groups", "triangulate_tracks"]
 
 MAX_COND = 1e10  # as triangulate_rays: a normal matrix worse than this means (nearly) parallel rays
 
@@ -81,3 +86,43 @@ def triangulate_ray_groups(origins_enu_m, dirs_enu, sigma_rad, mask, min_range_m
     cov = np.where(ok[:, None, None], cov, np.inf)
     miss = np.where(ok, miss, np.inf)
     return RayGroupsTriangulation(p, cov, miss, valid)
+
+
+def triangulate_tracks(work: list[tuple[Track, list[CameraObs]]], max_miss_m: float) -> list[tuple | None]:
+    """Triangulate each track's camera detections of one window, all tracks at once.
+
+    Ray origins are shifted by the track's velocity to the newest frame's stamp ``t_g``
+    so frames captured apart still meet.
+
+    Parameters
+    ----------
+    work : (track, its camera detections of the window) items.
+    max_miss_m : largest acceptable RMS ray miss distance, metres.
+
+    Returns
+    -------
+    Per item, ``(t_g_ns, p_enu_m (3,), cov_enu_m2 (3, 3))`` where the cameras span two or
+    more rooftops and the triangulation is valid within ``max_miss_m``; else None.
+    """
+    out: list[tuple | None] = [None] * len(work)
+    todo = [k for k, (_, cams) in enumerate(work) if len({c.rooftop for c in cams}) >= 2]
+    if not todo:
+        return out
+    n = max(len(work[k][1]) for k in todo)
+    O, D = np.zeros((len(todo), n, 3)), np.zeros((len(todo), n, 3))
+    sig, mask = np.ones((len(todo), n)), np.zeros((len(todo), n), bool)
+    t_g = []
+    for g, k in enumerate(todo):
+        tr, cams = work[k]
+        t_g.append(max(c.stamp_ns for c in cams))
+        dt_s = np.array([c.stamp_ns - t_g[-1] for c in cams], float) * 1e-9
+        O[g, :len(cams)] = np.array([c.origin_enu_m for c in cams]) - dt_s[:, None] * tr.x[3:]
+        D[g, :len(cams)] = [c.dir_enu for c in cams]
+        sig[g, :len(cams)] = [c.sigma_rad for c in cams]
+        mask[g, :len(cams)] = True
+    tri = triangulate_ray_groups(O, D, sig, mask)
+    good = tri.valid & (tri.miss_m <= max_miss_m)
+    for g, k in enumerate(todo):
+        if good[g]:
+            out[k] = (t_g[g], tri.p_enu_m[g], tri.cov_enu_m2[g])
+    return out

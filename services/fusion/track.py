@@ -57,6 +57,8 @@ class Track:
     last_alert_label: str = "unknown"
     range_prior_m: float | None = None
     quality: float = 1.0  # smoothed detection ratio over the sensors that should see it
+    support_got: float = 0.0       # while tentative: detections by the sensors that should see it,
+    support_expected: float = 0.0  # and how many such sensor reports there were
     last_pair_obs: tuple | None = None  # (camera obs, radar obs) of the newest window with both
 
     @property

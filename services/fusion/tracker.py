@@ -31,7 +31,7 @@ import numpy as np
 from common.config import FusionSettings
 from services.fusion import kalman
 from services.fusion.assignment import gated_assignment_blocks
-from services.fusion.batch_triangulation import triangulate_ray_groups
+from services.fusion.batch_triangulation import triangulate_tracks
 from services.fusion.classification import ClassBelief, SensorFusion
 from services.fusion.data_association import (
     RadarCameraMatch,
@@ -65,6 +65,8 @@ class TrackerParams:
     confirm_hits : updates a tentative track needs (besides ``confirm_after_s``) to confirm.
     min_quality : tracks whose detection ratio (see ``Tracker._score_quality``) falls
         below this are dropped; quality_min_sensors : only where this many should see it.
+    confirm_min_support : share of the expected detections a tentative track needs since
+        its start to be confirmed (see ``Tracker.maintain``).
     """
 
     q_m2ps3: float = 4.0
@@ -83,6 +85,7 @@ class TrackerParams:
     confirm_hits: int = 3
     min_quality: float = 0.25
     quality_min_sensors: int = 3
+    confirm_min_support: float = 0.5
 
 
 @dataclass
@@ -125,7 +128,7 @@ class Tracker:
             frames.setdefault((o.sensor_id, o.stamp_ns), []).append(i)
         keys = list(frames)
         rows = np.array([self.bank.camera_index[c] for c, _ in keys])
-        dt = (np.array([s for _, s in keys], float) - t_ref_ns) * 1e-9                     # (F,)
+        dt = np.array([s - t_ref_ns for _, s in keys], float) * 1e-9                       # (F,)
         p = Xp[None, :, :3] + Xp[None, :, 3:] * dt[:, None, None]                           # (F, T, 3)
         Ppos = Pp[None, :, :3, :3] + (q * np.abs(dt) ** 3 / 3)[:, None, None, None] * np.eye(3)
         uvp, front = self.bank.project(rows, p)                                              # (F, T, 2)
@@ -164,7 +167,7 @@ class Tracker:
             frames.setdefault((o.sensor_id, o.stamp_ns), []).append(i)
         order = [i for idx in frames.values() for i in idx]                            # detections, by dwell
         obs = [radar_obs[i] for i in order]
-        dt = (np.array([o.stamp_ns for o in obs], float) - t_ref_ns) * 1e-9              # (D,)
+        dt = np.array([o.stamp_ns - t_ref_ns for o in obs], float) * 1e-9                # (D,)
         p = Xp[:, None, :3] + Xp[:, None, 3:] * dt[None, :, None]                       # (T, D, 3)
         S = (Pp[:, None, :3, :3] + (q * np.abs(dt) ** 3 / 3)[None, :, None, None] * np.eye(3)
              + np.array([o.cov_enu_m2 for o in obs])[None])                             # (T, D, 3, 3)
@@ -186,42 +189,11 @@ class Tracker:
         return np.where(D > self.params.max_track_class_distance, np.inf, self.params.class_cost_weight * D)
 
     # -- measurement application -------------------------------------------------------
-    def _triangulate(self, work: list[tuple[Track, list[CameraObs]]]) -> list[tuple | None]:
-        """Triangulate each track's camera detections of one window, all tracks at once.
-
-        Ray origins are shifted by the track's velocity to the newest frame's stamp ``t_g``
-        so frames captured apart still meet. Returns, per (track, cams) item,
-        ``(t_g, p_enu_m, cov_enu_m2)`` where the cameras span >= 2 rooftops and the
-        triangulation is valid with a miss within ``2 * ray_gate_m``, else None.
-        """
-        out: list[tuple | None] = [None] * len(work)
-        todo = [k for k, (_, cams) in enumerate(work) if len({c.rooftop for c in cams}) >= 2]
-        if not todo:
-            return out
-        n = max(len(work[k][1]) for k in todo)
-        O, D = np.zeros((len(todo), n, 3)), np.zeros((len(todo), n, 3))
-        sig, mask = np.ones((len(todo), n)), np.zeros((len(todo), n), bool)
-        t_g = []
-        for g, k in enumerate(todo):
-            tr, cams = work[k]
-            t_g.append(max(c.stamp_ns for c in cams))
-            dt_s = (np.array([c.stamp_ns for c in cams], float) - t_g[-1]) * 1e-9
-            O[g, :len(cams)] = np.array([c.origin_enu_m for c in cams]) - dt_s[:, None] * tr.x[3:]
-            D[g, :len(cams)] = [c.dir_enu for c in cams]
-            sig[g, :len(cams)] = [c.sigma_rad for c in cams]
-            mask[g, :len(cams)] = True
-        tri = triangulate_ray_groups(O, D, sig, mask)
-        good = tri.valid & (tri.miss_m <= 2 * self.settings.ray_gate_m)
-        for g, k in enumerate(todo):
-            if good[g]:
-                out[k] = (t_g[g], tri.p_enu_m[g], tri.cov_enu_m2[g])
-        return out
-
     def _apply(self, tr: Track, cams: list[CameraObs], rads: list[RadarObs], result: StepResult,
                seed: tuple[list[CameraObs], list[RadarObs]] = ([], []), tri=...) -> None:
         """Update ``tr`` with its detections of one window; ``seed`` (already used to start
         the track) only counts for the books and the class decision. ``tri``: this
-        track's item of :meth:`_triangulate` when the caller batched it (computed here if
+        track's item of :func:`triangulate_tracks` when the caller batched it (computed here if
         not given).
 
         Measurements are applied in capture-time order, each after a prediction to its
@@ -231,7 +203,7 @@ class Tracker:
         position updates of a linear Kalman filter, in one step."""
         q = self.params.q_m2ps3
         if tri is ...:
-            tri = self._triangulate([(tr, cams)])[0]
+            tri = triangulate_tracks([(tr, cams)], 2 * self.settings.ray_gate_m)[0]
         points: dict[int, tuple[list, list]] = {}
         if tri is not None:
             points[tri[0]] = ([tri[1]], [tri[2]])
@@ -356,7 +328,8 @@ class Tracker:
         tracks = list(self.tracks)
         work = [(tracks[ti], [cam_obs[i] for i in cam_of.get(ti, [])], [radar_obs[i] for i in rad_of.get(ti, [])])
                 for ti in sorted(set(cam_of) | set(rad_of))]
-        for (tr, cams, rads), tri in zip(work, self._triangulate([(tr, cams) for tr, cams, _ in work])):
+        tris = triangulate_tracks([(tr, cams) for tr, cams, _ in work], 2 * self.settings.ray_gate_m)
+        for (tr, cams, rads), tri in zip(work, tris):
             self._apply(tr, cams, rads, result, tri=tri)
         self._score_quality(tracks, cam_of, rad_of, cam_obs, radar_obs, reporting or set())
         left_c = [o for i, o in enumerate(cam_obs) if i not in used_c]
@@ -371,7 +344,9 @@ class Tracker:
         """Track quality: smoothed share of the reporting sensors that should see a track and
         did detect it. A track that most sensors looking at it never confirm (a ghost living
         off other objects' detections) falls below ``min_quality`` and is dropped by
-        :meth:`maintain`. Only applied where at least ``quality_min_sensors`` should see it."""
+        :meth:`maintain`. Only applied where at least ``quality_min_sensors`` should see it.
+        While tentative, a track also counts its detections against those expected
+        (``support_got`` / ``support_expected``, unsmoothed): see ``confirm_min_support``."""
         if not tracks or not reporting:
             return
         X = np.array([t.x[:3] for t in tracks])
@@ -382,6 +357,9 @@ class Tracker:
             got = {cam_obs[i].sensor_id for i in cam_of.get(ti, [])} | {radar_obs[i].sensor_id for i in rad_of.get(ti, [])}
             ratio = min(1.0, len(got) / expected[ti])
             t.quality = 0.7 * t.quality + 0.3 * ratio
+            if t.state == TENTATIVE:
+                t.support_got += min(len(got), expected[ti])
+                t.support_expected += expected[ti]
 
     def _merge_duplicates(self) -> list[int]:
         """Drop the younger of two tracks that are one object (position and class agree)."""
@@ -419,6 +397,12 @@ class Tracker:
         it (``periods_ns``: each sensor's measured frame period), so a 1 Hz radar's tracks
         are not dropped between two dwells.
 
+        A tentative track is confirmed after ``confirm_after_s`` and ``confirm_hits`` updates,
+        and only if, where enough sensors should see it, at least ``confirm_min_support`` of
+        their reports since its start detected it: a track fed by one sensor's outliers,
+        which the others looking at that place never corroborate, stays tentative (and
+        raises no alert) until the quality rule drops it.
+
         Returns (newly confirmed tracks, tracks removed since the last call: lost or merged).
         """
         s = self.settings
@@ -427,7 +411,9 @@ class Tracker:
         for t in self.tracks:
             quiet_s = (now_ns - t.last_update_ns) * 1e-9
             revisit_s = min((periods_ns[x] for x in t.sensors_seen_ns if x in periods_ns), default=0.0) * 1e-9
-            if t.state == TENTATIVE and t.hits >= self.params.confirm_hits and (t.last_update_ns - t.first_ns) * 1e-9 >= s.confirm_after_s:
+            supported = t.support_got >= self.params.confirm_min_support * t.support_expected
+            if (t.state == TENTATIVE and t.hits >= self.params.confirm_hits and supported
+                    and (t.last_update_ns - t.first_ns) * 1e-9 >= s.confirm_after_s):
                 t.state = CONFIRMED
                 confirmed.append(t)
             if (t.state == TENTATIVE and quiet_s > max(0.5 * s.lose_after_s, 2.5 * revisit_s)) or (
