@@ -71,13 +71,17 @@ def test_queryable_in_another_process(router):
         proc.wait(5)
 
 
-def test_client_with_callbacks_exits_within_2s_of_sigterm(router):
-    proc = _spawn(router, "token")
-    _wait_ready(proc)
+def _stops_on_sigterm_within_2s(proc) -> None:
     t0 = time.monotonic()
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(5) == 0
     assert time.monotonic() - t0 < 2.0
+
+
+def test_client_with_callbacks_exits_within_2s_of_sigterm(router):
+    proc = _spawn(router, "token")
+    _wait_ready(proc)
+    _stops_on_sigterm_within_2s(proc)
 
 
 def test_router_process_exits_within_2s_of_sigterm():
@@ -198,9 +202,6 @@ def test_client_draining_a_stream_exits_within_2s_of_sigterm(router):
     pub = _spawn(router, "publish", "20000")  # samples keep arriving while it stops
     try:
         time.sleep(0.7)
-        t0 = time.monotonic()
-        proc.send_signal(signal.SIGTERM)
-        assert proc.wait(5) == 0
-        assert time.monotonic() - t0 < 2.0
+        _stops_on_sigterm_within_2s(proc)
     finally:
         stop_process(pub)

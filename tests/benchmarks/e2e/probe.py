@@ -176,7 +176,7 @@ def role_count(endpoint: str, key_expr: str) -> int:
     return 0
 
 
-def per_message_costs(site_path: Path, rate_per_s: float = 2000.0, n: int = 3000) -> dict:
+def per_message_costs(site_path: Path, rate_per_s: float = 20000.0, n: int = 20000) -> dict:
     """Where a fusion message's time goes, in this process: decode, admit, and the engine steps.
 
     The flood's templates are replayed through the service's decoder
