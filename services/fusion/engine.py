@@ -25,7 +25,9 @@ pixel -> ray conversion runs at release, vectorised per camera over the window
 (``fps`` / ``dwell_rate_hz``) keeps per window only what that rate allows, the newest, and
 the rest is counted ``over_rate`` (:class:`TimeAligner`), so an overloaded input cannot
 make fusion fall behind without bound. ``seq_gaps`` counts, per sensor, messages missing
-from its sequence numbers (lost on the way, dropped by a full receive ring, or never sent).
+from its sequence numbers (lost on the way, or never sent: dwells a radar agent skipped).
+A released message that cannot be turned into observations is counted in
+``rejected["processing"]`` and the rest of its window is fused.
 """
 
 from __future__ import annotations

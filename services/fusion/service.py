@@ -26,8 +26,9 @@ Input path: detections arrive in a lossless Zenoh FIFO (:meth:`Bus.subscribe_str
 Python callback per sample) drained in bulk by the service thread, decoded by
 :func:`common.codec.decode_fast` and booked by the engine (which converts only the
 messages it fuses, per window). The books, all in the status: ``counters.messages``
-(received) = rejected (by reason) + ``late`` + ``counters.accepted`` (booked); booked =
-``fused_messages`` + ``over_rate`` + ``pending_in_windows``.
+(received) = ``rejected_total`` (by reason, ``late`` included) + ``counters.accepted``
+(booked); booked = ``fused_messages`` + ``over_rate_total`` + ``pending_in_windows``
+(``engine_rejected.processing``: fused messages the engine could not convert).
 """
 
 from __future__ import annotations

@@ -44,7 +44,7 @@ sys.path.insert(0, str(ROOT))
 RESULTS = ROOT / "tests" / "benchmarks" / "results"
 ENV = {**os.environ, "PYTHONPATH": str(ROOT), "PYTHONUNBUFFERED": "1"}
 SCENARIO = ROOT / "deploy" / "scenarios" / "city-demo.toml"
-RATES = (250, 1000, 2000, 3000, 4000, 6000, 8000, 16000, 0)  # messages/s offered; 0: as fast as the publisher can
+RATES = (250, 1000, 2000, 4000, 8000, 16000, 32000, 48000, 0)  # messages/s offered; 0: as fast as the publisher can
 
 
 # -- 1. the demo at real time ---------------------------------------------------------------
