@@ -53,7 +53,7 @@ from services.fusion.history import AlertHistory, parse_history_parameters
 
 log = logging.getLogger("uavfuse.fusion")
 STATUS_EVERY_S = 5.0
-INGEST_CAPACITY = 16384  # samples the receive FIFO holds before Zenoh waits for the service
+INGEST_CAPACITY = 4096   # samples the receive FIFO holds before Zenoh waits for the service (~0.1 s at full ingest)
 INGEST_BATCH = 4096      # samples handled between engine steps at most
 KEY_CACHE = 4096         # parsed keys remembered (a flood of distinct bad keys only clears it)
 
