@@ -28,7 +28,8 @@ class Track:
     stamp_ns : capture time the state refers to.
     ranged : True once a 3D measurement (triangulated or radar) has updated it; a track
         with only ray updates is a bearing-only track with a large along-ray uncertainty.
-    last_ray : (origin_enu_m, dir_enu) of the newest ray update, for bearing-only tracks.
+    last_ray : (origin_enu_m, dir_enu) of the newest ray update, for bearing-only tracks;
+        last_ray_sigma_rad its angular noise.
     sensor_scores : {sensor_id: (M,) class scores} of the newest window it was seen in.
     sensors_seen_ns : {sensor_id: newest capture stamp that contributed}.
     camera_tracks : {camera_id: the camera agent's own track id} for identity continuity.
@@ -47,6 +48,7 @@ class Track:
     state: str = TENTATIVE
     ranged: bool = False
     last_ray: tuple[np.ndarray, np.ndarray] | None = None
+    last_ray_sigma_rad: float | None = None  # angular 1-sigma of that ray, radians
     ray_only_window: bool = False
     sensor_scores: dict[str, np.ndarray] = field(default_factory=dict)
     sensors_seen_ns: dict[str, int] = field(default_factory=dict)
@@ -105,6 +107,7 @@ class Track:
                 self.x[:3] = o + self.range_prior_m * u
             self.x[3:] -= (self.x[3:] @ u) * u
         self.last_ray = (o, np.asarray(dir_enu, float))
+        self.last_ray_sigma_rad = float(sigma_rad)
         self._hit(stamp_ns)
 
     def _hit(self, stamp_ns: int) -> None:

@@ -294,6 +294,7 @@ class Tracker:
                 tr = self._new_track(first.stamp_ns, p, cov)
                 tr.range_prior_m = self._box_range_m(first)
                 tr.last_ray = (first.origin_enu_m, first.dir_enu)
+                tr.last_ray_sigma_rad = first.sigma_rad
                 tr.ray_only_window = True
                 self._apply(tr, [c for c in cc if c is not first], [], result, seed=([first], []))
             result.new_track_ids.append(tr.track_id)
@@ -337,7 +338,44 @@ class Tracker:
         if left_c or left_r:
             self._initiate(left_c, left_r, result)
         result.merged_track_ids = self._merge_duplicates()
+        result.merged_track_ids += self._drop_superseded_bearings({tr.track_id for tr, _, _ in work},
+                                                                  reporting or set())
         return result
+
+    def _drop_superseded_bearings(self, updated_ids: set[int], reporting: set[str]) -> list[int]:
+        """Drop a bearing-only track (no range) that its own cameras no longer feed while a
+        confirmed ranged track lies on its ray: that track now takes the detections the
+        ray came from, whatever either one's class (the camera alone may call a bird a
+        quadrotor, the radar the bird), so the ray is a duplicate. Left alone, it lives on
+        until ``lose_after_s`` and may catch another object crossing the same bearing.
+        Gate: the ranged track's offset perpendicular to the ray, 2 dof, against its
+        position covariance, the ray's angular noise at that range and the motion since
+        the ray (``motion_sigma_mps``), ``pixel_gate_chi2``."""
+        ranged = [t for t in self.tracks if t.ranged and t.state == CONFIRMED]
+        gone: list[Track] = []
+        for t in self.tracks:
+            if (t.ranged or t.track_id in updated_ids or t.last_ray is None or t.last_ray_sigma_rad is None
+                    or not any(s in reporting and s in self.suite.cameras for s in t.sensors_seen_ns)):
+                continue
+            o, u = t.last_ray
+            B = kalman.perpendicular_basis(u)
+            for r in ranged:
+                rel = r.x[:3] - o
+                range_m = float(rel @ u)
+                if range_m <= 0:
+                    continue
+                dt_s = abs(r.stamp_ns - t.last_update_ns) * 1e-9
+                S = B.T @ r.P[:3, :3] @ B + ((range_m * t.last_ray_sigma_rad) ** 2
+                                             + (self.params.motion_sigma_mps * dt_s) ** 2) * np.eye(2)
+                e = B.T @ rel
+                if float(e @ np.linalg.solve(S, e)) <= self.settings.pixel_gate_chi2:
+                    gone.append(t)
+                    break
+        for t in gone:
+            t.state = LOST
+        self.removed.extend(gone)
+        self.tracks = [t for t in self.tracks if t not in gone]
+        return [t.track_id for t in gone]
 
 
     def _score_quality(self, tracks: list[Track], cam_of, rad_of, cam_obs, radar_obs, reporting: set[str]) -> None:

@@ -9,8 +9,10 @@ import pytest
 
 from common.config import load_site
 from services.evaluation.synthetic import DetectionSynth, SyntheticTarget, run_synthetic
+from services.fusion.classification import SensorFusion
 from services.fusion.engine import build_engine
-from services.fusion.tracker import TrackerParams
+from services.fusion.observations import CameraObs, SensorSuite
+from services.fusion.tracker import Tracker, TrackerParams
 from tests.conftest import SITES
 
 T0 = 1_700_000_000_000_000_000
@@ -53,3 +55,50 @@ def test_without_the_support_rule_the_outliers_raise_a_second_alert(demo):
     new = [a for a in out["alerts"] if a.event == "new"]
     assert len(new) >= 2  # the ghost confirms, is dropped by its quality, restarts and confirms again
     assert sum(near(a.p_enu_m, phantom, a.stamp_ns) for a in new) == len(new) - 1
+
+
+# -- bearing-only tracks superseded by a ranged track ----------------------------------------------
+def bearing_and_ranged(demo, perpendicular_offset_m: float):
+    """A confirmed bearing-only track from west-cam1 (its range prior 60 m too far, a
+    camera-only class), and a confirmed ranged track of another class ``offset`` metres
+    off that ray, at the true range."""
+    suite = SensorSuite(demo)
+    tracker = Tracker(suite, demo.fusion, SensorFusion("max"))
+    cam = suite.cameras["west-cam1"]
+    p_true = np.array([100.0, 70.0, 55.0])
+    o = cam.position_enu_m
+    u = (p_true - o) / np.linalg.norm(p_true - o)
+    ray = tracker._new_track(T0, p_true + 60.0 * u, np.eye(3))
+    ray.state, ray.last_ray, ray.last_ray_sigma_rad = "confirmed", (o, u), 1e-3
+    ray.sensors_seen_ns = {"west-cam1": T0}
+    ray.belief.update(np.array([0.1, 0.8, 0.1]), T0)  # the camera's quadrotor
+    side = np.cross(u, [0.0, 0.0, 1.0])
+    ranged = tracker._new_track(T0, p_true + perpendicular_offset_m * side / np.linalg.norm(side), 0.25 * np.eye(3))
+    ranged.state, ranged.ranged = "confirmed", True
+    ranged.belief.update(np.array([0.05, 0.05, 0.9]), T0)  # the radar's bird
+    return tracker, ray, ranged
+
+
+def test_bearing_only_track_its_camera_no_longer_feeds_is_dropped_for_the_ranged_one_on_its_ray(demo):
+    tracker, ray, ranged = bearing_and_ranged(demo, 0.5)
+    res = tracker.step([], [], T0 + 200_000_000, reporting={"west-cam1"})
+    assert res.merged_track_ids == [ray.track_id]
+    assert [t.track_id for t in tracker.tracks] == [ranged.track_id] and ray.state == "lost"
+    _, removed = tracker.maintain(T0 + 200_000_000)
+    assert [t.track_id for t in removed] == [ray.track_id]
+
+
+@pytest.mark.parametrize("case", ["off the ray", "camera silent", "camera still feeds it"])
+def test_bearing_only_track_is_kept_otherwise(demo, case):
+    tracker, ray, ranged = bearing_and_ranged(demo, 25.0 if case == "off the ray" else 0.5)
+    reporting = set() if case == "camera silent" else {"west-cam1"}
+    cams = []
+    if case == "camera still feeds it":  # its own detection, on its ray
+        uv, _ = tracker.suite.cameras["west-cam1"].project((ray.last_ray[0] + 80.0 * ray.last_ray[1])[None])
+        origin, dirs = tracker.suite.cameras["west-cam1"].pixel_to_ray(uv)
+        cams = [CameraObs("west-cam1", "west", T0 + 200_000_000, uv[0], 1.0, origin, dirs[0], 1e-3,
+                          np.array([0.1, 0.8, 0.1]), 0.9, np.array([uv[0, 0] - 3, uv[0, 1] - 3, uv[0, 0] + 3,
+                                                                      uv[0, 1] + 3]))]
+    res = tracker.step(cams, [], T0 + 200_000_000, reporting=reporting)
+    assert ray.track_id not in res.merged_track_ids
+    assert {t.track_id for t in tracker.tracks} >= {ray.track_id, ranged.track_id}
