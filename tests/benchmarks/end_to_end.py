@@ -247,6 +247,12 @@ def _ingest_md(g: dict) -> list[str]:
     if g["raw_publisher_bound"]:
         line += (" The raw subscriber kept up with the publisher's fastest rate, so raw's figure is the "
                  "publisher's ceiling and the true ratio is lower still.")
+    if g.get("bus_stream_per_s_median"):
+        bs = g["bus_stream_per_s_median"]
+        line += (f" The service's receive path alone (`Bus.subscribe_stream` drained in bulk and counted, payloads "
+                 f"copied out, nothing decoded), unpaced from the same publisher: {bs:,.0f} msgs/s"
+                 + (f" ({bs / g['raw_per_s_median']:.2f} of raw)" if g.get("raw_per_s_median") else "")
+                 + f"; per repeat {g.get('bus_stream_capacity_per_s')}.")
     md += ["", line, ""]
     c = g.get("per_message_cpu_us")
     if c:

@@ -213,12 +213,13 @@ def _fusion_row(rate, sent, st0, st1, series, samples, cpu_s) -> dict:
                          if v - st0["rejected"].get(k, 0)}}
 
 
-def raw_ladder(flood: Child, endpoint: str, site_name: str, rates, step_s: float, tmp: Path, tag: str) -> list[dict]:
-    """The counting raw zenoh-python subscriber under the same flood."""
+def raw_ladder(flood: Child, endpoint: str, site_name: str, rates, step_s: float, tmp: Path, tag: str,
+               role: str = "count") -> list[dict]:
+    """A counting subscriber under the same flood: raw zenoh-python (``count``) or the Bus stream (``drain``)."""
     from common import keys
 
-    sub = Child([sys.executable, "-m", "tests.benchmarks.e2e.probe", "count", endpoint,
-                 keys.all_detections(site_name)], tmp / f"count-{tag}.log")
+    sub = Child([sys.executable, "-m", "tests.benchmarks.e2e.probe", role, endpoint,
+                 keys.all_detections(site_name)], tmp / f"{role}-{tag}.log")
     rows, saturated = [], 0
     try:
         if sub.reply(30) != "ready":
@@ -274,7 +275,8 @@ def run_ingest(site_path: Path, rates, step_s: float, repeats: int) -> dict:
         for rep in range(repeats):
             fus = fusion_ladder(flood, endpoint, site_path, name, rates, step_s, tmp, f"r{rep}")
             raw = raw_ladder(flood, endpoint, name, rates, step_s, tmp, f"r{rep}")
-            runs.append({"fusion": fus, "raw": raw, "load_1min": os.getloadavg()[0]})
+            stream = raw_ladder(flood, endpoint, name, [0], step_s, tmp, f"r{rep}", role="drain")
+            runs.append({"fusion": fus, "raw": raw, "bus_stream": stream, "load_1min": os.getloadavg()[0]})
     finally:
         if flood is not None:
             flood.stop()
@@ -282,13 +284,15 @@ def run_ingest(site_path: Path, rates, step_s: float, repeats: int) -> dict:
     cap_f = [max(r["accepted_per_s"] for r in run["fusion"]) for run in runs if run["fusion"]]
     cap_h = [max(r["processed_per_s"] for r in run["fusion"]) for run in runs if run["fusion"]]
     cap_r = [max(r["processed_per_s"] for r in run["raw"]) for run in runs if run["raw"]]
+    cap_s = [max(r["processed_per_s"] for r in run["bus_stream"]) for run in runs if run.get("bus_stream")]
     fus, raw = statistics.median(cap_f) if cap_f else None, statistics.median(cap_r) if cap_r else None
     unpaced = [r for run in runs for r in run["raw"] if r["offered_per_s"] == 0]
     pub_bound = bool(unpaced) and all(r["processed_per_s"] >= 0.95 * r["send_rate_per_s"] for r in unpaced)
     return {"site": str(site_path.relative_to(ROOT)) if site_path.is_relative_to(ROOT) else str(site_path),
             "message_sizes": sizes, "step_s": step_s, "max_messages_per_step": MAX_PER_STEP, "repeats": repeats,
             "runs": runs, "fusion_capacity_per_s": cap_f, "fusion_handled_max_per_s": cap_h, "raw_capacity_per_s": cap_r,
-            "fusion_ingest_per_s_median": fus, "raw_per_s_median": raw,
+            "fusion_ingest_per_s_median": fus, "raw_per_s_median": raw, "bus_stream_capacity_per_s": cap_s,
+            "bus_stream_per_s_median": statistics.median(cap_s) if cap_s else None,
             "ratio": round(fus / raw, 4) if fus and raw else None, "raw_publisher_bound": pub_bound,
             "per_message_cpu_us": per_message_costs(site_path),
             "logs": str(tmp)}

@@ -13,11 +13,14 @@ Two child roles (``python -m tests.benchmarks.e2e.probe ROLE ...``), both client
   publishers, one per sensor key; the same publisher serves both subscribers compared).
 * ``count`` -- the peer subscriber: raw zenoh-python, a callback that only counts (no decode,
   no copy), on the same key expression the fusion service subscribes to.
+* ``drain`` -- the fusion service's receive path alone (:meth:`common.bus.Bus.subscribe_stream`,
+  drained in bulk, payloads copied out, counted; no decode): where the receive path stands
+  between raw and the service.
 
 Protocol on stdin/stdout (one line each, JSON replies)::
 
     flood:  -> "ready {sizes json}"   <- "step RATE_PER_S DURATION_S MAX_MESSAGES"   -> {"sent": ...}
-    count:  -> "ready"                <- "snap" (counts since the last snap)          -> {"n": ...}
+    count, drain:  -> "ready"         <- "snap" (counts since the last snap)          -> {"n": ...}
 
 ``RATE_PER_S`` 0 means as fast as the publisher can. :func:`per_message_costs` replays the
 same templates in one process to split a fusion message's CPU into decode / admit / steps.
@@ -150,29 +153,57 @@ def role_flood(endpoint: str, site_path: str) -> int:
     return 0
 
 
+def _answer_snaps(lock: threading.Lock, state: dict) -> None:
+    """Answer each "snap" on stdin with the counts since the last one; return at anything else."""
+    for line in sys.stdin:
+        if line.strip() != "snap":
+            break
+        with lock:
+            print(json.dumps(state), flush=True)
+            state.update(n=0, first_ns=0, last_ns=0, bytes=0)
+
+
+def _count(lock: threading.Lock, state: dict, n: int, n_bytes: int) -> None:
+    t = time.time_ns()
+    with lock:
+        if state["n"] == 0:
+            state["first_ns"] = t
+        state["n"] += n
+        state["last_ns"] = t
+        state["bytes"] += n_bytes
+
+
 def role_count(endpoint: str, key_expr: str) -> int:
     lock = threading.Lock()
     state = {"n": 0, "first_ns": 0, "last_ns": 0, "bytes": 0}
 
     def on_sample(sample):  # counts only: the least a Python subscriber can do
-        t = time.time_ns()
-        with lock:
-            if state["n"] == 0:
-                state["first_ns"] = t
-            state["n"] += 1
-            state["last_ns"] = t
-            state["bytes"] += len(sample.payload)
+        _count(lock, state, 1, len(sample.payload))
 
     with _raw_session(endpoint) as session:
         sub = session.declare_subscriber(key_expr, on_sample)
         print("ready", flush=True)
-        for line in sys.stdin:
-            if line.strip() != "snap":
-                break
-            with lock:  # report the counts since the last snap, then start again
-                print(json.dumps(state), flush=True)
-                state.update(n=0, first_ns=0, last_ns=0, bytes=0)
+        _answer_snaps(lock, state)
         sub.undeclare()
+    return 0
+
+
+def role_drain(endpoint: str, key_expr: str) -> int:
+    """The fusion service's receive path alone: :meth:`Bus.subscribe_stream`, drained and counted."""
+    from common.bus import Bus
+    from common.config import BusSettings
+
+    lock = threading.Lock()
+    state = {"n": 0, "first_ns": 0, "last_ns": 0, "bytes": 0}
+    with Bus(BusSettings(connect=[endpoint])) as bus:
+        stream = bus.subscribe_stream(key_expr, 4096)
+        snaps = threading.Thread(target=_answer_snaps, args=(lock, state), daemon=True)
+        print("ready", flush=True)
+        snaps.start()
+        while snaps.is_alive():
+            batch = stream.drain_wait(0.05)
+            if batch:
+                _count(lock, state, len(batch), sum(len(p) for _, p, _ in batch))
     return 0
 
 
@@ -238,7 +269,10 @@ def main(argv: list[str]) -> int:
         return role_flood(argv[1], argv[2])
     if argv[:1] == ["count"]:
         return role_count(argv[1], argv[2])
-    print("usage: python -m tests.benchmarks.e2e.probe flood ENDPOINT SITE | count ENDPOINT KEY_EXPR", file=sys.stderr)
+    if argv[:1] == ["drain"]:
+        return role_drain(argv[1], argv[2])
+    print("usage: python -m tests.benchmarks.e2e.probe flood ENDPOINT SITE | count|drain ENDPOINT KEY_EXPR",
+          file=sys.stderr)
     return 2
 
 
