@@ -170,7 +170,7 @@ def _discard_until(streams: list[SampleStream], done: threading.Event) -> None:
                 while st._sub.try_recv() is not None:
                     n += 1
                     st.discarded_at_close += 1
-            except Exception:  # the session is gone: nothing left to empty
+            except Exception:  # noqa: BLE001 -- the session is gone: nothing left to empty
                 return
         if not n:
             done.wait(0.001)

@@ -30,14 +30,15 @@ import inspect
 import sys
 import types
 import typing
-from typing import Annotated, Any, Callable, Literal, Union
+from collections.abc import Callable
+from typing import Annotated, Any, Literal, Union
 
 import msgspec
 from pydantic import BaseModel
 from pydantic.fields import FieldInfo
 from pydantic_core import PydanticUndefined
 
-__all__ = ["struct_for", "fast_validators", "constraints_of"]
+__all__ = ["constraints_of", "fast_validators", "struct_for"]
 
 FLOAT_MAX = sys.float_info.max
 INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
@@ -116,7 +117,7 @@ def _map(tp, constraints: dict[str, Any] | None = None):
     if origin in (Union, types.UnionType):
         if c:
             raise NotImplementedError("constraints on a union")
-        return Union[tuple(_map(a) for a in typing.get_args(tp))]
+        return Union[tuple(_map(a) for a in typing.get_args(tp))]  # noqa: UP007 -- built at run time
     raise NotImplementedError(f"no msgspec mapping for {tp!r}")
 
 

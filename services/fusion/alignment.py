@@ -26,7 +26,7 @@ import bisect
 from collections import Counter
 from dataclasses import dataclass, field
 
-__all__ = ["TimeAligner", "Window", "max_per_window", "RATE_SLACK"]
+__all__ = ["RATE_SLACK", "TimeAligner", "Window", "max_per_window"]
 
 RATE_SLACK = 0.25  # a sensor may run this much faster than configured before it is over rate
 

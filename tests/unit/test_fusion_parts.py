@@ -236,7 +236,7 @@ def test_window_conversion_matches_per_message_conversion():
     one_by_one = [o for m in msgs for o in camera_observations(m, synth.suite)]
     batched = camera_observations_many(msgs, synth.suite)
     assert len(batched) == len(one_by_one) > 0
-    key = lambda o: (o.sensor_id, o.stamp_ns, tuple(o.uv_px))  # noqa: E731
+    key = lambda o: (o.sensor_id, o.stamp_ns, tuple(o.uv_px))
     for a, b in zip(sorted(batched, key=key), sorted(one_by_one, key=key)):
         np.testing.assert_allclose(a.dir_enu, b.dir_enu, atol=1e-12)
         np.testing.assert_allclose(a.bbox_px, b.bbox_px)
