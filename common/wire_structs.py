@@ -202,7 +202,7 @@ def fast_validators(model: type[BaseModel]) -> Callable[[Any], None] | None:
         return None
 
     steps = [*(_nested_step(name, how, check) for name, how, check in nested),
-             *(_field_step(name, func) for name, func in field_checks), *model_checks]
+             *([_fields_step(field_checks)] if field_checks else []), *model_checks]
     if len(steps) == 1:
         return steps[0]
 
@@ -230,11 +230,12 @@ def _nested_step(name: str, how: str, check: Callable[[Any], None]) -> Callable[
     return step
 
 
-def _field_step(name: str, func: Callable[[Any], Any]) -> Callable[[Any], None]:
-    """Run a field validator on field ``name``, keeping what it returns (as pydantic does)."""
+def _fields_step(checks: list[tuple[str, Callable[[Any], Any]]]) -> Callable[[Any], None]:
+    """Run field validators ``(field name, validator)``, keeping what each returns (as pydantic does)."""
     def step(obj) -> None:
-        v = getattr(obj, name)
-        out = func(v)
-        if out is not v:
-            msgspec.structs.force_setattr(obj, name, out)
+        for name, func in checks:
+            v = getattr(obj, name)
+            out = func(v)
+            if out is not v:
+                msgspec.structs.force_setattr(obj, name, out)
     return step
