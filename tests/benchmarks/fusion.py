@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
+import gc
 import json
 import math
 import os
@@ -98,23 +99,44 @@ def scenario(n_rooftops: int, n_targets: int, n_windows: int, seed: int = 1):
     return site, synth, targets, windows
 
 
+class GcPauses:
+    """Cyclic garbage-collector pauses, seconds, summed into ``window_s`` while attached."""
+
+    def __init__(self):
+        self.window_s, self.count, self._start = 0.0, 0, None
+
+    def __call__(self, phase: str, _info: dict) -> None:
+        if phase == "start":
+            self._start = time.perf_counter()
+        elif self._start is not None:
+            self.window_s += time.perf_counter() - self._start
+            self.count += 1
+            self._start = None
+
+
 def run_uavfuse(site, targets, windows) -> dict:
     eng = build_engine(site)
-    step_s, cpu_s, gos, dets = [], [], [], 0
+    step_s, cpu_s, gc_s, gc_n, gos, dets = [], [], [], [], [], 0
+    pauses = GcPauses()
+    gc.callbacks.append(pauses)
     for t, msgs in windows:
+        pauses.window_s, pauses.count = 0.0, 0
         a, c = time.perf_counter(), time.thread_time()
         for m in msgs:
             (eng.admit_camera if m.kind == "camera_detections" else eng.admit_radar)(m, t + 10_000_000)
         out = eng.step(t + 20_000_000)
         step_s.append(time.perf_counter() - a)
         cpu_s.append(time.thread_time() - c)
+        gc_s.append(pauses.window_s)
+        gc_n.append(pauses.count)
         dets += sum(len(m.detections) for m in msgs)
         if out.tracks is not None:
             tl = out.tracks
             est = [tr.p_enu_m for tr in tl.tracks if tr.state == "confirmed" and tr.p_enu_m is not None]
             t_w = max(tr.stamp_ns for tr in tl.tracks) if tl.tracks else t
             gos.append(gospa(est, [g.p_at(t_w) for g in targets])["distance"])
-    return {"step_s": step_s, "cpu_s": cpu_s, "gospa": gos, "detections": dets,
+    gc.callbacks.remove(pauses)
+    return {"step_s": step_s, "cpu_s": cpu_s, "gc_s": gc_s, "gc_n": gc_n, "gospa": gos, "detections": dets,
             "tracks_end": len(eng.tracker.tracks)}
 
 
@@ -202,9 +224,13 @@ def stats(run: dict, skip: int) -> dict:
     """Per-window time: wall clock and this thread's CPU time (the machine is shared)."""
     w = np.asarray(run["step_s"][skip:], float) * 1e3
     c = np.asarray(run["cpu_s"][skip:], float) * 1e3
-    return {"median_ms": float(np.median(w)), "p99_ms": float(np.percentile(w, 99)), "max_ms": float(w.max()),
-            "cpu_median_ms": float(np.median(c)), "cpu_p99_ms": float(np.percentile(c, 99)),
-            "gospa_mean_m": float(np.mean(run["gospa"][skip:]))}
+    out = {"median_ms": float(np.median(w)), "p99_ms": float(np.percentile(w, 99)), "max_ms": float(w.max()),
+           "cpu_median_ms": float(np.median(c)), "cpu_p99_ms": float(np.percentile(c, 99)),
+           "gospa_mean_m": float(np.mean(run["gospa"][skip:]))}
+    if "gc_s" in run:  # collector pauses inside the timed windows
+        out["gc_collections"] = int(np.sum(run["gc_n"][skip:]))
+        out["gc_max_ms"] = float(np.max(run["gc_s"][skip:]) * 1e3)
+    return out
 
 
 def write_markdown(results: dict, n_windows: int, warm: int) -> None:
@@ -219,7 +245,11 @@ def write_markdown(results: dict, n_windows: int, warm: int) -> None:
              "(GNN with 2D assignment + Kalman, CV, Mahalanobis gate, multi-measurement initiator) gets the same "
              "windows as 3D points: one scan per radar dwell plus one scan of camera triangulations made by our "
              "data association outside its timed region (it has no camera model). GOSPA: c = 10 m, p = 2, over "
-             "confirmed tracks, mean per window."), "",
+             "confirmed tracks, mean per window. Each row's pre-generated messages (and the loaded modules) are "
+              "frozen out of Python's cyclic garbage collector (`gc.freeze()`) before its runs: the harness holds "
+              "every window's messages at once, which a service never does, and a full collection over them "
+              "costs about 0.1 s; collections that still happen inside timed uavfuse windows are counted in the "
+              "JSON (`gc_collections`, `gc_max_ms`)."), "",
              (f"Headline (20 rooftops x 10 targets, {h['detections_per_s']:.0f} detections/s): uavfuse p99 "
              f"{h['uavfuse']['cpu_p99_ms']:.1f} ms CPU / {h['uavfuse']['p99_ms']:.1f} ms wall per fusion step "
              f"(target < 20 ms), GOSPA {h['uavfuse']['gospa_mean_m']:.2f} m." +
@@ -260,6 +290,11 @@ def main(argv=None) -> int:
     for n_roof, n_tg in grid:
         nw = n_windows if (n_roof, n_tg) == (20, 10) else min(n_windows, 80)
         site, synth, targets, windows = scenario(n_roof, n_tg, nw)
+        # The pre-generated messages of every window sit in memory (a service holds no such
+        # backlog); freeze them and what is loaded out of the cyclic collector, whose full
+        # passes over them would otherwise land in timed windows (about 0.1 s at 20 x 20).
+        gc.collect()
+        gc.freeze()
         ours = run_uavfuse(site, targets, windows)
         row = {"rooftops": n_roof, "targets": n_tg, "windows": nw,
                "detections_per_s": ours["detections"] / (nw * TICK_NS * 1e-9),
@@ -269,6 +304,7 @@ def main(argv=None) -> int:
             ss = run_stonesoup(stonesoup_points(synth, windows), targets)
             row["stonesoup"] = stats(ss, warm)
         results["scaling"].append(row)
+        gc.unfreeze()
         print(json.dumps(row), flush=True)
     results["headline"] = results["scaling"][0]
     RESULTS.mkdir(parents=True, exist_ok=True)
