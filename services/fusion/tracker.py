@@ -6,7 +6,8 @@ Per fusion window (:meth:`Tracker.step`):
 2. camera detections are gated against the tracks projected into each camera
    (Mahalanobis in pixels, 2 dof, ``pixel_gate_chi2``; a detection keeping the camera
    agent's track id gets a bonus) and radar detections against the tracks in 3D
-   (``track_gate_chi2``, 3 dof); Hungarian per sensor frame;
+   (``track_gate_chi2``, 3 dof); Hungarian per sensor frame (all tracks, frames and
+   cameras in batched numpy: :class:`~services.fusion.sensor_bank.SensorBank`);
 3. the detections no track took are fused at data level (camera<->camera pairing and
    triangulation, radar<->camera projection; :mod:`services.fusion.initiation`) and each
    resulting cluster starts a tentative track (from a radar point, a triangulated point, or a single camera's ray
@@ -14,12 +15,17 @@ Per fusion window (:meth:`Tracker.step`):
 4. each track is updated, in capture-time order and predicted to each measurement's own
    stamp, by its triangulated point (cameras on >= 2 rooftops, ray origins shifted by the
    track's velocity so frames captured apart still meet), its radar points, or
-   bearing-only ray updates where one rooftop sees it;
-5. duplicates (two tracks consistent in position and class) are merged.
+   bearing-only ray updates where one rooftop sees it (all tracks' triangulations in
+   one batch); points that share a stamp are one update;
+5. duplicates (two tracks consistent in position and class) are merged, and a
+   bearing-only track its cameras no longer feed is dropped once a confirmed ranged
+   track lies on its ray.
 
 :meth:`Tracker.maintain` promotes tentative tracks to confirmed after
-``confirm_after_s`` of capture time with repeated hits and drops tracks unseen for
-``lose_after_s`` (tentative ones after half of it). Pure numpy/scipy; no I/O.
+``confirm_after_s`` of capture time with repeated hits, if the sensors that should see
+them corroborate them (``confirm_min_support``), and drops tracks unseen for
+``lose_after_s`` (tentative ones after half of it) or of too low quality. Pure
+numpy/scipy; no I/O.
 """
 
 from __future__ import annotations
@@ -29,16 +35,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from common.config import FusionSettings
-from services.fusion import kalman
-from services.fusion.assignment import gated_assignment_blocks
 from services.fusion.batch_triangulation import triangulate_tracks
 from services.fusion.classification import ClassBelief, SensorFusion
 from services.fusion.data_association import (
     RadarCameraMatch,
-    class_distance,
     class_distance_matrix,
     normalised_scores,
 )
+from services.fusion.duplicates import duplicate_tracks, superseded_bearings
+from services.fusion.gating import gate_cameras, gate_radars
 from services.fusion.initiation import cluster_detections, combine_points
 from services.fusion.observations import CameraObs, RadarObs, SensorSuite
 from services.fusion.sensor_bank import SensorBank
@@ -116,69 +121,12 @@ class Tracker:
 
     # -- association -----------------------------------------------------------------
     def _gate_cameras(self, cam_obs: list[CameraObs], Xp, Pp, t_ref_ns) -> dict[int, list[int]]:
-        """Camera detections -> tracks: every track predicted to every frame's stamp and
-        projected into its camera at once (:class:`SensorBank`), pixel Mahalanobis gate,
-        then one Hungarian per frame. Returns {track index: [detection indices]}."""
-        out: dict[int, list[int]] = {}
-        if not self.tracks or not cam_obs:
-            return out
-        q = self.params.q_m2ps3
-        frames: dict[tuple[str, int], list[int]] = {}
-        for i, o in enumerate(cam_obs):
-            frames.setdefault((o.sensor_id, o.stamp_ns), []).append(i)
-        keys = list(frames)
-        rows = np.array([self.bank.camera_index[c] for c, _ in keys])
-        dt = np.array([s - t_ref_ns for _, s in keys], float) * 1e-9                       # (F,)
-        p = Xp[None, :, :3] + Xp[None, :, 3:] * dt[:, None, None]                           # (F, T, 3)
-        Ppos = Pp[None, :, :3, :3] + (q * np.abs(dt) ** 3 / 3)[:, None, None, None] * np.eye(3)
-        uvp, front = self.bank.project(rows, p)                                              # (F, T, 2)
-        J = self.bank.projection_jacobians(rows, p)                                          # (F, T, 2, 3)
-        sigma2 = np.array([cam_obs[idx[0]].sigma_px for idx in frames.values()]) ** 2
-        S = J @ Ppos @ J.transpose(0, 1, 3, 2) + sigma2[:, None, None, None] * np.eye(2)    # (F, T, 2, 2)
-        order = [i for idx in frames.values() for i in idx]                                  # detections, by frame
-        f_of = np.repeat(np.arange(len(keys)), [len(idx) for idx in frames.values()])       # (D,)
-        uv = np.array([cam_obs[i].uv_px for i in order])                                     # (D, 2)
-        r = uv[:, None] - uvp[f_of]                                                          # (D, T, 2)
-        Sd = S[f_of]
-        a, b, c = Sd[..., 0, 0], Sd[..., 0, 1], Sd[..., 1, 1]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            d2 = ((c * r[..., 0] ** 2 - 2 * b * r[..., 0] * r[..., 1] + a * r[..., 1] ** 2) / (a * c - b * b)).T
-        d2 = np.where(front[f_of].T & np.isfinite(d2), d2, np.inf)                          # (T, D)
-        ok = d2 <= self.settings.pixel_gate_chi2
-        if not ok.any():
-            return out
-        cost = np.where(ok, d2, np.inf) + self._class_cost([cam_obs[i].scores for i in order])
-        det_ids = np.array([-1 if cam_obs[i].camera_track_id is None else cam_obs[i].camera_track_id for i in order])
-        keep_ids = np.array([[t.camera_tracks.get(c, -2) for c, _ in keys] for t in self.tracks])[:, f_of]
-        cost = np.where(ok & (det_ids[None] == keep_ids), cost - self.params.camera_track_bonus, cost)
-        for t, k in gated_assignment_blocks(cost, np.inf, [len(idx) for idx in frames.values()]):
-            out.setdefault(t, []).append(order[k])
-        return out
+        return gate_cameras(cam_obs, self.tracks, Xp, Pp, t_ref_ns, self.bank, self._class_cost,
+                            self.settings.pixel_gate_chi2, self.params.q_m2ps3, self.params.camera_track_bonus)
 
     def _gate_radars(self, radar_obs: list[RadarObs], Xp, Pp, t_ref_ns) -> dict[int, list[int]]:
-        """Radar detections -> tracks: 3D Mahalanobis gate, one Hungarian per radar dwell
-        (one detection per track per dwell). Returns {track index: [detection indices]}."""
-        out: dict[int, list[int]] = {}
-        if not self.tracks or not radar_obs:
-            return out
-        q = self.params.q_m2ps3
-        frames: dict[tuple[str, int], list[int]] = {}
-        for i, o in enumerate(radar_obs):
-            frames.setdefault((o.sensor_id, o.stamp_ns), []).append(i)
-        order = [i for idx in frames.values() for i in idx]                            # detections, by dwell
-        obs = [radar_obs[i] for i in order]
-        dt = np.array([o.stamp_ns - t_ref_ns for o in obs], float) * 1e-9                # (D,)
-        p = Xp[:, None, :3] + Xp[:, None, 3:] * dt[None, :, None]                       # (T, D, 3)
-        S = (Pp[:, None, :3, :3] + (q * np.abs(dt) ** 3 / 3)[None, :, None, None] * np.eye(3)
-             + np.array([o.cov_enu_m2 for o in obs])[None])                             # (T, D, 3, 3)
-        d2 = kalman.mahalanobis2_3d(np.array([o.p_enu_m for o in obs])[None] - p, S)    # (T, D)
-        ok = d2 <= self.settings.track_gate_chi2
-        if not ok.any():
-            return out
-        cost = np.where(ok, d2, np.inf) + self._class_cost([o.scores for o in obs])
-        for t, k in gated_assignment_blocks(cost, np.inf, [len(idx) for idx in frames.values()]):
-            out.setdefault(t, []).append(order[k])
-        return out
+        return gate_radars(radar_obs, Xp, Pp, t_ref_ns, self._class_cost, self.settings.track_gate_chi2,
+                           self.params.q_m2ps3)
 
     def _class_cost(self, det_scores: list) -> np.ndarray:
         """(T, D) association cost from class disagreement between each track's belief and
@@ -342,42 +290,6 @@ class Tracker:
                                                                   reporting or set())
         return result
 
-    def _drop_superseded_bearings(self, updated_ids: set[int], reporting: set[str]) -> list[int]:
-        """Drop a bearing-only track (no range) that its own cameras no longer feed while a
-        confirmed ranged track lies on its ray: that track now takes the detections the
-        ray came from, whatever either one's class (the camera alone may call a bird a
-        quadrotor, the radar the bird), so the ray is a duplicate. Left alone, it lives on
-        until ``lose_after_s`` and may catch another object crossing the same bearing.
-        Gate: the ranged track's offset perpendicular to the ray, 2 dof, against its
-        position covariance, the ray's angular noise at that range and the motion since
-        the ray (``motion_sigma_mps``), ``pixel_gate_chi2``."""
-        ranged = [t for t in self.tracks if t.ranged and t.state == CONFIRMED]
-        gone: list[Track] = []
-        for t in self.tracks:
-            if (t.ranged or t.track_id in updated_ids or t.last_ray is None or t.last_ray_sigma_rad is None
-                    or not any(s in reporting and s in self.suite.cameras for s in t.sensors_seen_ns)):
-                continue
-            o, u = t.last_ray
-            B = kalman.perpendicular_basis(u)
-            for r in ranged:
-                rel = r.x[:3] - o
-                range_m = float(rel @ u)
-                if range_m <= 0:
-                    continue
-                dt_s = abs(r.stamp_ns - t.last_update_ns) * 1e-9
-                S = B.T @ r.P[:3, :3] @ B + ((range_m * t.last_ray_sigma_rad) ** 2
-                                             + (self.params.motion_sigma_mps * dt_s) ** 2) * np.eye(2)
-                e = B.T @ rel
-                if float(e @ np.linalg.solve(S, e)) <= self.settings.pixel_gate_chi2:
-                    gone.append(t)
-                    break
-        for t in gone:
-            t.state = LOST
-        self.removed.extend(gone)
-        self.tracks = [t for t in self.tracks if t not in gone]
-        return [t.track_id for t in gone]
-
-
     def _score_quality(self, tracks: list[Track], cam_of, rad_of, cam_obs, radar_obs, reporting: set[str]) -> None:
         """Track quality: smoothed share of the reporting sensors that should see a track and
         did detect it. A track that most sensors looking at it never confirm (a ghost living
@@ -400,31 +312,25 @@ class Tracker:
                 t.support_expected += expected[ti]
 
     def _merge_duplicates(self) -> list[int]:
-        """Drop the younger of two tracks that are one object (position and class agree)."""
-        if len(self.tracks) < 2:
-            return []
-        t_ref = max(t.stamp_ns for t in self.tracks)
-        X = np.array([t.predicted(t_ref, self.params.q_m2ps3)[0][:3] for t in self.tracks])
-        P = np.array([t.P[:3, :3] for t in self.tracks])
-        S = P[:, None] + P[None]
-        r = X[:, None] - X[None]
-        d2 = np.einsum("abi,abi->ab", r, np.linalg.solve(S + 1e-9 * np.eye(3), r[..., None])[..., 0])
-        gone: set[int] = set()
-        for a, b in zip(*np.nonzero(np.triu(d2 < self.settings.track_gate_chi2, 1))):
-            if a in gone or b in gone:
-                continue
-            ta, tb = self.tracks[a], self.tracks[b]
-            if class_distance(ta.belief.belief if ta.belief.belief.any() else None,
-                              tb.belief.belief if tb.belief.belief.any() else None) > self.params.max_class_distance:
-                continue
-            keep_a = (ta.state == CONFIRMED, ta.ranged, -ta.track_id) >= (tb.state == CONFIRMED, tb.ranged, -tb.track_id)
-            gone.add(b if keep_a else a)
-        merged = [self.tracks[i] for i in sorted(gone)]
-        for t in merged:
+        """Drop the younger of two tracks that are one object (see :func:`duplicate_tracks`)."""
+        return self._remove(duplicate_tracks(self.tracks, self.params.q_m2ps3, self.settings.track_gate_chi2,
+                                             self.params.max_class_distance))
+
+    def _drop_superseded_bearings(self, updated_ids: set[int], reporting: set[str]) -> list[int]:
+        """Drop bearing-only tracks that a confirmed ranged track now accounts for (see
+        :func:`superseded_bearings`)."""
+        cams = {s for s in reporting if s in self.suite.cameras}
+        return self._remove(superseded_bearings(self.tracks, updated_ids, cams, self.settings.pixel_gate_chi2,
+                                                self.params.motion_sigma_mps))
+
+    def _remove(self, gone: set[int]) -> list[int]:
+        """Take the tracks at indices ``gone`` out as lost (``maintain`` reports them)."""
+        dropped = [self.tracks[i] for i in sorted(gone)]
+        for t in dropped:
             t.state = LOST
-        self.removed.extend(merged)
+        self.removed.extend(dropped)
         self.tracks = [t for i, t in enumerate(self.tracks) if i not in gone]
-        return [t.track_id for t in merged]
+        return [t.track_id for t in dropped]
 
     # -- lifecycle ---------------------------------------------------------------------
     def maintain(self, now_ns: int, periods_ns: dict[str, float] | None = None) -> tuple[list[Track], list[Track]]:

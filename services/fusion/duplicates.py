@@ -1,0 +1,96 @@
+"""Which tracks are one object: duplicates to merge, bearing-only tracks a ranged one replaces.
+
+Two rules, both returning indices of tracks to drop (the tracker removes them and
+announces them lost):
+
+* :func:`duplicate_tracks` -- two tracks whose positions agree (3D Mahalanobis with both
+  covariances, ``track_gate_chi2``) and whose classes agree are one object: the younger
+  (or the tentative, or the bearing-only) one goes;
+* :func:`superseded_bearings` -- a bearing-only track (one camera's ray, no range) that
+  its cameras no longer feed, while a confirmed ranged track lies on its ray: the ranged
+  track now takes the detections the ray came from, whatever either one's class (a camera
+  alone may call a bird a quadrotor where the radar says bird), so the ray is the
+  duplicate. Left alone it would live until ``lose_after_s`` and could catch another
+  object crossing the same bearing.
+
+Pure numpy; no I/O.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from services.fusion import kalman
+from services.fusion.data_association import class_distance
+from services.fusion.track import CONFIRMED, Track
+
+__all__ = ["duplicate_tracks", "superseded_bearings"]
+
+
+def _belief(t: Track) -> np.ndarray | None:
+    return t.belief.belief if t.belief.belief.any() else None
+
+
+def duplicate_tracks(tracks: list[Track], q_m2ps3: float, gate_chi2: float, max_class_distance: float) -> set[int]:
+    """Indices of the tracks to drop as duplicates of another one.
+
+    Tracks are compared at the newest track stamp (CV prediction with ``q_m2ps3``, m^2/s^3);
+    a pair within ``gate_chi2`` (3 dof) whose class beliefs differ by at most
+    ``max_class_distance`` (total variation) keeps the one ranking higher by
+    (confirmed, ranged, older).
+    """
+    if len(tracks) < 2:
+        return set()
+    t_ref = max(t.stamp_ns for t in tracks)
+    X = np.array([t.predicted(t_ref, q_m2ps3)[0][:3] for t in tracks])
+    P = np.array([t.P[:3, :3] for t in tracks])
+    S = P[:, None] + P[None]
+    r = X[:, None] - X[None]
+    d2 = np.einsum("abi,abi->ab", r, np.linalg.solve(S + 1e-9 * np.eye(3), r[..., None])[..., 0])
+    gone: set[int] = set()
+    for a, b in zip(*np.nonzero(np.triu(d2 < gate_chi2, 1))):
+        if a in gone or b in gone:
+            continue
+        ta, tb = tracks[a], tracks[b]
+        if class_distance(_belief(ta), _belief(tb)) > max_class_distance:
+            continue
+        keep_a = (ta.state == CONFIRMED, ta.ranged, -ta.track_id) >= (tb.state == CONFIRMED, tb.ranged, -tb.track_id)
+        gone.add(int(b) if keep_a else int(a))
+    return gone
+
+
+def superseded_bearings(tracks: list[Track], updated_ids: set[int], reporting_cameras: set[str],
+                        gate_chi2: float, motion_sigma_mps: float) -> set[int]:
+    """Indices of bearing-only tracks that a confirmed ranged track now accounts for.
+
+    Parameters
+    ----------
+    tracks : the tracker's tracks.
+    updated_ids : ids of the tracks that took detections in this window (never dropped).
+    reporting_cameras : cameras that reported in this window; a track is only judged when
+        one of the cameras that have seen it is among them (its silence is evidence).
+    gate_chi2 : 2-dof gate on the ranged track's offset perpendicular to the ray, against
+        its position covariance, the ray's angular noise at that range
+        (``last_ray_sigma_rad``) and ``motion_sigma_mps`` (m/s) times the time since the ray.
+    """
+    ranged = [t for t in tracks if t.ranged and t.state == CONFIRMED]
+    gone: set[int] = set()
+    for k, t in enumerate(tracks):
+        if (t.ranged or t.track_id in updated_ids or t.last_ray is None or t.last_ray_sigma_rad is None
+                or not reporting_cameras.intersection(t.sensors_seen_ns)):
+            continue
+        o, u = t.last_ray
+        B = kalman.perpendicular_basis(u)
+        for r in ranged:
+            rel = r.x[:3] - o
+            range_m = float(rel @ u)
+            if range_m <= 0:
+                continue
+            dt_s = abs(r.stamp_ns - t.last_update_ns) * 1e-9
+            S = B.T @ r.P[:3, :3] @ B + ((range_m * t.last_ray_sigma_rad) ** 2
+                                         + (motion_sigma_mps * dt_s) ** 2) * np.eye(2)
+            e = B.T @ rel
+            if float(e @ np.linalg.solve(S, e)) <= gate_chi2:
+                gone.add(k)
+                break
+    return gone
