@@ -7,8 +7,9 @@ announces them lost):
   covariances, ``track_gate_chi2``) and whose classes agree are one object: the younger
   (or the tentative, or the bearing-only) one goes;
 * :func:`superseded_bearings` -- a bearing-only track (one camera's ray, no range) that
-  its cameras no longer feed, while a confirmed ranged track lies on its ray: the ranged
-  track now takes the detections the ray came from, whatever either one's class (a camera
+  its cameras no longer feed, while a confirmed ranged track that those cameras do feed
+  lies on its ray: the ranged track now takes the detections the ray came from, whatever
+  either one's class (a camera
   alone may call a bird a quadrotor where the radar says bird), so the ray is the
   duplicate. Left alone it would live until ``lose_after_s`` and could catch another
   object crossing the same bearing.
@@ -59,29 +60,34 @@ def duplicate_tracks(tracks: list[Track], q_m2ps3: float, gate_chi2: float, max_
     return gone
 
 
-def superseded_bearings(tracks: list[Track], updated_ids: set[int], reporting_cameras: set[str],
+def superseded_bearings(tracks: list[Track], fed_by: dict[int, set[str]], reporting_cameras: set[str],
                         gate_chi2: float, motion_sigma_mps: float) -> set[int]:
     """Indices of bearing-only tracks that a confirmed ranged track now accounts for.
 
     Parameters
     ----------
     tracks : the tracker's tracks.
-    updated_ids : ids of the tracks that took detections in this window (never dropped).
+    fed_by : {track id: the sensors whose detections it took in this window}; a track
+        in it is never dropped, and a ranged track replaces a ray only if one of the
+        cameras that have seen the ray fed it in this window (a ranged track coasting on
+        its prediction explains no ray).
     reporting_cameras : cameras that reported in this window; a track is only judged when
         one of the cameras that have seen it is among them (its silence is evidence).
     gate_chi2 : 2-dof gate on the ranged track's offset perpendicular to the ray, against
         its position covariance, the ray's angular noise at that range
         (``last_ray_sigma_rad``) and ``motion_sigma_mps`` (m/s) times the time since the ray.
     """
-    ranged = [t for t in tracks if t.ranged and t.state == CONFIRMED]
+    ranged = [t for t in tracks if t.ranged and t.state == CONFIRMED and t.track_id in fed_by]
     gone: set[int] = set()
     for k, t in enumerate(tracks):
-        if (t.ranged or t.track_id in updated_ids or t.last_ray is None or t.last_ray_sigma_rad is None
+        if (t.ranged or t.track_id in fed_by or t.last_ray is None or t.last_ray_sigma_rad is None
                 or not reporting_cameras.intersection(t.sensors_seen_ns)):
             continue
         o, u = t.last_ray
         B = kalman.perpendicular_basis(u)
         for r in ranged:
+            if not fed_by[r.track_id].intersection(t.sensors_seen_ns):
+                continue
             rel = r.x[:3] - o
             range_m = float(rel @ u)
             if range_m <= 0:

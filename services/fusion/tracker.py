@@ -19,7 +19,7 @@ Per fusion window (:meth:`Tracker.step`):
    one batch); points that share a stamp are one update;
 5. duplicates (two tracks consistent in position and class) are merged, and a
    bearing-only track its cameras no longer feed is dropped once a confirmed ranged
-   track lies on its ray.
+   track that they do feed lies on its ray.
 
 :meth:`Tracker.maintain` promotes tentative tracks to confirmed after
 ``confirm_after_s`` of capture time with repeated hits, if the sensors that should see
@@ -286,8 +286,8 @@ class Tracker:
         if left_c or left_r:
             self._initiate(left_c, left_r, result)
         result.merged_track_ids = self._merge_duplicates()
-        result.merged_track_ids += self._drop_superseded_bearings({tr.track_id for tr, _, _ in work},
-                                                                  reporting or set())
+        result.merged_track_ids += self._drop_superseded_bearings(
+            {tr.track_id: {o.sensor_id for o in [*cams, *rads]} for tr, cams, rads in work}, reporting or set())
         return result
 
     def _score_quality(self, tracks: list[Track], cam_of, rad_of, cam_obs, radar_obs, reporting: set[str]) -> None:
@@ -316,11 +316,11 @@ class Tracker:
         return self._remove(duplicate_tracks(self.tracks, self.params.q_m2ps3, self.settings.track_gate_chi2,
                                              self.params.max_class_distance))
 
-    def _drop_superseded_bearings(self, updated_ids: set[int], reporting: set[str]) -> list[int]:
+    def _drop_superseded_bearings(self, fed_by: dict[int, set[str]], reporting: set[str]) -> list[int]:
         """Drop bearing-only tracks that a confirmed ranged track now accounts for (see
-        :func:`superseded_bearings`)."""
+        :func:`superseded_bearings`; ``fed_by``: {track id: sensors it took detections from})."""
         cams = {s for s in reporting if s in self.suite.cameras}
-        return self._remove(superseded_bearings(self.tracks, updated_ids, cams, self.settings.pixel_gate_chi2,
+        return self._remove(superseded_bearings(self.tracks, fed_by, cams, self.settings.pixel_gate_chi2,
                                                 self.params.motion_sigma_mps))
 
     def _remove(self, gone: set[int]) -> list[int]:

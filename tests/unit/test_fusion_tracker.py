@@ -58,10 +58,14 @@ def test_without_the_support_rule_the_outliers_raise_a_second_alert(demo):
 
 
 # -- bearing-only tracks superseded by a ranged track ----------------------------------------------
+QUAD, BIRD = np.array([0.1, 0.8, 0.1]), np.array([0.05, 0.05, 0.9])
+T1 = T0 + 200_000_000
+
+
 def bearing_and_ranged(demo, perpendicular_offset_m: float):
-    """A confirmed bearing-only track from west-cam1 (its range prior 60 m too far, a
-    camera-only class), and a confirmed ranged track of another class ``offset`` metres
-    off that ray, at the true range."""
+    """A confirmed bearing-only track from west-cam1 (its range prior 60 m too far, the
+    camera's quadrotor), and a confirmed ranged track (the radar's bird) ``offset`` metres
+    off that ray at the true range."""
     suite = SensorSuite(demo)
     tracker = Tracker(suite, demo.fusion, SensorFusion("max"))
     cam = suite.cameras["west-cam1"]
@@ -71,34 +75,43 @@ def bearing_and_ranged(demo, perpendicular_offset_m: float):
     ray = tracker._new_track(T0, p_true + 60.0 * u, np.eye(3))
     ray.state, ray.last_ray, ray.last_ray_sigma_rad = "confirmed", (o, u), 1e-3
     ray.sensors_seen_ns = {"west-cam1": T0}
-    ray.belief.update(np.array([0.1, 0.8, 0.1]), T0)  # the camera's quadrotor
+    ray.belief.update(QUAD, T0)
     side = np.cross(u, [0.0, 0.0, 1.0])
-    ranged = tracker._new_track(T0, p_true + perpendicular_offset_m * side / np.linalg.norm(side), 0.25 * np.eye(3))
+    p_ranged = p_true + perpendicular_offset_m * side / np.linalg.norm(side)
+    ranged = tracker._new_track(T0, p_ranged, 0.25 * np.eye(3))
     ranged.state, ranged.ranged = "confirmed", True
-    ranged.belief.update(np.array([0.05, 0.05, 0.9]), T0)  # the radar's bird
+    ranged.belief.update(BIRD, T0)
     return tracker, ray, ranged
 
 
-def test_bearing_only_track_its_camera_no_longer_feeds_is_dropped_for_the_ranged_one_on_its_ray(demo):
+def west_cam1_detection(tracker, p_enu_m, scores) -> CameraObs:
+    cam = tracker.suite.cameras["west-cam1"]
+    uv, front = cam.project(np.asarray(p_enu_m, float)[None])
+    assert front[0]
+    origin, dirs = cam.pixel_to_ray(uv)
+    box = np.array([uv[0, 0] - 3, uv[0, 1] - 3, uv[0, 0] + 3, uv[0, 1] + 3])
+    return CameraObs("west-cam1", "west", T1, uv[0], 1.0, origin, dirs[0], 1e-3, scores, 0.9, box)
+
+
+def test_bearing_only_track_replaced_by_the_ranged_track_its_camera_now_feeds(demo):
     tracker, ray, ranged = bearing_and_ranged(demo, 0.5)
-    res = tracker.step([], [], T0 + 200_000_000, reporting={"west-cam1"})
+    res = tracker.step([west_cam1_detection(tracker, ranged.x[:3], BIRD)], [], T1, reporting={"west-cam1"})
     assert res.merged_track_ids == [ray.track_id]
     assert [t.track_id for t in tracker.tracks] == [ranged.track_id] and ray.state == "lost"
-    _, removed = tracker.maintain(T0 + 200_000_000)
+    assert ranged.last_update_ns == T1  # the ranged track took the detection
+    _, removed = tracker.maintain(T1)
     assert [t.track_id for t in removed] == [ray.track_id]
 
 
-@pytest.mark.parametrize("case", ["off the ray", "camera silent", "camera still feeds it"])
+@pytest.mark.parametrize("case", ["off the ray", "ranged track only coasting", "camera still feeds the ray"])
 def test_bearing_only_track_is_kept_otherwise(demo, case):
     tracker, ray, ranged = bearing_and_ranged(demo, 25.0 if case == "off the ray" else 0.5)
-    reporting = set() if case == "camera silent" else {"west-cam1"}
-    cams = []
-    if case == "camera still feeds it":  # its own detection, on its ray
-        uv, _ = tracker.suite.cameras["west-cam1"].project((ray.last_ray[0] + 80.0 * ray.last_ray[1])[None])
-        origin, dirs = tracker.suite.cameras["west-cam1"].pixel_to_ray(uv)
-        cams = [CameraObs("west-cam1", "west", T0 + 200_000_000, uv[0], 1.0, origin, dirs[0], 1e-3,
-                          np.array([0.1, 0.8, 0.1]), 0.9, np.array([uv[0, 0] - 3, uv[0, 1] - 3, uv[0, 0] + 3,
-                                                                      uv[0, 1] + 3]))]
-    res = tracker.step(cams, [], T0 + 200_000_000, reporting=reporting)
+    if case == "off the ray":  # fed by west-cam1, but not on the ray
+        cams = [west_cam1_detection(tracker, ranged.x[:3], BIRD)]
+    elif case == "ranged track only coasting":  # the camera reports nothing: nobody explains the ray
+        cams = []
+    else:  # the ray track's own detection, the camera's quadrotor on its ray
+        cams = [west_cam1_detection(tracker, ray.last_ray[0] + 80.0 * ray.last_ray[1], QUAD)]
+    res = tracker.step(cams, [], T1, reporting={"west-cam1"})
     assert ray.track_id not in res.merged_track_ids
     assert {t.track_id for t in tracker.tracks} >= {ray.track_id, ranged.track_id}
