@@ -22,8 +22,8 @@ Per fusion window (:meth:`Tracker.step`):
    track that they do feed lies on its ray.
 
 :meth:`Tracker.maintain` promotes tentative tracks to confirmed after
-``confirm_after_s`` of capture time with repeated hits, if the sensors that should see
-them corroborate them (``confirm_min_support``), and drops tracks unseen for
+``confirm_after_s`` of capture time with repeated hits (optionally only if the sensors
+that should see them corroborate them: ``confirm_min_support``), and drops tracks unseen for
 ``lose_after_s`` (tentative ones after half of it) or of too low quality. Pure
 numpy/scipy; no I/O.
 """
@@ -71,7 +71,12 @@ class TrackerParams:
     min_quality : tracks whose detection ratio (see ``Tracker._score_quality``) falls
         below this are dropped; quality_min_sensors : only where this many should see it.
     confirm_min_support : share of the expected detections a tentative track needs since
-        its start to be confirmed (see ``Tracker.maintain``).
+        its start to be confirmed (see ``Tracker.maintain``). Off (0) by default: at 0.5 it
+        stopped the radar-outlier ghosts of the daylight city demo (identity switches 9 -> 5,
+        GOSPA 4.5 -> 3.3 m on a replayed run) but at dusk in rain, where the cameras detect
+        about 55 % of what they should see, real targets stayed tentative (city-random
+        replay: detection rate 0.93 -> 0.71, GOSPA 6.0 -> 8.0 m). "Should see" here is the
+        field of view, not the sensor's detection probability.
     """
 
     q_m2ps3: float = 4.0
@@ -90,7 +95,7 @@ class TrackerParams:
     confirm_hits: int = 3
     min_quality: float = 0.25
     quality_min_sensors: int = 3
-    confirm_min_support: float = 0.5
+    confirm_min_support: float = 0.0
 
 
 @dataclass

@@ -39,8 +39,8 @@ def near(p, target, t_ns, tol_m=3.0) -> bool:
     return p is not None and float(np.linalg.norm(np.asarray(p) - target.p_at(t_ns))) < tol_m
 
 
-def test_track_fed_by_one_radars_outliers_is_not_confirmed(demo):
-    out, real, phantom = run_with_radar_outliers(demo, TrackerParams())
+def test_with_the_support_rule_a_track_fed_by_one_radars_outliers_is_not_confirmed(demo):
+    out, real, phantom = run_with_radar_outliers(demo, replace(TrackerParams(), confirm_min_support=0.5))
     # the outliers do start a track (tentative), but it never confirms, so it never alerts
     at_phantom = [tr for tl in out["tracks"] for tr in tl.tracks if near(tr.p_enu_m, phantom, tr.stamp_ns)]
     assert at_phantom and all(tr.state == "tentative" for tr in at_phantom)
@@ -50,8 +50,8 @@ def test_track_fed_by_one_radars_outliers_is_not_confirmed(demo):
 
 
 def test_without_the_support_rule_the_outliers_raise_a_second_alert(demo):
-    """The same run with the support requirement off: the mechanism the rule stops."""
-    out, _, phantom = run_with_radar_outliers(demo, replace(TrackerParams(), confirm_min_support=0.0))
+    """The same run with the support requirement off (the default): what the rule stops."""
+    out, _, phantom = run_with_radar_outliers(demo, TrackerParams())
     new = [a for a in out["alerts"] if a.event == "new"]
     assert len(new) >= 2  # the ghost confirms, is dropped by its quality, restarts and confirms again
     assert sum(near(a.p_enu_m, phantom, a.stamp_ns) for a in new) == len(new) - 1
