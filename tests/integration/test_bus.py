@@ -44,19 +44,22 @@ def test_liveliness_token_vanishes_within_2s_of_sigkill(router):
     with Bus(BusSettings(connect=[router])) as bus:
         events = bus.watch_presence("uavfuse/t/*/*/*")
         proc = _spawn(router, "token")
-        _wait_ready(proc)
-        ev = events.get(5)
-        assert ev is not None and ev.alive and ev.key == "uavfuse/t/r1/camera/c1"
-        deadline = time.monotonic() + 2
-        while bus.alive("uavfuse/t/**") != ["uavfuse/t/r1/camera/c1"] and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert bus.alive("uavfuse/t/**") == ["uavfuse/t/r1/camera/c1"]
-        t0 = time.monotonic()
-        proc.kill()
-        ev = events.get(5)
-        assert ev is not None and not ev.alive
-        assert time.monotonic() - t0 < 2.0
-        proc.wait()
+        try:
+            _wait_ready(proc)
+            ev = events.get(5)
+            assert ev is not None and ev.alive and ev.key == "uavfuse/t/r1/camera/c1"
+            deadline = time.monotonic() + 2
+            while bus.alive("uavfuse/t/**") != ["uavfuse/t/r1/camera/c1"] and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert bus.alive("uavfuse/t/**") == ["uavfuse/t/r1/camera/c1"]
+            t0 = time.monotonic()
+            proc.kill()
+            ev = events.get(5)
+            assert ev is not None and not ev.alive
+            assert time.monotonic() - t0 < 2.0
+            proc.wait()
+        finally:  # a failed assertion must not leave the peer running
+            stop_process(proc)
 
 
 def test_queryable_in_another_process(router):
