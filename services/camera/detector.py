@@ -213,8 +213,8 @@ class OnnxDetector:
         H0, W0 = self.size_hw
         if min(W0 / w, H0 / h) >= self.source_scale:
             return self.size_hw
-        H = -(-int(round(h * self.source_scale)) // 32) * 32
-        W = -(-int(round(w * self.source_scale)) // 32) * 32
+        H = -(-round(h * self.source_scale) // 32) * 32
+        W = -(-round(w * self.source_scale) // 32) * 32
         return min(H, self.max_size_hw[0]), min(W, self.max_size_hw[1])  # bounded: a huge frame shrinks to fit
 
     def preprocess(self, bgr: np.ndarray):

@@ -186,7 +186,7 @@ def quantise_int8(onnx_path: str | Path, n_frames: int = 64, data_dir: str | Pat
     pre.unlink(missing_ok=True)
     card["quantisation"] = {"file": dst.name, "format": "QDQ", "weights": "int8 per-channel symmetric",
                             "activations": "uint8 asymmetric", "calibrate_method": calibrate_method,
-                            "calibration_frames": int(len(calib)), "calibration_data": "training set (never held-out)",
+                            "calibration_frames": len(calib), "calibration_data": "training set (never held-out)",
                             "float_nodes": list(exclude_nodes or [])}
     write_card(card, src)
     return dst

@@ -250,31 +250,26 @@ def main() -> int:
     scale = card["input"].get("source_scale")
     lines.append("Large frames (1920x1080, upscaled held-out frames, interleaved, same run): infer median "
                  + "; ".join(big_rows) + ". " + (f"The model has a free input size: a frame is never letterboxed "
-                                                 f"below the training scale {scale} (1280x720 keeps 640x384).
-"
-                                                 if scale else "Fixed input: large frames are shrunk to fit.
-"))
+                                                 f"below the training scale {scale} (1280x720 keeps 640x384).\n"
+                                                 if scale else "Fixed input: large frames are shrunk to fit.\n"))
     tr = card.get("training", {})
     if tr:
         lines.append(f"Training: {tr.get('steps')} steps of batch {tr.get('batch')} ({tr.get('epochs')} epochs of "
                      f"{tr.get('crops_per_epoch')} {tr.get('crop_px')} px crops) in {tr.get('wall_minutes')} min wall "
                      f"on {tr.get('train_frames')} simulated frames (seed {tr.get('train_seed')}); weights: "
-                     f"{tr.get('weights', 'last')}; recipe {json.dumps(tr.get('recipe', {}))}.
-")
+                     f"{tr.get('weights', 'last')}; recipe {json.dumps(tr.get('recipe', {}))}.\n")
     q = card.get("quantisation")
     if q:
         lines.append(f"int8: {q['format']}, {q['weights']} weights, {q['activations']} activations, "
                      f"{q['calibrate_method']} calibration on {q['calibration_frames']} {q['calibration_data']} frames; "
-                     f"kept in float: {', '.join(q['float_nodes']) or 'nothing'}.
-")
+                     f"kept in float: {', '.join(q['float_nodes']) or 'nothing'}.\n")
     sweep = ROOT / "runs" / "int8" / "sweep.jsonl"
     if sweep.exists():
         recs = [json.loads(x) for x in sweep.read_text().splitlines() if x.strip()]
-        lines += ["### int8 options, measured (same fp32 weights, same held-out set; infer ms from the evaluation "
-                  "run, 1 thread, shared machine)
-",
-                  "| variant | calibration | frames | kept in float | AP50 day >=16 px | AP50 all | AP50-95 all | "
-                  "infer ms median | load |", "|---|---|---|---|---|---|---|---|---|"]
+        lines += [("### int8 options, measured (same fp32 weights, same held-out set; infer ms from the evaluation "
+                   "run, 1 thread, shared machine)\n"),
+                  ("| variant | calibration | frames | kept in float | AP50 day >=16 px | AP50 all | AP50-95 all | "
+                   "infer ms median | load |"), "|---|---|---|---|---|---|---|---|---|"]
         for r in recs:
             lines.append(f"| {r['name']} | {r.get('calibrate_method', 'minmax') if r['name'] != 'fp32' else '-'} | "
                          f"{r.get('n_frames', '-')} | {r.get('exclude', '-')} | {r['ap50_day_ge16px']} | "
@@ -283,7 +278,8 @@ def main() -> int:
     ev = {n: card.get("metrics", {}).get(n, {}).get("timing") for n in ("fp32", "int8")}
     if all(ev.values()):
         lines.append(f"Timing during the held-out evaluation (`uavfuse detector evaluate`, {ev['fp32']['frames']} frames, "
-                     f"a quieter moment on the same machine): fp32 infer median {ev['fp32']['infer_ms_median']} ms, "
+                     "at whatever load the machine had then, not interleaved): "
+                     f"fp32 infer median {ev['fp32']['infer_ms_median']} ms, "
                      f"detect() {ev['fp32']['detect_ms_median']} ms; int8 infer {ev['int8']['infer_ms_median']} ms, "
                      f"detect() {ev['int8']['detect_ms_median']} ms.\n")
     lines += metric_tables(card)
@@ -291,7 +287,8 @@ def main() -> int:
     if extra.exists():
         m416 = json.loads(extra.read_text())
         fp = card.get("metrics", {}).get("fp32", {})
-        lines += ["### Input size, measured (same weights, fp32, same held-out set)\n",
+        lines += [("### Input size, measured (same weights, fp32, same held-out set; infer ms from each evaluation "
+                   "run, not interleaved)\n"),
                   "| input | AP50 <8 px | 8-16 px | 16-32 px | >=32 px | all | AP50 day >=16 px | infer ms median |",
                   "|---|---|---|---|---|---|---|---|"]
         for name, m in (("640x384 (shipped)", fp), ("416x256", m416)):
