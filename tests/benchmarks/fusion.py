@@ -48,6 +48,7 @@ from services.fusion.engine import build_engine
 from services.fusion.observations import camera_observations, radar_observations
 
 RESULTS = ROOT / "tests" / "benchmarks" / "results"
+HEADLINE_REPEATS = 3  # the shared machine's noise reaches single runs' p99
 T0 = 1_700_000_000_000_000_000
 TICK_NS = 100_000_000
 WAVEFORM = {"carrier_hz": 10e9, "bandwidth_hz": 150e6, "chirp_duration_s": 32e-6, "chirp_interval_s": 40e-6,
@@ -249,10 +250,14 @@ def write_markdown(results: dict, n_windows: int, warm: int) -> None:
               "frozen out of Python's cyclic garbage collector (`gc.freeze()`) before its runs: the harness holds "
               "every window's messages at once, which a service never does, and a full collection over them "
               "costs about 0.1 s; collections that still happen inside timed uavfuse windows are counted in the "
-              "JSON (`gc_collections`, `gc_max_ms`)."), "",
+              "JSON (`gc_collections`, `gc_max_ms`). The headline's uavfuse run is repeated 3 times in the same "
+              "process (identical outputs); its row quotes the repeat with the median CPU p99 and the "
+              "headline sentence the spread."), "",
              (f"Headline (20 rooftops x 10 targets, {h['detections_per_s']:.0f} detections/s): uavfuse p99 "
              f"{h['uavfuse']['cpu_p99_ms']:.1f} ms CPU / {h['uavfuse']['p99_ms']:.1f} ms wall per fusion step "
-             f"(target < 20 ms), GOSPA {h['uavfuse']['gospa_mean_m']:.2f} m." +
+             f"(target < 20 ms), GOSPA {h['uavfuse']['gospa_mean_m']:.2f} m" +
+             (" (CPU p99 of the repeats: " + ", ".join(f"{st['cpu_p99_ms']:.1f}" for st in h["uavfuse_repeats"])
+              + " ms)." if h.get("uavfuse_repeats") else ".") +
              (f" Stone Soup p99 {h['stonesoup']['cpu_p99_ms']:.1f} ms CPU / {h['stonesoup']['p99_ms']:.1f} ms wall,"
               f" GOSPA {h['stonesoup']['gospa_mean_m']:.2f} m." if "stonesoup" in h else "")), "",
              ("| rooftops | targets | detections/s | uavfuse CPU median / p99 ms | uavfuse wall p99 ms | "
@@ -295,11 +300,19 @@ def main(argv=None) -> int:
         # passes over them would otherwise land in timed windows (about 0.1 s at 20 x 20).
         gc.collect()
         gc.freeze()
-        ours = run_uavfuse(site, targets, windows)
+        # the headline is run HEADLINE_REPEATS times (the engine is deterministic: same tracks,
+        # same GOSPA); the table quotes the repeat with the median CPU p99, the JSON all of them
+        repeats = HEADLINE_REPEATS if (n_roof, n_tg) == (20, 10) else 1
+        runs = [run_uavfuse(site, targets, windows) for _ in range(repeats)]
+        per_run = [stats(r, warm) for r in runs]
+        pick = int(np.argsort([st["cpu_p99_ms"] for st in per_run])[len(runs) // 2])
+        ours = runs[pick]
         row = {"rooftops": n_roof, "targets": n_tg, "windows": nw,
                "detections_per_s": ours["detections"] / (nw * TICK_NS * 1e-9),
-               "load_average_1min": os.getloadavg()[0], "uavfuse": stats(ours, warm),
+               "load_average_1min": os.getloadavg()[0], "uavfuse": per_run[pick],
                "uavfuse_tracks_at_end": ours["tracks_end"]}
+        if repeats > 1:
+            row["uavfuse_repeats"] = per_run
         if (n_roof, n_tg) == (20, 10) or (not args.quick and n_roof <= 20 and n_tg <= 10):
             ss = run_stonesoup(stonesoup_points(synth, windows), targets)
             row["stonesoup"] = stats(ss, warm)
