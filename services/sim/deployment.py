@@ -180,7 +180,10 @@ def run_deployment(scenario, run_dir: str | Path, *, rooftops: int | None = None
     result = RunResult(run_dir, plan, recorded=run_dir / "recorded.jsonl", speed=speed)
     for m in plan.missing:
         log.warning("not started: %s", m)
-    sup = Supervisor(run_dir / "logs", env={"PYTHONPATH": str(ROOT), "PYTHONUNBUFFERED": "1"})
+    env = {"PYTHONPATH": str(ROOT), "PYTHONUNBUFFERED": "1"}
+    if os.environ.get("UAVFUSE_CAMERA_MODEL"):  # children run in the run dir: a relative path would miss
+        env["UAVFUSE_CAMERA_MODEL"] = str(Path(os.environ["UAVFUSE_CAMERA_MODEL"]).resolve())
+    sup = Supervisor(run_dir / "logs", env=env)
     t_start = time.monotonic()
     bar = ProgressBar(f"{scenario.name}") if progress else None
     try:
