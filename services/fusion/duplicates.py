@@ -6,13 +6,12 @@ announces them lost):
 * :func:`duplicate_tracks` -- two tracks whose positions agree (3D Mahalanobis with both
   covariances, ``track_gate_chi2``) and whose classes agree are one object: the younger
   (or the tentative, or the bearing-only) one goes;
-* :func:`superseded_bearings` -- a bearing-only track (one camera's ray, no range) that
-  its cameras no longer feed, while a confirmed ranged track that those cameras do feed
-  lies on its ray: the ranged track now takes the detections the ray came from, whatever
-  either one's class (a camera
-  alone may call a bird a quadrotor where the radar says bird), so the ray is the
-  duplicate. Left alone it would live until ``lose_after_s`` and could catch another
-  object crossing the same bearing.
+* :func:`superseded_bearings` -- a bearing-only track (one camera's ray, no range) on
+  whose ray lies a confirmed ranged track that is being observed (took detections in this
+  window): one object, whatever either one's class (a camera alone may call a bird a
+  quadrotor where the radar says bird, and class disagreement keeps the two from merging
+  and each camera detection on the ray track of its class). Left alone, the ray track
+  alerts beside the ranged one and may catch another object crossing the same bearing.
 
 Pure numpy; no I/O.
 """
@@ -67,12 +66,13 @@ def superseded_bearings(tracks: list[Track], fed_by: dict[int, set[str]], report
     Parameters
     ----------
     tracks : the tracker's tracks.
-    fed_by : {track id: the sensors whose detections it took in this window}; a track
-        in it is never dropped, and a ranged track replaces a ray only if one of the
-        cameras that have seen the ray fed it in this window (a ranged track coasting on
-        its prediction explains no ray).
+    fed_by : {track id: the sensors whose detections it took in this window}. Only a
+        ranged track in it can replace a ray (one coasting on its prediction explains no
+        ray); the bearing-only track itself may be in it or not (a camera that keeps
+        calling a bird a quadrotor keeps feeding the ray track of that class while the
+        radar and the other cameras feed the ranged bird track).
     reporting_cameras : cameras that reported in this window; a track is only judged when
-        one of the cameras that have seen it is among them (its silence is evidence).
+        one of the cameras that have seen it is among them.
     gate_chi2 : 2-dof gate on the ranged track's offset perpendicular to the ray, against
         its position covariance, the ray's angular noise at that range
         (``last_ray_sigma_rad``) and ``motion_sigma_mps`` (m/s) times the time since the ray.
@@ -80,14 +80,12 @@ def superseded_bearings(tracks: list[Track], fed_by: dict[int, set[str]], report
     ranged = [t for t in tracks if t.ranged and t.state == CONFIRMED and t.track_id in fed_by]
     gone: set[int] = set()
     for k, t in enumerate(tracks):
-        if (t.ranged or t.track_id in fed_by or t.last_ray is None or t.last_ray_sigma_rad is None
+        if (t.ranged or t.last_ray is None or t.last_ray_sigma_rad is None
                 or not reporting_cameras.intersection(t.sensors_seen_ns)):
             continue
         o, u = t.last_ray
         B = kalman.perpendicular_basis(u)
         for r in ranged:
-            if not fed_by[r.track_id].intersection(t.sensors_seen_ns):
-                continue
             rel = r.x[:3] - o
             range_m = float(rel @ u)
             if range_m <= 0:

@@ -18,8 +18,7 @@ Per fusion window (:meth:`Tracker.step`):
    bearing-only ray updates where one rooftop sees it (all tracks' triangulations in
    one batch); points that share a stamp are one update;
 5. duplicates (two tracks consistent in position and class) are merged, and a
-   bearing-only track its cameras no longer feed is dropped once a confirmed ranged
-   track that they do feed lies on its ray.
+   bearing-only track is dropped once an observed, confirmed ranged track lies on its ray.
 
 :meth:`Tracker.maintain` promotes tentative tracks to confirmed after
 ``confirm_after_s`` of capture time with repeated hits (optionally only if the sensors

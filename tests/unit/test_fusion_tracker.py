@@ -11,7 +11,7 @@ from common.config import load_site
 from services.evaluation.synthetic import DetectionSynth, SyntheticTarget, run_synthetic
 from services.fusion.classification import SensorFusion
 from services.fusion.engine import build_engine
-from services.fusion.observations import CameraObs, SensorSuite
+from services.fusion.observations import CameraObs, RadarObs, SensorSuite
 from services.fusion.tracker import Tracker, TrackerParams
 from tests.conftest import SITES
 
@@ -93,6 +93,13 @@ def west_cam1_detection(tracker, p_enu_m, scores) -> CameraObs:
     return CameraObs("west-cam1", "west", T1, uv[0], 1.0, origin, dirs[0], 1e-3, scores, 0.9, box)
 
 
+def west_radar_detection(tracker, p_enu_m, scores) -> RadarObs:
+    geo = tracker.suite.radars["west-radar"]
+    r, az, el = geo.enu_to_rae(np.asarray(p_enu_m, float)[None])[0]
+    return RadarObs("west-radar", "west", T1, np.asarray(p_enu_m, float), 0.25 * np.eye(3), float(r), float(az),
+                    float(el), 0.0, scores, 30.0)
+
+
 def test_bearing_only_track_replaced_by_the_ranged_track_its_camera_now_feeds(demo):
     tracker, ray, ranged = bearing_and_ranged(demo, 0.5)
     res = tracker.step([west_cam1_detection(tracker, ranged.x[:3], BIRD)], [], T1, reporting={"west-cam1"})
@@ -103,15 +110,27 @@ def test_bearing_only_track_replaced_by_the_ranged_track_its_camera_now_feeds(de
     assert [t.track_id for t in removed] == [ray.track_id]
 
 
-@pytest.mark.parametrize("case", ["off the ray", "ranged track only coasting", "camera still feeds the ray"])
+def test_bearing_only_track_its_camera_still_feeds_is_dropped_for_an_observed_ranged_track_on_its_ray(demo):
+    """The camera calls the bird a quadrotor (its detection goes to the ray track of that
+    class) while the radar feeds the ranged bird track on the same ray: one object."""
+    tracker, ray, ranged = bearing_and_ranged(demo, 0.5)
+    cams = [west_cam1_detection(tracker, ray.last_ray[0] + 80.0 * ray.last_ray[1], QUAD)]
+    res = tracker.step(cams, [west_radar_detection(tracker, ranged.x[:3], BIRD)], T1, reporting={"west-cam1"})
+    assert ray.last_update_ns == T1 and ranged.last_update_ns == T1  # both were fed
+    assert res.merged_track_ids == [ray.track_id]
+    assert [t.track_id for t in tracker.tracks] == [ranged.track_id]
+
+
+@pytest.mark.parametrize("case", ["off the ray", "ranged track only coasting", "nothing reported"])
 def test_bearing_only_track_is_kept_otherwise(demo, case):
     tracker, ray, ranged = bearing_and_ranged(demo, 25.0 if case == "off the ray" else 0.5)
-    if case == "off the ray":  # fed by west-cam1, but not on the ray
+    reporting = {"west-cam1"}
+    if case == "off the ray":  # observed, but not on the ray
         cams = [west_cam1_detection(tracker, ranged.x[:3], BIRD)]
-    elif case == "ranged track only coasting":  # the camera reports nothing: nobody explains the ray
-        cams = []
-    else:  # the ray track's own detection, the camera's quadrotor on its ray
+    elif case == "ranged track only coasting":  # the camera feeds the ray; nothing observes the ranged track
         cams = [west_cam1_detection(tracker, ray.last_ray[0] + 80.0 * ray.last_ray[1], QUAD)]
-    res = tracker.step(cams, [], T1, reporting={"west-cam1"})
+    else:
+        cams, reporting = [], set()
+    res = tracker.step(cams, [], T1, reporting=reporting)
     assert ray.track_id not in res.merged_track_ids
     assert {t.track_id for t in tracker.tracks} >= {ray.track_id, ranged.track_id}
