@@ -342,10 +342,13 @@ def main(argv: list[str] | None = None) -> int:
     r["load_1min_after"] = os.getloadavg()[0]
     RESULTS.mkdir(parents=True, exist_ok=True)
     old = json.loads((RESULTS / "end_to_end.json").read_text()) if (RESULTS / "end_to_end.json").is_file() else {}
-    for part in ("demo", "ingest"):  # a partial run keeps the other part's last results
-        if part not in r and part in old:
+    for part in ("demo", "ingest"):  # a partial run keeps the other part's last results, and says when they ran
+        if part in r:
+            r[f"{part}_run_utc"] = r["run_utc"]
+        elif part in old:
             r[part] = old[part]
-            r["notes"].append(f"{part}: figures from the run of {old.get('run_utc', '?')} (not re-run this time)")
+            r[f"{part}_run_utc"] = old.get(f"{part}_run_utc") or old.get("run_utc", "?")
+            r["notes"].append(f"{part}: figures from the run of {r[f'{part}_run_utc']} (not re-run this time)")
     (RESULTS / "end_to_end.json").write_text(json.dumps(r, indent=1, default=str) + "\n")
     print(write_markdown(r))
     failed = ("demo" in r and "error" in r["demo"]) or ("ingest" in r and r["ingest"].get("ratio") is None)
