@@ -21,7 +21,7 @@ import numpy as np
 
 from common.radar_model import RadarGeometry
 
-__all__ = ["ANGLE_FLOOR_RAD", "Direction", "estimate_direction"]
+__all__ = ["ANGLE_FLOOR_RAD", "Direction", "estimate_direction", "mixing_phase_std_rad"]
 
 ANGLE_FLOOR_RAD = np.radians(0.2)  # array calibration floor
 
@@ -35,6 +35,35 @@ class Direction:
     az_bore_rad: float
     el_bore_rad: float
     channel_phase_rad: np.ndarray  # (M,) measured phase of each channel relative to channel 0
+
+
+def mixing_phase_std_rad(signals: np.ndarray, corr: np.ndarray, rho: float) -> float:
+    """Phase uncertainty from a second source in the same range bins, rad (0 for one plane wave).
+
+    Two targets less than a range bin apart share the bins, and the phase of the channel
+    cross-correlation is then a power-weighted blend of their two phases: the angle lands
+    between them, off both, with a thermal-noise standard deviation that says nothing of
+    it. The blend shows as lost coherence. With one plane wave in noise, channel m's
+    coherence with channel 0, ``|corr_m| / sqrt(E_0 E_m)``, is ``rho / (1 + rho)``; for a
+    blend of powers P1 >= P2 whose phases differ by d, the phase error is at most about
+    ``sqrt(2 (1 - g))`` for the blend's coherence ``g`` (small ``P2 / P1``: error
+    ``(P2/P1) d``, ``1 - g ~ (P2/P1) d^2 / 2``). The coherence lost beyond what the SNR
+    explains, less its own estimation noise (``1 / sqrt(n)``), sets that bound.
+
+    Parameters
+    ----------
+    signals : (M, K, B) slow-time samples of the target's bins.
+    corr : (M,) ``sum x_m conj(x_0)`` over the samples.
+    rho : per-sample SNR (linear) of the detection.
+    """
+    M, K, B = signals.shape
+    if M < 2:
+        return 0.0
+    energy = np.einsum("mkb,mkb->m", signals, signals.conj()).real
+    g = np.abs(corr[1:]) / np.sqrt(np.maximum(energy[0] * energy[1:], 1e-30))
+    expected = rho / (1.0 + rho)
+    lost = expected - float(np.min(g)) - 1.0 / np.sqrt(K * B)
+    return float(np.sqrt(2.0 * lost / expected)) if lost > 0 else 0.0
 
 
 def estimate_direction(signals: np.ndarray, rx_positions_m: np.ndarray, wavelength_m: float,
@@ -60,6 +89,7 @@ def estimate_direction(signals: np.ndarray, rx_positions_m: np.ndarray, waveleng
     rho = 10 ** (snr_db / 10)
     n_samp = K * B
     sigma_phi = np.sqrt((1 + 2 * rho) / (2 * n_samp * rho**2))
+    sigma_phi = float(np.hypot(sigma_phi, mixing_phase_std_rad(signals, corr, rho)))
     k = 2 * np.pi / wavelength_m
     u2 = np.zeros(2)
     std_u = np.array([beamwidth_az_rad, beamwidth_el_rad]) / np.sqrt(12)  # uniform over the beam

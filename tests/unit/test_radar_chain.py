@@ -186,3 +186,25 @@ def test_chain_survives_odd_but_valid_dwells():
         to_message("s", "r", d, res, 1.0)  # every report fits the wire schema
         processed += 1
     assert processed >= 30
+
+
+def test_two_targets_in_one_range_bin_widen_the_angle_uncertainty_to_cover_the_blend():
+    # two rotorcraft 1 m apart in range (3 m bins) but 20 deg apart in azimuth: one detection whose
+    # angle is a blend of both; its covariance must say so (it used to claim ~0.2 deg)
+    _, r, g = _site_radar()
+    a = TargetState(1, _heli(2, 0.45, 30.0), 0.0, g.rae_to_enu(120.0, r.yaw_rad - 0.17, r.pitch_rad),
+                    np.array([3.0, -2.0, 0]))
+    b = TargetState(2, _heli(2, 0.45, 33.0), 0.0, g.rae_to_enu(121.0, r.yaw_rad + 0.17, r.pitch_rad),
+                    np.array([-3.0, 2.0, 0]))
+    alone = process_dwell(check_dwell(_dwell(r, g, [a], seed=5)), SETTINGS, None).targets
+    both = process_dwell(check_dwell(_dwell(r, g, [a, b], seed=5)), SETTINGS, None).targets
+    assert len(alone) == 1 and len(both) >= 1
+    t = max(both, key=lambda t: t.detection.snr_db)
+    mids = [_mid(s, r.waveform.dwell_s) for s in (a, b)]
+    err = min((t.p_enu_m - m for m in mids), key=np.linalg.norm)
+    assert np.linalg.norm(err) > 3.0  # the blend is off both targets (what the test is about)
+    assert float(err @ np.linalg.solve(t.cov_enu_m2, err)) < 16.3  # chi2 3 dof, 99.9 %
+    assert t.direction.az_std_rad > 5 * alone[0].direction.az_std_rad
+    # one target alone keeps its thermal-noise uncertainty
+    solo = alone[0]
+    assert np.degrees(solo.direction.az_std_rad) < 0.5
