@@ -11,7 +11,10 @@ For each (group, UAV) cell, from the recorded messages matched to the truth
 * coordinate by radar -- median ENU position of the matched radar detections;
 * transformed coordinate -- that radar position projected into the camera (``camera.project``);
 * recognition accuracy by radar -- mean score the radar gave the true class;
-* proposed system -- mean fused score of the true class in the matched alerts;
+* proposed system -- mean fused score of the true class over every fused window: the
+  confirmed tracks of each published track list matched to the target (one sample per
+  window, as the sensors' columns have one per frame or dwell; alerts, rate-limited to
+  ``alerts.update_rate_hz``, only when a run recorded no track lists);
 * improved accuracy -- (fused - weaker) / weaker, the paper's definition (both sensors working).
 
 "Failed" where a sensor produced nothing matching; "(almost failed)" below 0.2 and "(chance:
@@ -130,7 +133,9 @@ def paper_table(scenario, t0_ns: int, truth_records: list[dict], recorded: list[
                 a["enu"].append(det["p_enu_m"])
                 a["rad"].append(float(det["class_scores"].get(tgt["cls"], 0.0)))
     gate = alert_gate_m(site)
-    for al in alerts:
+    fused_samples = [t for r in recorded if r.get("type") == "track_list"
+                     for t in r["msg"]["tracks"] if t["state"] == "confirmed"] or alerts
+    for al in fused_samples:
         m = match_alert(scenario, t0_ns, al, gate)
         if m is None:
             continue

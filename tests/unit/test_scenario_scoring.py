@@ -108,3 +108,20 @@ def test_paper_table_cells_and_claims():
     assert dark["cells"][0]["Recognition accuracy by YOLOv3"] == "Failed"
     assert "does NOT hold" in claims({"Table 1": dark})[0]
     assert len(format_table("Table 1", "x", t["cells"])) == 11
+
+
+def test_paper_fused_column_samples_every_fused_window_when_track_lists_were_recorded():
+    sc, truth = _world("paper-good-short")
+    rec = _recorded(sc, truth, cam_score=0.9, radar_score=0.8)  # alerts carry 0.9 for the true class
+    # track lists every 0.2 s: confirmed tracks say 0.6, a tentative one (not fused output yet) says 0.0
+    for t in np.arange(0.1, sc.duration_s, 0.2):
+        tracks = []
+        for s in sc.states_at(float(t)):
+            for state, score in (("confirmed", 0.6), ("tentative", 0.0)):
+                tracks.append({"track_id": s.target_id, "stamp_ns": T0 + int(t * 1e9), "state": state,
+                               "p_enu_m": (s.p_enu_m + 0.1).tolist(), "class_scores": {s.cls: score}})
+        rec.append({"arrival_ns": T0 + int(t * 1e9) + 100_000_000, "type": "track_list",
+                    "msg": {"stamp_ns": T0 + int(t * 1e9), "tracks": tracks}})
+    v = paper_table(sc, T0, truth, rec)["values"][0]
+    assert v["fused"] == pytest.approx(0.6)  # from the track lists' confirmed tracks, not the 1 Hz alerts
+    assert paper_table(sc, T0, truth, _recorded(sc, truth))["values"][0]["fused"] == pytest.approx(0.9)
