@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -41,6 +42,14 @@ def start_router(port: int, *extra: str) -> subprocess.Popen:
                             env={**os.environ, "PYTHONPATH": str(ROOT)})
     wait_port(port)
     return proc
+
+
+def assert_stops_on_sigterm(proc: subprocess.Popen, within_s: float = 2.0) -> None:
+    """SIGTERM ``proc``: it must exit with code 0 within ``within_s`` (the services' stop budget)."""
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(within_s + 3.0) == 0
+    assert time.monotonic() - t0 < within_s
 
 
 def stop_process(proc: subprocess.Popen, timeout_s: float = 5.0) -> int:

@@ -10,7 +10,7 @@ import pytest
 
 from common.bus import Bus, BusUnavailable
 from common.config import BusSettings
-from tests.conftest import ROOT, free_port, stop_process
+from tests.conftest import ROOT, assert_stops_on_sigterm, free_port, stop_process
 
 PEER = [sys.executable, str(ROOT / "tests" / "integration" / "bus_peer.py")]
 ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
@@ -74,17 +74,10 @@ def test_queryable_in_another_process(router):
         proc.wait(5)
 
 
-def _stops_on_sigterm_within_2s(proc) -> None:
-    t0 = time.monotonic()
-    proc.send_signal(signal.SIGTERM)
-    assert proc.wait(5) == 0
-    assert time.monotonic() - t0 < 2.0
-
-
 def test_client_with_callbacks_exits_within_2s_of_sigterm(router):
     proc = _spawn(router, "token")
     _wait_ready(proc)
-    _stops_on_sigterm_within_2s(proc)
+    assert_stops_on_sigterm(proc)
 
 
 def test_router_process_exits_within_2s_of_sigterm():
@@ -205,6 +198,6 @@ def test_client_draining_a_stream_exits_within_2s_of_sigterm(router):
     pub = _spawn(router, "publish", "20000")  # samples keep arriving while it stops
     try:
         time.sleep(0.7)
-        _stops_on_sigterm_within_2s(proc)
+        assert_stops_on_sigterm(proc)
     finally:
         stop_process(pub)

@@ -2,7 +2,6 @@
 
 import json
 import os
-import signal
 import subprocess
 import time
 
@@ -17,7 +16,7 @@ from common.messages import RadarDetections
 from common.sensors import build_radar_geometry
 from simulators.radar_echo import dwell_message, synthesize_dwell
 from simulators.targets import TargetState, draw_params
-from tests.conftest import ROOT, SITES, stop_process, uavfuse_cmd
+from tests.conftest import ROOT, SITES, assert_stops_on_sigterm, stop_process, uavfuse_cmd
 
 pytestmark = pytest.mark.slow
 MODEL = ROOT / "deploy" / "models" / "radar_classifier.onnx"
@@ -78,10 +77,7 @@ def test_agent_publishes_detections_counts_garbage_and_stops_on_sigterm(router):
             assert status["rejected"].get("malformed", 0) + status["rejected"].get("invalid", 0) >= 1
             assert status["rejected"].get("nan_samples") == 1
             assert status["dwells"] == 1 and proc.poll() is None  # carried on after the garbage
-        t0 = time.monotonic()
-        proc.send_signal(signal.SIGTERM)
-        assert proc.wait(5) == 0
-        assert time.monotonic() - t0 < 2.0
+        assert_stops_on_sigterm(proc)
     finally:
         stop_process(proc)
         out = proc.stdout.read() if proc.stdout else ""

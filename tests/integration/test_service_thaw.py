@@ -15,7 +15,7 @@ import pytest
 from common import keys
 from common.bus import Bus
 from common.config import load_site
-from tests.conftest import ROOT, SITES, stop_process, uavfuse_cmd
+from tests.conftest import ROOT, SITES, assert_stops_on_sigterm, stop_process, uavfuse_cmd
 
 pytestmark = pytest.mark.slow
 
@@ -44,10 +44,7 @@ def test_service_frozen_past_its_lease_then_thawed_stops_within_2s(router, tmp_p
             assert not bus.alive(token, timeout_s=1.0), "the frozen service's token outlived its lease"
             proc.send_signal(signal.SIGCONT)
             time.sleep(1.0)
-        t0 = time.monotonic()
-        proc.send_signal(signal.SIGTERM)
-        assert proc.wait(10) == 0
-        assert time.monotonic() - t0 < 2.0
+        assert_stops_on_sigterm(proc)
     finally:
         stop_process(proc)
         print((proc.stdout.read() if proc.stdout else "")[-2000:])
