@@ -1,6 +1,6 @@
 """Which tracks are one object: duplicates to merge, bearing-only tracks a ranged one replaces.
 
-Two rules, both returning indices of tracks to drop (the tracker removes them and
+Three rules, each returning indices of tracks to drop (the tracker removes them and
 announces them lost):
 
 * :func:`duplicate_tracks` -- two tracks whose positions agree (3D Mahalanobis with both
@@ -12,6 +12,11 @@ announces them lost):
   quadrotor where the radar says bird, and class disagreement keeps the two from merging
   and each camera detection on the ray track of its class). Left alone, the ray track
   alerts beside the ranged one and may catch another object crossing the same bearing.
+* :func:`camera_orphans` -- two confirmed ranged tracks in one place (the same 3D gate)
+  whose classes disagree, where a camera that should see both has fed only one of them,
+  this window, while the other has had nothing from it for ``stale_s``: the camera sees
+  one object there, and the other track is the stale one (a target gone or swapped whose
+  track is kept alive by another object's radar detections).
 
 Pure numpy; no I/O.
 """
@@ -24,11 +29,23 @@ from services.fusion import kalman
 from services.fusion.data_association import class_distance
 from services.fusion.track import CONFIRMED, Track
 
-__all__ = ["duplicate_tracks", "superseded_bearings"]
+__all__ = ["camera_orphans", "duplicate_tracks", "superseded_bearings"]
 
 
 def _belief(t: Track) -> np.ndarray | None:
     return t.belief.belief if t.belief.belief.any() else None
+
+
+def _pair_gate(tracks: list[Track], q_m2ps3: float, gate_chi2: float) -> np.ndarray:
+    """(T, T) bool: pairs (upper triangle) whose positions agree at the newest track stamp
+    (CV prediction with ``q_m2ps3``; 3D Mahalanobis with both covariances within ``gate_chi2``)."""
+    t_ref = max(t.stamp_ns for t in tracks)
+    X = np.array([t.predicted(t_ref, q_m2ps3)[0][:3] for t in tracks])
+    P = np.array([t.P[:3, :3] for t in tracks])
+    S = P[:, None] + P[None]
+    r = X[:, None] - X[None]
+    d2 = np.einsum("abi,abi->ab", r, np.linalg.solve(S + 1e-9 * np.eye(3), r[..., None])[..., 0])
+    return np.triu(d2 < gate_chi2, 1)
 
 
 def duplicate_tracks(tracks: list[Track], q_m2ps3: float, gate_chi2: float, max_class_distance: float) -> set[int]:
@@ -41,14 +58,8 @@ def duplicate_tracks(tracks: list[Track], q_m2ps3: float, gate_chi2: float, max_
     """
     if len(tracks) < 2:
         return set()
-    t_ref = max(t.stamp_ns for t in tracks)
-    X = np.array([t.predicted(t_ref, q_m2ps3)[0][:3] for t in tracks])
-    P = np.array([t.P[:3, :3] for t in tracks])
-    S = P[:, None] + P[None]
-    r = X[:, None] - X[None]
-    d2 = np.einsum("abi,abi->ab", r, np.linalg.solve(S + 1e-9 * np.eye(3), r[..., None])[..., 0])
     gone: set[int] = set()
-    for a, b in zip(*np.nonzero(np.triu(d2 < gate_chi2, 1))):
+    for a, b in zip(*np.nonzero(_pair_gate(tracks, q_m2ps3, gate_chi2))):
         if a in gone or b in gone:
             continue
         ta, tb = tracks[a], tracks[b]
@@ -97,4 +108,38 @@ def superseded_bearings(tracks: list[Track], fed_by: dict[int, set[str]], report
             if float(e @ np.linalg.solve(S, e)) <= gate_chi2:
                 gone.add(k)
                 break
+    return gone
+
+
+def camera_orphans(tracks: list[Track], fed_by: dict[int, set[str]], sees: dict[str, np.ndarray], now_ns: int,
+                   q_m2ps3: float, gate_chi2: float, stale_s: float = 0.5) -> set[int]:
+    """Indices of confirmed ranged tracks a camera no longer sees beside one it does see.
+
+    Parameters
+    ----------
+    tracks : the tracker's tracks.
+    fed_by : {track id: the sensors whose detections it took in this window}.
+    sees : {reporting camera id: (T,) bool, whether it should see each track}.
+    now_ns : the window's reference capture stamp, ns.
+    q_m2ps3, gate_chi2 : the 3D gate of :func:`duplicate_tracks`.
+    stale_s : how long the dropped track must have had nothing from that camera, seconds
+        (one missed frame of a real second object is not enough).
+    """
+    firm = [k for k, t in enumerate(tracks) if t.state == CONFIRMED and t.ranged]
+    fed = [k for k in firm if any(c in fed_by.get(tracks[k].track_id, ()) for c in sees)]
+    unfed = [k for k in firm if k not in fed]
+    if not fed or not unfed:
+        return set()
+    sub = [tracks[k] for k in fed + unfed]
+    near = _pair_gate(sub, q_m2ps3, gate_chi2)
+    stale_ns = stale_s * 1e9
+    gone: set[int] = set()
+    for i, keep in enumerate(fed):
+        cams = [c for c in sees if c in fed_by.get(tracks[keep].track_id, ())]
+        for j, drop in enumerate(unfed, start=len(fed)):
+            if drop in gone or not near[min(i, j), max(i, j)]:
+                continue
+            seen = tracks[drop].sensors_seen_ns
+            if any(sees[c][keep] and sees[c][drop] and now_ns - seen.get(c, -(1 << 62)) > stale_ns for c in cams):
+                gone.add(drop)
     return gone

@@ -41,7 +41,7 @@ from services.fusion.data_association import (
     class_distance_matrix,
     normalised_scores,
 )
-from services.fusion.duplicates import duplicate_tracks, superseded_bearings
+from services.fusion.duplicates import camera_orphans, duplicate_tracks, superseded_bearings
 from services.fusion.gating import gate_cameras, gate_radars
 from services.fusion.initiation import cluster_detections, combine_points
 from services.fusion.observations import CameraObs, RadarObs, SensorSuite
@@ -289,9 +289,10 @@ class Tracker:
         left_r = [o for i, o in enumerate(radar_obs) if i not in used_r]
         if left_c or left_r:
             self._initiate(left_c, left_r, result)
+        fed_by = {tr.track_id: {o.sensor_id for o in [*cams, *rads]} for tr, cams, rads in work}
         result.merged_track_ids = self._merge_duplicates()
-        result.merged_track_ids += self._drop_superseded_bearings(
-            {tr.track_id: {o.sensor_id for o in [*cams, *rads]} for tr, cams, rads in work}, reporting or set())
+        result.merged_track_ids += self._drop_camera_orphans(fed_by, reporting or set(), t_ref_ns)
+        result.merged_track_ids += self._drop_superseded_bearings(fed_by, reporting or set())
         return result
 
     def _score_quality(self, tracks: list[Track], cam_of, rad_of, cam_obs, radar_obs, reporting: set[str]) -> None:
@@ -319,6 +320,16 @@ class Tracker:
         """Drop the younger of two tracks that are one object (see :func:`duplicate_tracks`)."""
         return self._remove(duplicate_tracks(self.tracks, self.params.q_m2ps3, self.settings.track_gate_chi2,
                                              self.params.max_class_distance))
+
+    def _drop_camera_orphans(self, fed_by: dict[int, set[str]], reporting: set[str], now_ns: int) -> list[int]:
+        """Drop a confirmed ranged track that a reporting camera has stopped seeing beside one it
+        sees in the same place (see :func:`camera_orphans`)."""
+        cams = sorted(s for s in reporting if s in self.suite.cameras)
+        if len(self.tracks) < 2 or not cams:
+            return []
+        seen = self.bank.sees_matrix(cams, np.array([t.x[:3] for t in self.tracks]))
+        return self._remove(camera_orphans(self.tracks, fed_by, dict(zip(cams, seen)), now_ns, self.params.q_m2ps3,
+                                           self.settings.track_gate_chi2))
 
     def _drop_superseded_bearings(self, fed_by: dict[int, set[str]], reporting: set[str]) -> list[int]:
         """Drop bearing-only tracks that a confirmed ranged track now accounts for (see

@@ -198,7 +198,10 @@ def test_a_sensor_flooding_far_over_its_rate_is_capped_counted_and_stop_stays_pr
             assert booked == st["fused_messages"] + st["over_rate_total"] + st["pending_in_windows"]
             cap = st["max_per_window"]["west-cam1"]
             assert cap == 2
-            assert sent - cap * 20 <= st["over_rate"]["west-cam1"] < sent  # ~3 s: at most 20 windows of 0.2 s
+            # ~3 s: at most 20 windows of 0.2 s; a flood message refused as late (a loaded machine)
+            # is in neither book: it is counted in `late`
+            booked_flood = sent - st["late"].get("west-cam1", 0)
+            assert booked_flood - cap * 20 <= st["over_rate"]["west-cam1"] < sent, (sent, st["late"], st["over_rate"])
             assert st["over_rate"].get("east-cam1", 0) == 0 and st["inbox_dropped"] == 0
             got = [decode(r.payload, Alert) for r in alerts.drain()]
             assert any(a.event == "new" and a.label == "quadrotor" for a in got), [(a.event, a.label) for a in got]

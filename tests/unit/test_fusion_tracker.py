@@ -9,9 +9,11 @@ import pytest
 
 from common.config import load_site
 from services.evaluation.synthetic import DetectionSynth, SyntheticTarget, run_synthetic
-from services.fusion.classification import SensorFusion
+from services.fusion.classification import ClassBelief, SensorFusion
+from services.fusion.duplicates import camera_orphans
 from services.fusion.engine import build_engine
 from services.fusion.observations import CameraObs, RadarObs, SensorSuite
+from services.fusion.track import Track
 from services.fusion.tracker import Tracker, TrackerParams
 from tests.conftest import SITES
 
@@ -134,3 +136,32 @@ def test_bearing_only_track_is_kept_otherwise(demo, case):
     res = tracker.step(cams, [], T1, reporting=reporting)
     assert ray.track_id not in res.merged_track_ids
     assert {t.track_id for t in tracker.tracks} >= {ray.track_id, ranged.track_id}
+
+
+# -- a stale track kept alive beside the one its camera sees --------------------------------------
+def _track(track_id, p_enu_m, seen_ns, ranged=True, state="confirmed"):
+    t = Track(track_id, np.r_[p_enu_m, 0.0, 0.0, 0.0], np.eye(6), T0 + 2_000_000_000, T0, ClassBelief())
+    t.ranged, t.state, t.sensors_seen_ns = ranged, state, dict(seen_ns)
+    return t
+
+
+def test_camera_orphans_drops_the_ranged_track_a_seeing_camera_stopped_feeding():
+    # the paper scenarios' swap: the helicopter's track (1) lingers on the drone's radar detections
+    # while cam0, which sees that spot, feeds only the drone's track (2)
+    now = T0 + 2_000_000_000
+    stale, fresh = {"cam0": T0, "rad0": now}, {"cam0": now, "rad0": now}
+    tracks = [_track(1, [0.0, 7.0, 4.0], stale), _track(2, [0.3, 7.0, 4.0], fresh)]
+    sees = {"cam0": np.array([True, True])}
+    args = (now, 4.0, 16.3)
+    assert camera_orphans(tracks, {1: {"rad0"}, 2: {"cam0", "rad0"}}, sees, *args) == {0}
+    # not when the camera fed it within stale_s (one missed frame), nor when it feeds both
+    # (two objects it resolves), nor when it cannot see the spot, nor for far-apart tracks
+    recent = [_track(1, [0.0, 7.0, 4.0], {"cam0": now - 200_000_000}), tracks[1]]
+    assert camera_orphans(recent, {1: {"rad0"}, 2: {"cam0"}}, sees, *args) == set()
+    assert camera_orphans(tracks, {1: {"cam0"}, 2: {"cam0"}}, sees, *args) == set()
+    assert camera_orphans(tracks, {1: {"rad0"}, 2: {"cam0"}}, {"cam0": np.array([False, True])}, *args) == set()
+    apart = [_track(1, [0.0, 30.0, 4.0], stale), tracks[1]]
+    assert camera_orphans(apart, {1: {"rad0"}, 2: {"cam0"}}, sees, *args) == set()
+    # a tentative or bearing-only neighbour is not judged here (other rules cover them)
+    assert camera_orphans([_track(1, [0.0, 7.0, 4.0], stale, state="tentative"), tracks[1]],
+                          {1: {"rad0"}, 2: {"cam0"}}, sees, *args) == set()
