@@ -111,7 +111,7 @@ def superseded_bearings(tracks: list[Track], fed_by: dict[int, set[str]], report
     return gone
 
 
-def camera_orphans(tracks: list[Track], fed_by: dict[int, set[str]], sees: dict[str, np.ndarray], now_ns: int,
+def camera_orphans(tracks: list[Track], fed_by: dict[int, set[str]], cameras: list[str], sees, now_ns: int,
                    q_m2ps3: float, gate_chi2: float, stale_s: float = 0.5) -> set[int]:
     """Indices of confirmed ranged tracks a camera no longer sees beside one it does see.
 
@@ -119,27 +119,32 @@ def camera_orphans(tracks: list[Track], fed_by: dict[int, set[str]], sees: dict[
     ----------
     tracks : the tracker's tracks.
     fed_by : {track id: the sensors whose detections it took in this window}.
-    sees : {reporting camera id: (T,) bool, whether it should see each track}.
+    cameras : the cameras that reported in this window.
+    sees : ``sees(cameras, p_enu_m) -> (len(cameras), N) bool`` for (N, 3) ENU points, whether
+        each camera should see each point; called only when there is a pair to judge.
     now_ns : the window's reference capture stamp, ns.
     q_m2ps3, gate_chi2 : the 3D gate of :func:`duplicate_tracks`.
     stale_s : how long the dropped track must have had nothing from that camera, seconds
         (one missed frame of a real second object is not enough).
     """
     firm = [k for k, t in enumerate(tracks) if t.state == CONFIRMED and t.ranged]
-    fed = [k for k in firm if any(c in fed_by.get(tracks[k].track_id, ()) for c in sees)]
-    unfed = [k for k in firm if k not in fed]
+    fed_cams = {k: [c for c in cameras if c in fed_by.get(tracks[k].track_id, ())] for k in firm}
+    fed = [k for k in firm if fed_cams[k]]
+    unfed = [k for k in firm if not fed_cams[k]]
     if not fed or not unfed:
         return set()
     sub = [tracks[k] for k in fed + unfed]
     near = _pair_gate(sub, q_m2ps3, gate_chi2)
+    if not near[: len(fed), len(fed):].any():
+        return set()
+    view = dict(zip(cameras, sees(cameras, np.array([t.x[:3] for t in sub]))))
     stale_ns = stale_s * 1e9
     gone: set[int] = set()
     for i, keep in enumerate(fed):
-        cams = [c for c in sees if c in fed_by.get(tracks[keep].track_id, ())]
         for j, drop in enumerate(unfed, start=len(fed)):
-            if drop in gone or not near[min(i, j), max(i, j)]:
+            if drop in gone or not near[i, j]:
                 continue
             seen = tracks[drop].sensors_seen_ns
-            if any(sees[c][keep] and sees[c][drop] and now_ns - seen.get(c, -(1 << 62)) > stale_ns for c in cams):
+            if any(view[c][i] and view[c][j] and now_ns - seen.get(c, -(1 << 62)) > stale_ns for c in fed_cams[keep]):
                 gone.add(drop)
     return gone

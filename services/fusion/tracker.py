@@ -327,9 +327,8 @@ class Tracker:
         cams = sorted(s for s in reporting if s in self.suite.cameras)
         if len(self.tracks) < 2 or not cams:
             return []
-        seen = self.bank.sees_matrix(cams, np.array([t.x[:3] for t in self.tracks]))
-        return self._remove(camera_orphans(self.tracks, fed_by, dict(zip(cams, seen)), now_ns, self.params.q_m2ps3,
-                                           self.settings.track_gate_chi2))
+        return self._remove(camera_orphans(self.tracks, fed_by, cams, self.bank.sees_matrix, now_ns,
+                                           self.params.q_m2ps3, self.settings.track_gate_chi2))
 
     def _drop_superseded_bearings(self, fed_by: dict[int, set[str]], reporting: set[str]) -> list[int]:
         """Drop bearing-only tracks that a confirmed ranged track now accounts for (see

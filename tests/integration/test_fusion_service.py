@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import time
 
@@ -22,7 +21,7 @@ from common.codec import decode, encode
 from common.config import BusSettings, load_site
 from common.messages import Alert
 from services.evaluation.synthetic import DetectionSynth, SyntheticTarget
-from tests.conftest import ROOT, SITES, uavfuse_cmd
+from tests.conftest import ROOT, SITES, assert_stops_on_sigterm, stop_process, uavfuse_cmd
 
 pytestmark = pytest.mark.slow
 SITE = "demo"
@@ -126,10 +125,7 @@ def test_fusion_service_end_to_end(router, tmp_path):
             assert bus.query(keys.fusion(SITE, "history") + "?label=bird", timeout_s=3.0)[0].payload == b"\x90"
             first_max = max(s.alert_id for s in stored)
 
-            t_term = time.monotonic()
-            proc.send_signal(signal.SIGTERM)
-            rc = proc.wait(timeout=5)
-            assert time.monotonic() - t_term < 2.0 and rc == 0
+            assert_stops_on_sigterm(proc)
 
             proc = start_fusion(router, db)  # restart on the same history: ids keep increasing
             wait_alive(bus, keys.fusion(SITE, "service"))
@@ -141,12 +137,7 @@ def test_fusion_service_end_to_end(router, tmp_path):
             assert got2 and min(g.alert_id for g in got2) == first_max + 1
             assert any(g.event == "new" and g.label == "helicopter" for g in got2)
     finally:
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(5)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+        stop_process(proc)
         out = proc.stdout.read() if proc.stdout else ""
         print(out[-4000:])
 
@@ -208,10 +199,7 @@ def test_a_sensor_flooding_far_over_its_rate_is_capped_counted_and_stop_stays_pr
 
             for _ in range(3000):  # flood again, and stop the service in the middle of it
                 bus.put(flood_key, payload)
-            t_term = time.monotonic()
-            proc.send_signal(signal.SIGTERM)
-            assert proc.wait(timeout=5) == 0
-            assert time.monotonic() - t_term < 2.0
+            assert_stops_on_sigterm(proc)
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -151,17 +151,22 @@ def test_camera_orphans_drops_the_ranged_track_a_seeing_camera_stopped_feeding()
     now = T0 + 2_000_000_000
     stale, fresh = {"cam0": T0, "rad0": now}, {"cam0": now, "rad0": now}
     tracks = [_track(1, [0.0, 7.0, 4.0], stale), _track(2, [0.3, 7.0, 4.0], fresh)]
-    sees = {"cam0": np.array([True, True])}
+    def sees(cams, p_enu_m):  # cam0 sees everything
+        return np.ones((len(cams), len(p_enu_m)), bool)
+
+    def blind_at_x0(cams, p_enu_m):  # cam0 cannot see the stale track's spot (x = 0)
+        return np.repeat((np.asarray(p_enu_m)[:, 0] > 0.1)[None], len(cams), 0)
+
     args = (now, 4.0, 16.3)
-    assert camera_orphans(tracks, {1: {"rad0"}, 2: {"cam0", "rad0"}}, sees, *args) == {0}
+    assert camera_orphans(tracks, {1: {"rad0"}, 2: {"cam0", "rad0"}}, ["cam0"], sees, *args) == {0}
     # not when the camera fed it within stale_s (one missed frame), nor when it feeds both
     # (two objects it resolves), nor when it cannot see the spot, nor for far-apart tracks
     recent = [_track(1, [0.0, 7.0, 4.0], {"cam0": now - 200_000_000}), tracks[1]]
-    assert camera_orphans(recent, {1: {"rad0"}, 2: {"cam0"}}, sees, *args) == set()
-    assert camera_orphans(tracks, {1: {"cam0"}, 2: {"cam0"}}, sees, *args) == set()
-    assert camera_orphans(tracks, {1: {"rad0"}, 2: {"cam0"}}, {"cam0": np.array([False, True])}, *args) == set()
+    assert camera_orphans(recent, {1: {"rad0"}, 2: {"cam0"}}, ["cam0"], sees, *args) == set()
+    assert camera_orphans(tracks, {1: {"cam0"}, 2: {"cam0"}}, ["cam0"], sees, *args) == set()
+    assert camera_orphans(tracks, {1: {"rad0"}, 2: {"cam0"}}, ["cam0"], blind_at_x0, *args) == set()
     apart = [_track(1, [0.0, 30.0, 4.0], stale), tracks[1]]
-    assert camera_orphans(apart, {1: {"rad0"}, 2: {"cam0"}}, sees, *args) == set()
+    assert camera_orphans(apart, {1: {"rad0"}, 2: {"cam0"}}, ["cam0"], sees, *args) == set()
     # a tentative or bearing-only neighbour is not judged here (other rules cover them)
     assert camera_orphans([_track(1, [0.0, 7.0, 4.0], stale, state="tentative"), tracks[1]],
-                          {1: {"rad0"}, 2: {"cam0"}}, sees, *args) == set()
+                          {1: {"rad0"}, 2: {"cam0"}}, ["cam0"], sees, *args) == set()
