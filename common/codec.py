@@ -18,6 +18,7 @@ from typing import TypeVar
 
 import msgpack
 import msgspec
+import numpy as np
 from pydantic import BaseModel, ValidationError
 
 from common.messages import SCHEMA_VERSION
@@ -26,6 +27,7 @@ from common.wire_structs import fast_validators, struct_for
 __all__ = [
     "WireError", "PayloadTooLarge", "MalformedPayload", "SchemaVersionError", "WrongKind",
     "InvalidMessage", "encode", "decode", "decode_fast", "fast_decoder", "DEFAULT_MAX_BYTES",
+    "pack_appearance", "appearance_vector",
 ]
 
 DEFAULT_MAX_BYTES = 1 << 20  # detections, tracks, alerts
@@ -122,3 +124,35 @@ def fast_decoder(model: type[BaseModel], max_bytes: int = DEFAULT_MAX_BYTES):
             return decode(payload, model, max_bytes)
 
     return decode_one
+
+
+APPEARANCE_SCALE = 127.0  # int8 step of a unit-norm appearance vector's components
+
+
+def pack_appearance(vec) -> bytes:
+    """An appearance vector (components in [-1, 1], e.g. L2-normalised) -> ``appearance_i8`` bytes.
+
+    One signed byte per component, ``round(127 x)``: a 60-vector costs 60 bytes instead of
+    540 as msgpack floats, and every byte string is a valid vector (no NaN to check). The
+    rounding error is at most 1/254 per component: a cosine distance moves by at most
+    D / 254^2 / 2 (4.6e-4 for D = 60; about 1.5e-4 typically), far inside DeepSORT's gate.
+    """
+    q = np.clip(np.rint(np.asarray(vec, np.float64) * APPEARANCE_SCALE), -127, 127)
+    return q.astype(np.int8).tobytes()
+
+
+def appearance_vector(det) -> np.ndarray | None:
+    """A decoded detection's appearance as a float vector (D,), L2-normalised, or None.
+
+    Takes either wire form: ``appearance_i8`` (what the camera agent sends) or
+    ``appearance`` (floats).
+    """
+    raw = getattr(det, "appearance_i8", None)
+    if raw is not None:
+        v = np.frombuffer(raw, np.int8).astype(np.float64) / APPEARANCE_SCALE
+    elif getattr(det, "appearance", None) is not None:
+        v = np.asarray(det.appearance, np.float64)
+    else:
+        return None
+    n = float(np.linalg.norm(v))
+    return v / n if n > 0 else v

@@ -24,6 +24,7 @@ StampNs = Annotated[int, Field(ge=0, lt=2**63)]
 Ident = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,32}$")]
 Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+PosEnu = Annotated[list[Annotated[float, Field(ge=-1e6, le=1e6)]], Field(min_length=3, max_length=3)]  # |x| <= 1e6 m
 Mat3 = Annotated[list[float], Field(min_length=9, max_length=9)]  # row-major 3x3
 ClassScores = dict[Literal["helicopter", "quadrotor", "bird"], Prob]
 
@@ -47,20 +48,20 @@ def _check_cov(v: list[float]) -> list[float]:
 
 
 class CameraDetection(_Msg):
+    """One detection; its box order (x2 >= x1, y2 >= y1), its place in the image and its single
+    appearance form are checked by the enclosing :class:`CameraDetections`."""
+
     bbox_px: Annotated[list[float], Field(min_length=4, max_length=4)] = Field(
         description="x1, y1, x2, y2 in pixels of the source image")
     center_uv_px: Vec2
     class_scores: ClassScores
     score: Prob = Field(description="detection (objectness x class) score")
     track_id: Annotated[int, Field(ge=0, lt=2**53)] | None = None
-    appearance: Annotated[list[float], Field(max_length=512)] | None = None
+    appearance: Annotated[list[float], Field(max_length=512)] | None = Field(
+        None, description="appearance vector as floats (any producer); the agent sends appearance_i8")
+    appearance_i8: Annotated[bytes, Field(max_length=512)] | None = Field(
+        None, description="appearance vector quantised to int8: component = byte (two's complement) / 127")
 
-    @model_validator(mode="after")
-    def _box(self) -> "CameraDetection":
-        x1, y1, x2, y2 = self.bbox_px
-        if not (x2 >= x1 and y2 >= y1):
-            raise ValueError("bbox_px must have x2 >= x1 and y2 >= y1")
-        return self
 
 
 class CameraDetections(_Msg):
@@ -80,13 +81,18 @@ class CameraDetections(_Msg):
         w, h = self.image_size_px
         if not (0 < w <= 16384 and 0 < h <= 16384):
             raise ValueError("image_size_px out of range")
+        # the detections' own rules are checked here too (one pass over them, the decoder's hot path)
         for i, d in enumerate(self.detections):
             u, v = d.center_uv_px
             if not (0 <= u <= w and 0 <= v <= h):
                 raise ValueError(f"detections.{i}.center_uv_px lies outside the {w}x{h} image")
             x1, y1, x2, y2 = d.bbox_px
+            if not (x2 >= x1 and y2 >= y1):
+                raise ValueError(f"detections.{i}.bbox_px must have x2 >= x1 and y2 >= y1")
             if x1 < -1 or y1 < -1 or x2 > w + 1 or y2 > h + 1:
                 raise ValueError(f"detections.{i}.bbox_px lies outside the {w}x{h} image")
+            if d.appearance is not None and d.appearance_i8 is not None:
+                raise ValueError(f"detections.{i}: give appearance or appearance_i8, not both")
         return self
 
 
@@ -107,17 +113,12 @@ class RadarDetection(_Msg):
     range_std_m: Annotated[float, Field(gt=0, le=1e4)]
     az_std_rad: Annotated[float, Field(gt=0, le=7)]
     el_std_rad: Annotated[float, Field(gt=0, le=7)]
-    p_enu_m: Vec3
+    p_enu_m: PosEnu
     cov_enu_m2: Mat3
     radial_velocity_mps: Annotated[float, Field(ge=-1e4, le=1e4)]
     snr_db: Annotated[float, Field(ge=-100, le=300)]
     class_scores: ClassScores
     micro_doppler: MicroDoppler = MicroDoppler()
-
-    @field_validator("p_enu_m")
-    @classmethod
-    def _coords(cls, v):
-        return _finite_coords(v)
 
     @field_validator("cov_enu_m2")
     @classmethod

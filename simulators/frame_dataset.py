@@ -99,28 +99,16 @@ def _record(env: Environment, labels) -> dict:
     return {"lux": env.light_lux, "weather": env.weather, "light": env.light_name, "labels": labs}
 
 
-def build_dataset(out_dir: str | Path, n_frames: int, seed: int, store: str = "array", scale: float = 0.5,
-                  image_size_px=(1280, 720), frames_per_camera: int = 3, progress=None) -> Path:
-    """Render ``n_frames`` random scenes into ``out_dir`` (see the module docstring).
-
-    ``store="array"`` keeps frames resized by ``scale`` in one ``frames.npy`` (training);
-    ``store="jpeg"`` keeps full-resolution JPEG files (held-out evaluation).
-    """
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    rng = np.random.default_rng(seed)
+def _render_span(out: Path, k0: int, k1: int, rng: np.random.Generator, store: str, scale: float,
+                 image_size_px, frames_per_camera: int, n_total: int, progress=None, t0: float = 0.0) -> list[dict]:
+    """Render frames ``k0..k1-1`` from one random stream into ``out``; returns their label records."""
     w, h = image_size_px
     sw, sh = int(round(w * scale)), int(round(h * scale))
-    arr = None
-    if store == "array":
-        arr = np.lib.format.open_memmap(out / "frames.npy.tmp", mode="w+", dtype=np.uint8, shape=(n_frames, sh, sw, 3))
-    else:
-        (out / "frames").mkdir(exist_ok=True)
+    arr = np.load(out / "frames.npy.tmp", mmap_mode="r+") if store == "array" else None
     records = []
     camera, bg_seed = None, 0
-    t0 = time.monotonic()
-    for k in range(n_frames):
-        if k % frames_per_camera == 0:
+    for k in range(k0, k1):
+        if (k - k0) % frames_per_camera == 0:
             camera = random_camera(rng, image_size_px)
             bg_seed = int(rng.integers(1 << 30))
         env = random_environment(rng)
@@ -128,23 +116,81 @@ def build_dataset(out_dir: str | Path, n_frames: int, seed: int, store: str = "a
         states = random_targets(camera, rng, t_s)
         bgr, labels = render_frame(camera, states, env, t_s, rng, background=bg_seed)
         _, jpg = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
-        if store == "array":
+        if arr is not None:
             arr[k] = cv2.resize(cv2.imdecode(jpg, cv2.IMREAD_COLOR), (sw, sh), interpolation=cv2.INTER_AREA)
         else:
             (out / "frames" / f"{k:05d}.jpg").write_bytes(jpg.tobytes())
         records.append(_record(env, labels))
         if progress and (k + 1) % 200 == 0:
             el = time.monotonic() - t0
-            progress(f"rendered {k + 1}/{n_frames} frames eta_s={el / (k + 1) * (n_frames - k - 1):.0f}")
+            progress(f"rendered {k + 1}/{n_total} frames eta_s={el / (k + 1) * (n_total - k - 1):.0f}")
     if arr is not None:
         arr.flush()
+    return records
+
+
+def _render_chunk(args) -> list[dict]:
+    out, k0, k1, seed, chunk, store, scale, size, fpc, n = args
+    rng = np.random.default_rng([seed, chunk])
+    return _render_span(Path(out), k0, k1, rng, store, scale, size, fpc, n)
+
+
+def build_dataset(out_dir: str | Path, n_frames: int, seed: int, store: str = "array", scale: float = 0.5,
+                  image_size_px=(1280, 720), frames_per_camera: int = 3, progress=None,
+                  chunk_frames: int | None = None, workers: int = 1) -> Path:
+    """Render ``n_frames`` random scenes into ``out_dir`` (see the module docstring).
+
+    ``store="array"`` keeps frames resized by ``scale`` in one ``frames.npy`` (training);
+    ``store="jpeg"`` keeps full-resolution JPEG files (held-out evaluation).
+
+    With ``chunk_frames=None`` every frame comes from one random stream seeded by ``seed``
+    (generator version 1; the held-out sets are built this way). With an integer, frames are
+    rendered in independent chunks of that many frames, chunk ``c`` seeded by ``(seed, c)``
+    (version 2), by ``workers`` processes; the frames do not depend on ``workers``.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    w, h = image_size_px
+    sw, sh = int(round(w * scale)), int(round(h * scale))
+    if store == "array":
+        arr = np.lib.format.open_memmap(out / "frames.npy.tmp", mode="w+", dtype=np.uint8, shape=(n_frames, sh, sw, 3))
         del arr
+    else:
+        (out / "frames").mkdir(exist_ok=True)
+    t0 = time.monotonic()
+    if chunk_frames is None:
+        records = _render_span(out, 0, n_frames, np.random.default_rng(seed), store, scale, image_size_px,
+                               frames_per_camera, n_frames, progress, t0)
+    else:
+        if chunk_frames < 1 or chunk_frames % frames_per_camera:
+            raise ValueError(f"chunk_frames must be a positive multiple of frames_per_camera, got {chunk_frames}")
+        jobs = [(str(out), k0, min(k0 + chunk_frames, n_frames), seed, c, store, scale, tuple(image_size_px),
+                 frames_per_camera, n_frames) for c, k0 in enumerate(range(0, n_frames, chunk_frames))]
+        records = []
+        if workers <= 1:
+            parts = map(_render_chunk, jobs)
+        else:
+            import concurrent.futures
+            import multiprocessing
+            pool = concurrent.futures.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+            parts = pool.map(_render_chunk, jobs)
+        for c, part in enumerate(parts):
+            records.extend(part)
+            if progress:
+                el = time.monotonic() - t0
+                done = len(records)
+                progress(f"rendered {done}/{n_frames} frames eta_s={el / done * (n_frames - done):.0f}")
+        if workers > 1:
+            pool.shutdown()
+    if store == "array":
         (out / "frames.npy.tmp").rename(out / "frames.npy")
     (out / "labels.json").write_text(json.dumps(records))
-    (out / "meta.json").write_text(json.dumps({"seed": seed, "n_frames": n_frames, "source_size_px": [w, h],
-                                               "scale": scale if store == "array" else 1.0, "store": store,
-                                               "min_cnr": MIN_CNR, "min_height_px": MIN_HEIGHT_PX,
-                                               "version": 1}))
+    meta = {"seed": seed, "n_frames": n_frames, "source_size_px": [w, h],
+            "scale": scale if store == "array" else 1.0, "store": store,
+            "min_cnr": MIN_CNR, "min_height_px": MIN_HEIGHT_PX, "version": 1}
+    if chunk_frames is not None:
+        meta.update(version=2, chunk_frames=chunk_frames)
+    (out / "meta.json").write_text(json.dumps(meta))
     return out
 
 

@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 
 from common import exitcodes, keys
-from common.codec import encode
+from common.codec import encode, pack_appearance
 from common.config import SiteConfig
 from common.logs import RejectCounter, kv
 from common.messages import CLASSES, CameraDetection, CameraDetections
@@ -141,7 +141,7 @@ class CameraAgent:
                 class_scores={c: float(d.class_probs[j]) if j is not None and j < len(d.class_probs) else 0.0
                               for c, j in zip(CLASSES, self._class_cols)},
                 score=float(d.score), track_id=tid,
-                appearance=[float(x) for x in d.feature] if self.publish_appearance else None))
+                appearance_i8=pack_appearance(d.feature) if self.publish_appearance else None))
         msg = CameraDetections(site=self.site_name, rooftop=self.rooftop, camera_id=self.camera_id,
                                stamp_ns=int(frame.stamp_ns), seq=self._seq, image_size_px=[int(w), int(h)],
                                detections=items, processing_ms=1e3 * (time.perf_counter() - t0))

@@ -110,7 +110,7 @@ def ensure_dataset(cfg: TrainConfig, split: str) -> Path:
     log.info("rendering dataset %s", kv(split=split, dir=d))
     if split == "train":
         build_dataset(d, cfg.train_frames, cfg.train_seed, store="array", scale=cfg.data_scale, frames_per_camera=4,
-                      progress=log.info)
+                      progress=log.info, chunk_frames=200, workers=cfg.threads)
     else:
         build_dataset(d, cfg.eval_frames, cfg.eval_seed, store="jpeg", frames_per_camera=4, progress=log.info)
     return d

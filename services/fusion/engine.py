@@ -97,17 +97,17 @@ class FusionEngine:
         self._maintained_ns = 0
 
     # -- input ---------------------------------------------------------------------------
-    def _check(self, sensor_id: str, kind: str, site: str, rooftop: str, stamp_ns: int, arrival_ns: int) -> None:
-        if site != self._site_name:
-            raise Rejected("site_mismatch", f"{site!r} is not {self._site_name!r}")
+    def _admit(self, sensor_id: str, kind: str, msg, arrival_ns: int) -> bool:
+        """Check a decoded message against the site and the sensor's clock, then book it."""
+        if msg.site != self._site_name:
+            raise Rejected("site_mismatch", f"{msg.site!r} is not {self._site_name!r}")
         if self._kind_of.get(sensor_id) != kind:
             raise Rejected("unknown_sensor", f"{kind} {sensor_id!r} is not in the site config")
-        if self._rooftop_of[sensor_id] != rooftop:
+        if self._rooftop_of[sensor_id] != msg.rooftop:
             raise Rejected("rooftop_mismatch", f"{sensor_id!r} belongs to {self._rooftop_of[sensor_id]!r}")
+        stamp_ns, seq = msg.stamp_ns, msg.seq
         if stamp_ns - arrival_ns > self._max_future_ns:
             raise Rejected("future_stamp", f"{(stamp_ns - arrival_ns) * 1e-9:.3f} s ahead")
-
-    def _book(self, sensor_id: str, stamp_ns: int, arrival_ns: int, n: int, seq: int, payload) -> bool:
         last = self._last_seq.get(sensor_id)
         if last is not None and seq > last + 1:
             self.seq_gaps[sensor_id] += seq - last - 1
@@ -116,25 +116,24 @@ class FusionEngine:
         skew = (arrival_ns - stamp_ns) * 1e-9
         old = self.skew_s.get(sensor_id)
         self.skew_s[sensor_id] = skew if old is None else 0.9 * old + 0.1 * skew
-        self.detections_in[sensor_id] += n
+        self.detections_in[sensor_id] += len(msg.detections)
         if skew < -CLOCK_AHEAD_S:  # transport delay only ever adds: this clock is ahead
             self.clock_ahead.add(sensor_id)
             raise Rejected("clock_ahead", f"{sensor_id} stamped {-skew:.3f} s ahead of arrival")
-        self.clock_ahead.discard(sensor_id)
-        if not self.aligner.add(sensor_id, stamp_ns, payload):
+        if self.clock_ahead:
+            self.clock_ahead.discard(sensor_id)
+        if not self.aligner.add(sensor_id, stamp_ns, (kind, msg)):
             self.rejected["late"] += 1
             return False
         return True
 
     def admit_camera(self, msg: CameraDetections, arrival_ns: int) -> bool:
         """Book a camera message (model or codec view); raises :class:`Rejected`; False if it was late."""
-        self._check(msg.camera_id, "camera", msg.site, msg.rooftop, msg.stamp_ns, arrival_ns)
-        return self._book(msg.camera_id, msg.stamp_ns, arrival_ns, len(msg.detections), msg.seq, ("camera", msg))
+        return self._admit(msg.camera_id, "camera", msg, arrival_ns)
 
     def admit_radar(self, msg: RadarDetections, arrival_ns: int) -> bool:
         """Book a radar message (model or codec view); raises :class:`Rejected`; False if it was late."""
-        self._check(msg.radar_id, "radar", msg.site, msg.rooftop, msg.stamp_ns, arrival_ns)
-        return self._book(msg.radar_id, msg.stamp_ns, arrival_ns, len(msg.detections), msg.seq, ("radar", msg))
+        return self._admit(msg.radar_id, "radar", msg, arrival_ns)
 
     def set_online(self, sensor_id: str, alive: bool) -> None:
         """Liveliness: an offline sensor is no longer expected and marks tracks degraded."""

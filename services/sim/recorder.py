@@ -28,11 +28,9 @@ log = logging.getLogger("uavfuse.sim.recorder")
 
 def compact(msg) -> dict:
     """The message as JSON-ready data, without appearance vectors (large, not scored)."""
-    d = msg.model_dump(mode="json")
     if isinstance(msg, CameraDetections):
-        for det in d["detections"]:
-            det.pop("appearance", None)
-    return d
+        return msg.model_dump(mode="json", exclude={"detections": {"__all__": {"appearance", "appearance_i8"}}})
+    return msg.model_dump(mode="json")
 
 
 def main(argv: list[str] | None = None) -> int:

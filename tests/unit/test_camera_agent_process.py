@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
-from common.codec import decode, encode
+from common.codec import appearance_vector, decode, encode
 from common.config import load_site
 from common.messages import CameraDetections
 from common.sensors import build_cameras
@@ -65,7 +65,8 @@ def test_messages_are_valid_one_per_frame_with_stable_track_ids(site, tmp_path):
         assert msg.seq == k and msg.stamp_ns == frame.stamp_ns and msg.image_size_px == [1280, 720]
         assert msg.site == "demo" and msg.rooftop == "west" and msg.camera_id == "west-cam1"
         for d in msg.detections:
-            assert len(d.appearance) == 60 and abs(np.linalg.norm(d.appearance) - 1) < 1e-4
+            assert d.appearance is None and len(d.appearance_i8) == 60
+            assert abs(np.linalg.norm(appearance_vector(d)) - 1) < 1e-9
             assert d.class_scores["quadrotor"] == pytest.approx(0.7)
             u, v = d.center_uv_px
             assert d.bbox_px[0] <= u <= d.bbox_px[2] and d.bbox_px[1] <= v <= d.bbox_px[3]

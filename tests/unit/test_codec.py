@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from common.codec import (InvalidMessage, MalformedPayload, PayloadTooLarge, SchemaVersionError, WireError,
-                          WrongKind, decode, encode)
+                          WrongKind, appearance_vector, decode, decode_fast, encode, pack_appearance)
 from common.messages import (Alert, CameraDetection, CameraDetections, RadarDetection, RadarDetections,
                              RadarDwell)
 
@@ -124,3 +124,32 @@ def test_random_bytes_only_raise_wire_errors(data):
 def test_round_trip_property(score, u, v, stamp):
     m = cam_msg(stamp_ns=stamp, det=dict(score=score, center_uv_px=[u, v], bbox_px=[u / 2, v / 2, u, v]))
     assert decode(encode(m), CameraDetections) == m
+
+
+def test_appearance_i8_round_trips_a_unit_vector_within_quantisation():
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        v = rng.normal(size=60)
+        v /= np.linalg.norm(v)
+        msg = cam_msg(det={"appearance_i8": pack_appearance(v)})
+        back = decode(encode(msg), CameraDetections)
+        assert len(back.detections[0].appearance_i8) == 60
+        w = appearance_vector(back.detections[0])
+        # each component is off by at most 1/254: 1 - cos <= |error|^2 / 2 <= 60 / 254^2 / 2
+        assert abs(np.linalg.norm(w) - 1) < 1e-12 and 1 - float(v @ w) <= 60 / 254**2 / 2
+    assert pack_appearance([2.0, -2.0, 0.5]) == bytes([127, 129, 64])  # clipped to +-127; -127 is 0x81
+    assert appearance_vector(cam_msg().detections[0]) is None
+    floats = cam_msg(det={"appearance": [3.0, 4.0]}).detections[0]
+    assert appearance_vector(floats) == pytest.approx([0.6, 0.8])
+
+
+def test_appearance_in_both_forms_or_too_long_is_refused():
+    raw = _raw(cam_msg(det={"appearance_i8": b"\x01" * 8}))
+    raw["detections"][0]["appearance"] = [0.5] * 8
+    for payload in (msgpack.packb(raw, use_bin_type=True),
+                    encode(cam_msg(det={"appearance_i8": b"\x01" * 8})).replace(b"\xc4\x08" + b"\x01" * 8,
+                                                                               b"\xc5\x02\x01" + b"\x01" * 513)):
+        with pytest.raises(InvalidMessage):
+            decode(payload, CameraDetections)
+        with pytest.raises(InvalidMessage):
+            decode_fast(payload, CameraDetections)

@@ -67,7 +67,9 @@ def camera_detections(draw):
         dets.append(CameraDetection(
             bbox_px=[x1, y1, x2, y2], center_uv_px=[(x1 + x2) / 2, (y1 + y2) / 2], class_scores=draw(scores),
             score=draw(prob), track_id=draw(st.none() | st.integers(0, 2**53 - 1)),
-            appearance=draw(st.none() | st.lists(st.floats(-10, 10, width=32), max_size=16))))
+            **draw(st.sampled_from(["appearance", "appearance_i8"]).flatmap(lambda f: st.fixed_dictionaries({f: (
+                st.none() | st.lists(st.floats(-10, 10, width=32), max_size=16) if f == "appearance"
+                else st.none() | st.binary(max_size=512))})))))
     return CameraDetections(site=draw(ident), rooftop=draw(ident), camera_id=draw(ident), stamp_ns=draw(stamp),
                             seq=draw(seq), image_size_px=[w, h], detections=dets,
                             processing_ms=draw(st.floats(0, 1e6)))

@@ -66,14 +66,14 @@ def build_templates(site, n_targets: int = 3, seed: int = 1) -> list[dict]:
 
     Returns a list of {"key", "sensor", "kind", "payload" (bytearray), "stamp_at", "seq_at"}:
     the key the sensor's agent publishes on, and the byte offsets of ``stamp_ns`` and ``seq``.
-    Camera detections carry an appearance vector (``DESCRIPTOR_DIM`` floats, unit norm) as the
-    camera agent's do.
+    Camera detections carry an appearance vector (``DESCRIPTOR_DIM`` components, unit norm, as
+    ``appearance_i8``) as the camera agent's do.
     Targets hover over the centroid of the rooftops at 45-60 m, so most sensors see some.
     """
     import numpy as np
 
     from common import keys
-    from common.codec import encode
+    from common.codec import encode, pack_appearance
     from services.camera.appearance import DESCRIPTOR_DIM
     from services.evaluation.synthetic import DetectionSynth, SyntheticTarget
 
@@ -93,7 +93,7 @@ def build_templates(site, n_targets: int = 3, seed: int = 1) -> list[dict]:
                 dets = []
                 for d in msg.detections:
                     f = rng.random(DESCRIPTOR_DIM)
-                    dets.append(d.model_copy(update={"appearance": [float(x) for x in f / np.linalg.norm(f)]}))
+                    dets.append(d.model_copy(update={"appearance_i8": pack_appearance(f / np.linalg.norm(f))}))
                 msg = msg.model_copy(update={"detections": dets})
             payload = encode(msg.model_copy(update={"seq": SEQ_BASE}))
             out.append({"key": keys.detections(site.site.name, s.rooftop, kind, s.id), "sensor": s.id, "kind": kind,
