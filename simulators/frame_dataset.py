@@ -148,6 +148,8 @@ def build_dataset(out_dir: str | Path, n_frames: int, seed: int, store: str = "a
     rendered in independent chunks of that many frames, chunk ``c`` seeded by ``(seed, c)``
     (version 2), by ``workers`` processes; the frames do not depend on ``workers``.
     """
+    if chunk_frames is not None and (chunk_frames < 1 or chunk_frames % frames_per_camera):
+        raise ValueError(f"chunk_frames must be a positive multiple of frames_per_camera, got {chunk_frames}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     w, h = image_size_px
@@ -162,8 +164,6 @@ def build_dataset(out_dir: str | Path, n_frames: int, seed: int, store: str = "a
         records = _render_span(out, 0, n_frames, np.random.default_rng(seed), store, scale, image_size_px,
                                frames_per_camera, n_frames, progress, t0)
     else:
-        if chunk_frames < 1 or chunk_frames % frames_per_camera:
-            raise ValueError(f"chunk_frames must be a positive multiple of frames_per_camera, got {chunk_frames}")
         jobs = [(str(out), k0, min(k0 + chunk_frames, n_frames), seed, c, store, scale, tuple(image_size_px),
                  frames_per_camera, n_frames) for c, k0 in enumerate(range(0, n_frames, chunk_frames))]
         records = []
