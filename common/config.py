@@ -27,6 +27,7 @@ __all__ = [
     "LinkBudget",
     "RadarDetectionSettings",
     "RadarConfig",
+    "ClassificationSettings",
     "FusionSettings",
     "TlsSettings",
     "BusSettings",
@@ -215,6 +216,28 @@ class AlertSettings(_Strict):
     update_rate_hz: float = Field(1.0, gt=0, le=50, description="periodic update alerts per track")
 
 
+class ClassificationSettings(_Strict):
+    """The track's class belief over time (``[fusion.classification]``; see
+    :class:`services.fusion.classification.ClassBelief`).
+
+    The bayes defaults were chosen on the city demo's recorded run replayed through the
+    engine (never on the paper scenarios): ``temper`` at the lowest Brier score of the
+    track belief at that rate; ``change_rate_hz`` is not pinned by that run (no track there
+    changes class; the Brier score is flat from 0 to 0.03 /s), so it is the smallest rate
+    that still turns a settled label within seconds of sustained contrary evidence.
+    """
+
+    belief: Literal["bayes", "ema"] = Field(
+        "bayes", description="bayes: recursive Bayes (HMM forward) filter; ema: moving average of the fused scores")
+    change_rate_hz: float = Field(
+        0.02, ge=0, le=100, description="bayes: rate at which the track's class may change, per second of capture time")
+    temper: float = Field(
+        0.6, gt=0, le=1, description="bayes: exponent on each window's fused scores used as a likelihood")
+    score_floor: float = Field(
+        0.02, gt=0, lt=1, description="bayes: fused scores below this count as this (no window rules a class out)")
+    ema_tau_s: float = Field(0.4, ge=0, le=60, description="ema: smoothing time constant, seconds of capture time")
+
+
 class FusionSettings(_Strict):
     rule: Literal["max", "min", "mean", "product", "recall", "accuracy"] = "max"
     time_window_s: float = Field(0.1, gt=0, le=10, description="fusion window on capture time, seconds")
@@ -227,6 +250,7 @@ class FusionSettings(_Strict):
     lose_after_s: float = Field(2.0, gt=0, le=300)
     offline_after_s: float = Field(2.0, gt=0, le=60)
     alerts: AlertSettings = AlertSettings()
+    classification: ClassificationSettings = ClassificationSettings()
     recall_table: str | None = Field(None, description="JSON file of per-sensor-kind recall U[kind][class]")
     precision_table: str | None = Field(None, description="JSON file of per-sensor-kind precision V[kind][class]")
     history_db: str = Field("uavfuse-history.sqlite", description="SQLite alert history path")

@@ -196,10 +196,11 @@ class FusedTrack(_Msg):
     ray_dir_enu: Vec3 | None = Field(None, description="for a single-camera track: unit ray direction")
     v_enu_mps: Vec3 | None = None
     label: Literal["helicopter", "quadrotor", "bird", "unknown"]
-    class_scores: ClassScores
+    class_scores: ClassScores = Field(description="the newest window's fused class scores (the rule's output)")
     rule: Literal["max", "min", "mean", "product", "recall", "accuracy"]
     sensors: Annotated[list[Ident], Field(max_length=256)]
     state: Literal["tentative", "confirmed", "lost"]
+    belief: ClassScores = Field({}, description="the track's class belief over time (label source; empty: no class yet)")
 
 
 class TrackList(_Msg):

@@ -11,10 +11,12 @@ Policy (``fusion.alerts`` in the site config):
   another track).
 
 Each alert carries position (and covariance) once the track has range, the ray of a
-bearing-only track, velocity, label, belief confidence, the window's fused class
-scores, each contributing sensor's scores, the rule, the contributing sensor ids, the
-radar->image pairs (paper Table 1) and ``degraded``: sensors that should have seen the
-object but are offline. Pure; the caller supplies the ids and the clock.
+bearing-only track, velocity, label, belief confidence, the class belief over time
+(``fusion.classification``), the window's fused class scores, each contributing sensor's
+scores, the rule, the contributing sensor ids, the radar->image pairs (paper Table 1) and
+``degraded``: sensors that should have seen the object but are offline. A track in the
+track list carries its label, its belief and the window's fused scores likewise. Pure;
+the caller supplies the ids and the clock.
 """
 
 from __future__ import annotations
@@ -52,6 +54,11 @@ def _geometry(tr: Track) -> dict:
     return out
 
 
+def _belief(tr: Track) -> dict[str, float]:
+    """The track's class belief over time; empty while no window has given it a class."""
+    return scores_dict(tr.belief.belief) if tr.belief.belief.any() else {}
+
+
 def _recent_sensors(tr: Track, window_ns: int) -> list[str]:
     newest = tr.newest_measurement_ns
     return sorted(s for s, t in tr.sensors_seen_ns.items() if newest - t <= window_ns)
@@ -61,7 +68,8 @@ def fused_track(tr: Track, rule: str, window_ns: int) -> FusedTrack:
     """The wire form of one track."""
     return FusedTrack(track_id=tr.track_id, stamp_ns=max(tr.stamp_ns, 0), label=tr.belief.label,
                       class_scores=scores_dict(tr.belief.last_fused), rule=rule,
-                      sensors=_recent_sensors(tr, window_ns), state=tr.state, **_geometry(tr))
+                      sensors=_recent_sensors(tr, window_ns), state=tr.state,
+                      belief=_belief(tr), **_geometry(tr))
 
 
 class AlertPolicy:
@@ -113,7 +121,7 @@ class AlertPolicy:
             confidence=float(np.clip(tr.belief.confidence, 0, 1)), class_scores=scores_dict(fused),
             sensor_scores={s: scores_dict(v) for s, v in tr.sensor_scores.items()}, rule=self.settings.rule,
             sensors=_recent_sensors(tr, self.window_ns), degraded=self.degraded(tr, offline),
-            belief=scores_dict(tr.belief.belief),
+            belief=_belief(tr),
             image_pairs=self._image_pairs(tr),
             **_geometry(tr))
         self.next_alert_id += 1

@@ -12,10 +12,27 @@ JSON files measured by the camera and radar evaluations. Accepted layouts::
 A key naming a sensor id (e.g. ``"cam0"``) overrides its kind's row. A class missing from
 a row weighs 0. Relative paths are resolved against the site file's folder.
 
-:class:`ClassBelief` keeps the track's label honest over time: the fused vector of each
-window is blended into an exponentially smoothed belief (time constant ``tau_s``), and
-the label changes only when another class has led the belief by ``margin`` for at least
-``sustain_s`` of capture time. Pure numpy; only :func:`load_weight_table` reads a file.
+:class:`ClassBelief` keeps the track's class over time (``fusion.classification``):
+
+* ``belief = "bayes"`` (default): a recursive Bayes filter -- the forward pass of a hidden
+  Markov model whose hidden state is the track's class. Between windows the class may
+  change at ``change_rate_hz`` per second of capture time (a mis-association, a wrong early
+  call), to any class alike: after ``dt`` the prior is ``e^(-r dt) b + (1 - e^(-r dt)) / M``.
+  Each window's fused vector ``F`` is then a likelihood, floored at ``score_floor`` (no one
+  window rules a class out) and tempered by the exponent ``temper`` (consecutive windows'
+  errors are correlated -- the same view, the same clutter -- so treating them as
+  independent would be overconfident): ``b ∝ prior * max(F, floor) ** temper``. A window
+  whose floored vector is flat (every class alike) carries no evidence and changes neither
+  the belief nor the label, nor the filter's clock: the next informative window applies the class dynamics over
+  the whole gap, so the result is as if the flat window had never come. The transition
+  keeps every class above ``floor ** temper * (1 - e^(-r dt)) / M`` after each window, so
+  the belief never reaches 1 and contrary evidence always turns it in bounded time.
+* ``belief = "ema"``: the fused vector of each window blended into an exponentially
+  smoothed belief (time constant ``ema_tau_s``).
+
+Either way the label changes only when another class has led the belief by ``margin`` for
+at least ``sustain_s`` of capture time, and stays "unknown" until the belief of some class
+reaches ``min_confidence``. Pure numpy; only :func:`load_weight_table` reads a file.
 """
 
 from __future__ import annotations
@@ -26,10 +43,11 @@ from pathlib import Path
 
 import numpy as np
 
+from common.config import ClassificationSettings
 from common.decision import fuse
 from common.messages import CLASSES
 
-__all__ = ["ClassBelief", "SensorFusion", "WeightTable", "load_weight_table"]
+__all__ = ["ClassBelief", "SensorFusion", "WeightTable", "bayes_class_step", "ema_class_step", "load_weight_table"]
 
 
 class WeightTable:
@@ -106,25 +124,69 @@ class SensorFusion:
         return np.clip(F, 0.0, 1.0)
 
 
-class ClassBelief:
-    """Smoothed class belief with a label that changes only on sustained evidence.
+def ema_class_step(belief: np.ndarray, fused: np.ndarray, dt_s: float, tau_s: float) -> np.ndarray:
+    """(M,) moving average after blending in one window's (M,) fused vector ``dt_s`` later."""
+    a = 1.0 - math.exp(-dt_s / tau_s) if tau_s > 0 else 1.0
+    return (1 - a) * belief + a * fused
+
+
+def bayes_class_step(posterior: np.ndarray, fused: np.ndarray, dt_s: float, change_rate_hz: float,
+                     temper: float, score_floor: float) -> np.ndarray:
+    """(M,) class posterior after ``dt_s`` seconds of class dynamics and one window's evidence.
 
     Parameters
     ----------
-    tau_s : smoothing time constant, seconds of capture time.
+    posterior : (M,) class probabilities before (sums to 1).
+    fused : (M,) the window's fused class scores in [0, 1], used as a likelihood.
+    dt_s : capture time since the previous informative window, seconds (>= 0).
+    change_rate_hz, temper, score_floor : see the module docstring.
+    """
+    stay = math.exp(-change_rate_hz * max(dt_s, 0.0))
+    prior = stay * posterior + (1.0 - stay) / len(posterior)
+    post = prior * np.maximum(fused, score_floor) ** temper
+    return post / post.sum()
+
+
+def _elapsed_s(since_ns: int, stamp_ns: int) -> float:
+    return max(stamp_ns - since_ns, 0) * 1e-9
+
+
+def _flat(fused: np.ndarray, score_floor: float) -> bool:
+    g = np.maximum(fused, score_floor)
+    return bool(g.max() - g.min() <= 1e-9 * g.max())
+
+
+class ClassBelief:
+    """The track's class belief over time, and a label that changes only on sustained evidence.
+
+    Parameters
+    ----------
+    settings : how the belief is kept (``fusion.classification``; see the module docstring).
     margin : lead (in belief) another class needs over the current label.
     sustain_s : how long that lead must last before the label changes, seconds.
     min_confidence : belief needed for any label; below it the label is "unknown".
+
+    Attributes
+    ----------
+    belief : (M,) in :data:`CLASSES` order, the label source (the posterior in ``bayes``
+        mode, the moving average in ``ema`` mode); all zeros until the first window with a class.
+    scores_ema : (M,) the moving average of the fused vectors (``ema_tau_s``) in either mode:
+        the track's class signature for association (:meth:`signature`).
+    last_fused : (M,) the newest window's fused vector (the rule's output, no memory), or None.
+    label : a class name or "unknown".
     """
 
-    def __init__(self, tau_s: float = 0.4, margin: float = 0.1, sustain_s: float = 0.4,
-                 min_confidence: float = 0.5):
-        self.tau_s, self.margin, self.sustain_s = tau_s, margin, sustain_s
+    def __init__(self, settings: ClassificationSettings = ClassificationSettings(), margin: float = 0.1,
+                 sustain_s: float = 0.4, min_confidence: float = 0.5):
+        self.settings = settings
+        self.margin, self.sustain_s = margin, sustain_s
         self.min_confidence = min_confidence
         self.belief = np.zeros(len(CLASSES))
+        self.scores_ema = np.zeros(len(CLASSES))
         self.label = "unknown"
         self.last_fused: np.ndarray | None = None
         self._t_ns: int | None = None
+        self._t_ema_ns: int | None = None
         self._challenger: str | None = None
         self._challenge_since_ns: int | None = None
 
@@ -132,16 +194,34 @@ class ClassBelief:
     def confidence(self) -> float:
         return 0.0 if self.label == "unknown" else float(self.belief[CLASSES.index(self.label)])
 
+    def signature(self) -> np.ndarray | None:
+        """(M,) the class scores tracks are associated and merged by (the moving average of the
+        fused vectors, whatever the belief mode), or None before any window gave a class."""
+        return self.scores_ema if self.scores_ema.any() else None
+
     def update(self, fused: np.ndarray, stamp_ns: int) -> bool:
-        """Blend one window's fused vector in; returns True when the label changed."""
-        self.last_fused = np.asarray(fused, float)
-        if self._t_ns is None:
-            self.belief = self.last_fused.copy()
+        """Take one window's (M,) fused vector (capture stamp ``stamp_ns``); True when the label changed."""
+        self.last_fused = f = np.asarray(fused, float)
+        s = self.settings
+        if self._t_ema_ns is None:
+            self.scores_ema = f.copy()
         else:
-            dt = max(stamp_ns - self._t_ns, 0) * 1e-9
-            a = 1.0 - math.exp(-dt / self.tau_s) if self.tau_s > 0 else 1.0
-            self.belief = (1 - a) * self.belief + a * self.last_fused
+            self.scores_ema = ema_class_step(self.scores_ema, f, _elapsed_s(self._t_ema_ns, stamp_ns), s.ema_tau_s)
+        self._t_ema_ns = stamp_ns if self._t_ema_ns is None else max(self._t_ema_ns, stamp_ns)
+        if s.belief == "ema":
+            self.belief = self.scores_ema
+        elif _flat(f, s.score_floor):
+            return False  # no evidence: neither belief nor label changes (module docstring)
+        else:
+            first = self._t_ns is None  # the prior of a new track: every class alike
+            prior = np.full(len(CLASSES), 1.0 / len(CLASSES)) if first else self.belief
+            dt_s = 0.0 if first else _elapsed_s(self._t_ns, stamp_ns)
+            self.belief = bayes_class_step(prior, f, dt_s, s.change_rate_hz, s.temper, s.score_floor)
         self._t_ns = stamp_ns if self._t_ns is None else max(self._t_ns, stamp_ns)
+        return self._relabel(stamp_ns)
+
+    def _relabel(self, stamp_ns: int) -> bool:
+        """The label hysteresis on the current belief; True when the label changed."""
         best = CLASSES[int(np.argmax(self.belief))]
         top = float(self.belief.max())
         if self.label == "unknown":

@@ -33,7 +33,7 @@ __all__ = ["camera_orphans", "duplicate_tracks", "superseded_bearings"]
 
 
 def _belief(t: Track) -> np.ndarray | None:
-    return t.belief.belief if t.belief.belief.any() else None
+    return t.belief.signature()
 
 
 def _pair_gate(tracks: list[Track], q_m2ps3: float, gate_chi2: float) -> np.ndarray:

@@ -63,7 +63,7 @@ class TrackerParams:
     motion_sigma_mps : radar->camera covariance inflation per second between captures.
     camera_track_bonus : cost bonus for keeping the camera agent's own track id.
     max_class_distance : class scores further apart (total variation) never pair.
-    belief_tau_s, label_margin, label_sustain_s : class belief smoothing and label hysteresis.
+    label_margin, label_sustain_s : class label hysteresis (the belief itself: ``fusion.classification``).
     class_cost_weight, max_track_class_distance : class disagreement in track association
         (see ``Tracker._class_cost``).
     confirm_hits : updates a tentative track needs (besides ``confirm_after_s``) to confirm.
@@ -86,7 +86,6 @@ class TrackerParams:
     motion_sigma_mps: float = 10.0
     camera_track_bonus: float = 4.0
     max_class_distance: float = 0.8
-    belief_tau_s: float = 0.4
     label_margin: float = 0.1
     label_sustain_s: float = 0.4
     class_cost_weight: float = 4.0
@@ -202,7 +201,7 @@ class Tracker:
         P[:3, :3] = cov
         P[3:, 3:] = self.params.init_speed_sigma_mps ** 2 * np.eye(3)
         x = np.concatenate([np.asarray(p, float), np.zeros(3)])
-        belief = ClassBelief(self.params.belief_tau_s, self.params.label_margin, self.params.label_sustain_s,
+        belief = ClassBelief(self.settings.classification, self.params.label_margin, self.params.label_sustain_s,
                              self.settings.alerts.min_confidence)
         tr = Track(self.next_id, x, P, stamp_ns, stamp_ns, belief, last_update_ns=stamp_ns)
         self.next_id += 1
@@ -262,7 +261,7 @@ class Tracker:
         the reporting sensors that should see it is its quality (see :meth:`_score_quality`).
         """
         result = StepResult()
-        self._beliefs = normalised_scores([t.belief.belief if t.belief.belief.any() else None for t in self.tracks])
+        self._beliefs = normalised_scores([t.belief.signature() for t in self.tracks])
         ev: dict[str, list] = {c: [] for c in (reporting or ()) if c in self.suite.cameras}
         for o in cam_obs:
             ev.setdefault(o.sensor_id, []).append(o.uv_px)

@@ -11,15 +11,23 @@ For each (group, UAV) cell, from the recorded messages matched to the truth
 * coordinate by radar -- median ENU position of the matched radar detections;
 * transformed coordinate -- that radar position projected into the camera (``camera.project``);
 * recognition accuracy by radar -- mean score the radar gave the true class;
-* proposed system -- mean fused score of the true class over every fused window: the
-  confirmed tracks of each published track list matched to the target (one sample per
-  window, as the sensors' columns have one per frame or dwell; alerts, rate-limited to
-  ``alerts.update_rate_hz``, only when a run recorded no track lists);
+* proposed system -- what the system tells the operator about the target: the mean, over
+  every fused window, of the true class's score in the class belief of the confirmed
+  tracks matched to the target in each published track list (one sample per window, as
+  the sensors' columns have one per frame or dwell; alerts, rate-limited to
+  ``alerts.update_rate_hz``, only when a run recorded no track lists). The belief is the
+  track's class estimate over time (``fusion.classification``: by default a recursive
+  Bayes filter over the windows' fused scores), so unlike the sensors' columns it carries
+  what earlier frames and dwells said. The JSON also keeps ``fused_window``: the same mean
+  of the window's rule output alone (``class_scores``, no memory) -- the figure this row
+  showed before the belief was on the wire, and the one used for recordings without it;
 * improved accuracy -- (fused - weaker) / weaker, the paper's definition (both sensors working).
 
 "Failed" where a sensor produced nothing matching; "(almost failed)" below 0.2 and "(chance:
 failed)" at the uninformative 1/3 a sensor reports when it cannot classify. Then the
-paper's published values and a check of the paper's claims on this system's numbers.
+paper's published values and a check of the paper's claims on this system's numbers (the
+never-worse check is made for the belief and, on a line of its own, for the window's rule
+output alone).
 """
 
 from __future__ import annotations
@@ -115,7 +123,7 @@ def paper_table(scenario, t0_ns: int, truth_records: list[dict], recorded: list[
             return None
         return 0 if t_s < (a + b) / 2 else 1
 
-    acc = {c: {"uv": [], "cam": [], "enu": [], "rad": [], "fused": []} for c in cols}
+    acc = {c: {"uv": [], "cam": [], "enu": [], "rad": [], "fused": [], "fused_window": []} for c in cols}
     for tr in truth_records:
         sid = tr["sensor"]
         kind = "camera" if sid == cam_id else "radar" if sid == radar_id else None
@@ -142,7 +150,9 @@ def paper_table(scenario, t0_ns: int, truth_records: list[dict], recorded: list[
         state, _, t_s = m
         g = group_of(state.cls, t_s)
         if g is not None:
-            acc[(g, state.cls)]["fused"].append(float(al["class_scores"].get(state.cls, 0.0)))
+            window = float(al["class_scores"].get(state.cls, 0.0))
+            acc[(g, state.cls)]["fused_window"].append(window)
+            acc[(g, state.cls)]["fused"].append(float(al["belief"].get(state.cls, 0.0)) if al.get("belief") else window)
     cells, values = [], []
     for c in cols:
         a = acc[c]
@@ -155,12 +165,13 @@ def paper_table(scenario, t0_ns: int, truth_records: list[dict], recorded: list[
         cam = float(np.mean(a["cam"])) if a["cam"] else None
         rad = float(np.mean(a["rad"])) if a["rad"] else None
         fused = float(np.mean(a["fused"])) if a["fused"] else None
+        fused_window = float(np.mean(a["fused_window"])) if a["fused_window"] else None
         improved = None
         if not _failed(cam) and not _failed(rad) and fused is not None:
             improved = (fused - min(cam, rad)) / min(cam, rad)
         values.append({"uv_px": None if uv is None else uv.tolist(), "camera": cam, "radar_enu_m":
                        None if enu is None else enu.tolist(), "projected_uv_px": None if proj is None else proj.tolist(),
-                       "radar": rad, "fused": fused, "improved": improved,
+                       "radar": rad, "fused": fused, "fused_window": fused_window, "improved": improved,
                        "n": {k: len(v) for k, v in a.items()}})
         cells.append({
             "Coordinate in the image": "Failed" if uv is None else f"({uv[0]:.0f}, {uv[1]:.0f})",
@@ -209,17 +220,18 @@ def claims(tables: dict[str, dict]) -> list[str]:
         rad_fail = all(_failed(x["radar"]) for x in v)
         cam_ok = all(not _failed(x["camera"]) and x["camera"] >= 0.5 for x in v)
         out.append(f"Table 3 (good light, long): the radar fails -- {ok(rad_fail)}; the camera works -- {ok(cam_ok)}")
-    never_worse = []
-    for t in tables.values():
-        for x in t["values"]:
-            singles = [s for s in (x["camera"], x["radar"]) if not _failed(s)]
-            if singles and x["fused"] is not None:
-                never_worse.append(x["fused"] >= max(singles) - 0.05)
-            elif singles:
-                never_worse.append(False)
-    if never_worse:
-        out.append(f"fused score never worse than the better single sensor (within 0.05), "
-                   f"{sum(never_worse)}/{len(never_worse)} cells -- {ok(all(never_worse))}")
+    for key, what in (("fused", "fused score (track belief)"), ("fused_window", "window's rule output alone")):
+        never_worse = []
+        for t in tables.values():
+            for x in t["values"]:
+                singles = [s for s in (x["camera"], x["radar"]) if not _failed(s)]
+                if singles and x.get(key) is not None:
+                    never_worse.append(x[key] >= max(singles) - 0.05)
+                elif singles:
+                    never_worse.append(False)
+        if never_worse:
+            out.append(f"{what} never worse than the better single sensor (within 0.05), "
+                       f"{sum(never_worse)}/{len(never_worse)} cells -- {ok(all(never_worse))}")
     return out
 
 
