@@ -1,4 +1,4 @@
-"""Decision-level fusion per track: the configured rule, weight tables, a smoothed belief.
+"""Decision-level fusion per track: the configured rule, weight tables, the class belief over time.
 
 Weight tables (``fusion.recall_table`` / ``fusion.precision_table`` in the site config) are
 JSON files measured by the camera and radar evaluations. Accepted layouts::
