@@ -108,7 +108,8 @@ def _calibration_frames(card: dict, n_frames: int, data_dir: str | Path | None) 
 
     H, W = card["input"]["size_hw"]
     t = card["training"]
-    d = Path(data_dir) if data_dir else Path("runs/detector/data") / f"train_seed{t['train_seed']}_n{t['train_frames']}"
+    run_dir = Path(t.get("run_dir") or "runs/detector")  # the training run's own dataset cache
+    d = Path(data_dir) if data_dir else run_dir / "data" / f"train_seed{t['train_seed']}_n{t['train_frames']}"
     frames = np.load(d / "frames.npy", mmap_mode="r")
     idx = np.random.default_rng(7).choice(len(frames), min(n_frames, len(frames)), replace=False)
     out = []
