@@ -44,7 +44,7 @@ log = logging.getLogger("uavfuse.detector.train")
 @dataclass
 class TrainConfig:
     out_dir: str = "runs/detector"
-    train_frames: int = 4000
+    train_frames: int = 6000
     train_seed: int = 1
     eval_frames: int = 600
     eval_seed: int = 1001
@@ -54,7 +54,7 @@ class TrainConfig:
     crop_px: int = 128
     crops_per_frame: int = 2
     batch: int = 32
-    epochs: int = 10
+    epochs: int = 60
     lr: float = 2e-3
     weight_decay: float = 5e-4
     warmup_steps: int = 200
