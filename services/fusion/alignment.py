@@ -83,24 +83,27 @@ class TimeAligner:
         True means booked: it is buffered, or counted ``over_rate`` (see the class docs).
         """
         hw = self.high_water_ns.get(sensor_id)
-        if hw is None or stamp_ns > hw:
-            if hw is not None:
-                gap = float(stamp_ns - hw)
-                old = self.period_ns.get(sensor_id)
-                self.period_ns[sensor_id] = gap if old is None else (0.8 * old + 0.2 * min(gap, 4 * old))
+        if hw is None:
             self.high_water_ns[sensor_id] = stamp_ns
-        if self.released_until_ns is not None and stamp_ns < self.released_until_ns:
+        elif stamp_ns > hw:
+            gap = float(stamp_ns - hw)
+            old = self.period_ns.get(sensor_id)
+            self.period_ns[sensor_id] = gap if old is None else (0.8 * old + 0.2 * (gap if gap < 4 * old else 4 * old))
+            self.high_water_ns[sensor_id] = stamp_ns
+        released = self.released_until_ns
+        if released is not None and stamp_ns < released:
             self.late[sensor_id] += 1
             return False
         self.accepted[sensor_id] += 1
         k = stamp_ns // self.window_ns
         by_sensor = self._buffers.get(k)
         if by_sensor is None:
-            by_sensor = self._buffers[k] = {}
-        item = (stamp_ns, sensor_id, payload)
+            self._buffers[k] = {sensor_id: [(stamp_ns, sensor_id, payload)]}
+            self._pending += 1
+            return True
         slot = by_sensor.get(sensor_id)  # this sensor's items in the window, oldest first
         if slot is None:
-            by_sensor[sensor_id] = [item]
+            by_sensor[sensor_id] = [(stamp_ns, sensor_id, payload)]
             self._pending += 1
             return True
         cap = self.max_per_window.get(sensor_id)
@@ -111,7 +114,8 @@ class TimeAligner:
             del slot[0]
         else:
             self._pending += 1
-        if stamp_ns >= slot[-1][0] if slot else True:
+        item = (stamp_ns, sensor_id, payload)
+        if not slot or stamp_ns >= slot[-1][0]:
             slot.append(item)
         else:
             bisect.insort(slot, item, key=_stamp)

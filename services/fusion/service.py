@@ -101,41 +101,46 @@ class FusionService:
 
     def on_detections(self, key: str, payload: bytes, arrival_ns: int) -> None:
         """One received sample: route by key, decode, check against the key, book in the engine."""
-        self.counts["messages"] += 1
-        route = self._keys.get(key) or self._route(key)
-        kind = route[0]
-        if kind is None:
-            self.rejects.reject("bad_key", route[1], key)
-            return
-        _, sensor_key, rooftop, decode_view, admit = route
-        try:
-            msg = decode_view(payload)
-        except WireError as e:
-            self.rejects.reject(e.reason, str(e), key)
-            return
-        sensor_id = msg.camera_id if kind == "camera" else msg.radar_id
-        if sensor_id != sensor_key or msg.rooftop != rooftop:
-            self.rejects.reject("key_mismatch", f"payload {msg.rooftop}/{sensor_id} on key {key}", key)
-            return
-        try:
-            ok = admit(msg, arrival_ns)
-        except Rejected as e:
-            self.rejects.reject(e.reason, e.detail, key)
-            return
-        except Exception as e:  # noqa: BLE001 -- a message the engine cannot use must not stop the service
-            self.rejects.reject("processing", f"{type(e).__name__}: {e}", key)
-            return
-        if not ok:
-            self.rejects.reject("late", f"stamp {msg.stamp_ns} before the released window", key)
-            return
-        self.counts["accepted"] += 1
-        self.counts["detections"] += len(msg.detections)
+        self.ingest([(key, payload, arrival_ns)])
 
     def ingest(self, batch: list[tuple[str, bytes, int]]) -> None:
-        """Samples from :meth:`SampleStream.drain`, in order."""
-        on = self.on_detections
+        """Samples from :meth:`SampleStream.drain`, in order: for each, route by key, decode,
+        check against the key, book in the engine (one loop: the service's hot path)."""
+        routes, route_of, reject = self._keys, self._route, self.rejects.reject
+        accepted = detections = 0
         for key, payload, arrival_ns in batch:
-            on(key, payload, arrival_ns)
+            route = routes.get(key) or route_of(key)
+            kind = route[0]
+            if kind is None:
+                reject("bad_key", route[1], key)
+                continue
+            _, sensor_key, rooftop, decode_view, admit = route
+            try:
+                msg = decode_view(payload)
+            except WireError as e:
+                reject(e.reason, str(e), key)
+                continue
+            sensor_id = msg.camera_id if kind == "camera" else msg.radar_id
+            if sensor_id != sensor_key or msg.rooftop != rooftop:
+                reject("key_mismatch", f"payload {msg.rooftop}/{sensor_id} on key {key}", key)
+                continue
+            try:
+                ok = admit(msg, arrival_ns)
+            except Rejected as e:
+                reject(e.reason, e.detail, key)
+                continue
+            except Exception as e:  # noqa: BLE001 -- a message the engine cannot use must not stop the service
+                reject("processing", f"{type(e).__name__}: {e}", key)
+                continue
+            if not ok:
+                reject("late", f"stamp {msg.stamp_ns} before the released window", key)
+                continue
+            accepted += 1
+            detections += len(msg.detections)
+        c = self.counts
+        c["messages"] += len(batch)
+        c["accepted"] += accepted
+        c["detections"] += detections
 
     def on_presence(self, ev: PresenceEvent) -> None:
         try:
