@@ -268,6 +268,9 @@ def main() -> int:
         recs = [json.loads(x) for x in sweep.read_text().splitlines() if x.strip()]
         lines += [("### int8 options, measured (same fp32 weights, same held-out set; infer ms from the evaluation "
                    "run, 1 thread, shared machine)\n"),
+                  (f"Measured on the model trained before this one (its fp32 row below), {time.strftime('%Y-%m-%d', time.gmtime(sweep.stat().st_mtime))}; "
+                   "the shipped model uses the chosen variant (first+heads in float, MinMax, 64 frames).\n"
+                   if recs and recs[0].get("ap50_day_ge16px") != card.get("metrics", {}).get("fp32", {}).get("summary", {}).get("ap50_day_ge16px") else ""),
                   ("| variant | calibration | frames | kept in float | AP50 day >=16 px | AP50 all | AP50-95 all | "
                    "infer ms median | load |"), "|---|---|---|---|---|---|---|---|---|"]
         for r in recs:
