@@ -232,7 +232,7 @@ class Alert(_Msg):
     rule: Literal["max", "min", "mean", "product", "recall", "accuracy"]
     sensors: Annotated[list[Ident], Field(max_length=256)]
     degraded: Annotated[list[Ident], Field(max_length=256)] = []
-    belief: ClassScores = Field({}, description="the track's smoothed class belief (label source)")
+    belief: ClassScores = Field({}, description="the track's class belief over time (label source)")
     image_pairs: dict[Ident, Annotated[list[float], Field(min_length=4, max_length=4)]] = Field(
         {}, description="camera id -> [u_det, v_det, u_proj, v_proj] px: detection vs radar projected (Table 1)")
 
