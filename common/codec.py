@@ -147,10 +147,9 @@ def appearance_vector(det) -> np.ndarray | None:
     Takes either wire form: ``appearance_i8`` (what the camera agent sends) or
     ``appearance`` (floats).
     """
-    raw = getattr(det, "appearance_i8", None)
-    if raw is not None:
-        v = np.frombuffer(raw, np.int8).astype(np.float64) / APPEARANCE_SCALE
-    elif getattr(det, "appearance", None) is not None:
+    if det.appearance_i8 is not None:
+        v = np.frombuffer(det.appearance_i8, np.int8).astype(np.float64) / APPEARANCE_SCALE
+    elif det.appearance is not None:
         v = np.asarray(det.appearance, np.float64)
     else:
         return None

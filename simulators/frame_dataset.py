@@ -22,8 +22,11 @@ Layout of a dataset directory:
 
 from __future__ import annotations
 
+import contextlib
 import json
+import multiprocessing
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import cv2
@@ -99,12 +102,11 @@ def _record(env: Environment, labels) -> dict:
     return {"lux": env.light_lux, "weather": env.weather, "light": env.light_name, "labels": labs}
 
 
-def _render_span(out: Path, k0: int, k1: int, rng: np.random.Generator, store: str, scale: float,
-                 image_size_px, frames_per_camera: int, n_total: int, progress=None, t0: float = 0.0) -> list[dict]:
+def _render_span(out: Path, k0: int, k1: int, rng: np.random.Generator, store: str, image_size_px,
+                 frames_per_camera: int, n_total: int, progress=None, t0: float = 0.0) -> list[dict]:
     """Render frames ``k0..k1-1`` from one random stream into ``out``; returns their label records."""
-    w, h = image_size_px
-    sw, sh = int(round(w * scale)), int(round(h * scale))
     arr = np.load(out / "frames.npy.tmp", mmap_mode="r+") if store == "array" else None
+    sw_sh = (arr.shape[2], arr.shape[1]) if arr is not None else None  # the stored (w, h)
     records = []
     camera, bg_seed = None, 0
     for k in range(k0, k1):
@@ -117,7 +119,7 @@ def _render_span(out: Path, k0: int, k1: int, rng: np.random.Generator, store: s
         bgr, labels = render_frame(camera, states, env, t_s, rng, background=bg_seed)
         _, jpg = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
         if arr is not None:
-            arr[k] = cv2.resize(cv2.imdecode(jpg, cv2.IMREAD_COLOR), (sw, sh), interpolation=cv2.INTER_AREA)
+            arr[k] = cv2.resize(cv2.imdecode(jpg, cv2.IMREAD_COLOR), sw_sh, interpolation=cv2.INTER_AREA)
         else:
             (out / "frames" / f"{k:05d}.jpg").write_bytes(jpg.tobytes())
         records.append(_record(env, labels))
@@ -130,9 +132,9 @@ def _render_span(out: Path, k0: int, k1: int, rng: np.random.Generator, store: s
 
 
 def _render_chunk(args) -> list[dict]:
-    out, k0, k1, seed, chunk, store, scale, size, fpc, n = args
+    out, k0, k1, seed, chunk, store, size, fpc, n = args
     rng = np.random.default_rng([seed, chunk])
-    return _render_span(Path(out), k0, k1, rng, store, scale, size, fpc, n)
+    return _render_span(Path(out), k0, k1, rng, store, size, fpc, n)
 
 
 def build_dataset(out_dir: str | Path, n_frames: int, seed: int, store: str = "array", scale: float = 0.5,
@@ -161,27 +163,19 @@ def build_dataset(out_dir: str | Path, n_frames: int, seed: int, store: str = "a
         (out / "frames").mkdir(exist_ok=True)
     t0 = time.monotonic()
     if chunk_frames is None:
-        records = _render_span(out, 0, n_frames, np.random.default_rng(seed), store, scale, image_size_px,
+        records = _render_span(out, 0, n_frames, np.random.default_rng(seed), store, image_size_px,
                                frames_per_camera, n_frames, progress, t0)
     else:
-        jobs = [(str(out), k0, min(k0 + chunk_frames, n_frames), seed, c, store, scale, tuple(image_size_px),
+        jobs = [(str(out), k0, min(k0 + chunk_frames, n_frames), seed, c, store, tuple(image_size_px),
                  frames_per_camera, n_frames) for c, k0 in enumerate(range(0, n_frames, chunk_frames))]
         records = []
-        if workers <= 1:
-            parts = map(_render_chunk, jobs)
-        else:
-            import concurrent.futures
-            import multiprocessing
-            pool = concurrent.futures.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
-            parts = pool.map(_render_chunk, jobs)
-        for c, part in enumerate(parts):
-            records.extend(part)
-            if progress:
-                el = time.monotonic() - t0
-                done = len(records)
-                progress(f"rendered {done}/{n_frames} frames eta_s={el / done * (n_frames - done):.0f}")
-        if workers > 1:
-            pool.shutdown()
+        with (ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) if workers > 1
+              else contextlib.nullcontext()) as pool:
+            for part in (pool.map if pool else map)(_render_chunk, jobs):
+                records.extend(part)
+                if progress:
+                    el, done = time.monotonic() - t0, len(records)
+                    progress(f"rendered {done}/{n_frames} frames eta_s={el / done * (n_frames - done):.0f}")
     if store == "array":
         (out / "frames.npy.tmp").rename(out / "frames.npy")
     (out / "labels.json").write_text(json.dumps(records))

@@ -88,7 +88,7 @@ class TimeAligner:
         elif stamp_ns > hw:
             gap = float(stamp_ns - hw)
             old = self.period_ns.get(sensor_id)
-            self.period_ns[sensor_id] = gap if old is None else (0.8 * old + 0.2 * (gap if gap < 4 * old else 4 * old))
+            self.period_ns[sensor_id] = gap if old is None else (0.8 * old + 0.2 * min(gap, 4 * old))
             self.high_water_ns[sensor_id] = stamp_ns
         released = self.released_until_ns
         if released is not None and stamp_ns < released:

@@ -32,10 +32,6 @@ from services.fusion.track import CONFIRMED, Track
 __all__ = ["camera_orphans", "duplicate_tracks", "superseded_bearings"]
 
 
-def _belief(t: Track) -> np.ndarray | None:
-    return t.belief.signature()
-
-
 def _pair_gate(tracks: list[Track], q_m2ps3: float, gate_chi2: float) -> np.ndarray:
     """(T, T) bool: pairs (upper triangle) whose positions agree at the newest track stamp
     (CV prediction with ``q_m2ps3``; 3D Mahalanobis with both covariances within ``gate_chi2``)."""
@@ -63,7 +59,7 @@ def duplicate_tracks(tracks: list[Track], q_m2ps3: float, gate_chi2: float, max_
         if a in gone or b in gone:
             continue
         ta, tb = tracks[a], tracks[b]
-        if class_distance(_belief(ta), _belief(tb)) > max_class_distance:
+        if class_distance(ta.belief.signature(), tb.belief.signature()) > max_class_distance:
             continue
         keep_a = (ta.state == CONFIRMED, ta.ranged, -ta.track_id) >= (tb.state == CONFIRMED, tb.ranged, -tb.track_id)
         gone.add(int(b) if keep_a else int(a))

@@ -21,9 +21,10 @@ def test_chunked_rendering_does_not_depend_on_the_worker_count(tmp_path):
     assert fa.shape == (12, 360, 640, 3) and np.array_equal(fa, fb) and ra == rb
     assert ma == mb and ma["version"] == 2 and ma["chunk_frames"] == 8
     assert not (a / "frames.npy.tmp").exists()
+    assert not np.array_equal(fa[:4], fa[8:])  # each chunk has its own seed, not a copy of chunk 0
     # chunk 1 (frames 8-11) is its own random stream: not frames 8-11 of one sequential stream
     s = build_dataset(tmp_path / "s", 12, 5, frames_per_camera=4)
-    ms, rs, fs = _read(s)
+    ms, _, fs = _read(s)
     assert ms["version"] == 1 and "chunk_frames" not in ms
     assert not np.array_equal(fs[8:], fa[8:])
 
