@@ -1,4 +1,10 @@
-"""``uavfuse sim play`` and ``uavfuse sim render``: thin entry points over :mod:`simulators.playback`."""
+"""``uavfuse sim play`` and ``uavfuse sim render``: thin entry points over :mod:`simulators.playback`.
+
+``sim render --labels yolo|coco`` also writes the rendered camera frames' labels as an
+Ultralytics YOLO folder (``OUT/yolo/``: ``data.yaml``, ``images/train/`` hard links to the
+frames, ``labels/train/*.txt``) or one COCO JSON (``OUT/coco.json``, file names relative to
+``OUT``), through :mod:`services.detector.format_writers`.
+"""
 
 from __future__ import annotations
 
@@ -44,6 +50,8 @@ def add_render_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--format", default="jpg", choices=["jpg", "png"], help="frame image format")
     p.add_argument("--no-radar", action="store_true", help="skip radar dwells (large files)")
+    p.add_argument("--labels", default=None, choices=["yolo", "coco"],
+                   help="also write the camera frames' labels as a YOLO folder (OUT/yolo) or COCO JSON (OUT/coco.json)")
 
 
 def _load(args):
@@ -148,4 +156,59 @@ def run_render(args: argparse.Namespace) -> int:
             bar.close()
     log.info("rendered %s", kv(out=summary["out_dir"], items=sum(summary["counts"].values()),
                                seconds=time.perf_counter() - t))
+    if args.labels:
+        sizes = {c.id: tuple(c.image_size_px) for c in player.scenario.site.cameras}
+        try:
+            written = write_render_labels(args.out, args.labels, sizes)
+        except OSError as err:
+            log.error("cannot write labels %s", kv(out=args.out, error=err))
+            return exitcodes.FAILURE
+        log.info("labels written %s", kv(**written))
     return exitcodes.OK
+
+
+def write_render_labels(out_dir, kind: str, image_sizes_wh_px: dict[str, tuple[int, int]]) -> dict:
+    """Write the labels of the camera frames ``render_to_disk`` put under ``out_dir`` as YOLO or COCO.
+
+    Parameters
+    ----------
+    out_dir : the render folder (``camera/<id>/labels.jsonl`` beside the frames).
+    kind : ``"yolo"`` (``out_dir/yolo/``) or ``"coco"`` (``out_dir/coco.json``).
+    image_sizes_wh_px : camera id -> (width, height) of its frames, pixels.
+
+    Returns
+    -------
+    dict : ``path`` written, ``images``, ``boxes``, and ``empty_boxes`` (labels of zero area
+    after the renderer's clipping to the image, left out).
+    """
+    import json
+    from pathlib import Path
+
+    import numpy as np
+
+    from services.detector.format_writers import write_coco, write_yolo
+    from services.detector.formats import LabelledImage
+
+    if kind not in ("yolo", "coco"):
+        raise ValueError(f"labels kind must be yolo or coco, got {kind!r}")
+    out = Path(out_dir)
+    items, stems, empty = [], [], 0
+    for labels_file in sorted((out / "camera").glob("*/labels.jsonl")):
+        cam = labels_file.parent.name
+        w, h = image_sizes_wh_px[cam]
+        for line in labels_file.read_text().splitlines():
+            rec = json.loads(line)
+            boxes, classes = [], []
+            for lab in rec["labels"]:
+                x1, y1, x2, y2 = np.clip(lab["bbox_px"], 0.0, [w, h, w, h])
+                if x2 <= x1 or y2 <= y1:
+                    empty += 1
+                    continue
+                boxes.append([x1, y1, x2, y2])
+                classes.append(lab["cls"])
+            items.append(LabelledImage(labels_file.parent / rec["image"], (int(w), int(h)),
+                                       np.asarray(boxes, float).reshape(-1, 4), tuple(classes)))
+            stems.append(f"{cam}_{Path(rec['image']).stem}")
+    path = write_yolo(items, out / "yolo", stems=stems) if kind == "yolo" else write_coco(items, out / "coco.json")
+    return {"path": str(path), "images": len(items), "boxes": sum(len(i.classes) for i in items),
+            "empty_boxes": empty}
