@@ -32,7 +32,13 @@ from common.logs import RejectCounter, kv
 from common.messages import CLASSES, CameraDetection, CameraDetections
 from services.camera.appearance import describe_crops
 from services.camera.deepsort import Detection, Tracker, TrackerParams
-from services.camera.frame_source import CaptureSource, Frame, SourceUnavailable, ZenohFrameSource
+from services.camera.frame_source import (
+    CaptureSource,
+    Frame,
+    SourceUnavailable,
+    ZenohFrameSource,
+    parse_source,
+)
 from services.camera.preview import PreviewWriter
 from services.common_args import add_service_arguments, load_site_or_exit
 
@@ -263,6 +269,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads")
     p.add_argument("--preview", default=None, metavar="DIR", help="write annotated frames to DIR")
     p.add_argument("--loop", action="store_true", help="restart a video file at its end")
+    p.add_argument("--unpaced", action="store_true",
+                   help="read a video file as fast as it decodes, every frame, stamped on the file's clock "
+                        "(evaluation; see 'uavfuse camera evaluate')")
     p.add_argument("--no-appearance", action="store_true", help="leave appearance vectors out of the messages")
     p.add_argument("--agnostic-nms", type=float, default=0.45, metavar="IOU",
                    help="class-agnostic NMS IoU before tracking (one detection per object; 1 disables)")
@@ -277,6 +286,9 @@ def run(args: argparse.Namespace) -> int:
         cam = site.camera(args.camera)
     except KeyError as err:
         log.error("bad camera %s", kv(error=err.args[0] if err.args else err))
+        return exitcodes.BAD_CONFIG
+    if args.unpaced and parse_source(args.source)[0] != "file":
+        log.error("--unpaced needs a video file source %s", kv(source=args.source))
         return exitcodes.BAD_CONFIG
     model = Path(args.model) if args.model else default_model_path()
     if model is None or not model.is_file():
@@ -304,7 +316,8 @@ def run(args: argparse.Namespace) -> int:
         if args.source == "zenoh":
             source = ZenohFrameSource(bus, agent.key_frames, args.camera, cam.image_size_px, agent.rejects)
         else:
-            source = CaptureSource(args.source, agent.rejects, fallback_fps=cam.fps, loop=args.loop)
+            source = CaptureSource(args.source, agent.rejects, fallback_fps=cam.fps, loop=args.loop,
+                                   paced=not args.unpaced)
         log.info("camera starting %s", kv(camera=args.camera, source=args.source, model=model.name))
         return agent.run(bus, source, stop, status_every_s=args.status_every)
     except SourceUnavailable as err:

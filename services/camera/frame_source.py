@@ -13,7 +13,10 @@ through a :class:`common.logs.RejectCounter`, counted in ``stats`` and recovered
   (``device:N``); stamped with the wall clock at read. Live sources are read on a thread of
   their own that keeps only the newest frame and reopens the stream with exponential backoff
   when it drops. A file is played at its own frame rate (like a live camera) and ends at
-  its last frame unless ``loop``.
+  its last frame unless ``loop``. An unpaced file (``paced=False``, for evaluation) hands
+  out every frame in order as fast as it is read, none skipped, stamped on the file's own
+  clock (the first read's wall time + index / fps, so the tracker sees the real time
+  between frames) with ``Frame.seq`` = the frame's index in the file.
 """
 
 from __future__ import annotations
@@ -151,11 +154,14 @@ class CaptureSource:
     rejects : the agent's rejection counter.
     fallback_fps : pace for a file whose container does not state a frame rate.
     loop : restart a file at its end instead of ending.
+    paced : play a file at its frame rate (dropping frames when the reader falls behind);
+        False hands out every frame at once, stamped on the file's clock (see the module notes).
+        Live sources are always read as they come.
     backoff_s : (first, max) reconnect delay, seconds; doubles per failed attempt.
     """
 
     def __init__(self, spec: str, rejects: RejectCounter, fallback_fps: float = 10.0, loop: bool = False,
-                 backoff_s: tuple[float, float] = (0.2, 5.0)):
+                 backoff_s: tuple[float, float] = (0.2, 5.0), paced: bool = True):
         self.kind, self.target = parse_source(spec)
         if self.kind == "zenoh":
             raise ValueError("use ZenohFrameSource for the zenoh source")
@@ -164,6 +170,9 @@ class CaptureSource:
         self.spec = spec
         self.rejects = rejects
         self.loop = loop
+        self.paced = bool(paced)
+        self._media_index = 0  # unpaced file: index of the next frame on the file's clock
+        self._media_t0_ns: int | None = None
         self.backoff_s = backoff_s
         self.ended = False
         self.stats = {"frames": 0, "skipped": 0, "reconnects": 0}
@@ -244,6 +253,8 @@ class CaptureSource:
         if self.ended:
             self._stop.wait(timeout_s)
             return None
+        if not self.paced:
+            return self._read_next_frame()
         if self._next_due is None:
             self._next_due = time.monotonic()
         wait = self._next_due - time.monotonic()
@@ -261,6 +272,9 @@ class CaptureSource:
             self.stats["skipped"] += n
             self._next_due += n * self.period_s
         self._next_due += self.period_s
+        return self._read_next_frame()
+
+    def _read_next_frame(self) -> Frame | None:
         ok, bgr = self._cap.read()
         if not ok or bgr is None:
             total = self._cap.get(cv2.CAP_PROP_FRAME_COUNT)
@@ -268,6 +282,7 @@ class CaptureSource:
             if total > 0 and pos < total - 1:  # a corrupt frame in the middle: skip it
                 self.rejects.reject("corrupt_frame", f"frame {int(pos)} of {self.spec}", source=self.spec)
                 self._cap.set(cv2.CAP_PROP_POS_FRAMES, pos + 1)
+                self._media_index += 1
                 return None
             if self.loop:
                 self._cap.set(cv2.CAP_PROP_POS_FRAMES, 0)
@@ -276,7 +291,12 @@ class CaptureSource:
             self.ended = True
             return None
         self.stats["frames"] += 1
-        return self._make(bgr)
+        if self.paced:
+            return self._make(bgr)
+        if self._media_t0_ns is None:
+            self._media_t0_ns = time.time_ns()
+        k, self._media_index = self._media_index, self._media_index + 1
+        return Frame(bgr, self._media_t0_ns + round(k * self.period_s * 1e9), k)
 
     def close(self) -> None:
         self._stop.set()

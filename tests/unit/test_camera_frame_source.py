@@ -113,6 +113,26 @@ def test_video_file_plays_at_its_rate_stamped_at_read_then_ends(video):
     assert (stamps[-1] - stamps[0]) / 1e9 >= 0.6 * (len(frames) - 1) / 25
 
 
+def test_unpaced_file_hands_out_every_frame_at_once_on_the_files_clock(tmp_path):
+    path = tmp_path / "slow.avi"
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 5, (96, 64))
+    for i in range(40):  # 8 s of video at 5 fps
+        w.write(np.full((64, 96, 3), 5 * i, np.uint8))
+    w.release()
+    src = CaptureSource(str(path), RejectCounter(LOG), paced=False)
+    frames, t = [], time.monotonic()
+    while not src.ended and time.monotonic() - t < 5:
+        f = src.read(0.2)
+        if f is not None:
+            frames.append(f)
+    elapsed_s = time.monotonic() - t
+    src.close()
+    assert elapsed_s < 2.0 and src.stats["skipped"] == 0  # far faster than the file's 8 s, nothing dropped
+    assert [f.seq for f in frames] == list(range(40))
+    assert np.allclose([f.bgr.mean() for f in frames], 5 * np.arange(40), atol=2.0)  # in file order
+    assert np.all(np.diff([f.stamp_ns for f in frames]) == 200_000_000)  # 1 / 5 fps apart, the file's clock
+
+
 def test_missing_or_unreadable_file_is_source_unavailable(tmp_path):
     with pytest.raises(SourceUnavailable):
         CaptureSource(str(tmp_path / "nope.mp4"), RejectCounter(LOG))
