@@ -4,7 +4,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from common.camera_model import K_from_fov, PinholeCamera
+from common.camera_model import (
+    DISTORTION_LENGTHS,
+    K_from_fov,
+    PinholeCamera,
+    bbox_center_uv_px,
+    resize_uv_px,
+)
 from common.config import load_site
 from common.sensors import build_cameras
 from tests.conftest import SITES
@@ -104,3 +110,76 @@ def test_site_cameras_build_from_config():
     centre = np.array([[100.0, 70.0, 60.0]])
     seen = [cid for cid, c in cams.items() if c.in_view(centre)[0]]
     assert len(seen) >= 3, seen  # overlapping coverage over the block's centre
+
+
+# -- skew with distortion --------------------------------------------------------------
+_DIST_14 = np.array([-0.12, 0.03, 0.001, -0.0005, 0.004, 0.002, -0.001, 0.0005, 0.0008, -0.0003, 0.0006, 0.0002,
+                     0.004, -0.003])
+
+
+def _skewed_cam(dist, skew=0.002):
+    K = K_from_fov(1280, 720, np.radians(60), np.radians(36))
+    K[0, 1] = skew * K[0, 0]  # 0.2 % skew: 2.2 px
+    return PinholeCamera.from_pose(K, [10.0, -5.0, 30.0], 0.3, 0.2, 0.05, (1280, 720), dist)
+
+
+def _cam_points(cam, n, rng):
+    xy = np.column_stack([rng.uniform(-0.55, 0.55, n), rng.uniform(-0.32, 0.32, n)])
+    p_cam = np.column_stack([xy, np.ones(n)]) * rng.uniform(5, 800, (n, 1))
+    return xy, p_cam @ cam.R_enu_from_cam.T + cam.position_enu_m
+
+
+def test_skew_with_distortion_projects_by_the_brown_conrady_model_then_K():
+    # OpenCV's projectPoints drops K[0, 1]; the model must not (it cost 0.7-1.1 px at 0.2 % skew)
+    dist = np.array([-0.12, 0.03, 0.001, -0.0005, 0.004])
+    cam = _skewed_cam(dist)
+    xy, p = _cam_points(cam, 300, np.random.default_rng(3))
+    x, y = xy.T
+    k1, k2, p1, p2, k3 = dist
+    r2 = x * x + y * y
+    radial = 1 + k1 * r2 + k2 * r2**2 + k3 * r2**3
+    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    K = cam.K
+    ref = np.column_stack([K[0, 0] * xd + K[0, 1] * yd + K[0, 2], K[1, 1] * yd + K[1, 2]])
+    np.testing.assert_allclose(cam.project(p)[0], ref, atol=1e-8)
+    # and the distortion-free path of the same K agrees where the distortion is zero
+    plain = _skewed_cam(None)
+    np.testing.assert_allclose(_skewed_cam(np.zeros(5)).project(p)[0], plain.project(p)[0], atol=1e-9)
+
+
+@pytest.mark.parametrize("n_coeffs", DISTORTION_LENGTHS)
+def test_skew_with_distortion_round_trips(n_coeffs):
+    cam = _skewed_cam(_DIST_14[:n_coeffs])
+    _, p = _cam_points(cam, 300, np.random.default_rng(n_coeffs))
+    uv, front = cam.project(p)
+    assert front.all()
+    o, d = cam.pixel_to_ray(uv)
+    np.testing.assert_allclose(np.cross(d, p - o), 0.0, atol=1e-6 * 800)  # same ray, < 1 urad
+    uv2, _ = cam.project(o + d * np.linalg.norm(p - o, axis=1, keepdims=True))
+    np.testing.assert_allclose(uv2, uv, atol=1e-4)
+
+
+@pytest.mark.parametrize("n_coeffs", [1, 3, 6, 7, 9, 13, 15])
+def test_distortion_lengths_opencv_refuses_are_refused_at_construction(n_coeffs):
+    with pytest.raises(ValueError, match="distortion"):
+        _skewed_cam(np.full(n_coeffs, 0.01))
+
+
+# -- pixel conventions -------------------------------------------------------------------
+def test_box_centre_is_the_centre_pixel_of_the_box():
+    # a box around pixel columns 10..20 and rows 4..5 is [10, 4, 21, 6] in edge coordinates;
+    # its centre is pixel column 15, and halfway between rows 4 and 5
+    np.testing.assert_allclose(bbox_center_uv_px([10, 4, 21, 6]), [15.0, 4.5])
+    np.testing.assert_allclose(bbox_center_uv_px([[0, 0, 1280, 720]]), [[639.5, 359.5]])
+
+
+def test_resize_uv_px_follows_a_resized_image():
+    img = np.zeros((720, 1280), np.float32)
+    img[301:307, 420:428] = 1.0  # a blob centred on (423.5, 303.5)
+    small = cv2.resize(img, (640, 360), interpolation=cv2.INTER_AREA)
+    for a, scale in ((img, 1.0), (small, 0.5)):
+        ys, xs = np.nonzero(a)
+        c = np.array([(a[ys, xs] * xs).sum(), (a[ys, xs] * ys).sum()]) / a[ys, xs].sum()
+        np.testing.assert_allclose(resize_uv_px([[423.5, 303.5]], scale)[0], c, atol=1e-4)
+    np.testing.assert_allclose(resize_uv_px([[-0.5, 719.5]], [0.5, 0.5]), [[-0.5, 359.5]])
