@@ -16,24 +16,12 @@ import tomllib
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 __all__ = [
-    "ConfigError",
-    "Wgs84",
-    "Rooftop",
-    "CameraConfig",
-    "Waveform",
-    "LinkBudget",
-    "RadarDetectionSettings",
-    "RadarConfig",
-    "ClassificationSettings",
-    "FusionSettings",
-    "TlsSettings",
-    "BusSettings",
-    "SiteConfig",
-    "load_site",
-    "validate_site",
+    "ConfigError", "Wgs84", "Rooftop", "CameraConfig", "Waveform", "LinkBudget", "RadarDetectionSettings",
+    "RadarConfig", "ClassificationSettings", "FusionSettings", "TlsSettings", "BusSettings", "SiteConfig",
+    "load_site", "validate_site",
 ]
 
 C_MPS = 299_792_458.0
@@ -116,11 +104,18 @@ class CameraConfig(Pose):
     K: Annotated[list[Vec3], Field(min_length=3, max_length=3)] | None = Field(
         None, description="3x3 intrinsic matrix in pixels (alternative to the FOVs)"
     )
-    distortion: Annotated[list[float], Field(min_length=4, max_length=8)] | None = Field(
-        None, description="OpenCV distortion coefficients k1 k2 p1 p2 [k3 ...]"
+    distortion: Annotated[list[float], Field(min_length=4, max_length=14)] | None = Field(
+        None, description="OpenCV distortion coefficients k1 k2 p1 p2 [k3 [k4 k5 k6 [s1-s4 [tau_x tau_y]]]]"
     )
     fps: float = Field(10.0, gt=0, le=240, description="frame rate, frames per second")
     pixel_noise_px: float = Field(1.5, gt=0, le=50, description="1-sigma detection centre noise, pixels")
+
+    @field_validator("distortion")
+    @classmethod
+    def _opencv_distortion(cls, d: list[float] | None) -> list[float] | None:
+        if d is not None and len(d) not in (4, 5, 8, 12, 14):  # common.camera_model.DISTORTION_LENGTHS
+            raise ValueError(f"OpenCV's lens model takes 4, 5, 8, 12 or 14 coefficients, not {len(d)}")
+        return d
 
     @model_validator(mode="after")
     def _intrinsics(self) -> "CameraConfig":

@@ -1,6 +1,7 @@
 import copy
 import tomllib
 
+import numpy as np
 import pytest
 
 from common.config import ConfigError, load_site, validate_site
@@ -113,3 +114,29 @@ def test_config_is_immutable():
     with pytest.raises(Exception):
         site.fusion.rule = "min"
     copy.deepcopy(site)
+
+
+@pytest.mark.parametrize("n_coeffs", [6, 7, 9, 13])
+def test_distortion_lengths_opencv_cannot_use_are_refused_at_load(n_coeffs):
+    data = _demo()
+    data["cameras"][1]["distortion"] = [0.01] * n_coeffs
+    with pytest.raises(ConfigError) as ei:
+        validate_site(data)
+    assert [p for p, _ in ei.value.problems] == ["cameras.1.distortion"]
+    assert "4, 5, 8, 12 or 14" in ei.value.problems[0][1]
+
+
+@pytest.mark.parametrize("n_coeffs", [4, 5, 8, 12, 14])
+def test_distortion_lengths_opencv_accepts_load_and_build(n_coeffs):
+    from common.camera_model import DISTORTION_LENGTHS
+    from common.sensors import build_camera
+
+    assert n_coeffs in DISTORTION_LENGTHS  # the config's list is the camera model's
+    data = _demo()
+    data["cameras"][1]["distortion"] = [-0.05, 0.01] + [0.001] * (n_coeffs - 2)
+    site = validate_site(data)
+    cam = build_camera(site, site.cameras[1])
+    p = cam.position_enu_m + 200.0 * cam.optical_axis_enu + [5.0, -3.0, 4.0]
+    uv, front = cam.project(p[None])
+    o, d = cam.pixel_to_ray(uv)
+    assert front[0] and np.linalg.norm(np.cross(d[0], p - o)) < 1e-4
