@@ -15,9 +15,11 @@ read noise, ``sigma_e = sqrt(signal_e + READ_NOISE_E**2)``, so at night (1 lux: 
 electrons) a target's contrast falls below the noise by physics, not by a flag. Haze and
 rain lower contrast with range (Koschmieder transmission towards the horizon airlight).
 
-Conventions: pixel centres at integer (u, v), the OpenCV drawing convention, so a label's
-``center_uv_px`` is exactly ``camera.project(p_enu_m)``. Body frame of a target: x right,
-y forward, z up; heading ``yaw_rad`` clockwise from north.
+Conventions: drawing is in camera-model pixels (pixel centres at integer (u, v), the OpenCV
+convention), so a label's ``center_uv_px`` is exactly ``camera.project(p_enu_m)``; label boxes
+``bbox_px`` are edge-style (pixel column i covers [i, i + 1]) like every detector and labelled
+dataset, and :func:`common.camera_model.bbox_center_uv_px` maps their centre to the camera
+model. Body frame of a target: x right, y forward, z up; heading ``yaw_rad`` clockwise from north.
 """
 
 from __future__ import annotations
@@ -59,8 +61,9 @@ class Label:
     Attributes
     ----------
     target_id, cls : identity and class name.
-    bbox_px : (x1, y1, x2, y2) tight box of the drawn shape clipped to the image, pixels.
-    center_uv_px : (u, v) = ``camera.project(p_enu_m)`` of the true position, pixels.
+    bbox_px : (x1, y1, x2, y2) tight box of the drawn shape clipped to the image, edge-style
+        pixels (a shape covering pixel columns i0..i1 has x1 = i0, x2 = i1 + 1).
+    center_uv_px : (u, v) = ``camera.project(p_enu_m)`` of the true position, camera-model pixels.
     range_m : distance from the optical centre, metres.
     cnr : contrast-to-noise ratio of the drawn target (mean |target - background| over its
         solid pixels divided by the noise sigma there); below ~1 it is lost in noise.

@@ -26,6 +26,7 @@ import cv2
 import numpy as np
 
 from common import exitcodes, keys
+from common.camera_model import bbox_center_uv_px
 from common.codec import encode, pack_appearance
 from common.config import SiteConfig
 from common.logs import RejectCounter, kv
@@ -143,7 +144,7 @@ class CameraAgent:
             b = d.tlbr_px
             items.append(CameraDetection(
                 bbox_px=[float(v) for v in b],
-                center_uv_px=[float(0.5 * (b[0] + b[2])), float(0.5 * (b[1] + b[3]))],
+                center_uv_px=[float(v) for v in np.clip(bbox_center_uv_px(b), 0.0, (w, h))],  # wire: in [0, w]
                 class_scores={c: float(d.class_probs[j]) if j is not None and j < len(d.class_probs) else 0.0
                               for c, j in zip(CLASSES, self._class_cols)},
                 score=float(d.score), track_id=tid,

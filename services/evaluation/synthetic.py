@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.camera_model import EDGE_TO_UV_PX
 from common.config import SiteConfig
 from common.messages import (
     CLASSES,
@@ -90,7 +91,8 @@ class DetectionSynth:
             uv = np.clip(uv, 0.0, [w, h])
             rng_m = float(np.linalg.norm(p - cam.position_enu_m))
             half = max(1.0, 0.5 * cam.focal_px * tg.size_m / rng_m)
-            box = [max(uv[0] - half, 0.0), max(uv[1] - half, 0.0), min(uv[0] + half, w), min(uv[1] + half, h)]
+            e = uv - EDGE_TO_UV_PX  # boxes are edge-style, uv camera-model pixels (common.camera_model)
+            box = [max(e[0] - half, 0.0), max(e[1] - half, 0.0), min(e[0] + half, w), min(e[1] + half, h)]
             score = self.camera_score
             dets.append(CameraDetection(bbox_px=[float(x) for x in box], center_uv_px=[float(uv[0]), float(uv[1])],
                                         class_scores=class_scores_for(tg.cls if score else None, score or 0.0),

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from common.camera_model import PinholeCamera
+from common.camera_model import PinholeCamera, resize_uv_px
 from common.config import SiteConfig
 from common.messages import CLASSES, CameraDetections, RadarDetections
 from common.radar_model import RadarGeometry
@@ -177,7 +177,7 @@ def camera_observations_many(msgs, suite: SensorSuite) -> list[CameraObs]:
         scale = np.array([[m.image_size_px[0] / model_w, m.image_size_px[1] / model_h]
                           for m in ms for _ in m.detections])  # (N, 2) message px per model px
         uv = np.array([d.center_uv_px for m in ms for d in m.detections], float)
-        uv_cam = uv / scale  # detections given in a resized image map back to the model's pixels
+        uv_cam = resize_uv_px(uv, 1.0 / scale)  # detections in a resized image: back to the model's pixels
         bbox = np.array([d.bbox_px for m in ms for d in m.detections], float) / np.tile(scale, 2)
         origin, dirs = cam.pixel_to_ray(uv_cam)
         sigma_rad = cfg.pixel_noise_px / cam.focal_px
