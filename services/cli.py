@@ -19,7 +19,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "config": ("services.config_cmd", "validate or show a site configuration"),
     "radar": ("services.radar.agent", "run a radar agent; 'radar analyze FILE.npz' for one dwell"),
     "detector": ("services.detector.cli", "train, export and evaluate the camera detector"),
-    "camera": ("services.camera.agent", "run a camera agent"),
+    "camera": ("services.camera.agent", "run a camera agent; 'camera evaluate' scores it on a labelled video"),
     "fusion": ("services.fusion.service", "run the fusion service"),
     "eval": ("services.evaluation.command", "score a run against ground truth"),
     "sim": ("services.sim", "simulate: play or render a scenario, run the whole deployment, reproduce the paper"),
@@ -27,6 +27,12 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "doctor": ("services.doctor", "pre-flight: config, router, live agents, camera-radar calibration"),
     "certs": ("services.certs", "make a site CA and mutual-TLS certificates (init/issue)"),
     "deploy": ("services.acl", "generate deployment files: the router access control (deploy acl)"),
+}
+
+# (command, subcommand) -> (module, one-line help): a tool under a service's command, with its own arguments.
+NESTED: dict[tuple[str, str], tuple[str, str]] = {
+    ("camera", "evaluate"): ("services.camera.evaluate",
+                             "score the camera pipeline on a labelled video: AP50, recall, MOTA, IDF1, ID switches"),
 }
 
 
@@ -48,10 +54,16 @@ def main(argv: list[str] | None = None) -> int:
             parser.print_help()
             return FAILURE if argv else 0
     name = argv[0]
-    module = importlib.import_module(COMMANDS[name][0])
-    sp = argparse.ArgumentParser(prog=f"uavfuse {name}", description=COMMANDS[name][1])
+    if len(argv) > 1 and (name, argv[1]) in NESTED:
+        module_name, help_text = NESTED[(name, argv[1])]
+        prog, rest, epilog = f"uavfuse {name} {argv[1]}", argv[2:], None
+    else:
+        (module_name, help_text), prog, rest = COMMANDS[name], f"uavfuse {name}", argv[1:]
+        epilog = " ".join(f"'uavfuse {n} {sub} --help': {h}." for (n, sub), (_m, h) in NESTED.items() if n == name)
+    module = importlib.import_module(module_name)
+    sp = argparse.ArgumentParser(prog=prog, description=help_text, epilog=epilog or None)
     module.add_arguments(sp)
-    args = sp.parse_args(argv[1:])
+    args = sp.parse_args(rest)
     return int(module.run(args) or 0)
 
 
