@@ -1,17 +1,15 @@
 """Detector datasets in the formats people use: YOLO folders and COCO JSON, in and out.
 
-Readers turn a dataset into :class:`LabelledImage` items (boxes in that image's pixels,
-detector class names); :func:`write_cache` stores them in the training-cache layout that
-``uavfuse detector train/evaluate`` read; :mod:`services.detector.format_writers` goes the
-other way (``uavfuse sim render --labels yolo|coco``).
+Readers give :class:`LabelledImage` items (boxes in the image's pixels, detector class names);
+:func:`write_cache` stores them in the training-cache layout ``uavfuse detector train/evaluate``
+read; :mod:`services.detector.format_writers` goes the other way (``sim render --labels``).
 
 * YOLO (Ultralytics layout): ``data.yaml`` with ``path`` (dataset root, relative to the yaml's
   folder; default that folder), ``train`` / ``val`` / ``test`` (a folder of images, a ``.txt``
   list of image paths, or a list of those) and ``names`` (list, or dict of index -> name).
   Labels sit at the image's path with its last ``images`` component replaced by ``labels``
-  and the suffix by ``.txt``: one ``cls cx cy w h`` row per box, normalised to 0-1 (a
-  polygon row ``cls x1 y1 x2 y2 ...`` is read as its bounding box). An image without a
-  label file is a background image (counted).
+  and the suffix by ``.txt``: one ``cls cx cy w h`` row per box, normalised to 0-1 (a polygon
+  row ``cls x1 y1 x2 y2 ...`` is read as its bounding box); no label file: a background image.
 * COCO: ``images`` (``id``, ``file_name``, ``width``, ``height``), ``annotations``
   (``image_id``, ``category_id``, ``bbox`` = [x, y, w, h] pixels, optional ``iscrowd``; crowd
   regions are counted and left out) and ``categories`` (``id``, ``name``).
@@ -50,7 +48,8 @@ from services.detector.mini_yaml import load_yaml
 
 __all__ = [
     "ALIASES", "DETECTOR_CLASSES", "EDGE_TOLERANCE_PX", "Dataset", "DatasetFormatError", "LabelledImage",
-    "UnknownClassError", "map_class_names", "read_coco", "read_dataset", "read_yolo", "write_cache",
+    "UnknownClassError", "import_dataset", "map_class_names", "read_coco", "read_dataset", "read_yolo",
+    "write_cache",
 ]
 
 DETECTOR_CLASSES: tuple[str, ...] = ("helicopter", "quadrotor", "bird", "airplane")
@@ -333,7 +332,7 @@ def read_coco(json_path: str | Path, images_dir: str | Path | None = None,
 
 
 def read_dataset(source: str | Path, split: str = "train", **kw) -> Dataset:
-    """:func:`read_coco` for a ``.json`` file, else :func:`read_yolo` (a yaml, or a folder with ``data.yaml``)."""
+    """:func:`read_coco` for a ``.json`` file (``split`` unused), else :func:`read_yolo` (a yaml, or its folder)."""
     p = Path(source)
     if p.suffix.lower() == ".json":
         return read_coco(p, **kw)
@@ -387,3 +386,14 @@ def write_cache(dataset: Dataset, out_dir: str | Path, size_wh_px: tuple[int, in
             "source": str(dataset.source), "frames": n, "counts": dict(counts)}
     (out / "meta.json").write_text(json.dumps(meta, indent=1))
     return meta
+
+
+def import_dataset(source: str | Path, out_dir: str | Path, split: str = "train",
+                   mapping: dict[str, str | None] | None = None, classes: Sequence[str] = DETECTOR_CLASSES,
+                   size_wh_px: tuple[int, int] | None = None) -> Path:
+    """:func:`read_dataset` then :func:`write_cache` into ``out_dir``; returns ``out_dir``.
+
+    ``source``: a COCO ``.json``, a YOLO ``data.yaml`` or the folder holding it (``split`` of it).
+    """
+    write_cache(read_dataset(source, split, mapping=mapping, classes=classes), out_dir, size_wh_px)
+    return Path(out_dir)

@@ -14,6 +14,7 @@ from services.detector.formats import (
     DatasetFormatError,
     LabelledImage,
     UnknownClassError,
+    import_dataset,
     map_class_names,
     read_coco,
     read_dataset,
@@ -179,6 +180,8 @@ def test_cache_pads_top_left_downscales_what_does_not_fit_and_scales_its_boxes(t
     np.testing.assert_allclose([lab["bbox_px"] for lab in recs[3]["labels"]], imgs[3].boxes_px * 0.5, atol=2e-3)
     np.testing.assert_allclose([lab["bbox_px"] for lab in recs[0]["labels"]], imgs[0].boxes_px, atol=2e-3)
     assert recs[0]["light"] == "day" and recs[0]["source"] == str(imgs[0].image_path)
+    again = import_dataset(tmp_path / "c.json", tmp_path / "cache2", size_wh_px=(128, 48))  # nothing downscaled
+    assert json.loads((again / "meta.json").read_text())["counts"].get("downscaled", 0) == 0
     assert {lab["cls"] for r in recs for lab in r["labels"]} <= set(CLASSES4)
     assert all(lab["detectable"] is True for r in recs for lab in r["labels"])
 
