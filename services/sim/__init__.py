@@ -3,7 +3,7 @@
 Subcommands::
 
     uavfuse sim play SCENARIO [--speed X] [--truth FILE]     publish every sensor's raw stream on Zenoh
-    uavfuse sim render SCENARIO --out DIR                    frames, labels, dwells and truth to disk
+    uavfuse sim render SCENARIO --out DIR [--labels yolo|coco]   frames, labels, dwells and truth to disk
     uavfuse sim run SCENARIO [--rooftops N] [--speed X] [--report DIR]   the whole system, supervised
     uavfuse sim paper [--report DIR]                         the paper's three scenarios -> Tables 1-3
 """
