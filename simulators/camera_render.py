@@ -1,8 +1,9 @@
 """Camera simulator: physics-based BGR frames of the sky with targets, and their labels.
 
 :func:`render_frame` draws what a rooftop camera sees: a sky gradient, clouds, sun glare and
-a building skyline (a static background cached per camera, weather and background seed),
-then every target as a simple 3D shape (fuselage ellipsoid, tail boom or arms, rotor blades
+a building skyline, optionally with ground scenery below the horizon (the static background of
+:mod:`simulators.backgrounds`, cached per camera, weather, background seed and scenery), then
+every target as a simple 3D shape (fuselage ellipsoid, tail boom or arms, rotor blades
 swept over the exposure time, flapping bird wings) projected with the SAME
 :class:`~common.camera_model.PinholeCamera` the agents and fusion use, so pixel positions are
 geometrically exact and pixel size follows size / range.
@@ -31,6 +32,7 @@ import cv2
 import numpy as np
 
 from common.camera_model import PinholeCamera
+from simulators.backgrounds import build_background
 from simulators.environment import Environment
 from simulators.targets import TargetState
 
@@ -50,7 +52,6 @@ READ_NOISE_E = 3.0  # read noise, electrons rms
 GAIN_MAX_DN_PER_E = 2.56  # analogue gain limit, DN per electron
 SKY_TARGET_DN = 200.0
 MAX_EXPOSURE_S = 1.0 / 30.0
-WINDOW_EMISSION_E = 40.0  # lit windows at night, electrons at the longest exposure
 _AA_SHIFT = 4  # fillPoly sub-pixel bits (1/16 px)
 
 
@@ -106,27 +107,6 @@ def _camera_key(camera: PinholeCamera) -> tuple:
             camera.image_size_px)
 
 
-def _pixel_dirs_enu(camera: PinholeCamera) -> np.ndarray:
-    """(H, W, 3) float32 unit ray directions in ENU for every pixel centre (no distortion)."""
-    w, h = camera.image_size_px
-    u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
-    Ki = np.linalg.inv(camera.K).astype(np.float32)
-    x = Ki[0, 0] * u + Ki[0, 1] * v + Ki[0, 2]
-    y = Ki[1, 1] * v + Ki[1, 2]
-    R = camera.R_enu_from_cam.astype(np.float32)
-    d = np.stack([R[0, 0] * x + R[0, 1] * y + R[0, 2], R[1, 0] * x + R[1, 1] * y + R[1, 2],
-                  R[2, 0] * x + R[2, 1] * y + R[2, 2]], axis=-1)
-    d /= np.linalg.norm(d, axis=-1, keepdims=True)
-    return d
-
-
-@dataclass(frozen=True)
-class _Background:
-    radiance: np.ndarray  # (H, W, 3) float32, relative to the clear-sky zenith
-    emission_e: np.ndarray  # (H, W, 1) float32, lit windows at the longest exposure, electrons
-    airlight: np.ndarray  # (H, W, 3) float32, sky radiance without buildings (the airlight of each line of sight)
-
-
 _BG_CACHE: OrderedDict = OrderedDict()
 _DN_CACHE: OrderedDict = OrderedDict()
 _NOISE_BANK: dict = {}
@@ -143,72 +123,10 @@ def _lru_get(cache: OrderedDict, key, build, size: int = 6):
     return val
 
 
-def _build_background(camera: PinholeCamera, weather: str, seed: int) -> _Background:
-    rng = np.random.default_rng(seed)
-    w, h = camera.image_size_px
-    d = _pixel_dirs_enu(camera)
-    el = np.arcsin(np.clip(d[..., 2], -1, 1))
-    az = np.arctan2(d[..., 0], d[..., 1])
-    # sky: blue zenith to pale horizon (BGR); greyer in haze and rain
-    zen = np.array([0.95, 0.62, 0.38], np.float32)
-    hor = np.array([0.92, 0.88, 0.84], np.float32)
-    grey = {"clear": 0.0, "haze": 0.7, "rain": 0.9}[weather]
-    dim = {"clear": 1.0, "haze": 0.95, "rain": 0.7}[weather]
-    zen = (1 - grey) * zen + grey * np.float32(0.85)
-    hor = (1 - grey) * hor + grey * np.float32(0.88)
-    s = np.clip(np.sin(np.maximum(el, 0.0)), 0, 1)[..., None] ** 0.6
-    rad = (hor + (zen - hor) * s) * np.float32(dim)
-    # clouds: two octaves of smooth noise in image space, thresholded by a drawn cover
-    cover = float(rng.uniform(0.0, 0.7)) if weather == "clear" else float(rng.uniform(0.5, 1.0))
-    n = np.zeros((h, w), np.float32)
-    for cells, amp in ((6, 1.0), (18, 0.45)):
-        small = rng.random((cells * h // w + 2, cells + 2)).astype(np.float32)
-        n += amp * cv2.resize(small, (w, h), interpolation=cv2.INTER_CUBIC)
-    n /= 1.45
-    cloud = np.clip((n - (1.0 - cover)) * 4.0, 0, 1)[..., None]
-    cloud_rad = np.float32(0.95 * dim) - np.float32(0.25) * cloud
-    rad = rad * (1 - cloud * 0.9) + cloud_rad * cloud * 0.9
-    # sun glare (not through rain)
-    if weather != "rain":
-        sun_az, sun_el = rng.uniform(-np.pi, np.pi), rng.uniform(np.radians(8), np.radians(55))
-        sun = np.array([np.sin(sun_az) * np.cos(sun_el), np.cos(sun_az) * np.cos(sun_el), np.sin(sun_el)],
-                       np.float32)
-        ang = np.arccos(np.clip(d @ sun, -1, 1))
-        glare = 1.6 * np.exp(-ang / 0.03) + 0.35 * np.exp(-ang / 0.25)
-        rad = rad + (glare * (1.0 if weather == "clear" else 0.5))[..., None].astype(np.float32) * np.float32(
-            [0.85, 0.95, 1.0])
-    # skyline: buildings as azimuth intervals with a top elevation and a distance
-    nb = 720
-    top_el = np.full(nb, np.radians(-2.0), np.float32)
-    shade = np.zeros(nb, np.float32)
-    dist = np.full(nb, 2000.0, np.float32)
-    i = 0
-    while i < nb:
-        width = int(rng.integers(4, 30))
-        top_el[i:i + width] = np.radians(rng.uniform(-1.0, 1.0) + rng.exponential(2.5))
-        shade[i:i + width] = rng.uniform(0.12, 0.45)
-        dist[i:i + width] = rng.uniform(300, 3000)
-        i += width
-    ib = ((az + np.pi) / (2 * np.pi) * nb).astype(np.int32) % nb
-    building = el < top_el[ib]
-    t = np.exp(-3.912 * dist[ib] / {"clear": 20000.0, "haze": 1500.0, "rain": 3000.0}[weather])
-    bshade = shade[ib] * dim
-    # windows: a floor/column grid on each facade
-    windows = (np.sin(el * 900.0) > 0.3) & (np.sin(az * 1400.0) > 0.2) & (el < top_el[ib] - 0.004)
-    brad = (bshade * (1 + 0.25 * windows))[..., None] * np.float32([1.0, 0.97, 0.93])
-    airlight = hor * np.float32(dim)
-    brad = brad * t[..., None] + airlight * (1 - t[..., None])
-    sky = rad.astype(np.float32)
-    rad = np.where(building[..., None], brad, rad).astype(np.float32)
-    lit = windows & building & (rng.random(nb)[ib] < 0.5)
-    emission = (lit * WINDOW_EMISSION_E * t).astype(np.float32)[..., None]
-    return _Background(np.ascontiguousarray(rad), emission, np.ascontiguousarray(sky))
-
-
-def _background_dn(camera: PinholeCamera, env: Environment, seed: int):
+def _background_dn(camera: PinholeCamera, env: Environment, seed: int, scenery: bool = False):
     """Cached noise-free background in DN and its noise sigma, both (H, W, 3) float32."""
-    bg = _lru_get(_BG_CACHE, (_camera_key(camera), env.weather, seed),
-                  lambda: _build_background(camera, env.weather, seed))
+    bg = _lru_get(_BG_CACHE, (_camera_key(camera), env.weather, seed, scenery),
+                  lambda: build_background(camera, env.weather, seed, scenery))
 
     def build():
         sky_e, gain, exp_s = exposure(env)
@@ -217,7 +135,7 @@ def _background_dn(camera: PinholeCamera, env: Environment, seed: int):
         sigma = np.sqrt(e + np.float32(READ_NOISE_E ** 2)) * np.float32(gain)
         return dn.astype(np.float32), sigma.astype(np.float32)
 
-    dn, sigma = _lru_get(_DN_CACHE, (_camera_key(camera), env, seed), build)
+    dn, sigma = _lru_get(_DN_CACHE, (_camera_key(camera), env, seed, scenery), build)
     return bg, dn, sigma
 
 
@@ -376,7 +294,8 @@ def _draw_target(camera, state, t_s, env, exposure_s, bg, dn, sigma, gain, sky_e
 
 # ----------------------------------------------------------------------------- frame
 def render_frame(camera: PinholeCamera, states: list[TargetState], env: Environment, t_s: float,
-                 rng: np.random.Generator, background: int | None = None) -> tuple[np.ndarray, list[Label]]:
+                 rng: np.random.Generator, background: int | None = None,
+                 scenery: bool = False) -> tuple[np.ndarray, list[Label]]:
     """Render one camera frame.
 
     Parameters
@@ -389,6 +308,8 @@ def render_frame(camera: PinholeCamera, states: list[TargetState], env: Environm
         Noise and rain are drawn before any target, so the same seed with and without a
         target gives the same noise (useful to isolate a target).
     background : background variant seed (clouds, sun, skyline); None is variant 0.
+    scenery : draw ground, fields, treelines and low buildings below the horizon
+        (:mod:`simulators.scenery`); off by default, which keeps every frame as it was.
 
     Returns
     -------
@@ -397,7 +318,7 @@ def render_frame(camera: PinholeCamera, states: list[TargetState], env: Environm
         mostly inside the image), in the order of ``states``.
     """
     w, h = camera.image_size_px
-    bg, dn, sigma = _background_dn(camera, env, 0 if background is None else int(background))
+    bg, dn, sigma = _background_dn(camera, env, 0 if background is None else int(background), bool(scenery))
     sky_e, gain, exposure_s = exposure(env)
     bank = _noise_bank(h, w)
     oy, ox = int(rng.integers(0, bank.shape[0] - h + 1)), int(rng.integers(0, bank.shape[1] - w + 1))

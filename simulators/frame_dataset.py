@@ -13,7 +13,9 @@ target, so detection weakens in poor light as the physics says.
 
 Layout of a dataset directory:
 
-* ``meta.json``: seed, frame count, source size, stored scale, generator version;
+* ``meta.json``: seed, frame count, source size, stored scale, generator version, and
+  ``"scenery": true`` when the frames show ground scenery below the horizon (``scenery=True``:
+  fields, treelines, buildings; :mod:`simulators.scenery`), absent otherwise;
 * ``labels.json``: one record per frame: ``lux``, ``weather``, ``light`` (day/dusk/night),
   ``labels`` (list of Label dicts, boxes in SOURCE pixels, plus ``detectable``);
 * ``frames.npy`` (``store="array"``): (N, h, w, 3) uint8 BGR at ``scale`` of the source;
@@ -103,7 +105,8 @@ def _record(env: Environment, labels) -> dict:
 
 
 def _render_span(out: Path, k0: int, k1: int, rng: np.random.Generator, store: str, image_size_px,
-                 frames_per_camera: int, n_total: int, progress=None, t0: float = 0.0) -> list[dict]:
+                 frames_per_camera: int, n_total: int, progress=None, t0: float = 0.0,
+                 scenery: bool = False) -> list[dict]:
     """Render frames ``k0..k1-1`` from one random stream into ``out``; returns their label records."""
     arr = np.load(out / "frames.npy.tmp", mmap_mode="r+") if store == "array" else None
     sw_sh = (arr.shape[2], arr.shape[1]) if arr is not None else None  # the stored (w, h)
@@ -116,7 +119,7 @@ def _render_span(out: Path, k0: int, k1: int, rng: np.random.Generator, store: s
         env = random_environment(rng)
         t_s = float(rng.uniform(0, 100))
         states = random_targets(camera, rng, t_s)
-        bgr, labels = render_frame(camera, states, env, t_s, rng, background=bg_seed)
+        bgr, labels = render_frame(camera, states, env, t_s, rng, background=bg_seed, scenery=scenery)
         _, jpg = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
         if arr is not None:
             arr[k] = cv2.resize(cv2.imdecode(jpg, cv2.IMREAD_COLOR), sw_sh, interpolation=cv2.INTER_AREA)
@@ -132,14 +135,14 @@ def _render_span(out: Path, k0: int, k1: int, rng: np.random.Generator, store: s
 
 
 def _render_chunk(args) -> list[dict]:
-    out, k0, k1, seed, chunk, store, size, fpc, n = args
+    out, k0, k1, seed, chunk, store, size, fpc, n, scenery = args
     rng = np.random.default_rng([seed, chunk])
-    return _render_span(Path(out), k0, k1, rng, store, size, fpc, n)
+    return _render_span(Path(out), k0, k1, rng, store, size, fpc, n, scenery=scenery)
 
 
 def build_dataset(out_dir: str | Path, n_frames: int, seed: int, store: str = "array", scale: float = 0.5,
                   image_size_px=(1280, 720), frames_per_camera: int = 3, progress=None,
-                  chunk_frames: int | None = None, workers: int = 1) -> Path:
+                  chunk_frames: int | None = None, workers: int = 1, scenery: bool = False) -> Path:
     """Render ``n_frames`` random scenes into ``out_dir`` (see the module docstring).
 
     ``store="array"`` keeps frames resized by ``scale`` in one ``frames.npy`` (training);
@@ -149,6 +152,11 @@ def build_dataset(out_dir: str | Path, n_frames: int, seed: int, store: str = "a
     (generator version 1; the held-out sets are built this way). With an integer, frames are
     rendered in independent chunks of that many frames, chunk ``c`` seeded by ``(seed, c)``
     (version 2), by ``workers`` processes; the frames do not depend on ``workers``.
+
+    ``scenery=True`` draws ground, fields, treelines and buildings below the horizon (the
+    false-positive sources of real rooftop cameras); the random scenes are the same draws, so
+    the boxes match the dataset without it (the CNR, measured against what lies behind each
+    target, does not). Off (the default) renders exactly as before.
     """
     if chunk_frames is not None and (chunk_frames < 1 or chunk_frames % frames_per_camera):
         raise ValueError(f"chunk_frames must be a positive multiple of frames_per_camera, got {chunk_frames}")
@@ -164,10 +172,11 @@ def build_dataset(out_dir: str | Path, n_frames: int, seed: int, store: str = "a
     t0 = time.monotonic()
     if chunk_frames is None:
         records = _render_span(out, 0, n_frames, np.random.default_rng(seed), store, image_size_px,
-                               frames_per_camera, n_frames, progress, t0)
+                               frames_per_camera, n_frames, progress, t0, scenery)
     else:
         jobs = [(str(out), k0, min(k0 + chunk_frames, n_frames), seed, c, store, tuple(image_size_px),
-                 frames_per_camera, n_frames) for c, k0 in enumerate(range(0, n_frames, chunk_frames))]
+                 frames_per_camera, n_frames, scenery)
+                for c, k0 in enumerate(range(0, n_frames, chunk_frames))]
         records = []
         with (ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) if workers > 1
               else contextlib.nullcontext()) as pool:
@@ -184,6 +193,8 @@ def build_dataset(out_dir: str | Path, n_frames: int, seed: int, store: str = "a
             "min_cnr": MIN_CNR, "min_height_px": MIN_HEIGHT_PX, "version": 1}
     if chunk_frames is not None:
         meta.update(version=2, chunk_frames=chunk_frames)
+    if scenery:
+        meta["scenery"] = True
     (out / "meta.json").write_text(json.dumps(meta))
     return out
 

@@ -138,7 +138,8 @@ class Player:
         """(H, W, 3) uint8 BGR frame and its labels for a camera tick."""
         from simulators.camera_render import render_frame
 
-        return render_frame(self.cameras[tick.sensor_id], states, self.env, tick.t_s, self.rng(tick))
+        return render_frame(self.cameras[tick.sensor_id], states, self.env, tick.t_s, self.rng(tick),
+                            scenery=self.scenario.scenery)
 
     def synth_radar(self, tick: SensorTick, states) -> np.ndarray:
         """Complex beat samples (rx, chirps, samples per chirp) for a radar tick."""

@@ -17,6 +17,7 @@ Format::
     seed = 1
     light = "day"                      # "day" | "dusk" | "night" or a level in lux
     weather = "clear"                  # "clear" | "haze" | "rain"
+    scenery = false                    # optional: ground, fields, trees, buildings below the horizon
     description = "..."
     camera_fps = 2.0                   # optional: play cameras / radars slower than the site
     radar_dwell_rate_hz = 1.0          #   config says (to fit a CPU budget)
@@ -219,6 +220,8 @@ class ScenarioInfo(_Strict):
     light: Literal["day", "dusk", "night"] | Annotated[float, Field(gt=0, le=200_000)] = Field(
         "day", description="named light condition or illuminance in lux")
     weather: Literal["clear", "haze", "rain"] = "clear"
+    scenery: bool = Field(False, description="cameras also see ground scenery below the horizon "
+                          "(fields, treelines, buildings: simulators.scenery)")
     description: str = ""
     camera_fps: float | None = Field(None, gt=0, le=240, description="play every camera at this rate "
                                      "instead of its configured fps (CPU budget), frames per second")
@@ -291,6 +294,10 @@ class Scenario:
     @property
     def weather(self) -> str:
         return self.spec.scenario.weather
+
+    @property
+    def scenery(self) -> bool:
+        return self.spec.scenario.scenery
 
     @property
     def light_lux(self) -> float:
