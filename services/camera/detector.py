@@ -24,7 +24,10 @@ pixel): a frame whose letterbox to the nominal ``size_hw`` would scale it furthe
 1920x1080 frame into 640x384 is 1/3) runs at ``source_scale`` instead, padded up to a
 multiple of 32 (1920x1080 at 0.5: 960x544) and bounded by ``MAX_INPUT_HW``, with an
 onnxruntime session specialised to that size (free dimensions fixed, so it optimises as a static graph). Frames that fit the
-nominal size (1280x720 at 0.5 into 640x384) take the nominal path unchanged. Models with a
+nominal size (1280x720 at 0.5 into 640x384) take the nominal path unchanged. A card with
+``input.fit: pad32`` instead runs every frame at the largest scale up to 1 that fits
+``size_hw`` (never below ``source_scale``), padded to multiples of 32: with ``size_hw``
+512 x 640 a 640x512 frame runs at 1 (640x512), 1280x720 at 0.5 (640x384). Models with a
 fixed input (foreign exports) always use the card's ``size_hw``.
 
 Scores: ``score = objectness * max class probability``; ``class_probs`` are the class
@@ -190,6 +193,7 @@ class OnnxDetector:
         scale = inp.get("source_scale") if inp.get("dynamic_hw", False) else None
         self.source_scale = float(scale) if (scale and free_hw) else None
         self.max_size_hw = tuple(int(v) for v in inp.get("max_size_hw", MAX_INPUT_HW))
+        self.fit_pad32 = self.source_scale is not None and inp.get("fit") == "pad32"
 
     def _new_session(self, size_hw: tuple[int, int] | None = None):
         import onnxruntime as ort
@@ -211,6 +215,10 @@ class OnnxDetector:
             return self.size_hw
         h, w = int(frame_hw[0]), int(frame_hw[1])
         H0, W0 = self.size_hw
+        if self.fit_pad32:  # the largest scale <= 1 that fits size_hw, never below source_scale, sides % 32
+            s = max(min(W0 / w, H0 / h, 1.0), self.source_scale)
+            H, W = -(-round(h * s) // 32) * 32, -(-round(w * s) // 32) * 32
+            return min(H, self.max_size_hw[0]), min(W, self.max_size_hw[1])
         if min(W0 / w, H0 / h) >= self.source_scale:
             return self.size_hw
         H = -(-round(h * self.source_scale) // 32) * 32

@@ -42,6 +42,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     t.add_argument("--threads", type=int, default=2)
     t.add_argument("--max-minutes", type=float, default=55.0,
                    help="wall-time limit, 0 for none (the lr schedule follows it)")
+    t.add_argument("--real", default=None, metavar="DIR",
+                   help="labelled real videos (drone-videos layout: NAME.mp4 + NAME.json per video); the training "
+                        "videos of --split are read, every --real-every-th frame")
+    t.add_argument("--split", default=None, help="whole-video split JSON (default: services/detector/splits/)")
+    t.add_argument("--real-every", type=int, default=6)
+    t.add_argument("--data", action="append", default=[], metavar="CACHE",
+                   help="another training cache (see 'detector import'); repeatable")
+    t.add_argument("--init", default=None, metavar="ONNX",
+                   help="fine-tune: start from this exported model (same backbone), keeping its anchors")
     t.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint")
     t.add_argument("--no-eval", action="store_true", help="skip the held-out evaluation")
     e = sub.add_parser("export", help="export a checkpoint to ONNX with its model card")
@@ -66,6 +75,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     v.add_argument("--frames", type=int, default=600)
     v.add_argument("--seed", type=int, default=1001)
     v.add_argument("--threads", type=int, default=2)
+    v.add_argument("--real", default=None, metavar="DIR",
+                   help="evaluate on labelled real videos (drone-videos layout) instead of rendered frames")
+    v.add_argument("--split", default=None, help="whole-video split JSON (default: services/detector/splits/)")
+    v.add_argument("--part", default="val", choices=["val", "tune", "train"], help="which videos of the split")
+    v.add_argument("--every", type=int, default=5, help="every k-th frame of each real video")
+    v.add_argument("--score", type=float, default=None, help="score threshold (default: the card's)")
     v.add_argument("--json", default=None, help="write the metrics here")
     v.add_argument("--update-card", action="store_true", help="store the metrics in the model card")
 
@@ -88,7 +103,11 @@ def _train(args) -> int:
 
     cfg = TrainConfig(out_dir=args.out, train_frames=args.frames, train_seed=args.seed, eval_frames=args.eval_frames,
                       eval_seed=args.seed + 1000, backbone=args.backbone, epochs=args.epochs, batch=args.batch,
-                      crop_px=args.crop, lr=args.lr, threads=args.threads, max_minutes=args.max_minutes)
+                      crop_px=args.crop, lr=args.lr, threads=args.threads, max_minutes=args.max_minutes,
+                      real_root=args.real or "", real_every=args.real_every, extra_data=tuple(args.data),
+                      init_onnx=args.init or "")
+    if args.split:
+        cfg.real_split = args.split
     if args.backbone == "darknet53":
         cfg.widths = ()
     ckpt = train(cfg, resume=not args.fresh)
@@ -122,6 +141,8 @@ def _export(args) -> int:
 def _evaluate(args) -> int:
     from services.detector.evaluate import evaluate_onnx, heldout_dir, update_card
 
+    if args.real:
+        return _evaluate_real(args)
     data = Path(args.data) if args.data else heldout_dir(args.out_dir, args.frames, args.seed)
     metrics = evaluate_onnx(args.model, data, threads=args.threads)
     if args.json:
@@ -129,4 +150,30 @@ def _evaluate(args) -> int:
     if args.update_card:
         update_card(args.model, metrics)
     print(json.dumps(metrics["summary"], indent=1))
+    return OK
+
+
+def _evaluate_real(args) -> int:
+    from services.camera.detector import OnnxDetector
+    from services.detector.evaluate import update_card
+    from services.detector.real_eval import collect_videos, real_metrics
+    from services.detector.real_video import SPLIT_PATH, load_split
+
+    split_path = Path(args.split) if args.split else SPLIT_PATH
+    root = Path(args.real)
+    if not root.is_dir():
+        raise FileNotFoundError(f"no real-video folder at {root}")
+    names = load_split(split_path)[args.part]
+    det = OnnxDetector(args.model, threads=args.threads)
+    thr = det.score_threshold if args.score is None else float(args.score)
+    frames, timing = collect_videos(det, root, names, every=args.every, progress=log.info)
+    metrics = {"model": Path(args.model).name, "split": str(split_path), "part": args.part, "every": args.every,
+               **real_metrics(frames, list(det.classes), thr), "timing": timing}
+    if args.json:
+        Path(args.json).write_text(json.dumps(metrics, indent=1))
+    if args.update_card:
+        key = f"real_{args.part}_" + ("int8" if "int8" in Path(args.model).name else "fp32")
+        update_card(args.model, metrics, key)
+    print(json.dumps({k: metrics[k] for k in ("agnostic_ap50", "agnostic_ap50_centre", "per_class_ap50_ge16",
+                                              "at_threshold")}, indent=1))
     return OK

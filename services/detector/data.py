@@ -1,6 +1,8 @@
-"""Training samples for the detector: augmented crops from a rendered dataset, and anchors.
+"""Training samples for the detector: augmented crops from rendered and real datasets, and anchors.
 
-Frames are stored at the detector's working scale (see :mod:`simulators.frame_dataset`);
+Frames are stored at the detector's working scale (see :mod:`simulators.frame_dataset`;
+real video caches, :mod:`services.detector.real_video`, at their source size); several
+datasets of different frame sizes train together (:class:`FrameStore`);
 the network is fully convolutional, so it trains on ``crop_px`` square crops (most centred
 near a target, some centred on mined hard negatives (background the model took for a
 target, see :mod:`services.detector.hard_negatives`), the rest anywhere: sky, skyline, empty
@@ -17,10 +19,30 @@ import cv2
 import numpy as np
 import torch
 
-from common.messages import CLASSES
+from services.detector.classes import DETECTOR_CLASSES
 from simulators.frame_dataset import load_labels
 
-__all__ = ["CropDataset", "collate", "kmeans_anchors"]
+__all__ = ["CropDataset", "FrameStore", "collate", "kmeans_anchors"]
+
+
+class FrameStore:
+    """Frames of several dataset directories behind one index (``store[k]``: (h, w, 3) uint8 BGR).
+
+    Each directory's ``frames.npy`` is memory-mapped; ``source_of[k]`` says which directory
+    frame ``k`` comes from (frame sizes may differ between directories).
+    """
+
+    def __init__(self, arrays: list[np.ndarray]):
+        self.arrays = arrays
+        self.offsets = np.cumsum([0] + [len(a) for a in arrays])
+        self.source_of = np.repeat(np.arange(len(arrays)), [len(a) for a in arrays])
+
+    def __len__(self) -> int:
+        return int(self.offsets[-1])
+
+    def __getitem__(self, k: int) -> np.ndarray:
+        s = int(self.source_of[k])
+        return self.arrays[s][int(k - self.offsets[s])]
 
 
 class CropDataset(torch.utils.data.Dataset):
@@ -32,12 +54,21 @@ class CropDataset(torch.utils.data.Dataset):
     and anywhere otherwise.
     """
 
-    def __init__(self, data_dir: str | Path, crop_px: int = 256, crops_per_frame: int = 2, seed: int = 0,
+    def __init__(self, data_dir: str | Path | list, crop_px: int = 256, crops_per_frame: int = 2, seed: int = 0,
                  scale_jitter=(0.7, 1.4), augment: bool = True, target_fraction: float = 0.7,
-                 hard_fraction: float = 0.0):
-        self.meta, self.records = load_labels(data_dir)
-        self.frames = np.load(Path(data_dir) / "frames.npy", mmap_mode="r")
-        self.scale = float(self.meta["scale"])
+                 hard_fraction: float = 0.0, classes: tuple[str, ...] = DETECTOR_CLASSES):
+        dirs = list(data_dir) if isinstance(data_dir, (list, tuple)) else [data_dir]
+        self.records, arrays, scales = [], [], []
+        for d in dirs:
+            meta, recs = load_labels(d)
+            arrays.append(np.load(Path(d) / "frames.npy", mmap_mode="r"))
+            if len(arrays[-1]) != len(recs):
+                raise ValueError(f"{d}: {len(arrays[-1])} frames but {len(recs)} label records")
+            self.records += recs
+            scales += [float(meta["scale"])] * len(recs)
+        self.meta = {"sources": [str(d) for d in dirs]}
+        self.frames = FrameStore(arrays)
+        self.classes = tuple(classes)
         self.crop = crop_px
         self.cpf = crops_per_frame
         self.rng = np.random.default_rng(seed)
@@ -47,8 +78,8 @@ class CropDataset(torch.utils.data.Dataset):
         self.hard_fraction = float(hard_fraction)
         self.hard_negatives = np.zeros((0, 5))
         self.boxes = []
-        for rec in self.records:
-            b = [(CLASSES.index(lab["cls"]), *(np.asarray(lab["bbox_px"]) * self.scale), lab["detectable"])
+        for rec, scale in zip(self.records, scales):
+            b = [(self.classes.index(lab["cls"]), *(np.asarray(lab["bbox_px"]) * scale), lab["detectable"])
                  for lab in rec["labels"]]
             self.boxes.append(np.array(b, np.float32).reshape(-1, 6))
 

@@ -22,7 +22,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from common.messages import CLASSES
+from services.detector.classes import DETECTOR_CLASSES
 
 __all__ = [
     "SIZE_BINS_PX",
@@ -111,18 +111,18 @@ def average_precision(frames: list[dict], cls_id: int, iou_thr: float, size=(0, 
     return float(np.mean(np.where(idx < len(prec), prec[np.minimum(idx, len(prec) - 1)], 0.0)))
 
 
-def _map(frames, iou_thrs, size, detectable_only=False) -> float | None:
+def _map_all(frames, iou_thrs, size, detectable_only=False, n_classes: int = len(DETECTOR_CLASSES)) -> float | None:
     vals = []
     for t in iou_thrs:
-        aps = [average_precision(frames, c, t, size, detectable_only) for c in range(len(CLASSES))]
+        aps = [average_precision(frames, c, t, size, detectable_only) for c in range(n_classes)]
         aps = [a for a in aps if a is not None]
         if aps:
             vals.append(np.mean(aps))
     return round(float(np.mean(vals)), 4) if vals else None
 
 
-def _confusion(frames, score_thr: float) -> dict:
-    labels = list(CLASSES)
+def _confusion(frames, score_thr: float, classes=DETECTOR_CLASSES) -> dict:
+    labels = list(classes)
     m = np.zeros((len(labels) + 1, len(labels) + 1), int)  # rows gt (+background), cols pred (+missed)
     for f in frames:
         keep = f["det_scores"] >= score_thr
@@ -163,7 +163,7 @@ def collect(detector, data_dir: str | Path, score_threshold: float = 0.01, limit
         frames.append({
             "light": rec["light"],
             "gt_boxes": np.array([lab["bbox_px"] for lab in labs], float).reshape(-1, 4),
-            "gt_cls": np.array([CLASSES.index(lab["cls"]) for lab in labs], int),
+            "gt_cls": np.array([list(detector.classes).index(lab["cls"]) for lab in labs], int),
             "gt_detectable": np.array([lab["detectable"] for lab in labs], bool),
             "det_boxes": det.boxes_px, "det_scores": det.scores, "det_cls": det.class_ids})
     timing = {"infer_ms_median": round(1e3 * float(np.median(t_infer)), 2),
@@ -171,8 +171,13 @@ def collect(detector, data_dir: str | Path, score_threshold: float = 0.01, limit
     return frames, recs, timing
 
 
-def metrics_from(frames: list[dict], score_thr: float = 0.25) -> dict:
-    """All held-out metrics from collected frames."""
+def metrics_from(frames: list[dict], score_thr: float = 0.25, classes=DETECTOR_CLASSES) -> dict:
+    """All held-out metrics from collected frames (class ids index ``classes``)."""
+    n = len(classes)
+
+    def _map(frames, iou_thrs, size, detectable_only=False):
+        return _map_all(frames, iou_thrs, size, detectable_only, n)
+
     out = {"by_size": {}, "by_light": {}, "by_light_size": {}}
     for name, size in SIZE_BINS_PX.items():
         out["by_size"][name] = {"ap50": _map(frames, [0.5], size), "ap50_95": _map(frames, IOU_THRESHOLDS, size),
@@ -188,10 +193,10 @@ def metrics_from(frames: list[dict], score_thr: float = 0.25) -> dict:
                                   "n_detectable": int(sum(f["gt_detectable"].sum() for f in sub))}
         out["by_light_size"][light] = {name: _map(sub, [0.5], SIZE_BINS_PX[name]) for name in ("lt8", "8to16", "ge16")}
     day = [f for f in frames if f["light"] == "day"]
-    out["confusion_all"] = _confusion(frames, score_thr)
+    out["confusion_all"] = _confusion(frames, score_thr, classes)
     out["confusion_day_ge16"] = _confusion(
         [{**f, "gt_boxes": f["gt_boxes"][m], "gt_cls": f["gt_cls"][m]} for f in day
-         for m in [(f["gt_boxes"][:, 3] - f["gt_boxes"][:, 1]) >= 16]], score_thr)
+         for m in [(f["gt_boxes"][:, 3] - f["gt_boxes"][:, 1]) >= 16]], score_thr, classes)
     out["summary"] = {"ap50_day_ge16px": _map(day, [0.5], SIZE_BINS_PX["ge16"]),
                       "ap50_95_day_ge16px": _map(day, IOU_THRESHOLDS, SIZE_BINS_PX["ge16"]),
                       "ap50_all": out["by_size"]["all"]["ap50"], "ap50_95_all": out["by_size"]["all"]["ap50_95"],
@@ -205,7 +210,7 @@ def evaluate_onnx(model_path: str | Path, data_dir: str | Path, threads: int = 2
 
     det = OnnxDetector(model_path, threads=threads)
     frames, _, timing = collect(det, data_dir, limit=limit)
-    m = metrics_from(frames, det.score_threshold)
+    m = metrics_from(frames, det.score_threshold, tuple(det.classes))
     meta = json.loads((Path(data_dir) / "meta.json").read_text())
     m["heldout"] = {"dir": str(data_dir), "seed": meta["seed"], "frames": len(frames)}
     m["timing"] = timing

@@ -19,7 +19,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from common.messages import CLASSES
 from services.detector.model import STRIDES
 from services.detector.train import load_checkpoint
 
@@ -30,6 +29,7 @@ OPSET = 17
 
 def build_card(ck: dict, onnx_name: str, input_hw=None) -> dict:
     cfg = ck["config"]
+    classes = list(cfg.get("classes") or ("helicopter", "quadrotor", "bird"))
     H, W = input_hw or cfg["input_size_hw"]
     return {
         "format": "uavfuse-yolov3-card/1",
@@ -37,13 +37,13 @@ def build_card(ck: dict, onnx_name: str, input_hw=None) -> dict:
         "architecture": f"YOLOv3 ({cfg['backbone']} backbone), heads at strides {list(STRIDES)}",
         "backbone": cfg["backbone"],
         "widths": list(cfg.get("widths") or []),
-        "classes": list(CLASSES),
+        "classes": classes,
         "input": {"name": "images", "shape": [1, 3, H, W], "size_hw": [H, W], "dtype": "float32", "layout": "NCHW",
                   "color": "RGB", "range": [0.0, 1.0], "letterbox": "centred", "pad_value": 114,
                   "source_scale_note": "a 1280x720 frame is letterboxed at scale 0.5 (the training scale)"},
         "outputs": {"layout": "raw_heads", "names": ["head_s8", "head_s16", "head_s32"], "strides": list(STRIDES),
                     "anchors_per_scale": 3, "anchors_px": ck["anchors"],
-                    "per_anchor": ["tx", "ty", "tw", "th", "objectness_logit"] + [f"logit_{c}" for c in CLASSES]},
+                    "per_anchor": ["tx", "ty", "tw", "th", "objectness_logit"] + [f"logit_{c}" for c in classes]},
         "thresholds": {"score": 0.25, "nms_iou": 0.45},
         "training": {"train_frames": cfg["train_frames"], "train_seed": cfg["train_seed"],
                      "heldout_frames": cfg["eval_frames"], "heldout_seed": cfg["eval_seed"],
@@ -54,6 +54,9 @@ def build_card(ck: dict, onnx_name: str, input_hw=None) -> dict:
                      "data_scale": cfg["data_scale"], "labels": "targets with contrast-to-noise >= 1 and >= 3 px "
                      "tall are positives; fainter drawn targets are ignore regions",
                      "weights": "ema" if ck.get("ema") is not None else "last", "run_dir": cfg["out_dir"],
+                     "data_dirs": ck.get("data_dirs") or [], "real_root": cfg.get("real_root") or "",
+                     "real_split": cfg.get("real_split") or "", "real_every": cfg.get("real_every"),
+                     "init_onnx": cfg.get("init_onnx") or "", "classes": classes,
                      "recipe": {k: cfg[k] for k in ("lr", "weight_decay", "warmup_steps", "max_minutes", "ema_decay",
                                                     "target_fraction", "hard_fraction", "mine_at", "mine_frames")
                                 if k in cfg}},
@@ -92,9 +95,10 @@ def export_onnx(checkpoint: str | Path, out_path: str | Path, metrics: dict | No
     card = build_card(ck, out.name, (H, W))
     if dynamic_hw:
         card["input"].update({"dynamic_hw": True, "source_scale": float(ck["config"]["data_scale"]),
-                              "source_scale_note": "frames that letterbox to size_hw at or above source_scale use "
-                              "size_hw (1280x720 at 0.5); larger ones run at source_scale, padded to multiples "
-                              "of 32 (1920x1080: 960x544)"})
+                              "fit": "pad32",
+                              "source_scale_note": "a frame runs at the largest scale <= 1 that fits size_hw, but "
+                              "never below source_scale, padded to multiples of 32 (640x512: 640x512 at 1; "
+                              "1280x720: 640x384 at 0.5; 1920x1080: 960x544 at 0.5)"})
     if notes:
         card["training"]["notes"] = notes
     if metrics:
@@ -108,14 +112,17 @@ def _calibration_frames(card: dict, n_frames: int, data_dir: str | Path | None) 
 
     H, W = card["input"]["size_hw"]
     t = card["training"]
-    run_dir = Path(t.get("run_dir") or "runs/detector")  # the training run's own dataset cache
-    d = Path(data_dir) if data_dir else run_dir / "data" / f"train_seed{t['train_seed']}_n{t['train_frames']}"
-    frames = np.load(d / "frames.npy", mmap_mode="r")
-    idx = np.random.default_rng(7).choice(len(frames), min(n_frames, len(frames)), replace=False)
+    run_dir = Path(t.get("run_dir") or "runs/detector")  # the training run's own dataset caches
+    dirs = [Path(data_dir)] if data_dir else [Path(d) for d in t.get("data_dirs") or
+                                              [run_dir / "data" / f"train_seed{t['train_seed']}_n{t['train_frames']}"]]
     out = []
-    for k in np.sort(idx):
-        img, _, _ = letterbox(np.ascontiguousarray(frames[k]), (H, W))
-        out.append(img[..., ::-1].transpose(2, 0, 1).astype(np.float32) / 255.0)
+    for j, d in enumerate(dirs):  # an equal share from each training cache
+        frames = np.load(d / "frames.npy", mmap_mode="r")
+        n = n_frames // len(dirs) + (1 if j < n_frames % len(dirs) else 0)
+        idx = np.random.default_rng(7).choice(len(frames), min(n, len(frames)), replace=False)
+        for k in np.sort(idx):
+            img, _, _ = letterbox(np.ascontiguousarray(frames[k]), (H, W))
+            out.append(img[..., ::-1].transpose(2, 0, 1).astype(np.float32) / 255.0)
     return np.stack(out)
 
 

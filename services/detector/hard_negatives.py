@@ -20,11 +20,13 @@ from services.detector.loss import box_iou
 __all__ = ["mine_hard_negatives"]
 
 
-def _pad_to_32(frame_bgr: np.ndarray, pad_value: int = 114) -> np.ndarray:
-    h, w = frame_bgr.shape[:2]
-    H, W = -(-h // 32) * 32, -(-w // 32) * 32
-    out = np.full((H, W, 3), pad_value, np.uint8)
-    out[:h, :w] = frame_bgr
+def _pad_batch(frames_bgr: list[np.ndarray], pad_value: int = 114) -> np.ndarray:
+    """Frames (of any sizes) top-left on one grey canvas, each side a multiple of 32: (B, H, W, 3)."""
+    H = -(-max(f.shape[0] for f in frames_bgr) // 32) * 32
+    W = -(-max(f.shape[1] for f in frames_bgr) // 32) * 32
+    out = np.full((len(frames_bgr), H, W, 3), pad_value, np.uint8)
+    for i, f in enumerate(frames_bgr):
+        out[i, :f.shape[0], :f.shape[1]] = f
     return out
 
 
@@ -38,7 +40,8 @@ def mine_hard_negatives(model: torch.nn.Module, frames_bgr: np.ndarray, boxes: l
     Parameters
     ----------
     model : the detector (put in eval mode here; the caller restores train mode).
-    frames_bgr : (F, h, w, 3) uint8 BGR frames at the working scale (all the same size).
+    frames_bgr : indexable, ``frames_bgr[k]`` an (h, w, 3) uint8 BGR frame at the working scale
+        (sizes may differ between frames).
     boxes : per frame (G, 6) rows ``[class, x1, y1, x2, y2, detectable]``, working-scale pixels;
         every row (detectable or not) counts as a labelled object.
     frame_idx : (K,) int, which frames to mine.
@@ -56,7 +59,7 @@ def mine_hard_negatives(model: torch.nn.Module, frames_bgr: np.ndarray, boxes: l
     idx = np.asarray(frame_idx, int)
     for start in range(0, len(idx), batch):
         ks = idx[start:start + batch]
-        imgs = np.stack([_pad_to_32(np.ascontiguousarray(frames_bgr[k])) for k in ks])
+        imgs = _pad_batch([np.ascontiguousarray(frames_bgr[k]) for k in ks])
         x = torch.from_numpy(np.ascontiguousarray(imgs[..., ::-1].transpose(0, 3, 1, 2))).float() / 255.0
         heads = [h.numpy() for h in model(x)]
         for i, k in enumerate(ks):

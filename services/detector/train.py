@@ -29,11 +29,12 @@ import numpy as np
 import torch
 
 from common.logs import kv
-from common.messages import CLASSES
+from services.detector.classes import DETECTOR_CLASSES
 from services.detector.data import CropDataset, collate, kmeans_anchors
 from services.detector.hard_negatives import mine_hard_negatives
 from services.detector.loss import yolo_loss
 from services.detector.model import build_model
+from services.detector.real_video import SPLIT_PATH, build_video_cache, load_split
 from simulators.frame_dataset import build_dataset, load_labels
 
 __all__ = ["ModelEMA", "TrainConfig", "dataset_dir", "load_checkpoint", "train"]
@@ -50,7 +51,14 @@ class TrainConfig:
     eval_seed: int = 1001
     backbone: str = "tiny"
     widths: tuple = (16, 24, 48, 96, 128, 256)
-    input_size_hw: tuple = (384, 640)  # inference input (letterboxed full frame)
+    input_size_hw: tuple = (512, 640)  # nominal inference input (a 640x512 frame at scale 1, 1280x720 at 0.5)
+    classes: tuple = DETECTOR_CLASSES
+    real_root: str = ""  # labelled real videos (drone-videos layout); "" for rendered frames only
+    real_split: str = str(SPLIT_PATH)  # whole-video split: only its "train" videos are read
+    real_sensor: str = "visible"
+    real_every: int = 6  # every k-th frame of each training video
+    extra_data: tuple = ()  # more training caches (services.detector.formats: YOLO / COCO folders)
+    init_onnx: str = ""  # warm start (fine-tune) from an exported model of the same backbone
     crop_px: int = 128
     crops_per_frame: int = 2
     batch: int = 32
@@ -103,6 +111,23 @@ def dataset_dir(cfg: TrainConfig, split: str) -> Path:
     return Path(cfg.out_dir) / "data" / f"{split}_seed{seed}_n{n}"
 
 
+def video_dir(cfg: TrainConfig) -> Path:
+    return Path(cfg.out_dir) / "data" / f"video_{cfg.real_sensor}_train_every{cfg.real_every}"
+
+
+def training_dirs(cfg: TrainConfig) -> list[Path]:
+    """Every training cache of the run (rendered, real video, extra), built when missing."""
+    dirs = [ensure_dataset(cfg, "train")] if cfg.train_frames > 0 else []
+    if cfg.real_root:
+        names = load_split(cfg.real_split)["train"]
+        dirs.append(build_video_cache(video_dir(cfg), cfg.real_root, names, cfg.real_sensor, cfg.real_every,
+                                      progress=log.info))
+    dirs += [Path(d) for d in cfg.extra_data]
+    if not dirs:
+        raise ValueError("no training data: set train_frames, real_root or extra_data")
+    return dirs
+
+
 def ensure_dataset(cfg: TrainConfig, split: str) -> Path:
     d = dataset_dir(cfg, split)
     if (d / "meta.json").exists():
@@ -116,19 +141,41 @@ def ensure_dataset(cfg: TrainConfig, split: str) -> Path:
     return d
 
 
-def fit_anchors(data_dir: Path) -> np.ndarray:
-    meta, recs = load_labels(data_dir)
-    s = float(meta["scale"])
-    wh = [((b[2] - b[0]) * s, (b[3] - b[1]) * s) for r in recs for lab in r["labels"] if lab["detectable"]
-          for b in [lab["bbox_px"]]]
+def fit_anchors(data_dirs: list[Path]) -> np.ndarray:
+    wh = []
+    for d in data_dirs:
+        meta, recs = load_labels(d)
+        s = float(meta["scale"])
+        wh += [((b[2] - b[0]) * s, (b[3] - b[1]) * s) for r in recs for lab in r["labels"] if lab["detectable"]
+               for b in [lab["bbox_px"]]]
     return np.round(kmeans_anchors(np.asarray(wh), 9), 1)
+
+
+def _card_of(onnx_path: str) -> dict:
+    from services.camera.detector import card_path_for
+
+    return json.loads(card_path_for(onnx_path).read_text())
+
+
+def _warm_start(model, cfg: TrainConfig, ds: CropDataset) -> None:
+    from services.detector.warm_start import load_onnx_weights
+
+    card = _card_of(cfg.init_onnx)
+    if card.get("backbone") != cfg.backbone or list(card.get("widths") or []) != list(cfg.widths):
+        raise ValueError(f"{cfg.init_onnx}: backbone {card.get('backbone')} {card.get('widths')} does not match "
+                         f"{cfg.backbone} {list(cfg.widths)}")
+    calib = [collate([ds[int(i)] for i in idx])[0] for idx in
+             np.random.default_rng(cfg.seed).choice(len(ds), (4, cfg.batch), replace=False)]
+    n = load_onnx_weights(model, cfg.init_onnx, list(card["classes"]), list(cfg.classes), calib, cfg.seed)
+    log.info("warm start %s", kv(onnx=cfg.init_onnx, convs=n, classes=card["classes"]))
 
 
 def load_checkpoint(path: str | Path):
     """(model in eval mode, checkpoint dict) from a ``.pt`` checkpoint: the weight average when it has one."""
     ck = torch.load(path, map_location="cpu", weights_only=False)
     c = ck["config"]
-    model = build_model(len(CLASSES), c["backbone"], tuple(c["widths"]) if c["backbone"] == "tiny" else None)
+    classes = tuple(c.get("classes") or ("helicopter", "quadrotor", "bird"))  # runs before classes were recorded
+    model = build_model(len(classes), c["backbone"], tuple(c["widths"]) if c["backbone"] == "tiny" else None)
     model.load_state_dict(ck["ema"] if ck.get("ema") is not None else ck["model"])
     return model.eval(), ck
 
@@ -140,10 +187,11 @@ def train(cfg: TrainConfig, resume: bool = True) -> Path:
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     ckpt_path = out / "last.pt"
-    data = ensure_dataset(cfg, "train")
+    data = training_dirs(cfg)
     ds = CropDataset(data, cfg.crop_px, cfg.crops_per_frame, seed=cfg.seed, target_fraction=cfg.target_fraction,
-                     hard_fraction=cfg.hard_fraction)
-    model = build_model(len(CLASSES), cfg.backbone, tuple(cfg.widths) if cfg.backbone == "tiny" else None)
+                     hard_fraction=cfg.hard_fraction, classes=tuple(cfg.classes))
+    n_cls = len(cfg.classes)
+    model = build_model(n_cls, cfg.backbone, tuple(cfg.widths) if cfg.backbone == "tiny" else None)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     steps_per_epoch = len(ds) // cfg.batch
     total = steps_per_epoch * cfg.epochs
@@ -162,7 +210,13 @@ def train(cfg: TrainConfig, resume: bool = True) -> Path:
         n_mined = int(ck.get("n_mined", 0))
         log.info("resumed %s", kv(checkpoint=ckpt_path, step=step, of=total, hard_negatives=len(ds.hard_negatives)))
     else:
-        anchors = fit_anchors(data)
+        if cfg.init_onnx:  # fine-tuning keeps the heads' anchors
+            anchors = np.asarray(_card_of(cfg.init_onnx)["outputs"]["anchors_px"], float)
+            _warm_start(model, cfg, ds)
+            if ema is not None:
+                ema = ModelEMA(model, cfg.ema_decay, cfg.ema_ramp_steps)
+        else:
+            anchors = fit_anchors(data)
         log.info("anchors %s", kv(anchors_px=anchors.tolist()))
     anchors_t = torch.tensor(anchors, dtype=torch.float32)
 
@@ -185,6 +239,7 @@ def train(cfg: TrainConfig, resume: bool = True) -> Path:
                     "ema_updates": ema.updates if ema is not None else 0,
                     "hard_negatives": ds.hard_negatives.tolist(), "n_mined": n_mined,
                     "anchors": anchors.tolist(), "config": asdict(cfg), "history": history,
+                    "data_dirs": [str(d) for d in data],
                     "steps_total": total, "elapsed_s": elapsed0 + time.monotonic() - t_start}, tmp)
         tmp.replace(ckpt_path)
 
@@ -200,7 +255,7 @@ def train(cfg: TrainConfig, resume: bool = True) -> Path:
                 break
             for pg in opt.param_groups:
                 pg["lr"] = lr_at(step)
-            loss, parts = yolo_loss(model(x), t, anchors_t, ign, len(CLASSES))
+            loss, parts = yolo_loss(model(x), t, anchors_t, ign, n_cls)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
@@ -213,7 +268,7 @@ def train(cfg: TrainConfig, resume: bool = True) -> Path:
                 pick = np.random.default_rng(cfg.seed + step).choice(
                     len(ds.records), min(cfg.mine_frames, len(ds.records)), replace=False)
                 ds.hard_negatives = mine_hard_negatives(ema.module if ema is not None else model, ds.frames, ds.boxes,
-                                                        np.sort(pick), anchors, len(CLASSES))
+                                                        np.sort(pick), anchors, n_cls)
                 model.train()
                 n_mined += 1
                 log.info("hard negatives %s", kv(step=step, frames=len(pick), found=len(ds.hard_negatives),

@@ -63,7 +63,7 @@ def test_torch_and_onnxruntime_agree(smoke, tmp_path):
     # the runtime detector reads the card and returns well-formed detections in source pixels
     det = OnnxDetector(onnx_path, threads=1, score_threshold=0.0)
     out = det.detect(np.full((720, 1280, 3), 128, np.uint8))
-    assert out.boxes_px.shape[1] == 4 and out.class_probs.shape[1] == 3
+    assert out.boxes_px.shape[1] == 4 and out.class_probs.shape[1] == len(card["classes"]) == 4
     assert np.all(out.boxes_px[:, [0, 2]] <= 1280) and np.all(out.boxes_px[:, [1, 3]] <= 720)
 
 
@@ -81,8 +81,11 @@ def test_free_input_size_keeps_the_training_scale_on_large_frames(smoke, tmp_pat
     card = json.loads(export_onnx(ckpt, tmp_path / "dyn.onnx").read_text())
     assert card["input"]["dynamic_hw"] and card["input"]["source_scale"] == 0.5
     det = OnnxDetector(tmp_path / "dyn.onnx", threads=1, score_threshold=0.0)
-    assert det.input_size_for((720, 1280)) == (384, 640)  # the nominal path, unchanged
-    assert det.input_size_for((480, 640)) == (384, 640)  # small frames still fill the nominal input
+    assert card["input"]["fit"] == "pad32" and card["input"]["size_hw"] == [512, 640]
+    assert det.input_size_for((720, 1280)) == (384, 640)  # 1280x720 at 0.5, as before
+    assert det.input_size_for((512, 640)) == (512, 640)  # a 640x512 real camera at its own scale
+    assert det.input_size_for((480, 640)) == (480, 640)  # never enlarged past 1
+    assert det.input_size_for((600, 800)) == (480, 640)  # the largest scale that fits (0.8)
     assert det.input_size_for((1080, 1920)) == (544, 960)  # not 1/3: the training scale 0.5
     assert det.input_size_for((4320, 7680)) == det.max_size_hw  # bounded
     big = np.random.default_rng(0).integers(0, 255, (1080, 1920, 3), np.uint8)
