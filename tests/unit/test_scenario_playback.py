@@ -19,7 +19,7 @@ from simulators.truth import read_truth
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _short(tmp_path: Path, duration_s: float = 1.0) -> Path:
+def _short(tmp_path: Path, duration_s: float = 1.0, extra: str = "") -> Path:
     p = tmp_path / "s.toml"
     p.write_text(f"""
 [scenario]
@@ -27,6 +27,7 @@ name = "pb"
 site = "{ROOT / 'deploy/sites/paper.toml'}"
 duration_s = {duration_s}
 seed = 9
+{extra}
 camera_fps = 4.0
 radar_dwell_rate_hz = 2.0
 [[targets]]
@@ -49,6 +50,22 @@ def test_frames_are_deterministic_and_show_the_target(tmp_path):
     assert np.allclose(la[0].center_uv_px, uv[0], atol=1.0)
     other = Player(sc, ["cam0"]).produce(a.ticks[2], 123)[0]
     assert other.jpeg != ma.jpeg
+
+
+def test_scenario_scenery_shows_only_below_the_horizon(tmp_path):
+    from simulators.backgrounds import pixel_dirs_enu
+
+    plain = Player(load_scenario(_short(tmp_path)), ["cam0"])
+    sc = load_scenario(_short(tmp_path, extra="scenery = true"))
+    land = Player(sc, ["cam0"])
+    assert sc.scenery and not plain.scenario.scenery
+    tick = land.ticks[1]
+    states = sc.states_at(tick.t_s)
+    (a, la), (b, lb) = plain.render_camera(tick, states), land.render_camera(tick, states)
+    assert [x.bbox_px for x in la] == [x.bbox_px for x in lb]
+    changed = np.any(a != b, axis=2)
+    below = pixel_dirs_enu(land.cameras["cam0"])[..., 2] < 0
+    assert changed.any() and not np.any(changed & ~below)
 
 
 def test_play_publishes_every_stream_on_its_key_with_capture_stamps(tmp_path):
