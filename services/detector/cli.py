@@ -68,6 +68,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="convs left in float: none, the three head output convs, or those and the first conv")
     e.add_argument("--metrics", default=None, help="held-out metrics JSON to put into the card")
     e.add_argument("--notes", default=None, help="free-text provenance for the card's training section")
+    m = sub.add_parser("import", help="a YOLO folder (data.yaml) or COCO JSON -> a training cache (for --data)")
+    m.add_argument("source", help="data.yaml of a YOLO folder, or a COCO JSON file")
+    m.add_argument("out", help="cache directory to write")
+    m.add_argument("--split", default="train", help="YOLO split to read (train, val, test)")
+    m.add_argument("--map", action="append", default=[], metavar="NAME=CLASS",
+                   help="map a dataset class name to a detector class (or to 'none' to drop it); repeatable")
     v = sub.add_parser("evaluate", help="held-out metrics of an ONNX model")
     v.add_argument("--model", default="deploy/models/uavfuse-yolov3-tiny.onnx")
     v.add_argument("--data", default=None, help="held-out dataset dir (default: the run's eval set)")
@@ -77,10 +83,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     v.add_argument("--threads", type=int, default=2)
     v.add_argument("--real", default=None, metavar="DIR",
                    help="evaluate on labelled real videos (drone-videos layout) instead of rendered frames")
+    v.add_argument("--cache", default=None, metavar="DIR",
+                   help="evaluate on an imported cache ('detector import') with the real-footage report")
     v.add_argument("--split", default=None, help="whole-video split JSON (default: services/detector/splits/)")
     v.add_argument("--part", default="val", choices=["val", "tune", "train"], help="which videos of the split")
     v.add_argument("--every", type=int, default=5, help="every k-th frame of each real video")
     v.add_argument("--score", type=float, default=None, help="score threshold (default: the card's)")
+    v.add_argument("--pictures", default=None, metavar="DIR",
+                   help="real videos: write hits.jpg and failures.jpg (drawn boxes) here")
     v.add_argument("--json", default=None, help="write the metrics here")
     v.add_argument("--update-card", action="store_true", help="store the metrics in the model card")
 
@@ -92,6 +102,8 @@ def run(args: argparse.Namespace) -> int:
             return _train(args)
         if args.action == "export":
             return _export(args)
+        if args.action == "import":
+            return _import(args)
         return _evaluate(args)
     except (FileNotFoundError, ValueError) as err:
         log.error("detector %s failed %s", args.action, kv(error=err))
@@ -99,6 +111,11 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _train(args) -> int:
+    import os
+
+    # before torch loads: OpenMP threads that spin while another process holds a core slow a
+    # 2-thread run down several-fold (measured: 110 -> 13 crops/s on the shared 2-core machine)
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     from services.detector.train import TrainConfig, train
 
     cfg = TrainConfig(out_dir=args.out, train_frames=args.frames, train_seed=args.seed, eval_frames=args.eval_frames,
@@ -141,7 +158,7 @@ def _export(args) -> int:
 def _evaluate(args) -> int:
     from services.detector.evaluate import evaluate_onnx, heldout_dir, update_card
 
-    if args.real:
+    if args.real or args.cache:
         return _evaluate_real(args)
     data = Path(args.data) if args.data else heldout_dir(args.out_dir, args.frames, args.seed)
     metrics = evaluate_onnx(args.model, data, threads=args.threads)
@@ -156,24 +173,47 @@ def _evaluate(args) -> int:
 def _evaluate_real(args) -> int:
     from services.camera.detector import OnnxDetector
     from services.detector.evaluate import update_card
-    from services.detector.real_eval import collect_videos, real_metrics
+    from services.detector.real_eval import collect_cache, collect_videos, real_metrics
     from services.detector.real_video import SPLIT_PATH, load_split
 
-    split_path = Path(args.split) if args.split else SPLIT_PATH
-    root = Path(args.real)
-    if not root.is_dir():
-        raise FileNotFoundError(f"no real-video folder at {root}")
-    names = load_split(split_path)[args.part]
     det = OnnxDetector(args.model, threads=args.threads)
     thr = det.score_threshold if args.score is None else float(args.score)
-    frames, timing = collect_videos(det, root, names, every=args.every, progress=log.info)
-    metrics = {"model": Path(args.model).name, "split": str(split_path), "part": args.part, "every": args.every,
-               **real_metrics(frames, list(det.classes), thr), "timing": timing}
+    if args.cache:
+        frames, timing = collect_cache(det, args.cache)
+        source = {"cache": str(args.cache)}
+    else:
+        split_path = Path(args.split) if args.split else SPLIT_PATH
+        root = Path(args.real)
+        if not root.is_dir():
+            raise FileNotFoundError(f"no real-video folder at {root}")
+        names = load_split(split_path)[args.part]
+        frames, timing = collect_videos(det, root, names, every=args.every, progress=log.info)
+        source = {"split": str(split_path), "part": args.part, "every": args.every}
+    metrics = {"model": Path(args.model).name, **source, **real_metrics(frames, list(det.classes), thr),
+               "timing": timing}
+    if args.pictures and args.real:
+        from services.detector.real_report import write_mosaics
+
+        metrics["pictures"] = [str(p) for p in write_mosaics(frames, root, list(det.classes), thr, args.pictures)]
     if args.json:
         Path(args.json).write_text(json.dumps(metrics, indent=1))
     if args.update_card:
-        key = f"real_{args.part}_" + ("int8" if "int8" in Path(args.model).name else "fp32")
+        key = ("cache_" if args.cache else f"real_{args.part}_") + ("int8" if "int8" in Path(args.model).name else "fp32")
         update_card(args.model, metrics, key)
     print(json.dumps({k: metrics[k] for k in ("agnostic_ap50", "agnostic_ap50_centre", "per_class_ap50_ge16",
                                               "at_threshold")}, indent=1))
+    return OK
+
+
+def _import(args) -> int:
+    from services.detector.formats import import_dataset
+
+    mapping = {}
+    for item in args.map:
+        name, sep, cls = item.partition("=")
+        if not sep:
+            raise ValueError(f"--map {item!r}: expected NAME=CLASS")
+        mapping[name] = None if cls.lower() == "none" else cls
+    out = import_dataset(args.source, args.out, split=args.split, mapping=mapping or None)
+    log.info("imported %s", kv(source=args.source, cache=out))
     return OK

@@ -44,6 +44,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from services.detector.classes import DETECTOR_CLASSES
 from services.detector.mini_yaml import load_yaml
 
 __all__ = [
@@ -52,7 +53,6 @@ __all__ = [
     "write_cache",
 ]
 
-DETECTOR_CLASSES: tuple[str, ...] = ("helicopter", "quadrotor", "bird", "airplane")
 ALIASES = {"drone": "quadrotor", "uav": "quadrotor", "quadcopter": "quadrotor"}
 EDGE_TOLERANCE_PX = 1.0  # a box may overhang the image by this much (rounding); it is clipped
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}

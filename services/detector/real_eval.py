@@ -24,7 +24,7 @@ import numpy as np
 
 from services.detector.real_video import iter_labelled_frames, load_video_labels
 
-__all__ = ["BANDS_PX", "UAV_CLASSES", "ap", "collect_videos", "real_metrics"]
+__all__ = ["BANDS_PX", "UAV_CLASSES", "ap", "collect_cache", "collect_videos", "real_metrics"]
 
 BANDS_PX = {"8to16": (8, 16), "16to32": (16, 32), "ge32": (32, 1e9), "ge16": (16, 1e9), "all": (0, 1e9)}
 UAV_CLASSES = ("quadrotor",)
@@ -125,6 +125,34 @@ def collect_videos(detector, root: str | Path, names: list[str], sensor: str = "
             frames.append(f)
         if progress:
             progress(f"evaluated {n + 1}/{len(names)} {name} frames={len(frames)}")
+    return frames, {"frames": len(frames), "detect_ms_median": round(float(np.median(t_ms)), 2) if t_ms else None}
+
+
+def collect_cache(detector, cache_dir: str | Path, score_floor: float = 0.01) -> tuple[list[dict], dict]:
+    """Run ``detector`` over a training-layout cache (an imported YOLO / COCO set) -> (frames, timing).
+
+    A frame's ``video_cls`` is the class of most of its labels (``none`` without any), its
+    ``distance_bin`` ``n/a``; boxes are mapped back to source pixels by the cache's ``scale``.
+    """
+    import json
+
+    cache = Path(cache_dir)
+    meta = json.loads((cache / "meta.json").read_text())
+    recs = json.loads((cache / "labels.json").read_text())
+    arr = np.load(cache / "frames.npy", mmap_mode="r")
+    scale = float(meta.get("scale", 1.0))
+    classes = list(detector.classes)
+    frames, t_ms = [], []
+    for k, rec in enumerate(recs):
+        t0 = time.perf_counter()
+        det = detector.detect(np.ascontiguousarray(arr[k]), score_threshold=score_floor)
+        t_ms.append(1e3 * (time.perf_counter() - t0))
+        names = [lab["cls"] for lab in rec["labels"]]
+        frames.append({"video": str(rec.get("source", k)), "frame": k, "distance_bin": "n/a",
+                       "video_cls": max(set(names), key=names.count) if names else "none",
+                       "gt_boxes": np.array([lab["bbox_px"] for lab in rec["labels"]], float).reshape(-1, 4) * scale,
+                       "gt_cls": np.array([classes.index(c) if c in classes else -1 for c in names], int),
+                       "det_boxes": det.boxes_px, "det_scores": det.scores, "det_cls": det.class_ids})
     return frames, {"frames": len(frames), "detect_ms_median": round(float(np.median(t_ms)), 2) if t_ms else None}
 
 

@@ -1,0 +1,119 @@
+"""Real-footage detector benchmark: the shipped models on the validation videos, and their speed.
+
+Accuracy: ``services.detector.real_eval`` over every 5th frame of the split's ``val`` videos
+(never trained or tuned on), fp32 and int8, at the card's threshold. Speed: onnxruntime
+inference on real 640x512 frames (the model's input for them: 640x512 at scale 1),
+interleaved round-robin with the peer (a full-width YOLOv3-tiny at 416x416) in the same run.
+Writes ``results/detector_real.{json,md}``; skipped (with a note) without ``../shared``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from services.camera.detector import OnnxDetector
+from services.detector.real_eval import collect_videos, real_metrics
+from services.detector.real_video import (
+    DEFAULT_ROOT,
+    iter_labelled_frames,
+    load_split,
+    load_video_labels,
+)
+from tests.benchmarks.detector import peer_tiny_416
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parents[1]
+MODEL = ROOT / "deploy" / "models" / "uavfuse-yolov3-tiny.onnx"
+N = 200
+
+
+def _f(x):
+    return "-" if x is None else x
+
+
+def main() -> int:
+    out_md, out_json = HERE / "results" / "detector_real.md", HERE / "results" / "detector_real.json"
+    if not (DEFAULT_ROOT / "visible").is_dir():
+        print(f"no real videos at {DEFAULT_ROOT}: skipped")
+        return 0
+    split = load_split()
+    paths = {"fp32": MODEL, "int8": MODEL.with_name(MODEL.stem + "-int8.onnx")}
+    results = {}
+    for name, p in paths.items():
+        det = OnnxDetector(p, threads=2)
+        t0 = time.monotonic()
+        frames, timing = collect_videos(det, DEFAULT_ROOT, split["val"], every=5)
+        results[name] = {**real_metrics(frames, list(det.classes), det.score_threshold), "timing": timing,
+                         "wall_s": round(time.monotonic() - t0, 1)}
+    # speed on real frames, interleaved with the peer
+    imgs = [bgr for v in split["val"][:10] for _, bgr in
+            iter_labelled_frames(load_video_labels(DEFAULT_ROOT / "visible" / f"{v}.json"), 150)]
+    load0 = os.getloadavg()
+    with tempfile.TemporaryDirectory() as tmp:
+        peer_path, _ = peer_tiny_416(Path(tmp))
+        models = {"fp32": OnnxDetector(paths["fp32"], threads=2), "int8": OnnxDetector(paths["int8"], threads=2),
+                  "peer": OnnxDetector(peer_path, threads=2)}
+        blobs = {n: [d.preprocess(im)[0] for im in imgs] for n, d in models.items()}
+        times = {n: [] for n in models}
+        for k in range(N + 5):
+            for n, d in models.items():
+                b = blobs[n][k % len(imgs)]
+                t0 = time.perf_counter()
+                d.infer(b)
+                if k >= 5:
+                    times[n].append(1e3 * (time.perf_counter() - t0))
+    speed = {n: {"infer_ms_median": round(float(np.median(t)), 2), "infer_ms_p90": round(float(np.percentile(t, 90)), 2),
+                 "infer_ms_min": round(float(np.min(t)), 2), "input_hw": list(blobs[n][0].shape[2:])}
+             for n, t in times.items()}
+    doc = {"stamp_utc": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "load_before": load0,
+           "load_after": os.getloadavg(), "val_videos": len(split["val"]), "accuracy": results, "speed": speed}
+    out_json.write_text(json.dumps(doc, indent=1))
+    lines = ["## detector on real video\n",
+             (f"Shipped models on the validation videos of `services/detector/splits/` ({len(split['val'])} whole "
+             f"videos, every 5th frame, {results['fp32']['frames']} frames; never trained or tuned on), labels as they "
+             f"are (loose on small targets), score threshold from the card. Run {doc['stamp_utc']}, load "
+             f"{load0[0]:.1f} before, {doc['load_after'][0]:.1f} after, on 2 cores.\n"),
+             "| measure | fp32 | int8 |", "|---|---|---|"]
+
+    def row(label, get):
+        lines.append(f"| {label} | {_f(get(results['fp32']))} | {_f(get(results['int8']))} |")
+
+    for band in ("ge16", "8to16", "all"):
+        row(f"class-agnostic AP50, label height {band}", lambda r, b=band: r["agnostic_ap50"][b])
+        row(f"class-agnostic AP50 centre-hit, {band}", lambda r, b=band: r["agnostic_ap50_centre"][b])
+    for c in results["fp32"]["per_class_ap50_ge16"]:
+        row(f"AP50 {c} (>= 16 px)", lambda r, c=c: r["per_class_ap50_ge16"][c])
+    t = "at_threshold"
+    row("recall at threshold (IoU 0.5)", lambda r: r[t]["recall_iou50"])
+    row("classification accuracy of matched detections", lambda r: r[t]["class_accuracy_matched"])
+    row("false boxes per frame (IoU 0.5 / centre-hit)",
+        lambda r: f"{r[t]['false_boxes_per_frame_iou50']} / {r[t]['false_boxes_per_frame_centre']}")
+    row("airplane frames with a UAV-class box / any non-airplane box",
+        lambda r: f"{r[t]['airplane_frames_called_uav']} / {r[t]['airplane_frames_called_other']}")
+    lines += ["", ("By distance bin and by video class (fp32; AP50 >= 16 px, IoU / centre-hit; recall and false "
+              "boxes at the threshold):"), "", "| group | frames | AP50 | AP50 centre | recall | false boxes/frame |",
+              "|---|---|---|---|---|---|"]
+    for key in ("by_distance", "by_video_class"):
+        for g, m in results["fp32"][key].items():
+            lines.append(f"| {g} | {m['frames']} | {_f(m['agnostic_ap50_ge16'])} | {_f(m['agnostic_ap50_centre_ge16'])} "
+                         f"| {m['recall_iou50']} | {m['false_boxes_per_frame_iou50']} |")
+    lines += ["", f"Inference on real 640x512 frames, {N} runs interleaved round-robin with the peer, 2 threads:", "",
+              "| model | input | infer ms median | p90 | min |", "|---|---|---|---|---|"]
+    for n, s in speed.items():
+        label = "peer: full-width YOLOv3-tiny 416x416 fp32 (random weights)" if n == "peer" else n
+        lines.append(f"| {label} | {s['input_hw'][1]}x{s['input_hw'][0]} | {s['infer_ms_median']} | "
+                     f"{s['infer_ms_p90']} | {s['infer_ms_min']} |")
+    out_md.write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
