@@ -6,7 +6,7 @@ counter label by the services)::
     WireError
     +-- PayloadTooLarge     bytes over the size limit, rejected before parsing
     +-- MalformedPayload    not msgpack, or not a map at the top level
-    +-- SchemaVersionError  missing, wrong or future ``schema_version``
+    +-- SchemaVersionError  missing, unknown or future ``schema_version`` (1 and 2 are read)
     +-- WrongKind           a valid message of another kind
     +-- InvalidMessage      missing fields, wrong types, NaN/inf, out-of-range values
 """
@@ -21,7 +21,7 @@ import msgspec
 import numpy as np
 from pydantic import BaseModel, ValidationError
 
-from common.messages import SCHEMA_VERSION
+from common.messages import READABLE_SCHEMA_VERSIONS
 from common.wire_structs import fast_validators, struct_for
 
 __all__ = [
@@ -77,8 +77,9 @@ def decode(payload: bytes | bytearray | memoryview, model: type[T], max_bytes: i
     version = obj.get("schema_version")
     if type(version) is not int:
         raise SchemaVersionError("schema_version missing or not an integer")
-    if version != SCHEMA_VERSION:
-        raise SchemaVersionError(f"schema_version {version} not supported (this build reads {SCHEMA_VERSION})")
+    if version not in READABLE_SCHEMA_VERSIONS:
+        raise SchemaVersionError(f"schema_version {version} not supported (this build reads "
+                                 f"{', '.join(map(str, READABLE_SCHEMA_VERSIONS))})")
     want = model.model_fields["kind"].default
     if obj.get("kind") != want:
         raise WrongKind(f"kind {obj.get('kind')!r}, expected {want!r}")

@@ -6,18 +6,21 @@ rejected. Encoding and decoding live in :mod:`common.codec`; nothing else parses
 
 from __future__ import annotations
 
+import typing
 from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 __all__ = [
-    "SCHEMA_VERSION", "CLASSES", "ClassScores",
+    "SCHEMA_VERSION", "READABLE_SCHEMA_VERSIONS", "CLASSES", "V1_CLASSES", "ClassScores",
     "CameraDetection", "CameraDetections", "MicroDoppler", "RadarDetection", "RadarDetections",
     "CameraFrame", "RadarDwell", "FusedTrack", "TrackList", "Alert",
 ]
 
-SCHEMA_VERSION = 1
-CLASSES: tuple[str, ...] = ("helicopter", "quadrotor", "bird")
+SCHEMA_VERSION = 2  # what this build writes (common/README.md, "Schema versions")
+READABLE_SCHEMA_VERSIONS = (1, 2)  # what it reads: every valid v1 message is a valid v2 message
+CLASSES: tuple[str, ...] = ("helicopter", "quadrotor", "bird", "airplane")  # order is part of the contract
+V1_CLASSES: tuple[str, ...] = CLASSES[:3]  # schema version 1's classes
 
 Prob = Annotated[float, Field(ge=0.0, le=1.0)]
 StampNs = Annotated[int, Field(ge=0, lt=2**63)]
@@ -26,7 +29,13 @@ Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 PosEnu = Annotated[list[Annotated[float, Field(ge=-1e6, le=1e6)]], Field(min_length=3, max_length=3)]  # |x| <= 1e6 m
 Mat3 = Annotated[list[float], Field(min_length=9, max_length=9)]  # row-major 3x3
-ClassScores = dict[Literal["helicopter", "quadrotor", "bird"], Prob]
+# class -> score; a class absent from the map is one the sender does not score (no evidence
+# for or against it; in a v1 message an absent v1 class scores 0: common/README.md)
+ClassScores = dict[Literal["helicopter", "quadrotor", "bird", "airplane"], Prob]
+Label = Literal["helicopter", "quadrotor", "bird", "airplane", "unknown"]
+Version = Literal[1, 2]
+if typing.get_args(typing.get_args(ClassScores)[0]) != CLASSES or typing.get_args(Version) != READABLE_SCHEMA_VERSIONS:
+    raise RuntimeError("common.messages: the class / version literals and CLASSES / READABLE_SCHEMA_VERSIONS differ")
 
 _BIG_M = 1e6  # no coordinate in a city site is a thousand kilometres away
 
@@ -65,7 +74,7 @@ class CameraDetection(_Msg):
 
 
 class CameraDetections(_Msg):
-    schema_version: Literal[1] = SCHEMA_VERSION
+    schema_version: Version = SCHEMA_VERSION
     kind: Literal["camera_detections"] = "camera_detections"
     site: Ident
     rooftop: Ident
@@ -127,7 +136,7 @@ class RadarDetection(_Msg):
 
 
 class RadarDetections(_Msg):
-    schema_version: Literal[1] = SCHEMA_VERSION
+    schema_version: Version = SCHEMA_VERSION
     kind: Literal["radar_detections"] = "radar_detections"
     site: Ident
     rooftop: Ident
@@ -141,7 +150,7 @@ class RadarDetections(_Msg):
 class CameraFrame(_Msg):
     """A raw frame from a camera (or the camera simulator), JPEG-encoded."""
 
-    schema_version: Literal[1] = SCHEMA_VERSION
+    schema_version: Version = SCHEMA_VERSION
     kind: Literal["camera_frame"] = "camera_frame"
     camera_id: Ident
     stamp_ns: StampNs
@@ -156,7 +165,7 @@ class RadarDwell(_Msg):
     (rx channels, chirps, samples per chirp) = ``shape``.
     """
 
-    schema_version: Literal[1] = SCHEMA_VERSION
+    schema_version: Version = SCHEMA_VERSION
     kind: Literal["radar_dwell"] = "radar_dwell"
     radar_id: Ident
     stamp_ns: StampNs
@@ -195,7 +204,7 @@ class FusedTrack(_Msg):
     ray_origin_enu_m: Vec3 | None = Field(None, description="for a single-camera track: ray origin")
     ray_dir_enu: Vec3 | None = Field(None, description="for a single-camera track: unit ray direction")
     v_enu_mps: Vec3 | None = None
-    label: Literal["helicopter", "quadrotor", "bird", "unknown"]
+    label: Label
     class_scores: ClassScores = Field(description="the newest window's fused class scores (the rule's output)")
     rule: Literal["max", "min", "mean", "product", "recall", "accuracy"]
     sensors: Annotated[list[Ident], Field(max_length=256)]
@@ -204,7 +213,7 @@ class FusedTrack(_Msg):
 
 
 class TrackList(_Msg):
-    schema_version: Literal[1] = SCHEMA_VERSION
+    schema_version: Version = SCHEMA_VERSION
     kind: Literal["track_list"] = "track_list"
     site: Ident
     stamp_ns: StampNs
@@ -212,7 +221,7 @@ class TrackList(_Msg):
 
 
 class Alert(_Msg):
-    schema_version: Literal[1] = SCHEMA_VERSION
+    schema_version: Version = SCHEMA_VERSION
     kind: Literal["alert"] = "alert"
     site: Ident
     alert_id: Annotated[int, Field(ge=0, lt=2**53)]
@@ -225,7 +234,7 @@ class Alert(_Msg):
     ray_origin_enu_m: Vec3 | None = None
     ray_dir_enu: Vec3 | None = None
     v_enu_mps: Vec3 | None = None
-    label: Literal["helicopter", "quadrotor", "bird", "unknown"]
+    label: Label
     confidence: Prob
     class_scores: ClassScores
     sensor_scores: dict[Ident, ClassScores] = {}

@@ -98,8 +98,10 @@ class CameraAgent:
         self.image_size_px = (int(cam.image_size_px[0]), int(cam.image_size_px[1]))
         self.detector = detector
         det_classes = list(getattr(detector, "classes", CLASSES))
-        # column of the detector's class_probs for each of CLASSES (None: the model lacks it)
+        # column of the detector's class_probs for each of CLASSES (None: the model lacks it, and
+        # its detections carry no score for that class: a 3-class model's say nothing about airplanes)
         self._class_cols = [det_classes.index(c) if c in det_classes else None for c in CLASSES]
+        self._n_det_classes = len(det_classes)
         self.tracker = tracker or Tracker(TrackerParams())
         self.publish_appearance = publish_appearance
         self.preview = preview
@@ -127,7 +129,8 @@ class CameraAgent:
         boxes = np.asarray(out.boxes_px, float).reshape(-1, 4)
         scores = np.clip(np.nan_to_num(np.asarray(out.scores, float).ravel()), 0.0, 1.0)
         probs = np.asarray(out.class_probs, float)
-        probs = probs.reshape(len(boxes), probs.shape[-1] if probs.ndim == 2 else len(CLASSES))
+        probs = probs.reshape(len(boxes), probs.shape[-1] if probs.ndim == 2 else
+                              (probs.size // len(boxes) if len(boxes) else self._n_det_classes))
         probs = np.clip(np.nan_to_num(probs), 0.0, 1.0)
         finite = np.all(np.isfinite(boxes), axis=1)
         boxes, scores, probs = boxes[finite], scores[finite], probs[finite]
@@ -145,8 +148,8 @@ class CameraAgent:
             items.append(CameraDetection(
                 bbox_px=[float(v) for v in b],
                 center_uv_px=[float(v) for v in np.clip(bbox_center_uv_px(b), 0.0, (w, h))],  # wire: in [0, w]
-                class_scores={c: float(d.class_probs[j]) if j is not None and j < len(d.class_probs) else 0.0
-                              for c, j in zip(CLASSES, self._class_cols)},
+                class_scores={c: float(d.class_probs[j]) for c, j in zip(CLASSES, self._class_cols)
+                              if j is not None and j < len(d.class_probs)},
                 score=float(d.score), track_id=tid,
                 appearance_i8=pack_appearance(d.feature) if self.publish_appearance else None))
         msg = CameraDetections(site=self.site_name, rooftop=self.rooftop, camera_id=self.camera_id,

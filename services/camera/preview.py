@@ -11,7 +11,7 @@ from common.messages import CameraDetections
 
 __all__ = ["PreviewWriter", "annotate"]
 
-_COLOURS = {"helicopter": (0, 165, 255), "quadrotor": (0, 0, 255), "bird": (255, 160, 0)}
+_COLOURS = {"helicopter": (0, 165, 255), "quadrotor": (0, 0, 255), "bird": (255, 160, 0), "airplane": (200, 200, 200)}
 
 
 def annotate(bgr: np.ndarray, msg: CameraDetections) -> np.ndarray:

@@ -17,7 +17,7 @@ import numpy as np
 from common.camera_model import EDGE_TO_UV_PX
 from common.config import SiteConfig
 from common.messages import (
-    CLASSES,
+    V1_CLASSES,
     CameraDetection,
     CameraDetections,
     RadarDetection,
@@ -43,12 +43,16 @@ class SyntheticTarget:
         return np.asarray(self.p0_enu_m, float) + np.asarray(self.v_enu_mps, float) * (t_ns - self.t0_ns) * 1e-9
 
 
-def class_scores_for(cls: str | None, true_score: float) -> dict[str, float]:
-    """Scores giving ``true_score`` to ``cls`` and splitting the rest evenly (None: no class)."""
+def class_scores_for(cls: str | None, true_score: float, classes: tuple[str, ...] = V1_CLASSES) -> dict[str, float]:
+    """Scores over the sensor's ``classes`` (by default the three a radar or a 3-class camera
+    scores: no airplane key) giving ``true_score`` to ``cls`` and splitting the rest evenly;
+    uniform when ``cls`` is not among them (the sensor cannot tell it); {} for None (no class)."""
     if cls is None:
         return {}
-    rest = (1.0 - true_score) / (len(CLASSES) - 1)
-    return {c: (true_score if c == cls else rest) for c in CLASSES}
+    if cls not in classes:
+        return {c: 1.0 / len(classes) for c in classes}
+    rest = (1.0 - true_score) / (len(classes) - 1)
+    return {c: (true_score if c == cls else rest) for c in classes}
 
 
 class DetectionSynth:
@@ -60,10 +64,13 @@ class DetectionSynth:
     rng : seeded generator for every noise draw.
     camera_score, radar_score : class score each kind gives the true class (None: no class).
     range_std_m, angle_std_rad : radar measurement noise (1-sigma).
+    camera_classes : the classes the cameras score (``common.messages.CLASSES`` for a 4-class
+        detector); the radar always scores the three it knows (no airplane).
     """
 
     def __init__(self, site: SiteConfig, rng: np.random.Generator, camera_score: float | None = 0.9,
-                 radar_score: float | None = 0.85, range_std_m: float = 0.5, angle_std_rad: float = 0.01):
+                 radar_score: float | None = 0.85, range_std_m: float = 0.5, angle_std_rad: float = 0.01,
+                 camera_classes: tuple[str, ...] = V1_CLASSES):
         self.site = site
         self.suite = SensorSuite(site)
         self.rng = rng
@@ -71,6 +78,7 @@ class DetectionSynth:
         self.radar_score = radar_score
         self.range_std_m = range_std_m
         self.angle_std_rad = angle_std_rad
+        self.camera_classes = tuple(camera_classes)
         self.seq: dict[str, int] = {}
 
     def _next(self, sensor_id: str) -> int:
@@ -95,7 +103,8 @@ class DetectionSynth:
             box = [max(e[0] - half, 0.0), max(e[1] - half, 0.0), min(e[0] + half, w), min(e[1] + half, h)]
             score = self.camera_score
             dets.append(CameraDetection(bbox_px=[float(x) for x in box], center_uv_px=[float(uv[0]), float(uv[1])],
-                                        class_scores=class_scores_for(tg.cls if score else None, score or 0.0),
+                                        class_scores=class_scores_for(tg.cls if score else None, score or 0.0,
+                                                                      self.camera_classes),
                                         score=float(score or 0.5), track_id=tg.target_id))
         return CameraDetections(site=self.site.site.name, rooftop=cfg.rooftop, camera_id=camera_id, stamp_ns=t_ns,
                                 seq=self._next(camera_id), image_size_px=[w, h], detections=dets)

@@ -21,6 +21,8 @@ the caller supplies the ids and the clock.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from common.config import FusionSettings
@@ -34,9 +36,11 @@ __all__ = ["AlertPolicy", "fused_track", "scores_dict"]
 
 
 def scores_dict(v: np.ndarray | None) -> dict[str, float]:
+    """(M,) scores in :data:`CLASSES` order -> the wire map; a NaN (a class not scored) is left out."""
     if v is None:
         return {}
-    return dict(zip(CLASSES, np.clip(np.asarray(v, float), 0.0, 1.0).tolist()))
+    return {c: x for c, x in zip(CLASSES, np.clip(np.asarray(v, float), 0.0, 1.0).tolist())
+            if not math.isnan(x)}
 
 
 def _vec(a) -> list[float]:
@@ -56,7 +60,8 @@ def _geometry(tr: Track) -> dict:
 
 def _belief(tr: Track) -> dict[str, float]:
     """The track's class belief over time; empty while no window has given it a class."""
-    return scores_dict(tr.belief.belief) if tr.belief.belief.any() else {}
+    b = tr.belief
+    return scores_dict(np.where(b.known, b.belief, np.nan)) if b.belief.any() else {}
 
 
 def _recent_sensors(tr: Track, window_ns: int) -> list[str]:

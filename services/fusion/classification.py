@@ -10,7 +10,14 @@ JSON files measured by the camera and radar evaluations. Accepted layouts::
                                    # named as "camera=cam.json,radar=radar.json" in the config
 
 A key naming a sensor id (e.g. ``"cam0"``) overrides its kind's row. A class missing from
-a row weighs 0. Relative paths are resolved against the site file's folder.
+a row is one that sensor is not weighed for (NaN): under the recall and accuracy rules its
+score for that class counts as missing, like a class it cannot score (the radar's table has
+no airplane; see :mod:`common.decision`). Relative paths are resolved against the site
+file's folder.
+
+A class a sensor cannot score is NaN in its score vector (:func:`services.fusion.observations.scores_vector`)
+and the rule treats it as :mod:`common.decision` says; a class no sensor of the window
+scored is NaN in the fused vector.
 
 :class:`ClassBelief` keeps the track's class over time (``fusion.classification``):
 
@@ -24,11 +31,20 @@ a row weighs 0. Relative paths are resolved against the site file's folder.
   independent would be overconfident): ``b ∝ prior * max(F, floor) ** temper``. A window
   whose floored vector is flat (every class alike) carries no evidence and changes neither
   the belief nor the label, nor the filter's clock: the next informative window applies the class dynamics over
-  the whole gap, so the result is as if the flat window had never come. The transition
+  the whole gap, so the result is as if the flat window had never come. A class the window
+  did not score (NaN in ``F``) has a flat likelihood -- the prior-weighted mean of the
+  scored classes' -- so its probability is carried over unchanged: the window moves
+  probability only among the classes it scored. The belief is kept over the classes some
+  window of the track has scored (:attr:`ClassBelief.known`; a class no sensor has ever
+  scored has no belief and is absent on the wire): it is the belief of the filter over
+  every class, conditioned on those, so with no airplane-scoring sensor the three classes'
+  belief is the three-class filter's exactly, and a class first scored later enters with
+  ``1 / (number of known classes)``, the share a flat likelihood would have left it. The transition
   keeps every class above ``floor ** temper * (1 - e^(-r dt)) / M`` after each window, so
   the belief never reaches 1 and contrary evidence always turns it in bounded time.
 * ``belief = "ema"``: the fused vector of each window blended into an exponentially
-  smoothed belief (time constant ``ema_tau_s``).
+  smoothed belief (time constant ``ema_tau_s``); a class a window does not score keeps its
+  average (and its clock) until a window scores it again.
 
 Either way the label changes only when another class has led the belief by ``margin`` for
 at least ``sustain_s`` of capture time, and stays "unknown" until the belief of some class
@@ -54,9 +70,10 @@ class WeightTable:
     """U[i, j] or V[i, j] looked up by sensor id, falling back to the sensor's kind."""
 
     def __init__(self, rows: dict[str, dict[str, float]]):
-        self.rows = {k: np.array([float(v.get(c, 0.0)) for c in CLASSES]) for k, v in rows.items()}
+        self.rows = {k: np.array([float(v[c]) if c in v else np.nan for c in CLASSES]) for k, v in rows.items()}
         for k, r in self.rows.items():
-            if not np.all((r >= 0) & (r <= 1)):
+            w = r[~np.isnan(r)]
+            if not np.all((w >= 0) & (w <= 1)):
                 raise ValueError(f"weight table row {k!r} must lie within [0, 1]")
 
     def row(self, sensor_id: str, kind: str) -> np.ndarray:
@@ -110,7 +127,8 @@ class SensorFusion:
         self.precision = precision
 
     def fuse(self, sensor_scores: dict[str, np.ndarray], kinds: dict[str, str]) -> np.ndarray | None:
-        """(M,) fused vector from {sensor_id: (M,) scores}; None when no sensor gave a class."""
+        """(M,) fused vector from {sensor_id: (M,) scores, NaN where not scored}, NaN for a class
+        no sensor scored; None when no sensor gave a class."""
         ids = [s for s, v in sensor_scores.items() if v is not None]
         if not ids:
             return None
@@ -120,8 +138,8 @@ class SensorFusion:
             U = np.array([self.recall.row(s, kinds.get(s, "")) for s in ids])
         elif self.rule == "accuracy":
             V = np.array([self.precision.row(s, kinds.get(s, "")) for s in ids])
-        _, F = fuse(P, self.rule, recall=U, precision=V)
-        return np.clip(F, 0.0, 1.0)
+        winner, F = fuse(P, self.rule, recall=U, precision=V)
+        return None if winner < 0 else np.clip(F, 0.0, 1.0)
 
 
 def ema_class_step(belief: np.ndarray, fused: np.ndarray, dt_s: float, tau_s: float) -> np.ndarray:
@@ -137,13 +155,18 @@ def bayes_class_step(posterior: np.ndarray, fused: np.ndarray, dt_s: float, chan
     Parameters
     ----------
     posterior : (M,) class probabilities before (sums to 1).
-    fused : (M,) the window's fused class scores in [0, 1], used as a likelihood.
+    fused : (M,) the window's fused class scores in [0, 1], used as a likelihood; NaN for a
+        class it did not score (flat likelihood: that class's probability is carried over).
     dt_s : capture time since the previous informative window, seconds (>= 0).
     change_rate_hz, temper, score_floor : see the module docstring.
     """
     stay = math.exp(-change_rate_hz * max(dt_s, 0.0))
     prior = stay * posterior + (1.0 - stay) / len(posterior)
-    post = prior * np.maximum(fused, score_floor) ** temper
+    like = np.maximum(fused, score_floor) ** temper
+    scored = ~np.isnan(like)
+    if not scored.all():  # flat: the prior-weighted mean likelihood leaves these classes' mass as it was
+        like = np.where(scored, like, (prior[scored] @ like[scored]) / max(prior[scored].sum(), 1e-300))
+    post = prior * like
     return post / post.sum()
 
 
@@ -152,8 +175,9 @@ def _elapsed_s(since_ns: int, stamp_ns: int) -> float:
 
 
 def _flat(fused: np.ndarray, score_floor: float) -> bool:
-    g = np.maximum(fused, score_floor)
-    return bool(g.max() - g.min() <= 1e-9 * g.max())
+    """True when the classes ``fused`` scores are all alike once floored (or it scores none)."""
+    g = np.maximum(fused[~np.isnan(fused)], score_floor)
+    return g.size == 0 or bool(g.max() - g.min() <= 1e-9 * g.max())
 
 
 class ClassBelief:
@@ -169,10 +193,14 @@ class ClassBelief:
     Attributes
     ----------
     belief : (M,) in :data:`CLASSES` order, the label source (the posterior in ``bayes``
-        mode, the moving average in ``ema`` mode); all zeros until the first window with a class.
-    scores_ema : (M,) the moving average of the fused vectors (``ema_tau_s``) in either mode:
-        the track's class signature for association (:meth:`signature`).
-    last_fused : (M,) the newest window's fused vector (the rule's output, no memory), or None.
+        mode, the moving average in ``ema`` mode); all zeros until the first window with a
+        class, and zero outside :attr:`known`.
+    known : (M,) bool, the classes the belief is kept over (some window of the track scored them).
+    scores_ema : (M,) the moving average of the fused vectors (``ema_tau_s``) in either mode,
+        NaN for a class no window has scored: the track's class signature for association
+        (:meth:`signature`).
+    last_fused : (M,) the newest window's fused vector (the rule's output, no memory; NaN for a
+        class it did not score), or None.
     label : a class name or "unknown".
     """
 
@@ -182,11 +210,12 @@ class ClassBelief:
         self.margin, self.sustain_s = margin, sustain_s
         self.min_confidence = min_confidence
         self.belief = np.zeros(len(CLASSES))
-        self.scores_ema = np.zeros(len(CLASSES))
+        self.known = np.zeros(len(CLASSES), bool)
+        self.scores_ema = np.full(len(CLASSES), np.nan)
         self.label = "unknown"
         self.last_fused: np.ndarray | None = None
         self._t_ns: int | None = None
-        self._t_ema_ns: int | None = None
+        self._t_ema_ns = np.zeros(len(CLASSES), np.int64)  # per class: stamp of the newest window scoring it
         self._challenger: str | None = None
         self._challenge_since_ns: int | None = None
 
@@ -197,28 +226,57 @@ class ClassBelief:
     def signature(self) -> np.ndarray | None:
         """(M,) the class scores tracks are associated and merged by (the moving average of the
         fused vectors, whatever the belief mode), or None before any window gave a class."""
-        return self.scores_ema if self.scores_ema.any() else None
+        return self.scores_ema if np.nan_to_num(self.scores_ema).any() else None
 
     def update(self, fused: np.ndarray, stamp_ns: int) -> bool:
         """Take one window's (M,) fused vector (capture stamp ``stamp_ns``); True when the label changed."""
         self.last_fused = f = np.asarray(fused, float)
         s = self.settings
-        if self._t_ema_ns is None:
-            self.scores_ema = f.copy()
-        else:
-            self.scores_ema = ema_class_step(self.scores_ema, f, _elapsed_s(self._t_ema_ns, stamp_ns), s.ema_tau_s)
-        self._t_ema_ns = stamp_ns if self._t_ema_ns is None else max(self._t_ema_ns, stamp_ns)
+        self._blend_ema(f, stamp_ns)
         if s.belief == "ema":
-            self.belief = self.scores_ema
+            self.known = ~np.isnan(self.scores_ema)
+            self.belief = np.nan_to_num(self.scores_ema)
         elif _flat(f, s.score_floor):
             return False  # no evidence: neither belief nor label changes (module docstring)
         else:
-            first = self._t_ns is None  # the prior of a new track: every class alike
-            prior = np.full(len(CLASSES), 1.0 / len(CLASSES)) if first else self.belief
-            dt_s = 0.0 if first else _elapsed_s(self._t_ns, stamp_ns)
-            self.belief = bayes_class_step(prior, f, dt_s, s.change_rate_hz, s.temper, s.score_floor)
+            self._bayes(f, stamp_ns)
         self._t_ns = stamp_ns if self._t_ns is None else max(self._t_ns, stamp_ns)
         return self._relabel(stamp_ns)
+
+    def _blend_ema(self, f: np.ndarray, stamp_ns: int) -> None:
+        """Blend the window's scored classes into :attr:`scores_ema`, each on its own clock."""
+        scored = ~np.isnan(f)
+        ema = self.scores_ema.copy()
+        fresh = scored & np.isnan(ema)
+        seen = scored & ~fresh
+        for t_ns in np.unique(self._t_ema_ns[seen]):  # one clock in the usual case (every class scored)
+            sel = seen & (self._t_ema_ns == t_ns)
+            ema[sel] = ema_class_step(ema[sel], f[sel], _elapsed_s(int(t_ns), stamp_ns), self.settings.ema_tau_s)
+        ema[fresh] = f[fresh]
+        self._t_ema_ns[fresh] = stamp_ns
+        self._t_ema_ns[seen] = np.maximum(self._t_ema_ns[seen], stamp_ns)
+        self.scores_ema = ema
+
+    def _bayes(self, f: np.ndarray, stamp_ns: int) -> None:
+        """One Bayes step over the known classes; classes first scored now join them (module docstring)."""
+        s = self.settings
+        scored = ~np.isnan(f)
+        if self._t_ns is None:  # the prior of a new track: every class it scored alike
+            self.known = scored.copy()
+            k = int(scored.sum())
+            prior, dt_s = np.full(k, 1.0 / k), 0.0
+        else:
+            b = self.belief.copy()
+            new = scored & ~self.known
+            if new.any():
+                k_old, k_new = int(self.known.sum()), int((self.known | new).sum())
+                b = b * (k_old / k_new)
+                b[new] = 1.0 / k_new
+                self.known = self.known | new
+            prior, dt_s = b[self.known], _elapsed_s(self._t_ns, stamp_ns)
+        post = bayes_class_step(prior, f[self.known], dt_s, s.change_rate_hz, s.temper, s.score_floor)
+        self.belief = np.zeros(len(CLASSES))
+        self.belief[self.known] = post
 
     def _relabel(self, stamp_ns: int) -> bool:
         """The label hysteresis on the current belief; True when the label changed."""

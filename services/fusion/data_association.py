@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from common.camera_model import PinholeCamera
+from common.messages import CLASSES
 from common.triangulation import Triangulation, triangulate_rays
 from services.fusion.assignment import gated_assignment
 from services.fusion.observations import CameraObs, RadarObs
@@ -70,25 +71,30 @@ class RadarCameraMatch:
 
 
 def class_distance(a: np.ndarray | None, b: np.ndarray | None) -> float:
-    """Total-variation distance between two normalised class-score vectors, in [0, 1].
+    """Total-variation distance between two class-score vectors, in [0, 1], over the classes
+    both score (NaN: not scored), each renormalised over those.
 
     A sensor that reported no class is consistent with anything (distance 0).
     """
     if a is None or b is None:
         return 0.0
+    both = ~(np.isnan(a) | np.isnan(b))
+    if not both.all():
+        a, b = a[both], b[both]
     sa, sb = a.sum(), b.sum()
     if sa <= 0 or sb <= 0:
         return 0.0
     return float(0.5 * np.abs(a / sa - b / sb).sum())
 
 
-_NO_CLASS = np.zeros(3)
+_NO_CLASS = np.zeros(len(CLASSES))
 
 
 def normalised_scores(scores: list) -> tuple[np.ndarray, np.ndarray]:
-    """Rows of class scores scaled to sum 1, (N, 3), and (N,) "has a class" flags."""
-    M = np.array([_NO_CLASS if v is None else v for v in scores], float).reshape(len(scores), 3)
-    tot = M.sum(1)
+    """Rows of class scores scaled to sum 1 over the classes each scores, (N, M) (NaN: not
+    scored), and (N,) "has a class" flags."""
+    M = np.array([_NO_CLASS if v is None else v for v in scores], float).reshape(len(scores), len(CLASSES))
+    tot = np.nansum(M, 1)
     has = tot > 0
     return M / np.where(has, tot, 1.0)[:, None], has
 
@@ -98,7 +104,18 @@ def class_distance_matrix(a, b) -> np.ndarray:
     score vectors (or None) or the output of :func:`normalised_scores`."""
     A, ha = a if isinstance(a, tuple) else normalised_scores(a)
     B, hb = b if isinstance(b, tuple) else normalised_scores(b)
-    D = 0.5 * np.abs(A[:, None] - B[None]).sum(-1)
+    scored = np.concatenate([~np.isnan(A[ha]), ~np.isnan(B[hb])])
+    if len(scored) == 0 or (scored == scored[0]).all():  # one class set throughout: compare on it
+        cols = scored[0] if len(scored) else np.ones(A.shape[1], bool)
+        D = 0.5 * np.abs(A[:, None, cols] - B[None, :, cols]).sum(-1)
+    else:  # per pair, over the classes both score, renormalised over those
+        both = ~np.isnan(A)[:, None] & ~np.isnan(B)[None]
+        Az = np.where(both, np.nan_to_num(A)[:, None], 0.0)
+        Bz = np.where(both, np.nan_to_num(B)[None], 0.0)
+        sa, sb = Az.sum(-1), Bz.sum(-1)
+        ok = (sa > 0) & (sb > 0)
+        D = 0.5 * np.abs(Az / np.where(ok, sa, 1.0)[..., None] - Bz / np.where(ok, sb, 1.0)[..., None]).sum(-1)
+        D = np.where(ok, D, 0.0)
     return np.where(ha[:, None] & hb[None], D, 0.0)
 
 

@@ -16,7 +16,7 @@ import threading
 from pathlib import Path
 
 from common.codec import encode
-from common.messages import Alert
+from common.messages import CLASSES, Alert
 
 __all__ = ["AlertHistory", "parse_history_parameters"]
 
@@ -106,7 +106,7 @@ def parse_history_parameters(params: str) -> dict:
             except ValueError:
                 raise ValueError(f"{name} must be an integer, got {value!r}") from None
         elif name == "label":
-            if value not in ("helicopter", "quadrotor", "bird", "unknown"):
+            if value not in (*CLASSES, "unknown"):
                 raise ValueError(f"unknown label {value!r}")
             out[name] = value
         else:

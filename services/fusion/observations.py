@@ -15,7 +15,7 @@ import numpy as np
 
 from common.camera_model import PinholeCamera, resize_uv_px
 from common.config import SiteConfig
-from common.messages import CLASSES, CameraDetections, RadarDetections
+from common.messages import CLASSES, SCHEMA_VERSION, V1_CLASSES, CameraDetections, RadarDetections
 from common.radar_model import RadarGeometry
 from common.sensors import build_cameras, build_radars
 
@@ -33,19 +33,28 @@ C_MPS = 299_792_458.0
 
 
 UNINFORMATIVE_SPREAD = 0.02  # scores this flat (max - min) say nothing about the class
+_NOT_SCORED = float("nan")
 
 
-def scores_vector(class_scores: dict) -> np.ndarray | None:
-    """Class-score mapping -> (M,) vector in :data:`CLASSES` order.
+def scores_vector(class_scores: dict, schema_version: int = SCHEMA_VERSION) -> np.ndarray | None:
+    """Class-score mapping -> (M,) vector in :data:`CLASSES` order, NaN where not scored.
 
-    None when the sensor gave no class, or gave scores that are flat (every class within
-    ``UNINFORMATIVE_SPREAD``, e.g. the radar's "uninformative" scores below its
-    micro-Doppler SNR gate): such a detection still counts for position, not for class.
+    A class absent from the map is one the sensor cannot score (NaN: no evidence for or
+    against it, see :mod:`common.decision`), except in a ``schema_version`` 1 message,
+    whose contract scored an absent v1 class 0 (airplane, unknown to v1, stays NaN).
+    None when the sensor gave no class, or gave scores that are flat over the classes it
+    scores (every one within ``UNINFORMATIVE_SPREAD``, e.g. the radar's "uninformative"
+    scores below its micro-Doppler SNR gate): such a detection still counts for position,
+    not for class.
     """
     if not class_scores:
         return None
-    v = np.array([float(class_scores.get(c, 0.0)) for c in CLASSES])
-    return None if v.max() - v.min() < UNINFORMATIVE_SPREAD else v
+    absent = 0.0 if schema_version == 1 else _NOT_SCORED
+    v = np.array([float(class_scores.get(c, absent if c in V1_CLASSES else _NOT_SCORED)) for c in CLASSES])
+    scored = v[~np.isnan(v)]
+    if scored.size == 0 or scored.max() - scored.min() < UNINFORMATIVE_SPREAD:
+        return None
+    return v
 
 
 @dataclass
@@ -60,7 +69,7 @@ class CameraObs:
     sigma_px : 1-sigma centre noise, pixels (from the camera's config).
     origin_enu_m, dir_enu : (3,) ray origin (optical centre) and unit direction, site ENU.
     sigma_rad : angular 1-sigma of the ray, radians (sigma_px / focal length).
-    scores : (M,) class scores in CLASSES order, or None (no class reported).
+    scores : (M,) class scores in CLASSES order (NaN: a class the camera cannot score), or None (no class reported).
     det_score : detection score in [0, 1].
     bbox_px : (4,) x1, y1, x2, y2.
     camera_track_id : the agent's own (DeepSORT) track id, or None.
@@ -89,7 +98,7 @@ class RadarObs:
     ----------
     p_enu_m : (3,) position, site ENU metres; cov_enu_m2 : (3, 3) its covariance.
     range_m, az_rad, el_rad : the raw measurement (site angles).
-    scores : (M,) class scores or None; snr_db : signal-to-noise ratio, dB.
+    scores : (M,) class scores (NaN: not scored) or None; snr_db : signal-to-noise ratio, dB.
     """
 
     sensor_id: str
@@ -187,7 +196,7 @@ def camera_observations_many(msgs, suite: SensorSuite) -> list[CameraObs]:
                 out.append(CameraObs(
                     sensor_id=cam_id, rooftop=m.rooftop, stamp_ns=m.stamp_ns, uv_px=uv_cam[i],
                     sigma_px=cfg.pixel_noise_px, origin_enu_m=origin, dir_enu=dirs[i], sigma_rad=sigma_rad,
-                    scores=scores_vector(d.class_scores), det_score=d.score, bbox_px=bbox[i],
+                    scores=scores_vector(d.class_scores, m.schema_version), det_score=d.score, bbox_px=bbox[i],
                     camera_track_id=d.track_id))
                 i += 1
     return out
@@ -202,5 +211,6 @@ def radar_observations(msg: RadarDetections) -> list[RadarObs]:
     C = 0.5 * (C + C.transpose(0, 2, 1)) + 1e-6 * np.eye(3)
     return [RadarObs(sensor_id=msg.radar_id, rooftop=msg.rooftop, stamp_ns=msg.stamp_ns, p_enu_m=P[i],
                      cov_enu_m2=C[i], range_m=d.range_m, az_rad=d.az_rad, el_rad=d.el_rad,
-                     radial_velocity_mps=d.radial_velocity_mps, scores=scores_vector(d.class_scores), snr_db=d.snr_db)
+                     radial_velocity_mps=d.radial_velocity_mps,
+                     scores=scores_vector(d.class_scores, msg.schema_version), snr_db=d.snr_db)
             for i, d in enumerate(msg.detections)]

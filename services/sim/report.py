@@ -21,7 +21,8 @@ from simulators.truth import radar_max_range_m
 
 __all__ = ["draw_map", "draw_snapshot", "write_report"]
 
-CLASS_BGR = {"helicopter": (40, 40, 220), "quadrotor": (200, 90, 20), "bird": (30, 160, 30), "unknown": (128, 128, 128)}
+CLASS_BGR = {"helicopter": (40, 40, 220), "quadrotor": (200, 90, 20), "bird": (30, 160, 30), "airplane": (160, 60, 160),
+             "unknown": (128, 128, 128)}
 
 
 def _palette(i: int) -> tuple[int, int, int]:

@@ -105,7 +105,38 @@ def test_frame_without_detections_still_gives_one_message(site):
     agent = CameraAgent(site, "west-cam1", Empty())
     msgs = [agent.process(Frame(np.zeros((720, 1280, 3), np.uint8), 10 + k, k)) for k in range(3)]
     assert [m.seq for m in msgs] == [0, 1, 2] and all(m.detections == [] for m in msgs)
-    assert agent._class_cols == [2, 1, 0]
+    assert agent._class_cols == [2, 1, 0, None]  # a 3-class model: no column for airplane
+
+
+class _OneBox:
+    """One box in the middle of the frame with the given class probabilities."""
+
+    def __init__(self, probs, classes=None):
+        self.probs = np.asarray(probs, float)
+        if classes is not None:
+            self.classes = classes
+
+    def detect(self, bgr):
+        return _Out(np.array([[600.0, 340.0, 640.0, 370.0]]), np.array([0.9]), self.probs[None], np.zeros(1, int))
+
+
+@pytest.mark.parametrize("classes,probs,want", [
+    # the 4-class card: airplane's column passes through
+    (["helicopter", "quadrotor", "bird", "airplane"], [0.1, 0.1, 0.1, 0.7],
+     {"helicopter": 0.1, "quadrotor": 0.1, "bird": 0.1, "airplane": 0.7}),
+    # another order, mapped by name
+    (["airplane", "bird", "quadrotor", "helicopter"], [0.6, 0.2, 0.1, 0.1],
+     {"helicopter": 0.1, "quadrotor": 0.1, "bird": 0.2, "airplane": 0.6}),
+    # a 3-class card: its detections say nothing about airplanes (no key, not 0)
+    (["helicopter", "quadrotor", "bird"], [0.2, 0.7, 0.1], {"helicopter": 0.2, "quadrotor": 0.7, "bird": 0.1}),
+    # no card classes and three columns: the first three wire classes
+    (None, [0.2, 0.7, 0.1], {"helicopter": 0.2, "quadrotor": 0.7, "bird": 0.1}),
+])
+def test_detector_classes_map_to_the_wire_classes(site, classes, probs, want):
+    agent = CameraAgent(site, "west-cam1", _OneBox(probs, classes))
+    msg = agent.process(Frame(np.zeros((720, 1280, 3), np.uint8), 10, 0))
+    (d,) = decode(encode(msg), CameraDetections).detections
+    assert d.class_scores == pytest.approx(want) and set(d.class_scores) == set(want)
 
 
 def test_unknown_camera_is_a_key_error(site):

@@ -8,8 +8,8 @@ from hypothesis import strategies as st
 
 from common.codec import (InvalidMessage, MalformedPayload, PayloadTooLarge, SchemaVersionError, WireError,
                           WrongKind, appearance_vector, decode, decode_fast, encode, pack_appearance)
-from common.messages import (Alert, CameraDetection, CameraDetections, RadarDetection, RadarDetections,
-                             RadarDwell)
+from common.messages import (CLASSES, SCHEMA_VERSION, V1_CLASSES, Alert, CameraDetection, CameraDetections,
+                             RadarDetection, RadarDetections, RadarDwell)
 
 
 def cam_msg(**over):
@@ -57,7 +57,8 @@ def _mutate(msg, path, value):
 
 
 @pytest.mark.parametrize("path,value,err", [
-    (("schema_version",), 2, SchemaVersionError),
+    (("schema_version",), 3, SchemaVersionError),
+    (("schema_version",), 0, SchemaVersionError),
     (("schema_version",), KeyError, SchemaVersionError),
     (("schema_version",), "1", SchemaVersionError),
     (("kind",), "radar_detections", WrongKind),
@@ -153,3 +154,39 @@ def test_appearance_in_both_forms_or_too_long_is_refused():
             decode(payload, CameraDetections)
         with pytest.raises(InvalidMessage):
             decode_fast(payload, CameraDetections)
+
+
+# -- schema versions: v2 adds airplane; v1 messages are still read -----------------------------
+
+def test_the_class_list_appends_airplane_and_this_build_writes_version_2():
+    assert CLASSES == ("helicopter", "quadrotor", "bird", "airplane") and V1_CLASSES == CLASSES[:3]
+    assert SCHEMA_VERSION == 2 and _raw(cam_msg())["schema_version"] == 2
+
+
+def test_v2_messages_carry_airplane_in_scores_and_labels():
+    m = cam_msg(det={"class_scores": {"helicopter": 0.05, "quadrotor": 0.05, "bird": 0.1, "airplane": 0.8}})
+    back = decode(encode(m), CameraDetections)
+    assert back.detections[0].class_scores["airplane"] == 0.8
+    assert decode_fast(encode(m), CameraDetections).detections[0].class_scores["airplane"] == 0.8
+    raw = _raw(radar_msg())
+    assert "airplane" not in raw["detections"][0]["class_scores"]  # a sensor that cannot score it leaves it out
+
+
+@pytest.mark.parametrize("make,model", [(cam_msg, CameraDetections), (radar_msg, RadarDetections)])
+def test_a_v1_message_without_airplane_is_still_accepted(make, model):
+    raw = _raw(make())
+    raw["schema_version"] = 1
+    payload = msgpack.packb(raw, use_bin_type=True)
+    slow, fast = decode(payload, model), decode_fast(payload, model)
+    assert slow.schema_version == 1 and fast.schema_version == 1
+    assert set(slow.detections[0].class_scores) == set(V1_CLASSES)
+    assert dict(fast.detections[0].class_scores) == slow.detections[0].class_scores
+
+
+def test_an_unknown_class_or_future_version_is_still_refused_by_both_decoders():
+    for path, value, err in ((("detections", 0, "class_scores", "jet"), 0.5, InvalidMessage),
+                             (("schema_version",), 3, SchemaVersionError)):
+        payload = _mutate(cam_msg(), path, value)
+        for dec in (decode, decode_fast):
+            with pytest.raises(err):
+                dec(payload, CameraDetections)

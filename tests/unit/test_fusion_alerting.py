@@ -7,8 +7,9 @@ import pytest
 
 from common.codec import decode, encode
 from common.config import load_site
-from common.messages import CLASSES, TrackList
+from common.messages import V1_CLASSES, TrackList
 from services.evaluation.synthetic import DetectionSynth, SyntheticTarget, run_synthetic
+from services.fusion.alerting import scores_dict
 from services.fusion.engine import build_engine
 from tests.conftest import SITES
 
@@ -29,14 +30,14 @@ def test_track_lists_and_alerts_carry_the_belief_beside_the_window_scores(mode):
     assert confirmed
     for t in confirmed:
         assert t.class_scores["quadrotor"] == pytest.approx(0.6, abs=1e-6)  # the window's rule output
-        assert set(t.belief) == set(CLASSES)
+        assert set(t.belief) == set(V1_CLASSES)  # no sensor scored airplane: no belief for it
     last = confirmed[-1]
     if mode == "bayes":  # the belief accumulates what the windows said
         assert last.belief["quadrotor"] > 0.95 and last.label == "quadrotor"
     else:  # the moving average stays at the windows' score
         assert last.belief["quadrotor"] == pytest.approx(0.6, abs=1e-6)
     tr = eng.tracker.tracks[0]
-    np.testing.assert_allclose([eng.track_list(T0).tracks[0].belief[c] for c in CLASSES], tr.belief.belief)
+    np.testing.assert_allclose([eng.track_list(T0).tracks[0].belief[c] for c in V1_CLASSES], tr.belief.belief[:3])
     updates = [a for a in out["alerts"] if a.event != "lost"]
     assert updates and all(a.confidence == pytest.approx(a.belief[a.label]) for a in updates)
     # on the wire and back
@@ -52,3 +53,9 @@ def test_a_track_with_no_class_yet_has_an_empty_belief():
     out = run_synthetic(eng, synth, targets, T0, 2.0, tail_s=0.0)
     tracks = [t for tl in out["tracks"] for t in tl.tracks]
     assert tracks and all(t.belief == {} and t.label == "unknown" for t in tracks)
+
+
+def test_scores_on_the_wire_leave_out_the_classes_not_scored():
+    assert scores_dict(np.array([0.5, 0.3, 0.2, np.nan])) == {"helicopter": 0.5, "quadrotor": 0.3, "bird": 0.2}
+    assert scores_dict(np.array([0.1, 0.1, 0.1, 0.7]))["airplane"] == pytest.approx(0.7)
+    assert scores_dict(None) == {}

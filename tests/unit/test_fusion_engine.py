@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from common.config import load_site, load_toml, validate_site
-from common.messages import CLASSES
+from common.messages import V1_CLASSES
 from services.evaluation.synthetic import DetectionSynth, SyntheticTarget, run_synthetic
 from services.fusion.engine import Rejected, build_engine
 from tests.conftest import SITES
@@ -252,16 +252,16 @@ def test_rules_and_weight_tables(paper, tmp_path, rule):
     out = run_synthetic(eng, DetectionSynth(paper, np.random.default_rng(1), camera_score=0.8, radar_score=0.7),
                         tg, T0, 1.5, camera_fps=10, radar_hz=5)
     a = [a for a in out["alerts"] if a.event in ("new", "update")][-1]
-    cam, rad = np.array([a.sensor_scores["cam0"][c] for c in CLASSES]), np.array(
-        [a.sensor_scores["rad0"][c] for c in CLASSES])
-    w = {k: {kind: np.array([table[k][kind][c] for c in CLASSES]) for kind in ("camera", "radar")}
+    cam, rad = np.array([a.sensor_scores["cam0"][c] for c in V1_CLASSES]), np.array(
+        [a.sensor_scores["rad0"][c] for c in V1_CLASSES])
+    w = {k: {kind: np.array([table[k][kind][c] for c in V1_CLASSES]) for kind in ("camera", "radar")}
          for k in ("recall", "precision")}
     expect = {"mean": (cam + rad) / 2, "min": np.minimum(cam, rad), "product": cam * rad,
               "recall": cam * w["recall"]["camera"] + rad * w["recall"]["radar"],
               "accuracy": cam * w["precision"]["camera"] + rad * w["precision"]["radar"]}[rule]
-    got = np.array([a.class_scores[c] for c in CLASSES])
+    got = np.array([a.class_scores[c] for c in V1_CLASSES])
     np.testing.assert_allclose(got, np.clip(expect, 0, 1), atol=1e-9)
-    assert a.rule == rule
+    assert a.rule == rule and "airplane" not in a.class_scores  # no sensor scores it
 
 
 def test_per_kind_weight_files(tmp_path):
@@ -273,8 +273,8 @@ def test_per_kind_weight_files(tmp_path):
     (tmp_path / "cam.json").write_text(json.dumps({"recall": {"helicopter": 0.8, "quadrotor": 0.7, "bird": 0.6},
                                                    "precision": {"helicopter": 0.5, "quadrotor": 0.6, "bird": 0.7}}))
     t = load_weight_table("camera=cam.json, radar=radar.json", "precision", tmp_path)
-    np.testing.assert_allclose(t.row("rad0", "radar"), [0.9, 1.0, 0.97])
-    np.testing.assert_allclose(t.row("cam0", "camera"), [0.5, 0.6, 0.7])
+    np.testing.assert_allclose(t.row("rad0", "radar"), [0.9, 1.0, 0.97, np.nan])  # airplane: not weighed
+    np.testing.assert_allclose(t.row("cam0", "camera"), [0.5, 0.6, 0.7, np.nan])
     with pytest.raises(ValueError):
         load_weight_table("radar.json", "recall", tmp_path)  # whose table is it?
 

@@ -6,6 +6,8 @@ import sqlite3
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from common.config import load_site
 from common.messages import Alert
@@ -16,11 +18,13 @@ from services.fusion.assignment import chi2_gate, gate_probability, gated_assign
 from services.fusion.classification import ClassBelief
 from services.fusion.data_association import (
     associate_radar_camera,
+    class_distance,
+    class_distance_matrix,
     pair_camera_rays,
     ray_miss_matrix,
 )
 from services.fusion.history import AlertHistory, parse_history_parameters
-from services.fusion.observations import camera_observations, radar_observations
+from services.fusion.observations import camera_observations, radar_observations, scores_vector
 from tests.conftest import SITES
 
 T0 = 1_700_000_000_000_000_000
@@ -172,9 +176,9 @@ def test_radar_camera_association_by_pixel_mahalanobis(demo):
 # -- belief --------------------------------------------------------------------------------------
 def test_belief_starts_unknown_below_min_confidence():
     b = ClassBelief(min_confidence=0.5)
-    b.update(np.array([0.4, 0.3, 0.3]), T0)
+    b.update(np.array([0.4, 0.3, 0.3, np.nan]), T0)  # no sensor scored airplane
     assert b.label == "unknown" and b.confidence == 0.0
-    assert b.update(np.array([0.9, 0.05, 0.05]), T0 + 1_000_000_000) and b.label == "helicopter"
+    assert b.update(np.array([0.9, 0.05, 0.05, np.nan]), T0 + 1_000_000_000) and b.label == "helicopter"
 
 
 # -- history -------------------------------------------------------------------------------------
@@ -243,3 +247,46 @@ def test_window_conversion_matches_per_message_conversion():
         np.testing.assert_allclose(a.origin_enu_m, b.origin_enu_m)
         assert (a.sensor_id, a.stamp_ns, a.camera_track_id, a.det_score) == (b.sensor_id, b.stamp_ns,
                                                                               b.camera_track_id, b.det_score)
+
+
+# -- class scores a sensor cannot give (NaN) -----------------------------------------------------
+def test_scores_vector_reads_an_absent_class_as_not_scored_and_v1_as_the_v1_contract_said():
+    nan = np.nan
+    v2 = scores_vector({"helicopter": 0.2, "quadrotor": 0.7, "bird": 0.1})
+    np.testing.assert_array_equal(v2, [0.2, 0.7, 0.1, nan])  # the radar: no airplane key
+    np.testing.assert_array_equal(scores_vector({"quadrotor": 0.7, "airplane": 0.3}), [nan, 0.7, nan, 0.3])
+    v1 = scores_vector({"quadrotor": 0.7, "bird": 0.3}, schema_version=1)
+    np.testing.assert_array_equal(v1, [0.0, 0.7, 0.3, nan])  # v1: an absent v1 class scored 0
+    assert scores_vector({}) is None
+    assert scores_vector({c: 1 / 3 for c in ("helicopter", "quadrotor", "bird")}) is None  # flat over what it scores
+    assert scores_vector({"airplane": 0.9}) is None  # one class alone says nothing relative
+
+
+def test_class_distance_compares_the_classes_both_score():
+    nan = np.nan
+    a, b = np.array([0.6, 0.3, 0.1, nan]), np.array([0.1, 0.1, 0.1, 0.7])
+    # on the three both score, each renormalised: (0.6, 0.3, 0.1) against (1/3, 1/3, 1/3)
+    assert class_distance(a, b) == pytest.approx(0.5 * (abs(0.6 - 1 / 3) + abs(0.3 - 1 / 3) + abs(0.1 - 1 / 3)))
+    three = class_distance(np.array([0.6, 0.3, 0.1]), np.array([0.2, 0.7, 0.1]))
+    assert class_distance(a, np.array([0.2, 0.7, 0.1, nan])) == three
+    assert class_distance(a, None) == 0.0
+
+
+_score_rows = st.lists(st.one_of(st.none(), st.lists(st.one_of(st.floats(0, 1), st.just(np.nan)),
+                                                     min_size=4, max_size=4).map(np.array)), max_size=5)
+
+
+@settings(max_examples=200, deadline=None)
+@given(_score_rows, _score_rows)
+def test_the_class_distance_matrix_is_the_pairwise_distance(rows_a, rows_b):
+    D = class_distance_matrix(rows_a, rows_b)
+    assert D.shape == (len(rows_a), len(rows_b))
+    for i, a in enumerate(rows_a):
+        for j, b in enumerate(rows_b):
+            assert D[i, j] == pytest.approx(class_distance(a, b), abs=1e-12)
+
+
+def test_history_queries_accept_the_airplane_label():
+    assert parse_history_parameters("label=airplane") == {"label": "airplane"}
+    with pytest.raises(ValueError):
+        parse_history_parameters("label=jet")

@@ -60,7 +60,7 @@ def test_without_the_support_rule_the_outliers_raise_a_second_alert(demo):
 
 
 # -- bearing-only tracks superseded by a ranged track ----------------------------------------------
-QUAD, BIRD = np.array([0.1, 0.8, 0.1]), np.array([0.05, 0.05, 0.9])
+QUAD, BIRD = np.array([0.1, 0.8, 0.1, np.nan]), np.array([0.05, 0.05, 0.9, np.nan])  # 3-class sensors: airplane not scored
 T1 = T0 + 200_000_000
 
 

@@ -28,6 +28,7 @@ from common.codec import (
 )
 from common.messages import (
     CLASSES,
+    READABLE_SCHEMA_VERSIONS,
     Alert,
     CameraDetection,
     CameraDetections,
@@ -51,7 +52,7 @@ seq = st.integers(0, 2**63 - 1)
 prob = st.floats(0.0, 1.0)
 coord = st.floats(-1e5, 1e5)
 vec3 = st.lists(coord, min_size=3, max_size=3)
-scores = st.dictionaries(st.sampled_from(CLASSES), prob, max_size=3)
+scores = st.dictionaries(st.sampled_from(CLASSES), prob, max_size=len(CLASSES))
 rule = st.sampled_from(["max", "min", "mean", "product", "recall", "accuracy"])
 label = st.sampled_from([*CLASSES, "unknown"])
 cov = st.lists(st.floats(0.0, 1e4), min_size=9, max_size=9)
@@ -245,7 +246,7 @@ def test_unknown_fields_are_rejected_and_missing_ones_never_crash(msg, data):
         _decode_or_wire_error(msgpack.packb(raw, use_bin_type=True), type(msg))
 
 
-@given(st.one_of(st.integers(-(2**63), 2**63 - 1).filter(lambda v: v != 1), st.floats(), st.text(max_size=8),
+@given(st.one_of(st.integers(-(2**63), 2**63 - 1).filter(lambda v: v not in READABLE_SCHEMA_VERSIONS), st.floats(), st.text(max_size=8),
                  st.booleans(), st.none(), st.binary(max_size=8), st.lists(st.integers(-(2**63), 2**64 - 1), max_size=3)),
        any_message)
 @FUZZ

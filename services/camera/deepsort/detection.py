@@ -33,7 +33,7 @@ class Detection:
     ----------
     tlbr_px : (4,) ndarray, box x1, y1, x2, y2 in source-image pixels.
     score : detection score in [0, 1].
-    class_probs : (C,) ndarray, class probabilities (over ``common.messages.CLASSES``).
+    class_probs : (C,) ndarray, class probabilities (in the detector card's class order).
     feature : (D,) ndarray, L2-normalised appearance vector, or None (motion only).
     """
 
