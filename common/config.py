@@ -209,6 +209,19 @@ class RadarConfig(Pose):
 class AlertSettings(_Strict):
     min_confidence: float = Field(0.5, ge=0, le=1, description="fused score needed to raise an alert")
     update_rate_hz: float = Field(1.0, gt=0, le=50, description="periodic update alerts per track")
+    track_only_labels: tuple[str, ...] = Field(
+        ("airplane",), description="labels shown as tracks but never alerted (no new or periodic alert)")
+
+    @model_validator(mode="after")
+    def _known_labels(self) -> AlertSettings:
+        from common.messages import CLASSES  # the wire's classes (messages does not import config)
+
+        unknown = [c for c in self.track_only_labels if c not in CLASSES]
+        if unknown:
+            raise ValueError(f"track_only_labels: {unknown} not among the classes {list(CLASSES)}")
+        if len(set(self.track_only_labels)) != len(self.track_only_labels):
+            raise ValueError("track_only_labels: a label is listed twice")
+        return self
 
 
 class ClassificationSettings(_Strict):

@@ -182,7 +182,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="site name when no --site file is given")
     p.add_argument("--json", action="store_true", help="one JSON object per line (default when piped)")
     p.add_argument("--label", action="append", choices=[*CLASSES, "unknown"], default=None,
-                   help="show only this label (repeatable)")
+                   help="show only this label (repeatable); airplane tracks alert only when their label "
+                        "changes unless the site's fusion.alerts.track_only_labels says otherwise")
     p.add_argument("--min-confidence", type=float, default=0.0, help="show only alerts at least this confident")
     p.add_argument("--within", default=None, metavar="E,N,R", help="only within R metres (horizontal) of E,N")
     p.add_argument("--polygon", default=None, metavar="\"E,N E,N E,N\"", help="only inside this ENU polygon")

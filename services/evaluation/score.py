@@ -15,7 +15,8 @@
   alert), gate ``max(1 m, 3 x ray_gate_m)``: fraction correct, recognition accuracy,
   localisation RMSE (and the RMSE the alerts' own covariances predict), identity
   switches, detection rate (share of 1 s bins with the target in some sensor's view that
-  have a matching alert or confirmed track), GOSPA (c = 10 m, p = 2; from track lists
+  have a matching alert or confirmed track; targets of a ``fusion.alerts.track_only_labels``
+  class, airplanes by default, count only when track lists were recorded), GOSPA (c = 10 m, p = 2; from track lists
   when recorded, else from the newest alert per track in each 1 s bin), latency (capture
   -> alert: ``published_ns - stamp_ns``, and recorder arrival when known; ``new`` and
   ``update`` alerts only, a ``lost`` alert is raised by silence).
@@ -200,7 +201,10 @@ def score_run(truth_records: list[dict], alert_records: list[dict], camera_recor
             st["true"].append(float(sc.get(cls, 0.0)))
     # -- coverage and GOSPA --------------------------------------------------------------
     bins = set()
+    quiet = set(site.fusion.alerts.track_only_labels)
     for tid in truth.ids:
+        if not track_records and truth.cls.get(tid) in quiet:
+            continue  # a track-only class (airplane) raises no alert by design: only track lists show it
         for t, seen in truth.visible.get(tid, []):
             if seen:
                 bins.add((tid, t // BIN_NS))

@@ -2,11 +2,14 @@
 
 Policy (``fusion.alerts`` in the site config):
 
-* ``new`` once a track is confirmed and its class belief reaches ``min_confidence``;
-* ``update`` when the label changes, and otherwise every ``1 / update_rate_hz`` seconds of
-  capture time while the track is seen (the first period of each track is shortened by a
-  track-dependent fraction of up to a half, so tracks confirmed together do not all
-  alert in the same window);
+* ``new`` once a track is confirmed and its class belief reaches ``min_confidence``, unless
+  its label is one of ``track_only_labels`` (default ``airplane``: a track to show in the
+  track list, not an alert to raise);
+* ``update`` when the label changes (also to or from a track-only label, so an operator's
+  view never keeps a stale UAV label), and otherwise every ``1 / update_rate_hz`` seconds of
+  capture time while the track is seen and its label is not track-only (the first period
+  of each track is shortened by a track-dependent fraction of up to a half, so tracks
+  confirmed together do not all alert in the same window);
 * ``lost`` when an alerted track is dropped (unseen for ``lose_after_s``, or merged into
   another track).
 
@@ -137,18 +140,21 @@ class AlertPolicy:
     def on_window(self, tracks: list[Track], updated_ids: set[int], offline: set[str], now_ns: int) -> list[Alert]:
         """New and update alerts after a window (``updated_ids``: tracks seen in it)."""
         out = []
+        quiet = self.settings.alerts.track_only_labels
         for tr in tracks:
             if tr.state != CONFIRMED:
                 continue
             if not tr.alerted:
-                if tr.belief.label != "unknown" and tr.belief.confidence >= self.settings.alerts.min_confidence:
+                if (tr.belief.label != "unknown" and tr.belief.label not in quiet
+                        and tr.belief.confidence >= self.settings.alerts.min_confidence):
                     out.append(self._alert(tr, "new", offline, now_ns))
                     tr.alerted = True
                     # spread the periodic updates of tracks confirmed together over the period
                     tr.last_alert_ns -= int(((tr.track_id * 0.6180339887) % 1.0) * 0.5 * self.period_ns)
                 continue
             changed = tr.belief.label != tr.last_alert_label
-            due = tr.track_id in updated_ids and tr.newest_measurement_ns - tr.last_alert_ns >= self.period_ns
+            due = (tr.track_id in updated_ids and tr.belief.label not in quiet
+                   and tr.newest_measurement_ns - tr.last_alert_ns >= self.period_ns)
             if changed or due:
                 out.append(self._alert(tr, "update", offline, now_ns))
         return out

@@ -14,7 +14,9 @@ alert's capture time). Nothing here is seen by the agents.
   distance, or distance to the ray for a single-camera alert), gated at
   ``max(1 m, 3 x fusion.ray_gate_m)``. Accuracy = label = true class; localisation error;
   identity switches = changes of track id along each target's matched alerts; detection
-  rate = share of 1 s bins with the target in some sensor's view that saw a matching alert.
+  rate = share of 1 s bins with the target in some sensor's view that saw a matching alert
+  (targets of a ``fusion.alerts.track_only_labels`` class, airplanes by default, raise no
+  alerts by design and are left out of it).
 * latency -- recorder arrival minus capture stamp (alerts: end to end; detections: agent).
 """
 
@@ -227,6 +229,8 @@ def score_run(scenario, t0_ns: int, truth_records: list[dict], recorded: list[di
             if t["in_fov"].get(sid):
                 fov_bins[(t["target_id"], int(tr["t_s"]))] = t["cls"]
     sensors = {sid: _finish_acc(kinds[sid], acc) for sid, acc in sorted(accs.items())}
+    quiet = set(site.fusion.alerts.track_only_labels)  # airplanes by default: tracks, never alerts
+    alert_bins = {k for k, c in fov_bins.items() if c not in quiet}
     # -- fused -----------------------------------------------------------------------
     gate_m = alert_gate_m(site)
     loc_err, correct, classified = [], 0, 0
@@ -255,7 +259,7 @@ def score_run(scenario, t0_ns: int, truth_records: list[dict], recorded: list[di
         "alerts": len(alerts),
         "alerts_unmatched": unmatched,
         "classification_accuracy": None if classified == 0 else correct / classified,
-        "detection_rate": None if not fov_bins else len(seen_bins & set(fov_bins)) / len(fov_bins),
+        "detection_rate": None if not alert_bins else len(seen_bins & alert_bins) / len(alert_bins),
         "localisation_error_m": {"p50": percentile(loc_err, 50), "p90": percentile(loc_err, 90),
                                  "mean": None if not loc_err else float(np.mean(loc_err))},
         "identity_switches": switches,

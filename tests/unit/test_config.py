@@ -140,3 +140,16 @@ def test_distortion_lengths_opencv_accepts_load_and_build(n_coeffs):
     uv, front = cam.project(p[None])
     o, d = cam.pixel_to_ray(uv)
     assert front[0] and np.linalg.norm(np.cross(d[0], p - o)) < 1e-4
+
+
+def test_track_only_labels_default_to_airplane_and_are_validated():
+    site = load_site(SITES / "demo.toml")
+    assert site.fusion.alerts.track_only_labels == ("airplane",)
+    data = _demo()
+    data.setdefault("fusion", {}).setdefault("alerts", {})["track_only_labels"] = []
+    assert validate_site(data).fusion.alerts.track_only_labels == ()  # airplanes alert too
+    for bad, why in ((["jet"], "not among the classes"), (["bird", "bird"], "twice")):
+        data["fusion"]["alerts"]["track_only_labels"] = bad
+        with pytest.raises(ConfigError, match=why) as ei:
+            validate_site(data)
+        assert ei.value.problems[0][0].startswith("fusion.alerts")

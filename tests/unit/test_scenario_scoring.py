@@ -125,3 +125,19 @@ def test_paper_fused_column_samples_every_fused_window_when_track_lists_were_rec
     v = paper_table(sc, T0, truth, rec)["values"][0]
     assert v["fused"] == pytest.approx(0.6)  # from the track lists' confirmed tracks, not the 1 Hz alerts
     assert paper_table(sc, T0, truth, _recorded(sc, truth))["values"][0]["fused"] == pytest.approx(0.9)
+
+
+def test_a_track_only_class_missing_from_the_alerts_is_not_a_missed_detection():
+    """Airplanes are tracks, not alerts (fusion.alerts.track_only_labels): the alert-based
+    detection rate leaves them out instead of counting every airplane second as missed."""
+    sc, truth = _world("city-demo")
+    gone = sc.states_at(10.0)[0].target_id
+    rec = [r for r in _recorded(sc, truth) if not (r["type"] == "alert" and r["msg"]["track_id"] == gone)]
+    missed = score_run(sc, T0, truth, rec)["fused"]["detection_rate"]
+    for tr in truth:
+        for t in tr["targets"]:
+            if t["target_id"] == gone:
+                t["cls"] = "airplane"
+    s = score_run(sc, T0, truth, rec)["fused"]
+    assert s["detection_rate"] > missed and s["detection_rate"] > 0.9
+    assert s["classification_accuracy"] == 1.0
