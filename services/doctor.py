@@ -2,7 +2,9 @@
 
 1. the config validates (every problem by field path);
 2. the router answers (``--connect`` or the site's ``bus.connect``);
-3. which agents and the fusion service are alive (liveliness tokens) and which are missing;
+3. which agents and the fusion service are alive (liveliness tokens) and which are missing,
+   and, from each live agent's status reply, that it runs with its model
+   (:mod:`services.agent_health`);
 4. camera calibration against the radars: for ``--listen`` seconds, every radar detection
    is projected into every camera with the shared camera model (the paper's radar -> image
    transform) and paired with the nearest camera detection of a frame within
@@ -11,8 +13,8 @@
    site file is wrong: a camera whose mean offset exceeds ``--max-offset-px`` and three
    standard errors is flagged.
 
-Exit codes: 0 all good; 2 bad config; 3 router unreachable; 5 an agent missing or a camera
-flagged.
+Exit codes: 0 all good; 2 bad config; 3 router unreachable; 5 an agent missing or unhealthy,
+or a camera flagged.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ import numpy as np
 
 from common import exitcodes, keys
 from common.logs import RejectCounter, setup_logging
+from services.agent_health import MAX_INPUT_AGE_S, agent_problems
 
 __all__ = ["CalibrationCheck", "add_arguments", "run"]
 
@@ -106,6 +109,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT", help="router endpoint override")
     p.add_argument("--listen", type=float, default=5.0, help="seconds of detections to check calibration with")
     p.add_argument("--max-offset-px", type=float, default=20.0, help="flag a camera whose mean offset exceeds this")
+    p.add_argument("--max-input-age", type=float, default=MAX_INPUT_AGE_S, metavar="S",
+                   help="fail an agent that took in no frame or dwell for this many seconds")
     p.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"])
 
 
@@ -152,11 +157,37 @@ def run(args: argparse.Namespace) -> int:
             print(f"[{' ok ' if ok else 'MISS'}] {what}: {'alive' if ok else 'NOT alive'} ({key})", file=out)
         for key in sorted(alive - set(expected)):
             print(f"[warn] unexpected token {key} (not in the site file)", file=out)
+        problems += _agent_health(bus, [k for k in expected if k in alive and "/fusion/" not in k],
+                                  expected, args, out)
         problems += _calibration(bus, site, build_cameras(site), args, out)
     finally:
         bus.close()
     print(f"doctor: {'all checks passed' if not problems else f'{problems} problem(s)'}", file=out)
     return exitcodes.OK if not problems else exitcodes.CHECK_FAILED
+
+
+def _agent_health(bus, alive_agents: list[str], what: dict[str, str], args, out) -> int:
+    """Ask every live agent for its status; one line per agent; returns the unhealthy count."""
+    import json
+
+    if not alive_agents:
+        return 0
+    bad = 0
+    for key in alive_agents:
+        status = None
+        sk = keys.parse_sensor_key(key)
+        for r in bus.query(keys.status(sk.site, sk.rooftop, sk.kind, sk.sensor_id), timeout_s=2.0):
+            try:
+                status = json.loads(r.payload)
+            except (ValueError, UnicodeDecodeError):
+                continue
+        status = status if isinstance(status, dict) else None
+        found = agent_problems(status, args.max_input_age)
+        bad += bool(found)
+        model = (status or {}).get("model") or {}
+        detail = "; ".join(found) if found else f"model {str(model.get('path', '?')).rsplit('/', 1)[-1]}"
+        print(f"[{'FAIL' if found else ' ok '}] {what[key]}: {detail}", file=out)
+    return bad
 
 
 def _calibration(bus, site, cameras, args, out) -> int:

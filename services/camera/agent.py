@@ -31,6 +31,7 @@ from common.codec import encode, pack_appearance
 from common.config import SiteConfig
 from common.logs import RejectCounter, kv
 from common.messages import CLASSES, CameraDetection, CameraDetections
+from common.model_files import ENV_CAMERA_MODEL, model_dir
 from services.camera.appearance import describe_crops
 from services.camera.deepsort import Detection, Tracker, TrackerParams
 from services.camera.frame_source import (
@@ -46,8 +47,6 @@ from services.common_args import add_service_arguments, load_site_or_exit
 __all__ = ["CameraAgent", "add_arguments", "default_model_path", "run"]
 
 log = logging.getLogger("uavfuse.camera")
-ROOT = Path(__file__).resolve().parents[2]
-MODELS_DIR = ROOT / "deploy" / "models"
 
 
 class DetectorLike(Protocol):
@@ -119,6 +118,7 @@ class CameraAgent:
         self.counters = {"frames": 0, "published": 0, "detections": 0, "preview_written": 0}
         self.last_error: str | None = None
         self.source = None
+        self.model: dict | None = None  # {"path", "classes"} of the loaded detector, for status and doctor
 
     # -- one frame (no I/O) ---------------------------------------------------------
     def process(self, frame: Frame) -> CameraDetections:
@@ -179,7 +179,7 @@ class CameraAgent:
             "counters": dict(self.counters), "source": dict(getattr(src, "stats", {}) or {}),
             "inbox_dropped": int(getattr(src, "inbox_dropped", 0)),
             "tracks_confirmed": sum(t.is_confirmed() for t in self.tracker.tracks),
-            "rejects": self.rejects.as_dict(), "last_error": self.last_error,
+            "rejects": self.rejects.as_dict(), "last_error": self.last_error, "model": self.model,
         }
 
     def _log_status(self) -> None:
@@ -255,11 +255,12 @@ def _is_detector(onnx_path: Path) -> bool:
 
 
 def default_model_path() -> Path | None:
-    """``$UAVFUSE_CAMERA_MODEL``, else the shipped detector in ``deploy/models`` (int8 first)."""
-    env = os.environ.get("UAVFUSE_CAMERA_MODEL")
+    """``$UAVFUSE_CAMERA_MODEL``, else the detector in the model directory (int8 first; see
+    :mod:`common.model_files`)."""
+    env = os.environ.get(ENV_CAMERA_MODEL)
     if env:
         return Path(env)
-    models = sorted((p for p in MODELS_DIR.glob("*.onnx") if _is_detector(p)),
+    models = sorted((p for p in model_dir().glob("*.onnx") if _is_detector(p)),
                     key=lambda p: (0 if "int8" in p.name else 1, p.name))
     return models[0] if models else None
 
@@ -269,7 +270,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--camera", required=True, help="camera id from the site file")
     p.add_argument("--source", default="zenoh",
                    help="zenoh (the simulator's frame stream), a video FILE, rtsp://... URL or device:N")
-    p.add_argument("--model", default=None, help="detector ONNX file (default: the shipped model in deploy/models)")
+    p.add_argument("--model", default=None,
+                   help="detector ONNX file (default: $UAVFUSE_CAMERA_MODEL, else the detector in the model "
+                        "directory: $UAVFUSE_MODEL_DIR, deploy/models or <prefix>/share/uavfuse/models)")
     p.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads")
     p.add_argument("--preview", default=None, metavar="DIR", help="write annotated frames to DIR")
     p.add_argument("--loop", action="store_true", help="restart a video file at its end")
@@ -296,20 +299,24 @@ def run(args: argparse.Namespace) -> int:
         return exitcodes.BAD_CONFIG
     model = Path(args.model) if args.model else default_model_path()
     if model is None or not model.is_file():
-        log.error("detector model missing %s", kv(model=model or f"{MODELS_DIR}/*.onnx"))
-        return exitcodes.INPUT_UNAVAILABLE
+        how = "--model" if args.model else (f"${ENV_CAMERA_MODEL}" if os.environ.get(ENV_CAMERA_MODEL)
+                                             else "model directory")
+        log.error("detector model missing %s", kv(model=model or f"{model_dir()}/*.onnx", chosen_by=how,
+                                                  hint="set UAVFUSE_MODEL_DIR or --model"))
+        return exitcodes.MODEL_MISSING
     from common.bus import Bus, BusUnavailable, stop_event_on_signals
     from services.camera.detector import OnnxDetector
 
     stop = stop_event_on_signals()
     try:
         detector = OnnxDetector(str(model), threads=args.threads)
-    except Exception as err:  # noqa: BLE001 - any load failure (bad file, bad card) is INPUT_UNAVAILABLE
+    except Exception as err:  # noqa: BLE001 - any load failure (bad file, bad card): no restart helps
         log.error("cannot load detector %s", kv(model=model, error=err))
-        return exitcodes.INPUT_UNAVAILABLE
+        return exitcodes.MODEL_MISSING
     preview = PreviewWriter(args.preview) if args.preview else None
     agent = CameraAgent(site, args.camera, detector, publish_appearance=not args.no_appearance, preview=preview,
                         agnostic_nms_iou=args.agnostic_nms, metrics_port=args.metrics_port)
+    agent.model = {"path": str(model.resolve()), "classes": list(getattr(detector, "classes", CLASSES))}
     try:
         bus = Bus(site.bus).open()
     except BusUnavailable as err:

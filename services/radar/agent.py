@@ -36,10 +36,11 @@ from common.codec import WireError, decode, encode
 from common.config import RadarConfig, RadarDetectionSettings
 from common.dwell_file import DwellFileError, load_dwell
 from common.logs import RejectCounter, kv, setup_logging
-from common.messages import RadarDwell
+from common.messages import CLASSES, RadarDwell
+from common.model_files import ModelMissing, radar_model_path, require_model
 from services.common_args import add_service_arguments, load_site_or_exit
 from services.radar.chain import ChainResult, process_dwell
-from services.radar.classifier import DEFAULT_MODEL_PATH, Classifier
+from services.radar.classifier import Classifier
 from services.radar.dwell_check import DwellError, check_dwell
 from services.radar.report import target_row, to_message
 
@@ -52,15 +53,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_service_arguments(p, site_required=False)
     p.add_argument("--radar", help="radar id in the site config")
     p.add_argument("--replay", metavar="DIR", help="process the .npz dwells in DIR instead of the Zenoh stream")
-    p.add_argument("--model", default=str(DEFAULT_MODEL_PATH), help="classifier ONNX model")
+    p.add_argument("--model", default=None, metavar="FILE",
+                   help="classifier ONNX model (default: $UAVFUSE_RADAR_MODEL, else radar_classifier.onnx in the "
+                        "model directory: $UAVFUSE_MODEL_DIR, deploy/models or <prefix>/share/uavfuse/models); "
+                        f"missing: exit {exitcodes.MODEL_MISSING}")
     sub = p.add_subparsers(dest="action", metavar="analyze")
     a = sub.add_parser("analyze", help="run the chain on one .npz dwell and print one entry per target")
     a.add_argument("file", help="dwell .npz file")
     a.add_argument("--json", action="store_true", help="print a JSON list")
     a.add_argument("--plot", metavar="OUT.png", help="write range profile, Gabor spectrogram and cepstrum")
-    a.add_argument("--site", dest="a_site", help="site TOML (detection settings and beamwidths of --radar)")
-    a.add_argument("--radar", dest="a_radar")
-    a.add_argument("--model", dest="a_model", default=None)
+    a.add_argument("--site", dest="a_site", metavar="SITE", help="site TOML (detection settings and beamwidths of --radar)")
+    a.add_argument("--radar", dest="a_radar", metavar="ID", help="radar id in --site")
+    a.add_argument("--model", dest="a_model", default=None, metavar="FILE",
+                   help="classifier ONNX model (default: as for the agent)")
 
 
 class RadarAgent:
@@ -118,15 +123,31 @@ class RadarAgent:
         return {"radar_id": self.radar.id, "dwells": self.dwells, "published": self.published,
                 "detections": self.detections, "rejected": self.rejects.as_dict(), "dropped": dropped,
                 "median_processing_ms": round(statistics.median(t), 3) if t else None,
-                "uptime_s": round(time.monotonic() - self.started, 1)}
+                "uptime_s": round(time.monotonic() - self.started, 1),
+                "model": ({"path": str(self.classifier.path),
+                           "classes": list(getattr(self.classifier, "classes", CLASSES))}
+                          if self.classifier is not None else None)}
 
 
-def _load_classifier(path: str | None) -> Classifier | None:
-    p = Path(path) if path else DEFAULT_MODEL_PATH
-    if not p.is_file():
-        log.warning("no classifier model %s: class scores will be uniform", kv(path=p))
-        return None
-    return Classifier(p)
+def _load_classifier(path: str | None) -> Classifier:
+    """The classifier named by ``--model``, ``$UAVFUSE_RADAR_MODEL`` or the model directory.
+
+    Raises :class:`ModelMissing` when that file is not there or cannot be loaded: a radar
+    without its model would only publish uniform scores.
+    """
+    p, how = radar_model_path(path)
+    try:
+        return Classifier(require_model(p, how))
+    except ModelMissing:
+        raise
+    except Exception as err:  # onnxruntime's load errors: an unusable file is a missing model
+        raise ModelMissing(p, f"{how}; cannot load: {type(err).__name__}: {err}") from err
+
+
+def _model_missing(err: ModelMissing) -> int:
+    log.error("classifier model missing %s", kv(model=err.path, chosen_by=err.how,
+                                                 hint="set UAVFUSE_MODEL_DIR or UAVFUSE_RADAR_MODEL, or --model"))
+    return exitcodes.MODEL_MISSING
 
 
 def _run_agent(args: argparse.Namespace) -> int:
@@ -150,8 +171,12 @@ def _run_agent(args: argparse.Namespace) -> int:
             log.error("replay folder missing %s", kv(path=d))
             return exitcodes.INPUT_UNAVAILABLE
         replay_files = sorted(d.glob("*.npz"))
+    try:
+        classifier = _load_classifier(args.model)
+    except ModelMissing as err:
+        return _model_missing(err)
     stop = stop_event_on_signals()
-    agent = RadarAgent(site.site.name, radar, _load_classifier(args.model))
+    agent = RadarAgent(site.site.name, radar, classifier)
     name = site.site.name
     k_in = keys.frames(name, radar.rooftop, "radar", radar.id)
     k_out = keys.detections(name, radar.rooftop, "radar", radar.id)
@@ -229,7 +254,11 @@ def _run_analyze(args: argparse.Namespace) -> int:
     except (DwellFileError, DwellError) as err:
         log.error("cannot use dwell %s", kv(file=args.file, reason=err.reason, detail=str(err)))
         return exitcodes.INPUT_UNAVAILABLE
-    res = process_dwell(dwell, settings, _load_classifier(args.a_model or args.model), bw_az, bw_el)
+    try:
+        classifier = _load_classifier(args.a_model or args.model)
+    except ModelMissing as err:
+        return _model_missing(err)
+    res = process_dwell(dwell, settings, classifier, bw_az, bw_el)
     rows = [target_row(t) for t in res.targets]
     if args.json:
         print(json.dumps(rows, indent=2))

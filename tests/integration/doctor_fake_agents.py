@@ -2,11 +2,15 @@
 radar, and detections of one target computed with the SHARED sensor models -- the camera's
 with its yaw off by YAW_ERROR_DEG (a camera mounted differently from what the site file says).
 
-Run: python -m tests.integration.doctor_fake_agents ENDPOINT SITE_TOML YAW_ERROR_DEG
+Each answers status queries as the real agents do (``model``, ``input``); with ``--no-model``
+the camera says it runs without its model.
+
+Run: python -m tests.integration.doctor_fake_agents ENDPOINT SITE_TOML YAW_ERROR_DEG [--no-model]
 """
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 
@@ -22,6 +26,8 @@ from common.sensors import build_camera, build_radars
 
 def main() -> int:
     endpoint, site_path, yaw_err = sys.argv[1], sys.argv[2], float(sys.argv[3])
+    camera_model = None if "--no-model" in sys.argv[4:] else {"path": "/models/cam.onnx", "classes": ["a", "b"]}
+    last_input = [time.monotonic()]
     site = load_site(site_path)
     cam_cfg, rad_cfg = site.cameras[0], site.radars[0]
     real_cam = build_camera(site, cam_cfg.model_copy(update={"yaw_deg": cam_cfg.yaw_deg + yaw_err}))
@@ -32,6 +38,16 @@ def main() -> int:
     with Bus(BusSettings(connect=[endpoint])) as bus:
         bus.declare_presence(keys.presence(name, cam_cfg.rooftop, "camera", cam_cfg.id))
         bus.declare_presence(keys.presence(name, rad_cfg.rooftop, "radar", rad_cfg.id))
+
+        def status(model):
+            def answer(_k, _p):
+                age = round(time.monotonic() - last_input[0], 3)
+                return json.dumps({"model": model, "input": {"frame_age_s": age, "stalled": False}}).encode()
+            return answer
+
+        bus.serve(keys.status(name, cam_cfg.rooftop, "camera", cam_cfg.id), status(camera_model))
+        bus.serve(keys.status(name, rad_cfg.rooftop, "radar", rad_cfg.id),
+                  status({"path": "/models/radar.onnx", "classes": ["a", "b"]}))
         print("ready", flush=True)
         seq = 0
         while not stop.wait(0.1):
@@ -58,6 +74,7 @@ def main() -> int:
                     encode(RadarDetections(site=name, rooftop=rad_cfg.rooftop, radar_id=rad_cfg.id, stamp_ns=stamp,
                                            seq=seq, detections=[rd])))
             seq += 1
+            last_input[0] = time.monotonic()
     return 0
 
 

@@ -13,9 +13,9 @@ ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
 PAPER = str(SITES / "paper.toml")
 
 
-def _agents(endpoint: str, yaw_error_deg: float) -> subprocess.Popen:
+def _agents(endpoint: str, yaw_error_deg: float, *extra: str) -> subprocess.Popen:
     p = subprocess.Popen([sys.executable, "-m", "tests.integration.doctor_fake_agents", endpoint, PAPER,
-                          str(yaw_error_deg)], cwd=ROOT, env=ENV, stdout=subprocess.PIPE, text=True)
+                          str(yaw_error_deg), *extra], cwd=ROOT, env=ENV, stdout=subprocess.PIPE, text=True)
     assert p.stdout.readline().strip() == "ready"
     return p
 
@@ -40,6 +40,7 @@ def test_good_pose_passes_calibration_and_lists_missing_fusion(router):
     out = res.stdout
     assert "[ ok ] camera cam0 on lab: alive" in out and "[ ok ] radar rad0 on lab: alive" in out
     assert "[MISS] fusion service: NOT alive" in out
+    assert "[ ok ] camera cam0 on lab: model cam.onnx" in out and "[ ok ] radar rad0 on lab: model radar.onnx" in out
     assert _offset(out) < 10.0 and "[ ok ] calibration cam0" in out
     assert res.returncode == 5  # the fusion service is missing
 
@@ -62,3 +63,14 @@ def test_unreachable_router_and_bad_config(tmp_path):
     bad.write_text(open(PAPER).read().replace("fps = 10.0", "fps = -1.0"))
     res = _doctor("--site", str(bad))
     assert res.returncode == 2 and "cameras.0.fps" in res.stdout
+
+
+def test_an_agent_running_without_its_model_fails(router):
+    agents = _agents(router, 0.0, "--no-model")
+    try:
+        res = _doctor("--site", PAPER, "--connect", router, "--listen", "0.5")
+    finally:
+        stop_process(agents)
+    assert "[FAIL] camera cam0 on lab: running WITHOUT its model" in res.stdout, res.stdout
+    assert "[ ok ] radar rad0 on lab: model radar.onnx" in res.stdout
+    assert res.returncode == 5
