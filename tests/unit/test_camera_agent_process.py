@@ -150,7 +150,7 @@ def test_default_model_is_the_shipped_detector_int8_first(tmp_path, monkeypatch)
     import services.camera.agent as agent_mod
 
     monkeypatch.delenv("UAVFUSE_CAMERA_MODEL", raising=False)
-    monkeypatch.setattr(agent_mod, "MODELS_DIR", tmp_path)
+    monkeypatch.setenv("UAVFUSE_MODEL_DIR", str(tmp_path))
     assert agent_mod.default_model_path() is None
     (tmp_path / "radar_classifier.onnx").write_bytes(b"x")
     (tmp_path / "radar_classifier.json").write_text(json.dumps({"classes": ["helicopter"], "features": []}))
