@@ -197,6 +197,8 @@ def _parts(state: TargetState, t_s: float, exposure_s: float):
                              tip + [0, -0.3 * chord, 0], tip + [0, 0.25 * chord, 0]])
             parts.append((wing, body_col * 0.85, 1.0))
         return parts
+    if p.cls == "airplane":
+        return _airplane_parts(p, body_col)
     if p.cls == "helicopter":
         L = p.rotors[0].blade_length_m
         parts.append((_ellipsoid((0, 0.1 * p.body_length_m, 0),
@@ -226,6 +228,26 @@ def _parts(state: TargetState, t_s: float, exposure_s: float):
                 break  # a full disc already
         if sweep >= 2 * np.pi:
             parts[-1] = (parts[-1][0], dark, min(1.0, r.blades * chord_rad / (2 * np.pi)), False)
+    return parts
+
+
+def _airplane_parts(p, body_col: np.ndarray) -> list:
+    """A fixed-wing aircraft in the body frame (x right, y forward, z up): fuselage, swept
+    wings, tailplane and fin; no moving parts (propellers are not drawn)."""
+    L, span = p.body_length_m, p.wing_span_m
+    fuselage = _ellipsoid((0, 0, 0), (0.055 * L, L / 2, p.body_height_m / 2))
+    parts = [(fuselage, body_col, 1.0)]
+
+    def panel(half_span_m, root_le, root_te, tip_le, tip_te, dihedral_m):  # one convex quad per side
+        for side in (-1, 1):
+            x, z = side * half_span_m, dihedral_m
+            parts.append((np.array([[0, root_le, 0], [0, root_te, 0], [x, tip_te, z], [x, tip_le, z]]),
+                          body_col * 0.9, 1.0))
+
+    panel(span / 2, 0.12 * L, -0.06 * L, -0.08 * L, -0.14 * L, 0.02 * span)  # wings, swept back
+    panel(0.18 * span, -0.36 * L, -0.48 * L, -0.44 * L, -0.5 * L, 0.0)  # tailplane
+    parts.append((np.array([[0, -0.32 * L, 0], [0, -0.49 * L, 0], [0, -0.5 * L, 0.17 * L], [0, -0.43 * L, 0.17 * L]]),
+                  body_col * 0.85, 1.0))  # fin
     return parts
 
 

@@ -23,7 +23,7 @@ Format::
     radar_dwell_rate_hz = 1.0          #   config says (to fit a CPU budget)
 
     [[targets]]
-    class = "helicopter"               # "helicopter" | "quadrotor" | "bird"
+    class = "helicopter"               # "helicopter" | "quadrotor" | "bird" | "airplane"
     start_s = 0.0                      # optional appearance window
     end_s = 20.0
     params = { blades = 2, rate_hz = 30.0 }    # optional overrides of draw_params
@@ -178,7 +178,8 @@ class TargetOverrides(_Strict):
     blades: int | None = Field(None, ge=1, le=8, description="blades per rotor")
     blade_length_m: float | None = Field(None, gt=0.01, le=2.0, description="main rotor blade length, metres")
     rate_hz: float | None = Field(None, gt=0, le=400, description="rotor rotation rate, rev/s")
-    wing_span_m: float | None = Field(None, gt=0.05, le=3.0, description="bird wing span, metres")
+    wing_span_m: float | None = Field(None, gt=0.05, le=80.0,
+                                      description="wing span, metres (a bird: at most 3 m; an airplane: 5-80 m)")
     flap_rate_hz: float | None = Field(None, gt=0, le=30, description="bird flapping rate, Hz")
 
 
@@ -186,12 +187,14 @@ _CLASS_KEYS = {
     "helicopter": {"blades", "blade_length_m", "rate_hz"},
     "quadrotor": {"blades", "blade_length_m", "rate_hz"},
     "bird": {"wing_span_m", "flap_rate_hz"},
+    "airplane": {"wing_span_m"},
 }
+_SPAN_M = {"bird": (0.05, 3.0), "airplane": (5.0, 80.0)}  # physical wing spans per class, metres
 
 
 class TargetSpec(_Strict):
     id: int | None = Field(None, ge=0, lt=2**31, description="target id (default: 1-based index)")
-    cls: Literal["helicopter", "quadrotor", "bird"] = Field(alias="class")
+    cls: Literal["helicopter", "quadrotor", "bird", "airplane"] = Field(alias="class")
     start_s: float = Field(0.0, ge=0, description="appears at this scenario time, seconds")
     end_s: float | None = Field(None, gt=0, description="disappears after this time (default: never)")
     params: TargetOverrides = TargetOverrides()
@@ -203,6 +206,11 @@ class TargetSpec(_Strict):
         bad = given - _CLASS_KEYS[self.cls]
         if bad:
             raise ValueError(f"params {sorted(bad)} do not apply to a {self.cls}")
+        span = self.params.wing_span_m
+        if span is not None and not _SPAN_M[self.cls][0] < span <= _SPAN_M[self.cls][1]:
+            raise ValueError(f"a {self.cls}'s wing_span_m must lie in {_SPAN_M[self.cls]} m")
+        if self.cls == "airplane" and self.trajectory.type == "hover":
+            raise ValueError("an airplane cannot hover (use straight, waypoints or circle)")
         if self.end_s is not None and self.end_s <= self.start_s:
             raise ValueError("end_s must be after start_s")
         if self.params.blade_length_m is not None and self.params.rate_hz is not None:

@@ -12,7 +12,12 @@ by drawing the rotation rate within what the drawn blade length allows):
   rotor in a vertical plane (2 blades, ~1/6 the length, ~5x the rate);
 * quadrotor: 4 rotors, 2 blades, blade 0.08-0.15 m, 70-150 rev/s, rotors not
   synchronised (each its own rate within +-8 % and its own phase);
-* bird: flapping wings at 2-12 Hz, span 0.3-1.2 m, no rotating parts.
+* bird: flapping wings at 2-12 Hz, span 0.3-1.2 m, no rotating parts;
+* airplane: a fixed-wing aircraft, wing span 10-36 m (a light single to a narrow-body
+  airliner; length 0.85-1.05 x span), flying at ``AIRPLANE_SPEED_MPS`` (60-250 m/s) at
+  ``AIRPLANE_ALTITUDE_M`` (300-3000 m) above the site; to the radar a rigid body (no
+  rotors or flapping wings, so no micro-Doppler: propellers and engine blades are not
+  modelled), with a body RCS of about 2-25 m^2 growing with the span squared.
 """
 
 from __future__ import annotations
@@ -21,9 +26,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["MAX_TIP_SPEED_MPS", "Rotor", "TargetParams", "TargetState", "draw_params"]
+__all__ = ["AIRPLANE_ALTITUDE_M", "AIRPLANE_SPEED_MPS", "MAX_TIP_SPEED_MPS", "Rotor", "TargetParams", "TargetState",
+           "draw_params"]
 
 MAX_TIP_SPEED_MPS = 150.0
+AIRPLANE_SPEED_MPS = (60.0, 250.0)  # approach to cruise, m/s
+AIRPLANE_ALTITUDE_M = (300.0, 3000.0)  # above the site, metres
 
 
 @dataclass(frozen=True)
@@ -51,11 +59,11 @@ class TargetParams:
 
     Attributes
     ----------
-    cls : "helicopter", "quadrotor" or "bird".
+    cls : "helicopter", "quadrotor", "bird" or "airplane".
     size_m : overall span (rotor tip to tip, or wing span), metres.
     body_length_m, body_height_m : fuselage (or bird body) extents, metres.
-    rotors : rotors (empty for birds).
-    wing_span_m, flap_rate_hz : birds only (0 otherwise).
+    rotors : rotors (empty for birds and airplanes).
+    wing_span_m : birds and airplanes (0 otherwise); flap_rate_hz : birds only (0 otherwise).
     body_rcs_m2, blade_rcs_m2 : radar cross-sections of the body and of one blade (composite
         blades reflect weakly), square metres.
     colour_bgr : body colour for the camera renderer.
@@ -99,7 +107,8 @@ def draw_params(cls: str, rng: np.random.Generator, **fixed) -> TargetParams:
     """Draw a target of class ``cls`` from the class physics ranges.
 
     Keyword arguments override drawn values: ``blades``, ``blade_length_m``,
-    ``rate_hz``, ``wing_span_m``, ``flap_rate_hz``.
+    ``rate_hz``, ``wing_span_m``, ``flap_rate_hz``. (A class's draws never depend on the
+    other classes: adding one leaves every existing target's parameters as they were.)
     """
     if cls == "helicopter":
         L = float(fixed.get("blade_length_m", rng.uniform(0.25, 0.6)))
@@ -138,4 +147,11 @@ def draw_params(cls: str, rng: np.random.Generator, **fixed) -> TargetParams:
         return TargetParams("bird", span, 0.35 * span, 0.12 * span, (), wing_span_m=span, flap_rate_hz=flap,
                             body_rcs_m2=0.003 * (span / 0.6) ** 2, blade_rcs_m2=0.0,
                             colour_bgr=tuple(int(c) for c in rng.integers(30, 90, 3)))
+    if cls == "airplane":
+        span = float(fixed.get("wing_span_m", rng.uniform(10.0, 36.0)))
+        length = span * float(rng.uniform(0.85, 1.05))
+        return TargetParams("airplane", span, length, 0.11 * length, (), wing_span_m=span, flap_rate_hz=0.0,
+                            body_rcs_m2=2.0 * (span / 10.0) ** 2, blade_rcs_m2=0.0,
+                            colour_bgr=tuple(int(c) for c in np.clip(rng.integers(150, 235) + rng.integers(-10, 11, 3),
+                                                                      0, 255)))  # white to grey, faintly tinted
     raise ValueError(f"unknown target class {cls!r}")

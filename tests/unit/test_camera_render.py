@@ -119,3 +119,19 @@ def test_environment_validates():
     with pytest.raises(ValueError):
         Environment(10.0, "fog")
     assert Environment.preset("dusk").light_name == "dusk"
+
+
+def test_an_airplane_at_altitude_is_drawn_at_its_wing_span(camera):
+    """A 30 m aircraft 2 km away, 1.2 km up: a few tens of pixels wide, wider than tall."""
+    span_m, range_m = 30.0, 2000.0
+    st = _target(camera, "airplane", (700.0, 120.0), range_m, seed=5, yaw=1.2, wing_span_m=span_m)
+    assert 300.0 <= st.p_enu_m[2] <= 3000.0
+    a, b, labels = _pair(camera, [st], Environment.preset("day"))
+    (lab,) = labels
+    assert lab.cls == "airplane"
+    x1, y1, x2, y2 = lab.bbox_px
+    f_px = camera.focal_px
+    assert 0.4 * f_px * span_m / range_m <= x2 - x1 <= 1.1 * f_px * span_m / range_m
+    assert x2 - x1 > y2 - y1  # seen from below and aside: the wings, not the fin, set the width
+    assert np.abs(a - b).sum() > 0
+

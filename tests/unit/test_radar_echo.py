@@ -153,3 +153,21 @@ def test_ground_clutter_sits_at_zero_doppler_and_is_removed():
     assert 10 * np.log10(clean.max() / np.median(clean)) < 3  # gone after the zero-Doppler notch
     params = dataclasses.replace(_body_only())
     assert params.rotors == ()
+
+
+def test_an_airplane_is_a_rigid_body_to_the_radar():
+    """No rotors, no flapping wings: one body scatterer, so no micro-Doppler around its line."""
+    from simulators.radar_scatterers import target_scatterers
+
+    rng = np.random.default_rng(0)
+    spans = []
+    for _ in range(50):
+        p = draw_params("airplane", rng)
+        spans.append(p.wing_span_m)
+        assert p.rotors == () and p.flap_rate_hz == 0.0 and 0.85 <= p.body_length_m / p.wing_span_m <= 1.05
+        assert 2.0 <= p.body_rcs_m2 <= 2.0 * 3.6 ** 2
+    assert 10.0 <= min(spans) and max(spans) <= 36.0
+    st = TargetState(1, p, 0.0, np.array([0.0, 2000.0, 1000.0]), np.array([150.0, 0.0, 0.0]), 1.0)
+    sc = target_scatterers(st, np.linspace(0.0, 0.05, 64))
+    assert sc.line_start_enu_m.shape[0] == 0 and sc.point_rcs_m2.tolist() == [p.body_rcs_m2]
+    np.testing.assert_allclose(sc.body_enu_m[-1] - sc.body_enu_m[0], [150.0 * 0.05, 0, 0])

@@ -241,3 +241,27 @@ def test_states_respect_appearance_window():
     assert [s.cls for s in sc.states_at(5.9)] == ["helicopter"]
     assert [s.cls for s in sc.states_at(6.0)] == ["quadrotor"]
     assert isinstance(sc, Scenario) and sc.light_lux < 100_000
+
+
+def test_an_airplane_target_loads_and_its_physics_is_checked(tmp_path):
+    text = BASE + """
+[[targets]]
+class = "airplane"
+params = { wing_span_m = 34.0 }
+trajectory = { type = "straight", start_enu_m = [-3000, 2000, 1200], heading_deg = 90, speed_mps = 120 }
+"""
+    sc = load_scenario(_write(tmp_path, text))
+    (st,) = sc.states_at(1.0)
+    assert st.cls == "airplane" and st.params.wing_span_m == 34.0 and st.params.rotors == ()
+    assert np.linalg.norm(st.v_enu_mps) == pytest.approx(120.0)
+    for target, why in (({"class": "airplane", "trajectory": {"type": "hover", "center_enu_m": [0, 0, 500]}}, "hover"),
+                        ({"class": "airplane", "params": {"wing_span_m": 2.0},
+                          "trajectory": {"type": "straight", "start_enu_m": [0, 0, 500], "heading_deg": 0,
+                                         "speed_mps": 80}}, "wing_span_m"),
+                        ({"class": "bird", "params": {"wing_span_m": 5.0},  # a bird stays under 3 m
+                          "trajectory": {"type": "hover", "center_enu_m": [0, 4, 2]}}, "wing_span_m"),
+                        ({"class": "airplane", "params": {"flap_rate_hz": 3.0},
+                          "trajectory": {"type": "straight", "start_enu_m": [0, 0, 500], "heading_deg": 0,
+                                         "speed_mps": 80}}, "do not apply")):
+        with pytest.raises(ConfigError, match=why):
+            validate_scenario({"scenario": {"name": "x", "site": "a", "duration_s": 1}, "targets": [target]})
