@@ -32,6 +32,7 @@ from common.config import SiteConfig
 from common.logs import RejectCounter, kv
 from common.messages import CLASSES, CameraDetection, CameraDetections
 from common.model_files import ENV_CAMERA_MODEL, model_dir
+from services.agent_health import InputWatch
 from services.camera.appearance import describe_crops
 from services.camera.deepsort import Detection, Tracker, TrackerParams
 from services.camera.frame_source import (
@@ -119,6 +120,7 @@ class CameraAgent:
         self.last_error: str | None = None
         self.source = None
         self.model: dict | None = None  # {"path", "classes"} of the loaded detector, for status and doctor
+        self.input = InputWatch(1.0 / cam.fps)  # frames flowing (status "input", doctor)
 
     # -- one frame (no I/O) ---------------------------------------------------------
     def process(self, frame: Frame) -> CameraDetections:
@@ -180,6 +182,7 @@ class CameraAgent:
             "inbox_dropped": int(getattr(src, "inbox_dropped", 0)),
             "tracks_confirmed": sum(t.is_confirmed() for t in self.tracker.tracks),
             "rejects": self.rejects.as_dict(), "last_error": self.last_error, "model": self.model,
+            "input": self.input.status(),
         }
 
     def _log_status(self) -> None:
@@ -209,11 +212,16 @@ class CameraAgent:
                 next_status += status_every_s
             frame = source.read(0.1)  # short: SIGTERM is noticed within 0.1 s
             if frame is None:
+                if self.input.newly_stalled():
+                    log.warning("source stalled %s", kv(source=getattr(source, "spec", "zenoh"),
+                                                        no_frames_s=self.input.stall_after_s,
+                                                        stalls=self.input.stalls))
                 if source.ended:
                     log.info("source ended %s", kv(source=getattr(source, "spec", "?")))
                     break
                 continue
             self.counters["frames"] += 1
+            self.input.took_input()
             try:
                 msg = self.process(frame)
             except Exception as err:  # noqa: BLE001 - a detector/tracker failure on one frame must not stop the agent

@@ -179,8 +179,9 @@ class CaptureSource:
         self._seq = 0
         self._stop = threading.Event()
         self._cap = self._open()
-        if self._cap is None and self.kind == "file":
-            raise SourceUnavailable(f"OpenCV cannot open video file {self.target}")
+        if self._cap is None:  # at start, for every kind: a wrong device or URL is exit 4, not retried forever
+            what = "video file" if self.kind == "file" else "camera device" if self.kind == "device" else "stream"
+            raise SourceUnavailable(f"OpenCV cannot open {what} {self.target}")
         fps = self._cap.get(cv2.CAP_PROP_FPS) if self._cap is not None else 0.0
         self.period_s = 1.0 / (fps if fps and 0 < fps <= 240 else fallback_fps)
         self._next_due: float | None = None  # the file's clock starts at the first read

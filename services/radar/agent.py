@@ -38,6 +38,7 @@ from common.dwell_file import DwellFileError, load_dwell
 from common.logs import RejectCounter, kv, setup_logging
 from common.messages import CLASSES, RadarDwell
 from common.model_files import ModelMissing, radar_model_path, require_model
+from services.agent_health import InputWatch
 from services.common_args import add_service_arguments, load_site_or_exit
 from services.radar.chain import ChainResult, process_dwell
 from services.radar.classifier import Classifier
@@ -82,9 +83,11 @@ class RadarAgent:
         self.times_ms: deque[float] = deque(maxlen=200)
         self.started = time.monotonic()
         self.last_result: ChainResult | None = None
+        self.input = InputWatch(1.0 / radar.dwell_rate_hz)  # dwells flowing (status "input", doctor)
 
     def handle(self, msg: RadarDwell, source: str) -> bytes | None:
         """Process one dwell message; the encoded RadarDetections, or None if rejected."""
+        self.input.took_input()  # a dwell arrived (even a bad one: the source delivers)
         if msg.radar_id != self.radar.id:
             self.rejects.reject("wrong_radar", f"dwell from {msg.radar_id!r}", source)
             return None
@@ -111,6 +114,7 @@ class RadarAgent:
         return out
 
     def handle_payload(self, payload: bytes, source: str) -> bytes | None:
+        self.input.took_input()
         try:
             msg = decode(payload, RadarDwell, max_bytes=MAX_DWELL_BYTES)
         except WireError as err:
@@ -123,7 +127,7 @@ class RadarAgent:
         return {"radar_id": self.radar.id, "dwells": self.dwells, "published": self.published,
                 "detections": self.detections, "rejected": self.rejects.as_dict(), "dropped": dropped,
                 "median_processing_ms": round(statistics.median(t), 3) if t else None,
-                "uptime_s": round(time.monotonic() - self.started, 1),
+                "uptime_s": round(time.monotonic() - self.started, 1), "input": self.input.status(),
                 "model": ({"path": str(self.classifier.path),
                            "classes": list(getattr(self.classifier, "classes", CLASSES))}
                           if self.classifier is not None else None)}
@@ -220,6 +224,9 @@ def _run_agent(args: argparse.Namespace) -> int:
                 item = inbox.get(0.2)
                 if item is not None:
                     publish(agent.handle_payload(item.payload, item.key))
+                elif agent.input.newly_stalled():
+                    log.warning("source stalled %s", kv(listen=k_in, no_dwells_s=agent.input.stall_after_s,
+                                                        stalls=agent.input.stalls))
             now = time.monotonic()
             if now - last_status >= STATUS_EVERY_S:
                 last_status = now

@@ -142,17 +142,15 @@ def test_missing_or_unreadable_file_is_source_unavailable(tmp_path):
         CaptureSource(str(bad), RejectCounter(LOG))
 
 
-def test_unreachable_stream_retries_with_backoff_and_closes_fast():
+@pytest.mark.parametrize("spec", ["rtsp://127.0.0.1:1/none", "device:7"])
+def test_a_live_source_that_cannot_be_opened_at_start_is_source_unavailable(spec):
+    """Not retried forever: the agent exits 4. Reconnects with backoff are for a source that
+    opened and then dropped (``test_live_stream_that_drops_is_reopened_with_backoff``)."""
     rej = RejectCounter(LOG)
-    src = CaptureSource("rtsp://127.0.0.1:1/none", rej, backoff_s=(0.05, 0.2))
-    time.sleep(0.8)
-    assert src.read(0.05) is None
     t = time.monotonic()
-    src.close()
-    assert time.monotonic() - t < 1.0
-    # 0.05, 0.1, 0.2, 0.2, ... : several attempts in 0.8 s, but not a busy loop
-    assert 3 <= src.stats["reconnects"] <= 12, src.stats
-    assert rej.counts["source_down"] == src.stats["reconnects"]
+    with pytest.raises(SourceUnavailable, match="cannot open"):
+        CaptureSource(spec, rej, backoff_s=(0.05, 0.2))
+    assert time.monotonic() - t < 5.0
 
 
 class _MjpegServer:
@@ -215,6 +213,7 @@ def test_live_stream_that_drops_is_reopened_with_backoff():
         cam.drop.set()
         time.sleep(0.6)
         assert rej.counts["read_failed"] >= 1 and src.stats["reconnects"] >= 1
+        assert src.stats["reconnects"] <= 12, src.stats  # 0.05, 0.1, 0.2, 0.2, ...: not a busy loop
         _frames_within(src, 0.1)
         cam.drop.clear()   # and comes back
         cam.refuse.clear()

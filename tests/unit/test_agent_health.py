@@ -1,0 +1,36 @@
+"""What doctor requires of an agent's status, and the agents' input watch (pure)."""
+
+from services.agent_health import STALL_MIN_S, InputWatch, agent_problems
+
+MODEL = {"path": "/m/x.onnx", "classes": ["a", "b"]}
+
+
+class Clock:
+    def __init__(self):
+        self.t = 100.0
+
+    def __call__(self):
+        return self.t
+
+
+def test_input_watch_stalls_after_its_periods_and_recovers():
+    clock = Clock()
+    w = InputWatch(1.0, clock)  # 1 Hz: stalled after 5 s without input
+    assert w.stall_after_s == 5.0 and not w.check()
+    clock.t += 5.1
+    assert w.check() and w.newly_stalled() and not w.newly_stalled()  # one log line per stall
+    assert w.status()["stalled"] and w.status()["frame_age_s"] == 5.1 and w.stalls == 1
+    w.took_input()
+    assert not w.check() and w.status()["inputs"] == 1
+    assert InputWatch(0.1, clock).stall_after_s == STALL_MIN_S  # 10 Hz: never under the floor
+
+
+def test_agent_problems():
+    flowing = {"frame_age_s": 0.1, "stalled": False, "inputs": 9}
+    assert agent_problems({"model": MODEL, "input": flowing}) == []
+    assert "WITHOUT its model" in agent_problems({"model": None, "input": flowing})[0]
+    assert "fewer than 2 classes" in agent_problems({"model": {**MODEL, "classes": ["a"]}, "input": flowing})[0]
+    assert "stopped delivering" in agent_problems({"model": MODEL, "input": {**flowing, "stalled": True}})[0]
+    assert "stopped delivering" in agent_problems({"model": MODEL, "input": {**flowing, "frame_age_s": 9.0}})[0]
+    assert "no input section" in agent_problems({"model": MODEL})[0]
+    assert "no status reply" in agent_problems(None)[0]
