@@ -30,6 +30,7 @@ import numpy as np
 from common.config import C_MPS, RadarConfig
 from common.messages import RadarDwell
 from common.radar_model import RadarGeometry
+from simulators.radar_clutter import ClutterScene, clutter_scene_echo
 from simulators.radar_scatterers import line_echo, target_scatterers
 from simulators.targets import TargetState
 
@@ -47,7 +48,7 @@ __all__ = [
 BOLTZMANN = 1.380649e-23
 T0_K = 290.0
 CLUTTER_SIGMA0 = 0.01  # ground reflectivity (m^2 per m^2), -20 dB: urban ground at low grazing
-CLUTTER_DOPPLER_STD_HZ = 0.1  # swaying structures: near zero Doppler (wind-blown trees not modelled)
+CLUTTER_DOPPLER_STD_HZ = 0.1  # ground patches: near zero Doppler (trees, buildings: simulators/radar_clutter.py)
 
 
 def _cis(phase_rad: np.ndarray) -> np.ndarray:
@@ -156,7 +157,7 @@ def _clutter(radar: RadarConfig, geom: RadarGeometry, t_k: np.ndarray, ground_z_
 
 def synthesize_dwell(radar: RadarConfig, geom: RadarGeometry, states: list[TargetState], t0_s: float,
                      rng: np.random.Generator, clutter: bool = True, noise: bool = True,
-                     ground_z_enu_m: float | None = None) -> np.ndarray:
+                     ground_z_enu_m: float | None = None, scene: ClutterScene | None = None) -> np.ndarray:
     """Complex beat samples of one dwell starting at ``t0_s``.
 
     Parameters
@@ -168,6 +169,8 @@ def synthesize_dwell(radar: RadarConfig, geom: RadarGeometry, states: list[Targe
     rng : seeded generator (noise, clutter phases).
     clutter, noise : switch the ground clutter / thermal noise off for physics tests.
     ground_z_enu_m : ground height in the site frame (default: min(0, radar z - 10 m)).
+    scene : buildings and wind-blown trees (:func:`simulators.radar_clutter.draw_clutter_scene`),
+        added whenever given (``clutter`` switches the ground patches); None (default): none.
 
     Returns
     -------
@@ -196,6 +199,8 @@ def synthesize_dwell(radar: RadarConfig, geom: RadarGeometry, states: list[Targe
         cl = _clutter(radar, geom, t_k, gz, rng, n_fast)
         if cl is not None:
             out += cl.astype(np.complex64)
+    if scene is not None:
+        out += clutter_scene_echo(radar, geom, scene, t_k, rng, received_power_w, beam_gain, _channel_phases)
     if noise:
         sigma = np.float32(np.sqrt(noise_power_w(radar) / 2))
         w = rng.standard_normal((2, M, K, N), dtype=np.float32)
