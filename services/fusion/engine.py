@@ -11,7 +11,9 @@ Admission checks (reason strings double as reject-counter labels): ``unknown_sen
 (sensor id not in the site config), ``rooftop_mismatch`` (message rooftop differs from
 the config), ``site_mismatch``, ``future_stamp`` (stamp more than ``max_future_s``
 ahead of arrival), ``late`` (stamp before the last released window: counted per sensor
-and kept in the books, not fused), ``clock_ahead``. Clock skew per sensor is the smoothed
+and kept in the books, not fused), ``clock_ahead``, ``duplicate`` (the sensor's
+``(stamp_ns, seq)`` was let through before: a retransmission or a replay,
+:class:`services.fusion.replay_guard.ReplayGuard`; counted per sensor in ``duplicates``). Clock skew per sensor is the smoothed
 arrival - stamp difference; a sensor is flagged when it lies outside
 ``[-CLOCK_AHEAD_S, late_allowance_s]``. A message stamped more than ``CLOCK_AHEAD_S`` after its
 arrival is refused (``clock_ahead``; delay can only make a stamp look older, so this is a
@@ -42,6 +44,7 @@ from services.fusion.alerting import AlertPolicy, fused_track
 from services.fusion.alignment import TimeAligner, max_per_window
 from services.fusion.classification import SensorFusion, load_weight_table
 from services.fusion.observations import SensorSuite, camera_observations_many, radar_observations
+from services.fusion.replay_guard import ReplayGuard
 from services.fusion.tracker import StepResult, Tracker, TrackerParams
 
 __all__ = ["EngineOutput", "FusionEngine", "Rejected", "build_engine"]
@@ -94,6 +97,8 @@ class FusionEngine:
         self._max_future_ns = self.settings.max_future_s * 1e9
         self.seq_gaps = Counter()                   # sensor_id -> messages missing from its seq
         self._last_seq: dict[str, int] = {}
+        self.replays = ReplayGuard()                 # refuses a (sensor, stamp_ns, seq) seen before
+        self._is_duplicate = self.replays.is_duplicate
         self._maintained_ns = 0
 
     # -- input ---------------------------------------------------------------------------
@@ -108,6 +113,8 @@ class FusionEngine:
         stamp_ns, seq = msg.stamp_ns, msg.seq
         if stamp_ns - arrival_ns > self._max_future_ns:
             raise Rejected("future_stamp", f"{(stamp_ns - arrival_ns) * 1e-9:.3f} s ahead")
+        if self._is_duplicate(sensor_id, stamp_ns, seq):  # before its seq, skew or arrival is booked
+            raise Rejected("duplicate", f"{sensor_id} seq {seq} stamp {stamp_ns} seen before")
         last = self._last_seq.get(sensor_id)
         if last is not None and seq > last + 1:
             self.seq_gaps[sensor_id] += seq - last - 1

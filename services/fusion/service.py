@@ -19,7 +19,8 @@ Every bad input is rejected and counted (:class:`RejectCounter`), never fatal:
 ``bad_key``, the codec's reasons (``malformed``, ``invalid``, ``schema_version``,
 ``wrong_kind``, ``too_large``), ``key_mismatch`` (key and payload disagree on sensor or
 rooftop), the engine's (``unknown_sensor``, ``rooftop_mismatch``, ``site_mismatch``,
-``future_stamp``, ``late``) and ``processing`` (an input the engine could not use).
+``future_stamp``, ``late``, ``clock_ahead``, ``duplicate``: the same sensor, ``seq`` and
+``stamp_ns`` again; per sensor in the status's ``duplicates``) and ``processing`` (an input the engine could not use).
 Stops within 2 s of SIGTERM/SIGINT; the session is closed by ``with``.
 
 Input path: detections arrive in a lossless Zenoh FIFO (:meth:`Bus.subscribe_stream`; no
@@ -206,6 +207,7 @@ class FusionService:
             "pending_in_windows": e.aligner.pending(), "fused_messages": fused,
             "over_rate": dict(e.aligner.over_rate), "over_rate_total": sum(e.aligner.over_rate.values()),
             "max_per_window": e.aligner.max_per_window, "seq_gaps": dict(e.seq_gaps),
+            "duplicates": dict(e.replays.duplicates),
             "engine_rejected": dict(e.rejected),
         }
         self._status_json = json.dumps(st).encode()
