@@ -278,7 +278,8 @@ def evaluate_video(video_path: str | Path, labels: VideoLabels, detector, max_fr
     n = len(ap_frames)
     if n == 0:
         raise LabelsFormatError(f"no frame of {video_path} could be read")
-    names = ["mota", "idf1", "num_switches", "num_false_positives", "num_misses", "num_unique_objects"]
+    names = ["mota", "idf1", "idtp", "idfp", "idfn", "num_switches", "num_false_positives", "num_misses",
+             "num_unique_objects"]
     mot = mm.metrics.create().compute(acc, metrics=names, name="camera").iloc[0]
     minutes = n / labels.fps / 60.0
 
@@ -295,6 +296,7 @@ def evaluate_video(video_path: str | Path, labels: VideoLabels, detector, max_fr
         "classification_accuracy": r4(right / judged) if judged else None, "matched": hits,
         "matched_unscorable": unscorable, "unmatched_per_frame": r4(unmatched / n),
         "mota": r4(mot["mota"]), "idf1": r4(mot["idf1"]), "id_switches": int(mot["num_switches"]),
+        "idtp": int(mot["idtp"]), "idfp": int(mot["idfp"]), "idfn": int(mot["idfn"]),
         "id_switches_per_min": r4(mot["num_switches"] / minutes), "track_false_positives": int(mot["num_false_positives"]),
         "track_misses": int(mot["num_misses"]), "gt_identities": int(mot["num_unique_objects"]),
         "processing_ms_median": r4(float(np.median(proc_ms))), "frames_per_s": r4(n / wall_s),

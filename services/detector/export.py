@@ -31,6 +31,8 @@ def build_card(ck: dict, onnx_name: str, input_hw=None) -> dict:
     cfg = ck["config"]
     classes = list(cfg.get("classes") or ("helicopter", "quadrotor", "bird"))
     H, W = input_hw or cfg["input_size_hw"]
+    per_epoch = ck.get("crops_per_epoch") or (ck["steps_total"] * cfg["batch"] // max(cfg["epochs"], 1)
+                                              if ck.get("steps_total") else cfg["train_frames"] * cfg["crops_per_frame"])
     return {
         "format": "uavfuse-yolov3-card/1",
         "model_file": onnx_name,
@@ -44,15 +46,16 @@ def build_card(ck: dict, onnx_name: str, input_hw=None) -> dict:
         "outputs": {"layout": "raw_heads", "names": ["head_s8", "head_s16", "head_s32"], "strides": list(STRIDES),
                     "anchors_per_scale": 3, "anchors_px": ck["anchors"],
                     "per_anchor": ["tx", "ty", "tw", "th", "objectness_logit"] + [f"logit_{c}" for c in classes]},
-        "thresholds": {"score": 0.25, "nms_iou": 0.45},
+        "thresholds": {"score": 0.25, "nms_iou": 0.45, "nms_class_agnostic": True},
         "training": {"train_frames": cfg["train_frames"], "train_seed": cfg["train_seed"],
                      "heldout_frames": cfg["eval_frames"], "heldout_seed": cfg["eval_seed"],
                      "steps": ck["step"], "batch": cfg["batch"], "crop_px": cfg["crop_px"],
-                     "epochs": round(ck["step"] * cfg["batch"] / (cfg["train_frames"] * cfg["crops_per_frame"]), 2),
-                     "crops_per_epoch": cfg["train_frames"] * cfg["crops_per_frame"],
+                     "epochs": round(ck["step"] * cfg["batch"] / max(per_epoch, 1), 2),
+                     "crops_per_epoch": per_epoch,
                      "wall_minutes": round(float(ck.get("elapsed_s", 0.0)) / 60, 1),
-                     "data_scale": cfg["data_scale"], "labels": "targets with contrast-to-noise >= 1 and >= 3 px "
-                     "tall are positives; fainter drawn targets are ignore regions",
+                     "data_scale": cfg["data_scale"], "labels": "rendered: targets with contrast-to-noise >= 1 and "
+                     ">= 3 px tall are positives, fainter drawn targets are ignore regions; real video and imported "
+                     "sets: every labelled box, as labelled",
                      "weights": "ema" if ck.get("ema") is not None else "last", "run_dir": cfg["out_dir"],
                      "data_dirs": ck.get("data_dirs") or [], "real_root": cfg.get("real_root") or "",
                      "real_split": cfg.get("real_split") or "", "real_every": cfg.get("real_every"),

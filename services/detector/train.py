@@ -165,7 +165,7 @@ def _warm_start(model, cfg: TrainConfig, ds: CropDataset) -> None:
         raise ValueError(f"{cfg.init_onnx}: backbone {card.get('backbone')} {card.get('widths')} does not match "
                          f"{cfg.backbone} {list(cfg.widths)}")
     calib = [collate([ds[int(i)] for i in idx])[0] for idx in
-             np.random.default_rng(cfg.seed).choice(len(ds), (4, cfg.batch), replace=False)]
+             np.random.default_rng(cfg.seed).choice(len(ds), (4, cfg.batch), replace=len(ds) < 4 * cfg.batch)]
     n = load_onnx_weights(model, cfg.init_onnx, list(card["classes"]), list(cfg.classes), calib, cfg.seed)
     log.info("warm start %s", kv(onnx=cfg.init_onnx, convs=n, classes=card["classes"]))
 
@@ -239,7 +239,7 @@ def train(cfg: TrainConfig, resume: bool = True) -> Path:
                     "ema_updates": ema.updates if ema is not None else 0,
                     "hard_negatives": ds.hard_negatives.tolist(), "n_mined": n_mined,
                     "anchors": anchors.tolist(), "config": asdict(cfg), "history": history,
-                    "data_dirs": [str(d) for d in data],
+                    "data_dirs": [str(d) for d in data], "crops_per_epoch": len(ds),
                     "steps_total": total, "elapsed_s": elapsed0 + time.monotonic() - t_start}, tmp)
         tmp.replace(ckpt_path)
 

@@ -52,6 +52,22 @@ def main() -> int:
         frames, timing = collect_videos(det, DEFAULT_ROOT, split["val"], every=5)
         results[name] = {**real_metrics(frames, list(det.classes), det.score_threshold), "timing": timing,
                          "wall_s": round(time.monotonic() - t0, 1)}
+    # the agent's pipeline (detector + DeepSORT) over every frame of each validation video
+    from services.camera.evaluate import evaluate_video
+    from services.camera.evaluate import load_video_labels as load_track_labels
+
+    tracking = []
+    det = OnnxDetector(paths["int8"], threads=2)
+    for v in split["val"]:
+        jp = DEFAULT_ROOT / "visible" / f"{v}.json"
+        tracking.append(evaluate_video(jp.with_suffix(".mp4"), load_track_labels(jp), det))
+    idtp, idfp, idfn = (sum(t[k] for t in tracking) for k in ("idtp", "idfp", "idfn"))
+    minutes = sum(t["frames"] / t["fps"] for t in tracking) / 60
+    track_summary = {"videos": len(tracking), "idf1_overall": round(2 * idtp / max(2 * idtp + idfp + idfn, 1), 4),
+                     "idf1_median_video": round(float(np.median([t["idf1"] or 0 for t in tracking])), 4),
+                     "id_switches_per_min": round(sum(t["id_switches"] for t in tracking) / minutes, 3),
+                     "mota_median_video": round(float(np.median([t["mota"] or 0 for t in tracking])), 4),
+                     "per_video": tracking}
     # speed on real frames, interleaved with the peer
     imgs = [bgr for v in split["val"][:10] for _, bgr in
             iter_labelled_frames(load_video_labels(DEFAULT_ROOT / "visible" / f"{v}.json"), 150)]
@@ -73,7 +89,8 @@ def main() -> int:
                  "infer_ms_min": round(float(np.min(t)), 2), "input_hw": list(blobs[n][0].shape[2:])}
              for n, t in times.items()}
     doc = {"stamp_utc": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "load_before": load0,
-           "load_after": os.getloadavg(), "val_videos": len(split["val"]), "accuracy": results, "speed": speed}
+           "load_after": os.getloadavg(), "val_videos": len(split["val"]), "accuracy": results, "speed": speed,
+           "tracking_int8": track_summary}
     out_json.write_text(json.dumps(doc, indent=1))
     lines = ["## detector on real video\n",
              (f"Shipped models on the validation videos of `services/detector/splits/` ({len(split['val'])} whole "
@@ -104,6 +121,11 @@ def main() -> int:
         for g, m in results["fp32"][key].items():
             lines.append(f"| {g} | {m['frames']} | {_f(m['agnostic_ap50_ge16'])} | {_f(m['agnostic_ap50_centre_ge16'])} "
                          f"| {m['recall_iou50']} | {m['false_boxes_per_frame_iou50']} |")
+    ts = track_summary
+    lines += ["", (f"The camera agent's pipeline (int8 detector, class-agnostic NMS, DeepSORT; `camera evaluate`) "
+              f"over every frame of the {ts['videos']} validation videos: IDF1 {ts['idf1_overall']} overall (median "
+              f"per video {ts['idf1_median_video']}), identity switches {ts['id_switches_per_min']} per minute, MOTA "
+              f"median per video {ts['mota_median_video']}.")]
     lines += ["", f"Inference on real 640x512 frames, {N} runs interleaved round-robin with the peer, 2 threads:", "",
               "| model | input | infer ms median | p90 | min |", "|---|---|---|---|---|"]
     for n, s in speed.items():

@@ -158,3 +158,47 @@ def test_warm_start_reproduces_an_exported_model_and_adds_a_class(tmp_path):
     with pytest.raises(ValueError, match="shape"):
         load_onnx_weights(build_model(3, "tiny", (8, 8, 16, 16, 16, 64)), onnx_path,
                           ["helicopter", "quadrotor", "bird"], ["helicopter", "quadrotor", "bird"], calib)
+
+
+def test_import_then_fine_tune_then_evaluate_a_yolo_folder_from_the_command_line(tmp_path, monkeypatch):
+    """A user's own labelled images: `detector import`, `detector train --init --data`, `detector evaluate --cache`."""
+    from services.detector.cli import add_arguments, run
+    from services.detector.format_writers import write_yolo
+    from services.detector.formats import LabelledImage
+
+    rng = np.random.default_rng(0)
+    imgs = []
+    for k in range(6):
+        p = tmp_path / "src" / f"img{k}.png"
+        p.parent.mkdir(exist_ok=True)
+        img = np.full((96, 128, 3), 180, np.uint8)
+        x, y = int(rng.integers(10, 90)), int(rng.integers(10, 60))
+        cv2.rectangle(img, (x, y), (x + 11, y + 7), (30, 30, 30), -1)
+        cv2.imwrite(str(p), img)
+        imgs.append(LabelledImage(p, (128, 96), np.array([[x, y, x + 12.0, y + 8.0]]), ("quadrotor",)))
+    data_yaml = write_yolo(imgs, tmp_path / "yolo")
+    import argparse
+
+    def cli(*argv):
+        p = argparse.ArgumentParser()
+        add_arguments(p)
+        return run(p.parse_args(list(argv)))
+
+    cache = tmp_path / "cache"
+    assert cli("import", str(data_yaml), str(cache)) == 0
+    assert json.loads((cache / "meta.json").read_text())["frames"] == 6
+    shipped = Path(__file__).resolve().parents[2] / "deploy" / "models" / "uavfuse-yolov3-tiny.onnx"
+    run_dir = tmp_path / "run"
+    monkeypatch.setattr("services.detector.train.TrainConfig.log_every", 1)
+    assert cli("train", "--out", str(run_dir), "--frames", "0", "--data", str(cache), "--init", str(shipped),
+               "--epochs", "1", "--batch", "4", "--crop", "64", "--threads", "1", "--no-eval", "--max-minutes", "0") == 0
+    ck = torch.load(run_dir / "last.pt", weights_only=False)
+    assert ck["step"] == 3 and ck["data_dirs"] == [str(cache)]
+    assert ck["anchors"] == json.loads(shipped.with_suffix(".json").read_text())["outputs"]["anchors_px"]
+    assert cli("export", "--checkpoint", str(run_dir / "last.pt"), "--out", str(tmp_path / "m.onnx")) == 0
+    report = tmp_path / "report.json"
+    assert cli("evaluate", "--model", str(tmp_path / "m.onnx"), "--cache", str(cache), "--json", str(report),
+               "--threads", "1") == 0
+    m = json.loads(report.read_text())
+    assert m["frames"] == 6 and set(m["per_class_ap50_all"]) == {"helicopter", "quadrotor", "bird", "airplane"}
+    assert m["at_threshold"]["false_boxes_per_frame_iou50"] >= 0
