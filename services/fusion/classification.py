@@ -143,7 +143,8 @@ class SensorFusion:
 
 
 def ema_class_step(belief: np.ndarray, fused: np.ndarray, dt_s: float, tau_s: float) -> np.ndarray:
-    """(M,) moving average after blending in one window's (M,) fused vector ``dt_s`` later."""
+    """(M,) moving average after blending in one window's (M,) fused vector ``dt_s`` later
+    (elementwise: scalars for one class work alike)."""
     a = 1.0 - math.exp(-dt_s / tau_s) if tau_s > 0 else 1.0
     return (1 - a) * belief + a * fused
 
@@ -215,7 +216,7 @@ class ClassBelief:
         self.label = "unknown"
         self.last_fused: np.ndarray | None = None
         self._t_ns: int | None = None
-        self._t_ema_ns = np.zeros(len(CLASSES), np.int64)  # per class: stamp of the newest window scoring it
+        self._t_ema_ns: list[int | None] = [None] * len(CLASSES)  # per class: newest window scoring it
         self._challenger: str | None = None
         self._challenge_since_ns: int | None = None
 
@@ -244,18 +245,18 @@ class ClassBelief:
         return self._relabel(stamp_ns)
 
     def _blend_ema(self, f: np.ndarray, stamp_ns: int) -> None:
-        """Blend the window's scored classes into :attr:`scores_ema`, each on its own clock."""
-        scored = ~np.isnan(f)
-        ema = self.scores_ema.copy()
-        fresh = scored & np.isnan(ema)
-        seen = scored & ~fresh
-        for t_ns in np.unique(self._t_ema_ns[seen]):  # one clock in the usual case (every class scored)
-            sel = seen & (self._t_ema_ns == t_ns)
-            ema[sel] = ema_class_step(ema[sel], f[sel], _elapsed_s(int(t_ns), stamp_ns), self.settings.ema_tau_s)
-        ema[fresh] = f[fresh]
-        self._t_ema_ns[fresh] = stamp_ns
-        self._t_ema_ns[seen] = np.maximum(self._t_ema_ns[seen], stamp_ns)
-        self.scores_ema = ema
+        """Blend the window's scored classes into :attr:`scores_ema`, each on its own clock
+        (plain Python over the M classes: this runs for every track in every window)."""
+        ema, clock, tau_s = self.scores_ema.tolist(), self._t_ema_ns, self.settings.ema_tau_s
+        for j, x in enumerate(f.tolist()):
+            if math.isnan(x):  # not scored: its average and its clock stay
+                continue
+            if clock[j] is None:
+                ema[j], clock[j] = x, stamp_ns
+            else:
+                ema[j] = ema_class_step(ema[j], x, _elapsed_s(clock[j], stamp_ns), tau_s)
+                clock[j] = max(clock[j], stamp_ns)
+        self.scores_ema = np.array(ema)
 
     def _bayes(self, f: np.ndarray, stamp_ns: int) -> None:
         """One Bayes step over the known classes; classes first scored now join them (module docstring)."""
@@ -266,7 +267,7 @@ class ClassBelief:
             k = int(scored.sum())
             prior, dt_s = np.full(k, 1.0 / k), 0.0
         else:
-            b = self.belief.copy()
+            b = self.belief
             new = scored & ~self.known
             if new.any():
                 k_old, k_new = int(self.known.sum()), int((self.known | new).sum())

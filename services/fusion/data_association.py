@@ -94,7 +94,7 @@ def normalised_scores(scores: list) -> tuple[np.ndarray, np.ndarray]:
     """Rows of class scores scaled to sum 1 over the classes each scores, (N, M) (NaN: not
     scored), and (N,) "has a class" flags."""
     M = np.array([_NO_CLASS if v is None else v for v in scores], float).reshape(len(scores), len(CLASSES))
-    tot = np.nansum(M, 1)
+    tot = np.where(np.isnan(M), 0.0, M).sum(1)
     has = tot > 0
     return M / np.where(has, tot, 1.0)[:, None], has
 
@@ -104,19 +104,25 @@ def class_distance_matrix(a, b) -> np.ndarray:
     score vectors (or None) or the output of :func:`normalised_scores`."""
     A, ha = a if isinstance(a, tuple) else normalised_scores(a)
     B, hb = b if isinstance(b, tuple) else normalised_scores(b)
-    scored = np.concatenate([~np.isnan(A[ha]), ~np.isnan(B[hb])])
-    if len(scored) == 0 or (scored == scored[0]).all():  # one class set throughout: compare on it
-        cols = scored[0] if len(scored) else np.ones(A.shape[1], bool)
-        D = 0.5 * np.abs(A[:, None, cols] - B[None, :, cols]).sum(-1)
-    else:  # per pair, over the classes both score, renormalised over those
-        both = ~np.isnan(A)[:, None] & ~np.isnan(B)[None]
-        Az = np.where(both, np.nan_to_num(A)[:, None], 0.0)
-        Bz = np.where(both, np.nan_to_num(B)[None], 0.0)
-        sa, sb = Az.sum(-1), Bz.sum(-1)
-        ok = (sa > 0) & (sb > 0)
-        D = 0.5 * np.abs(Az / np.where(ok, sa, 1.0)[..., None] - Bz / np.where(ok, sb, 1.0)[..., None]).sum(-1)
-        D = np.where(ok, D, 0.0)
+    ma, mb = np.isnan(A), np.isnan(B)
+    if ma.any() or mb.any():
+        pattern = np.concatenate([ma[ha], mb[hb]])
+        if len(pattern) and not (pattern == pattern[0]).all():
+            return _per_pair_distance(A, ha, ma, B, hb, mb)
+        A, B = np.where(ma, 0.0, A), np.where(mb, 0.0, B)  # one class set throughout: compare on it
+    D = 0.5 * np.abs(A[:, None] - B[None]).sum(-1)
     return np.where(ha[:, None] & hb[None], D, 0.0)
+
+
+def _per_pair_distance(A, ha, ma, B, hb, mb) -> np.ndarray:
+    """Class distances over the classes both rows of each pair score, renormalised over those."""
+    both = ~ma[:, None] & ~mb[None]
+    Az = np.where(both, np.where(ma, 0.0, A)[:, None], 0.0)
+    Bz = np.where(both, np.where(mb, 0.0, B)[None], 0.0)
+    sa, sb = Az.sum(-1), Bz.sum(-1)
+    ok = (sa > 0) & (sb > 0) & ha[:, None] & hb[None]
+    D = 0.5 * np.abs(Az / np.where(ok, sa, 1.0)[..., None] - Bz / np.where(ok, sb, 1.0)[..., None]).sum(-1)
+    return np.where(ok, D, 0.0)
 
 
 def ray_miss_matrix(o_a, D_a, o_b, D_b, min_range_m: float = 0.5) -> np.ndarray:

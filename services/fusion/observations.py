@@ -9,6 +9,7 @@ Pure numpy; no I/O.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -34,6 +35,7 @@ C_MPS = 299_792_458.0
 
 UNINFORMATIVE_SPREAD = 0.02  # scores this flat (max - min) say nothing about the class
 _NOT_SCORED = float("nan")
+_NEW_CLASSES = CLASSES[len(V1_CLASSES):]  # classes after schema version 1 (airplane)
 
 
 def scores_vector(class_scores: dict, schema_version: int = SCHEMA_VERSION) -> np.ndarray | None:
@@ -50,11 +52,12 @@ def scores_vector(class_scores: dict, schema_version: int = SCHEMA_VERSION) -> n
     if not class_scores:
         return None
     absent = 0.0 if schema_version == 1 else _NOT_SCORED
-    v = np.array([float(class_scores.get(c, absent if c in V1_CLASSES else _NOT_SCORED)) for c in CLASSES])
-    scored = v[~np.isnan(v)]
-    if scored.size == 0 or scored.max() - scored.min() < UNINFORMATIVE_SPREAD:
+    get = class_scores.get
+    v = [get(c, absent) for c in V1_CLASSES] + [get(c, _NOT_SCORED) for c in _NEW_CLASSES]
+    scored = [x for x in v if not math.isnan(x)]  # plain Python: this runs for every detection
+    if not scored or max(scored) - min(scored) < UNINFORMATIVE_SPREAD:
         return None
-    return v
+    return np.array(v, float)
 
 
 @dataclass
