@@ -165,12 +165,11 @@ def test_a_sensor_flooding_far_over_its_rate_is_capped_counted_and_stop_stays_pr
             next_other = time.time_ns()
             while time.time() < t_end:
                 now = time.time_ns()
-                msg = synth.camera("west-cam1", now, [target]).model_copy(update={"seq": seq})
-                payload = encode(msg)
-                for _ in range(20):  # the same frame re-sent 20x: far over 5 fps
-                    bus.put(flood_key, payload)
+                msg = synth.camera("west-cam1", now, [target])
+                for _ in range(20):  # 20 messages per frame (each its own seq, so no duplicate): far over 5 fps
+                    bus.put(flood_key, encode(msg.model_copy(update={"seq": seq})))
                     sent += 1
-                seq += 1
+                    seq += 1
                 if now >= next_other:
                     bus.put(other_key, encode(synth.camera("east-cam1", next_other, [target])))
                     bus.put(radar_key, encode(synth.radar("west-radar", next_other, [target])))
@@ -197,7 +196,8 @@ def test_a_sensor_flooding_far_over_its_rate_is_capped_counted_and_stop_stays_pr
             got = [decode(r.payload, Alert) for r in alerts.drain()]
             assert any(a.event == "new" and a.label == "quadrotor" for a in got), [(a.event, a.label) for a in got]
 
-            for _ in range(3000):  # flood again, and stop the service in the middle of it
+            payload = encode(msg)
+            for _ in range(3000):  # flood again (duplicates now: refused, counted), and stop the service mid-flood
                 bus.put(flood_key, payload)
             assert_stops_on_sigterm(proc)
     finally:
