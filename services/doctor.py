@@ -3,8 +3,9 @@
 1. the config validates (every problem by field path);
 2. the router answers (``--connect`` or the site's ``bus.connect``);
 3. which agents and the fusion service are alive (liveliness tokens) and which are missing,
-   and, from each live agent's status reply, that it runs with its model
-   (:mod:`services.agent_health`);
+   and, from each live agent's status reply, that it runs with its model and its input flows
+   (:mod:`services.agent_health`); from the fusion service's status, that no sensor is
+   ``stale`` there (its token up but nothing of it reaching fusion);
 4. camera calibration against the radars: for ``--listen`` seconds, every radar detection
    is projected into every camera with the shared camera model (the paper's radar -> image
    transform) and paired with the nearest camera detection of a frame within
@@ -157,6 +158,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"[{' ok ' if ok else 'MISS'}] {what}: {'alive' if ok else 'NOT alive'} ({key})", file=out)
         for key in sorted(alive - set(expected)):
             print(f"[warn] unexpected token {key} (not in the site file)", file=out)
+        if keys.fusion(name, "service") in alive:
+            problems += _fusion_view(bus, name, out)
         problems += _agent_health(bus, [k for k in expected if k in alive and "/fusion/" not in k],
                                   expected, args, out)
         problems += _calibration(bus, site, build_cameras(site), args, out)
@@ -164,6 +167,27 @@ def run(args: argparse.Namespace) -> int:
         bus.close()
     print(f"doctor: {'all checks passed' if not problems else f'{problems} problem(s)'}", file=out)
     return exitcodes.OK if not problems else exitcodes.CHECK_FAILED
+
+
+def _fusion_view(bus, name: str, out) -> int:
+    """Sensors the fusion service calls stale: one [FAIL] line each; returns their count."""
+    import json
+
+    replies = bus.query(keys.fusion(name, "status"), timeout_s=2.0)
+    try:
+        st = json.loads(replies[0].payload) if replies else None
+    except (ValueError, UnicodeDecodeError):
+        st = None
+    if not isinstance(st, dict):
+        print("[FAIL] fusion service: no status reply", file=out)
+        return 1
+    stale = [s for s in st.get("sensors_stale") or [] if isinstance(s, str)]
+    for s in stale:
+        print(f"[FAIL] {s}: stale at fusion (token up, nothing received for "
+              f"{st.get('stale_after_s', {}).get(s, '?')} s or more)", file=out)
+    if not stale:
+        print(f"[ ok ] fusion hears {len(st.get('sensors_online') or [])} sensor(s), none stale", file=out)
+    return len(stale)
 
 
 def _agent_health(bus, alive_agents: list[str], what: dict[str, str], args, out) -> int:

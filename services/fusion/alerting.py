@@ -17,7 +17,8 @@ Each alert carries position (and covariance) once the track has range, the ray o
 bearing-only track, velocity, label, belief confidence, the class belief over time
 (``fusion.classification``), the window's fused class scores, each contributing sensor's
 scores, the rule, the contributing sensor ids, the radar->image pairs (paper Table 1) and
-``degraded``: sensors that should have seen the object but are offline. A track in the
+``degraded``: sensors that should have seen the object but are offline (or stale: token up,
+nothing sent; the engine passes both). A track in the
 track list carries its label, its belief and the window's fused scores likewise. Pure;
 the caller supplies the ids and the clock.
 """

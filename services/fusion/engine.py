@@ -30,6 +30,12 @@ make fusion fall behind without bound. ``seq_gaps`` counts, per sensor, messages
 from its sequence numbers (lost on the way, or never sent: dwells a radar agent skipped).
 A released message that cannot be turned into observations is counted in
 ``rejected["processing"]`` and the rest of its window is fused.
+
+Sensor health: *offline* is a liveliness token gone (or, without liveliness, quiet for
+``offline_after_s``); *stale* (:meth:`FusionEngine.stale`) is a token still up while the
+sensor sent nothing for ``stale_after_periods`` of its configured period (at least
+``STALE_MIN_S``), counted from its last message or from when its token came up. Both
+count as unavailable in alerts' ``degraded`` (sensors that should have seen the object).
 """
 
 from __future__ import annotations
@@ -52,6 +58,7 @@ __all__ = ["EngineOutput", "FusionEngine", "Rejected", "build_engine"]
 
 DEFAULT_PARAMS = TrackerParams()
 CLOCK_AHEAD_S = 0.1  # stamps this far ahead of arrival (smoothed) mean a wrong sensor clock
+STALE_MIN_S = 1.0    # a sensor is never stale sooner than this after its last message
 
 class Rejected(ValueError):
     """A message the engine refuses; ``reason`` is the counter label."""
@@ -87,6 +94,10 @@ class FusionEngine:
         self.tracker = Tracker(self.suite, self.settings, fusion, params, first_track_id)
         self.policy = AlertPolicy(site.site.name, self.settings, self.suite, first_alert_id)
         self.presence: dict[str, bool] = {}           # from liveliness; absent = not reported
+        self.online_since_ns: dict[str, int] = {}     # when each token last came up (service clock)
+        k = self.settings.stale_after_periods
+        self.stale_after_ns = {**{c.id: max(STALE_MIN_S, k / c.fps) * 1e9 for c in site.cameras},
+                               **{r.id: max(STALE_MIN_S, k / r.dwell_rate_hz) * 1e9 for r in site.radars}}
         self.last_arrival_ns: dict[str, int] = {}
         self.skew_s: dict[str, float] = {}
         self.clock_ahead: set[str] = set()          # refused until their clock agrees again
@@ -142,9 +153,14 @@ class FusionEngine:
         """Book a radar message (model or codec view); raises :class:`Rejected`; False if it was late."""
         return self._admit(msg.radar_id, "radar", msg, arrival_ns)
 
-    def set_online(self, sensor_id: str, alive: bool) -> None:
-        """Liveliness: an offline sensor is no longer expected and marks tracks degraded."""
+    def set_online(self, sensor_id: str, alive: bool, now_ns: int | None = None) -> None:
+        """Liveliness: an offline sensor is no longer expected and marks tracks degraded.
+
+        ``now_ns`` (the caller's clock) starts the stale clock of a sensor whose token came up.
+        """
         self.presence[sensor_id] = alive
+        if alive and now_ns is not None:
+            self.online_since_ns[sensor_id] = now_ns
 
     # -- sensor status -------------------------------------------------------------------
     def offline(self, now_ns: int) -> set[str]:
@@ -155,6 +171,18 @@ class FusionEngine:
             alive = self.presence.get(s)
             if alive is False or alive is None and s in self.last_arrival_ns and now_ns - self.last_arrival_ns[s] > quiet_ns:
                 out.add(s)
+        return out
+
+    def stale(self, now_ns: int) -> set[str]:
+        """Sensors whose token is up but that sent nothing for their ``stale_after_ns``."""
+        out = set()
+        last, since = self.last_arrival_ns, self.online_since_ns
+        for s, alive in self.presence.items():
+            after_ns = self.stale_after_ns.get(s)
+            if alive and after_ns is not None:
+                t = max(last.get(s, 0), since.get(s, 0))
+                if t and now_ns - t > after_ns:
+                    out.add(s)
         return out
 
     def expected(self, now_ns: int) -> set[str]:
@@ -171,7 +199,7 @@ class FusionEngine:
     def step(self, now_ns: int) -> EngineOutput:
         """Fuse every window that is ready at ``now_ns`` (capture-time clock, ns)."""
         out = EngineOutput()
-        offline = self.offline(now_ns)
+        offline = self.offline(now_ns) | self.stale(now_ns)  # unavailable: in alerts' degraded
         for w in self.aligner.release(now_ns, self.expected(now_ns)):
             cams, rads, reporting = self._observations(w.items)
             t_ref = max((o.stamp_ns for o in [*cams, *rads]), default=w.end_ns)

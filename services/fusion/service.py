@@ -11,7 +11,8 @@ on capture time, and publishes:
   (on ``published_ns``), ``label``, ``limit``; the reply is ONE msgpack array whose
   items are encoded alerts (``bin``), in alert-id order;
 * ``uavfuse/<site>/fusion/status``  queryable; JSON with uptime, counters by reason,
-  sensors online/offline, late / ``over_rate`` / ``seq_gaps`` counts per sensor, clock
+  sensors online/offline/stale (``sensors_stale``: token up, nothing sent for
+  ``fusion.stale_after_periods`` of the sensor's period; not in ``sensors_online``), late / ``over_rate`` / ``seq_gaps`` counts per sensor, clock
   skew, rates;
 * ``uavfuse/<site>/fusion/service`` liveliness token.
 
@@ -80,6 +81,7 @@ class FusionService:
         self._rate_mark = (time.monotonic(), 0, 0, 0, 0)
         self.rates = {"messages_per_s": 0.0, "detections_per_s": 0.0, "accepted_per_s": 0.0, "fused_per_s": 0.0}
         self._keys: dict[str, tuple] = {}
+        self._stale: set[str] = set()
 
     # -- input ------------------------------------------------------------------------
     def _route(self, key: str) -> tuple:
@@ -149,7 +151,7 @@ class FusionService:
         except ValueError:
             return
         if sk.topic is None and sk.site == self.name and sk.sensor_id in self.engine.suite.kind_of:
-            self.engine.set_online(sk.sensor_id, ev.alive)
+            self.engine.set_online(sk.sensor_id, ev.alive, time.time_ns())
             log.info("sensor %s", kv(sensor=sk.sensor_id, online=ev.alive))
 
     # -- output -----------------------------------------------------------------------
@@ -193,14 +195,25 @@ class FusionService:
                           "accepted_per_s": round((c["accepted"] - a0) / dt, 2),
                           "fused_per_s": round((fused - f0) / dt, 2)}
             self._rate_mark = (now, c["messages"], c["detections"], c["accepted"], fused)
-        offline = sorted(e.offline(time.time_ns()))
+        now_ns = time.time_ns()
+        offline = sorted(e.offline(now_ns))
+        stale = e.stale(now_ns)
+        for s in sorted(stale ^ self._stale):  # one line per change, not per refresh
+            if s in stale:
+                log.warning("sensor stale %s", kv(sensor=s, silent_s=round((now_ns - max(
+                    e.last_arrival_ns.get(s, 0), e.online_since_ns.get(s, 0))) * 1e-9, 2),
+                    stale_after_s=round(e.stale_after_ns[s] * 1e-9, 2), token="up"))
+            else:
+                log.info("sensor fresh %s", kv(sensor=s))
+        self._stale = stale
         st = {
             "site": self.name, "uptime_s": round(now - self.started, 3),
             "counters": dict(self.counts), "rejected": self.rejects.as_dict(),
             "rejected_total": self.rejects.total, "inbox_dropped": inbox_dropped,
-            "sensors_online": sorted(s for s in e.suite.kind_of if s not in offline and
+            "sensors_online": sorted(s for s in e.suite.kind_of if s not in offline and s not in stale and
                                      (e.presence.get(s) or s in e.last_arrival_ns)),
-            "sensors_offline": offline, "late": dict(e.aligner.late), "clock_skew_s": {
+            "sensors_offline": offline, "sensors_stale": sorted(stale),
+            "stale_after_s": {s: round(v * 1e-9, 3) for s, v in e.stale_after_ns.items()}, "late": dict(e.aligner.late), "clock_skew_s": {
                 s: round(v, 4) for s, v in e.skew_s.items()}, "clock_skew_flagged": sorted(e.skewed()),
             "tracks": len(e.tracker.tracks), "confirmed": sum(t.state == "confirmed" for t in e.tracker.tracks),
             "next_alert_id": e.policy.next_alert_id, "rates": self.rates,
@@ -265,6 +278,7 @@ def run(args: argparse.Namespace) -> int:
                             tracks=st["tracks"], confirmed=st["confirmed"], alerts=st["next_alert_id"] - first_alert,
                             rejected=st["rejected_total"], late=sum(st["late"].values()),
                             online=len(st["sensors_online"]), offline=",".join(st["sensors_offline"]) or "-",
+                            stale=",".join(st["sensors_stale"]) or "-",
                             skewed=",".join(st["clock_skew_flagged"]) or "-"))
     except BusUnavailable as err:
         log.error("bus unavailable %s", kv(error=err))
