@@ -259,7 +259,8 @@ class FusionSettings(_Strict):
     offline_after_s: float = Field(2.0, gt=0, le=60)
     stale_after_periods: float = Field(
         5.0, gt=1, le=1000, description="a sensor whose liveliness token is up but that sent nothing for this many "
-        "of its configured periods (1 / fps, 1 / dwell_rate_hz; at least 1 s) is stale: not healthy, in alerts' degraded")
+        "of its configured periods (1 / fps, 1 / dwell_rate_hz; at least offline_after_s) is stale: not healthy, "
+        "in alerts' degraded")
     alerts: AlertSettings = AlertSettings()
     classification: ClassificationSettings = ClassificationSettings()
     recall_table: str | None = Field(None, description="JSON file of per-sensor-kind recall U[kind][class]")

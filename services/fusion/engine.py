@@ -34,7 +34,7 @@ A released message that cannot be turned into observations is counted in
 Sensor health: *offline* is a liveliness token gone (or, without liveliness, quiet for
 ``offline_after_s``); *stale* (:meth:`FusionEngine.stale`) is a token still up while the
 sensor sent nothing for ``stale_after_periods`` of its configured period (at least
-``STALE_MIN_S``), counted from its last message or from when its token came up. Both
+``offline_after_s``, the quiet time that marks a sensor without liveliness offline), counted from its last message or from when its token came up. Both
 count as unavailable in alerts' ``degraded`` (sensors that should have seen the object).
 """
 
@@ -58,7 +58,6 @@ __all__ = ["EngineOutput", "FusionEngine", "Rejected", "build_engine"]
 
 DEFAULT_PARAMS = TrackerParams()
 CLOCK_AHEAD_S = 0.1  # stamps this far ahead of arrival (smoothed) mean a wrong sensor clock
-STALE_MIN_S = 1.0    # a sensor is never stale sooner than this after its last message
 
 class Rejected(ValueError):
     """A message the engine refuses; ``reason`` is the counter label."""
@@ -95,9 +94,9 @@ class FusionEngine:
         self.policy = AlertPolicy(site.site.name, self.settings, self.suite, first_alert_id)
         self.presence: dict[str, bool] = {}           # from liveliness; absent = not reported
         self.online_since_ns: dict[str, int] = {}     # when each token last came up (service clock)
-        k = self.settings.stale_after_periods
-        self.stale_after_ns = {**{c.id: max(STALE_MIN_S, k / c.fps) * 1e9 for c in site.cameras},
-                               **{r.id: max(STALE_MIN_S, k / r.dwell_rate_hz) * 1e9 for r in site.radars}}
+        k, floor_s = self.settings.stale_after_periods, self.settings.offline_after_s
+        self.stale_after_ns = {**{c.id: max(floor_s, k / c.fps) * 1e9 for c in site.cameras},
+                               **{r.id: max(floor_s, k / r.dwell_rate_hz) * 1e9 for r in site.radars}}
         self.last_arrival_ns: dict[str, int] = {}
         self.skew_s: dict[str, float] = {}
         self.clock_ahead: set[str] = set()          # refused until their clock agrees again
