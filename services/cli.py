@@ -37,7 +37,10 @@ NESTED: dict[tuple[str, str], tuple[str, str]] = {
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from common.version import package_version
+
     p = argparse.ArgumentParser(prog="uavfuse", description="Camera + radar UAV identification over Zenoh.")
+    p.add_argument("--version", "-V", action="version", version=f"uavfuse {package_version()}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     for name, (_module, help_text) in COMMANDS.items():
         sub.add_parser(name, help=help_text, description=help_text)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 
 from common.bus import tls_identity_from_env, with_tls_identity
 from common.config import ConfigError, SiteConfig, load_site
@@ -13,7 +14,9 @@ __all__ = ["add_service_arguments", "load_site_or_exit", "apply_bus_overrides"]
 
 
 def add_service_arguments(p: argparse.ArgumentParser, site_required: bool = True) -> None:
-    p.add_argument("--site", required=site_required, help="site configuration TOML (env UAVFUSE_SITE)")
+    env_site = os.environ.get("UAVFUSE_SITE") or None
+    p.add_argument("--site", default=env_site, required=site_required and env_site is None,
+                   help="site configuration TOML (default: env UAVFUSE_SITE)")
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
     p.add_argument("--metrics-port", type=int, default=None, metavar="PORT",
                    help="serve Prometheus metrics on this port (off by default)")
