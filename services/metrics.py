@@ -1,8 +1,13 @@
 """Optional Prometheus metrics endpoint for a service (``--metrics-port``; off by default).
 
 The service's own status snapshot (the same dict its status queryable serves) is exported
-on each scrape: every number becomes a gauge ``uavfuse_<name>`` labelled with the service,
-and every mapping of numbers (e.g. ``rejected`` by reason) a gauge with a ``key`` label.
+on each scrape: every number becomes a metric ``uavfuse_<name>`` labelled with the service,
+and every mapping of numbers (e.g. ``rejected`` by reason) one with a ``key`` label. Fields
+that only ever grow (:data:`COUNTER_FIELDS`: messages, rejections, drops, ...) are typed
+*counter* and exposed as ``uavfuse_<name>_total``, so ``rate()`` works on them; everything
+else (rates, uptime, tracks, ages) is a gauge. A ``<name>_total`` status field whose
+``<name>`` is also a counter mapping is left out (it is the mapping's sum, and would be the
+same metric name). ``uavfuse_build_info{service, version} 1`` says which version runs.
 Nothing is computed twice and nothing runs unless scraped.
 """
 
@@ -12,10 +17,16 @@ import logging
 import re
 from typing import Callable
 
-__all__ = ["start_metrics_endpoint", "flatten_status"]
+__all__ = ["COUNTER_FIELDS", "counter_metrics", "flatten_status", "start_metrics_endpoint"]
 
 log = logging.getLogger("uavfuse.metrics")
 _NAME = re.compile(r"[^a-zA-Z0-9_]")
+# status fields (top level) that only grow while the process runs: Prometheus counters
+COUNTER_FIELDS = frozenset({
+    "counters", "rejected", "rejected_total", "rejects", "late", "over_rate", "over_rate_total", "seq_gaps",
+    "duplicates", "engine_rejected", "inbox_dropped", "dropped", "dwells", "published", "detections",
+    "fused_messages",
+})
 
 
 def _metric_name(*parts: str) -> str:
@@ -41,6 +52,11 @@ def flatten_status(status: dict, prefix: str = "") -> dict[str, dict[str | None,
     return out
 
 
+def counter_metrics(flat: dict[str, dict]) -> set[str]:
+    """The names in ``flatten_status(...)`` that are counters (see :data:`COUNTER_FIELDS`)."""
+    return {n for n in flat if n in {_metric_name(f) for f in COUNTER_FIELDS}}
+
+
 def start_metrics_endpoint(port: int, service: str, status_fn: Callable[[], dict], addr: str = "0.0.0.0"):
     """Serve ``status_fn()`` as Prometheus gauges on ``http://addr:port/metrics``.
 
@@ -48,7 +64,11 @@ def start_metrics_endpoint(port: int, service: str, status_fn: Callable[[], dict
     (logged; the service runs on without metrics).
     """
     from prometheus_client import CollectorRegistry, start_http_server
-    from prometheus_client.core import GaugeMetricFamily
+    from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily
+
+    from common.version import package_version
+
+    version = package_version()
 
     class _StatusCollector:
         def collect(self):
@@ -57,10 +77,16 @@ def start_metrics_endpoint(port: int, service: str, status_fn: Callable[[], dict
             except Exception as err:  # a scrape must never hurt the service
                 log.warning("metrics snapshot failed: %s", err)
                 return
+            counters = counter_metrics(flat)
+            info = GaugeMetricFamily("uavfuse_build_info", "uavfuse version running", labels=["service", "version"])
+            info.add_metric([service, version], 1.0)
+            yield info
             for name, values in sorted(flat.items()):
+                if name.endswith("_total") and name[:-len("_total")] in counters:
+                    continue  # the sum of a counter mapping: same metric name as the mapping
                 labelled = any(k is not None for k in values)
-                g = GaugeMetricFamily(name, f"uavfuse status field {name}",
-                                      labels=["service", "key"] if labelled else ["service"])
+                family = CounterMetricFamily if name in counters else GaugeMetricFamily
+                g = family(name, f"uavfuse status field {name}", labels=["service", "key"] if labelled else ["service"])
                 for key, val in values.items():
                     g.add_metric([service, key or ""] if labelled else [service], val)
                 yield g

@@ -36,6 +36,11 @@ def test_fusion_metrics_endpoint_reports_its_counters(router, tmp_path):
                 bus.put("uavfuse/demo/west/camera/west-cam1/detections", b"\xc1garbage")
                 time.sleep(0.5)
                 text = _scrape(port)
-        assert 'uavfuse_rejected{key="malformed",service="fusion"}' in text
+        assert 'uavfuse_rejected_total{key="malformed",service="fusion"}' in text
+        types = dict(line.split()[2:4] for line in text.splitlines() if line.startswith("# TYPE "))
+        assert types["uavfuse_rejected_total"] == types["uavfuse_counters_total"] == "counter"
+        assert types["uavfuse_uptime_s"] == types["uavfuse_rates"] == "gauge"
+        assert text.count("# TYPE uavfuse_rejected_total ") == 1  # the status's own sum is left out: no clash
+        assert 'uavfuse_build_info{service="fusion",version="' in text
     finally:
         stop_process(proc)
