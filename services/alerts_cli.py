@@ -282,13 +282,40 @@ def _history_alerts(payload: bytes, source: str, rejects: RejectCounter) -> list
     return [a for a in (_decode_alert(x, source, rejects) for x in items) if a is not None]
 
 
+STARTUP_PRESENCE_S = 2.0  # how long start-up waits to learn whether the fusion service is up
+
+
+def _fusion_up_at_start(bus, presence, service_key: str, wait_s: float = STARTUP_PRESENCE_S) -> bool:
+    """Whether fusion's token is up, from the liveliness subscriber's history or a query.
+
+    A liveliness query right after declaring the subscribers can come back empty although the
+    token is there (seen with zenoh 1.10.2: every start said "not alive", then "is back"), so
+    either answer counts, and only ``wait_s`` without one means not alive.
+    """
+    deadline = time.monotonic() + wait_s
+    while time.monotonic() < deadline:
+        ev = presence.get(0.1)
+        if ev is not None and ev.alive:
+            return True
+        if bus.alive(service_key, timeout_s=0.3):
+            return True
+    return False
+
+
+def _link_state(bus, fusion_alive: bool) -> str:
+    """The table's status word: the router link first (no router: fusion's state is unknown)."""
+    if not bus.routers():
+        return "ROUTER UNREACHABLE (reconnecting)"
+    return "fusion alive" if fusion_alive else "FUSION SERVICE NOT ALIVE"
+
+
 def _watch(bus, site_name, flt, since_s, as_json, args, stop, rejects) -> int:
     out, err = sys.stdout, sys.stderr
     service_key = keys.fusion(site_name, "service")
     alerts_key = keys.fusion(site_name, "alerts")
     inbox = bus.subscribe(alerts_key)  # first: nothing published from now on can be missed
     presence = bus.watch_presence(service_key)
-    fusion_alive = bool(bus.alive(service_key, timeout_s=1.0))
+    fusion_alive = _fusion_up_at_start(bus, presence, service_key)
     if not fusion_alive:
         print(f"uavfuse alerts: the fusion service of site {site_name!r} is not alive (no token at {service_key}); "
               "waiting for it", file=err)
@@ -335,11 +362,16 @@ def _watch(bus, site_name, flt, since_s, as_json, args, stop, rejects) -> int:
         for ev in presence.drain():
             if ev.alive != fusion_alive:
                 fusion_alive = ev.alive
-                print("uavfuse alerts: fusion service " + ("is back" if ev.alive else "went away (no token)"),
-                      file=err)
+                if ev.alive:
+                    print("uavfuse alerts: fusion service is back", file=err)
+                elif not bus.routers():
+                    print(f"uavfuse alerts: lost the Zenoh router at {', '.join(bus.settings.connect)} "
+                          "(reconnecting; is `uavfuse router` running there?)", file=err)
+                else:
+                    print("uavfuse alerts: fusion service went away (no token)", file=err)
         if not as_json and time.monotonic() - last_draw > 0.5:
             last_draw = time.monotonic()
-            status = "fusion alive" if fusion_alive else "FUSION SERVICE NOT ALIVE"
+            status = _link_state(bus, fusion_alive)
             lines = table.lines(time.monotonic())
             out.write("\x1b[H\x1b[J" + f"uavfuse alerts  site={site_name}  {status}  "
                       f"rejected={rejects.total}\n" + "\n".join(lines) + "\n")

@@ -14,7 +14,7 @@ import time
 
 import pytest
 
-from tests.conftest import ROOT, free_port, stop_process, uavfuse_cmd
+from tests.conftest import ROOT, free_port, start_router, stop_process, uavfuse_cmd
 
 ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
 
@@ -156,3 +156,35 @@ def test_with_the_real_fusion_service(router, tmp_path):
     hist_ids = sorted(a.alert_id for a in history)
     assert sorted(ids) == [i for i in hist_ids if i <= max(ids)]  # history + live, nothing missing
     assert {a["label"] for a in got} >= {"quadrotor"}
+
+
+def test_a_live_fusion_is_not_reported_missing_at_start(router):
+    """The liveliness query right after subscribing came back empty: every start said "not
+    alive", then "is back"."""
+    fake = _fake_fusion(router, rate_hz=5.0)
+    try:
+        time.sleep(1.0)
+        runs = [_alerts("--connect", router, "--site-name", "demo", "--json", "--duration", "1.0") for _ in range(2)]
+    finally:
+        stop_process(fake)
+    for res in runs:
+        assert res.returncode == 0 and "not alive" not in res.stderr and "is back" not in res.stderr, res.stderr
+
+
+def test_a_router_that_goes_down_is_reported_as_the_router():
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    router = start_router(port)
+    fake = _fake_fusion(endpoint, rate_hz=5.0)
+    try:
+        cli = subprocess.Popen(uavfuse_cmd("alerts", "--connect", endpoint, "--site-name", "demo", "--json",
+                                           "--duration", "5"), cwd=ROOT, env=ENV, stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)
+        time.sleep(3.0)
+        stop_process(router)
+        _out, err = cli.communicate(timeout=30)
+    finally:
+        stop_process(fake)
+        stop_process(router)
+    assert cli.returncode == 0
+    assert "lost the Zenoh router at " + endpoint in err and "went away" not in err, err
