@@ -18,6 +18,9 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from common.config_checks import pydantic_problems as _problems  # noqa: F401 - scenario files use it
+from common.config_checks import site_problems
+
 __all__ = [
     "ConfigError", "Wgs84", "Rooftop", "CameraConfig", "Waveform", "LinkBudget", "RadarDetectionSettings",
     "RadarConfig", "ClassificationSettings", "FusionSettings", "TlsSettings", "BusSettings", "SiteConfig",
@@ -351,27 +354,13 @@ class SiteConfig(_Strict):
         raise KeyError(f"no rooftop {rooftop_id!r}")
 
 
-def _problems(err: ValidationError) -> list[tuple[str, str]]:
-    out = []
-    for e in err.errors():
-        path = ".".join(str(p) for p in e["loc"]) or "(top level)"
-        msg = e["msg"]
-        if msg.startswith("Value error, "):
-            msg = msg[len("Value error, "):]
-        if e["type"] == "extra_forbidden":
-            msg = "unknown field (not part of the site format; check the spelling)"
-        elif e["type"] == "missing":
-            msg = "required field is missing"
-        out.append((path, msg))
-    return out
-
-
 def validate_site(data: dict, source: str = "<site>") -> SiteConfig:
-    """Validate a parsed TOML mapping as a :class:`SiteConfig` or raise :class:`ConfigError`."""
+    """Validate a parsed TOML mapping as a :class:`SiteConfig` or raise :class:`ConfigError`
+    with every problem: field errors and references together (:mod:`common.config_checks`)."""
     try:
         return SiteConfig.model_validate(data)
     except ValidationError as err:
-        raise ConfigError(source, _problems(err)) from None
+        raise ConfigError(source, site_problems(data, err)) from None
 
 
 def load_toml(path: str | Path) -> dict:

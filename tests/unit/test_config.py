@@ -1,3 +1,4 @@
+import argparse
 import copy
 import tomllib
 
@@ -153,3 +154,28 @@ def test_track_only_labels_default_to_airplane_and_are_validated():
         with pytest.raises(ConfigError, match=why) as ei:
             validate_site(data)
         assert ei.value.problems[0][0].startswith("fusion.alerts")
+
+
+def test_every_problem_in_one_pass_named_by_id(tmp_path, capsys):
+    """Field errors, a duplicate id and an unknown rooftop together (they used to come one at
+    a time: the references only after every field was fixed)."""
+    import tomllib
+
+    from common.config_checks import named_path
+    from services.config_cmd import run
+
+    text = (SITES / "demo.toml").read_text()
+    data = tomllib.loads(text)
+    data["cameras"][1]["hfov_deg"] = "wide"               # a field error
+    data["cameras"][2]["id"] = data["cameras"][0]["id"]    # a duplicate sensor id
+    data["radars"][0]["rooftop"] = "nowhere"              # an unknown rooftop
+    with pytest.raises(ConfigError) as ei:
+        validate_site(data)
+    paths = {p for p, _ in ei.value.problems}
+    assert {"cameras.1.hfov_deg", "cameras.2.id", "radars.0.rooftop"} <= paths, ei.value.problems
+    assert named_path(data, "cameras.1.hfov_deg") == f"cameras[{data['cameras'][1]['id']}].hfov_deg"
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace('hfov_deg = ', 'hfov_deg = "wide" #', 1).replace('id = "east-radar"', 'id = "west-radar"'))
+    assert run(argparse.Namespace(action="validate", file=str(bad))) == 2
+    err = capsys.readouterr().err
+    assert "cameras[west-cam1].hfov_deg (cameras.0.hfov_deg)" in err and "duplicate sensor id 'west-radar'" in err, err

@@ -103,11 +103,13 @@ def test_a_deleted_field_is_reported_or_defaulted(name, path):
         validate_site(data, "fuzz")
     except ConfigError as err:
         assert err.problems
-        # a missing required field is named; a shortened array or a broken cross-reference is
-        # reported at the array/table that holds it (or the top level for whole-site checks)
+        # a missing required field is named; a shortened array is reported at the array/table
+        # that holds it (or the top level for whole-site checks); a deleted rooftop at each
+        # sensor that names it (common.config_checks)
         parent = _dotted(path[:-1])
         assert any(p == _dotted(path) or parent.startswith(p) or p.startswith(parent) or p == "(top level)"
-                   for p, _ in err.problems), (path, err.problems)
+                   or (path[0] == "rooftops" and "names unknown rooftop" in r)
+                   for p, r in err.problems), (path, err.problems)
 
 
 @pytest.mark.parametrize("name,path", [c for c in CASES if isinstance(c.values[1][-1], str)])

@@ -1,0 +1,102 @@
+"""Site-file problems in one pass: field errors and whole-site references together.
+
+Pydantic runs a model's own checks only once every field is valid, and stops at the first
+one, so a duplicate id or an unknown rooftop used to show only after the field errors were
+fixed, one at a time. :func:`reference_problems` checks the references on the raw TOML
+mapping instead (every duplicate rooftop or sensor id, every unknown rooftop, the reserved
+id, a site without sensors), whatever else is wrong, and :func:`site_problems` merges them
+with the field errors. Paths stay dotted with list indices (``cameras.1.hfov_deg``: the
+machine form tests and tools match on); :func:`named_path` writes one for people, naming
+list items by their id (``cameras[west-cam2].hfov_deg``).
+"""
+
+from __future__ import annotations
+
+from pydantic import ValidationError
+
+__all__ = ["named_path", "pydantic_problems", "reference_problems", "site_problems"]
+
+SENSOR_LISTS = ("cameras", "radars")
+
+
+def pydantic_problems(err: ValidationError) -> list[tuple[str, str]]:
+    """(dotted path, reason) for every error pydantic found."""
+    out = []
+    for e in err.errors():
+        path = ".".join(str(p) for p in e["loc"]) or "(top level)"
+        msg = e["msg"].removeprefix("Value error, ")
+        if e["type"] == "extra_forbidden":
+            msg = "unknown field (not part of the site format; check the spelling)"
+        elif e["type"] == "missing":
+            msg = "required field is missing"
+        out.append((path, msg))
+    return out
+
+
+def _items(data: dict, name: str) -> list[tuple[int, dict]]:
+    v = data.get(name, [])
+    return [(i, x) for i, x in enumerate(v) if isinstance(x, dict)] if isinstance(v, list) else []
+
+
+def reference_problems(data: object) -> list[tuple[str, str]]:
+    """Every reference problem of a raw site mapping, each at the path of the item at fault."""
+    if not isinstance(data, dict):
+        return []
+    out: list[tuple[str, str]] = []
+    roof_at: dict[str, str] = {}
+    for i, r in _items(data, "rooftops"):
+        rid = r.get("id")
+        if not isinstance(rid, str):
+            continue
+        if rid in roof_at:
+            out.append((f"rooftops.{i}.id", f"duplicate rooftop id {rid!r} (also {roof_at[rid]})"))
+        else:
+            roof_at[rid] = f"rooftops.{i}.id"
+        if rid == "fusion":
+            out.append((f"rooftops.{i}.id", "'fusion' is reserved and cannot be a rooftop id"))
+    sensor_at: dict[str, str] = {}
+    for kind in SENSOR_LISTS:
+        for i, s in _items(data, kind):
+            sid, roof = s.get("id"), s.get("rooftop")
+            if isinstance(sid, str):
+                if sid in sensor_at:
+                    out.append((f"{kind}.{i}.id", f"duplicate sensor id {sid!r} (also {sensor_at[sid]}; "
+                                                  "ids are unique across cameras and radars)"))
+                else:
+                    sensor_at[sid] = f"{kind}.{i}.id"
+            if isinstance(roof, str) and roof not in roof_at:
+                out.append((f"{kind}.{i}.rooftop", f"{kind[:-1]} {sid!r} names unknown rooftop {roof!r} "
+                                                   f"(rooftops: {', '.join(roof_at) or 'none'})"))
+    if not any(isinstance(data.get(k), list) and data.get(k) for k in SENSOR_LISTS):
+        out.append(("(top level)", "a site needs at least one camera or radar"))
+    return out
+
+
+def site_problems(data: object, err: ValidationError | None) -> list[tuple[str, str]]:
+    """Field errors and reference problems of one site mapping, each once.
+
+    ``err`` is pydantic's error for ``data`` (None: the fields validated). The model's own
+    reference check reports at most one of them, at the top level; it is replaced by the
+    full list.
+    """
+    refs = reference_problems(data)
+    fields = pydantic_problems(err) if err is not None else []
+    if refs:
+        fields = [p for p in fields if p[0] != "(top level)"]
+    return fields + [p for p in refs if p not in fields]
+
+
+def named_path(data: object, path: str) -> str:
+    """``cameras.1.hfov_deg`` -> ``cameras[west-cam2].hfov_deg`` (the item's id, when it has one)."""
+    parts = path.split(".")
+    out, node = [], data
+    for p in parts:
+        if isinstance(node, list) and p.isdigit() and int(p) < len(node):
+            item = node[int(p)]
+            ident = item.get("id") if isinstance(item, dict) else None
+            out[-1] += f"[{ident}]" if isinstance(ident, str) and ident else f"[{p}]"
+            node = item
+            continue
+        out.append(p)
+        node = node.get(p) if isinstance(node, dict) else None
+    return ".".join(out)
