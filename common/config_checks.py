@@ -60,13 +60,13 @@ def reference_problems(data: object) -> list[tuple[str, str]]:
             sid, roof = s.get("id"), s.get("rooftop")
             if isinstance(sid, str):
                 if sid in sensor_at:
-                    out.append((f"{kind}.{i}.id", f"duplicate sensor id {sid!r} (also {sensor_at[sid]}; "
-                                                  "ids are unique across cameras and radars)"))
+                    why = f"duplicate sensor id {sid!r} (also {sensor_at[sid]}; ids are unique across cameras and radars)"
+                    out.append((f"{kind}.{i}.id", why))
                 else:
                     sensor_at[sid] = f"{kind}.{i}.id"
             if isinstance(roof, str) and roof not in roof_at:
-                out.append((f"{kind}.{i}.rooftop", f"{kind[:-1]} {sid!r} names unknown rooftop {roof!r} "
-                                                   f"(rooftops: {', '.join(roof_at) or 'none'})"))
+                why = f"{kind[:-1]} {sid!r} names unknown rooftop {roof!r} (rooftops: {', '.join(roof_at) or 'none'})"
+                out.append((f"{kind}.{i}.rooftop", why))
     if not any(isinstance(data.get(k), list) and data.get(k) for k in SENSOR_LISTS):
         out.append(("(top level)", "a site needs at least one camera or radar"))
     return out
