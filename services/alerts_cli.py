@@ -188,7 +188,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--within", default=None, metavar="E,N,R", help="only within R metres (horizontal) of E,N")
     p.add_argument("--polygon", default=None, metavar="\"E,N E,N E,N\"", help="only inside this ENU polygon")
     p.add_argument("--since", default=None, metavar="DURATION", help="replay history first, e.g. 10m")
-    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (scripts, tests)")
+    p.add_argument("--duration", default=None, metavar="DURATION",
+                   help="stop after this long: 90, 30s, 5m, 2h (as --since; scripts, tests)")
     p.add_argument("--no-bell", action="store_true", help="no terminal bell on new tracks")
     p.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"])
 
@@ -239,6 +240,8 @@ def run(args: argparse.Namespace) -> int:
         settings, site_name = _settings_and_site(args)
         flt = _build_filter(args)
         since_s = parse_duration_s(args.since) if args.since else None
+        if args.duration is not None:
+            args.duration = parse_duration_s(args.duration)
     except ValueError as e:
         print(f"uavfuse alerts: {e}", file=err)
         return exitcodes.BAD_CONFIG

@@ -69,3 +69,15 @@ def test_table_keeps_latest_per_track_and_flags_new():
     t.update(_alert(4, event="lost"), 0.2)
     assert len(t.lines(5.0)) == 2  # lost row dropped after keep_lost_s
     assert np.isfinite(len(t.HEADER))
+
+
+def test_duration_takes_the_same_units_as_since(capsys):
+    import argparse
+
+    from services.alerts_cli import add_arguments, run
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    assert p.parse_args(["--duration", "5m", "--site-name", "demo"]).duration == "5m"  # no argparse error
+    assert run(p.parse_args(["--duration", "5x", "--site-name", "demo", "--connect", "tcp/127.0.0.1:9"])) == 2
+    assert "not a duration: '5x'" in capsys.readouterr().err
