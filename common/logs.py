@@ -1,6 +1,11 @@
 """Structured one-line logging and the counted, rate-limited rejection log.
 
-Every service logs ``ts level logger msg key=value ...`` lines. Bad input is counted by
+Every service logs ``ts level logger msg key=value ...`` lines (logfmt: a value with a space,
+``=``, quote or line break is double-quoted, line breaks written ``\n``). Under systemd
+(``$JOURNAL_STREAM`` names stderr's device and inode: stderr is the journal, not a pipe a
+child inherited the variable with) each line starts with its syslog priority,
+``<3>`` for errors, ``<4>`` warnings, ``<6>`` info, ``<7>`` debug, which journald reads as
+the entry's priority (``journalctl -p err`` shows the errors). Bad input is counted by
 reason in :class:`RejectCounter`, which writes at most one line per reason per interval
 (never one per message under a flood) and reports the counts for status queries.
 """
@@ -8,6 +13,7 @@ reason in :class:`RejectCounter`, which writes at most one line per reason per i
 from __future__ import annotations
 
 import logging
+import os
 import sys
 import threading
 import time
@@ -23,25 +29,44 @@ def kv(**fields) -> str:
         if isinstance(v, float):
             v = f"{v:.4g}"
         s = str(v)
-        if " " in s or "=" in s:
-            s = '"' + s.replace('"', "'") + '"'
+        if not s or any(c in s for c in ' ="\n\r\t'):
+            s = '"' + s.replace('"', "'").replace("\r", "").replace("\n", "\\n").replace("\t", " ") + '"'
         parts.append(f"{k}={s}")
     return " ".join(parts)
 
 
+SYSLOG_PRIORITY = {logging.DEBUG: 7, logging.INFO: 6, logging.WARNING: 4, logging.ERROR: 3, logging.CRITICAL: 2}
+
+
 class _Formatter(logging.Formatter):
+    def __init__(self, journal: bool = False):
+        super().__init__()
+        self.journal = journal
+
     def format(self, record: logging.LogRecord) -> str:
         ts = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(record.created)) + f".{int(record.msecs):03d}Z"
         msg = record.getMessage()
         line = f"{ts} {record.levelname.lower()} {record.name} {msg}"
         if record.exc_info:
             line += " exc=" + repr(self.formatException(record.exc_info).splitlines()[-1])
+        if self.journal:
+            line = f"<{SYSLOG_PRIORITY.get(record.levelno, 6)}>" + line.replace("\n", " | ")
         return line
+
+
+def stderr_is_journal() -> bool:
+    """True when stderr is the journald stream systemd set up (``$JOURNAL_STREAM`` = ``dev:inode``)."""
+    want = os.environ.get("JOURNAL_STREAM", "")
+    try:
+        st = os.fstat(sys.stderr.fileno())
+    except (OSError, ValueError, AttributeError):
+        return False
+    return bool(want) and want == f"{st.st_dev}:{st.st_ino}"
 
 
 def setup_logging(level: str = "info") -> None:
     handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(_Formatter())
+    handler.setFormatter(_Formatter(journal=stderr_is_journal()))
     root = logging.getLogger()
     root.handlers[:] = [handler]
     root.setLevel(getattr(logging, str(level).upper(), logging.INFO))
