@@ -10,7 +10,7 @@ from common.bus import tls_identity_from_env, with_tls_identity
 from common.config import ConfigError, SiteConfig, load_site
 from common.logs import kv, setup_logging
 
-__all__ = ["add_service_arguments", "load_site_or_exit", "apply_bus_overrides"]
+__all__ = ["add_service_arguments", "apply_bus_overrides", "certificate_cn", "check_identity", "load_site_or_exit"]
 
 
 def add_service_arguments(p: argparse.ArgumentParser, site_required: bool = True) -> None:
@@ -53,6 +53,40 @@ def _check_security(bus) -> bool:
     if bus.tls is None:
         log.warning("bus running OPEN (no TLS, no access control): loopback/demo use only; "
                     "production sets bus.secure = true")
+    return True
+
+
+def certificate_cn(path: str) -> str | None:
+    """The subject common name of a PEM certificate file, or None when it cannot be read."""
+    import ssl
+
+    try:
+        subject = ssl._ssl._test_decode_cert(path)["subject"]  # CPython's own PEM decoder; no extra package
+    except (AttributeError, KeyError, OSError, ssl.SSLError, ValueError):
+        return None
+    return next((v for rdn in subject for k, v in rdn if k == "commonName"), None)
+
+
+def check_identity(site: SiteConfig, expected_cn: str) -> bool:
+    """With TLS, this process's certificate must be its role's (``expected_cn``).
+
+    Without its own pair a service would fall back to the site file's ``[bus.tls]`` pair (the
+    router's), connect, log that it is up, and receive nothing the access control gives its
+    role. Logs why and returns False in that case; True otherwise (or without TLS).
+    """
+    tls = site.bus.tls
+    if tls is None:
+        return True
+    cn = certificate_cn(tls.certificate)
+    if cn is None:
+        logging.getLogger("uavfuse.security").warning("cannot read the certificate's CN %s", kv(cert=tls.certificate))
+        return True
+    if cn != expected_cn:
+        logging.getLogger("uavfuse.security").error(
+            "wrong TLS identity %s", kv(cert=tls.certificate, cn=cn, expected_cn=expected_cn,
+                                        fix="set UAVFUSE_TLS_CERT and UAVFUSE_TLS_KEY (or --tls-cert/--tls-key) to "
+                                            f"this process's own pair, CN {expected_cn} (uavfuse certs issue)"))
+        return False
     return True
 
 

@@ -32,6 +32,7 @@ from common.config import SiteConfig
 from common.logs import RejectCounter, kv
 from common.messages import CLASSES, CameraDetection, CameraDetections
 from common.model_files import ENV_CAMERA_MODEL, model_dir
+from services.acl import rooftop_identity
 from services.agent_health import InputWatch
 from services.camera.appearance import describe_crops
 from services.camera.deepsort import Detection, Tracker, TrackerParams
@@ -43,7 +44,7 @@ from services.camera.frame_source import (
     parse_source,
 )
 from services.camera.preview import PreviewWriter
-from services.common_args import add_service_arguments, load_site_or_exit
+from services.common_args import add_service_arguments, check_identity, load_site_or_exit
 
 __all__ = ["CameraAgent", "add_arguments", "default_model_path", "run"]
 
@@ -301,6 +302,8 @@ def run(args: argparse.Namespace) -> int:
         cam = site.camera(args.camera)
     except KeyError as err:
         log.error("bad camera %s", kv(error=err.args[0] if err.args else err))
+        return exitcodes.BAD_CONFIG
+    if not check_identity(site, rooftop_identity(cam.rooftop)):
         return exitcodes.BAD_CONFIG
     if args.unpaced and parse_source(args.source)[0] != "file":
         log.error("--unpaced needs a video file source %s", kv(source=args.source))

@@ -49,7 +49,8 @@ from common.bus import Bus, BusUnavailable, PresenceEvent, stop_event_on_signals
 from common.codec import WireError, encode, fast_decoder
 from common.logs import RejectCounter, kv
 from common.messages import CameraDetections, RadarDetections
-from services.common_args import add_service_arguments, load_site_or_exit
+from services.acl import FUSION_CN
+from services.common_args import add_service_arguments, check_identity, load_site_or_exit
 from services.fusion.engine import FusionEngine, Rejected, build_engine
 from services.fusion.history import AlertHistory, parse_history_parameters
 
@@ -229,7 +230,7 @@ class FusionService:
 
 def run(args: argparse.Namespace) -> int:
     site = load_site_or_exit(args)
-    if site is None:
+    if site is None or not check_identity(site, FUSION_CN):
         return exitcodes.BAD_CONFIG
     db_path = args.history_db or site.fusion.history_db
     try:

@@ -38,8 +38,9 @@ from common.dwell_file import DwellFileError, load_dwell
 from common.logs import RejectCounter, kv, setup_logging
 from common.messages import CLASSES, RadarDwell
 from common.model_files import ModelMissing, radar_model_path, require_model
+from services.acl import rooftop_identity
 from services.agent_health import InputWatch
-from services.common_args import add_service_arguments, load_site_or_exit
+from services.common_args import add_service_arguments, check_identity, load_site_or_exit
 from services.radar.chain import ChainResult, process_dwell
 from services.radar.classifier import Classifier
 from services.radar.dwell_check import DwellError, check_dwell
@@ -167,6 +168,8 @@ def _run_agent(args: argparse.Namespace) -> int:
         radar = site.radar(args.radar)
     except KeyError as err:
         log.error("bad config %s", kv(error=err))
+        return exitcodes.BAD_CONFIG
+    if not check_identity(site, rooftop_identity(radar.rooftop)):
         return exitcodes.BAD_CONFIG
     replay_files = None
     if args.replay:
