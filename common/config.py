@@ -393,7 +393,8 @@ def _resolve_tls_files(cfg: SiteConfig, base: Path, source: str) -> SiteConfig:
             f = base / f
         resolved[name] = str(f)
         if not f.is_file():
-            problems.append((f"bus.tls.{name}", f"file {f} does not exist"))
+            problems.append((f"bus.tls.{name}", f"file {f} does not exist (make the site's certificates first: "
+                                                f"uavfuse certs init --site FILE --out {f.parent}, deploy/README step 3)"))
     if problems:
         raise ConfigError(source, problems)
     bus = cfg.bus.model_copy(update={"tls": tls.model_copy(update=resolved)})

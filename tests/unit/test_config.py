@@ -179,3 +179,22 @@ def test_every_problem_in_one_pass_named_by_id(tmp_path, capsys):
     assert run(argparse.Namespace(action="validate", file=str(bad))) == 2
     err = capsys.readouterr().err
     assert "cameras[west-cam1].hfov_deg (cameras.0.hfov_deg)" in err and "duplicate sensor id 'west-radar'" in err, err
+
+
+def test_missing_certificates_say_which_step_makes_them(tmp_path):
+    site = tmp_path / "site.toml"
+    site.write_text((SITES / "demo.toml").read_text().split("[bus]")[0] + """
+[bus]
+connect = ["tls/127.0.0.1:7447"]
+secure = true
+
+[bus.tls]
+root_ca_certificate = "certs/ca.crt"
+private_key = "certs/router.key"
+certificate = "certs/router.crt"
+""")
+    with pytest.raises(ConfigError) as ei:
+        load_site(site)
+    assert [p for p, _ in ei.value.problems] == ["bus.tls.root_ca_certificate", "bus.tls.private_key",
+                                                 "bus.tls.certificate"]
+    assert all("uavfuse certs init" in r for _, r in ei.value.problems)
