@@ -16,10 +16,10 @@ import tomllib
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
+from common.config_checks import StrictBase, site_problems
 from common.config_checks import pydantic_problems as _problems  # noqa: F401 - scenario files use it
-from common.config_checks import site_problems
 
 __all__ = [
     "ConfigError", "Wgs84", "Rooftop", "CameraConfig", "Waveform", "LinkBudget", "RadarDetectionSettings",
@@ -46,8 +46,7 @@ class ConfigError(ValueError):
         super().__init__(f"{source}: {len(problems)} problem(s)\n{lines}")
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+_Strict = StrictBase  # extra="forbid", no NaN/inf, frozen, no text for numbers (common.config_checks)
 
 
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]

@@ -12,11 +12,49 @@ list items by their id (``cameras[west-cam2].hfov_deg``).
 
 from __future__ import annotations
 
-from pydantic import ValidationError
+from pydantic import BaseModel, ConfigDict, ValidationError, field_validator
 
-__all__ = ["named_path", "pydantic_problems", "reference_problems", "site_problems"]
+__all__ = ["StrictBase", "named_path", "number_as_text", "pydantic_problems", "reference_problems", "site_problems"]
 
 SENSOR_LISTS = ("cameras", "radars")
+
+
+_NUMBERS = (float, int, bool)
+
+
+def number_as_text(annotation: object, value: object) -> str | None:
+    """Why ``value`` is refused for a number field (``pitch_deg = "10"``), or None.
+
+    Pydantic's lax mode turns the text ``"10"`` into 10.0 (and ``"yes"`` into True); the site
+    format does no coercion, so a number, flag or list of numbers given as text is an error.
+    """
+    from typing import Union, get_args, get_origin
+
+    args = get_args(annotation)
+    if get_origin(annotation) in (Union, type(int | None)):
+        kinds = [a for a in args if a is not type(None)]
+        annotation = kinds[0] if len(kinds) == 1 else annotation
+        args = get_args(annotation)
+    if annotation in _NUMBERS and isinstance(value, str):
+        return f"a {annotation.__name__}, not the text {value!r} (the site format does no coercion)"
+    if get_origin(annotation) is list and args and args[0] in _NUMBERS and isinstance(value, list) \
+            and any(isinstance(v, str) for v in value):
+        return f"a list of {args[0].__name__}, not text items {value!r} (the site format does no coercion)"
+    return None
+
+
+class StrictBase(BaseModel):
+    """Base of every site-file model: unknown fields, NaN/inf and numbers given as text refused."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_text_for_numbers(cls, v, info):
+        why = number_as_text(cls.model_fields[info.field_name].annotation, v)
+        if why:
+            raise ValueError(why)
+        return v
 
 
 def pydantic_problems(err: ValidationError) -> list[tuple[str, str]]:

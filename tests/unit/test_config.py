@@ -198,3 +198,19 @@ certificate = "certs/router.crt"
     assert [p for p, _ in ei.value.problems] == ["bus.tls.root_ca_certificate", "bus.tls.private_key",
                                                  "bus.tls.certificate"]
     assert all("uavfuse certs init" in r for _, r in ei.value.problems)
+
+
+@pytest.mark.parametrize("path,value", [(("cameras", 0, "pitch_deg"), "10"), (("radars", 0, "dwell_rate_hz"), "5"),
+                                        (("bus", "multicast_scouting"), "yes"),
+                                        (("cameras", 0, "image_size_px"), ["1280", "720"])])
+def test_numbers_given_as_text_are_refused(path, value):
+    """pydantic's lax mode turned "10" into 10.0: the site format does no coercion."""
+    demo_data = _demo()
+    node = demo_data
+    for p in path[:-1]:
+        node = node[p]
+    node[path[-1]] = value
+    with pytest.raises(ConfigError) as ei:
+        validate_site(demo_data)
+    assert [p for p, _ in ei.value.problems] == [".".join(map(str, path))], ei.value.problems
+    assert "no coercion" in ei.value.problems[0][1]
