@@ -1,12 +1,10 @@
 """Site configuration: one TOML file loaded by every process.
 
-Strict pydantic models (``extra="forbid"``). Degrees appear only here, at the edge;
-every consumer gets radians and metres through the ``*_rad`` properties and the
-builders in :mod:`common.sensors`.
+Strict pydantic models (``extra="forbid"``, no coercion). Degrees appear only here, at the edge;
+every consumer gets radians and metres through the ``*_rad`` properties and :mod:`common.sensors`.
 
-Loading (:func:`load_site`) is separate from validating (:func:`validate_site`); both
-raise :class:`ConfigError`, whose ``problems`` list names each offending field path
-with a plain-English reason.
+Loading (:func:`load_site`) is separate from validating (:func:`validate_site`); both raise
+:class:`ConfigError`, whose ``problems`` name every offending field path with a plain reason.
 """
 
 from __future__ import annotations
@@ -354,12 +352,14 @@ class SiteConfig(_Strict):
 
 
 def validate_site(data: dict, source: str = "<site>") -> SiteConfig:
-    """Validate a parsed TOML mapping as a :class:`SiteConfig` or raise :class:`ConfigError`
-    with every problem: field errors and references together (:mod:`common.config_checks`)."""
+    """A parsed TOML mapping as a :class:`SiteConfig`, or :class:`ConfigError` with every problem."""
     try:
-        return SiteConfig.model_validate(data)
-    except ValidationError as err:
-        raise ConfigError(source, site_problems(data, err)) from None
+        cfg, err = SiteConfig.model_validate(data), None
+    except ValidationError as e:
+        cfg, err = None, e
+    if problems := site_problems(data, err):  # fields and references together (common.config_checks)
+        raise ConfigError(source, problems) from None
+    return cfg
 
 
 def load_toml(path: str | Path) -> dict:
@@ -392,8 +392,8 @@ def _resolve_tls_files(cfg: SiteConfig, base: Path, source: str) -> SiteConfig:
             f = base / f
         resolved[name] = str(f)
         if not f.is_file():
-            problems.append((f"bus.tls.{name}", f"file {f} does not exist (make the site's certificates first: "
-                                                f"uavfuse certs init --site FILE --out {f.parent}, deploy/README step 3)"))
+            why = f"file {f} does not exist (make the site's certificates first: uavfuse certs init --site FILE "
+            problems.append((f"bus.tls.{name}", why + f"--out {f.parent}, deploy/README step 3)"))
     if problems:
         raise ConfigError(source, problems)
     bus = cfg.bus.model_copy(update={"tls": tls.model_copy(update=resolved)})

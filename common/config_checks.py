@@ -4,7 +4,8 @@ Pydantic runs a model's own checks only once every field is valid, and stops at 
 one, so a duplicate id or an unknown rooftop used to show only after the field errors were
 fixed, one at a time. :func:`reference_problems` checks the references on the raw TOML
 mapping instead (every duplicate rooftop or sensor id, every unknown rooftop, the reserved
-id, a site without sensors), whatever else is wrong, and :func:`site_problems` merges them
+id, a site without sensors, and each sensor's pose written out: a missing ``yaw_deg``
+would silently point it north), whatever else is wrong, and :func:`site_problems` merges them
 with the field errors. Paths stay dotted with list indices (``cameras.1.hfov_deg``: the
 machine form tests and tools match on); :func:`named_path` writes one for people, naming
 list items by their id (``cameras[west-cam2].hfov_deg``).
@@ -17,6 +18,7 @@ from pydantic import BaseModel, ConfigDict, ValidationError, field_validator
 __all__ = ["StrictBase", "named_path", "number_as_text", "pydantic_problems", "reference_problems", "site_problems"]
 
 SENSOR_LISTS = ("cameras", "radars")
+POSE_FIELDS = ("yaw_deg", "pitch_deg")  # required in a site file (roll_deg defaults to 0: level mounts)
 
 
 _NUMBERS = (float, int, bool)
@@ -102,6 +104,10 @@ def reference_problems(data: object) -> list[tuple[str, str]]:
                     out.append((f"{kind}.{i}.id", why))
                 else:
                     sensor_at[sid] = f"{kind}.{i}.id"
+            for name in POSE_FIELDS:
+                if name not in s:
+                    why = f"required field is missing (the {kind[:-1]}'s mounting; 0 is north / level: write it out)"
+                    out.append((f"{kind}.{i}.{name}", why))
             if isinstance(roof, str) and roof not in roof_at:
                 why = f"{kind[:-1]} {sid!r} names unknown rooftop {roof!r} (rooftops: {', '.join(roof_at) or 'none'})"
                 out.append((f"{kind}.{i}.rooftop", why))

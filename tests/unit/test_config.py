@@ -214,3 +214,13 @@ def test_numbers_given_as_text_are_refused(path, value):
         validate_site(demo_data)
     assert [p for p, _ in ei.value.problems] == [".".join(map(str, path))], ei.value.problems
     assert "no coercion" in ei.value.problems[0][1]
+
+
+def test_pose_fields_are_required_in_a_site_file():
+    """A missing yaw_deg used to default to north without a word."""
+    data = _demo()
+    del data["cameras"][1]["yaw_deg"]
+    del data["radars"][0]["pitch_deg"]
+    with pytest.raises(ConfigError) as ei:
+        validate_site(data)
+    assert [p for p, _ in ei.value.problems] == ["cameras.1.yaw_deg", "radars.0.pitch_deg"], ei.value.problems
