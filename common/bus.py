@@ -228,6 +228,7 @@ class Bus:
     def __init__(self, settings: BusSettings, *, mode: str | None = None, listen: list[str] | None = None,
                  access_control: dict | None = None):
         self.settings = settings
+        self._mode, self._listen = mode or settings.mode, list(listen if listen is not None else settings.listen)
         self._conf = build_zenoh_config(settings, mode=mode, listen=listen, access_control=access_control)
         self._session: zenoh.Session | None = None
         self._entities: list[Any] = []
@@ -241,7 +242,9 @@ class Bus:
         try:
             self._session = zenoh.open(self._conf)
         except zenoh.ZError as err:
-            raise BusUnavailable(f"cannot open Zenoh session ({self.settings.connect}): {err}") from None
+            from common.bus_errors import explain
+
+            raise BusUnavailable(explain(err, self._mode, list(self.settings.connect), self._listen)) from None
         return self
 
     def close(self) -> None:

@@ -201,3 +201,16 @@ def test_client_draining_a_stream_exits_within_2s_of_sigterm(router):
         assert_stops_on_sigterm(proc)
     finally:
         stop_process(pub)
+
+
+def test_router_on_a_taken_port_and_an_unreachable_router_say_so_without_rust_paths(router):
+    """Zenoh's 'Timeout! at …/orchestrator.rs:388' reached users of doctor, fusion, sim play."""
+    from tests.conftest import uavfuse_cmd
+
+    taken = subprocess.run(uavfuse_cmd("router", "--listen", router), cwd=ROOT, capture_output=True, text=True,
+                           timeout=60, check=False)
+    assert taken.returncode == 3 and "the port is taken" in taken.stderr and ".rs:" not in taken.stderr, taken.stderr
+    doctor = subprocess.run(uavfuse_cmd("doctor", "--site", "deploy/sites/paper.toml", "--connect",
+                                        f"tcp/127.0.0.1:{free_port()}"), cwd=ROOT, capture_output=True, text=True,
+                            timeout=60, check=False)
+    assert doctor.returncode == 3 and "no Zenoh router answered" in doctor.stdout and ".rs:" not in doctor.stdout
