@@ -16,6 +16,7 @@ from common import exitcodes
 from common.bus import BusUnavailable, run_router, stop_event_on_signals
 from common.config import BusSettings, ConfigError, load_site
 from common.logs import kv, setup_logging
+from common.sd_notify import Notifier
 
 log = logging.getLogger("uavfuse.router")
 
@@ -76,7 +77,8 @@ def run(args: argparse.Namespace) -> int:
         log.warning("router running OPEN (no TLS, no access control): loopback/demo use only")
     try:
         run_router(settings, listen, stop, access_control=acl,
-                   on_ready=lambda zid: log.info("router up %s", kv(zid=zid, listen=",".join(listen))))
+                   on_ready=lambda zid: (log.info("router up %s", kv(zid=zid, listen=",".join(listen))),
+                                         Notifier().ready(f"router up listen={','.join(listen)}")))
     except BusUnavailable as err:
         log.error("cannot start router %s", kv(error=err))
         return exitcodes.BUS_UNAVAILABLE

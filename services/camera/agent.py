@@ -32,6 +32,7 @@ from common.config import SiteConfig
 from common.logs import RejectCounter, kv
 from common.messages import CLASSES, CameraDetection, CameraDetections
 from common.model_files import ENV_CAMERA_MODEL, model_dir
+from common.sd_notify import Notifier
 from services.acl import rooftop_identity
 from services.agent_health import InputWatch
 from services.camera.appearance import describe_crops
@@ -207,7 +208,10 @@ class CameraAgent:
         log.info("camera agent up %s", kv(camera=self.camera_id, detections=self.key_detections,
                                           presence=self.key_presence))
         next_status = time.monotonic() + status_every_s
+        systemd = Notifier()  # Type=notify / WatchdogSec in the unit; nothing outside systemd
+        systemd.ready(f"camera agent up camera={self.camera_id}")
         while not stop.is_set():
+            systemd.ping()  # a hung loop (a stuck detector) stops pinging: systemd restarts the agent
             if time.monotonic() >= next_status:
                 self._log_status()
                 next_status += status_every_s

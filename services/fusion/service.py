@@ -49,6 +49,7 @@ from common.bus import Bus, BusUnavailable, PresenceEvent, stop_event_on_signals
 from common.codec import WireError, encode, fast_decoder
 from common.logs import RejectCounter, kv
 from common.messages import CameraDetections, RadarDetections
+from common.sd_notify import Notifier
 from services.acl import FUSION_CN
 from services.common_args import add_service_arguments, check_identity, load_site_or_exit
 from services.fusion.engine import FusionEngine, Rejected, build_engine
@@ -261,8 +262,11 @@ def run(args: argparse.Namespace) -> int:
             bus.declare_presence(keys.fusion(name, "service"))
             log.info("fusion up %s", kv(site=name, history=db_path, next_alert_id=first_alert, rule=site.fusion.rule,
                                         sensors=len(engine.suite.kind_of)))
+            systemd = Notifier()  # Type=notify / WatchdogSec in the unit; nothing outside systemd
+            systemd.ready(f"fusion up site={name}")
             last_log = last_status = time.monotonic()
             while not stop.is_set():
+                systemd.ping()  # a hung loop stops pinging: systemd restarts the service
                 batch = stream.drain_wait(tick_s, INGEST_BATCH)
                 for ev in presence.drain():
                     svc.on_presence(ev)

@@ -38,6 +38,7 @@ from common.dwell_file import DwellFileError, load_dwell
 from common.logs import RejectCounter, kv, setup_logging
 from common.messages import CLASSES, RadarDwell
 from common.model_files import ModelMissing, radar_model_path, require_model
+from common.sd_notify import Notifier
 from services.acl import rooftop_identity
 from services.agent_health import InputWatch
 from services.common_args import add_service_arguments, check_identity, load_site_or_exit
@@ -214,7 +215,10 @@ def _run_agent(args: argparse.Namespace) -> int:
                 pub.put(out)
                 agent.published += 1
 
+        systemd = Notifier()  # Type=notify / WatchdogSec in the unit; nothing outside systemd
+        systemd.ready(f"radar agent up radar={radar.id}")
         while not stop.is_set():
+            systemd.ping()  # a hung loop stops pinging: systemd restarts the agent
             if replay_files is not None:
                 if not replay_files:
                     break
