@@ -43,6 +43,8 @@ from services.camera.frame_source import (
     SourceUnavailable,
     ZenohFrameSource,
     parse_source,
+    redact,
+    resolve_source,
 )
 from services.camera.preview import PreviewWriter
 from services.common_args import add_service_arguments, check_identity, load_site_or_exit
@@ -282,7 +284,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_service_arguments(p)
     p.add_argument("--camera", required=True, help="camera id from the site file")
     p.add_argument("--source", default="zenoh",
-                   help="zenoh (the simulator's frame stream), a video FILE, rtsp://... URL or device:N")
+                   help="zenoh (the simulator's frame stream), a video FILE, rtsp://... URL, device:N, or "
+                        "file:PATH (the source on PATH's first line: keeps a stream password out of ps)")
     p.add_argument("--model", default=None,
                    help="detector ONNX file (default: $UAVFUSE_CAMERA_MODEL, else the detector in the model "
                         "directory: $UAVFUSE_MODEL_DIR, deploy/models or <prefix>/share/uavfuse/models)")
@@ -309,8 +312,13 @@ def run(args: argparse.Namespace) -> int:
         return exitcodes.BAD_CONFIG
     if not check_identity(site, rooftop_identity(cam.rooftop)):
         return exitcodes.BAD_CONFIG
-    if args.unpaced and parse_source(args.source)[0] != "file":
-        log.error("--unpaced needs a video file source %s", kv(source=args.source))
+    try:
+        source_spec = resolve_source(args.source)  # file:PATH keeps a stream password out of ps and the journal
+    except SourceUnavailable as err:
+        log.error("source unavailable %s", kv(source=redact(args.source), error=err))
+        return exitcodes.INPUT_UNAVAILABLE
+    if args.unpaced and parse_source(source_spec)[0] != "file":
+        log.error("--unpaced needs a video file source %s", kv(source=redact(args.source)))
         return exitcodes.BAD_CONFIG
     model = Path(args.model) if args.model else default_model_path()
     if model is None or not model.is_file():
@@ -339,15 +347,15 @@ def run(args: argparse.Namespace) -> int:
         return exitcodes.BUS_UNAVAILABLE
     source = None
     try:
-        if args.source == "zenoh":
+        if source_spec == "zenoh":
             source = ZenohFrameSource(bus, agent.key_frames, args.camera, cam.image_size_px, agent.rejects)
         else:
-            source = CaptureSource(args.source, agent.rejects, fallback_fps=cam.fps, loop=args.loop,
+            source = CaptureSource(source_spec, agent.rejects, fallback_fps=cam.fps, loop=args.loop,
                                    paced=not args.unpaced)
-        log.info("camera starting %s", kv(camera=args.camera, source=args.source, model=model.name))
+        log.info("camera starting %s", kv(camera=args.camera, source=redact(source_spec), model=model.name))
         return agent.run(bus, source, stop, status_every_s=args.status_every)
     except SourceUnavailable as err:
-        log.error("source unavailable %s", kv(source=args.source, error=err))
+        log.error("source unavailable %s", kv(source=redact(source_spec), error=err))
         return exitcodes.INPUT_UNAVAILABLE
     finally:
         t_stop = time.monotonic()

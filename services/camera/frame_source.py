@@ -22,6 +22,7 @@ through a :class:`common.logs.RejectCounter`, counted in ``stats`` and recovered
 from __future__ import annotations
 
 import logging
+import re
 import threading
 import time
 from dataclasses import dataclass
@@ -131,6 +132,35 @@ class ZenohFrameSource:
         pass  # the subscriber lives as long as the bus session
 
 
+_USERINFO = re.compile(r"(?<=://)([^/@:]*):([^/@]*)@")
+SOURCE_FILE = "file:"  # --source file:PATH: the source is the first line of PATH
+
+
+def redact(spec: str) -> str:
+    """A source as logs and status show it: ``rtsp://user:secret@cam/x`` -> ``rtsp://user:***@cam/x``."""
+    return _USERINFO.sub(r"\1:***@", str(spec))
+
+
+def resolve_source(spec: str) -> str:
+    """``file:PATH`` -> the source written on PATH's first line; anything else as given.
+
+    A stream URL with a password then never appears on the command line (``ps``) or in the
+    unit's environment: ``UAVFUSE_CAMERA_SOURCE=file:/etc/uavfuse/camera-<id>.source``
+    (mode 0600, owned by the service user). Raises :class:`SourceUnavailable` when the file
+    cannot be read or is empty.
+    """
+    if not spec.startswith(SOURCE_FILE):
+        return spec
+    path = spec[len(SOURCE_FILE):]
+    try:
+        lines = [ln.strip() for ln in Path(path).read_text().splitlines() if ln.strip()]
+    except OSError as err:
+        raise SourceUnavailable(f"cannot read source file {path}: {err.strerror or err}") from None
+    if not lines:
+        raise SourceUnavailable(f"source file {path} is empty")
+    return lines[0]
+
+
 def parse_source(spec: str) -> tuple[str, object]:
     """``"zenoh"`` | ``"device:N"`` | ``rtsp://``/``http(s)://`` URL | file path -> (kind, target)."""
     if spec == "zenoh":
@@ -167,7 +197,7 @@ class CaptureSource:
             raise ValueError("use ZenohFrameSource for the zenoh source")
         if self.kind == "file" and not Path(str(self.target)).is_file():
             raise SourceUnavailable(f"video file {self.target} does not exist")
-        self.spec = spec
+        self.spec = redact(spec)  # for logs and status; the password (if any) stays in self.target
         self.rejects = rejects
         self.loop = loop
         self.paced = bool(paced)
@@ -181,7 +211,7 @@ class CaptureSource:
         self._cap = self._open()
         if self._cap is None:  # at start, for every kind: a wrong device or URL is exit 4, not retried forever
             what = "video file" if self.kind == "file" else "camera device" if self.kind == "device" else "stream"
-            raise SourceUnavailable(f"OpenCV cannot open {what} {self.target}")
+            raise SourceUnavailable(f"OpenCV cannot open {what} {redact(self.target)}")
         fps = self._cap.get(cv2.CAP_PROP_FPS) if self._cap is not None else 0.0
         self.period_s = 1.0 / (fps if fps and 0 < fps <= 240 else fallback_fps)
         self._next_due: float | None = None  # the file's clock starts at the first read

@@ -86,3 +86,14 @@ def test_input_that_stops_is_in_status_and_fails_doctor(router):
         outs = [(stop_process(p), p.stdout.read()) for p in procs]
     assert all(code == 0 for code, _ in outs), outs
     assert all("source stalled" in out for _, out in outs), [o[-1500:] for _, o in outs]
+
+
+def test_a_stream_password_from_a_source_file_never_shows(router, tmp_path):
+    site = load_site(SITE)
+    secret = tmp_path / "cam.source"
+    secret.write_text("rtsp://admin:hunter2@127.0.0.1:1/main\n")
+    res = subprocess.run(uavfuse_cmd("camera", "--site", str(SITE), "--camera", site.cameras[0].id,
+                                     "--connect", router, "--source", f"file:{secret}"),
+                         check=False, cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=60)
+    assert res.returncode == exitcodes.INPUT_UNAVAILABLE, res.stderr[-2000:]
+    assert "hunter2" not in res.stderr + res.stdout and "admin:***@127.0.0.1:1" in res.stderr, res.stderr[-2000:]

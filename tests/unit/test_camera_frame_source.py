@@ -221,3 +221,22 @@ def test_live_stream_that_drops_is_reopened_with_backoff():
     finally:
         src.close()
         cam.close()
+
+
+def test_stream_passwords_stay_out_of_logs_and_the_command_line(tmp_path):
+    from services.camera.frame_source import redact, resolve_source
+
+    assert redact("rtsp://admin:hunter2@10.0.0.7:554/main") == "rtsp://admin:***@10.0.0.7:554/main"
+    assert redact("rtsp://10.0.0.7/main") == "rtsp://10.0.0.7/main" and redact("device:0") == "device:0"
+    secret = tmp_path / "cam.source"
+    secret.write_text("\n  rtsp://admin:hunter2@10.0.0.7:554/main \n")
+    assert resolve_source(f"file:{secret}") == "rtsp://admin:hunter2@10.0.0.7:554/main"
+    assert resolve_source("zenoh") == "zenoh"
+    with pytest.raises(SourceUnavailable, match="cannot read source file"):
+        resolve_source(f"file:{tmp_path / 'missing'}")
+    (tmp_path / "empty").write_text("\n")
+    with pytest.raises(SourceUnavailable, match="empty"):
+        resolve_source(f"file:{tmp_path / 'empty'}")
+    with pytest.raises(SourceUnavailable) as ei:
+        CaptureSource("rtsp://admin:hunter2@127.0.0.1:1/none", RejectCounter(LOG))
+    assert "hunter2" not in str(ei.value) and "admin:***@" in str(ei.value)
