@@ -7,12 +7,20 @@
 
 Runs in under five minutes on a 2-core machine (the scenarios' playback rates are chosen
 for that; each run prints the CPU share of every process).
+
+One demo at a time per reports folder: a second one started beside it refuses (exit 2) and
+names the first (``reports/.demo.lock``), instead of sharing its history file and reports.
+A run that failed prints no scores and exits 1; one interrupted (Ctrl-C) says so in every
+artefact (``summary.md``, ``summary.json``, the map and snapshots, ``headline.json``) and
+exits 130.
 """
 
 from __future__ import annotations
 
 import argparse
+import fcntl
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -28,6 +36,26 @@ def _fmt_pct(x) -> str:
 
 def _fmt(x, unit="") -> str:
     return "-" if x is None else f"{x:.2f}{unit}"
+
+
+def hold_reports_lock(reports: Path):
+    """An exclusive lock on ``reports/.demo.lock`` (kept open: released at exit); None when held."""
+    reports.mkdir(parents=True, exist_ok=True)
+    f = open(reports / ".demo.lock", "a+")  # noqa: SIM115 - held for the process's lifetime
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.seek(0)
+        holder = f.read().strip() or "?"
+        f.close()
+        print(f"uavfuse demo: another demo is running with reports in {reports} (pid {holder}); wait for it, "
+              "or give this one its own --reports DIR", file=sys.stderr)
+        return None
+    f.seek(0)
+    f.truncate()
+    f.write(str(os.getpid()))
+    f.flush()
+    return f
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -47,6 +75,9 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging("warning")
     t_start = time.monotonic()
     reports = Path(args.reports)
+    lock = hold_reports_lock(reports)
+    if lock is None:
+        return exitcodes.BAD_CONFIG
     try:
         scenario = load_scenario(args.scenario)
     except ConfigError as err:
@@ -59,9 +90,14 @@ def main(argv: list[str] | None = None) -> int:
     summary, result = execute(scenario, reports / "demo-run", stop=stop)
     where = write_report(summary, scenario, result, reports / "demo")
     print("\n".join(summary_lines(summary)), flush=True)
-    rc = exitcodes.OK if not result.crashed else exitcodes.FAILURE
-    if result.interrupted:
-        return exitcodes.OK
+    headline = reports / "demo" / "headline.json"
+    if result.crashed or result.interrupted:  # no scores, and no stale headline from an earlier run
+        what = {"failed": result.crashed} if result.crashed else {"interrupted": True}
+        headline.write_text(json.dumps(what, default=str))
+        print(f"demo run {'FAILED: ' + result.crashed.splitlines()[0] if result.crashed else 'INTERRUPTED'}; "
+              f"report: {where['markdown']}")
+        return exitcodes.FAILURE if result.crashed else exitcodes.INTERRUPTED
+    rc = exitcodes.OK
     paper_md = None
     if not args.skip_paper:
         print("\n== the paper's experiments (Tables 1-3)", flush=True)
@@ -85,15 +121,13 @@ def main(argv: list[str] | None = None) -> int:
               f"{_fmt_pct(f['detection_rate'])}, localisation error p50 {_fmt(f['localisation_error_m']['p50'], ' m')}, "
               f"identity switches {f['identity_switches']}, capture->alert latency p50 {_fmt(lat['p50_ms'], ' ms')} "
               f"p99 {_fmt(lat['p99_ms'], ' ms')}")
-    if result.crashed:
-        print(f"demo run FAILED: {result.crashed.splitlines()[0]}")
     for m in summary["run"]["not_started"]:
         print(f"not started: {m}")
     print(f"report: {where['markdown']} (map {where['map']})")
     if paper_md:
         print(f"paper tables: {paper_md}")
     print(f"total {time.monotonic() - t_start:.0f} s")
-    (reports / "demo" / "headline.json").write_text(json.dumps({"fused": f, "latency_alert_ms": lat,
+    headline.write_text(json.dumps({"fused": f, "latency_alert_ms": lat,
                                                                      "cpu": summary["run"]["cpu_share_of_one_core"]},
                                                                     default=str))
     return rc

@@ -188,6 +188,14 @@ def _snapshots(scenario, result, recorded: list[dict], out: Path) -> dict[str, s
     return cams
 
 
+def _marked(img, summary: dict):
+    """``img`` with an INTERRUPTED banner when the run was interrupted (else unchanged)."""
+    if summary["run"].get("interrupted"):
+        cv2.putText(img, "INTERRUPTED RUN: partial", (10, img.shape[0] - 14), cv2.FONT_HERSHEY_SIMPLEX, 0.8,
+                    (0, 0, 255), 2, cv2.LINE_AA)
+    return img
+
+
 def write_report(summary: dict, scenario, result, out_dir: Path) -> dict:
     """Write summary.json, summary.md, map.png and snapshots; returns their paths."""
     from services.sim.run_cmd import load_jsonl, summary_lines
@@ -196,10 +204,15 @@ def write_report(summary: dict, scenario, result, out_dir: Path) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     recorded = load_jsonl(result.recorded) if result.recorded else []
     alerts = [r["msg"] for r in recorded if r.get("type") == "alert"]
-    cv2.imwrite(str(out / "map.png"), draw_map(scenario, alerts))
+    cv2.imwrite(str(out / "map.png"), _marked(draw_map(scenario, alerts), summary))
     snaps = _snapshots(scenario, result, recorded, out)
+    for name in snaps.values():  # an interrupted run says so on every picture too
+        img = cv2.imread(str(out / name))
+        if img is not None and summary["run"].get("interrupted"):
+            cv2.imwrite(str(out / name), _marked(img, summary))
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
-    md = [f"# uavfuse run: {scenario.name}", "", scenario.spec.scenario.description, "", "```",
+    title = f"# uavfuse run: {scenario.name}" + (" (INTERRUPTED: partial)" if summary["run"].get("interrupted") else "")
+    md = [title, "", scenario.spec.scenario.description, "", "```",
           *summary_lines(summary), "```", "", "![map](map.png)", ""]
     for cid, name in snaps.items():
         md += [f"## {cid}", "", f"![{cid}]({name})", ""]

@@ -141,8 +141,11 @@ def summary_lines(s: dict) -> list[str]:
     """The summary as plain-text lines (also the Markdown body)."""
     out = [f"scenario {s['scenario']}"]
     run = s["run"]
-    if run.get("crashed"):
-        out.append(f"RUN FAILED: {run['crashed']}")
+    if run.get("crashed"):  # a failed run's figures would look like results: none are printed
+        return [*out, f"RUN FAILED: {run['crashed']}", "no scores: the run did not complete"]
+    if run.get("interrupted"):
+        out.append("RUN INTERRUPTED: stopped before the scenario's end; every figure below covers only the part "
+                   "that ran")
     for m in run.get("not_started", []):
         out.append(f"not started: {m}")
     ev = s.get("evaluation") if isinstance(s.get("evaluation"), dict) and "fused" in s.get("evaluation", {}) else None
@@ -243,4 +246,4 @@ def run_run(args: argparse.Namespace) -> int:
     log.info("run done %s", kv(run_dir=run_dir))
     if result.crashed:
         return exitcodes.FAILURE
-    return exitcodes.OK
+    return exitcodes.INTERRUPTED if result.interrupted else exitcodes.OK

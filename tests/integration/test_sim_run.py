@@ -91,7 +91,7 @@ def test_radar_only_run_summarises_and_leaves_nothing(tmp_path):
 
 
 def test_ctrl_c_tears_everything_down(tmp_path):
-    p, run_dir = _start(tmp_path, 60.0)
+    p, run_dir = _start(tmp_path, 60.0, "--report", str(tmp_path / "report"))
     _wait_playing(run_dir)
     assert len(_procs_in(run_dir)) >= 5
     p.send_signal(signal.SIGINT)
@@ -99,6 +99,9 @@ def test_ctrl_c_tears_everything_down(tmp_path):
     out, err = p.communicate(timeout=30)
     assert time.monotonic() - t < 15
     assert json.loads(out)["run"]["interrupted"] is True
+    assert p.returncode == 130  # exitcodes.INTERRUPTED: not 0, as if the run had finished
+    md = (tmp_path / "report" / "summary.md").read_text()
+    assert "(INTERRUPTED: partial)" in md.splitlines()[0] and "RUN INTERRUPTED" in md
     time.sleep(0.3)
     assert _procs_in(run_dir) == []
 
