@@ -7,7 +7,9 @@ that only ever grow (:data:`COUNTER_FIELDS`: messages, rejections, drops, ...) a
 *counter* and exposed as ``uavfuse_<name>_total``, so ``rate()`` works on them; everything
 else (rates, uptime, tracks, ages) is a gauge. A ``<name>_total`` status field whose
 ``<name>`` is also a counter mapping is left out (it is the mapping's sum, and would be the
-same metric name). ``uavfuse_build_info{service, version} 1`` says which version runs.
+same metric name). ``uavfuse_build_info{service, version} 1`` says which version runs. A status
+field shaped ``{"histogram": true, "buckets": {le: cumulative count}, "sum", "count"}`` (fusion's
+``alert_latency_ms``: capture -> alert published) is a Prometheus histogram.
 Nothing is computed twice and nothing runs unless scraped.
 """
 
@@ -17,7 +19,7 @@ import logging
 import re
 from typing import Callable
 
-__all__ = ["COUNTER_FIELDS", "counter_metrics", "flatten_status", "start_metrics_endpoint"]
+__all__ = ["COUNTER_FIELDS", "counter_metrics", "flatten_status", "histograms", "start_metrics_endpoint"]
 
 log = logging.getLogger("uavfuse.metrics")
 _NAME = re.compile(r"[^a-zA-Z0-9_]")
@@ -52,6 +54,12 @@ def flatten_status(status: dict, prefix: str = "") -> dict[str, dict[str | None,
     return out
 
 
+def histograms(status: dict) -> dict[str, dict]:
+    """Metric name -> the histogram fields of ``status`` (see the module notes)."""
+    return {_metric_name(str(k)): v for k, v in status.items()
+            if isinstance(v, dict) and v.get("histogram") is True and isinstance(v.get("buckets"), dict)}
+
+
 def counter_metrics(flat: dict[str, dict]) -> set[str]:
     """The names in ``flatten_status(...)`` that are counters (see :data:`COUNTER_FIELDS`)."""
     return {n for n in flat if n in {_metric_name(f) for f in COUNTER_FIELDS}}
@@ -64,7 +72,7 @@ def start_metrics_endpoint(port: int, service: str, status_fn: Callable[[], dict
     (logged; the service runs on without metrics).
     """
     from prometheus_client import CollectorRegistry, start_http_server
-    from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily
+    from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, HistogramMetricFamily
 
     from common.version import package_version
 
@@ -73,7 +81,9 @@ def start_metrics_endpoint(port: int, service: str, status_fn: Callable[[], dict
     class _StatusCollector:
         def collect(self):
             try:
-                flat = flatten_status(status_fn())
+                status = status_fn()
+                hists = histograms(status)
+                flat = flatten_status({k: v for k, v in status.items() if _metric_name(str(k)) not in hists})
             except Exception as err:  # a scrape must never hurt the service
                 log.warning("metrics snapshot failed: %s", err)
                 return
@@ -81,6 +91,10 @@ def start_metrics_endpoint(port: int, service: str, status_fn: Callable[[], dict
             info = GaugeMetricFamily("uavfuse_build_info", "uavfuse version running", labels=["service", "version"])
             info.add_metric([service, version], 1.0)
             yield info
+            for name, h in sorted(hists.items()):
+                fam = HistogramMetricFamily(name, f"uavfuse status histogram {name}", labels=["service"])
+                fam.add_metric([service], [(le, float(n)) for le, n in h["buckets"].items()], float(h.get("sum", 0)))
+                yield fam
             for name, values in sorted(flat.items()):
                 if name.endswith("_total") and name[:-len("_total")] in counters:
                     continue  # the sum of a counter mapping: same metric name as the mapping

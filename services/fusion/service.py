@@ -36,6 +36,7 @@ messages it fuses, per window). The books, all in the status: ``counters.message
 from __future__ import annotations
 
 import argparse
+import bisect
 import json
 import logging
 import time
@@ -60,6 +61,7 @@ STATUS_EVERY_S = 5.0
 INGEST_CAPACITY = 4096   # samples the receive FIFO holds before Zenoh waits for the service (~0.1 s at full ingest)
 INGEST_BATCH = 4096      # samples handled between engine steps at most
 KEY_CACHE = 4096         # parsed keys remembered (a flood of distinct bad keys only clears it)
+LATENCY_BUCKETS_MS = (25, 50, 100, 150, 250, 500, 1000, 2500)  # capture -> alert published (status, Prometheus)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -84,6 +86,8 @@ class FusionService:
         self.rates = {"messages_per_s": 0.0, "detections_per_s": 0.0, "accepted_per_s": 0.0, "fused_per_s": 0.0}
         self._keys: dict[str, tuple] = {}
         self._stale: set[str] = set()
+        self.latency_counts = [0] * (len(LATENCY_BUCKETS_MS) + 1)  # per bucket, the last one past the largest
+        self.latency_sum_ms = 0.0
 
     # -- input ------------------------------------------------------------------------
     def _route(self, key: str) -> tuple:
@@ -169,9 +173,23 @@ class FusionService:
             payload = self.history.append(a)  # durable before anyone can see it
             alerts_pub.put(payload)
             self.counts[f"alerts_{a.event}"] += 1
+            self.book_latency((a.published_ns - a.stamp_ns) / 1e6)
         if out.tracks is not None:
             tracks_pub.put(encode(out.tracks))
         self.counts["windows"] += out.windows
+
+    def book_latency(self, ms: float) -> None:
+        """One alert's capture -> publish latency into the histogram."""
+        self.latency_counts[bisect.bisect_left(LATENCY_BUCKETS_MS, ms)] += 1
+        self.latency_sum_ms += ms
+
+    def latency_histogram(self) -> dict:
+        """``alert_latency_ms`` of the status: cumulative counts per upper bound (ms), sum, count."""
+        cum, buckets = 0, {}
+        for le, n in zip((*map(str, LATENCY_BUCKETS_MS), "+Inf"), self.latency_counts):
+            cum += n
+            buckets[le] = cum
+        return {"histogram": True, "buckets": buckets, "sum": round(self.latency_sum_ms, 3), "count": cum}
 
     # -- queries ----------------------------------------------------------------------
     def answer_history(self, _key: str, params: str) -> bytes:
@@ -222,7 +240,7 @@ class FusionService:
             "pending_in_windows": e.aligner.pending(), "fused_messages": fused,
             "over_rate": dict(e.aligner.over_rate), "over_rate_total": sum(e.aligner.over_rate.values()),
             "max_per_window": e.aligner.max_per_window, "seq_gaps": dict(e.seq_gaps),
-            "duplicates": dict(e.replays.duplicates),
+            "duplicates": dict(e.replays.duplicates), "alert_latency_ms": self.latency_histogram(),
             "engine_rejected": dict(e.rejected),
         }
         self._status_json = json.dumps(st).encode()
