@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import time
 
-__all__ = ["MAX_INPUT_AGE_S", "STALL_MIN_S", "STALL_PERIODS", "InputWatch", "agent_problems"]
+__all__ = ["MAX_INPUT_AGE_S", "STALL_MIN_S", "STALL_PERIODS", "InputWatch", "ScoreCheck", "agent_problems"]
 
 MAX_INPUT_AGE_S = 5.0  # doctor's default: an agent that took in nothing for this long is not working
 STALL_PERIODS = 5.0    # an agent's input is stalled after this many of its configured periods without input ...
@@ -60,6 +60,33 @@ class InputWatch:
         """``input`` of the agent's status: ``frame_age_s``, ``stalled``, ``stall_after_s``, ``inputs``, ``stalls``."""
         return {"frame_age_s": round(self._clock() - self._last_s, 3), "stalled": self.check(),
                 "stall_after_s": self.stall_after_s, "inputs": self.inputs, "stalls": self.stalls}
+
+
+class ScoreCheck:
+    """Whether each sensor's detections tell classes apart, over doctor's listening window.
+
+    A detection's class scores are informative when two or more classes differ by at least
+    ``spread`` (the fusion's own threshold for "uniform"), or one class alone is scored at
+    0.5 or more. A sensor with ``min_detections`` or more and none informative fails: its
+    model is missing or wrong, or every target it saw was below its micro-Doppler SNR gate.
+    """
+
+    def __init__(self, spread: float = 0.02, min_detections: int = 10):
+        self.spread, self.min_detections = spread, min_detections
+        self.seen: dict[str, list[int]] = {}  # sensor -> [detections, informative]
+
+    def add(self, sensor_id: str, class_scores: list[dict]) -> None:
+        book = self.seen.setdefault(sensor_id, [0, 0])
+        for scores in class_scores:
+            v = [float(x) for x in (scores or {}).values()]
+            book[0] += 1
+            book[1] += (len(v) >= 2 and max(v) - min(v) >= self.spread) or (len(v) == 1 and v[0] >= 0.5)
+
+    def problems(self) -> dict[str, str]:
+        """sensor -> why its scores cannot tell classes apart (only sensors that fail)."""
+        return {s: f"all {n} detections have uniform class scores: they cannot tell classes apart (model "
+                   "missing or wrong, or every target below its micro-Doppler SNR gate)"
+                for s, (n, good) in self.seen.items() if n >= self.min_detections and good == 0}
 
 
 def agent_problems(status: dict | None, max_input_age_s: float = MAX_INPUT_AGE_S) -> list[str]:

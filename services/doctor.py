@@ -12,7 +12,8 @@
    ``fusion.time_window_s``; per camera, the mean pixel offset (camera - projected radar)
    and its spread. A consistent offset means the camera's pose (or the radar's) in the
    site file is wrong: a camera whose mean offset exceeds ``--max-offset-px`` and three
-   standard errors is flagged.
+   standard errors is flagged. Over the same window, a sensor whose detections (10 or more)
+   all have uniform class scores fails (:class:`services.agent_health.ScoreCheck`).
 
 Exit codes: 0 all good; 2 bad config; 3 router unreachable; 5 an agent missing or unhealthy,
 or a camera flagged.
@@ -32,7 +33,7 @@ import numpy as np
 
 from common import exitcodes, keys
 from common.logs import RejectCounter, setup_logging
-from services.agent_health import MAX_INPUT_AGE_S, agent_problems
+from services.agent_health import MAX_INPUT_AGE_S, ScoreCheck, agent_problems
 
 __all__ = ["CalibrationCheck", "add_arguments", "run"]
 
@@ -223,6 +224,7 @@ def _calibration(bus, site, cameras, args, out) -> int:
         return 0
     rejects = RejectCounter(log)
     check = CalibrationCheck(cameras, site.fusion.time_window_s)
+    scores = ScoreCheck()  # do the detections tell classes apart?
     inbox = bus.subscribe(keys.all_detections(site.site.name))
     radar_batches = []
     deadline = time.monotonic() + args.listen
@@ -235,6 +237,7 @@ def _calibration(bus, site, cameras, args, out) -> int:
             except (WireError, ValueError) as err:
                 rejects.reject(getattr(err, "reason", "bad_key"), str(err), r.key)
                 continue
+            scores.add(keys.parse_sensor_key(r.key).sensor_id, [d.class_scores for d in msg.detections])
             if kind == "camera":
                 check.add_camera(msg.camera_id, msg.stamp_ns, [d.center_uv_px for d in msg.detections])
             else:
@@ -242,6 +245,9 @@ def _calibration(bus, site, cameras, args, out) -> int:
     for stamp, pts in radar_batches:  # after the window: every camera frame of the window is in
         check.add_radar(stamp, pts)
     flagged = 0
+    for sensor, why in sorted(scores.problems().items()):
+        print(f"[FAIL] scores {sensor}: {why}", file=out)
+        flagged += 1
     for cid, res in check.result(args.max_offset_px).items():
         if "mean_offset_px" not in res:
             print(f"[skip] calibration {cid}: {res['verdict']}", file=out)

@@ -5,7 +5,9 @@ with its yaw off by YAW_ERROR_DEG (a camera mounted differently from what the si
 Each answers status queries as the real agents do (``model``, ``input``); with ``--no-model``
 the camera says it runs without its model.
 
-Run: python -m tests.integration.doctor_fake_agents ENDPOINT SITE_TOML YAW_ERROR_DEG [--no-model]
+With ``--uniform-radar`` the radar's class scores are uniform (a radar that cannot tell classes apart).
+
+Run: python -m tests.integration.doctor_fake_agents ENDPOINT SITE_TOML YAW_ERROR_DEG [--no-model] [--uniform-radar]
 """
 
 from __future__ import annotations
@@ -27,6 +29,8 @@ from common.sensors import build_camera, build_radars
 def main() -> int:
     endpoint, site_path, yaw_err = sys.argv[1], sys.argv[2], float(sys.argv[3])
     camera_model = None if "--no-model" in sys.argv[4:] else {"path": "/models/cam.onnx", "classes": ["a", "b"]}
+    radar_scores = ({"helicopter": 1 / 3, "quadrotor": 1 / 3, "bird": 1 / 3} if "--uniform-radar" in sys.argv[4:]
+                    else {"quadrotor": 0.8})
     last_input = [time.monotonic()]
     site = load_site(site_path)
     cam_cfg, rad_cfg = site.cameras[0], site.radars[0]
@@ -69,7 +73,7 @@ def main() -> int:
             r, az, el = radar.enu_to_rae(pr)[0]
             rd = RadarDetection(range_m=float(r), az_rad=float(az), el_rad=float(el), range_std_m=0.1, az_std_rad=0.02,
                                 el_std_rad=0.02, p_enu_m=[float(x) for x in pr], cov_enu_m2=[0.01, 0, 0, 0, 0.01, 0, 0, 0, 0.01],
-                                radial_velocity_mps=0.0, snr_db=30.0, class_scores={"quadrotor": 0.8})
+                                radial_velocity_mps=0.0, snr_db=30.0, class_scores=radar_scores)
             bus.put(keys.detections(name, rad_cfg.rooftop, "radar", rad_cfg.id),
                     encode(RadarDetections(site=name, rooftop=rad_cfg.rooftop, radar_id=rad_cfg.id, stamp_ns=stamp,
                                            seq=seq, detections=[rd])))

@@ -65,6 +65,17 @@ def test_unreachable_router_and_bad_config(tmp_path):
     assert res.returncode == 2 and "cameras.0.fps" in res.stdout
 
 
+def test_a_radar_whose_scores_cannot_tell_classes_apart_fails(router):
+    agents = _agents(router, 0.0, "--uniform-radar")
+    try:
+        res = _doctor("--site", PAPER, "--connect", router, "--listen", "2.5")
+    finally:
+        stop_process(agents)
+    assert "[FAIL] scores rad0: all" in res.stdout and "uniform class scores" in res.stdout, res.stdout
+    assert "[FAIL] scores cam0" not in res.stdout
+    assert res.returncode == 5
+
+
 def test_an_agent_running_without_its_model_fails(router):
     agents = _agents(router, 0.0, "--no-model")
     try:

@@ -34,3 +34,14 @@ def test_agent_problems():
     assert "stopped delivering" in agent_problems({"model": MODEL, "input": {**flowing, "frame_age_s": 9.0}})[0]
     assert "no input section" in agent_problems({"model": MODEL})[0]
     assert "no status reply" in agent_problems(None)[0]
+
+
+def test_score_check_fails_a_sensor_whose_scores_are_all_uniform():
+    from services.agent_health import ScoreCheck
+
+    c = ScoreCheck(min_detections=3)
+    uniform = {"helicopter": 1 / 3, "quadrotor": 1 / 3, "bird": 1 / 3}
+    c.add("rad0", [uniform] * 3)
+    c.add("cam0", [uniform, {"quadrotor": 0.9}, uniform])  # one informative detection is enough
+    c.add("few", [uniform])                                # too few to judge
+    assert list(c.problems()) == ["rad0"] and "uniform class scores" in c.problems()["rad0"]
