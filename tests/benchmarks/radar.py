@@ -292,7 +292,7 @@ def main() -> int:
         if args.cache and Path(args.cache).exists():
             samples = pickle.loads(Path(args.cache).read_bytes())
         else:
-            from services.radar.dataset import make_dataset
+            from services.radar_training.dataset import make_dataset
 
             samples = make_dataset([(sp, sp.radar("rad0")), (sd, sd.radar("west-radar"))], args.n_eval, seed=2)
             if args.cache:

@@ -1,6 +1,6 @@
 """Train the radar classifier on simulated dwells and export it to ONNX (offline; needs torch).
 
-    python -m services.radar.train [--n 2400] [--seed 1] [--cache FILE.pkl]
+    python -m services.radar_training.train [--n 3000] [--seed 1] [--random-radars 0.5] [--cache FILE.pkl]
 
 A small MLP (features -> 32 -> 32 -> 3) with the feature standardisation and a
 calibration temperature folded into the exported graph, so the ONNX model maps raw
@@ -83,6 +83,7 @@ def train(samples, out: Path, seed: int = 0, epochs: int = 400) -> dict:
     torch.onnx.export(net, torch.zeros(1, X.shape[1]), str(out), input_names=["features"], output_names=["probs"],
                       dynamic_axes={"features": {0: "n"}, "probs": {0: "n"}}, opset_version=17, dynamo=False)
     meta = {"features": list(FEATURE_NAMES), "classes": list(CLASS_LIST), "n_train": len(tr),
+            "n_dwells_simulated": len(samples),
             "n_validation": int(n_val), "temperature": float(np.exp(float(net.log_t))),
             "validation_accuracy": acc_val, "seed": seed}
     out.with_suffix(".json").write_text(json.dumps(meta, indent=2) + "\n")
@@ -91,7 +92,9 @@ def train(samples, out: Path, seed: int = 0, epochs: int = 400) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--n", type=int, default=2000)
+    ap.add_argument("--n", type=int, default=3000)
+    ap.add_argument("--random-radars", type=float, default=0.5,
+                    help="share of dwells on randomly drawn radars (services.radar_training.radars)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--cache", help="pickle of samples (written if missing)")
     ap.add_argument("--out", default=str(DEFAULT_MODEL_PATH))
@@ -100,11 +103,12 @@ def main() -> None:
         samples = pickle.loads(Path(args.cache).read_bytes())
     else:
         from common.config import load_site
-        from services.radar.dataset import make_dataset
+        from services.radar_training.dataset import make_dataset
 
         root = Path(__file__).resolve().parents[2] / "deploy" / "sites"
         sp, sd = load_site(root / "paper.toml"), load_site(root / "demo.toml")
-        samples = make_dataset([(sp, sp.radar("rad0")), (sd, sd.radar("west-radar"))], args.n, args.seed)
+        samples = make_dataset([(sp, sp.radar("rad0")), (sd, sd.radar("west-radar"))], args.n, args.seed,
+                               random_radars=args.random_radars)
         if args.cache:
             Path(args.cache).write_bytes(pickle.dumps(samples))
     print(json.dumps(train(samples, Path(args.out), seed=args.seed), indent=2))

@@ -1,11 +1,15 @@
 """Labelled simulated dwells -> features, for training and evaluating the classifier.
 
 Offline tooling only (the agent never imports it). Each sample draws a radar (from the
-given sites), a class and its physics from :func:`simulators.targets.draw_params`, a
-position inside the radar's range window and beam, a velocity and an RCS scale (so the
-SNRs span the classifier's whole working range), synthesises the dwell, runs the chain
-and keeps the detection nearest the true range, with the truth beside it. Truth is used
-only to label and score, never by the chain.
+given sites, or a random one: :mod:`services.radar_training.radars`), a class and its
+physics from :func:`simulators.targets.draw_params` (birds of 0.3-1.2 m span, wingbeat
+2-12 Hz, some gliding), a motion state (:data:`MOTIONS`: hover, drift, slow, cruise,
+fast), a position inside the radar's range window and beam, an RCS scale (so the SNRs
+span the classifier's whole working range) and, for most dwells, a ground-clutter scene
+of buildings and wind-blown trees (:mod:`simulators.radar_clutter`, sometimes in the
+target's own range bin), synthesises the dwell, runs the chain and keeps the detection
+nearest the true range, with the truth beside it. Truth is used only to label and
+score, never by the chain.
 """
 
 from __future__ import annotations
@@ -20,13 +24,20 @@ from common.sensors import build_radar_geometry
 from services.radar.chain import process_dwell
 from services.radar.classifier import FEATURE_NAMES, feature_vector
 from services.radar.dwell_check import check_dwell
+from services.radar_training.radars import draw_radar
+from simulators.radar_clutter import draw_clutter_scene
 from simulators.radar_echo import dwell_message, synthesize_dwell
 from simulators.targets import TargetState, draw_params
 
-__all__ = ["RCS_SCALE_DB", "Sample", "draw_sample", "make_dataset"]
+__all__ = ["MOTIONS", "RCS_SCALE_DB", "Sample", "draw_sample", "make_dataset"]
 
 CLASS_LIST = ("helicopter", "quadrotor", "bird")
 RCS_SCALE_DB = (-15.0, 10.0)
+# motion state -> speed range, m/s (birds do not hover: their slowest state is "slow")
+MOTIONS = {"hover": (0.0, 0.0), "drift": (0.1, 0.5), "slow": (0.5, 3.0), "cruise": (3.0, 15.0), "fast": (15.0, 30.0)}
+BIRD_MOTIONS = ("slow", "cruise", "fast")
+SCENE_PROBABILITY = 0.7
+GLIDE_PROBABILITY = 0.1
 
 
 @dataclass
@@ -48,6 +59,12 @@ class Sample:
     true_vr_mps: float
     vr_mps: float
     timings_ms: dict
+    motion: str = ""
+    true_wingbeat_hz: float | None = None
+    wingbeat_hz: float | None = None
+    carrier_hz: float = 0.0
+    channels: int = 0
+    clutter_scene: bool = False
 
 
 def _scaled(params, scale: float):
@@ -62,11 +79,17 @@ def true_flash_rates(params) -> list[float]:
 
 
 def draw_sample(site: SiteConfig, radar: RadarConfig, rng: np.random.Generator, cls: str | None = None,
-                rcs_scale_db: tuple[float, float] = RCS_SCALE_DB) -> Sample:
+                rcs_scale_db: tuple[float, float] = RCS_SCALE_DB, motion: str | None = None,
+                scene: bool | None = None) -> Sample:
+    """One labelled dwell: draw a target (and a clutter scene), synthesise, run the chain."""
     geom = build_radar_geometry(site, radar)
     wf = radar.waveform
     cls = cls or CLASS_LIST[int(rng.integers(0, 3))]
-    params = _scaled(draw_params(cls, rng), 10 ** (rng.uniform(*rcs_scale_db) / 10))
+    if motion is None:
+        names = BIRD_MOTIONS if cls == "bird" else tuple(MOTIONS)
+        motion = names[int(rng.integers(0, len(names)))]
+    fixed = {"flap_rate_hz": 0.0} if cls == "bird" and rng.uniform() < GLIDE_PROBABILITY else {}
+    params = _scaled(draw_params(cls, rng, **fixed), 10 ** (rng.uniform(*rcs_scale_db) / 10))
     n = wf.samples_per_chirp
     r = wf.range_offset_m + rng.uniform(4, n - 4) * wf.range_bin_m
     bw_az, bw_el = np.radians(radar.link.beamwidth_az_deg), np.radians(radar.link.beamwidth_el_deg)
@@ -74,11 +97,17 @@ def draw_sample(site: SiteConfig, radar: RadarConfig, rng: np.random.Generator, 
     from common.radar_model import direction_cosines
     u = direction_cosines(az_b, el_b) @ geom.R_enu_from_bore.T
     pos = geom.position_enu_m + r * u
-    speed = rng.uniform(0.0, 15.0) if cls != "bird" else rng.uniform(3.0, 15.0)
+    speed = rng.uniform(*MOTIONS[motion])
     hd = rng.uniform(0, 2 * np.pi)
     v = np.array([np.sin(hd), np.cos(hd), rng.uniform(-0.2, 0.2)]) * speed
     st = TargetState(int(rng.integers(0, 1000)), params, 0.0, pos, v, float(rng.uniform(0, 2 * np.pi)))
-    x = synthesize_dwell(radar, geom, [st], 0.0, rng)
+    scene = rng.uniform() < SCENE_PROBABILITY if scene is None else scene
+    cs = None
+    if scene:
+        excl = None if rng.uniform() < 0.3 else (r - 3 * wf.range_bin_m, r + 3 * wf.range_bin_m)
+        cs = draw_clutter_scene(radar, geom, rng, int(rng.integers(1, 6)), int(rng.integers(2, 10)),
+                                exclude_range_m=excl)
+    x = synthesize_dwell(radar, geom, [st], 0.0, rng, scene=cs)
     dwell = check_dwell(dwell_message(radar, geom, x, 0, 0))
     res = process_dwell(dwell, radar.detection, None, np.radians(radar.link.beamwidth_az_deg),
                         np.radians(radar.link.beamwidth_el_deg))
@@ -91,21 +120,31 @@ def draw_sample(site: SiteConfig, radar: RadarConfig, rng: np.random.Generator, 
                 best is None or t.detection.snr_db > best.detection.snr_db):
             best = t
     flashes = true_flash_rates(params)
+    extra = {"motion": motion, "true_wingbeat_hz": params.flap_rate_hz if cls == "bird" else None,
+             "carrier_hz": wf.carrier_hz, "channels": len(wf.rx_positions_m), "clutter_scene": bool(scene)}
     if best is None:
         return Sample(cls, radar.id, False, np.zeros(len(FEATURE_NAMES), np.float32), float("nan"), r_mid,
                       float("nan"), wf.range_bin_m, az_mid, el_mid, float("nan"), float("nan"), flashes, None,
-                      vr, float("nan"), res.timings_ms)
+                      vr, float("nan"), res.timings_ms, **extra)
     f = best.features
     return Sample(cls, radar.id, True, feature_vector(f, best.detection.snr_db), best.detection.snr_db, r_mid,
                   best.detection.range_m, wf.range_bin_m, az_mid, el_mid, best.direction.az_rad,
-                  best.direction.el_rad, flashes, f.flash_rate_hz, vr, f.radial_velocity_mps, res.timings_ms)
+                  best.direction.el_rad, flashes, f.flash_rate_hz, vr, f.radial_velocity_mps, res.timings_ms,
+                  wingbeat_hz=f.wingbeat_hz, **extra)
 
 
-def make_dataset(radars: list[tuple[SiteConfig, RadarConfig]], n: int, seed: int) -> list[Sample]:
-    """``n`` samples, classes balanced in turn, radars alternating."""
+def make_dataset(radars: list[tuple[SiteConfig, RadarConfig]], n: int, seed: int, random_radars: float = 0.0,
+                 motion: str | None = None) -> list[Sample]:
+    """``n`` samples, classes balanced in turn, radars alternating.
+
+    ``random_radars`` is the share of samples on a radar drawn by
+    :func:`services.radar_training.radars.draw_radar` (like the listed one in turn).
+    """
     rng = np.random.default_rng(seed)
     out = []
     for i in range(n):
         site, radar = radars[i % len(radars)]
-        out.append(draw_sample(site, radar, rng, CLASS_LIST[(i // len(radars)) % 3]))
+        if random_radars > 0 and rng.uniform() < random_radars:
+            radar = draw_radar(radar, rng)
+        out.append(draw_sample(site, radar, rng, CLASS_LIST[(i // len(radars)) % 3], motion=motion))
     return out
