@@ -113,6 +113,8 @@ class MicroDoppler(_Msg):
     tip_speed_mps: Annotated[float, Field(ge=0, le=1e4)] | None = None
     blade_power_ratio_db: Annotated[float, Field(ge=-200, le=200)] | None = None
     periodicity: Prob = 0.0
+    flash_confidence: Prob | None = None  # optional: confidence of flash_rate_hz (null rate when low)
+    wingbeat_hz: Annotated[float, Field(ge=0, le=100)] | None = None  # optional: a bird's wingbeat
 
 
 class RadarDetection(_Msg):

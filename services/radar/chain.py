@@ -1,33 +1,65 @@
 """The radar processing chain, wired: dwell -> per-target reports (pure; no I/O).
 
-range FFT -> clutter suppression -> integrated profile -> OS-CFAR -> per target:
-slow-time signals -> direction -> beamformed slow time -> Gabor spectrogram ->
-micro-Doppler features -> class scores -> blade count / rotation rate -> ENU position
-and covariance through :class:`common.radar_model.RadarGeometry`.
+range FFT -> clutter suppression -> integrated profile -> OS-CFAR (less the bins the
+clutter map has learned as moving clutter) -> per target: slow-time signals -> direction ->
+beamformed slow time -> (a body at zero Doppler, :mod:`services.radar.clutter_map`: the
+un-notched slow time less the learned clutter echo) -> Gabor spectrogram -> micro-Doppler
+features -> stationary clutter dropped -> class scores -> blade count / rotation rate ->
+ENU position and covariance through :class:`common.radar_model.RadarGeometry`.
+
+The clutter map is state over dwells: :func:`process_dwell` takes the previous one and
+returns the next in ``ChainResult.clutter_map`` (None in: a single dwell on its own).
 
 Every stage is timed (``ChainResult.timings_ms``) for the status line and the benchmark.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from common.config import RadarDetectionSettings
-from services.radar.classifier import Classifier, feature_vector, gated_scores, probs_to_scores
+from services.radar.classifier import (
+    RADAR_CLASSES,
+    Classifier,
+    feature_vector,
+    gated_scores,
+    probs_to_scores,
+)
+from services.radar.clutter_map import (
+    BODY_RATIO,
+    CLUTTER_V_MAX_MPS,
+    ClutterMap,
+    doppler_notch,
+    map_key,
+    static_component,
+    update_clutter_map,
+    zero_doppler_excess,
+)
 from services.radar.detection import RangeDetection, detect_targets, integrate, suppress_clutter
 from services.radar.direction import Direction, estimate_direction
 from services.radar.dwell_check import Dwell
 from services.radar.gabor import Spectrogram, gabor_spectrogram
-from services.radar.microdoppler import MicroFeatures, blade_count_and_rate, microdoppler_features
+from services.radar.microdoppler import (
+    MicroFeatures,
+    blade_count_and_rate,
+    body_doppler_hz,
+    microdoppler_features,
+)
 from services.radar.range_profile import fast_time_window, range_fft
 from services.radar.separation import beamform, slow_time_signals
 
 __all__ = ["STAGES", "ChainResult", "TargetReport", "process_dwell"]
 
 STAGES = ("range_fft", "clutter_cfar", "direction", "gabor", "microdoppler", "classify")
+RESID_CLUTTER_FACTOR = 0.0  # off: at 4 (6 dB over the learned moving clutter) it learned a weak slow target missed in some dwells out of existence (paper Table 3)
+BODY_OVER_BLADES = 1e3  # a body's zero-Doppler power stays within 30 dB of its blades' (notch residual)
+STATIC_DOMINANT = 1.0  # zero-Doppler power over notch residual that makes a still, bladeless echo clutter
+SLOW_BAND_FACTOR = 1.5  # body Doppler within this many clutter bands: measured on the un-notched signal
+CLUTTER_IN_BAND_SHARE = 0.5  # residual power within the clutter band that, with no micro-Doppler, is clutter
 
 
 @dataclass
@@ -42,6 +74,7 @@ class TargetReport:
     range_std_m: float
     p_enu_m: np.ndarray
     cov_enu_m2: np.ndarray
+    body_at_zero_doppler: bool = False  # the zero-Doppler line was kept as the target's body
 
     @property
     def label(self) -> str:
@@ -54,6 +87,8 @@ class ChainResult:
     profile: np.ndarray  # (N,) integrated clutter-suppressed profile
     range_axis_m: np.ndarray
     timings_ms: dict[str, float] = field(default_factory=dict)
+    clutter_map: ClutterMap | None = None  # learned over this and earlier dwells
+    rejected_clutter: int = 0  # detections dropped as stationary clutter
 
 
 def _known_noise(dwell: Dwell) -> float | None:
@@ -64,51 +99,104 @@ def _known_noise(dwell: Dwell) -> float | None:
     return float(dwell.noise_power_w * np.sum(w.astype(np.float64) ** 2))
 
 
+def _is_still_clutter(feats: MicroFeatures, in_band_share: float, static_power: float, resid_power: float) -> bool:
+    """A detection with no micro-Doppler whose power sits at and around zero Doppler: a tree or a wall.
+
+    ``in_band_share``: the share of its notch residual within the clutter band (wind sway);
+    ``static_power`` over ``resid_power``: its zero-Doppler line against that residual.
+    """
+    return (feats.tip_doppler_hz <= 0 and in_band_share > CLUTTER_IN_BAND_SHARE
+            and static_power > STATIC_DOMINANT * resid_power)
+
+
 def process_dwell(dwell: Dwell, settings: RadarDetectionSettings, classifier: Classifier | None,
                   beamwidth_az_rad: float = np.radians(60.0), beamwidth_el_rad: float = np.radians(40.0),
-                  workers: int | None = None) -> ChainResult:
-    """Run the chain on one checked dwell."""
+                  workers: int | None = None, clutter_map: ClutterMap | None = None) -> ChainResult:
+    """Run the chain on one checked dwell (``clutter_map``: the previous dwell's, or None)."""
     tm: dict[str, float] = dict.fromkeys(STAGES, 0.0)
     t0 = time.perf_counter()
     X = range_fft(dwell.samples, workers=workers)
     t1 = time.perf_counter()
     tm["range_fft"] = (t1 - t0) * 1e3
+    S = static_component(X)
     Xc = suppress_clutter(X)
     prof = integrate(Xc)
     axis = dwell.range_axis_m()
     M, K, _ = Xc.shape
+    key = map_key(X.shape, dwell.wavelength_m, dwell.range_bin_m, dwell.range_offset_m, dwell.geometry.position_enu_m)
     dets = detect_targets(prof, axis, guard=settings.cfar_guard_cells, train=settings.cfar_training_cells,
                           pfa=settings.cfar_pfa, looks=M * K, min_snr_db=settings.min_snr_db,
                           max_targets=settings.max_targets, known_noise=_known_noise(dwell))
+    if clutter_map is not None and clutter_map.key == key:
+        dets = [d for d in dets if clutter_map.count_n[d.peak_bin] < 1
+                or prof[d.peak_bin] > RESID_CLUTTER_FACTOR * clutter_map.resid_n[d.peak_bin]]
+    noise_bin = dets[0].noise_level if dets else float(np.median(prof))
+    excess, ref = zero_doppler_excess(S, clutter_map, key, noise_bin, K)
+    learned = clutter_map.static_mn if clutter_map is not None and clutter_map.key == key else None
+    band_hz = 2 * CLUTTER_V_MAX_MPS / dwell.wavelength_m
     t2 = time.perf_counter()
     tm["clutter_cfar"] = (t2 - t1) * 1e3
     out = []
+    rejected = 0
+    clutter_bins: list[int] = []  # detections found to be still clutter: the map learns them
     for det in dets:
         ta = time.perf_counter()
         sig = slow_time_signals(Xc, det)
         dirn = estimate_direction(sig, dwell.rx_positions_m, dwell.wavelength_m, dwell.geometry, det.snr_db,
                                   beamwidth_az_rad, beamwidth_el_rad)
         x_kb = beamform(sig, dirn.channel_phase_rad)
-        tb = time.perf_counter()
         noise = det.noise_level * M
+        k = det.peak_bin
+        # what sways in the clutter band (trees, up to tens of dB above a bird) is never the
+        # target's body unless it hovers: judge the body's Doppler without it
+        p_all = float(np.vdot(x_kb, x_kb).real)
+        x_full = x_kb
+        x_kb = doppler_notch(x_kb, dwell.prf_hz, band_hz)
+        in_band = 1.0 - float(np.vdot(x_kb, x_kb).real) / max(p_all, 1e-300)
+        f_body = body_doppler_hz(x_kb, dwell.prf_hz, noise)
+        if abs(f_body) <= SLOW_BAND_FACTOR * band_hz:
+            # a slow target: the notch's hole, centred on zero, pulls the blades' centre of
+            # symmetry towards zero; measured on the full signal, it is the body's own
+            f_full = body_doppler_hz(x_full, dwell.prf_hz, noise)
+            if abs(f_full) <= SLOW_BAND_FACTOR * band_hz:
+                f_body = f_full
+        # a body at zero Doppler: well above what clutter leaves there, yet not so far above the
+        # target's own moving (blade) power that it can only be a wall sharing the bin
+        body_zero = bool(BODY_RATIO * ref[k] < excess[k] < BODY_OVER_BLADES * prof[k]) and abs(f_body) <= band_hz
+        if body_zero:  # a hovering body: keep its zero-Doppler line, less the learned clutter echo
+            raw = X[:, :, list(det.bins)]
+            if learned is not None:
+                raw = raw - learned[:, None, list(det.bins)]
+            x_kb = beamform(raw, dirn.channel_phase_rad)
+            snr = 10 ** (det.snr_db / 10) + max(excess[k] - ref[k], 0.0) / max(det.noise_level, 1e-300)
+            det = dataclasses.replace(det, snr_db=float(10 * np.log10(snr)))
+        tb = time.perf_counter()
         spec = gabor_spectrogram(x_kb, dwell.prf_hz, noise)
         tc = time.perf_counter()
-        feats = microdoppler_features(x_kb, spec, dwell.prf_hz, dwell.wavelength_m, noise, dirn.el_rad)
+        feats = microdoppler_features(x_kb, spec, dwell.prf_hz, dwell.wavelength_m, noise, dirn.el_rad,
+                                      None if body_zero else f_body)
         td = time.perf_counter()
+        tm["direction"] += (tb - ta) * 1e3
+        tm["gabor"] += (tc - tb) * 1e3
+        tm["microdoppler"] += (td - tc) * 1e3
+        if _is_still_clutter(feats, in_band, float((S[:, k].real**2 + S[:, k].imag**2).mean()), float(prof[k])):
+            rejected += 1
+            clutter_bins.append(k)
+            continue
         scores = probs_to_scores(gated_scores(classifier, feature_vector(feats, det.snr_db)[None],
-                                              np.array([det.snr_db]), settings.microdoppler_min_snr_db)[0])
+                                              np.array([det.snr_db]), settings.microdoppler_min_snr_db)[0],
+                                 classifier.classes if classifier is not None else RADAR_CLASSES)
         label = max(scores, key=scores.get)
-        blades, rate = blade_count_and_rate(label, feats) if max(scores.values()) > 0.5 else (None, None)
+        blades, rate = blade_count_and_rate(label, feats) if max(scores.values()) > 0.5 and \
+            feats.published_flash_rate_hz is not None else (None, None)
         range_std = dwell.range_bin_m * max(0.15, 1.0 / np.sqrt(10 ** (det.snr_db / 10)))
         p = dwell.geometry.rae_to_enu(det.range_m, dirn.az_rad, dirn.el_rad)
         cov = dwell.geometry.covariance_enu(det.range_m, dirn.az_rad, dirn.el_rad, range_std, dirn.az_std_rad,
                                             dirn.el_std_rad)
         te = time.perf_counter()
-        tm["direction"] += (tb - ta) * 1e3
-        tm["gabor"] += (tc - tb) * 1e3
-        tm["microdoppler"] += (td - tc) * 1e3
         tm["classify"] += (te - td) * 1e3
         out.append(TargetReport(det, dirn, feats, spec, scores, blades, rate, float(range_std), np.asarray(p),
-                                np.asarray(cov)))
+                                np.asarray(cov), body_zero))
+    cmap = update_clutter_map(clutter_map, key, S, prof, [d.peak_bin for d in dets if d.peak_bin not in clutter_bins])
     tm["total"] = (time.perf_counter() - t0) * 1e3
-    return ChainResult(out, prof, axis, tm)
+    return ChainResult(out, prof, axis, tm, cmap, rejected)

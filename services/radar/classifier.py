@@ -4,22 +4,25 @@ The feature vector (:func:`feature_vector`) holds physical, radar-independent
 quantities (flash rate in Hz, tip speed and Doppler spread in m/s, dB ratios, SNR), so
 one model serves every FMCW radar that writes the dwell format. The model file
 ``deploy/models/radar_classifier.onnx`` takes ``features`` (n, F) float32 and returns
-``probs`` (n, 3) in the order of :data:`common.messages.CLASSES`; its scores are
-temperature-calibrated on held-out dwells (see ``services/radar/train.py``).
+``probs`` (n, C) in the order of the classes its ``.json`` lists (:data:`RADAR_CLASSES`
+by default: the radar scores helicopter, quadrotor and bird; a wire class it does not
+score, such as ``airplane``, is left out of its score maps: no evidence either way); its
+scores are temperature-calibrated on held-out dwells (see ``services/radar_training``).
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 
-from common.messages import CLASSES
 from services.radar.microdoppler import MicroFeatures
 
 __all__ = [
     "DEFAULT_MODEL_PATH",
     "FEATURE_NAMES",
+    "RADAR_CLASSES",
     "UNIFORM",
     "Classifier",
     "feature_vector",
@@ -27,10 +30,11 @@ __all__ = [
     "probs_to_scores",
 ]
 
-UNIFORM = {c: 1.0 / len(CLASSES) for c in CLASSES}
+RADAR_CLASSES: tuple[str, ...] = ("helicopter", "quadrotor", "bird")  # what the radar tells apart
+UNIFORM = {c: 1.0 / len(RADAR_CLASSES) for c in RADAR_CLASSES}
 DEFAULT_MODEL_PATH = Path(__file__).resolve().parents[2] / "deploy" / "models" / "radar_classifier.onnx"
 FEATURE_NAMES = ("log2_flash_rate", "has_flash", "tip_speed", "v_spread", "periodicity", "parity",
-                 "blade_ratio", "cepstral_prominence", "snr", "has_tip", "side_periodicity")
+                 "blade_ratio", "cepstral_prominence", "snr", "has_tip", "side_periodicity", "flash_confidence")
 
 
 def feature_vector(f: MicroFeatures, snr_db: float) -> np.ndarray:
@@ -48,6 +52,7 @@ def feature_vector(f: MicroFeatures, snr_db: float) -> np.ndarray:
         np.clip(snr_db, -10, 60) / 30.0,
         1.0 if f.tip_doppler_hz > 0 else 0.0,
         f.side_periodicity,
+        f.flash_confidence,
     ], dtype=np.float32)
 
 
@@ -63,19 +68,23 @@ class Classifier:
         self.path = Path(path)
         self._sess = ort.InferenceSession(str(self.path), opts, providers=["CPUExecutionProvider"])
         self._input = self._sess.get_inputs()[0].name
+        meta = self.path.with_suffix(".json")
+        self.classes: tuple[str, ...] = tuple(json.loads(meta.read_text()).get("classes", RADAR_CLASSES)
+                                              ) if meta.is_file() else RADAR_CLASSES
 
     def probs(self, X: np.ndarray) -> np.ndarray:
         """(n, F) features -> (n, 3) class probabilities."""
         return self._sess.run(None, {self._input: np.asarray(X, np.float32)})[0]
 
     def scores(self, feats: MicroFeatures, snr_db: float) -> dict[str, float]:
-        return probs_to_scores(self.probs(feature_vector(feats, snr_db)[None])[0])
+        return probs_to_scores(self.probs(feature_vector(feats, snr_db)[None])[0], self.classes)
 
 
-def probs_to_scores(p: np.ndarray) -> dict[str, float]:
+def probs_to_scores(p: np.ndarray, classes: tuple[str, ...] = RADAR_CLASSES) -> dict[str, float]:
+    """(C,) probabilities -> {class: score}, renormalised, in the order of ``classes``."""
     p = np.clip(np.asarray(p, float), 0.0, 1.0)
     p = p / p.sum()
-    return {c: float(v) for c, v in zip(CLASSES, p)}
+    return {c: float(v) for c, v in zip(classes, p)}
 
 
 def gated_scores(classifier: Classifier | None, X: np.ndarray, snr_db: np.ndarray,
@@ -86,7 +95,8 @@ def gated_scores(classifier: Classifier | None, X: np.ndarray, snr_db: np.ndarra
     extracted reliably and the radar says so with uninformative scores.
     """
     X = np.atleast_2d(X)
-    out = np.full((X.shape[0], len(CLASSES)), 1.0 / len(CLASSES))
+    n_cls = len(classifier.classes) if classifier is not None else len(RADAR_CLASSES)
+    out = np.full((X.shape[0], n_cls), 1.0 / n_cls)
     ok = np.asarray(snr_db) >= microdoppler_min_snr_db
     if classifier is not None and ok.any():
         out[ok] = classifier.probs(X[ok])

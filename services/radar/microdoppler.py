@@ -13,7 +13,13 @@ From the target's beamformed slow-time signal (K, B) and its Gabor spectrogram:
 * periodicity: the envelope's normalised autocorrelation at one flash period;
 * parity: correlation of the approaching-side and receding-side envelopes (even blade
   counts flash on both sides at once, odd counts alternate, giving 2 N Omega flashes);
-* blade/body power ratio, Doppler spread (second moment) in m/s.
+* blade/body power ratio, Doppler spread (second moment) in m/s;
+* flash confidence: the envelope's periodicity at the rate and the share of its harmonic
+  level on the rate's own lines (an octave-low rate, whose odd harmonics are empty, is
+  doubled first); below :data:`FLASH_MIN_CONFIDENCE` the rate is not published;
+* wingbeat: the strongest 1-15 Hz line of the same envelope, only when the dwell spans
+  two beats (a 20-90 ms dwell never does: one dwell cannot measure a 2-12 Hz wingbeat,
+  so it says None rather than passing a blade-band rate off as one).
 
 Pure numpy/scipy, no I/O.
 """
@@ -29,15 +35,23 @@ import scipy.stats
 
 from services.radar.gabor import Spectrogram
 
-__all__ = ["FLASH_MAX_HZ", "FLASH_MIN_HZ", "MicroFeatures", "blade_count_and_rate", "microdoppler_features"]
+__all__ = ["FLASH_MAX_HZ", "FLASH_MIN_CONFIDENCE", "FLASH_MIN_HZ", "MicroFeatures", "blade_count_and_rate", "body_doppler_hz",
+           "microdoppler_features"]
 
 FLASH_MIN_HZ = 25.0
 FLASH_MAX_HZ = 450.0
 BODY_HALF_WIDTH_HZ = 600.0  # spectrogram body line (window resolution) excluded from the blade band
 GAP_BINS = 2
+MIN_BAND_BINS = 2  # a flash band holds at least two above-noise cells clear of the body's leakage
 ODD_SIDE_PERIODICITY = 0.5  # per-side periodicity below half the combined one: odd blade count
 LEAK_MARGIN = 10.0  # flash band must exceed the body line's window leakage by 10 dB
+FAST_BODY_RATIO = 8.0  # power near the faster symmetry centre over the slower one's to pick it
 SHS_DECAY = 0.85  # harmonic weights of the subharmonic summation
+ODD_HARMONIC_MIN = 0.35  # odd-harmonic level over even below which a rate is an octave low
+PERIODICITY_FULL = 0.5  # envelope periodicity that counts as a fully periodic flash train
+FLASH_MIN_CONFIDENCE = 0.3  # below it the flash rate (and rotation rate) is published as null
+WINGBEAT_BAND_HZ = (1.0, 15.0)  # birds beat their wings at 2-12 Hz
+WINGBEAT_MIN_CYCLES = 2.0  # a wingbeat is measured only when the dwell holds two beats
 
 
 @dataclass(frozen=True)
@@ -57,6 +71,13 @@ class MicroFeatures:
     envelope: np.ndarray
     cepstrum_q_s: np.ndarray
     cepstrum: np.ndarray
+    flash_confidence: float = 0.0  # [0, 1]: envelope periodicity at the rate and its harmonic support
+    wingbeat_hz: float | None = None  # a bird's wingbeat; None: the dwell holds under two beats
+
+    @property
+    def published_flash_rate_hz(self) -> float | None:
+        """The flash rate when its confidence reaches :data:`FLASH_MIN_CONFIDENCE`, else None."""
+        return self.flash_rate_hz if self.flash_confidence >= FLASH_MIN_CONFIDENCE else None
 
 
 @lru_cache(maxsize=64)
@@ -99,7 +120,14 @@ def _body_doppler(P: np.ndarray, prf_hz: float) -> float:
         idx = (np.arange(-w, w + 1) + round(k)) % K
         return P[idx].sum()
 
-    k = k1 if near(k1) >= near(k2) else k2
+    # the two are told apart by the power near each, but only a clear body line picks the
+    # faster one: a hovering body removed by the notch (or buried in ground clutter) leaves
+    # blade flashes, which reach the band edge, near both; then the slower one wins (no
+    # rotorcraft or bird flies at half the unambiguous speed, >= 75 m/s on an accepted dwell)
+    p1, p2 = near(k1), near(k2)
+    slow, fast = (k1, k2) if min(k1, K - k1) <= min(k2, K - k2) else (k2, k1)
+    p_slow, p_fast = (p1, p2) if slow == k1 else (p2, p1)
+    k = fast if p_fast > FAST_BODY_RATIO * p_slow else slow
     # refine on a local maximum of the line, if there is one close by
     idx = (np.arange(-3, 4) + round(k)) % K
     j = idx[int(np.argmax(P[idx]))]
@@ -109,6 +137,12 @@ def _body_doppler(P: np.ndarray, prf_hz: float) -> float:
         k = j + (float(np.clip(0.5 * (a - c) / den, -0.5, 0.5)) if den < 0 else 0.0)
     f = k * df
     return float(f - prf_hz if f >= prf_hz / 2 else f)
+
+
+def body_doppler_hz(x_kb: np.ndarray, prf_hz: float, noise_per_sample: float) -> float:
+    """Body Doppler of a target's beamformed slow time (K, B), Hz (centre of symmetry)."""
+    P, _ = _body_spectrum(x_kb, prf_hz, noise_per_sample)
+    return _body_doppler(P, prf_hz)
 
 
 def _tip_edge(tmax: np.ndarray, frel: np.ndarray, side: float, thr_f: np.ndarray,
@@ -141,8 +175,8 @@ def _tip_edge(tmax: np.ndarray, frel: np.ndarray, side: float, thr_f: np.ndarray
             gap += 1
             if gap > GAP_BINS:
                 break
-    if end < 1:
-        return 0.0
+    if end < 1 or np.count_nonzero(above[: end + 1]) < MIN_BAND_BINS:
+        return 0.0  # one cell just past the body line's leakage is noise, not a flash band
     f_out = fr[end]
     band = (fr >= 0.3 * f_out) & (fr <= 0.7 * f_out)
     ref = np.median(tv[band]) if band.sum() >= 2 else tv[: end + 1].max()
@@ -182,11 +216,50 @@ def _shs(spec_mag: np.ndarray, df: float, F: np.ndarray, f_max: float, n_harm: i
     return (vals * SHS_DECAY ** (h - 1)[None, :]).sum(axis=1)
 
 
+def _harmonic_levels(mag: np.ndarray, df: float, f: float, fmax: float, n: int = 8) -> np.ndarray:
+    """Peak envelope-spectrum level (above its median) within +-2 % of each harmonic h f, h = 1..n."""
+    floor = float(np.median(mag))
+    out = np.zeros(n)
+    for h in range(1, n + 1):
+        fh = h * f
+        if fh > fmax:
+            break
+        i0, i1 = int(np.floor(0.98 * fh / df)), int(np.ceil(1.02 * fh / df)) + 1
+        if i0 >= mag.size:
+            break
+        out[h - 1] = max(float(mag[i0: min(i1, mag.size)].max()) - floor, 0.0)
+    return out
+
+
+def _octave_check(mag: np.ndarray, df: float, fr: float, fmax: float) -> tuple[float, float]:
+    """Correct a rate one octave low, and measure how well its harmonics support it.
+
+    A train of flashes at F has lines at every multiple of F; read at F / 2, its odd
+    harmonics (F / 2, 3 F / 2, ...) are empty. So while the odd harmonics of the rate hold
+    less than ``ODD_HARMONIC_MIN`` of the even ones' level, the rate is doubled (within the
+    flash band). Support: the share of the first harmonics' level on the rate's own lines
+    rather than halfway between them (1: clean; near 0.5: as likely the octave below).
+    """
+    for _ in range(2):
+        lv = _harmonic_levels(mag, df, fr, fmax)
+        odd, even = lv[0::2].sum(), lv[1::2].sum()
+        if 2 * fr <= FLASH_MAX_HZ and even > 0 and odd < ODD_HARMONIC_MIN * even:
+            fr *= 2.0
+        else:
+            break
+    on = _harmonic_levels(mag, df, fr, fmax, 4).sum()
+    half = _harmonic_levels(mag, df, fr / 2, fmax, 8)[0::2].sum()  # the lines between
+    return fr, float(on / max(on + half, 1e-30))
+
+
 def microdoppler_features(x_kb: np.ndarray, spec: Spectrogram, prf_hz: float, wavelength_m: float,
-                          noise_per_sample: float, el_rad: float) -> MicroFeatures:
-    """Features of one target from its beamformed slow time (K, B) and Gabor spectrogram."""
+                          noise_per_sample: float, el_rad: float, body_f_hz: float | None = None) -> MicroFeatures:
+    """Features of one target from its beamformed slow time (K, B) and Gabor spectrogram.
+
+    ``body_f_hz``: the body Doppler when already measured (:func:`body_doppler_hz`), Hz.
+    """
     P, f_long = _body_spectrum(x_kb, prf_hz, noise_per_sample)
-    body_f = _body_doppler(P, prf_hz)
+    body_f = _body_doppler(P, prf_hz) if body_f_hz is None else float(body_f_hz)
     v_r = -body_f * wavelength_m / 2
     frel_long = _wrap(f_long - body_f, prf_hz)
     body_sel = np.abs(frel_long) <= 3 * prf_hz / P.size
@@ -237,6 +310,7 @@ def microdoppler_features(x_kb: np.ndarray, spec: Spectrogram, prf_hz: float, wa
     prominence = 0.0
     periodicity = 0.0
     side_periodicity = 0.0
+    confidence = 0.0
     if tip > 0 and rng_q.sum() >= 3 and np.any(d != 0):
         cq = ceps[rng_q]
         i = int(np.argmax(cq))
@@ -254,14 +328,34 @@ def microdoppler_features(x_kb: np.ndarray, spec: Spectrogram, prf_hz: float, wa
         fr = float(grid[int(np.argmax(sc))])
         g2 = np.linspace(0.98 * fr, 1.02 * fr, 81)
         fr = float(g2[int(np.argmax(_shs(mag, df, g2, fmax)))])
+        fr, support = _octave_check(mag, df, fr, fmax)
         flash = fr
         lag = 1.0 / fr / hop
         periodicity = _autocorr_at(d, lag)
+        confidence = float(np.clip(min(periodicity / PERIODICITY_FULL, support), 0.0, 1.0))
         # even blade counts flash on both sides every 1/F; odd counts alternate, so each
         # side alone repeats only every 2/F
         side_periodicity = 0.5 * (_autocorr_at(ep, lag) + _autocorr_at(en, lag))
     return MicroFeatures(body_f, float(v_r), float(tip), tip_speed, flash, periodicity, parity, prominence,
-                         ratio_db, v_spread, side_periodicity, t, env, q, ceps)
+                         ratio_db, v_spread, side_periodicity, t, env, q, ceps, confidence, _wingbeat_hz(d, hop))
+
+
+def _wingbeat_hz(d: np.ndarray, hop_s: float) -> float | None:
+    """Strongest 1-15 Hz line of a zero-mean envelope (T,), if the series spans two beats of it."""
+    span_s = d.size * hop_s
+    lo = max(WINGBEAT_BAND_HZ[0], WINGBEAT_MIN_CYCLES / max(span_s, 1e-9))
+    if lo >= WINGBEAT_BAND_HZ[1] or not np.any(d != 0):
+        return None
+    n = 1 << int(np.ceil(np.log2(max(8 * d.size, 256))))
+    mag = np.abs(np.fft.rfft(d * np.hanning(d.size), n=n))
+    f = np.fft.rfftfreq(n, hop_s)
+    band = (f >= lo) & (f <= WINGBEAT_BAND_HZ[1])
+    if band.sum() < 3:
+        return None
+    i = int(np.argmax(mag[band]))
+    if mag[band][i] < 4.0 * np.median(mag[f > WINGBEAT_BAND_HZ[1]] + 1e-30):
+        return None
+    return float(f[band][i])
 
 
 def blade_count_and_rate(cls: str, feats: MicroFeatures) -> tuple[int | None, float | None]:

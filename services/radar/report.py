@@ -8,7 +8,7 @@ from common.messages import MicroDoppler, RadarDetection, RadarDetections
 from services.radar.chain import ChainResult, TargetReport
 from services.radar.dwell_check import Dwell
 
-__all__ = ["measurement_stamp_ns", "target_row", "to_detection", "to_message"]
+__all__ = ["measurement_stamp_ns", "published_flash_rate_hz", "target_row", "to_detection", "to_message"]
 
 
 def _opt(v, lo, hi):
@@ -20,16 +20,23 @@ def measurement_stamp_ns(dwell: Dwell) -> int:
     return int(dwell.stamp_ns + round(0.5 * dwell.dwell_s * 1e9))
 
 
+def published_flash_rate_hz(t: TargetReport) -> float | None:
+    """The flash rate as published: None for a bird (its wingbeat has its own field) or when unsure."""
+    return None if t.label == "bird" else t.features.published_flash_rate_hz
+
+
 def to_detection(t: TargetReport) -> RadarDetection:
     f = t.features
     md = MicroDoppler(
-        flash_rate_hz=_opt(f.flash_rate_hz, 0, 1e5),
+        flash_rate_hz=_opt(published_flash_rate_hz(t), 0, 1e5),
         rotation_rate_hz=_opt(t.rotation_rate_hz, 0, 1e4),
         blade_count=t.blade_count,
         doppler_spread_hz=float(np.clip(f.tip_doppler_hz, 0, 1e6)),
         tip_speed_mps=_opt(f.tip_speed_mps, 0, 1e4),
         blade_power_ratio_db=_opt(f.blade_power_ratio_db, -200, 200),
         periodicity=float(np.clip(f.periodicity, 0, 1)),
+        flash_confidence=float(np.clip(f.flash_confidence, 0, 1)),
+        wingbeat_hz=_opt(f.wingbeat_hz, 0, 100) if t.label == "bird" else None,
     )
     d = t.direction
     return RadarDetection(
@@ -59,7 +66,9 @@ def target_row(t: TargetReport) -> dict:
         "el_deg": round(float(np.degrees(t.direction.el_rad)), 3),
         "radial_velocity_mps": round(f.radial_velocity_mps, 3),
         "snr_db": round(t.detection.snr_db, 2),
-        "flash_rate_hz": None if f.flash_rate_hz is None else round(f.flash_rate_hz, 2),
+        "flash_rate_hz": None if published_flash_rate_hz(t) is None else round(published_flash_rate_hz(t), 2),
+        "flash_confidence": round(f.flash_confidence, 3),
+        "wingbeat_hz": None if f.wingbeat_hz is None or t.label != "bird" else round(f.wingbeat_hz, 2),
         "rotation_rate_hz": None if t.rotation_rate_hz is None else round(t.rotation_rate_hz, 2),
         "blade_count": t.blade_count,
         "tip_speed_mps": None if f.tip_speed_mps is None else round(f.tip_speed_mps, 2),

@@ -6,14 +6,15 @@ import numpy as np
 import onnx
 
 from common.config import load_site
-from common.messages import CLASSES
 from common.sensors import build_radar_geometry
 from services.radar.chain import process_dwell
-from services.radar.classifier import DEFAULT_MODEL_PATH, FEATURE_NAMES, Classifier
+from services.radar.classifier import DEFAULT_MODEL_PATH, FEATURE_NAMES, RADAR_CLASSES, Classifier
 from services.radar.dwell_check import check_dwell
 from simulators.radar_echo import dwell_message, synthesize_dwell
 from simulators.targets import TargetState, draw_params
 from tests.conftest import ROOT, SITES
+
+CLASSES = RADAR_CLASSES  # the radar scores these three (not the wire's airplane)
 
 
 def test_model_is_an_onnx_graph_over_the_feature_vector():
