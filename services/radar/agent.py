@@ -1,7 +1,7 @@
 """``uavfuse radar``: the radar agent service, and ``uavfuse radar analyze FILE.npz``.
 
     uavfuse radar --site SITE.toml --radar ID [--replay DIR] [--connect EP]
-    uavfuse radar analyze FILE.npz [--json] [--plot OUT.png] [--site SITE.toml --radar ID]
+    uavfuse radar analyze FILE_OR_DIR... [--json] [--plot OUT.png] [--site SITE.toml --radar ID]
 
 The agent takes :class:`RadarDwell` messages from its frames key (or ``.npz`` files
 from ``--replay``), runs the chain on each and publishes :class:`RadarDetections` on
@@ -61,10 +61,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "model directory: $UAVFUSE_MODEL_DIR, deploy/models or <prefix>/share/uavfuse/models); "
                         f"missing: exit {exitcodes.MODEL_MISSING}")
     sub = p.add_subparsers(dest="action", metavar="analyze")
-    a = sub.add_parser("analyze", help="run the chain on one .npz dwell and print one entry per target")
-    a.add_argument("file", help="dwell .npz file")
-    a.add_argument("--json", action="store_true", help="print a JSON list")
-    a.add_argument("--plot", metavar="OUT.png", help="write range profile, Gabor spectrogram and cepstrum")
+    a = sub.add_parser("analyze", help="run the chain on .npz dwells (files or folders) and print their targets")
+    a.add_argument("files", nargs="+", metavar="FILE_OR_DIR",
+                   help="dwell .npz files, or folders of them (taken in name order, one clutter map over them)")
+    a.add_argument("--json", action="store_true", help="print one JSON line per dwell")
+    a.add_argument("--plot", metavar="OUT.png", help="write range profile, Gabor spectrogram and cepstrum (last dwell)")
     a.add_argument("--site", dest="a_site", metavar="SITE", help="site TOML (detection settings and beamwidths of --radar)")
     a.add_argument("--radar", dest="a_radar", metavar="ID", help="radar id in --site")
     a.add_argument("--model", dest="a_model", default=None, metavar="FILE",
@@ -86,6 +87,7 @@ class RadarAgent:
         self.started = time.monotonic()
         self.last_result: ChainResult | None = None
         self.input = InputWatch(1.0 / radar.dwell_rate_hz)  # dwells flowing (status "input", doctor)
+        self.clutter_map = None  # learned over dwells (services.radar.clutter_map)
 
     def handle(self, msg: RadarDwell, source: str) -> bytes | None:
         """Process one dwell message; the encoded RadarDetections, or None if rejected."""
@@ -102,7 +104,8 @@ class RadarAgent:
         try:
             res = process_dwell(dwell, self.radar.detection, self.classifier,
                                 np.radians(self.radar.link.beamwidth_az_deg),
-                                np.radians(self.radar.link.beamwidth_el_deg))
+                                np.radians(self.radar.link.beamwidth_el_deg), clutter_map=self.clutter_map)
+            self.clutter_map = res.clutter_map
             ms = (time.perf_counter() - t0) * 1e3
             out = encode(to_message(self.site_name, self.radar.rooftop, dwell, res, ms))
         except Exception as err:  # a chain failure on odd data must not kill the agent
@@ -263,31 +266,49 @@ def _run_analyze(args: argparse.Namespace) -> int:
             log.error("bad config %s", kv(error=str(err).replace("\n", " |")))
             return exitcodes.BAD_CONFIG
         settings, bw_az, bw_el = r.detection, np.radians(r.link.beamwidth_az_deg), np.radians(r.link.beamwidth_el_deg)
-    try:
-        dwell = check_dwell(load_dwell(args.file))
-    except (DwellFileError, DwellError) as err:
-        log.error("cannot use dwell %s", kv(file=args.file, reason=err.reason, detail=str(err)))
+    files = _dwell_files(args.files)
+    if not files:
+        log.error("no dwell files %s", kv(paths=" ".join(args.files)))
         return exitcodes.INPUT_UNAVAILABLE
     try:
         classifier = _load_classifier(args.a_model or args.model)
     except ModelMissing as err:
         return _model_missing(err)
-    res = process_dwell(dwell, settings, classifier, bw_az, bw_el)
-    rows = [target_row(t) for t in res.targets]
-    if args.json:
-        print(json.dumps(rows, indent=2))
-    else:
-        print(f"{args.file}: {len(rows)} target(s), {res.timings_ms['total']:.1f} ms")
+    code, res, cmap = exitcodes.OK, None, None
+    for f in files:
+        try:
+            dwell = check_dwell(load_dwell(f))
+        except (DwellFileError, DwellError) as err:
+            log.error("cannot use dwell %s", kv(file=f, reason=err.reason, detail=str(err)))
+            code = exitcodes.INPUT_UNAVAILABLE
+            continue
+        res = process_dwell(dwell, settings, classifier, bw_az, bw_el, clutter_map=cmap)
+        cmap = res.clutter_map
+        rows = [target_row(t) for t in res.targets]
+        if args.json:
+            print(json.dumps({"file": str(f), "radar_id": dwell.radar_id, "seq": int(dwell.seq),
+                              "stamp_ns": int(dwell.stamp_ns), "processing_ms": round(res.timings_ms["total"], 2),
+                              "targets": rows}), flush=True)
+            continue
+        print(f"{f}: {len(rows)} target(s), {res.timings_ms['total']:.1f} ms")
         for i, r in enumerate(rows):
             scores = " ".join(f"{k}={v:.2f}" for k, v in r["class_scores"].items())
             print(f"  [{i}] range={r['range_m']:.2f} m az={r['az_deg']:.2f} deg el={r['el_deg']:.2f} deg "
                   f"v_r={r['radial_velocity_mps']:+.2f} m/s snr={r['snr_db']:.1f} dB flash={r['flash_rate_hz']} Hz "
                   f"rotation={r['rotation_rate_hz']} rev/s blades={r['blade_count']} {scores} -> {r['label']}")
-    if args.plot:
+    if args.plot and res is not None:
         from services.radar.plot import render_analysis
 
         render_analysis(res, args.plot)
-    return exitcodes.OK
+    return code
+
+
+def _dwell_files(paths: list[str]) -> list[Path]:
+    """The .npz files named, folders expanded to their .npz files in name order."""
+    out: list[Path] = []
+    for p in map(Path, paths):
+        out.extend(sorted(p.glob("*.npz")) if p.is_dir() else [p])
+    return out
 
 
 def run(args: argparse.Namespace) -> int:

@@ -49,9 +49,28 @@ def test_analyze_command_prints_json_and_plots(tmp_path, capsys):
     rc = main(["radar", "analyze", str(tmp_path / "d.npz"), "--json", "--plot", str(tmp_path / "p.png"),
                "--site", str(SITES / "demo.toml"), "--radar", "west-radar"])
     assert rc == 0
-    rows = json.loads(capsys.readouterr().out)
+    line = json.loads(capsys.readouterr().out)
+    assert line["file"].endswith("d.npz") and line["radar_id"] == "west-radar"
+    rows = line["targets"]
     assert len(rows) == 1 and abs(rows[0]["range_m"] - 110.0) < 3.0
     assert set(rows[0]) >= {"range_m", "az_deg", "el_deg", "radial_velocity_mps", "snr_db", "flash_rate_hz",
                             "rotation_rate_hz", "blade_count", "class_scores"}
     assert (tmp_path / "p.png").stat().st_size > 10_000
     assert main(["radar", "analyze", str(tmp_path / "missing.npz")]) == 4
+
+
+def test_analyze_takes_many_files_and_folders_and_prints_one_json_line_per_dwell(tmp_path, capsys):
+    _, _, msg = _dwell()
+    (tmp_path / "run").mkdir()
+    for i in range(3):
+        save_dwell(tmp_path / "run" / f"d{i}.npz", msg.model_copy(update={"seq": i}))
+    save_dwell(tmp_path / "one.npz", msg.model_copy(update={"seq": 9}))
+    rc = main(["radar", "analyze", str(tmp_path / "run"), str(tmp_path / "one.npz"), "--json"])
+    assert rc == 0
+    lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    assert [x["seq"] for x in lines] == [0, 1, 2, 9]
+    assert all(len(x["targets"]) == 1 and abs(x["targets"][0]["range_m"] - 110.0) < 3.0 for x in lines)
+    # a bad file among good ones: the others are still printed, the exit code says what failed
+    (tmp_path / "run" / "d1.npz").write_bytes(b"not a dwell")
+    assert main(["radar", "analyze", str(tmp_path / "run"), "--json"]) == 4
+    assert [json.loads(x)["seq"] for x in capsys.readouterr().out.splitlines()] == [0, 2]
