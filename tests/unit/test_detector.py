@@ -107,7 +107,7 @@ def test_concat_layout_decodes_nms_and_unletterboxes(tmp_path):
 def test_raw_heads_decode_places_box_at_the_anchor(tmp_path):
     det = OnnxDetector(_concat_model(tmp_path, np.zeros((1, 8), np.float32)), threads=1)
     det.layout, det.anchors = "raw_heads", ANCHORS.numpy()
-    C, H, W = 3, 64, 96
+    C, H, W = len(det.classes), 64, 96
     heads = [np.full((1, 3 * (5 + C), H // s, W // s), -10.0, np.float32) for s in STRIDES]
     # scale 1 (stride 16), anchor 2 ([20, 9]), cell (x=3, y=2): centre (3.5, 2.5) * 16
     p = heads[1][0].reshape(3, 5 + C, H // 16, W // 16)

@@ -102,8 +102,8 @@ def test_free_input_size_keeps_the_training_scale_on_large_frames(smoke, tmp_pat
     # a fixed-size export (as a foreign model would be) always letterboxes into its card's size
     export_onnx(ckpt, tmp_path / "fixed.onnx", dynamic_hw=False)
     fixed = OnnxDetector(tmp_path / "fixed.onnx", threads=1)
-    assert fixed.source_scale is None and fixed.input_size_for((1080, 1920)) == (384, 640)
-    assert fixed.preprocess(big)[0].shape == (1, 3, 384, 640)
+    assert fixed.source_scale is None and fixed.input_size_for((1080, 1920)) == (512, 640)
+    assert fixed.preprocess(big)[0].shape == (1, 3, 512, 640)
 
 
 def test_int8_keeps_the_sensitive_convs_in_float(smoke, tmp_path):
