@@ -22,8 +22,8 @@ from common.logs import kv, setup_logging
 
 log = logging.getLogger("uavfuse.detector")
 
-# int8 settings chosen by measurement on the held-out set (tests/benchmarks/detector.py, BENCHMARKS.md)
-INT8_DEFAULTS = {"n_frames": 64, "calibrate_method": "minmax", "keep_float": "first+heads"}
+# int8 settings chosen by measurement (percentile: on the real tune videos MinMax lost 14 AP50 points; model card)
+INT8_DEFAULTS = {"n_frames": 64, "calibrate_method": "percentile", "keep_float": "first+heads"}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -45,6 +45,9 @@ def main() -> int:
         return 0
     split = load_split()
     paths = {"fp32": MODEL, "int8": MODEL.with_name(MODEL.stem + "-int8.onnx")}
+    if "--speed-only" in sys.argv:  # keep the last run's accuracy and tracking, time again
+        prev = json.loads(out_json.read_text())
+        return _report(split, paths, prev["accuracy"], prev["tracking_int8"], out_md, out_json)
     results = {}
     for name, p in paths.items():
         det = OnnxDetector(p, threads=2)
@@ -68,6 +71,10 @@ def main() -> int:
                      "id_switches_per_min": round(sum(t["id_switches"] for t in tracking) / minutes, 3),
                      "mota_median_video": round(float(np.median([t["mota"] or 0 for t in tracking])), 4),
                      "per_video": tracking}
+    return _report(split, paths, results, track_summary, out_md, out_json)
+
+
+def _report(split, paths, results, track_summary, out_md, out_json) -> int:
     # speed on real frames, interleaved with the peer
     imgs = [bgr for v in split["val"][:10] for _, bgr in
             iter_labelled_frames(load_video_labels(DEFAULT_ROOT / "visible" / f"{v}.json"), 150)]

@@ -93,7 +93,7 @@ def test_router_process_exits_within_2s_of_sigterm():
 def test_client_without_router_fails_clearly_after_its_timeout():
     settings = BusSettings(connect=[f"tcp/127.0.0.1:{free_port()}"], connect_timeout_ms=500)
     t0 = time.monotonic()
-    with pytest.raises(BusUnavailable, match="cannot open"):
+    with pytest.raises(BusUnavailable, match="no Zenoh router answered"):
         Bus(settings).open()
     assert time.monotonic() - t0 < 5.0
 
