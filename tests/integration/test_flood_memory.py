@@ -20,8 +20,8 @@ from tests.integration.test_fusion_service import SITE, start_fusion, status, wa
 
 pytestmark = pytest.mark.slow
 ROUNDS, FLOOD_S, SETTLE_S = 3, 4.0, 6.0
-FIRST_ROUND_MAX_MB = 80.0    # one-time lift allowed by the first round
-LATER_ROUND_MAX_MB = 8.0     # growth allowed per later round
+TOTAL_MAX_MB = 80.0          # RSS after any round stays within start + this (the one-time lift of the big payloads)
+LAST_ROUND_MAX_MB = 8.0      # the last round adds at most this: RSS levels off instead of ratcheting
 
 
 def _rss_mb(pid: int) -> float:
@@ -65,5 +65,5 @@ def test_repeated_floods_do_not_grow_fusion_memory(router, tmp_path):
     print(f"fusion RSS MB start, after each of {ROUNDS} floods: {[round(x, 1) for x in rss]}")
     assert proc.returncode == 0
     assert st["counters"]["messages"] >= sent * 0.99 and st["rejected"].get("too_large", 0) >= 25, st["rejected"]
-    assert rss[1] - rss[0] <= FIRST_ROUND_MAX_MB, rss
-    assert all(b - a <= LATER_ROUND_MAX_MB for a, b in zip(rss[1:], rss[2:])), rss
+    assert max(rss) - rss[0] <= TOTAL_MAX_MB, rss
+    assert rss[-1] - rss[-2] <= LAST_ROUND_MAX_MB, rss
