@@ -26,6 +26,7 @@ from services.detector.classes import DETECTOR_CLASSES
 
 __all__ = [
     "SIZE_BINS_PX",
+    "ap101",
     "average_precision",
     "evaluate_checkpoint",
     "evaluate_onnx",
@@ -56,6 +57,23 @@ def _iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     aa = (a[:, 2:] - a[:, :2]).prod(-1)
     ab = (b[:, 2:] - b[:, :2]).prod(-1)
     return inter / (aa[:, None] + ab[None] - inter + 1e-9)
+
+
+def ap101(scores: list[float], tps: list[int], n_gt: int) -> float | None:
+    """COCO's 101-point interpolated AP from scored matches (``tps``: 1 hit, 0 false); None without ground truth."""
+    if n_gt == 0:
+        return None
+    if not scores:
+        return 0.0
+    o = np.argsort(-np.asarray(scores), kind="stable")
+    tp = np.cumsum(np.asarray(tps)[o])
+    fp = np.cumsum(1 - np.asarray(tps)[o])
+    rec = tp / n_gt
+    prec = tp / np.maximum(tp + fp, 1e-9)
+    prec = np.maximum.accumulate(prec[::-1])[::-1]
+    r = np.linspace(0, 1, 101)
+    idx = np.searchsorted(rec, r, side="left")
+    return float(np.mean(np.where(idx < len(prec), prec[np.minimum(idx, len(prec) - 1)], 0.0)))
 
 
 def average_precision(frames: list[dict], cls_id: int, iou_thr: float, size=(0, 1e9),
@@ -96,19 +114,7 @@ def average_precision(frames: list[dict], cls_id: int, iou_thr: float, size=(0, 
                 continue  # a detection outside the size range
             scores.append(ds[i])
             tps.append(0)
-    if n_gt == 0:
-        return None
-    if not scores:
-        return 0.0
-    o = np.argsort(-np.asarray(scores), kind="stable")
-    tp = np.cumsum(np.asarray(tps)[o])
-    fp = np.cumsum(1 - np.asarray(tps)[o])
-    rec = tp / n_gt
-    prec = tp / np.maximum(tp + fp, 1e-9)
-    prec = np.maximum.accumulate(prec[::-1])[::-1]
-    r = np.linspace(0, 1, 101)
-    idx = np.searchsorted(rec, r, side="left")
-    return float(np.mean(np.where(idx < len(prec), prec[np.minimum(idx, len(prec) - 1)], 0.0)))
+    return ap101(scores, tps, n_gt)
 
 
 def _map_all(frames, iou_thrs, size, detectable_only=False, n_classes: int = len(DETECTOR_CLASSES)) -> float | None:

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from services.detector.evaluate import ap101
 from services.detector.real_video import iter_labelled_frames, load_video_labels
 
 __all__ = ["BANDS_PX", "UAV_CLASSES", "ap", "collect_cache", "collect_videos", "real_metrics"]
@@ -92,17 +93,8 @@ def ap(frames: list[dict], cls: int | None = None, band=(0, 1e9), match: str = "
         scores += s
         tps += t
         n_gt += n
-    if n_gt == 0:
-        return None
-    if not scores:
-        return 0.0
-    o = np.argsort(-np.asarray(scores), kind="stable")
-    tp = np.cumsum(np.asarray(tps)[o])
-    fp = np.cumsum(1 - np.asarray(tps)[o])
-    rec, prec = tp / n_gt, tp / np.maximum(tp + fp, 1e-9)
-    prec = np.maximum.accumulate(prec[::-1])[::-1]
-    idx = np.searchsorted(rec, np.linspace(0, 1, 101), side="left")
-    return round(float(np.mean(np.where(idx < len(prec), prec[np.minimum(idx, len(prec) - 1)], 0.0))), 4)
+    v = ap101(scores, tps, n_gt)
+    return None if v is None else round(v, 4)
 
 
 def collect_videos(detector, root: str | Path, names: list[str], sensor: str = "visible", every: int = 5,
