@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.detector.evaluate import ap101
+from services.detector.evaluate import _iou, ap101
 from services.detector.real_video import iter_labelled_frames, load_video_labels
 
 __all__ = ["BANDS_PX", "UAV_CLASSES", "ap", "collect_cache", "collect_videos", "real_metrics"]
@@ -43,12 +43,7 @@ def _similarity(det: np.ndarray, gt: np.ndarray, match: str) -> np.ndarray:
         gc = 0.5 * (gt[:, :2] + gt[:, 2:])
         d = np.linalg.norm(c[:, None] - gc[None], axis=-1)
         return np.where(inside, 0.5 + 0.5 / (1.0 + d), 0.0)
-    lt = np.maximum(det[:, None, :2], gt[None, :, :2])
-    rb = np.minimum(det[:, None, 2:], gt[None, :, 2:])
-    inter = np.clip(rb - lt, 0, None).prod(-1)
-    area_d = (det[:, 2:] - det[:, :2]).prod(-1)
-    area_g = (gt[:, 2:] - gt[:, :2]).prod(-1)
-    return inter / (area_d[:, None] + area_g[None] - inter + 1e-9)
+    return _iou(det, gt)
 
 
 def _match_frame(f: dict, cls: int | None, band, match: str, min_score: float = 0.0):
