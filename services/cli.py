@@ -15,7 +15,7 @@ from common.exitcodes import FAILURE
 
 # name -> (module, one-line help). Add a line here to add a subcommand.
 COMMANDS: dict[str, tuple[str, str]] = {
-    "router": ("services.router", "run the site's Zenoh router"),
+    "router": ("services.ops.router", "run the site's Zenoh router"),
     "config": ("services.config_cmd", "validate or show a site configuration"),
     "radar": ("services.radar.agent", "run a radar agent; 'radar analyze FILE.npz' for one dwell"),
     "detector": ("services.detector.cli", "train, export and evaluate the camera detector"),
@@ -24,9 +24,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("services.evaluation.command", "score a run against ground truth"),
     "sim": ("services.sim", "simulate: play or render a scenario, run the whole deployment, reproduce the paper"),
     "alerts": ("services.alerts_cli", "watch fused alerts live (table or JSON), with history replay"),
-    "doctor": ("services.doctor", "pre-flight: config, router, live agents, camera-radar calibration"),
-    "certs": ("services.certs", "make a site CA and mutual-TLS certificates (init/issue)"),
-    "deploy": ("services.acl", "generate deployment files: the router access control (deploy acl)"),
+    "doctor": ("services.ops.doctor", "pre-flight: config, router, live agents, camera-radar calibration"),
+    "certs": ("services.ops.certs", "make a site CA and mutual-TLS certificates (init/issue)"),
+    "deploy": ("services.ops.acl", "generate deployment files: the router access control (deploy acl)"),
 }
 
 # (command, subcommand) -> (module, one-line help): a tool under a service's command, with its own arguments.

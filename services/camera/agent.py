@@ -33,8 +33,8 @@ from common.logs import RejectCounter, kv
 from common.messages import CLASSES, CameraDetection, CameraDetections
 from common.model_files import ENV_CAMERA_MODEL, model_dir
 from common.sd_notify import Notifier
-from services.acl import rooftop_identity
-from services.agent_health import InputWatch
+from services.ops.acl import rooftop_identity
+from services.ops.agent_health import InputWatch
 from services.camera.appearance import describe_crops
 from services.camera.deepsort import Detection, Tracker, TrackerParams
 from services.camera.frame_source import (
@@ -203,7 +203,7 @@ class CameraAgent:
         bus.declare_presence(self.key_presence)
         bus.serve(self.key_status, lambda _k, _p: json.dumps(self.status()).encode(), name="camera-status")
         if self.metrics_port:
-            from services.metrics import start_metrics_endpoint
+            from services.ops.metrics import start_metrics_endpoint
 
             start_metrics_endpoint(self.metrics_port, f"camera-{self.camera_id}", self.status)
         publisher = bus.publisher(self.key_detections)

@@ -51,7 +51,7 @@ from common.codec import WireError, encode, fast_decoder
 from common.logs import RejectCounter, kv
 from common.messages import CameraDetections, RadarDetections
 from common.sd_notify import Notifier
-from services.acl import FUSION_CN
+from services.ops.acl import FUSION_CN
 from services.common_args import add_service_arguments, check_identity, load_site_or_exit
 from services.fusion.engine import FusionEngine, Rejected, build_engine
 from services.fusion.history import AlertHistory, parse_history_parameters
@@ -274,7 +274,7 @@ def run(args: argparse.Namespace) -> int:
             tracks_pub = bus.publisher(keys.fusion(name, "tracks"), fanout=True)
             svc.refresh_status(0)
             if args.metrics_port:
-                from services.metrics import start_metrics_endpoint
+                from services.ops.metrics import start_metrics_endpoint
 
                 start_metrics_endpoint(args.metrics_port, "fusion", lambda: json.loads(svc.answer_status("", "")))
             bus.declare_presence(keys.fusion(name, "service"))

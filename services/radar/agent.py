@@ -39,8 +39,8 @@ from common.logs import RejectCounter, kv, setup_logging
 from common.messages import CLASSES, RadarDwell
 from common.model_files import ModelMissing, radar_model_path, require_model
 from common.sd_notify import Notifier
-from services.acl import rooftop_identity
-from services.agent_health import InputWatch
+from services.ops.acl import rooftop_identity
+from services.ops.agent_health import InputWatch
 from services.common_args import add_service_arguments, check_identity, load_site_or_exit
 from services.radar.chain import ChainResult, process_dwell
 from services.radar.classifier import Classifier
@@ -203,7 +203,7 @@ def _run_agent(args: argparse.Namespace) -> int:
                   lambda _k, _p: json.dumps(agent.status(inbox.dropped if inbox else 0)).encode(), name="status")
         pub = bus.publisher(k_out)
         if getattr(args, "metrics_port", None):
-            from services.metrics import start_metrics_endpoint
+            from services.ops.metrics import start_metrics_endpoint
 
             start_metrics_endpoint(args.metrics_port, f"radar-{radar.id}",
                                    lambda: agent.status(inbox.dropped if inbox else 0))

@@ -1,6 +1,6 @@
 """The simulated multi-rooftop deployment: every part as its own process, over Zenoh/TCP.
 
-:func:`run_deployment` starts, under a :class:`services.supervisor.Supervisor`:
+:func:`run_deployment` starts, under a :class:`services.ops.supervisor.Supervisor`:
 
 1. a Zenoh router (``uavfuse router``) on a free loopback TCP port;
 2. every selected rooftop's camera agents (``uavfuse camera --source zenoh``) and radar
@@ -31,7 +31,7 @@ from common import keys
 from common.bus import Bus, BusUnavailable
 from common.config import BusSettings
 from services.sim.progress import ProgressBar
-from services.supervisor import ChildCrashed, Supervisor, describe_exit
+from services.ops.supervisor import ChildCrashed, Supervisor, describe_exit
 
 __all__ = ["RunPlan", "RunResult", "free_port", "plan_run", "run_deployment"]
 

@@ -106,7 +106,7 @@ def sessions(secure):
 
 def _burst(bus: Bus, key: str, tag: bytes, n: int = 5) -> list[bytes]:
     """Put ``n`` messages ``tag0 … tag{n-1}`` (a stream, not one put: a publisher that never
-    learns of its subscribers stops sending after the first; see services.acl)."""
+    learns of its subscribers stops sending after the first; see services.ops.acl)."""
     out = []
     for i in range(n):
         out.append(tag + str(i).encode())

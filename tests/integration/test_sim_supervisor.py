@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from services.supervisor import ChildCrashed, Supervisor, describe_exit
+from services.ops.supervisor import ChildCrashed, Supervisor, describe_exit
 
 SLEEPER = [sys.executable, "-c", "import time\nwhile True: time.sleep(0.1)"]
 # a child that ignores SIGTERM and has a grandchild in its group: must still be gone
@@ -89,7 +89,7 @@ def test_expected_exit_is_not_a_crash_but_nonzero_is(tmp_path):
 
 def test_children_die_with_a_killed_supervisor(tmp_path):
     """PR_SET_PDEATHSIG: SIGKILL of the supervisor leaves no orphan."""
-    code = ("import sys, time\nfrom services.supervisor import Supervisor\n"
+    code = ("import sys, time\nfrom services.ops.supervisor import Supervisor\n"
             f"s = Supervisor({str(tmp_path)!r})\n"
             f"c = s.start('kid', {SLEEPER!r})\n"
             "print(c.pid, flush=True)\n"

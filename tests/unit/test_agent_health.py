@@ -1,6 +1,6 @@
 """What doctor requires of an agent's status, and the agents' input watch (pure)."""
 
-from services.agent_health import STALL_MIN_S, InputWatch, agent_problems
+from services.ops.agent_health import STALL_MIN_S, InputWatch, agent_problems
 
 MODEL = {"path": "/m/x.onnx", "classes": ["a", "b"]}
 
@@ -37,7 +37,7 @@ def test_agent_problems():
 
 
 def test_score_check_fails_a_sensor_whose_scores_are_all_uniform():
-    from services.agent_health import ScoreCheck
+    from services.ops.agent_health import ScoreCheck
 
     c = ScoreCheck(min_detections=3)
     uniform = {"helicopter": 1 / 3, "quadrotor": 1 / 3, "bird": 1 / 3}

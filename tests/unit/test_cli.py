@@ -7,7 +7,7 @@ import pytest
 
 from services.cli import main
 
-SERVICES = ["services.fusion.service", "services.camera.agent", "services.radar.agent", "services.router"]
+SERVICES = ["services.fusion.service", "services.camera.agent", "services.radar.agent", "services.ops.router"]
 
 
 def test_version(capsys):

@@ -1,4 +1,4 @@
-from services.metrics import flatten_status
+from services.ops.metrics import flatten_status
 
 
 def test_flatten_status_numbers_maps_and_lists():
@@ -12,7 +12,7 @@ def test_flatten_status_numbers_maps_and_lists():
 
 
 def test_growing_fields_are_counters_and_the_rest_gauges():
-    from services.metrics import counter_metrics
+    from services.ops.metrics import counter_metrics
 
     flat = flatten_status({"uptime_s": 3.5, "rejected": {"malformed": 2}, "rejected_total": 2, "dwells": 9,
                            "rates": {"messages_per_s": 4.0}, "counters": {"messages": 7}})
@@ -28,7 +28,7 @@ def test_alert_latency_is_a_prometheus_histogram(tmp_path):
     from services.fusion.engine import build_engine
     from services.fusion.history import AlertHistory
     from services.fusion.service import FusionService
-    from services.metrics import start_metrics_endpoint
+    from services.ops.metrics import start_metrics_endpoint
     from tests.conftest import SITES, free_port
 
     site = load_site(SITES / "demo.toml")

@@ -4,7 +4,7 @@ Made with the ``openssl`` command line (the ``cryptography`` package is not a de
 EC P-256 keys (PKCS#8, mode 0600), X.509 v3, the CA marked ``CA:TRUE`` and leaf
 certificates ``CA:FALSE`` with ``serverAuth, clientAuth`` and subject alternative names
 (rustls, which Zenoh uses, checks the router's name against the SAN, never the CN).
-The common name is the identity the router's access control keys on (:mod:`services.acl`).
+The common name is the identity the router's access control keys on (:mod:`services.ops.acl`).
 
 Layout of ``--out DIR``::
 
@@ -105,8 +105,8 @@ def issue(ca_dir: str | Path, cn: str, out_dir: str | Path | None = None, sans: 
 
 def issue_site(site_path: str | Path, out_dir: str | Path, sans: tuple[str, ...] = DEFAULT_SANS,
                days: int = 825) -> list[Path]:
-    """CA plus one certificate per identity of the site (see :func:`services.acl.identities`)."""
-    from services.acl import identities
+    """CA plus one certificate per identity of the site (see :func:`services.ops.acl.identities`)."""
+    from services.ops.acl import identities
 
     site = validate_site(load_toml(site_path), str(site_path))  # cert files need not exist yet
     init_ca(out_dir, f"uavfuse-{site.site.name}-ca")

@@ -4,7 +4,7 @@
 2. the router answers (``--connect`` or the site's ``bus.connect``);
 3. which agents and the fusion service are alive (liveliness tokens) and which are missing,
    and, from each live agent's status reply, that it runs with its model and its input flows
-   (:mod:`services.agent_health`); from the fusion service's status, that no sensor is
+   (:mod:`services.ops.agent_health`); from the fusion service's status, that no sensor is
    ``stale`` there (its token up but nothing of it reaching fusion);
 4. camera calibration against the radars: for ``--listen`` seconds, every radar detection
    is projected into every camera with the shared camera model (the paper's radar -> image
@@ -13,7 +13,7 @@
    and its spread. A consistent offset means the camera's pose (or the radar's) in the
    site file is wrong: a camera whose mean offset exceeds ``--max-offset-px`` and three
    standard errors is flagged. Over the same window, a sensor whose detections (10 or more)
-   all have uniform class scores fails (:class:`services.agent_health.ScoreCheck`).
+   all have uniform class scores fails (:class:`services.ops.agent_health.ScoreCheck`).
 
 Exit codes: 0 all good; 2 bad config; 3 router unreachable; 5 an agent missing or unhealthy,
 or a camera flagged.
@@ -33,7 +33,7 @@ import numpy as np
 
 from common import exitcodes, keys
 from common.logs import RejectCounter, setup_logging
-from services.agent_health import MAX_INPUT_AGE_S, ScoreCheck, agent_problems
+from services.ops.agent_health import MAX_INPUT_AGE_S, ScoreCheck, agent_problems
 
 __all__ = ["CalibrationCheck", "add_arguments", "run"]
 

@@ -1,0 +1,1 @@
+"""Operations tools: the site router, certificates, access control, doctor, metrics, supervision."""
