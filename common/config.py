@@ -16,14 +16,13 @@ from typing import Annotated, Literal
 
 from pydantic import Field, ValidationError, field_validator, model_validator
 
-from common.config_checks import StrictBase, site_problems
-from common.config_checks import pydantic_problems as _problems  # noqa: F401 - scenario files use it
+from common.config_checks import StrictBase, site_problems, pydantic_problems as _problems  # noqa: F401 (scenarios)
+from common.notify_config import NotifyConfig
 
 __all__ = [
     "ConfigError", "Wgs84", "Rooftop", "CameraConfig", "Waveform", "LinkBudget", "RadarDetectionSettings",
     "RadarConfig", "ClassificationSettings", "FusionSettings", "TlsSettings", "BusSettings", "SiteConfig",
-    "load_site", "validate_site",
-]
+    "load_site", "validate_site"]
 
 C_MPS = 299_792_458.0
 DECISION_RULES = ("max", "min", "mean", "product", "recall", "accuracy")
@@ -312,6 +311,7 @@ class SiteConfig(_Strict):
     radars: list[RadarConfig] = []
     fusion: FusionSettings = FusionSettings()
     bus: BusSettings = BusSettings()
+    notify: NotifyConfig | None = None  # [notify]: uavfuse notify's sinks (common/notify_config.py)
 
     @model_validator(mode="after")
     def _references(self) -> "SiteConfig":

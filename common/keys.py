@@ -10,6 +10,7 @@ Layout::
     uavfuse/<site>/<rooftop>/<kind>/<id>/status              agent status queryable
     uavfuse/<site>/fusion/tracks | alerts | history | status fusion service
     uavfuse/<site>/fusion/service                            fusion liveliness token
+    uavfuse/<site>/notify/status | service                   notify service: status queryable, token
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import re
 from dataclasses import dataclass
 
 __all__ = [
-    "ROOT", "SensorKey", "detections", "frames", "presence", "status", "fusion",
+    "ROOT", "SensorKey", "detections", "frames", "presence", "status", "fusion", "notify",
     "all_detections", "all_presence", "parse_sensor_key",
 ]
 
@@ -64,6 +65,14 @@ def fusion(site: str, topic: str) -> str:
     if topic not in FUSION_TOPICS:
         raise ValueError(f"fusion topic must be one of {FUSION_TOPICS}")
     return f"{ROOT}/{site}/fusion/{topic}"
+
+
+def notify(site: str, topic: str) -> str:
+    """The notify service's keys: ``status`` (queryable) or ``service`` (liveliness token)."""
+    _check(site)
+    if topic not in ("status", "service"):
+        raise ValueError("notify topic must be 'status' or 'service'")
+    return f"{ROOT}/{site}/notify/{topic}"
 
 
 def all_detections(site: str, kind: str | None = None) -> str:
