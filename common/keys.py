@@ -9,6 +9,8 @@ Layout::
     uavfuse/<site>/<rooftop>/<kind>/<id>                     liveliness token of an agent
     uavfuse/<site>/<rooftop>/<kind>/<id>/status              agent status queryable
     uavfuse/<site>/fusion/tracks | alerts | history | status fusion service
+    uavfuse/<site>/fusion/ack                                operators' acknowledgements (put, AlertAck)
+    uavfuse/<site>/fusion/acks                               acknowledgement state (queryable, JSON)
     uavfuse/<site>/fusion/service                            fusion liveliness token
     uavfuse/<site>/notify/status | service                   notify service: status queryable, token
 """
@@ -57,7 +59,7 @@ def status(site: str, rooftop: str, kind: str, sensor_id: str) -> str:
     return presence(site, rooftop, kind, sensor_id) + "/status"
 
 
-FUSION_TOPICS = ("tracks", "alerts", "history", "status", "service")
+FUSION_TOPICS = ("tracks", "alerts", "history", "status", "service", "ack", "acks")
 
 
 def fusion(site: str, topic: str) -> str:

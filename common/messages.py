@@ -14,11 +14,12 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 __all__ = [
     "SCHEMA_VERSION", "READABLE_SCHEMA_VERSIONS", "CLASSES", "V1_CLASSES", "ClassScores",
     "CameraDetection", "CameraDetections", "MicroDoppler", "RadarDetection", "RadarDetections",
-    "CameraFrame", "RadarDwell", "FusedTrack", "TrackList", "Alert",
+    "CameraFrame", "RadarDwell", "FusedTrack", "TrackList", "Alert", "AlertAck", "SEVERITIES", "ALERT_EVENTS",
+    "ZONE_EVENTS",
 ]
 
-SCHEMA_VERSION = 2  # what this build writes (common/README.md, "Schema versions")
-READABLE_SCHEMA_VERSIONS = (1, 2)  # what it reads: every valid v1 message is a valid v2 message
+SCHEMA_VERSION = 3  # what this build writes (common/README.md, "Schema versions")
+READABLE_SCHEMA_VERSIONS = (1, 2, 3)  # what it reads: every valid v1 / v2 message is a valid v3 message
 CLASSES: tuple[str, ...] = ("helicopter", "quadrotor", "bird", "airplane")  # order is part of the contract
 V1_CLASSES: tuple[str, ...] = CLASSES[:3]  # schema version 1's classes
 
@@ -33,8 +34,17 @@ Mat3 = Annotated[list[float], Field(min_length=9, max_length=9)]  # row-major 3x
 # for or against it; in a v1 message an absent v1 class scores 0: common/README.md)
 ClassScores = dict[Literal["helicopter", "quadrotor", "bird", "airplane"], Prob]
 Label = Literal["helicopter", "quadrotor", "bird", "airplane", "unknown"]
-Version = Literal[1, 2]
-if typing.get_args(typing.get_args(ClassScores)[0]) != CLASSES or typing.get_args(Version) != READABLE_SCHEMA_VERSIONS:
+Version = Literal[1, 2, 3]
+Severity = Literal["info", "warning", "critical"]
+SEVERITIES: tuple[str, ...] = ("info", "warning", "critical")  # in rising order
+ZONE_EVENTS: tuple[str, ...] = ("zone_enter", "zone_dwell", "zone_exit", "zone_approach")
+ALERT_EVENTS: tuple[str, ...] = ("new", "update", "lost", *ZONE_EVENTS, "ack", "escalate")
+AlertEvent = Literal["new", "update", "lost", "zone_enter", "zone_dwell", "zone_exit", "zone_approach", "ack",
+                     "escalate"]
+OperatorName = Annotated[str, Field(pattern=r"^[^\x00-\x1f\x7f]{1,64}$")]  # printable, 1-64 characters
+Note = Annotated[str, Field(pattern=r"^[^\x00-\x09\x0b-\x1f\x7f]{0,500}$")]  # printable or newline, <= 500
+if (typing.get_args(typing.get_args(ClassScores)[0]) != CLASSES or typing.get_args(Version) != READABLE_SCHEMA_VERSIONS
+        or typing.get_args(AlertEvent) != ALERT_EVENTS or typing.get_args(Severity) != SEVERITIES):
     raise RuntimeError("common.messages: the class / version literals and CLASSES / READABLE_SCHEMA_VERSIONS differ")
 
 _BIG_M = 1e6  # no coordinate in a city site is a thousand kilometres away
@@ -212,6 +222,7 @@ class FusedTrack(_Msg):
     sensors: Annotated[list[Ident], Field(max_length=256)]
     state: Literal["tentative", "confirmed", "lost"]
     belief: ClassScores = Field({}, description="the track's class belief over time (label source; empty: no class yet)")
+    zones: Annotated[list[Ident], Field(max_length=64)] = Field([], description="v3: zones the track is inside")
 
 
 class TrackList(_Msg):
@@ -228,7 +239,7 @@ class Alert(_Msg):
     site: Ident
     alert_id: Annotated[int, Field(ge=0, lt=2**53)]
     track_id: Annotated[int, Field(ge=0, lt=2**53)]
-    event: Literal["new", "update", "lost"]
+    event: AlertEvent
     stamp_ns: StampNs = Field(description="capture time of the newest contributing measurement")
     published_ns: StampNs = Field(description="wall time the fusion service published the alert")
     p_enu_m: Vec3 | None = None
@@ -246,8 +257,50 @@ class Alert(_Msg):
     belief: ClassScores = Field({}, description="the track's class belief over time (label source)")
     image_pairs: dict[Ident, Annotated[list[float], Field(min_length=4, max_length=4)]] = Field(
         {}, description="camera id -> [u_det, v_det, u_proj, v_proj] px: detection vs radar projected (Table 1)")
+    # -- version 3: where, in the coordinates people use; zones, rules, severity; ack/escalation
+    lat_deg: Annotated[float, Field(ge=-90, le=90)] | None = Field(None, description="WGS84 latitude, degrees")
+    lon_deg: Annotated[float, Field(ge=-180, le=180)] | None = Field(None, description="WGS84 longitude, degrees east")
+    alt_m: Annotated[float, Field(ge=-1e5, le=1e6)] | None = Field(None, description="height above the WGS84 ellipsoid, m")
+    ref_name: Ident | None = Field(None, description="reference point of ref_range_m / ref_bearing_deg")
+    ref_range_m: Annotated[float, Field(ge=0, le=1e7)] | None = Field(None, description="horizontal range from it, m")
+    ref_bearing_deg: Annotated[float, Field(ge=0, lt=360)] | None = Field(
+        None, description="bearing from it, degrees clockwise from true north")
+    zones: Annotated[list[Ident], Field(max_length=64)] = Field([], description="zones the track is inside")
+    zone: Ident | None = Field(None, description="zone_* events: the zone the event is about")
+    zone_rule: Ident | None = Field(None, description="the zone rule that fired (zone_enter, zone_dwell, escalate)")
+    severity: Severity | None = Field(None, description="always set by a v3 producer; None only in v1/v2 alerts")
+    p_inside: Prob | None = Field(None, description="zone_* events: probability that the track is inside the zone")
+    possible: bool = Field(False, description="bearing-only track whose ray segment is only partly inside")
+    eta_s: Annotated[float, Field(ge=0, le=1e6)] | None = Field(None, description="zone_approach: time to entry, s")
+    allowed: Ident | None = Field(None, description="the allow-list entry (authorised flight) that matched")
+    about_alert_id: Annotated[int, Field(ge=0, lt=2**53)] | None = Field(
+        None, description="ack / escalate: the alert acknowledged or re-notified")
+    ack_by: OperatorName | None = Field(None, description="ack: who acknowledged")
+    ack_note: Note | None = Field(None, description="ack: the operator's note")
+    renotify: Annotated[int, Field(ge=0, le=1_000_000)] = Field(0, description="escalate: re-notification number")
 
     @field_validator("p_enu_m")
     @classmethod
     def _coords(cls, v):
         return None if v is None else _finite_coords(v)
+
+    @model_validator(mode="after")
+    def _v3_fields_need_v3(self) -> "Alert":
+        if self.schema_version < 3 and (self.severity is not None or self.zones or self.event not in ("new", "update",
+                                                                                                     "lost")):
+            raise ValueError(f"a version-{self.schema_version} alert cannot carry version-3 fields or events")
+        return self
+
+
+class AlertAck(_Msg):
+    """An operator's acknowledgement of one alert, put on ``uavfuse/<site>/fusion/ack`` (v3)."""
+
+    schema_version: Version = SCHEMA_VERSION
+    kind: Literal["alert_ack"] = "alert_ack"
+    site: Ident
+    alert_id: Annotated[int, Field(ge=0, lt=2**53)] = Field(description="the alert acknowledged")
+    by: OperatorName = Field(description="operator name (who)")
+    note: Note = ""
+    request_id: Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,64}$")] = Field(
+        description="the sender's id for this request; the ack result queryable answers by it")
+    stamp_ns: StampNs = Field(description="wall time the operator acknowledged, ns since the Unix epoch")

@@ -57,7 +57,7 @@ def _mutate(msg, path, value):
 
 
 @pytest.mark.parametrize("path,value,err", [
-    (("schema_version",), 3, SchemaVersionError),
+    (("schema_version",), 4, SchemaVersionError),
     (("schema_version",), 0, SchemaVersionError),
     (("schema_version",), KeyError, SchemaVersionError),
     (("schema_version",), "1", SchemaVersionError),
@@ -158,9 +158,9 @@ def test_appearance_in_both_forms_or_too_long_is_refused():
 
 # -- schema versions: v2 adds airplane; v1 messages are still read -----------------------------
 
-def test_the_class_list_appends_airplane_and_this_build_writes_version_2():
+def test_the_class_list_appends_airplane_and_this_build_writes_version_3():
     assert CLASSES == ("helicopter", "quadrotor", "bird", "airplane") and V1_CLASSES == CLASSES[:3]
-    assert SCHEMA_VERSION == 2 and _raw(cam_msg())["schema_version"] == 2
+    assert SCHEMA_VERSION == 3 and _raw(cam_msg())["schema_version"] == 3
 
 
 def test_v2_messages_carry_airplane_in_scores_and_labels():
@@ -185,7 +185,7 @@ def test_a_v1_message_without_airplane_is_still_accepted(make, model):
 
 def test_an_unknown_class_or_future_version_is_still_refused_by_both_decoders():
     for path, value, err in ((("detections", 0, "class_scores", "jet"), 0.5, InvalidMessage),
-                             (("schema_version",), 3, SchemaVersionError)):
+                             (("schema_version",), 4, SchemaVersionError)):
         payload = _mutate(cam_msg(), path, value)
         for dec in (decode, decode_fast):
             with pytest.raises(err):
