@@ -45,7 +45,6 @@ class ConfigError(ValueError):
 
 _Strict = StrictBase  # extra="forbid", no NaN/inf, frozen, no text for numbers (common.config_checks)
 
-
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
 Ident = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,32}$")]
@@ -108,6 +107,7 @@ class CameraConfig(Pose):
     )
     fps: float = Field(10.0, gt=0, le=240, description="frame rate, frames per second")
     pixel_noise_px: float = Field(1.5, gt=0, le=50, description="1-sigma detection centre noise, pixels")
+    detector_score: float | None = Field(None, gt=0, lt=1, description="score threshold (None: the card's)")
 
     @field_validator("distortion")
     @classmethod

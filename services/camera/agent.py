@@ -280,6 +280,12 @@ def default_model_path() -> Path | None:
     return models[0] if models else None
 
 
+def score_threshold_for(cam, cli_score: float | None) -> float | None:
+    """The detector score threshold: ``--score``, else the camera's ``detector_score``, else
+    None (the model card's)."""
+    return cli_score if cli_score is not None else cam.detector_score
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_service_arguments(p)
     p.add_argument("--camera", required=True, help="camera id from the site file")
@@ -290,6 +296,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="detector ONNX file (default: $UAVFUSE_CAMERA_MODEL, else the detector in the model "
                         "directory: $UAVFUSE_MODEL_DIR, deploy/models or <prefix>/share/uavfuse/models)")
     p.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads")
+    p.add_argument("--score", type=float, default=None, metavar="S",
+                   help="detector score threshold (default: the camera's detector_score, else the model card's)")
     p.add_argument("--preview", default=None, metavar="DIR", help="write annotated frames to DIR")
     p.add_argument("--loop", action="store_true", help="restart a video file at its end")
     p.add_argument("--unpaced", action="store_true",
@@ -332,14 +340,15 @@ def run(args: argparse.Namespace) -> int:
 
     stop = stop_event_on_signals()
     try:
-        detector = OnnxDetector(str(model), threads=args.threads)
+        detector = OnnxDetector(str(model), threads=args.threads, score_threshold=score_threshold_for(cam, args.score))
     except Exception as err:  # noqa: BLE001 - any load failure (bad file, bad card): no restart helps
         log.error("cannot load detector %s", kv(model=model, error=err))
         return exitcodes.MODEL_MISSING
     preview = PreviewWriter(args.preview) if args.preview else None
     agent = CameraAgent(site, args.camera, detector, publish_appearance=not args.no_appearance, preview=preview,
                         agnostic_nms_iou=args.agnostic_nms, metrics_port=args.metrics_port)
-    agent.model = {"path": str(model.resolve()), "classes": list(getattr(detector, "classes", CLASSES))}
+    agent.model = {"path": str(model.resolve()), "classes": list(getattr(detector, "classes", CLASSES)),
+                   "score_threshold": float(detector.score_threshold)}
     try:
         bus = Bus(site.bus).open()
     except BusUnavailable as err:

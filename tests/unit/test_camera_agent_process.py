@@ -180,3 +180,19 @@ def test_class_agnostic_merge_keeps_one_detection_per_object(site):
     msg = CameraAgent(site, "west-cam1", Dup()).process(Frame(np.zeros((720, 1280, 3), np.uint8), 1, 0))
     assert len(msg.detections) == 1 and msg.detections[0].score == pytest.approx(0.6)
     assert msg.detections[0].class_scores["quadrotor"] == pytest.approx(0.5)
+
+
+def test_score_threshold_comes_from_the_cli_then_the_camera_then_the_card(site):
+    from pydantic import ValidationError
+
+    from common.config import CameraConfig
+    from services.camera.agent import score_threshold_for
+
+    cam = site.camera("west-cam1")
+    assert cam.detector_score == 0.2  # the demo site's open-sky operating point
+    assert score_threshold_for(cam, 0.4) == 0.4
+    assert score_threshold_for(cam, None) == 0.2
+    assert score_threshold_for(cam.model_copy(update={"detector_score": None}), None) is None  # the card's
+    for bad in (0.0, 1.0, -0.1):
+        with pytest.raises(ValidationError):
+            CameraConfig.model_validate({**cam.model_dump(), "detector_score": bad})
