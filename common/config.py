@@ -16,8 +16,9 @@ from typing import Annotated, Literal
 
 from pydantic import Field, ValidationError, field_validator, model_validator
 
-from common.config_checks import StrictBase, site_problems, pydantic_problems as _problems  # noqa: F401 (scenarios)
+from common.config_checks import ConfigError, StrictBase, site_problems, pydantic_problems as _problems  # noqa: F401
 from common.notify_config import NotifyConfig
+from common.zones_config import AllowEntry, ZoneConfig
 
 __all__ = [
     "ConfigError", "Wgs84", "Rooftop", "CameraConfig", "Waveform", "LinkBudget", "RadarDetectionSettings",
@@ -26,21 +27,6 @@ __all__ = [
 
 C_MPS = 299_792_458.0
 DECISION_RULES = ("max", "min", "mean", "product", "recall", "accuracy")
-
-
-class ConfigError(ValueError):
-    """A site or scenario file that cannot be used.
-
-    Attributes
-    ----------
-    problems : list of (field_path, reason) pairs, one per error found.
-    """
-
-    def __init__(self, source: str, problems: list[tuple[str, str]]):
-        self.source = source
-        self.problems = problems
-        lines = "\n".join(f"  {path}: {reason}" for path, reason in problems)
-        super().__init__(f"{source}: {len(problems)} problem(s)\n{lines}")
 
 
 _Strict = StrictBase  # extra="forbid", no NaN/inf, frozen, no text for numbers (common.config_checks)
@@ -311,6 +297,8 @@ class SiteConfig(_Strict):
     radars: list[RadarConfig] = []
     fusion: FusionSettings = FusionSettings()
     bus: BusSettings = BusSettings()
+    zones: list[ZoneConfig] = Field([], max_length=64, description="protected zones (common/zones_config.py)")
+    allow: list[AllowEntry] = Field([], max_length=256, description="authorised flights (common/zones_config.py)")
     notify: NotifyConfig | None = None  # [notify]: uavfuse notify's sinks (common/notify_config.py)
 
     @model_validator(mode="after")

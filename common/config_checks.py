@@ -15,13 +15,28 @@ from __future__ import annotations
 
 from pydantic import BaseModel, ConfigDict, ValidationError, field_validator
 
-__all__ = ["StrictBase", "named_path", "number_as_text", "pydantic_problems", "reference_problems", "site_problems"]
+__all__ = ["ConfigError", "StrictBase", "named_path", "number_as_text", "pydantic_problems", "reference_problems", "site_problems"]
 
 SENSOR_LISTS = ("cameras", "radars")
 POSE_FIELDS = ("yaw_deg", "pitch_deg")  # required in a site file (roll_deg defaults to 0: level mounts)
 
 
 _NUMBERS = (float, int, bool)
+
+
+class ConfigError(ValueError):
+    """A site or scenario file that cannot be used (re-exported by :mod:`common.config`).
+
+    Attributes
+    ----------
+    problems : list of (field_path, reason) pairs, one per error found.
+    """
+
+    def __init__(self, source: str, problems: list[tuple[str, str]]):
+        self.source = source
+        self.problems = problems
+        lines = "\n".join(f"  {path}: {reason}" for path, reason in problems)
+        super().__init__(f"{source}: {len(problems)} problem(s)\n{lines}")
 
 
 def number_as_text(annotation: object, value: object) -> str | None:
@@ -113,7 +128,9 @@ def reference_problems(data: object) -> list[tuple[str, str]]:
                 out.append((f"{kind}.{i}.rooftop", why))
     if not any(isinstance(data.get(k), list) and data.get(k) for k in SENSOR_LISTS):
         out.append(("(top level)", "a site needs at least one camera or radar"))
-    return out
+    from common.zones_config import zone_reference_problems  # zones_config imports this module
+
+    return out + zone_reference_problems(data)
 
 
 def site_problems(data: object, err: ValidationError | None) -> list[tuple[str, str]]:

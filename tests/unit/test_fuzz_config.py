@@ -109,6 +109,7 @@ def test_a_deleted_field_is_reported_or_defaulted(name, path):
         parent = _dotted(path[:-1])
         assert any(p == _dotted(path) or parent.startswith(p) or p.startswith(parent) or p == "(top level)"
                    or (path[0] == "rooftops" and "names unknown rooftop" in r)
+                   or (path[0] == "zones" and "names unknown zone" in r)  # an allow entry names it
                    for p, r in err.problems), (path, err.problems)
 
 
