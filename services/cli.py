@@ -24,6 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("services.evaluation.command", "score a run against ground truth"),
     "sim": ("services.sim", "simulate: play or render a scenario, run the whole deployment, reproduce the paper"),
     "alerts": ("services.alerts_cli", "watch fused alerts live (table or JSON), with history replay"),
+    "notify": ("services.notify.service", "deliver the site's alerts out of the site: signed webhooks, MQTT"),
     "doctor": ("services.ops.doctor", "pre-flight: config, router, live agents, camera-radar calibration"),
     "certs": ("services.ops.certs", "make a site CA and mutual-TLS certificates (init/issue)"),
     "deploy": ("services.ops.acl", "generate deployment files: the router access control (deploy acl)"),
