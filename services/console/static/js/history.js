@@ -1,0 +1,84 @@
+// History mode: a time slider over the fusion history (alerts from the SQLite store via the
+// history queryable); the map shows each track where its alerts put it at the slider's time.
+
+import { TrackStore } from "./tracks.js";
+
+const STALE_NS = 5e9;   // a track with no alert for this long at the slider time is not drawn
+const TRAIL_NS = 30e9;
+
+// the tracks at time t_ns from alerts sorted by published_ns (pure: used by the tests too)
+export function tracksAt(byTrack, t_ns, fadeNs = 10e9) {
+  const out = [];
+  for (const [id, list] of byTrack) {
+    let k = -1;
+    for (let i = 0; i < list.length && list[i].published_ns <= t_ns; i++) k = i;
+    if (k < 0) continue;
+    const a = list[k], age = t_ns - a.published_ns;
+    const lost = a.event === "lost";
+    if ((lost && age > fadeNs) || (!lost && age > STALE_NS)) continue;
+    let p = a.p;
+    const b = list[k + 1];
+    if (!lost && p && b && b.p && b.published_ns > a.published_ns) {
+      const f = (t_ns - a.published_ns) / (b.published_ns - a.published_ns);
+      p = a.p.map((x, j) => x + f * (b.p[j] - x));
+    }
+    const trail = list.slice(0, k + 1).filter((x) => x.p && x.published_ns >= t_ns - TRAIL_NS)
+      .map((x) => [x.published_ns, x.p[0], x.p[1]]);
+    out.push({ id, label: a.label, conf: a.confidence, state: lost ? "lost" : "confirmed", t_ns, p, v: a.v,
+               cov: a.cov, sensors: a.sensors, trail, lost_age_s: lost ? age / 1e9 : 0 });
+  }
+  return out;
+}
+
+export class HistoryMode {
+  constructor(alertList, onChange) {
+    this.alertList = alertList; this.onChange = onChange;
+    this.active = false; this.store = new TrackStore();
+    this.slider = document.getElementById("history-slider");
+    this.label = document.getElementById("history-time");
+    this.button = document.getElementById("history-toggle");
+    this.button.addEventListener("click", () => (this.active ? this.exit() : this.enter()));
+    this.slider.addEventListener("input", () => this.seek(this._sliderNs()));
+  }
+
+  async enter() {
+    const span = Number(document.getElementById("history-span").value);
+    const res = await fetch(`/api/history?since_s=${span}`, { credentials: "same-origin" });
+    if (!res.ok) { this.label.textContent = `history unavailable (${res.status})`; return; }
+    const body = await res.json();
+    this.alerts = body.alerts;
+    this.byTrack = new Map();
+    for (const a of this.alerts) {
+      if (!this.byTrack.has(a.track_id)) this.byTrack.set(a.track_id, []);
+      this.byTrack.get(a.track_id).push(a);
+    }
+    for (const l of this.byTrack.values()) l.sort((x, y) => x.published_ns - y.published_ns);
+    this.t0 = this.alerts.length ? Math.min(...this.alerts.map((a) => a.published_ns)) : body.now_ns - span * 1e9;
+    this.t1 = body.now_ns;
+    this.active = true; this.button.textContent = "Live"; this.slider.disabled = false;
+    document.getElementById("mode-state").textContent = "history";
+    this.liveAlerts = [...this.alertList.alerts.values()];
+    this.alertList.set(this.alerts);
+    this.slider.value = this.slider.max;
+    this.seek(this.t1);
+  }
+
+  exit() {
+    this.active = false; this.button.textContent = "History"; this.slider.disabled = true; this.label.textContent = "";
+    document.getElementById("mode-state").textContent = "live";
+    this.alertList.until_ns = null; this.alertList.set(this.liveAlerts || []); this.alertList.render();
+    this.onChange();
+  }
+
+  _sliderNs() { return this.t0 + (this.t1 - this.t0) * Number(this.slider.value) / Number(this.slider.max); }
+
+  seek(t_ns) {
+    this.t_ns = t_ns;
+    this.label.textContent = new Date(t_ns / 1e6).toLocaleString([], { hour12: false });
+    this.store.clear();
+    const now = performance.now();
+    for (const rec of tracksAt(this.byTrack, t_ns)) this.store.apply(rec, now);
+    this.alertList.until_ns = t_ns; this.alertList.render();
+    this.onChange();
+  }
+}

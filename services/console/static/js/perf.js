@@ -1,0 +1,24 @@
+// In-page measurements read by the tests and benchmarks: draw time per frame, frame intervals
+// (Performance API) and alert published -> drawn latency (wall clock, the fusion host's).
+
+const KEEP = 20000;
+
+export class PerfProbe {
+  constructor() { this.drawMs = []; this.frameMs = []; this.alertLatencyMs = []; this.pending = []; this.lastFrame = null; }
+
+  frame(t) { if (this.lastFrame !== null) this._push(this.frameMs, t - this.lastFrame); this.lastFrame = t; }
+
+  drew(ms) {
+    this._push(this.drawMs, ms);
+    if (!this.pending.length) return;
+    const nowMs = performance.timeOrigin + performance.now();
+    for (const publishedNs of this.pending) this._push(this.alertLatencyMs, nowMs - publishedNs / 1e6);
+    this.pending.length = 0;
+  }
+
+  alertArrived(publishedNs) { this.pending.push(publishedNs); }
+
+  _push(arr, x) { if (arr.length >= KEEP) arr.splice(0, KEEP / 2); arr.push(x); }
+
+  reset() { this.drawMs.length = 0; this.frameMs.length = 0; this.alertLatencyMs.length = 0; this.lastFrame = null; }
+}
