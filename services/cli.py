@@ -24,6 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("services.evaluation.command", "score a run against ground truth"),
     "sim": ("services.sim", "simulate: play or render a scenario, run the whole deployment, reproduce the paper"),
     "alerts": ("services.alerts_cli", "watch fused alerts live (table or JSON), with history replay"),
+    "console": ("services.console.command", "serve the operator console: the live site map in a browser"),
     "notify": ("services.notify.service", "deliver the site's alerts out of the site: signed webhooks, MQTT"),
     "doctor": ("services.ops.doctor", "pre-flight: config, router, live agents, camera-radar calibration"),
     "certs": ("services.ops.certs", "make a site CA and mutual-TLS certificates (init/issue)"),
@@ -34,6 +35,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
 NESTED: dict[tuple[str, str], tuple[str, str]] = {
     ("camera", "evaluate"): ("services.camera.evaluate",
                              "score the camera pipeline on a labelled video: AP50, recall, MOTA, IDF1, ID switches"),
+    ("console", "passwd"): ("services.console.passwd", "add or change a console account (viewer or operator)"),
 }
 
 
