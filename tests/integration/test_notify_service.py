@@ -1,0 +1,119 @@
+"""``uavfuse notify`` as a process, against a real router, a separate alert publisher and real
+HTTP receivers: what each sink gets, the books, the stop, the exit codes."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+import urllib.request
+
+from common import keys
+from common.bus import Bus
+from common.config import BusSettings
+from tests.conftest import ROOT, SITES, free_port, uavfuse_cmd
+from tests.integration.notify_support import (
+    ENV, Receiver, expected_ids, read_dead_letter, run_source, sigterm, start_notify, webhook_toml, write_site,
+)
+
+COUNT = 60
+
+
+def _wait(cond, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.05)
+    return cond()
+
+
+def test_each_sink_gets_its_severities_and_every_alert_is_delivered_or_dead_lettered(router, tmp_path):
+    ok, flaky, hung = Receiver("ok"), Receiver("flaky", fail_first=1), Receiver("hang")
+    sinks = (webhook_toml("critical-only", ok.url, severities=["critical"])
+             + webhook_toml("everything", flaky.url, severities=["info", "warning", "critical"],
+                            events=["new", "update", "lost"], backoff_initial_s=0.05, backoff_max_s=0.1)
+             + webhook_toml("dead-end", hung.url, severities=["info", "warning", "critical"], timeout_s=0.3,
+                            max_attempts=2, backoff_initial_s=0.05, queue_capacity=5))
+    site = write_site(tmp_path, sinks)
+    metrics_port = free_port()
+    proc = start_notify(site, router, "--metrics-port", str(metrics_port))
+    try:
+        src = run_source(router, COUNT, 100.0)
+        assert src.returncode == 0, src.stdout + src.stderr
+        want = {
+            "critical-only": expected_ids(COUNT, lambda ev, sev: sev == "critical" and ev != "update"),
+            "everything": set(range(COUNT)),
+            "dead-end": expected_ids(COUNT, lambda ev, sev: ev != "update"),
+        }
+        assert _wait(lambda: set(ok.delivered_ids()) == want["critical-only"]
+                     and set(flaky.delivered_ids()) == want["everything"], 20), \
+            (sorted(ok.delivered_ids()), len(flaky.delivered_ids()))
+        with Bus(BusSettings(connect=[router])) as bus:
+            assert bus.alive(keys.notify("demo", "service"))
+
+            def status_now() -> dict:
+                return json.loads(bus.query(keys.notify("demo", "status"), timeout_s=5)[0].payload)
+
+            assert _wait(lambda: status_now()["delivered"]["everything"] == COUNT, 5)  # refreshed every 0.5 s
+            status = status_now()
+        metrics = urllib.request.urlopen(f"http://127.0.0.1:{metrics_port}/metrics", timeout=5).read().decode()
+        rc, took, out = sigterm(proc)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        for r in (ok, flaky, hung):
+            r.close()
+    assert rc == 0 and took < 2.0, out
+    assert status["counters"]["received"] == COUNT and status["rejected_total"] == 0 and status["dropped"] == 0
+    assert status["delivered"]["everything"] == COUNT and status["retried"]["everything"] == COUNT
+    assert 'uavfuse_delivered_total{key="everything",service="notify"} 60.0' in metrics
+    assert "uavfuse_dead_lettered_total" in metrics and "uavfuse_retried_total" in metrics
+    assert ok.bad_signatures == flaky.bad_signatures == 0
+    assert len(ok.delivered_ids()) == len(set(ok.delivered_ids()))  # no duplicates once delivered
+    dead = read_dead_letter(tmp_path)
+    for name, rx in (("critical-only", ok), ("everything", flaky), ("dead-end", hung)):
+        dl_ids = {d["alert"]["alert_id"] for d in dead if d["sink"] == name}
+        assert set(rx.delivered_ids()) | dl_ids == want[name], name  # nothing lost ...
+        assert not set(rx.delivered_ids()) & dl_ids, name             # ... and nothing booked twice
+    hung_reasons = {d["reason"] for d in dead if d["sink"] == "dead-end"}
+    assert hung_reasons <= {"failed", "overflow", "shutdown"} and "overflow" in hung_reasons
+
+
+def test_exit_codes_say_what_is_wrong(router, tmp_path):
+    def run(site, endpoint, env_extra=None):
+        return subprocess.run(uavfuse_cmd("notify", "--site", str(site), "--connect", endpoint), cwd=ROOT,
+                              env={**ENV, **(env_extra or {})}, capture_output=True, text=True, timeout=60)
+
+    res = run(SITES / "demo.toml", router)
+    assert res.returncode == 2 and "nothing to notify" in res.stderr
+    site = write_site(tmp_path, webhook_toml("a", "http://127.0.0.1:9/x"))
+    res = run(site, router)  # UAVFUSE_TEST_SECRET not set
+    assert res.returncode == 2 and "UAVFUSE_TEST_SECRET" in res.stderr
+    res = run(site, f"tcp/127.0.0.1:{free_port()}", {"UAVFUSE_TEST_SECRET": "x"})
+    assert res.returncode == 3, res.stderr
+
+
+def test_bad_alerts_are_counted_and_logged_once_per_interval(router, tmp_path):
+    rx = Receiver("ok")
+    site = write_site(tmp_path, webhook_toml("a", rx.url, severities=["info", "warning", "critical"]))
+    proc = start_notify(site, router)
+    try:
+        code = ("import sys,time; from common.bus import Bus; from common.config import BusSettings; "
+                "from common import keys\nwith Bus(BusSettings(connect=[sys.argv[1]])) as b:\n"
+                "  while not b.alive(keys.notify('demo','service'), 0.5): pass\n  time.sleep(0.3)\n"
+                "  [b.put(keys.fusion('demo','alerts'), b'not msgpack', fanout=True) for _ in range(200)]\n"
+                "  time.sleep(0.3)")
+        subprocess.run([sys.executable, "-c", code, router], cwd=ROOT, env=ENV, check=True, timeout=60)
+        with Bus(BusSettings(connect=[router])) as bus:
+            assert _wait(lambda: json.loads(bus.query(keys.notify("demo", "status"), 5)[0].payload)
+                         ["rejected"].get("malformed") == 200, 10)
+        rc, _took, out = sigterm(proc)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        rx.close()
+    assert rc == 0
+    assert sum("rejected" in line and "reason=malformed" in line for line in out.splitlines()) == 1, out
+    assert rx.delivered == []
