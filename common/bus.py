@@ -244,7 +244,8 @@ class Bus:
         except zenoh.ZError as err:
             from common.bus_errors import explain
 
-            raise BusUnavailable(explain(err, self._mode, list(self.settings.connect), self._listen)) from None
+            raise BusUnavailable(explain(err, self._mode, list(self.settings.connect), self._listen,
+                                         tls=self.settings.tls, probe=True)) from None
         return self
 
     def close(self) -> None:

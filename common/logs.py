@@ -75,9 +75,10 @@ def setup_logging(level: str = "info") -> None:
 class RejectCounter:
     """Counts rejected inputs by reason; logs one line per reason per ``interval_s``."""
 
-    def __init__(self, logger: logging.Logger, interval_s: float = 5.0):
+    def __init__(self, logger: logging.Logger, interval_s: float = 5.0, message: str = "rejected"):
         self.log = logger
         self.interval_s = interval_s
+        self.message = message
         self.counts: Counter[str] = Counter()
         self._last_logged: dict[str, float] = {}
         self._since_log: Counter[str] = Counter()
@@ -93,7 +94,7 @@ class RejectCounter:
                 return
             n = self._since_log.pop(reason)
             self._last_logged[reason] = now
-        self.log.warning("rejected %s", kv(reason=reason, count=n, total=self.counts[reason], source=source,
+        self.log.warning("%s %s", self.message, kv(reason=reason, count=n, total=self.counts[reason], source=source,
                                             detail=detail[:200]))
 
     @property

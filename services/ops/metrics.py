@@ -28,7 +28,8 @@ COUNTER_FIELDS = frozenset({
     "offered", "delivered", "retried", "dead_lettered", "dead_letter_reasons", "overflow", "alert_id_gaps",  # notify
     "counters", "rejected", "rejected_total", "rejects", "late", "over_rate", "over_rate_total", "seq_gaps",
     "duplicates", "engine_rejected", "inbox_dropped", "dropped", "dwells", "published", "detections",
-    "fused_messages",
+    "fused_messages", "tls_refused", "acl_denied", "acl_withheld",
+    "zenoh_warnings",
 })
 
 

@@ -4,6 +4,11 @@ On a secure site (``bus.secure = true``) the router refuses to start (exit 2) wi
 access control (``--acl``, from ``uavfuse deploy acl``) or with a plain ``tcp/`` listener:
 either would let any client that reaches the port in, silently. ``--insecure`` starts it
 anyway, with one warning line per such problem (a lab, never production).
+
+Refused TLS handshakes and ACL denials are counted from Zenoh's own log
+(:mod:`services.ops.router_log`): one warning per reason per 5 s, a ``status`` line when the
+counts moved (at most every ``STATUS_EVERY_S``), and ``--metrics-port`` (Prometheus
+``uavfuse_tls_refused_total{key=reason}``, ``uavfuse_acl_denied_total{key=cn:action}``).
 """
 
 from __future__ import annotations
@@ -13,12 +18,14 @@ import logging
 import os
 
 from common import exitcodes
-from common.bus import BusUnavailable, run_router, stop_event_on_signals
+from common.bus import Bus, BusUnavailable, stop_event_on_signals
 from common.config import BusSettings, ConfigError, load_site
 from common.logs import kv, setup_logging
 from common.sd_notify import Notifier
+from services.ops.router_log import RouterLogWatch, capture_router_log
 
 log = logging.getLogger("uavfuse.router")
+STATUS_EVERY_S = 30.0  # a status line at most this often, and only when a count moved
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -29,6 +36,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--insecure", action="store_true",
                    help="on a secure site, start even without --acl or with plain tcp/ listeners (logged loudly)")
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+    p.add_argument("--no-count-denials", action="store_true",
+                   help="do not count ACL denials (saves ~25 us of router CPU per message: Zenoh logs every ACL "
+                        "check at trace level, the only place a denial shows); refused TLS handshakes are still counted")
+    p.add_argument("--metrics-port", type=int, default=None, metavar="PORT",
+                   help="serve refused handshakes and ACL denials as Prometheus metrics on PORT (off by default)")
 
 
 def secure_site_problems(listen: list[str], acl: dict | None) -> list[str]:
@@ -75,12 +87,33 @@ def run(args: argparse.Namespace) -> int:
     stop = stop_event_on_signals()
     if settings.tls is None:
         log.warning("router running OPEN (no TLS, no access control): loopback/demo use only")
+    watch = RouterLogWatch()
+    capture_router_log(watch, acl=acl is not None and not args.no_count_denials)
     try:
-        run_router(settings, listen, stop, access_control=acl,
-                   on_ready=lambda zid: (log.info("router up %s", kv(zid=zid, listen=",".join(listen))),
-                                         Notifier().ready(f"router up listen={','.join(listen)}")))
+        serve_router(settings, listen, stop, acl, watch, args.metrics_port)
     except BusUnavailable as err:
         log.error("cannot start router %s", kv(error=err))
         return exitcodes.BUS_UNAVAILABLE
     log.info("router stopped")
     return exitcodes.OK
+
+
+def serve_router(settings: BusSettings, listen: list[str], stop, acl: dict | None, watch: RouterLogWatch,
+                 metrics_port: int | None) -> None:
+    """Run the router session until ``stop``; status lines and metrics from ``watch``."""
+    import time
+
+    with Bus(settings, mode="router", listen=listen, access_control=acl).open() as bus:
+        log.info("router up %s", kv(zid=bus.zid(), listen=",".join(listen), acl="on" if acl else "off"))
+        Notifier().ready(f"router up listen={','.join(listen)}")
+        if metrics_port:
+            from services.ops.metrics import start_metrics_endpoint
+
+            start_metrics_endpoint(metrics_port, "router", watch.status)
+        shown, last = watch.status(), time.monotonic()
+        while not stop.wait(0.5):
+            now = time.monotonic()
+            if now - last >= STATUS_EVERY_S and watch.status() != shown:
+                shown, last = watch.status(), now
+                log.info("status %s", kv(tls_refused=shown["tls_refused_total"], acl_denied=shown["acl_denied_total"],
+                                         tls_reasons=shown["tls_refused"], denials=shown["acl_denied"]))
