@@ -91,11 +91,13 @@ class Receiver:
         self.server.server_close()
 
 
-def start_mosquitto(tmp: Path, port: int | None = None) -> tuple[subprocess.Popen, int]:
-    """A real mosquitto broker on loopback (anonymous, no persistence); (process, port)."""
+def start_mosquitto(tmp: Path, port: int | None = None, persist: bool = False) -> tuple[subprocess.Popen, int]:
+    """A real mosquitto broker on loopback (anonymous; ``persist``: sessions kept in ``tmp`` across
+    a restart, else none); (process, port)."""
     port = port or free_port()
     conf = tmp / f"mosquitto-{port}.conf"
-    conf.write_text(f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n")
+    keep = f"persistence true\npersistence_location {tmp}/\n" if persist else "persistence false\n"
+    conf.write_text(f"listener {port} 127.0.0.1\nallow_anonymous true\n{keep}")
     proc = subprocess.Popen([MOSQUITTO, "-c", str(conf)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     wait_port(port)
     return proc, port
