@@ -252,20 +252,58 @@ def _run_agent(args: argparse.Namespace) -> int:
     return exitcodes.OK
 
 
+DEFAULT_BEAMWIDTHS_DEG = (60.0, 40.0)  # radar analyze without --site (az, el)
+
+
+def _analysis_settings(args: argparse.Namespace):
+    """``radar analyze``'s settings per radar id: the site's, or (no --site) the defaults, said loudly.
+
+    Returns ``(settings_for, code)``: ``settings_for(radar_id)`` gives ``(settings, bw_az_rad,
+    bw_el_rad, source)`` or raises KeyError for a radar not in the site; ``code`` is not OK
+    when the command line or the site file is bad (the error already logged).
+    """
+    site_path, radar_id = args.a_site or args.site, args.a_radar or args.radar
+    if not site_path:
+        if radar_id:
+            log.error("--radar needs --site %s", kv(radar=radar_id, fix="--site SITE.toml --radar ID"))
+            return None, exitcodes.BAD_CONFIG
+        d = RadarDetectionSettings()
+        log.warning("no --site: default detection settings %s", kv(
+            min_snr_db=d.min_snr_db, microdoppler_min_snr_db=d.microdoppler_min_snr_db, cfar_pfa=d.cfar_pfa,
+            beamwidth_az_deg=DEFAULT_BEAMWIDTHS_DEG[0], beamwidth_el_deg=DEFAULT_BEAMWIDTHS_DEG[1],
+            fix="--site SITE.toml for the site's (radar from each dwell, or --radar ID)"))
+        bw = np.radians(DEFAULT_BEAMWIDTHS_DEG)
+        return (lambda _rid: (d, bw[0], bw[1], "defaults")), exitcodes.OK
+    from common.config import ConfigError, load_site
+
+    try:
+        site = load_site(site_path)
+        if radar_id:
+            site.radar(radar_id)
+    except (ConfigError, KeyError) as err:
+        log.error("bad config %s", kv(error=str(err).replace("\n", " |")))
+        return None, exitcodes.BAD_CONFIG
+
+    def settings_for(dwell_radar_id: str):
+        r = site.radar(radar_id or dwell_radar_id)
+        return r.detection, np.radians(r.link.beamwidth_az_deg), np.radians(r.link.beamwidth_el_deg), "site"
+
+    return settings_for, exitcodes.OK
+
+
 def _run_analyze(args: argparse.Namespace) -> int:
     setup_logging(args.log_level)
-    settings = RadarDetectionSettings()
-    bw_az, bw_el = np.radians(60.0), np.radians(40.0)
-    site_path, radar_id = args.a_site or args.site, args.a_radar or args.radar
-    if site_path and radar_id:
-        from common.config import ConfigError, load_site
+    if args.plot:
+        from services.radar.plot import PlotPathError, check_plot_path
 
         try:
-            r = load_site(site_path).radar(radar_id)
-        except (ConfigError, KeyError) as err:
-            log.error("bad config %s", kv(error=str(err).replace("\n", " |")))
+            check_plot_path(args.plot)
+        except PlotPathError as err:
+            log.error("bad --plot %s", kv(error=err))
             return exitcodes.BAD_CONFIG
-        settings, bw_az, bw_el = r.detection, np.radians(r.link.beamwidth_az_deg), np.radians(r.link.beamwidth_el_deg)
+    settings_for, code = _analysis_settings(args)
+    if settings_for is None:
+        return code
     files = _dwell_files(args.files)
     if not files:
         log.error("no dwell files %s", kv(paths=" ".join(args.files)))
@@ -274,12 +312,18 @@ def _run_analyze(args: argparse.Namespace) -> int:
         classifier = _load_classifier(args.a_model or args.model)
     except ModelMissing as err:
         return _model_missing(err)
-    code, res, cmap = exitcodes.OK, None, None
+    res, cmap = None, None
     for f in files:
         try:
             dwell = check_dwell(load_dwell(f))
+            settings, bw_az, bw_el, source = settings_for(dwell.radar_id)
         except (DwellFileError, DwellError) as err:
             log.error("cannot use dwell %s", kv(file=f, reason=err.reason, detail=str(err)))
+            code = exitcodes.INPUT_UNAVAILABLE
+            continue
+        except KeyError:
+            log.error("cannot use dwell %s", kv(file=f, reason="unknown_radar", detail=f"radar {dwell.radar_id} "
+                                                "is not in the site file (give --radar ID to use another's settings)"))
             code = exitcodes.INPUT_UNAVAILABLE
             continue
         res = process_dwell(dwell, settings, classifier, bw_az, bw_el, clutter_map=cmap)
@@ -288,7 +332,7 @@ def _run_analyze(args: argparse.Namespace) -> int:
         if args.json:
             print(json.dumps({"file": str(f), "radar_id": dwell.radar_id, "seq": int(dwell.seq),
                               "stamp_ns": int(dwell.stamp_ns), "processing_ms": round(res.timings_ms["total"], 2),
-                              "targets": rows}), flush=True)
+                              "settings": source, "targets": rows}), flush=True)
             continue
         print(f"{f}: {len(rows)} target(s), {res.timings_ms['total']:.1f} ms")
         for i, r in enumerate(rows):
@@ -299,7 +343,13 @@ def _run_analyze(args: argparse.Namespace) -> int:
     if args.plot and res is not None:
         from services.radar.plot import render_analysis
 
-        render_analysis(res, args.plot)
+        import cv2
+
+        try:
+            render_analysis(res, args.plot)
+        except (OSError, cv2.error) as err:
+            log.error("cannot write plot %s", kv(path=args.plot, error=err))
+            return exitcodes.FAILURE
     return code
 
 

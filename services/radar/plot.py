@@ -1,15 +1,39 @@
-"""``radar analyze --plot``: range profile, Gabor spectrogram and cepstrum drawn with OpenCV."""
+"""``radar analyze --plot``: range profile, Gabor spectrogram and cepstrum drawn with OpenCV.
+
+Every target the chain reported is drawn (at most ``detection.max_targets``, 8 by default).
+:func:`check_plot_path` refuses, before any dwell is processed, a path OpenCV could not
+write: a folder that does not exist, or a name that is not ``.png``/``.jpg``/``.jpeg``.
+"""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import cv2
 import numpy as np
 
 from services.radar.chain import ChainResult
 
-__all__ = ["render_analysis"]
+__all__ = ["PLOT_SUFFIXES", "PlotPathError", "check_plot_path", "render_analysis"]
 
 W, H = 900, 260
+PLOT_SUFFIXES = (".png", ".jpg", ".jpeg")
+
+
+class PlotPathError(ValueError):
+    """A ``--plot`` path that cannot be written: its folder is missing or its suffix is not an image's."""
+
+
+def check_plot_path(path: str | Path) -> Path:
+    """``path`` if a plot can be written there, else :class:`PlotPathError` saying why."""
+    p = Path(path)
+    if p.suffix.lower() not in PLOT_SUFFIXES:
+        raise PlotPathError(f"--plot {p}: the name must end in {', '.join(PLOT_SUFFIXES)} "
+                            f"(got {p.suffix or 'no suffix'!r})")
+    folder = p.parent if str(p.parent) else Path(".")
+    if not folder.is_dir():
+        raise PlotPathError(f"--plot {p}: folder {folder} does not exist (create it first)")
+    return p
 
 
 def _line_plot(y: np.ndarray, x: np.ndarray, title: str, xlabel: str, marks=()) -> np.ndarray:
@@ -57,7 +81,7 @@ def render_analysis(result: ChainResult, path: str) -> None:
     panels = [_line_plot(10 * np.log10(np.maximum(result.profile, 1e-30)), result.range_axis_m,
                          "range profile (clutter suppressed, integrated), dB", "range, m",
                          [t.detection.range_m for t in result.targets])]
-    for i, t in enumerate(result.targets[:3]):
+    for i, t in enumerate(result.targets):
         s = t.spectrogram
         panels.append(_spectrogram(s.power, s.f_hz, s.t_s, f"target {i}: Gabor spectrogram at "
                                    f"{t.detection.range_m:.1f} m ({t.label})"))

@@ -74,3 +74,47 @@ def test_analyze_takes_many_files_and_folders_and_prints_one_json_line_per_dwell
     (tmp_path / "run" / "d1.npz").write_bytes(b"not a dwell")
     assert main(["radar", "analyze", str(tmp_path / "run"), "--json"]) == 4
     assert [json.loads(x)["seq"] for x in capsys.readouterr().out.splitlines()] == [0, 2]
+
+
+def test_analyze_refuses_a_plot_path_it_cannot_write_before_processing(tmp_path, capsys):
+    _, _, msg = _dwell()
+    save_dwell(tmp_path / "d.npz", msg)
+    for bad, words in [(tmp_path / "missing" / "p.png", "does not exist"), (tmp_path / "p.jpgg", "must end in")]:
+        assert main(["radar", "analyze", str(tmp_path / "d.npz"), "--json", "--plot", str(bad)]) == 2
+        out = capsys.readouterr()
+        assert words in out.err and not out.out, out  # refused before any dwell ran
+        assert not bad.exists()
+
+
+def test_analyze_plots_every_target_not_only_three(tmp_path, capsys):
+    site = load_site(SITES / "demo.toml")
+    r = site.radar("west-radar")
+    g = build_radar_geometry(site, r)
+    rng = np.random.default_rng(7)
+    states = [TargetState(i, draw_params("quadrotor", rng), 0.0,
+                          g.rae_to_enu(rng_m, r.yaw_rad + 0.05 * i, r.pitch_rad), np.array([4.0 + i, 0.0, 0.0]))
+              for i, rng_m in enumerate((80.0, 130.0, 180.0, 230.0))]
+    msg = dwell_message(r, g, synthesize_dwell(r, g, states, 0.0, rng), 2_000_000_000, 3)
+    save_dwell(tmp_path / "d.npz", msg)
+    assert main(["radar", "analyze", str(tmp_path / "d.npz"), "--json", "--plot", str(tmp_path / "p.png"),
+                 "--site", str(SITES / "demo.toml")]) == 0
+    n = len(json.loads(capsys.readouterr().out)["targets"])
+    assert n >= 4, n
+    import cv2
+
+    h = cv2.imread(str(tmp_path / "p.png")).shape[0]
+    assert h == 260 + n * (520 + 260), (h, n)  # the range profile, then spectrogram + cepstrum per target
+
+
+def test_analyze_without_site_says_it_uses_the_default_gates_and_site_alone_takes_the_dwells_radar(
+        tmp_path, capsys):
+    _, _, msg = _dwell()
+    save_dwell(tmp_path / "d.npz", msg)
+    assert main(["radar", "analyze", str(tmp_path / "d.npz"), "--json"]) == 0
+    out = capsys.readouterr()
+    assert json.loads(out.out)["settings"] == "defaults"
+    assert "no --site: default detection settings" in out.err and "min_snr_db=10" in out.err, out.err
+    assert main(["radar", "analyze", str(tmp_path / "d.npz"), "--json", "--site", str(SITES / "demo.toml")]) == 0
+    out = capsys.readouterr()
+    assert json.loads(out.out)["settings"] == "site" and "default detection settings" not in out.err
+    assert main(["radar", "analyze", str(tmp_path / "d.npz"), "--radar", "west-radar"]) == 2  # --radar needs --site
