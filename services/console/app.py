@@ -18,6 +18,7 @@ import ipaddress
 import logging
 import secrets
 import time
+import urllib.parse
 from pathlib import Path
 
 from starlette.applications import Starlette
@@ -124,8 +125,11 @@ def build_app(*, gate: Gate, state, hub, bridge, plan: dict, acker=None) -> Star
         if gate.throttle.blocked(addr):
             gate.denied.reject("login_throttled", "too many failed logins", addr)
             return PlainTextResponse("too many failed logins; wait a minute", 429)
-        form = await request.form()
-        user, password = str(form.get("user", ""))[:64], str(form.get("password", ""))[:256]
+        body = await request.body()
+        if len(body) > 4096:
+            return PlainTextResponse("login form too large", 413)
+        form = urllib.parse.parse_qs(body.decode("utf-8", "replace"), max_num_fields=8)  # urlencoded, no multipart
+        user, password = form.get("user", [""])[0][:64], form.get("password", [""])[0][:256]
         acct = gate.accounts.get(user)
         ok = await asyncio.to_thread(verify_password, password, acct.password_hash if acct else None)
         if not ok:

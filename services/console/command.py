@@ -18,6 +18,7 @@ import ipaddress
 import json
 import logging
 import os
+import signal
 import socket
 import time
 
@@ -109,8 +110,25 @@ def run(args: argparse.Namespace) -> int:
         sock.close()
 
 
+def _server_class():
+    import uvicorn
+
+    class _Server(uvicorn.Server):
+        """uvicorn's server, except that a SIGTERM/SIGINT stop exits 0 like every uavfuse service
+        (uvicorn re-raises the signal after its graceful shutdown)."""
+
+        def handle_exit(self, sig, frame) -> None:
+            if self.should_exit and sig == signal.SIGINT:
+                self.force_exit = True
+            self.should_exit = True
+
+    return _Server
+
+
 def _serve(args, site, bus, sock, accounts, loopback: bool, sessions) -> int:
     import uvicorn
+
+    _Server = _server_class()
 
     from services.console.ack import make_acker
     from services.console.app import Gate, build_app
@@ -144,8 +162,8 @@ def _serve(args, site, bus, sock, accounts, loopback: bool, sessions) -> int:
         start_metrics_endpoint(args.metrics_port, "console", status)
     config = uvicorn.Config(app, log_level="warning", access_log=False, timeout_graceful_shutdown=1,
                             ssl_certfile=args.https_cert, ssl_keyfile=args.https_key, ws_ping_interval=10,
-                            ws_ping_timeout=10, lifespan="on")
-    server = uvicorn.Server(config)
+                            ws_ping_timeout=10, lifespan="on", server_header=False)
+    server = _Server(config)
     scheme = "https" if tls else "http"
     h, p = sock.getsockname()[:2]
     url = f"{scheme}://{'localhost' if loopback else h}:{p}/"
