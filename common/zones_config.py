@@ -24,11 +24,13 @@ import datetime as dt
 from typing import Annotated, Literal
 from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
+import numpy as np
 from pydantic import Field, field_validator, model_validator
 
 from common.config_checks import StrictBase
 
-__all__ = ["AllowEntry", "DAYS", "Schedule", "ZoneConfig", "ZoneRule", "zone_reference_problems"]
+__all__ = ["AllowEntry", "DAYS", "Schedule", "ZoneConfig", "ZoneRule", "inside_polygon", "prism_enu",
+           "zone_reference_problems"]
 
 DAYS = ("mon", "tue", "wed", "thu", "fri", "sat", "sun")
 Ident = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,32}$")]
@@ -222,3 +224,34 @@ def zone_reference_problems(data: dict) -> list[tuple[str, str]]:
                 why = f"names unknown zone {zn!r} (zones: {', '.join(seen) or 'none'})"
                 out.append((f"allow.{i}.zones.{j}", why))
     return out
+
+
+def prism_enu(zone: ZoneConfig, origin) -> tuple[np.ndarray, float, float]:
+    """A zone in the site frame: (polygon (K, 2) ENU east/north metres, floor z m, ceiling z m).
+
+    ``origin`` is the site's :class:`common.config.Wgs84` origin; WGS84 vertices go through
+    pymap3d (at the origin's height); heights above ``ground`` are shifted by the ground's
+    ellipsoid height less the origin's.
+    """
+    if zone.polygon_enu_m is not None:
+        poly = np.asarray(zone.polygon_enu_m, float)
+    else:
+        from common.geodesy import geodetic2enu
+
+        ll = np.asarray(zone.polygon_wgs84_deg, float)
+        poly = geodetic2enu(ll[:, 0], ll[:, 1], origin.alt_m, origin.lat_deg, origin.lon_deg, origin.alt_m)[:, :2]
+    base = 0.0
+    if zone.heights_above == "ground":
+        base = (origin.alt_m if zone.ground_alt_m is None else zone.ground_alt_m) - origin.alt_m
+    return poly, base + zone.floor_m, base + zone.ceiling_m
+
+
+def inside_polygon(poly_m: np.ndarray, xy_m: np.ndarray) -> np.ndarray:
+    """Even-odd point-in-polygon: ``xy_m`` (N, 2) against ``poly_m`` (K, 2), same frame -> (N,) bool."""
+    xy = np.asarray(xy_m, float).reshape(-1, 2)
+    a, b = np.asarray(poly_m, float), np.roll(np.asarray(poly_m, float), -1, axis=0)
+    px, py = xy[:, None, 0], xy[:, None, 1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x_cross = a[:, 0] + (py - a[:, 1]) * (b[:, 0] - a[:, 0]) / (b[:, 1] - a[:, 1])
+    crosses = ((a[:, 1] > py) != (b[:, 1] > py)) & (px < x_cross)
+    return (crosses.sum(-1) % 2) == 1

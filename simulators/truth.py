@@ -24,8 +24,10 @@ Truth file (JSON lines, one object per sensor tick, written by :class:`TruthWrit
                   "range_m": r | null, "az_rad": a | null, "el_rad": e | null}]}   # radar ticks
 
 The first line is a header ``{"header": true, "scenario": ..., "site": ..., "t0_ns": ...,
-"duration_s": ..., "seed": ..., "sensors": {id: kind}, "targets": {id: {params}}}``.
-Agents never read this file; evaluation does.
+"duration_s": ..., "seed": ..., "sensors": {id: kind}, "targets": {id: {params}},
+"zone_visits": [{"target_id", "cls", "zone", "enter_s", "exit_s"}]}``: when each target's true
+position is inside each of the site's ``[[zones]]`` (:func:`zone_visits`; ``exit_s`` null if
+it is still inside at the end). Agents never read this file; evaluation does.
 """
 
 from __future__ import annotations
@@ -47,6 +49,7 @@ __all__ = [
     "read_truth",
     "sensor_schedule",
     "truth_record",
+    "zone_visits",
 ]
 
 
@@ -117,6 +120,41 @@ class FovModel:
         return out
 
 
+def zone_visits(scenario, step_s: float = 0.02) -> list[dict]:
+    """When each target is truly inside each zone of the scenario's site, sampled every ``step_s``.
+
+    Returns visits ``{"target_id", "cls", "zone", "enter_s", "exit_s"}`` (scenario seconds;
+    ``exit_s`` None when still inside at the end, or when the target leaves the scenario inside).
+    """
+    from common.zones_config import inside_polygon, prism_enu
+
+    site = scenario.site
+    prisms = [(z.name, *prism_enu(z, site.site.origin)) for z in site.zones]
+    out: list[dict] = []
+    if not prisms:
+        return out
+    inside_now: dict[tuple[int, str], dict] = {}
+    for t_s in np.arange(0.0, scenario.duration_s, step_s):
+        states = scenario.states_at(float(t_s))
+        present = {s.target_id for s in states}
+        for key in [k for k in inside_now if k[0] not in present]:
+            inside_now.pop(key)  # left the scenario inside: no exit time
+        if not states:
+            continue
+        p = np.array([s.p_enu_m for s in states], float)
+        for name, poly, floor_z, ceil_z in prisms:
+            ins = inside_polygon(poly, p[:, :2]) & (p[:, 2] >= floor_z) & (p[:, 2] <= ceil_z)
+            for s, flag in zip(states, ins):
+                key = (s.target_id, name)
+                if flag and key not in inside_now:
+                    inside_now[key] = v = {"target_id": int(s.target_id), "cls": s.cls, "zone": name,
+                                           "enter_s": round(float(t_s), 3), "exit_s": None}
+                    out.append(v)
+                elif not flag and key in inside_now:
+                    inside_now.pop(key)["exit_s"] = round(float(t_s), 3)
+    return out
+
+
 def _floats(a) -> list[float]:
     return [round(float(x), 6) for x in np.asarray(a).ravel()]
 
@@ -163,7 +201,8 @@ class TruthWriter:
                                                      "rate_hz": round(r.rate_hz, 3)} for r in p.rotors],
                                          "wing_span_m": round(p.wing_span_m, 4),
                                          "flap_rate_hz": round(p.flap_rate_hz, 3)}
-                              for tid, p in scenario.target_params.items()}}
+                              for tid, p in scenario.target_params.items()},
+                  "zone_visits": zone_visits(scenario)}
         self._write(header)
 
     def _write(self, obj: dict) -> None:

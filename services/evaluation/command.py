@@ -44,7 +44,7 @@ def check_fused(score: dict, minimum: float = 0.90) -> tuple[bool, str]:
     if not singles:
         singles = [v["recognition_accuracy"] for v in score["sensors_from_alerts"].values()]
     best = max(singles) if singles else 0.0
-    ok = fused is not None and fused >= best - 1e-9 and fused >= minimum
+    ok = fused is not None and fused >= best - 1e-9 and fused >= minimum - 1e-9  # a mean of 0.9s is 0.8999...
     return ok, f"fused {fused} vs best single sensor {best:.3f} (need >= it and >= {minimum})"
 
 

@@ -19,7 +19,8 @@
   class, airplanes by default, count only when track lists were recorded), GOSPA (c = 10 m, p = 2; from track lists
   when recorded, else from the newest alert per track in each 1 s bin), latency (capture
   -> alert: ``published_ns - stamp_ns``, and recorder arrival when known; ``new`` and
-  ``update`` alerts only, a ``lost`` alert is raised by silence).
+  ``update`` alerts only, a ``lost`` alert is raised by silence). Zone, ``ack`` and
+  ``escalate`` alerts (schema version 3) are scored by :mod:`services.evaluation.zones_eval`.
 """
 
 from __future__ import annotations
@@ -170,7 +171,7 @@ def score_run(truth_records: list[dict], alert_records: list[dict], camera_recor
     fused_by_target: dict[int, list[float]] = defaultdict(list)
     per_bin_alerts: dict[int, dict[int, dict]] = defaultdict(dict)
     for a in sorted(alert_records, key=lambda x: (x["stamp_ns"], x["alert_id"])):
-        if a["event"] == "lost":  # raised by silence, lose_after_s after the last capture
+        if a["event"] not in ("new", "update"):  # lost: raised by silence; zone, ack, escalate: scored apart
             continue
         lat_ms.append((a["published_ns"] - a["stamp_ns"]) / 1e6)
         if arrival_ns and a["alert_id"] in arrival_ns:

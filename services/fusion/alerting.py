@@ -19,8 +19,14 @@ bearing-only track, velocity, label, belief confidence, the class belief over ti
 scores, the rule, the contributing sensor ids, the radar->image pairs (paper Table 1) and
 ``degraded``: sensors that should have seen the object but are offline (or stale: token up,
 nothing sent; the engine passes both). A track in the
-track list carries its label, its belief and the window's fused scores likewise. Pure;
-the caller supplies the ids and the clock.
+track list carries its label, its belief and the window's fused scores likewise.
+
+Version 3: every alert also says where (:class:`services.fusion.alert_where.AlertWhere`:
+WGS84 and range/bearing from a reference point), the zones the track is in and a severity
+(track alerts: the highest of the zone rules the track satisfies, ``info`` if none); zone
+events (:mod:`services.fusion.zone_events`), ``escalate`` (an unacknowledged critical alert
+re-notified) and ``ack`` alerts are built here too. Pure; the caller supplies the ids and
+the clock.
 """
 
 from __future__ import annotations
@@ -30,7 +36,8 @@ import math
 import numpy as np
 
 from common.config import FusionSettings
-from common.messages import CLASSES, Alert, FusedTrack
+from common.messages import CLASSES, Alert, AlertAck, FusedTrack
+from services.fusion.alert_where import AlertWhere
 from services.fusion.data_association import image_pairs
 from services.fusion.observations import SensorSuite
 from services.fusion.sensor_bank import SensorBank
@@ -78,7 +85,7 @@ def fused_track(tr: Track, rule: str, window_ns: int) -> FusedTrack:
     return FusedTrack(track_id=tr.track_id, stamp_ns=max(tr.stamp_ns, 0), label=tr.belief.label,
                       class_scores=scores_dict(tr.belief.last_fused), rule=rule,
                       sensors=_recent_sensors(tr, window_ns), state=tr.state,
-                      belief=_belief(tr), **_geometry(tr))
+                      belief=_belief(tr), zones=list(tr.zones), **_geometry(tr))
 
 
 class AlertPolicy:
@@ -92,8 +99,10 @@ class AlertPolicy:
     first_alert_id : the next alert id (the service passes one past the history's newest).
     """
 
-    def __init__(self, site_name: str, settings: FusionSettings, suite: SensorSuite, first_alert_id: int = 1):
+    def __init__(self, site_name: str, settings: FusionSettings, suite: SensorSuite, first_alert_id: int = 1,
+                 where: AlertWhere | None = None):
         self.site_name = site_name
+        self.where = where
         self.settings = settings
         self.suite = suite
         self.bank = SensorBank(suite)
@@ -122,8 +131,13 @@ class AlertPolicy:
         pairs = image_pairs(*tr.last_pair_obs, self.bank)
         return {c: [*_vec(uv), *_vec(up)] for c, (uv, up, _) in pairs.items() if np.all(np.isfinite(up))}
 
-    def _alert(self, tr: Track, event: str, offline: set[str], now_ns: int) -> Alert:
+    def _alert(self, tr: Track, event: str, offline: set[str], now_ns: int, **extra) -> Alert:
         fused = tr.belief.last_fused
+        geo = _geometry(tr)
+        if self.where is not None:
+            zone = extra.get("zone") or (tr.zones[0] if tr.zones else None)
+            geo.update(self.where.fields(geo.get("p_enu_m"), zone))
+        extra.setdefault("severity", tr.zone_severity)
         msg = Alert(
             site=self.site_name, alert_id=self.next_alert_id, track_id=tr.track_id, event=event,
             stamp_ns=max(tr.newest_measurement_ns, 0), published_ns=max(int(now_ns), 0), label=tr.belief.label,
@@ -131,11 +145,11 @@ class AlertPolicy:
             sensor_scores={s: scores_dict(v) for s, v in tr.sensor_scores.items()}, rule=self.settings.rule,
             sensors=_recent_sensors(tr, self.window_ns), degraded=self.degraded(tr, offline),
             belief=_belief(tr),
-            image_pairs=self._image_pairs(tr),
-            **_geometry(tr))
+            image_pairs=self._image_pairs(tr), zones=list(tr.zones), **geo, **extra)
         self.next_alert_id += 1
-        tr.last_alert_ns = tr.newest_measurement_ns
-        tr.last_alert_label = tr.belief.label
+        if event in ("new", "update"):
+            tr.last_alert_ns = tr.newest_measurement_ns
+            tr.last_alert_label = tr.belief.label
         return msg
 
     def on_window(self, tracks: list[Track], updated_ids: set[int], offline: set[str], now_ns: int) -> list[Alert]:
@@ -163,3 +177,31 @@ class AlertPolicy:
     def on_removed(self, removed: list[Track], offline: set[str], now_ns: int) -> list[Alert]:
         """``lost`` alerts for dropped or merged tracks that had been announced."""
         return [self._alert(tr, "lost", offline, now_ns) for tr in removed if tr.alerted]
+
+    # -- version 3: zone events, escalation, acknowledgement -----------------------------
+    def zone_alerts(self, events, offline: set[str], now_ns: int, on_critical=None) -> list[Alert]:
+        """Alerts for :class:`services.fusion.zone_events.ZoneEvent` s; ``on_critical(alert_id, event)``
+        is told of each critical one (for escalation)."""
+        out = []
+        for ev in events:
+            a = self._alert(ev.track, ev.event, offline, now_ns, zone=ev.zone, zone_rule=ev.rule,
+                            severity=ev.severity, p_inside=None if ev.p_inside is None else round(ev.p_inside, 4),
+                            possible=ev.possible, eta_s=ev.eta_s, allowed=ev.allowed)
+            if on_critical is not None and a.severity == "critical":
+                on_critical(a.alert_id, ev)
+            out.append(a)
+        return out
+
+    def escalation_alert(self, tr: Track, esc, offline: set[str], now_ns: int) -> Alert:
+        """The ``escalate`` alert re-notifying ``esc.alert_id`` (a :class:`zone_events.Escalation`)."""
+        return self._alert(tr, "escalate", offline, now_ns, zone=esc.zone, zone_rule=esc.rule, severity="critical",
+                           about_alert_id=esc.alert_id, renotify=esc.count)
+
+    def ack_alert(self, acked: Alert, ack: AlertAck, now_ns: int) -> Alert:
+        """The ``ack`` alert for ``acked`` (the stored alert): its track and place, who and the note."""
+        msg = acked.model_copy(update={
+            "schema_version": 3, "alert_id": self.next_alert_id, "event": "ack", "published_ns": max(int(now_ns), 0),
+            "severity": "info", "about_alert_id": acked.alert_id, "ack_by": ack.by, "ack_note": ack.note or None,
+            "renotify": 0, "eta_s": None})
+        self.next_alert_id += 1
+        return msg

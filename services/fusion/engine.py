@@ -36,6 +36,12 @@ Sensor health: *offline* is a liveliness token gone (or, without liveliness, qui
 sensor sent nothing for ``stale_after_periods`` of its configured period (at least
 ``offline_after_s``, the quiet time that marks a sensor without liveliness offline), counted from its last message or from when its token came up. Both
 count as unavailable in alerts' ``degraded`` (sensors that should have seen the object).
+
+Zones (``[[zones]]``, :class:`services.fusion.zone_events.ZoneMonitor`): after each window
+the confirmed tracks are checked against every zone before the track alerts are made (so
+they carry ``zones`` and severity), then the zone events, then due re-notifications of
+unacknowledged critical alerts (``escalate``); a dropped track's visits end with
+``zone_exit`` before its ``lost``. :meth:`FusionEngine.acknowledge` stops a re-notification.
 """
 
 from __future__ import annotations
@@ -46,12 +52,14 @@ from pathlib import Path
 
 from common.config import SiteConfig
 from common.messages import CameraDetections, RadarDetections, TrackList
+from services.fusion.alert_where import AlertWhere
 from services.fusion.alerting import AlertPolicy, fused_track
 from services.fusion.alignment import TimeAligner, max_per_window
 from services.fusion.classification import SensorFusion, load_weight_table
 from services.fusion.observations import SensorSuite, camera_observations_many, radar_observations
 from services.fusion.replay_guard import ReplayGuard
 from services.fusion.tracker import StepResult, Tracker, TrackerParams
+from services.fusion.zone_events import ZoneMonitor
 
 __all__ = ["EngineOutput", "FusionEngine", "Rejected", "build_engine"]
 
@@ -91,7 +99,8 @@ class FusionEngine:
                 **{r.id: max_per_window(r.dwell_rate_hz, w_s) for r in site.radars}}
         self.aligner = TimeAligner(w_s, self.settings.late_allowance_s, caps)
         self.tracker = Tracker(self.suite, self.settings, fusion, params, first_track_id)
-        self.policy = AlertPolicy(site.site.name, self.settings, self.suite, first_alert_id)
+        self.policy = AlertPolicy(site.site.name, self.settings, self.suite, first_alert_id, AlertWhere(site))
+        self.zones = ZoneMonitor(site)
         self.presence: dict[str, bool] = {}           # from liveliness; absent = not reported
         self.online_since_ns: dict[str, int] = {}     # when each token last came up (service clock)
         k, floor_s = self.settings.stale_after_periods, self.settings.offline_after_s
@@ -207,20 +216,41 @@ class FusionEngine:
             updated = {t.track_id for t in self.tracker.tracks if t.last_update_ns >= w.start_ns}
             _, removed = self.tracker.maintain(w.end_ns, self.aligner.period_ns)
             self._maintained_ns = max(self._maintained_ns, w.end_ns)
+            zone_events = self.zones.evaluate(self.tracker.tracks, t_ref) if self.zones else []
             out.alerts += self.policy.on_window(self.tracker.tracks, updated, offline, now_ns)
-            out.alerts += self.policy.on_removed(removed, offline, now_ns)
+            if self.zones:
+                out.alerts += self._zone_alerts(zone_events, t_ref, offline, now_ns)
+            out.alerts += self._removed_alerts(removed, offline, now_ns)
             out.windows += 1
         # with nothing arriving, capture time still passes: drop tracks nobody sees any more
         quiet_ns = now_ns - self.aligner.allowance_ns
         if not out.windows and quiet_ns > self._maintained_ns and self.aligner.pending() == 0:
             _, removed = self.tracker.maintain(quiet_ns, self.aligner.period_ns)
             self._maintained_ns = quiet_ns
-            out.alerts += self.policy.on_removed(removed, offline, now_ns)
+            out.alerts += self._removed_alerts(removed, offline, now_ns)
         if out.windows:
             out.tracks = self.track_list(now_ns)
         for a in out.alerts:
             self.alerts_out[a.event] += 1
         return out
+
+    def _zone_alerts(self, events, stamp_ns: int, offline: set[str], now_ns: int) -> list:
+        """Zone events, then the re-notifications due at capture time ``stamp_ns``."""
+        out = self.policy.zone_alerts(events, offline, now_ns,
+                                      lambda aid, ev: self.zones.register_critical(aid, ev, stamp_ns))
+        by_id = {t.track_id: t for t in self.tracker.tracks}
+        for esc in self.zones.due_escalations(stamp_ns):
+            if esc.track_id in by_id:
+                out.append(self.policy.escalation_alert(by_id[esc.track_id], esc, offline, now_ns))
+        return out
+
+    def _removed_alerts(self, removed, offline: set[str], now_ns: int) -> list:
+        exits = self.policy.zone_alerts(self.zones.on_removed(removed), offline, now_ns) if self.zones else []
+        return exits + self.policy.on_removed(removed, offline, now_ns)
+
+    def acknowledge(self, alert_id: int) -> bool:
+        """An operator acknowledged ``alert_id``: no more re-notifications of it (whether any were due)."""
+        return self.zones.acknowledge(alert_id)
 
     def _observations(self, items) -> tuple[list, list, set[str]]:
         """A released window's messages -> (camera obs, radar obs, sensors reporting)."""

@@ -62,6 +62,8 @@ class Track:
     support_got: float = 0.0       # while tentative: detections by the sensors that should see it,
     support_expected: float = 0.0  # and how many such sensor reports there were
     last_pair_obs: tuple | None = None  # (camera obs, radar obs) of the newest window with both
+    zones: tuple[str, ...] = ()          # zones it is inside now (services.fusion.zone_events)
+    zone_severity: str = "info"          # highest severity of the zone rules it satisfies now
 
     @property
     def p_enu_m(self) -> np.ndarray:

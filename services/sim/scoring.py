@@ -239,7 +239,7 @@ def score_run(scenario, t0_ns: int, truth_records: list[dict], recorded: list[di
     true_scores: dict[str, list[float]] = defaultdict(list)
     unmatched = 0
     for a in sorted(alerts, key=lambda x: (x["stamp_ns"], x["alert_id"])):
-        if a["event"] == "lost":
+        if a["event"] not in ("new", "update"):  # lost: raised by silence; zone/ack/escalate: zones_eval
             continue
         m = match_alert(scenario, t0_ns, a, gate_m, speed)
         if m is None:

@@ -72,7 +72,7 @@ def test_allow_windows_need_offsets_and_order():
     data = _demo()
     data["allow"][0].update({"from": dt.datetime(2026, 5, 1, 9), "until": dt.datetime(2026, 5, 1, 10)})
     assert "offset" in _problems(data)["allow.0"]
-    utc = dt.timezone.utc
+    utc = dt.UTC
     data["allow"][0].update({"from": dt.datetime(2026, 5, 1, 10, tzinfo=utc), "until": dt.datetime(2026, 5, 1, 9, tzinfo=utc)})
     assert "after" in _problems(data)["allow.0"]
     data["allow"][0].update({"until": dt.datetime(2026, 5, 1, 11, tzinfo=utc), "schedule": []})
@@ -83,7 +83,7 @@ def test_allow_windows_need_offsets_and_order():
 
 def test_a_schedule_covers_its_days_and_hours_also_past_midnight():
     def ns(y, mo, d, h, mi=0):
-        return int(dt.datetime(y, mo, d, h, mi, tzinfo=dt.timezone.utc).timestamp() * 1e9)
+        return int(dt.datetime(y, mo, d, h, mi, tzinfo=dt.UTC).timestamp() * 1e9)
 
     weekdays = Schedule(days=["mon", "tue", "wed", "thu", "fri"], start="08:00", end="18:00")
     assert weekdays.active(ns(2026, 12, 21, 9)) and not weekdays.active(ns(2026, 12, 20, 9))  # Mon yes, Sun no

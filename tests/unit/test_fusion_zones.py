@@ -1,0 +1,137 @@
+"""Zone geometry and zone events: probability inside, bearing-only rays, rules, allow-list, escalation."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common.config import load_toml, validate_site
+from services.fusion.classification import ClassBelief
+from services.fusion.track import CONFIRMED, Track
+from services.fusion.zone_events import ZoneMonitor
+from services.fusion.zones import (
+    compile_zones,
+    inside_probability,
+    ray_inside_fraction,
+    time_to_entry_s,
+)
+
+DEMO = Path(__file__).resolve().parents[2] / "deploy" / "sites" / "demo.toml"
+S = 1_000_000_000
+
+
+def _site(**zone0):
+    data = copy.deepcopy(load_toml(DEMO))
+    data["zones"][0].update(zone0)
+    return validate_site(data)
+
+
+def _track(tid, p, v=(0.0, 0.0, 0.0), sigma_m=1.0, label="quadrotor", conf=0.9, ranged=True, ray=None) -> Track:
+    b = ClassBelief()
+    b.label = label
+    b.belief[:] = 0.0
+    b.known[:] = True
+    b.belief[["helicopter", "quadrotor", "bird", "airplane"].index(label)] = conf
+    P = np.eye(6) * sigma_m ** 2
+    tr = Track(tid, np.array([*p, *v], float), P, 0, 0, b, state=CONFIRMED, ranged=ranged)
+    tr.last_ray = ray
+    return tr
+
+
+def test_probability_inside_follows_the_covariance_across_an_edge():
+    g = compile_zones(_site())  # stadium: bottom edge y = 35 from x 55 to 145
+    p = np.array([[100.0, 35.0, 50.0], [100.0, 37.0, 50.0], [100.0, 33.0, 50.0], [100.0, 70.0, 50.0]])
+    sharp = inside_probability(g, p, np.tile(np.eye(3) * 1.0, (4, 1, 1)))[0][:, 0]
+    wide = inside_probability(g, p, np.tile(np.eye(3) * 100.0, (4, 1, 1)))[0][:, 0]
+    assert sharp[0] == pytest.approx(0.5, abs=1e-6) and sharp[1] == pytest.approx(0.977, abs=1e-3)
+    assert sharp[2] == pytest.approx(0.023, abs=1e-3) and sharp[3] > 0.999
+    assert wide[1] == pytest.approx(0.579, abs=1e-3)  # 2 m in, 10 m sigma: barely more than even
+    # the ceiling (120 m) works the same way vertically
+    top = inside_probability(g, np.array([[100.0, 70.0, 120.0]]), np.eye(3)[None] * 4.0)[0][0, 0]
+    assert top == pytest.approx(0.5, abs=1e-3)
+
+
+def test_time_to_entry_from_the_velocity():
+    g = compile_zones(_site())
+    eta = time_to_entry_s(g, np.array([[100.0, 15.0, 50.0], [100.0, 15.0, 50.0], [100.0, 15.0, 200.0]]),
+                          np.array([[0.0, 4.0, 0.0], [0.0, -4.0, 0.0], [0.0, 4.0, 0.0]]))[:, 0]
+    assert eta[0] == pytest.approx(5.0) and np.isinf(eta[1]) and np.isinf(eta[2])  # away; above the ceiling
+
+
+def test_a_bearing_only_ray_is_inside_only_when_its_whole_segment_is():
+    g = compile_zones(_site(camera_range_m=30.0))
+    up = np.array([[0.0, 0.0, 1.0]])
+    frac = ray_inside_fraction(g, np.array([[100.0, 70.0, 10.0]]), up)[0, 0]   # 15..40 m up, all inside
+    part = ray_inside_fraction(g, np.array([[100.0, 70.0, 100.0]]), up)[0, 0]  # 105..130 m: crosses the ceiling
+    out = ray_inside_fraction(g, np.array([[0.0, 0.0, 10.0]]), up)[0, 0]
+    assert frac == 1.0 and 0 < part < 1 and out == 0.0
+
+
+def _run(mon, tracks, t0_s, t1_s, step_s=0.5, move=None):
+    evs = []
+    for t in np.arange(t0_s, t1_s, step_s):
+        if move:
+            move(t)
+        evs += [(round(t, 2), e) for e in mon.evaluate(tracks, int(t * S))]
+    return evs
+
+
+def test_enter_dwell_exit_with_rules_severity_and_hysteresis():
+    mon = ZoneMonitor(_site())
+    tr = _track(1, (100.0, 20.0, 50.0), v=(0.0, 5.0, 0.0))
+    bird = _track(2, (100.0, 70.0, 50.0), label="bird")
+
+    def move(t):
+        tr.x[1] = 20.0 + 5.0 * t if t < 8 else 60.0 - 10.0 * (t - 8)
+
+    evs = _run(mon, [tr, bird], 0.0, 12.0, move=move)
+    kinds = [(t, e.event, e.severity, e.rule) for t, e in evs]
+    assert kinds[0][1] == "zone_approach" and kinds[0][0] == 0.0
+    enter = [k for k in kinds if k[1] == "zone_enter"]
+    assert enter == [(3.0, "zone_enter", "warning", "uav-inside")]  # y = 35, on the edge: p = 0.5 = p_enter
+    dwell = [k for k in kinds if k[1] == "zone_dwell"]
+    assert dwell == [(8.0, "zone_dwell", "critical", "uav-loiter")]  # 5 s after entry
+    exits = [k for k in kinds if k[1] == "zone_exit"]
+    assert exits == [(11.0, "zone_exit", "info", None)]  # y = 35 at 10.5 (p 0.5 > p_exit 0.3): out at 11
+    assert all(e.track is tr for _, e in evs)  # the bird matches no rule: no events
+    assert bird.zones == ("stadium",) and bird.zone_severity == "info"
+
+
+def test_an_allow_listed_flight_is_info_and_a_possible_ray_is_never_critical():
+    site = _site(camera_range_m=30.0)
+    mon = ZoneMonitor(site)
+    heli = _track(1, (100.0, 70.0, 50.0), label="helicopter")
+    ray = _track(2, (100.0, 70.0, 110.0), ranged=False, ray=(np.array([100.0, 70.0, 100.0]), np.array([0.0, 0.0, 1.0])))
+    evs = _run(mon, [heli, ray], 0.0, 7.0)
+    h = [e for _, e in evs if e.track is heli]
+    assert {e.event for e in h} == {"zone_enter", "zone_dwell"} and {e.severity for e in h} == {"info"}
+    assert {e.allowed for e in h} == {"police-heli"}
+    r = [e for _, e in evs if e.track is ray]
+    assert r and all(e.possible for e in r) and "critical" not in {e.severity for e in r}
+    assert {e.severity for e in r} == {"warning"}  # the loiter rule's critical, capped
+
+
+def test_critical_alerts_are_renotified_until_acknowledged_or_exit():
+    mon = ZoneMonitor(_site())
+    tr = _track(1, (100.0, 70.0, 50.0))
+    evs = _run(mon, [tr], 0.0, 6.0)
+    dwell = [e for _, e in evs if e.event == "zone_dwell"][0]
+    mon.register_critical(41, dwell, 5 * S)
+    assert mon.due_escalations(24 * S) == []
+    first = mon.due_escalations(25 * S)
+    assert [(e.alert_id, e.count) for e in first] == [(41, 1)]
+    assert mon.due_escalations(30 * S) == [] and mon.due_escalations(45 * S)[0].count == 2
+    assert mon.acknowledge(41) and not mon.acknowledge(41) and mon.due_escalations(90 * S) == []
+    mon.register_critical(42, dwell, 5 * S)
+    tr.x[:3] = [0.0, -200.0, 50.0]
+    exits = [e for _, e in _run(mon, [tr], 6.0, 7.0) if e.event == "zone_exit"]
+    assert exits and mon.due_escalations(90 * S) == []
+
+
+def test_an_inactive_schedule_raises_nothing():
+    mon = ZoneMonitor(_site(schedule=[{"days": ["mon"], "start": "00:00", "end": "00:01"}]))
+    tr = _track(1, (100.0, 70.0, 50.0))
+    assert _run(mon, [tr], 3 * 86400.0, 3 * 86400.0 + 5) == []  # 1970-01-04 was a Sunday
