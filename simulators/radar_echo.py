@@ -31,6 +31,7 @@ from common.config import C_MPS, RadarConfig
 from common.messages import RadarDwell
 from common.radar_model import RadarGeometry
 from simulators.radar_clutter import ClutterScene, clutter_scene_echo
+from simulators.radar_multipath import Multipath, bounce_paths
 from simulators.radar_scatterers import line_echo, target_scatterers
 from simulators.targets import TargetState
 
@@ -94,24 +95,38 @@ def _channel_phases(radar: RadarConfig, u_bore: np.ndarray) -> np.ndarray:
     return np.exp(1j * k * proj)
 
 
-def _target_slow_time(radar: RadarConfig, geom: RadarGeometry, state: TargetState, t_k: np.ndarray):
-    """Slow-time echo (K,) in sqrt(W), body range (K,) m and mid-dwell LOS (boresight frame)."""
+def _target_paths(radar: RadarConfig, geom: RadarGeometry, state: TargetState, t_k: np.ndarray,
+                  multipath: Multipath | None = None) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """The target's echo paths: [(slow time (K,) in sqrt(W), effective range (K,) m, mid-dwell
+    arrival direction in the boresight frame (3,))]; the direct path first, then (with
+    ``multipath``) the roof-bounce paths of :func:`simulators.radar_multipath.bounce_paths`."""
     lam = radar.waveform.wavelength_m
     sc = target_scatterers(state, t_k)
-    rel = sc.body_enu_m - geom.position_enu_m
-    r_body = np.linalg.norm(rel, axis=1)
     mid = len(t_k) // 2
-    rab = geom.enu_to_boresight(sc.body_enu_m[mid])[0]
-    gain = float(beam_gain(radar, rab[1], rab[2]))
-    amp_unit = np.sqrt(received_power_w(radar, 1.0, r_body, gain))  # (K,) per sqrt(m^2)
+    pos = geom.position_enu_m
+
+    def look(p_mid: np.ndarray) -> tuple[float, np.ndarray]:
+        rab = geom.enu_to_boresight(p_mid)[0]
+        rel = p_mid - pos
+        return float(beam_gain(radar, rab[1], rab[2])), rel @ geom.R_enu_from_bore / np.linalg.norm(rel)
+
+    r_body = np.linalg.norm(sc.body_enu_m - pos, axis=1)
+    gain, u_b = look(sc.body_enu_m[mid])
     # points: exact slow-time phase per scatterer
-    rp = np.linalg.norm(sc.point_enu_m - geom.position_enu_m, axis=-1)  # (P, K)
+    rp = np.linalg.norm(sc.point_enu_m - pos, axis=-1)  # (P, K)
     s = (np.sqrt(sc.point_rcs_m2)[:, None] * np.exp(-1j * 4 * np.pi * rp / lam)).sum(axis=0)
     if sc.line_rcs_m2.size:
-        le = line_echo(sc.line_start_enu_m, sc.line_end_enu_m, geom.position_enu_m, lam)
+        le = line_echo(sc.line_start_enu_m, sc.line_end_enu_m, pos, lam)
         s = s + (np.sqrt(sc.line_rcs_m2)[:, None] * le).sum(axis=0)
-    u_b = rel[mid] @ geom.R_enu_from_bore / r_body[mid]
-    return s * amp_unit, r_body, u_b
+    out = [(s * np.sqrt(received_power_w(radar, 1.0, r_body, gain)), r_body, u_b)]
+    if multipath is not None:
+        img_enu_m, paths = bounce_paths(sc, multipath, pos, lam)
+        g_img, u_img = look(img_enu_m[mid])
+        for echo, r_eff, from_image, legs, weight in paths:
+            g_one_way = np.sqrt(gain * g_img) if legs == 1 else g_img
+            amp = np.sqrt(received_power_w(radar, 1.0, r_eff, g_one_way))
+            out.append((weight * echo * amp, r_eff, u_img if from_image else u_b))
+    return out
 
 
 def _clutter(radar: RadarConfig, geom: RadarGeometry, t_k: np.ndarray, ground_z_enu_m: float,
@@ -157,7 +172,8 @@ def _clutter(radar: RadarConfig, geom: RadarGeometry, t_k: np.ndarray, ground_z_
 
 def synthesize_dwell(radar: RadarConfig, geom: RadarGeometry, states: list[TargetState], t0_s: float,
                      rng: np.random.Generator, clutter: bool = True, noise: bool = True,
-                     ground_z_enu_m: float | None = None, scene: ClutterScene | None = None) -> np.ndarray:
+                     ground_z_enu_m: float | None = None, scene: ClutterScene | None = None,
+                     multipath: Multipath | None = None) -> np.ndarray:
     """Complex beat samples of one dwell starting at ``t0_s``.
 
     Parameters
@@ -171,6 +187,8 @@ def synthesize_dwell(radar: RadarConfig, geom: RadarGeometry, states: list[Targe
     ground_z_enu_m : ground height in the site frame (default: min(0, radar z - 10 m)).
     scene : buildings and wind-blown trees (:func:`simulators.radar_clutter.draw_clutter_scene`),
         added whenever given (``clutter`` switches the ground patches); None (default): none.
+    multipath : the roof under the radar (:class:`simulators.radar_multipath.Multipath`): every
+        target's roof-bounce echoes are added; None (default): the direct echo only.
 
     Returns
     -------
@@ -181,8 +199,8 @@ def synthesize_dwell(radar: RadarConfig, geom: RadarGeometry, states: list[Targe
     t_k = t0_s + np.arange(K) * wf.chirp_interval_s
     n_fast = np.arange(N, dtype=float)
     out = np.zeros((M, K, N), np.complex64)
-    for st in states:
-        s, r_body, u_b = _target_slow_time(radar, geom, st, t_k)
+    paths = [p for st in states for p in _target_paths(radar, geom, st, t_k, multipath)]
+    for s, r_body, u_b in paths:
         fb = 2 * wf.slope_hz_per_s * (r_body - wf.range_offset_m) / C_MPS  # (K,)
         inband = (fb >= 0) & (fb < wf.sample_rate_hz)
         if not inband.any():
