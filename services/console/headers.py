@@ -2,7 +2,7 @@
 
 Content-Security-Policy allows only this origin's scripts, styles, images and sockets
 (no inline script, no framing, no foreign form targets); ``nosniff``, ``DENY`` framing,
-no referrer, a same-origin opener policy, no powerful features; ``no-store`` on everything
+referrers only to this origin (no-referrer would make form posts send ``Origin: null``), a same-origin opener policy, no powerful features; ``no-store`` on everything
 but static files; HSTS when served over TLS.
 """
 
@@ -16,7 +16,7 @@ _COMMON = [
     (b"content-security-policy", CSP.encode()),
     (b"x-content-type-options", b"nosniff"),
     (b"x-frame-options", b"DENY"),
-    (b"referrer-policy", b"no-referrer"),
+    (b"referrer-policy", b"same-origin"),  # no-referrer makes form posts say Origin: null
     (b"cross-origin-opener-policy", b"same-origin"),
     (b"cross-origin-resource-policy", b"same-origin"),
     (b"permissions-policy", b"camera=(), microphone=(), geolocation=(), usb=(), payment=()"),

@@ -105,7 +105,7 @@ def test_login_sets_a_strict_httponly_cookie_and_headers_are_set(console):
     assert "script-src 'self'" in h["content-security-policy"] and "frame-ancestors 'none'" in h[
         "content-security-policy"]
     assert h["x-frame-options"] == "DENY" and h["x-content-type-options"] == "nosniff"
-    assert h["referrer-policy"] == "no-referrer" and h["cache-control"] == "no-store"
+    assert h["referrer-policy"] == "same-origin" and h["cache-control"] == "no-store"
     assert "server" not in h
 
 

@@ -1,0 +1,234 @@
+"""The operator console in a real browser (Debian's Chromium via Playwright) against a real
+router, the real fusion service and the console, fed by synthetic camera and radar agents.
+
+In order (one site for the module): a track appears on the map within 1 s of its first alert,
+with the alert's label and position; a zone-entry alert appears in the list; acknowledgement
+(a viewer cannot, an operator can; it lands in the fusion history); a lost track fades; a
+router restart and a fusion restart are survived and shown (banner); a console restart is
+survived by the page, which reconnects on its own; the history slider replays the history.
+Screenshots of the main views go to ``reports/console/``.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+import msgpack
+import numpy as np
+import pytest
+
+from common import keys
+from common.bus import Bus
+from common.codec import decode
+from common.config import BusSettings, load_site
+from common.messages import Alert
+from services.evaluation.synthetic import SyntheticTarget
+from tests.conftest import ROOT, SITES, free_port, start_router, stop_process
+from tests.integration.console_support import (
+    Feed,
+    add_account,
+    launch_browser,
+    start_console,
+    start_fusion,
+    wait_for,
+)
+
+pytestmark = pytest.mark.slow
+SITE_PATH = SITES / "demo.toml"
+SHOTS = ROOT / "reports" / "console"
+DRAWN = "(id) => { const u = window.__uavfuse; return u ? (u.drawn[id] || null) : null; }"
+
+
+class Rig:
+    """Router, fusion, console, feed, browser pages: the parts the tests restart."""
+
+    def __init__(self, tmp):
+        self.tmp, self.site = tmp, load_site(SITE_PATH)
+        self.port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.router = start_router(self.port)
+        self.fusion = self.start_fusion()
+        self.accounts = tmp / "accounts"
+        add_account(self.accounts, "olga", "operator", "operator-password")
+        add_account(self.accounts, "vic", "viewer", "viewer-password")
+        self.console, self.base = start_console(SITE_PATH, self.endpoint, tmp / "console.log", "--accounts",
+                                                str(self.accounts), "--loopback-role", "none")
+        self.feed = Feed(self.site, self.endpoint, []).start()
+        self.bus = Bus(BusSettings(connect=[self.endpoint], connect_timeout_ms=5000)).open()
+        self.alerts = self.bus.subscribe(keys.fusion("demo", "alerts"))
+        self.seen: list[tuple[Alert, float]] = []
+
+    def start_fusion(self):
+        return start_fusion(SITE_PATH, self.endpoint, self.tmp / "history.sqlite", self.tmp / "fusion.log")
+
+    def wait_alert(self, pred, timeout_s: float, what: str) -> tuple[Alert, float]:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            r = self.alerts.get(0.05)
+            if r is None:
+                continue
+            a = decode(r.payload, Alert)
+            self.seen.append((a, time.monotonic()))
+            if pred(a):
+                return a, time.monotonic()
+        raise AssertionError(f"no {what} alert within {timeout_s} s; got {[(a.event, a.label) for a, _ in self.seen]}")
+
+    def close(self):
+        self.feed.stop()
+        self.bus.close()
+        for p in (self.console, self.fusion, self.router):
+            stop_process(p)
+
+
+def login(browser, base: str, user: str, password: str):
+    page = browser.new_page(viewport={"width": 1400, "height": 850})
+    page.goto(base + "/")
+    assert page.url.endswith("/login")
+    page.fill("input[name=user]", user)
+    page.fill("input[name=password]", password)
+    page.click("button[type=submit]")
+    page.wait_for_function("() => window.__uavfuse && window.__uavfuse.link.state === 'open'", timeout=10000)
+    return page
+
+
+def banner(page) -> str | None:
+    return page.evaluate("() => window.__uavfuse.banner")
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory):
+    from playwright.sync_api import sync_playwright
+
+    assert os.path.exists("/usr/bin/chromium"), "Debian's chromium is needed (make sysdeps installs it)"
+    SHOTS.mkdir(parents=True, exist_ok=True)
+    r = Rig(tmp_path_factory.mktemp("console-browser"))
+    with sync_playwright() as pw:
+        r.browser = launch_browser(pw)
+        try:
+            r.op = login(r.browser, r.base, "olga", "operator-password")
+            r.viewer = login(r.browser, r.base, "vic", "viewer-password")
+            yield r
+        finally:
+            r.browser.close()
+            r.close()
+            for name in ("fusion.log", "console.log"):
+                print(f"--- {name}\n" + (r.tmp / name).read_text()[-3000:])
+
+
+def test_a_track_is_drawn_within_1s_of_its_first_alert_where_the_alert_says(rig):
+    # a quadrotor west of the stadium flying east into it, seen by both cameras and the west radar
+    target = SyntheticTarget(1, "quadrotor", np.array([30.0, 70.0, 60.0]), np.array([4.0, 0.0, 0.0]), time.time_ns())
+    rig.feed.set_targets([target])
+    a, t_alert = rig.wait_alert(lambda a: a.event == "new", 20, "new")
+    drawn = wait_for(lambda: rig.op.evaluate(DRAWN, a.track_id), 1.0, f"track {a.track_id} on the map")
+    assert time.monotonic() - t_alert <= 1.0
+    assert drawn["label"] == a.label == "quadrotor"
+    assert np.hypot(drawn["e"] - a.p_enu_m[0], drawn["n"] - a.p_enu_m[1]) < 5.0, (drawn, a.p_enu_m)
+    assert abs(drawn["u"] - a.p_enu_m[2]) < 5.0
+    x, y = rig.op.evaluate("([e, n]) => window.__uavfuse.view.toScreen(e, n)", [drawn["e"], drawn["n"]])
+    assert abs(x - drawn["x"]) < 1 and abs(y - drawn["y"]) < 1  # drawn where the site frame puts it
+    rig.op.wait_for_selector(f"#alerts li[data-alert-id='{a.alert_id}']", timeout=1000)
+    rig.track_id = a.track_id
+
+
+def test_a_zone_entry_alert_appears_in_the_list(rig):
+    a, _ = rig.wait_alert(lambda a: a.event == "zone_enter" and a.track_id == rig.track_id, 20, "zone_enter")
+    li = rig.op.wait_for_selector(f"#alerts li[data-alert-id='{a.alert_id}']", timeout=2000)
+    assert a.zone == "stadium" and f"sev-{a.severity}" in li.get_attribute("class")
+    assert a.severity in li.inner_text().lower() and "stadium" in li.inner_text()
+    d = rig.op.evaluate(DRAWN, rig.track_id)
+    rig.op.click("#map", position={"x": d["x"], "y": d["y"]})  # the track's glyph: its detail panel opens
+    rig.op.wait_for_function(f"() => document.getElementById('detail-id').textContent === '#{rig.track_id}'",
+                             timeout=3000)
+    rig.op.screenshot(path=str(SHOTS / "live.png"))
+    rig.zone_alert = a
+
+
+def test_a_viewer_cannot_acknowledge_and_an_operator_can_and_it_is_in_the_history(rig):
+    aid = rig.zone_alert.alert_id
+    li = rig.viewer.wait_for_selector(f"#alerts li[data-alert-id='{aid}'] button.ack", timeout=3000)
+    assert li.is_disabled()
+    status = rig.viewer.evaluate("""async (id) => (await fetch('/api/ack', {method: 'POST',
+        headers: {'Content-Type': 'application/json', 'X-CSRF-Token': window.__uavfuse.session.csrf},
+        body: JSON.stringify({alert_id: id, note: 'viewer'})})).status""", aid)
+    assert status == 403
+    if not rig.bus.query(f"{keys.fusion('demo', 'acks')}?alert_id={aid}", timeout_s=2.0):
+        pytest.skip("this fusion service has no fusion/acks queryable yet (issue 16's ack, in progress)")
+    rig.op.click(f"#alerts li[data-alert-id='{aid}'] button.ack")
+    rig.op.fill("#ack-note", "seen from the console")
+    rig.op.click("#ack-ok")
+    rig.op.wait_for_selector(f"#alerts li[data-alert-id='{aid}'] .acked", timeout=5000)
+    ack, _ = rig.wait_alert(lambda a: a.event == "ack" and a.about_alert_id == aid, 5, "ack")
+    assert ack.ack_by == "olga" and ack.ack_note == "seen from the console"
+    hist = rig.bus.query(f"{keys.fusion('demo', 'history')}?since_ns={rig.zone_alert.published_ns}", timeout_s=5)
+    stored = [decode(x, Alert) for x in msgpack.unpackb(hist[0].payload, raw=False)]
+    assert any(s.event == "ack" and s.about_alert_id == aid and s.ack_by == "olga" for s in stored)
+    rig.viewer.wait_for_selector(f"#alerts li[data-alert-id='{aid}'] .acked", timeout=3000)  # every page sees it
+
+
+def test_a_lost_track_fades(rig):
+    rig.feed.set_targets([])
+    wait_for(lambda: (rig.op.evaluate(DRAWN, rig.track_id) or {}).get("state") == "lost", 6, "the track lost")
+    a1 = rig.op.evaluate(DRAWN, rig.track_id)["alpha"]
+    time.sleep(0.5)
+    a2 = rig.op.evaluate(DRAWN, rig.track_id)["alpha"]
+    assert a1 < 1 and a2 < a1
+
+
+def test_a_router_restart_is_shown_and_survived(rig):
+    connects = rig.op.evaluate("() => window.__uavfuse.link.connects")
+    stop_process(rig.router)
+    wait_for(lambda: "router unreachable" in (banner(rig.op) or ""), 4, "the router banner")
+    rig.op.screenshot(path=str(SHOTS / "router-down.png"))
+    rig.router = start_router(rig.port)
+    wait_for(lambda: banner(rig.op) is None, 15, "the banner to clear")
+    t = SyntheticTarget(2, "helicopter", np.array([100.0, 60.0, 70.0]), np.array([0.0, 2.0, 0.0]), time.time_ns())
+    rig.feed.set_targets([t])
+    a, _ = rig.wait_alert(lambda a: a.event == "new" and a.label == "helicopter", 20, "new after the restart")
+    wait_for(lambda: rig.op.evaluate(DRAWN, a.track_id), 2, "the new track on the map")
+    assert rig.op.evaluate("() => window.__uavfuse.link.connects") == connects  # the page never lost the console
+
+
+def test_a_fusion_restart_is_shown_and_survived(rig):
+    stop_process(rig.fusion)
+    wait_for(lambda: "Fusion service not running" in (banner(rig.op) or ""), 4, "the fusion banner")
+    rig.fusion = rig.start_fusion()
+    wait_for(lambda: banner(rig.op) is None, 20, "the banner to clear")
+    a, _ = rig.wait_alert(lambda a: a.event in ("new", "update"), 20, "an alert from the restarted fusion")
+    wait_for(lambda: rig.op.evaluate(DRAWN, a.track_id), 2, "its track on the map")
+
+
+def test_the_page_reconnects_by_itself_after_a_console_restart(rig):
+    port = free_port()
+    console, base = start_console(SITE_PATH, rig.endpoint, rig.tmp / "console2.log", "--loopback-role", "viewer",
+                                  port=port)
+    page = rig.browser.new_page(viewport={"width": 1200, "height": 700})
+    try:
+        page.goto(base + "/")
+        page.wait_for_function("() => window.__uavfuse && window.__uavfuse.link.state === 'open'", timeout=10000)
+        stop_process(console)
+        wait_for(lambda: "Console connection lost" in (banner(page) or ""), 4, "the lost-console banner")
+        console, _ = start_console(SITE_PATH, rig.endpoint, rig.tmp / "console2.log", "--loopback-role", "viewer",
+                                   port=port)
+        wait_for(lambda: page.evaluate("() => window.__uavfuse.link.connects") == 2, 10, "the page to reconnect")
+        wait_for(lambda: banner(page) is None, 5, "the banner to clear")
+        wait_for(lambda: page.evaluate("() => Object.keys(window.__uavfuse.drawn).length"), 5, "tracks again")
+    finally:
+        page.close()
+        stop_process(console)
+
+
+def test_the_history_slider_replays_the_fusion_history(rig):
+    t_first = rig.seen[0][0].published_ns
+    rig.op.click("#history-toggle")
+    rig.op.wait_for_function("() => window.__uavfuse.history.active", timeout=5000)
+    frac = rig.op.evaluate(f"() => {{ const h = window.__uavfuse.history; return ({t_first + 3 * 10**9} - h.t0) / "
+                           "(h.t1 - h.t0); }")
+    rig.op.evaluate(f"() => {{ const s = document.getElementById('history-slider'); s.value = "
+                    f"Math.round({frac} * s.max); s.dispatchEvent(new Event('input')); }}")
+    wait_for(lambda: rig.op.evaluate(DRAWN, rig.track_id), 3, "the first track at its time in the history")
+    rig.op.screenshot(path=str(SHOTS / "history.png"))
+    shown = rig.op.evaluate("() => [...document.querySelectorAll('#alerts li')].map((li) => Number(li.dataset.alertId))")
+    assert shown and max(shown) < max(a.alert_id for a, _ in rig.seen)  # only what had happened by then
+    rig.op.click("#history-toggle")
