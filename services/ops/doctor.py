@@ -140,6 +140,8 @@ def run(args: argparse.Namespace) -> int:
 
     settings = tls_identity_from_env(site.bus).model_copy(update={"connect_timeout_ms": 3000, **({"connect": list(args.connect)}
                                                                        if args.connect else {})})
+    if not _own_identity(site, settings, out):
+        return exitcodes.BAD_CONFIG
     try:
         bus = Bus(settings).open()
     except BusUnavailable as err:
@@ -168,6 +170,22 @@ def run(args: argparse.Namespace) -> int:
         bus.close()
     print(f"doctor: {'all checks passed' if not problems else f'{problems} problem(s)'}", file=out)
     return exitcodes.OK if not problems else exitcodes.CHECK_FAILED
+
+
+def _own_identity(site, settings, out) -> bool:
+    """With TLS, doctor must run as ``ops``: under the site file's pair (the router's) the ACL shows it nothing.
+
+    Without this every agent reads ``NOT alive`` and the real cause (no ``UAVFUSE_TLS_CERT``)
+    stays hidden. Prints a ``[FAIL]`` line naming the variables and returns False then.
+    """
+    from services.common_args import check_identity
+    from services.ops.acl import OPS_CN
+
+    if settings.tls is None or check_identity(site.model_copy(update={"bus": settings}), OPS_CN):
+        return True
+    print(f"[FAIL] TLS identity {settings.tls.certificate} is not doctor's (CN {OPS_CN}): set UAVFUSE_TLS_CERT and "
+          f"UAVFUSE_TLS_KEY to the {OPS_CN} pair (uavfuse certs init made ops.crt/ops.key)", file=out)
+    return False
 
 
 def _fusion_view(bus, name: str, out) -> int:

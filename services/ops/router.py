@@ -98,11 +98,57 @@ def run(args: argparse.Namespace) -> int:
     return exitcodes.OK
 
 
+def _is_local_address(host: str) -> bool:
+    """True when ``host`` is an address of this machine (binding to it works)."""
+    import socket
+
+    try:
+        infos = socket.getaddrinfo(host, None)
+    except OSError:
+        return False
+    for family, _, _, _, addr in infos:
+        try:
+            with socket.socket(family, socket.SOCK_DGRAM) as s:
+                s.bind((addr[0], 0))
+            return True
+        except OSError:
+            continue
+    return False
+
+
+def dials_itself(endpoint: str, listen: list[str]) -> bool:
+    """``endpoint`` (from the site's ``bus.connect``) reaches one of ``listen`` on this machine.
+
+    A site file's ``connect`` says where clients find the router; the router itself dialling
+    it (``tcp/0.0.0.0:7447`` listening, ``tcp/10.0.0.2:7447`` in the site) connects to itself
+    every 0.5 s (Zenoh: ``Attempt to establish transport to itself``).
+    """
+    try:
+        proto, addr = endpoint.split("/", 1)
+        host, port = addr.split("#", 1)[0].rsplit(":", 1)
+    except ValueError:
+        return False
+    for ep in listen:
+        try:
+            lproto, laddr = ep.split("/", 1)
+            lhost, lport = laddr.split("#", 1)[0].rsplit(":", 1)
+        except ValueError:
+            continue
+        if lproto == proto and lport == port and (lhost.strip("[]") in (host.strip("[]"), "0.0.0.0", "::")
+                                                   and _is_local_address(host.strip("[]"))):
+            return True
+    return False
+
+
 def serve_router(settings: BusSettings, listen: list[str], stop, acl: dict | None, watch: RouterLogWatch,
                  metrics_port: int | None) -> None:
     """Run the router session until ``stop``; status lines and metrics from ``watch``."""
     import time
 
+    peers = [e for e in settings.connect if not dials_itself(e, listen)]
+    if peers != list(settings.connect):
+        log.info("router does not dial itself %s", kv(skipped=",".join(e for e in settings.connect if e not in peers)))
+    settings = settings.model_copy(update={"connect": peers})
     with Bus(settings, mode="router", listen=listen, access_control=acl).open() as bus:
         log.info("router up %s", kv(zid=bus.zid(), listen=",".join(listen), acl="on" if acl else "off"))
         Notifier().ready(f"router up listen={','.join(listen)}")
