@@ -69,11 +69,11 @@ def test_a_service_under_another_identitys_certificate_refuses_to_start(secure_s
 def test_doctor_under_another_identitys_certificate_says_so(secure_site):
     """Doctor under the site file's pair (the router's) saw every agent as NOT alive; now it names the fix."""
     site, certs, _acl, _port = secure_site
-    res = subprocess.run(uavfuse_cmd("doctor", "--site", str(site)), cwd=ROOT, env=ENV, capture_output=True,
+    res = subprocess.run(uavfuse_cmd("doctor", "--site", str(site)), cwd=ROOT, env=ENV, capture_output=True, check=False,
                          text=True, timeout=60)
     assert res.returncode == exitcodes.BAD_CONFIG, (res.returncode, res.stdout, res.stderr[-1500:])
     assert "[FAIL] TLS identity" in res.stdout and "UAVFUSE_TLS_CERT" in res.stdout and "NOT alive" not in res.stdout
-    own = subprocess.run(uavfuse_cmd("doctor", "--site", str(site)), cwd=ROOT, capture_output=True, text=True,
+    own = subprocess.run(uavfuse_cmd("doctor", "--site", str(site)), cwd=ROOT, capture_output=True, text=True, check=False,
                          timeout=60, env={**ENV, "UAVFUSE_TLS_CERT": str(certs / "ops.crt"),
                                           "UAVFUSE_TLS_KEY": str(certs / "ops.key")})
     assert own.returncode == exitcodes.BUS_UNAVAILABLE, own.stdout  # past the check; no router runs
