@@ -5,6 +5,10 @@
 2. ``uavfuse sim paper --report reports/paper`` -- the paper's three experiments;
 3. the headline figures and where the reports are.
 
+The operator console (``uavfuse console``) runs beside step 1: its URL is printed when the
+deployment is up (http://localhost:8080/, or a free port when 8080 is taken) and it stays up
+for the run.
+
 Runs in under five minutes on a 2-core machine (the scenarios' playback rates are chosen
 for that; each run prints the CPU share of every process).
 
@@ -58,6 +62,18 @@ def hold_reports_lock(reports: Path):
     return f
 
 
+def console_listen(port: int = 8080) -> str:
+    """Where the demo's console listens: 127.0.0.1:8080, or a free port when 8080 is taken."""
+    import socket
+
+    with socket.socket() as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            s.bind(("127.0.0.1", 0))
+        return f"127.0.0.1:{s.getsockname()[1]}"
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scenario", default=str(ROOT / "deploy" / "scenarios" / "city-demo.toml"))
@@ -87,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"== uavfuse demo: {scenario.name} on site {scenario.site.site.name} "
           f"({len(scenario.site.rooftops)} rooftops, {len(scenario.site.cameras)} cameras, "
           f"{len(scenario.site.radars)} radars), {scenario.duration_s:.0f} s in real time", flush=True)
-    summary, result = execute(scenario, reports / "demo-run", stop=stop)
+    summary, result = execute(scenario, reports / "demo-run", stop=stop, console_listen=console_listen())
     where = write_report(summary, scenario, result, reports / "demo")
     print("\n".join(summary_lines(summary)), flush=True)
     headline = reports / "demo" / "headline.json"

@@ -104,8 +104,9 @@ class Gate:
         return None
 
 
-def build_app(*, gate: Gate, state, hub, bridge, plan: dict, acker=None) -> Starlette:
-    """The application; ``acker(alert_id, by, note) -> dict`` acknowledges (None: not available)."""
+def build_app(*, gate: Gate, state, hub, bridge, plan: dict, acker=None, notifier=None) -> Starlette:
+    """The application; ``acker(alert_id, by, note) -> dict`` acknowledges (None: not available);
+    ``notifier`` (:class:`common.sd_notify.Notifier`) hears READY at start and a watchdog ping a second."""
 
     def need(conn) -> Session | None:
         return gate.session(conn)
@@ -232,6 +233,8 @@ def build_app(*, gate: Gate, state, hub, bridge, plan: dict, acker=None) -> Star
         loop = asyncio.get_running_loop()
         bridge.start(loop)
         tasks = [asyncio.create_task(bridge.pump(), name="pump"), asyncio.create_task(_expire(), name="expire")]
+        if notifier is not None:
+            notifier.ready(f"console up site={plan['site']}")
         try:
             yield
         finally:
@@ -242,6 +245,8 @@ def build_app(*, gate: Gate, state, hub, bridge, plan: dict, acker=None) -> Star
     async def _expire():
         while True:
             await asyncio.sleep(1.0)
+            if notifier is not None:
+                notifier.ping()  # a stuck loop stops pinging: systemd restarts the console
             gone = state.expire(time.time_ns())
             if gone:
                 hub.broadcast({"type": "gone", "ids": gone})

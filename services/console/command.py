@@ -130,6 +130,7 @@ def _serve(args, site, bus, sock, accounts, loopback: bool, sessions) -> int:
 
     _Server = _server_class()
 
+    from common.sd_notify import Notifier
     from services.console.ack import make_acker
     from services.console.app import Gate, build_app
     from services.console.bridge import Bridge
@@ -145,7 +146,8 @@ def _serve(args, site, bus, sock, accounts, loopback: bool, sessions) -> int:
     role = None if args.loopback_role == "none" else args.loopback_role
     tls = bool(args.https_cert)
     gate = Gate(accounts, sessions, role, loopback, tls)
-    app = build_app(gate=gate, state=state, hub=hub, bridge=bridge, plan=site_plan(site), acker=make_acker(bus, name))
+    app = build_app(gate=gate, state=state, hub=hub, bridge=bridge, plan=site_plan(site), acker=make_acker(bus, name),
+                    notifier=Notifier())
     if args.metrics_port:
         from services.ops.metrics import start_metrics_endpoint
 

@@ -61,13 +61,17 @@ class RunPlan:
     missing: list[str] = field(default_factory=list)
     truth_files: list[Path] = field(default_factory=list)
     stats_files: list[Path] = field(default_factory=list)
+    console_url: str | None = None
 
 
 def plan_run(scenario, run_dir: Path, port: int, rooftops: int | None = None,
-             speed: float = 1.0, log_level: str = "info", without: frozenset[str] = frozenset()) -> RunPlan:
+             speed: float = 1.0, log_level: str = "info", without: frozenset[str] = frozenset(),
+             console_listen: str | None = None) -> RunPlan:
     """Decide which processes a run starts (pure: nothing is started here).
 
     ``without`` leaves out agent kinds ("camera", "radar", "fusion"), e.g. to run radar only.
+    ``console_listen`` (``HOST:PORT``) adds the operator console (``uavfuse console``, loopback
+    operator role: the newcomer watching may acknowledge).
     """
     from services.cli import COMMANDS
 
@@ -102,6 +106,9 @@ def plan_run(scenario, run_dir: Path, port: int, rooftops: int | None = None,
         plan.tokens[keys.fusion(name, "service")] = "fusion"
     else:
         plan.missing.append("fusion service (no `uavfuse fusion` command installed)")
+    if console_listen:
+        plan.agents["console"] = _uavfuse("console", *common, "--listen", console_listen, "--loopback-role", "operator")
+        plan.console_url = f"http://localhost:{console_listen.rsplit(':', 1)[1]}/"
     for sid in [c.id for c in site.cameras if c.rooftop in roofs] + [r.id for r in site.radars if r.rooftop in roofs]:
         # one playback process per sensor, like the hardware: a slow dwell never delays a frame
         truth = run_dir / f"truth-{sid}.jsonl"
@@ -171,12 +178,13 @@ def _wait_ready(sup: Supervisor, bus: Bus, plan: RunPlan, recorder: str, timeout
 
 def run_deployment(scenario, run_dir: str | Path, *, rooftops: int | None = None, speed: float = 1.0,
                    log_level: str = "info", ready_timeout_s: float = 90.0, drain_s: float = 2.0,
-                   progress: bool = True, stop=None, without: frozenset[str] = frozenset()) -> RunResult:
+                   progress: bool = True, stop=None, without: frozenset[str] = frozenset(),
+                   console_listen: str | None = None) -> RunResult:
     """Run the whole system on one scenario; returns a :class:`RunResult` (never leaves children)."""
     run_dir = Path(run_dir).resolve()
     run_dir.mkdir(parents=True, exist_ok=True)
     port = free_port()
-    plan = plan_run(scenario, run_dir, port, rooftops, speed, log_level, frozenset(without))
+    plan = plan_run(scenario, run_dir, port, rooftops, speed, log_level, frozenset(without), console_listen)
     result = RunResult(run_dir, plan, recorded=run_dir / "recorded.jsonl", speed=speed)
     for m in plan.missing:
         log.warning("not started: %s", m)
@@ -203,6 +211,9 @@ def run_deployment(scenario, run_dir: str | Path, *, rooftops: int | None = None
                     result.interrupted = True
                     return result
                 result.startup_s = time.monotonic() - t_start
+                if plan.console_url:
+                    print(f"console: {plan.console_url} (open it in a browser: the site live until the run ends)",
+                          flush=True)
                 time.sleep(0.5)  # let the playbacks' publishers meet the agents' subscribers
                 t0 = time.time_ns() + 1_000_000_000
                 result.t0_ns = t0

@@ -26,6 +26,8 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ready-timeout", type=float, default=90.0, help="seconds to wait for every agent's token")
     p.add_argument("--without", action="append", default=[], choices=["camera", "radar", "fusion"],
                    help="leave out this kind of agent (repeatable), e.g. a radar-only run")
+    p.add_argument("--console", nargs="?", const="127.0.0.1:8080", default=None, metavar="HOST:PORT",
+                   help="also run the operator console (default 127.0.0.1:8080) and print its URL")
     p.add_argument("--json", action="store_true", help="print the summary as JSON instead of a table")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"])
@@ -47,14 +49,14 @@ def load_jsonl(path: Path) -> list[dict]:
 
 
 def execute(scenario, run_dir: Path, *, rooftops=None, speed=1.0, log_level="warning", ready_timeout_s=90.0,
-            progress=True, stop=None, without=()) -> tuple[dict, object]:
+            progress=True, stop=None, without=(), console_listen=None) -> tuple[dict, object]:
     """Run and score one scenario; returns (summary dict, RunResult)."""
     from services.sim.deployment import run_deployment
     from services.sim.scoring import score_run
 
     result = run_deployment(scenario, run_dir, rooftops=rooftops, speed=speed, log_level=log_level,
                             ready_timeout_s=ready_timeout_s, progress=progress, stop=stop,
-                            without=frozenset(without))
+                            without=frozenset(without), console_listen=console_listen)
     truth = sorted((r for f in result.plan.truth_files for r in load_jsonl(f) if not r.get("header")),
                    key=lambda r: (r["stamp_ns"], r["sensor"]))
     recorded = load_jsonl(result.recorded) if result.recorded else []
@@ -231,7 +233,8 @@ def run_run(args: argparse.Namespace) -> int:
     run_dir = Path(args.run_dir or tempfile.mkdtemp(prefix=f"uavfuse-run-{scenario.name}-"))
     summary, result = execute(scenario, run_dir, rooftops=args.rooftops, speed=args.speed,
                               log_level="info", ready_timeout_s=args.ready_timeout,
-                              progress=not args.no_progress, stop=stop, without=args.without)
+                              progress=not args.no_progress, stop=stop, without=args.without,
+                              console_listen=args.console)
     if args.report:
         from services.sim.report import write_report
 
