@@ -132,16 +132,31 @@ def read_dead_letter(tmp: Path) -> list[dict]:
     return [json.loads(line) for line in p.read_text().splitlines()] if p.exists() else []
 
 
-def start_notify(site: Path, endpoint: str, *extra: str, secret: str = SECRET) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "services.cli", "notify", "--site", str(site), "--connect", endpoint,
+def start_notify(site: Path, endpoint: str, *extra: str, secret: str = SECRET,
+                 prefix: list[str] | None = None) -> subprocess.Popen:
+    return subprocess.Popen([*(prefix or []), sys.executable, "-m", "services.cli", "notify", "--site", str(site), "--connect", endpoint,
                              *extra], cwd=ROOT, env={**ENV, "UAVFUSE_TEST_SECRET": secret},
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
-def run_source(endpoint: str, count: int, rate_hz: float, wait_notify: bool = True,
-               timeout_s: float = 120.0) -> subprocess.CompletedProcess:
-    """Publish ``count`` alerts (``notify_alert_source``) and wait for it to finish."""
-    return subprocess.run([sys.executable, "-m", "tests.integration.notify_alert_source", endpoint, "demo",
+def start_router_process(port: int, prefix: list[str] | None = None) -> subprocess.Popen:
+    """``uavfuse router`` on loopback ``port`` (``prefix``: e.g. :func:`raised_priority`)."""
+    proc = subprocess.Popen([*(prefix or []), sys.executable, "-m", "services.cli", "router", "--listen",
+                             f"tcp/127.0.0.1:{port}"], cwd=ROOT, env=ENV, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    wait_port(port)
+    return proc
+
+
+def raised_priority() -> list[str]:
+    """``nice -n -10`` as a command prefix where this process may raise priority (root), else nothing."""
+    return ["nice", "-n", "-10"] if hasattr(os, "geteuid") and os.geteuid() == 0 and shutil.which("nice") else []
+
+
+def run_source(endpoint: str, count: int, rate_hz: float, wait_notify: bool = True, timeout_s: float = 120.0,
+               prefix: list[str] | None = None) -> subprocess.CompletedProcess:
+    """Publish ``count`` alerts (``notify_alert_source``) and wait for it to finish (``prefix``: e.g. nice)."""
+    return subprocess.run([*(prefix or []), sys.executable, "-m", "tests.integration.notify_alert_source", endpoint, "demo",
                            str(count), str(rate_hz), "1" if wait_notify else "0"], cwd=ROOT, env=ENV,
                           capture_output=True, text=True, timeout=timeout_s)
 
