@@ -113,3 +113,28 @@ def test_acl_denials_are_counted_by_certificate_name_and_logged(router):
         print(f"\n20 denied puts counted, first log line {seen_s * 1000:.0f} ms after the first put")
     finally:
         west.close()
+
+
+def test_a_client_dialling_a_name_the_router_certificate_lacks_is_told_which(router, tmp_path):
+    """The certificates name 127.0.0.1 and localhost; a client dialling 127.0.0.2 is told to add a SAN."""
+    port = free_port()
+    site_path = tmp_path / "site.toml"
+    certs = router["certs"]
+    site_path.write_text(secure_site_text((ROOT / "deploy/sites/demo.toml").read_text(), f"tls/127.0.0.2:{port}",
+                                          certs / "ca.crt", certs / "router.key", certs / "router.crt"))
+    log_path = tmp_path / "router.log"
+    acl = router["log"].parent / "acl.json"
+    with open(log_path, "w") as log_file:
+        proc = subprocess.Popen(uavfuse_cmd("router", "--site", str(site_path), "--acl", str(acl), "--listen",
+                                            f"tls/0.0.0.0:{port}"), cwd=ROOT, stdout=log_file,
+                                stderr=subprocess.STDOUT, env=ENV)
+    try:
+        wait_port(port)
+        site = load_site(site_path)
+        with pytest.raises(BusUnavailable) as err:
+            Bus(with_tls_identity(site.bus, str(certs / "fusion.crt"), str(certs / "fusion.key"))).open()
+        assert "does not name 127.0.0.2" in str(err.value) and "--san IP:127.0.0.2" in str(err.value), err.value
+        _log_has(log_path, r"tls handshake refused reason=client_refused_router_certificate")
+        assert "does not dial itself" in log_path.read_text()  # the site's connect is this router
+    finally:
+        stop_process(proc)
