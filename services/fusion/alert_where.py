@@ -47,10 +47,18 @@ class AlertWhere:
 
     def fields(self, p_enu_m, zone: str | None = None) -> dict:
         """Where-fields for one position (None: a bearing-only track, every field null)."""
-        if p_enu_m is None:
-            return {}
-        p = np.asarray(p_enu_m, float)
-        lat, lon, alt = (float(x) for x in enu2geodetic(p, *self.origin))
+        return {} if p_enu_m is None else self.fields_many([p_enu_m], [zone])[0]
+
+    def fields_many(self, p_enu_m: list, zones: list) -> list[dict]:
+        """:meth:`fields` for N positions (ENU metres, each a 3-vector) in one pymap3d call."""
+        if not p_enu_m:
+            return []
+        p = np.asarray(p_enu_m, float).reshape(-1, 3)
+        geo = enu2geodetic(p, *self.origin)  # (N, 3): one vectorised call (~1 ms per scalar call otherwise)
+        return [self._one(p[i], geo[i], z) for i, z in enumerate(zones)]
+
+    def _one(self, p: np.ndarray, geo: np.ndarray, zone: str | None) -> dict:
+        lat, lon, alt = (float(x) for x in geo)
         name, ref = self.refs.get(zone, ("origin", np.zeros(2))) if zone else ("origin", np.zeros(2))
         de, dn = float(p[0] - ref[0]), float(p[1] - ref[1])
         bearing = math.degrees(math.atan2(de, dn)) % 360.0

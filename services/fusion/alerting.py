@@ -134,18 +134,23 @@ class AlertPolicy:
     def _alert(self, tr: Track, event: str, offline: set[str], now_ns: int, **extra) -> Alert:
         fused = tr.belief.last_fused
         geo = _geometry(tr)
-        if self.where is not None:
+        where = extra.pop("where", None)
+        if where is not None:
+            geo.update(where)
+        elif self.where is not None:
             zone = extra.get("zone") or (tr.zones[0] if tr.zones else None)
             geo.update(self.where.fields(geo.get("p_enu_m"), zone))
         extra.setdefault("severity", tr.zone_severity)
+        track_alert = event in ("new", "update", "lost")  # zone events and escalations: no per-sensor detail
         msg = Alert(
             site=self.site_name, alert_id=self.next_alert_id, track_id=tr.track_id, event=event,
             stamp_ns=max(tr.newest_measurement_ns, 0), published_ns=max(int(now_ns), 0), label=tr.belief.label,
             confidence=float(np.clip(tr.belief.confidence, 0, 1)), class_scores=scores_dict(fused),
-            sensor_scores={s: scores_dict(v) for s, v in tr.sensor_scores.items()}, rule=self.settings.rule,
+            sensor_scores={s: scores_dict(v) for s, v in tr.sensor_scores.items()} if track_alert else {},
+            rule=self.settings.rule,
             sensors=_recent_sensors(tr, self.window_ns), degraded=self.degraded(tr, offline),
             belief=_belief(tr),
-            image_pairs=self._image_pairs(tr), zones=list(tr.zones), **geo, **extra)
+            image_pairs=self._image_pairs(tr) if track_alert else {}, zones=list(tr.zones), **geo, **extra)
         self.next_alert_id += 1
         if event in ("new", "update"):
             tr.last_alert_ns = tr.newest_measurement_ns
@@ -183,8 +188,14 @@ class AlertPolicy:
         """Alerts for :class:`services.fusion.zone_events.ZoneEvent` s; ``on_critical(alert_id, event)``
         is told of each critical one (for escalation)."""
         out = []
-        for ev in events:
-            a = self._alert(ev.track, ev.event, offline, now_ns, zone=ev.zone, zone_rule=ev.rule,
+        wheres: list = [None] * len(events)
+        if self.where is not None:  # one pymap3d call for the window's events
+            ranged = [i for i, ev in enumerate(events) if ev.track.ranged]
+            for i, w in zip(ranged, self.where.fields_many([events[i].track.x[:3] for i in ranged],
+                                                          [events[i].zone for i in ranged])):
+                wheres[i] = w
+        for ev, where in zip(events, wheres):
+            a = self._alert(ev.track, ev.event, offline, now_ns, where=where, zone=ev.zone, zone_rule=ev.rule,
                             severity=ev.severity, p_inside=None if ev.p_inside is None else round(ev.p_inside, 4),
                             possible=ev.possible, eta_s=ev.eta_s, allowed=ev.allowed)
             if on_critical is not None and a.severity == "critical":

@@ -1,8 +1,8 @@
 """Zone events from tracks: enter, dwell, exit, approach; the allow-list; escalation of critical alerts.
 
 :class:`ZoneMonitor` is evaluated after each fusion window on the confirmed tracks
-(:meth:`ZoneMonitor.evaluate`, capture time ``stamp_ns``). Per (track, zone) it keeps a
-:class:`Visit`: whether the track is inside (probability >= ``p_enter``, left below
+(:meth:`ZoneMonitor.evaluate`, capture time ``stamp_ns``). Per track it keeps
+:class:`Visits`, per zone: whether the track is inside (probability >= ``p_enter``, left below
 ``p_exit``: hysteresis), since when (capture ns), which rules fired, whether an approach was
 announced. The rules (``common/README.md``, "Zone events"):
 
@@ -29,12 +29,12 @@ caller turns :class:`ZoneEvent` into alerts.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from common.config import SiteConfig
-from common.messages import SEVERITIES
+from common.messages import CLASSES, SEVERITIES
 from services.fusion.track import CONFIRMED, Track
 from services.fusion.zones import (
     compile_zones,
@@ -43,21 +43,31 @@ from services.fusion.zones import (
     time_to_entry_s,
 )
 
-__all__ = ["Escalation", "Visit", "ZoneEvent", "ZoneMonitor"]
+__all__ = ["Escalation", "Visits", "ZoneEvent", "ZoneMonitor"]
 
 _RANK = {s: i for i, s in enumerate(SEVERITIES)}
+LABELS = (*CLASSES, "unknown")  # a track's label; the rules' classes are among them
 APPROACH_HYSTERESIS = 0.25  # an announced approach ends 25 % past the buffer
 
 
 @dataclass
-class Visit:
-    """One track's state with respect to one zone (capture times in ns)."""
+class Visits:
+    """One track's state with respect to every zone (Z of them; R rules at most per zone).
 
-    inside: bool = False
-    since_ns: int = 0
-    announced: bool = False
-    fired: set[str] = field(default_factory=set)
-    approach: bool = False
+    inside, announced, approach : (Z,) bool; since_ns : (Z,) int64 capture time of entry;
+    fired : (Z, R) bool, the rules that fired in the current visit.
+    """
+
+    inside: np.ndarray
+    since_ns: np.ndarray
+    announced: np.ndarray
+    approach: np.ndarray
+    fired: np.ndarray
+
+    @classmethod
+    def empty(cls, z_n: int, r_n: int) -> Visits:
+        return cls(np.zeros(z_n, bool), np.zeros(z_n, np.int64), np.zeros(z_n, bool), np.zeros(z_n, bool),
+                   np.zeros((z_n, r_n), bool))
 
 
 @dataclass(frozen=True)
@@ -96,32 +106,48 @@ def _cap(severity: str, possible: bool) -> str:
 
 
 class ZoneMonitor:
-    """Zone membership, rules and events for the site's ``[[zones]]`` and ``[[allow]]``."""
+    """Zone membership, rules and events for the site's ``[[zones]]`` and ``[[allow]]``.
+
+    The rules are held as (Z, R) arrays (R: the most rules of a zone; padding never matches),
+    so a window's evaluation is a fixed number of numpy operations over tracks x zones x
+    rules plus one Python step per event.
+    """
 
     def __init__(self, site: SiteConfig):
         self.zones = list(site.zones)
         self.allow = list(site.allow)
         self.geometry = compile_zones(site) if self.zones else None
-        self.visits: dict[tuple[int, int], Visit] = {}
+        self.visits: dict[int, Visits] = {}
         self.escalations: dict[int, Escalation] = {}
+        z_n, r_n = len(self.zones), max((len(z.rules) for z in self.zones), default=1)
+        self._r_n = r_n
+        self._rule_cls = np.zeros((z_n, r_n, len(LABELS)), bool)
+        self._rule_conf = np.full((z_n, r_n), np.inf)
+        self._rule_lo, self._rule_hi = np.zeros((z_n, r_n)), np.zeros((z_n, r_n))
+        self._rule_min_ns = np.zeros((z_n, r_n))
+        self._rule_rank = np.zeros((z_n, r_n), int)
+        for zi, z in enumerate(self.zones):
+            for ri, r in enumerate(z.rules):
+                self._rule_cls[zi, ri, [LABELS.index(c) for c in r.classes]] = True
+                self._rule_conf[zi, ri] = r.min_confidence
+                self._rule_lo[zi, ri], self._rule_hi[zi, ri] = r.speed_mps
+                self._rule_min_ns[zi, ri] = r.min_inside_s * 1e9
+                self._rule_rank[zi, ri] = _RANK[r.severity]
+        self._names = np.array([z.name for z in self.zones], object)
+        self._p_enter = np.array([z.p_enter for z in self.zones])
+        self._p_exit = np.array([z.p_exit for z in self.zones])
+        self._approach_m = np.array([z.approach_m for z in self.zones])
+        self._always = np.array([not z.schedule for z in self.zones], bool)
+        self._allow_zones = np.array([[z.name in a.zones for z in self.zones] for a in self.allow], bool)
+        self._allow_cls = np.array([[not a.classes or c in a.classes for c in LABELS] for a in self.allow], bool)
+        self._allow_usable = [not a.identifiers for a in self.allow]  # no sensor reports an identifier yet
 
     def __bool__(self) -> bool:
         return bool(self.zones)
 
-    # -- rules -------------------------------------------------------------------------
-    def _matching(self, zi: int, tr: Track, speed_mps: float) -> list:
-        label, conf = tr.belief.label, float(tr.belief.confidence)
-        return [r for r in self.zones[zi].rules if label in r.classes and conf >= r.min_confidence
-                and r.speed_mps[0] <= speed_mps <= r.speed_mps[1]]
-
-    def _allowed(self, zone: str, tr: Track, stamp_ns: int) -> str | None:
-        for a in self.allow:
-            if zone in a.zones and (not a.classes or tr.belief.label in a.classes) and not a.identifiers \
-                    and a.active(stamp_ns):
-                return a.name
-        return None
-
     def _active(self, stamp_ns: int) -> np.ndarray:
+        if self._always.all():
+            return self._always
         return np.array([not z.schedule or any(s.active(stamp_ns) for s in z.schedule) for z in self.zones])
 
     # -- evaluation ---------------------------------------------------------------------
@@ -129,16 +155,20 @@ class ZoneMonitor:
         """(p_inside (T, Z), possible (T, Z) bool, signed distance m (T, Z), eta s (T, Z)) for ``tracks``."""
         g = self.geometry
         t_n, z_n = len(tracks), len(g)
+        ranged = [i for i, t in enumerate(tracks) if t.ranged]
+        rays = [i for i, t in enumerate(tracks) if not t.ranged and t.last_ray is not None]
+        if len(ranged) == t_n:  # the usual case: no scatter
+            x = np.array([t.x for t in tracks])
+            cov = np.array([t.P[:3, :3] for t in tracks])
+            p_in, signed = inside_probability(g, x[:, :3], cov)
+            return p_in, np.zeros((t_n, z_n), bool), signed, time_to_entry_s(g, x[:, :3], x[:, 3:])
         p_in, possible = np.zeros((t_n, z_n)), np.zeros((t_n, z_n), bool)
         signed, eta = np.full((t_n, z_n), -np.inf), np.full((t_n, z_n), np.inf)
-        ranged = [i for i, t in enumerate(tracks) if t.ranged]
         if ranged:
-            p = np.array([tracks[i].x[:3] for i in ranged])
+            x = np.array([tracks[i].x for i in ranged])
             cov = np.array([tracks[i].P[:3, :3] for i in ranged])
-            v = np.array([tracks[i].x[3:] for i in ranged])
-            p_in[ranged], signed[ranged] = inside_probability(g, p, cov)
-            eta[ranged] = time_to_entry_s(g, p, v)
-        rays = [i for i, t in enumerate(tracks) if not t.ranged and t.last_ray is not None]
+            p_in[ranged], signed[ranged] = inside_probability(g, x[:, :3], cov)
+            eta[ranged] = time_to_entry_s(g, x[:, :3], x[:, 3:])
         if rays:
             frac = ray_inside_fraction(g, np.array([tracks[i].last_ray[0] for i in rays]),
                                        np.array([tracks[i].last_ray[1] for i in rays]))
@@ -157,77 +187,90 @@ class ZoneMonitor:
         conf = [t for t in tracks if t.state == CONFIRMED]
         if not conf:
             return []
+        z_n, r_n = len(self.zones), self._r_n
         p_in, possible, signed, eta = self.membership(conf)
         active = self._active(stamp_ns)
-        g, out = self.geometry, []
-        for ti, tr in enumerate(conf):
-            speed = float(np.linalg.norm(tr.x[3:]))
-            names, top = [], "info"
-            z_m = float(tr.x[2])
-            for zi, zone in enumerate(self.zones):
-                key = (tr.track_id, zi)
-                vis = self.visits.get(key)
-                p = float(p_in[ti, zi]) if active[zi] else 0.0
-                was = vis is not None and vis.inside
-                now_in = p >= (zone.p_exit if was else zone.p_enter)
-                if vis is None:
-                    if not now_in and signed[ti, zi] < -zone.approach_m:
-                        continue  # far away, never inside: nothing to remember
-                    vis = self.visits[key] = Visit()
-                rules = self._matching(zi, tr, speed)
-                poss = bool(possible[ti, zi])
-                allowed = self._allowed(zone.name, tr, stamp_ns) if rules else None
-                if now_in:
-                    names.append(zone.name)
-                    if not was:
-                        vis.inside, vis.since_ns, vis.approach = True, stamp_ns, False
-                    out += self._inside_events(tr, zi, vis, rules, p, poss, allowed, stamp_ns)
-                    for r in rules:
-                        if r.name in vis.fired and not allowed:
-                            top = max(top, _cap(r.severity, poss), key=_RANK.get)
-                    continue
-                if was:
-                    vis.inside = False
-                    if vis.announced:
-                        out.append(ZoneEvent(tr, "zone_exit", zone.name, "info", p_inside=p, possible=poss,
-                                             allowed=allowed))
-                        self._cancel(tr.track_id, zone.name)
-                    vis.announced, vis.fired = False, set()
-                # approach: in the buffer (and height band +- buffer), heading in; left again only past
-                # the buffer plus APPROACH_HYSTERESIS of it, so noise on the buffer's edge does not repeat it
-                m = zone.approach_m * (1.0 + APPROACH_HYSTERESIS if vis.approach else 1.0)
-                near = (signed[ti, zi] >= -m and active[zi]
-                        and g.floor_z_m[zi] - m <= z_m <= g.ceiling_z_m[zi] + m)
-                e = float(eta[ti, zi])
-                if near and rules and not vis.approach and np.isfinite(e):
-                    vis.approach = True
-                    out.append(ZoneEvent(tr, "zone_approach", zone.name, "info", p_inside=p, eta_s=round(e, 2),
-                                         allowed=allowed))
-                elif not near:
-                    vis.approach = False
-            tr.zones, tr.zone_severity = tuple(names), top
+        st = [self.visits.get(t.track_id) or self.visits.setdefault(t.track_id, Visits.empty(z_n, r_n))
+              for t in conf]
+        was = np.array([v.inside for v in st])
+        announced = np.array([v.announced for v in st])
+        approach = np.array([v.approach for v in st])
+        fired = np.array([v.fired for v in st])
+        since = np.array([v.since_ns for v in st])
+        # rules: (T, Z, R)
+        lab = np.array([LABELS.index(t.belief.label) for t in conf])
+        cf = np.array([float(t.belief.confidence) for t in conf])
+        speed = np.array([float(np.sqrt(t.x[3] ** 2 + t.x[4] ** 2 + t.x[5] ** 2)) for t in conf])
+        match = (self._rule_cls[:, :, lab].transpose(2, 0, 1) & (cf[:, None, None] >= self._rule_conf)
+                 & (speed[:, None, None] >= self._rule_lo) & (speed[:, None, None] <= self._rule_hi))
+        any_match = match.any(-1)
+        allowed = np.full((len(conf), z_n), -1)
+        for ai in range(len(self.allow) - 1, -1, -1):  # the first listed entry wins
+            if self._allow_usable[ai] and self.allow[ai].active(stamp_ns):
+                hit = self._allow_zones[ai][None, :] & self._allow_cls[ai][lab][:, None]
+                allowed[hit] = ai
+        # membership with hysteresis; an inactive zone is left
+        now_in = active & (p_in >= np.where(was, self._p_exit, self._p_enter))
+        entered, left = now_in & ~was, was & ~now_in
+        since = np.where(entered, stamp_ns, since)
+        exit_ev = left & announced
+        announced = announced & now_in
+        fired = fired & now_in[..., None]
+        enter_ev = now_in & any_match & ~announced
+        instant = match & (self._rule_min_ns <= 0)
+        new_fired = enter_ev[..., None] & instant
+        announced = announced | enter_ev
+        dwell_ev = (now_in[..., None] & announced[..., None] & match & ~fired & (self._rule_min_ns > 0)
+                    & ((stamp_ns - since)[..., None] >= self._rule_min_ns))
+        fired = fired | new_fired | dwell_ev
+        m = self._approach_m * np.where(approach, 1.0 + APPROACH_HYSTERESIS, 1.0)
+        z_m = np.array([t.x[2] for t in conf])[:, None]
+        g = self.geometry
+        near = ~now_in & active & (signed >= -m) & (z_m >= g.floor_z_m - m) & (z_m <= g.ceiling_z_m + m)
+        approach_ev = near & any_match & ~approach & np.isfinite(eta)
+        approach = near & (approach | approach_ev)
+        # severity of the rules satisfied now (allow-listed: info; possible: capped at warning)
+        rank = np.where(fired & match, self._rule_rank, 0).max(-1)
+        rank = np.where(allowed >= 0, 0, np.where(possible, np.minimum(rank, 1), rank))
+        rank_in = np.where(now_in, rank, 0).max(-1)
+        for i, (t, v) in enumerate(zip(conf, st)):
+            v.inside, v.since_ns, v.announced, v.approach, v.fired = now_in[i], since[i], announced[i], approach[i], fired[i]
+            t.zones = tuple(self._names[now_in[i]]) if now_in[i].any() else ()
+            t.zone_severity = SEVERITIES[int(rank_in[i])]
+        out: list[ZoneEvent] = []
+        ev_any = exit_ev | enter_ev | dwell_ev.any(-1) | approach_ev
+        for ti, zi in zip(*np.nonzero(ev_any)):
+            out += self._events(conf[ti], int(zi), exit_ev[ti, zi], enter_ev[ti, zi], dwell_ev[ti, zi],
+                                approach_ev[ti, zi], new_fired[ti, zi], float(p_in[ti, zi]), bool(possible[ti, zi]),
+                                int(allowed[ti, zi]), float(eta[ti, zi]))
         return out
 
-    def _inside_events(self, tr, zi, vis, rules, p, poss, allowed, stamp_ns) -> list[ZoneEvent]:
+    def _events(self, tr, zi, exit_ev, enter_ev, dwell_ev, approach_ev, instant, p, poss, ai, eta):
+        """The events of one (track, zone) in a window, in the order exit, enter, dwell, approach."""
         zone, out = self.zones[zi], []
-        if not rules:
-            return out
-        sev = (lambda s: "info") if allowed else (lambda s: _cap(s, poss))
-        if not vis.announced:
-            vis.announced = True
-            now = [r for r in rules if r.min_inside_s <= 0]
+        allowed = self.allow[ai].name if ai >= 0 else None
+
+        def sev(s: str) -> str:
+            return "info" if allowed else _cap(s, poss)
+
+        if exit_ev:
+            out.append(ZoneEvent(tr, "zone_exit", zone.name, "info", p_inside=p, possible=poss, allowed=allowed))
+            self._cancel(tr.track_id, zone.name)
+        if enter_ev:
+            now = [r for ri, r in enumerate(zone.rules) if instant[ri]]
             top = max(now, key=lambda r: _RANK[r.severity]) if now else None
-            vis.fired |= {r.name for r in now}
             out.append(ZoneEvent(tr, "zone_enter", zone.name, sev(top.severity) if top else "info",
                                  rule=top.name if top else None, p_inside=p, possible=poss, allowed=allowed,
                                  renotify_s=top.renotify_s if top else 0.0,
                                  max_renotify=top.max_renotify if top else 0))
-        for r in rules:
-            if r.name not in vis.fired and r.min_inside_s > 0 and stamp_ns - vis.since_ns >= r.min_inside_s * 1e9:
-                vis.fired.add(r.name)
+        for ri, r in enumerate(zone.rules):
+            if dwell_ev[ri]:
                 out.append(ZoneEvent(tr, "zone_dwell", zone.name, sev(r.severity), rule=r.name, p_inside=p,
                                      possible=poss, allowed=allowed, renotify_s=r.renotify_s,
                                      max_renotify=r.max_renotify))
+        if approach_ev:
+            out.append(ZoneEvent(tr, "zone_approach", zone.name, "info", p_inside=p, eta_s=round(eta, 2),
+                                 allowed=allowed))
         return out
 
     def on_removed(self, removed: list[Track]) -> list[ZoneEvent]:
@@ -236,11 +279,10 @@ class ZoneMonitor:
         gone = {t.track_id: t for t in removed}
         for t in removed:
             t.zones, t.zone_severity = (), "info"
-        for (tid, zi), vis in list(self.visits.items()):
-            if tid in gone:
-                if vis.inside and vis.announced:
-                    out.append(ZoneEvent(gone[tid], "zone_exit", self.zones[zi].name, "info", p_inside=0.0))
-                del self.visits[(tid, zi)]
+            v = self.visits.pop(t.track_id, None)
+            if v is not None:
+                out += [ZoneEvent(t, "zone_exit", self.zones[zi].name, "info", p_inside=0.0)
+                        for zi in np.flatnonzero(v.inside & v.announced)]
         for aid, esc in list(self.escalations.items()):
             if esc.track_id in gone:
                 del self.escalations[aid]

@@ -61,6 +61,21 @@ class ZoneGeometry:
     camera_range_m: np.ndarray
     centroid_enu_m: np.ndarray
     polygons_enu_m: tuple[np.ndarray, ...]
+    ab_x: np.ndarray = None      # (Z, E) edge vectors, their 1 / length^2, 1 / slope (dx / dy: inf when
+    ab_y: np.ndarray = None      # horizontal, where no crossing is counted), unit normals: derived
+    inv_len2: np.ndarray = None
+    slope_inv: np.ndarray = None
+    perp_x: np.ndarray = None
+    perp_y: np.ndarray = None
+
+    def __post_init__(self):
+        ab = self.b_m - self.a_m
+        n = np.maximum(np.hypot(ab[..., 0], ab[..., 1]), 1e-12)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            slope = np.where(np.abs(ab[..., 1]) > 0, ab[..., 0] / ab[..., 1], 0.0)
+        for name, v in (("ab_x", ab[..., 0]), ("ab_y", ab[..., 1]), ("inv_len2", 1.0 / (n * n)),
+                        ("slope_inv", slope), ("perp_x", -ab[..., 1] / n), ("perp_y", ab[..., 0] / n)):
+            object.__setattr__(self, name, v)
 
     def __len__(self) -> int:
         return len(self.names)
@@ -97,34 +112,34 @@ def compile_zones(site: SiteConfig) -> ZoneGeometry:
 
 
 def _edges(g: ZoneGeometry, xy: np.ndarray):
-    """Per point (..., 2) and edge: inside parity, distance to the edge, unit normal towards the point.
+    """Per point (..., 2) and zone: inside parity, distance to the nearest edge, unit normal towards the point.
 
     Returns inside (..., Z) bool, dist (..., Z) to the nearest valid edge, normal (..., Z, 2).
     """
-    p = xy[..., None, None, :]                      # (..., 1, 1, 2)
-    a, b = g.a_m, g.b_m                             # (Z, E, 2)
-    ab = b - a
-    ap = p - a                                      # (..., Z, E, 2)
-    den = np.maximum((ab * ab).sum(-1), 1e-12)
-    u = np.clip((ap * ab).sum(-1) / den, 0.0, 1.0)
-    d_vec = ap - u[..., None] * ab                  # point minus its closest point on the edge
-    dist = np.sqrt((d_vec * d_vec).sum(-1))
-    dist = np.where(g.valid, dist, np.inf)
-    py, px = p[..., 1], p[..., 0]
-    ay, by, ax, bx = a[..., 1], b[..., 1], a[..., 0], b[..., 0]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        x_cross = ax + (py - ay) * (bx - ax) / (by - ay)
-    crosses = ((ay > py) != (by > py)) & (px < x_cross) & g.valid
-    inside = (crosses.sum(-1) % 2) == 1
-    k = np.argmin(dist, axis=-1)                    # nearest edge per zone
-    d_near = np.take_along_axis(dist, k[..., None], -1)[..., 0]
-    v_near = np.take_along_axis(d_vec, k[..., None, None], -2)[..., 0, :]
-    ab_near = np.take_along_axis(np.broadcast_to(ab, d_vec.shape), k[..., None, None], -2)[..., 0, :]
-    perp = np.stack([-ab_near[..., 1], ab_near[..., 0]], -1)  # the edge's own normal where the point is on it
-    use = d_near[..., None] > 1e-9
-    n = np.where(use, v_near / np.maximum(d_near, 1e-12)[..., None], perp)
-    n = n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
-    return inside, d_near, n
+    px, py = xy[..., 0, None, None], xy[..., 1, None, None]   # (..., 1, 1)
+    ax, ay, ex, ey = g.a_m[..., 0], g.a_m[..., 1], g.ab_x, g.ab_y  # (Z, E)
+    apx, apy = px - ax, py - ay                                   # (..., Z, E)
+    u = np.clip((apx * ex + apy * ey) * g.inv_len2, 0.0, 1.0)
+    dx, dy = apx - u * ex, apy - u * ey                           # point minus its closest point on the edge
+    d2 = np.where(g.valid, dx * dx + dy * dy, np.inf)
+    crosses = (ay > py) != (g.b_m[..., 1] > py)
+    crosses &= px < ax + (py - ay) * g.slope_inv
+    inside = (np.count_nonzero(crosses & g.valid, axis=-1) % 2) == 1
+    shape, n_e = d2.shape[:-1], d2.shape[-1]
+    k = np.argmin(d2, axis=-1).ravel()                            # nearest edge per zone
+    rows = np.arange(k.size)
+
+    def pick(a):  # a[..., k] without take_along_axis's dtype checks (the hot path)
+        return np.broadcast_to(a, d2.shape).reshape(-1, n_e)[rows, k].reshape(shape)
+
+    d_near = np.sqrt(pick(d2))
+    nx, ny = pick(dx), pick(dy)
+    on_edge = d_near <= 1e-9                                      # on the edge: the edge's own normal
+    if on_edge.any():
+        nx = np.where(on_edge, pick(g.perp_x), nx)
+        ny = np.where(on_edge, pick(g.perp_y), ny)
+    norm = np.maximum(np.hypot(nx, ny), 1e-12)
+    return inside, d_near, np.stack([nx / norm, ny / norm], -1)
 
 
 def inside_probability(g: ZoneGeometry, p_enu_m: np.ndarray, cov_enu_m2: np.ndarray):
@@ -136,8 +151,8 @@ def inside_probability(g: ZoneGeometry, p_enu_m: np.ndarray, cov_enu_m2: np.ndar
     p = np.asarray(p_enu_m, float).reshape(-1, 3)
     cov = np.asarray(cov_enu_m2, float).reshape(-1, 3, 3)
     inside, dist, n = _edges(g, p[:, :2])                           # (T, Z), (T, Z), (T, Z, 2)
-    cxy = cov[:, None, :2, :2]                                      # (T, 1, 2, 2)
-    var_n = np.einsum("tzi,tzij,tzj->tz", n, np.broadcast_to(cxy, (*n.shape, 2)), n)
+    nx, ny = n[..., 0], n[..., 1]
+    var_n = (cov[:, 0, 0, None] * nx * nx + 2.0 * cov[:, 0, 1, None] * nx * ny + cov[:, 1, 1, None] * ny * ny)
     sig_n = np.sqrt(np.maximum(var_n, MIN_SIGMA_M ** 2))
     signed = np.where(inside, dist, -dist)
     p_h = ndtr(signed / sig_n)
