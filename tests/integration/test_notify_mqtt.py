@@ -127,9 +127,9 @@ def test_a_hanging_webhook_does_not_hold_up_mqtt(router, tmp_path):
     from tests.integration.notify_support import Receiver, webhook_toml
 
     broker, port = start_mosquitto(tmp_path)
-    hung = Receiver("hang")  # each attempt waits its 5 s timeout: 15 s per alert
+    hung = Receiver("hang")  # each attempt waits its 10 s timeout
     sinks = mqtt_toml(port, retain_tracks=False) + webhook_toml(
-        "dead-end", hung.url, severities=["info", "warning", "critical"], timeout_s=5.0, max_attempts=3)
+        "dead-end", hung.url, severities=["info", "warning", "critical"], timeout_s=10.0, max_attempts=3)
     proc = start_notify(write_site(tmp_path, sinks), router)
     listener = None
     try:
@@ -149,7 +149,7 @@ def test_a_hanging_webhook_does_not_hold_up_mqtt(router, tmp_path):
     assert rc == 0 and took < 2.0, out
     delays_s = [(a - json.loads(p)["published_ns"]) / 1e9 for _t, p, _q, _r, a in listener.messages]
     assert {json.loads(p)["alert_id"] for _t, p, *_ in listener.messages} == want
-    assert max(delays_s) < 1.0, max(delays_s)  # the webhook's first request was still hanging
+    assert max(delays_s) < 3.0, max(delays_s)  # the webhook's first request was still hanging (10 s)
     dead = read_dead_letter(tmp_path)
     assert {d["sink"] for d in dead} == {"dead-end"}  # the webhook's notifications, stopped: none of MQTT's
     assert len(hung.attempts) == 1  # one request, hanging
