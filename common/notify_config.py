@@ -42,7 +42,7 @@ Severity = Literal["info", "warning", "critical"]
 EventName = Annotated[str, Field(pattern=r"^[a-z_]{1,32}$")]
 Ident = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,32}$")]
 # events delivered when a sink names none: everything but the periodic `update` (one per track
-# per second: a position feed, not a notification); ack/escalation events pass (not `update`)
+# per second: a position feed, not a notification): new, lost, zone_*, ack, escalate
 DEFAULT_EVENTS = None
 _IN_CLEAR = {"secret": "secret_file or secret_env", "password": "password_file or password_env"}
 
@@ -71,6 +71,15 @@ class _Sink(StrictBase):
     @classmethod
     def _secrets(cls, data):
         return _refuse_secrets_in_clear(data)
+
+    @model_validator(mode="after")
+    def _known_events(self) -> "_Sink":
+        from common.messages import ALERT_EVENTS  # the wire's alert events (messages imports no config)
+
+        unknown = [e for e in self.events or () if e not in ALERT_EVENTS]
+        if unknown:
+            raise ValueError(f"events: {unknown} not among the alert events {list(ALERT_EVENTS)}")
+        return self
 
     def wants(self, severity: str, event: str) -> bool:
         """Whether an alert of this severity and event goes to this sink."""

@@ -66,3 +66,8 @@ def test_default_events_are_every_event_but_the_periodic_update():
     w = WebhookSink(name="a", url="http://h/x", secret_env="K", severities=["warning"], events=["update"])
     assert w.wants("warning", "update") and not w.wants("warning", "new")
     assert NotifyConfig().sinks() == []
+
+
+def test_events_must_be_alert_events():
+    p = _problems({"webhooks": [{"name": "a", "url": "http://h/x", "secret_env": "K", "events": ["new", "landed"]}]})
+    assert "landed" in p["notify.webhooks.0"]
