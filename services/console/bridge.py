@@ -10,6 +10,7 @@ check) run on a poller thread or in ``asyncio.to_thread``, never on the loop.
 from __future__ import annotations
 
 import asyncio
+import bisect
 import json
 import logging
 import threading
@@ -27,6 +28,7 @@ __all__ = ["Bridge", "LoopQueue"]
 
 log = logging.getLogger("uavfuse.console.bridge")
 STATUS_EVERY_S = 1.0
+LATENCY_BUCKETS_MS = (5, 10, 25, 50, 100, 250, 500, 1000)  # alert published -> handed to the pages
 AGENT_STATUS_EVERY_S = 5.0
 
 
@@ -91,6 +93,8 @@ class Bridge:
         self._decode_alert = fast_decoder(Alert)
         self._decode_tracks = fast_decoder(TrackList, max_bytes=16 << 20)
         self.agents_alive: set[str] = set()
+        self.latency_counts = [0] * (len(LATENCY_BUCKETS_MS) + 1)
+        self.latency_sum_ms = 0.0
         self.agent_status: dict[str, dict] = {}
 
     # -- start / stop (called on the loop) ------------------------------------------------
@@ -159,6 +163,9 @@ class Bridge:
                 rec, trk = self.state.on_alert(a, now_ns)
                 tracks_out.pop(trk["id"], None)
                 self.hub.broadcast({"type": "alert", "alert": rec, "track": trk})
+                ms = (time.time_ns() - a.published_ns) / 1e6
+                self.latency_counts[bisect.bisect_left(LATENCY_BUCKETS_MS, ms)] += 1
+                self.latency_sum_ms += ms
             elif tag == "tracks":
                 try:
                     msg = self._decode_tracks(item.payload)
@@ -178,6 +185,14 @@ class Bridge:
                 self.agent_status = item
         if tracks_out:
             self.hub.broadcast({"type": "tracks", "now_ns": now_ns, "tracks": list(tracks_out.values())})
+
+    def latency_histogram(self) -> dict:
+        """Alert published -> queued for every page, ms: the metrics' histogram shape (cumulative)."""
+        cum, buckets = 0, {}
+        for le, n in zip((*map(str, LATENCY_BUCKETS_MS), "+Inf"), self.latency_counts):
+            cum += n
+            buckets[le] = cum
+        return {"histogram": True, "buckets": buckets, "sum": round(self.latency_sum_ms, 3), "count": cum}
 
     def _agent_presence(self, ev) -> None:
         try:

@@ -153,13 +153,15 @@ def _serve(args, site, bus, sock, accounts, loopback: bool, sessions) -> int:
 
         def status() -> dict:
             q = bridge.queue
-            return {"clients": len(hub.clients), "connections": hub.connections, "ws_messages": hub.sent,
-                    "resyncs": hub.resyncs, "dropped": q.dropped if q else 0, "received": q.pushed if q else 0,
-                    "alerts": state.counts["alerts"], "track_lists": state.counts["track_lists"],
-                    "tracks": len(state.tracks), "sessions": len(sessions), "failed_logins": gate.failed_logins,
+            return {"clients": len(hub.clients), "tracks": len(state.tracks), "sessions": len(sessions),
+                    "counters": {"connections": hub.connections, "ws_messages": hub.sent, "resyncs": hub.resyncs,
+                                 "received": q.pushed if q else 0, "alerts": state.counts["alerts"],
+                                 "track_lists": state.counts["track_lists"], "failed_logins": gate.failed_logins},
+                    "dropped": q.dropped if q else 0,
                     "rejected": {**bridge.rejects.as_dict(), **gate.denied.as_dict()},
                     "fusion_alive": bool(state.health.get("fusion_alive")),
-                    "router_connected": bool(state.health.get("router_connected"))}
+                    "router_connected": bool(state.health.get("router_connected")),
+                    "alert_to_pages_ms": bridge.latency_histogram()}
 
         start_metrics_endpoint(args.metrics_port, "console", status)
     config = uvicorn.Config(app, log_level="warning", access_log=False, timeout_graceful_shutdown=1,

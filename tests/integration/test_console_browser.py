@@ -52,8 +52,10 @@ class Rig:
         self.accounts = tmp / "accounts"
         add_account(self.accounts, "olga", "operator", "operator-password")
         add_account(self.accounts, "vic", "viewer", "viewer-password")
+        self.metrics_port = free_port()
         self.console, self.base = start_console(SITE_PATH, self.endpoint, tmp / "console.log", "--accounts",
-                                                str(self.accounts), "--loopback-role", "none")
+                                                str(self.accounts), "--loopback-role", "none", "--metrics-port",
+                                                str(self.metrics_port))
         self.feed = Feed(self.site, self.endpoint, []).start()
         self.bus = Bus(BusSettings(connect=[self.endpoint], connect_timeout_ms=5000)).open()
         self.alerts = self.bus.subscribe(keys.fusion("demo", "alerts"))
@@ -134,7 +136,9 @@ def test_a_track_is_drawn_within_1s_of_its_first_alert_where_the_alert_says(rig)
 
 def test_a_zone_entry_alert_appears_in_the_list(rig):
     a, _ = rig.wait_alert(lambda a: a.event == "zone_enter" and a.track_id == rig.track_id, 20, "zone_enter")
-    li = rig.op.wait_for_selector(f"#alerts li[data-alert-id='{a.alert_id}']", timeout=2000)
+    sel = f"#alerts li[data-alert-id='{a.alert_id}']"
+    rig.op.wait_for_selector(sel, timeout=2000)
+    li = rig.op.locator(sel)  # a locator: the list is re-rendered under it
     assert a.zone == "stadium" and f"sev-{a.severity}" in li.get_attribute("class")
     assert a.severity in li.inner_text().lower() and "stadium" in li.inner_text()
     d = rig.op.evaluate(DRAWN, rig.track_id)
@@ -147,8 +151,9 @@ def test_a_zone_entry_alert_appears_in_the_list(rig):
 
 def test_a_viewer_cannot_acknowledge_and_an_operator_can_and_it_is_in_the_history(rig):
     aid = rig.zone_alert.alert_id
-    li = rig.viewer.wait_for_selector(f"#alerts li[data-alert-id='{aid}'] button.ack", timeout=3000)
-    assert li.is_disabled()
+    sel = f"#alerts li[data-alert-id='{aid}'] button.ack"
+    rig.viewer.wait_for_selector(sel, timeout=3000)
+    assert rig.viewer.locator(sel).is_disabled()
     status = rig.viewer.evaluate("""async (id) => (await fetch('/api/ack', {method: 'POST',
         headers: {'Content-Type': 'application/json', 'X-CSRF-Token': window.__uavfuse.session.csrf},
         body: JSON.stringify({alert_id: id, note: 'viewer'})})).status""", aid)
@@ -232,3 +237,18 @@ def test_the_history_slider_replays_the_fusion_history(rig):
     shown = rig.op.evaluate("() => [...document.querySelectorAll('#alerts li')].map((li) => Number(li.dataset.alertId))")
     assert shown and max(shown) < max(a.alert_id for a, _ in rig.seen)  # only what had happened by then
     rig.op.click("#history-toggle")
+
+
+def test_the_console_exports_prometheus_metrics(rig):
+    import urllib.request
+
+    text = urllib.request.urlopen(f"http://127.0.0.1:{rig.metrics_port}/metrics", timeout=5).read().decode()
+    values = {}
+    for line in text.splitlines():
+        if line.startswith("uavfuse_") and " " in line:
+            name, v = line.rsplit(" ", 1)
+            values[name] = float(v)
+    assert values['uavfuse_clients{service="console"}'] >= 2  # the operator's and the viewer's pages
+    assert values['uavfuse_counters_total{key="alerts",service="console"}'] > 0
+    assert values['uavfuse_alert_to_pages_ms_count{service="console"}'] > 0
+    assert values['uavfuse_build_info{service="console",version="' + text.split('version="')[1].split('"')[0] + '"}'] == 1

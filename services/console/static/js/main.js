@@ -7,7 +7,7 @@ import { HealthPanel } from "./health.js";
 import { HistoryMode } from "./history.js";
 import { LiveLink, bannerText } from "./live.js";
 import { PerfProbe } from "./perf.js";
-import { drawPlan } from "./plan.js";
+import { PlanLayer } from "./plan.js";
 import { TrackStore } from "./tracks.js";
 import { View } from "./view.js";
 
@@ -40,6 +40,7 @@ async function boot() {
   legend(document.getElementById("legend"));
   const canvas = document.getElementById("map"), ctx = canvas.getContext("2d");
   const view = new View(canvas);
+  const planLayer = new PlanLayer(view, plan);
   const live = new TrackStore(), perf = new PerfProbe();
   const detail = new TrackDetail(document.getElementById("detail"), document.getElementById("detail-id"),
                                  document.getElementById("belief-chart"));
@@ -98,9 +99,10 @@ async function boot() {
     const store = history.active ? history.store : live;
     if (dirty || store.animating() || t - lastDraw > IDLE_REDRAW_MS || window.__uavfuse.forceDraw) {
       const t0 = performance.now();
+      ctx.setTransform(1, 0, 0, 1, 0, 0);
+      ctx.clearRect(0, 0, canvas.width, canvas.height);
+      ctx.drawImage(planLayer.get(), 0, 0);  // the static plan, redrawn only when the view changes
       ctx.setTransform(view.dpr, 0, 0, view.dpr, 0, 0);
-      ctx.clearRect(0, 0, view.widthPx, view.heightPx);
-      drawPlan(ctx, view, plan);
       store.draw(ctx, view, t0, selected);
       if (alerts.dirty) alerts.render();
       perf.drew(performance.now() - t0);

@@ -93,3 +93,20 @@ export function drawPlan(ctx, view, plan) {
   drawScaleBar(ctx, view);
   drawNorthArrow(ctx, view);
 }
+
+// the plan drawn once per view (pan, zoom, resize) on an offscreen canvas, copied into each frame
+export class PlanLayer {
+  constructor(view, plan) { this.view = view; this.plan = plan; this.canvas = document.createElement("canvas"); this.version = -1; }
+
+  get() {
+    const v = this.view;
+    if (this.version !== v.version) {
+      this.canvas.width = v.canvas.width; this.canvas.height = v.canvas.height;
+      const ctx = this.canvas.getContext("2d");
+      ctx.setTransform(v.dpr, 0, 0, v.dpr, 0, 0);
+      drawPlan(ctx, v, this.plan);
+      this.version = v.version;
+    }
+    return this.canvas;
+  }
+}

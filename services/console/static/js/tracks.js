@@ -50,6 +50,7 @@ export class TrackStore {
 
   draw(ctx, view, nowMs, selectedId) {
     const drawn = {};
+    ctx.font = "11px system-ui";
     for (const [id, t] of this.tracks) {
       let alpha = 1;
       if (t.lostAtMs !== null) {
@@ -70,7 +71,7 @@ export class TrackStore {
       drawGlyph(ctx, r.label, x, y, 9);
       ctx.setLineDash([]);
       if (id === selectedId) { ctx.strokeStyle = "#fff"; ctx.lineWidth = 1; ctx.strokeRect(x - 14, y - 14, 28, 28); }
-      ctx.fillStyle = "#e8eaed"; ctx.font = "11px system-ui";
+      ctx.fillStyle = "#e8eaed";
       const lost = t.lostAtMs !== null ? " lost" : "";
       ctx.fillText(`#${id} ${CLASS_SHORT[r.label] || r.label} ${r.conf.toFixed(2)} ${Math.round(r.p[2])}m${lost}`,
                    x + 13, y - 6);
@@ -83,10 +84,15 @@ export class TrackStore {
 
   _trail(ctx, view, trail, col) {
     if (trail.length < 2) return;
+    // the view transform inlined (no array per point), points closer than 1.5 px to the last kept dropped
+    const s = view.pxPerM, cx = view.widthPx / 2 - view.centerE_m * s, cy = view.heightPx / 2 + view.centerN_m * s;
     ctx.beginPath();
-    for (let i = 0; i < trail.length; i++) {
-      const [x, y] = view.toScreen(trail[i][1], trail[i][2]);
-      if (i) ctx.lineTo(x, y); else ctx.moveTo(x, y);
+    let lx = cx + trail[0][1] * s, ly = cy - trail[0][2] * s;
+    ctx.moveTo(lx, ly);
+    for (let i = 1; i < trail.length; i++) {
+      const x = cx + trail[i][1] * s, y = cy - trail[i][2] * s;
+      if (Math.abs(x - lx) + Math.abs(y - ly) < 1.5 && i < trail.length - 1) continue;
+      ctx.lineTo(x, y); lx = x; ly = y;
     }
     ctx.strokeStyle = col; ctx.lineWidth = 1.2; ctx.globalAlpha *= 0.55; ctx.stroke(); ctx.globalAlpha /= 0.55;
   }
