@@ -5,7 +5,9 @@
 3. which agents and the fusion service are alive (liveliness tokens) and which are missing,
    and, from each live agent's status reply, that it runs with its model and its input flows
    (:mod:`services.ops.agent_health`); from the fusion service's status, that no sensor is
-   ``stale`` there (its token up but nothing of it reaching fusion);
+   ``stale`` there (its token up but nothing of it reaching fusion) and none arrives later than
+   ``fusion.late_allowance_s`` after capture (refused as late: nothing of it is fused);
+   under TLS, doctor itself must run as ``ops`` (else exit 2, naming ``UAVFUSE_TLS_CERT``);
 4. camera calibration against the radars: for ``--listen`` seconds, every radar detection
    is projected into every camera with the shared camera model (the paper's radar -> image
    transform) and paired with the nearest camera detection of a frame within
@@ -189,7 +191,7 @@ def _own_identity(site, settings, out) -> bool:
 
 
 def _fusion_view(bus, name: str, out) -> int:
-    """Sensors the fusion service calls stale: one [FAIL] line each; returns their count."""
+    """Sensors the fusion service calls stale, or whose messages it refuses as late: one [FAIL] line each."""
     import json
 
     replies = bus.query(keys.fusion(name, "status"), timeout_s=2.0)
@@ -200,13 +202,32 @@ def _fusion_view(bus, name: str, out) -> int:
     if not isinstance(st, dict):
         print("[FAIL] fusion service: no status reply", file=out)
         return 1
+    problems = fusion_problems(st)
+    for line in problems:
+        print(f"[FAIL] {line}", file=out)
+    if not problems:
+        print(f"[ ok ] fusion hears {len(st.get('sensors_online') or [])} sensor(s), none stale or late", file=out)
+    return len(problems)
+
+
+def fusion_problems(st: dict) -> list[str]:
+    """What the fusion service's status says is wrong, one line per sensor (pure).
+
+    ``sensors_stale``: its token up, nothing of it arriving; ``clock_skew_flagged``: what it
+    sends arrives later than ``fusion.late_allowance_s`` after capture, so it is refused as
+    late and nothing of it is fused (the rooftop's clock, or an agent too slow for its rate).
+    """
     stale = [s for s in st.get("sensors_stale") or [] if isinstance(s, str)]
-    for s in stale:
-        print(f"[FAIL] {s}: stale at fusion (token up, nothing received for "
-              f"{st.get('stale_after_s', {}).get(s, '?')} s or more)", file=out)
-    if not stale:
-        print(f"[ ok ] fusion hears {len(st.get('sensors_online') or [])} sensor(s), none stale", file=out)
-    return len(stale)
+    out = [f"{s}: stale at fusion (token up, nothing received for {st.get('stale_after_s', {}).get(s, '?')} s "
+           f"or more)" for s in stale]
+    skew = st.get("clock_skew_s") if isinstance(st.get("clock_skew_s"), dict) else {}
+    late = st.get("late") if isinstance(st.get("late"), dict) else {}
+    for s in st.get("clock_skew_flagged") or []:
+        if isinstance(s, str) and s not in stale:
+            out.append(f"{s}: arrives {skew.get(s, '?')} s after capture at fusion ({late.get(s, 0)} messages "
+                       f"refused as late so far): the rooftop's clock (NTP) or an agent too slow for its rate "
+                       f"(fusion.late_allowance_s)")
+    return out
 
 
 def _agent_health(bus, alive_agents: list[str], what: dict[str, str], args, out) -> int:

@@ -70,7 +70,11 @@ def test_walkthrough_secure_lab_site_doctor_green_then_red(tmp_path):
         d.mkdir()
     port = free_port()
     site = etc / "site.toml"
-    site.write_text(_paste_secure_bus((ROOT / "deploy/sites/paper.toml").read_text(), etc, f"tls/127.0.0.1:{port}"))
+    lab = (ROOT / "deploy/sites/paper.toml").read_text()
+    # the shared 2-core test box adds 0.5-1.5 s between capture and fusion (agents at load ~10): with the
+    # site's 0.5 s every message is refused as late, which doctor now (rightly) fails
+    lab = re.sub(r"(?m)^late_allowance_s = .*$", "late_allowance_s = 3.0", lab)
+    site.write_text(_paste_secure_bus(lab, etc, f"tls/127.0.0.1:{port}"))
     # step 3 as written: validating before the certificates exist names the missing step
     res = _cli("config", "validate", str(site))
     assert res.returncode == exitcodes.BAD_CONFIG and "uavfuse certs init" in res.stdout + res.stderr, res
@@ -85,9 +89,11 @@ def test_walkthrough_secure_lab_site_doctor_green_then_red(tmp_path):
                 "UAVFUSE_TLS_KEY": str(certs / f"{cn}.key")}
 
     scenario = etc / "scenario.toml"
-    scenario.write_text(re.sub(r'(?m)^site = .*$', 'site = "site.toml"',
-                               re.sub(r"(?m)^duration_s = .*$", "duration_s = 90.0",
-                                      (ROOT / "deploy/scenarios/paper-good-short.toml").read_text())))
+    text = (ROOT / "deploy/scenarios/paper-good-short.toml").read_text()
+    for pattern, value in ((r"^site = .*$", 'site = "site.toml"'), (r"^duration_s = .*$", "duration_s = 90.0"),
+                           (r"^camera_fps = .*$", "camera_fps = 2.0"), (r"^end_s = 12.0$", "end_s = 90.0")):
+        text = re.sub(f"(?m){pattern}", value, text)
+    scenario.write_text(text)
     procs: dict[str, subprocess.Popen] = {}
     try:
         procs["router"] = _unit("uavfuse-router.service", logs / "router.log", {

@@ -45,3 +45,18 @@ def test_score_check_fails_a_sensor_whose_scores_are_all_uniform():
     c.add("cam0", [uniform, {"quadrotor": 0.9}, uniform])  # one informative detection is enough
     c.add("few", [uniform])                                # too few to judge
     assert list(c.problems()) == ["rad0"] and "uniform class scores" in c.problems()["rad0"]
+
+
+def test_doctor_fails_a_sensor_fusion_refuses_as_late_not_only_a_stale_one():
+    """Seen in the walkthrough: every message late at fusion (skewed=cam0,rad0), nothing fused, doctor green."""
+    from services.ops.doctor import fusion_problems
+
+    st = {"sensors_online": ["cam0", "rad0"], "sensors_stale": [], "stale_after_s": {"cam0": 2.0, "rad0": 2.5},
+          "late": {"cam0": 120, "rad0": 69}, "clock_skew_s": {"cam0": 1.52, "rad0": 0.81},
+          "clock_skew_flagged": ["cam0", "rad0"]}
+    lines = fusion_problems(st)
+    assert len(lines) == 2 and lines[0].startswith("cam0: arrives 1.52 s after capture") and "120 messages" in lines[0]
+    assert "NTP" in lines[1] and "late_allowance_s" in lines[1]
+    st.update(sensors_stale=["rad0"])  # a stale sensor is reported once, as stale
+    assert [x.split(":")[0] for x in fusion_problems(st)] == ["rad0", "cam0"]
+    assert fusion_problems({"sensors_online": ["cam0"], "clock_skew_flagged": []}) == []
