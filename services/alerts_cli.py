@@ -1,12 +1,14 @@
 """``uavfuse alerts``: watch the fusion service's alerts live.
 
 On a terminal the alerts are a table redrawn in place (one row per track: id, label,
-confidence, position, speed, sensors, age, state), with a visible ``NEW`` flag and a
-terminal bell when a track first appears; with ``--json`` or when stdout is piped, one JSON
-object per alert per line. Filters: ``--label`` (repeatable), ``--min-confidence``,
-``--within E,N,R`` (horizontal radius around an ENU point, metres) and ``--polygon
-"E,N E,N E,N ..."`` (ENU metres). Alerts without a 3D position (single-camera rays) never
-pass a region filter.
+confidence, position, speed, severity, zones, sensors, age, state; severities in colour on
+a TTY only, never with ``NO_COLOR``), with a visible ``NEW`` flag and a terminal bell when a
+track first appears; with ``--json`` or when stdout is piped, one JSON object per alert per
+line. Filters (:mod:`services.alerts_view`): ``--label`` (repeatable), ``--min-confidence``,
+``--within E,N,R`` (horizontal radius around an ENU point, metres), ``--polygon
+"E,N E,N E,N ..."`` (ENU metres), ``--zone NAME`` (repeatable) and ``--severity LEVEL`` (at
+least). Alerts without a 3D position (single-camera rays) never pass a region filter.
+``uavfuse alerts ack ALERT_ID --by NAME`` acknowledges an alert (:mod:`services.alerts_ack`).
 
 ``--since 10m`` replays the fusion history first and then goes live with no gap and no
 duplicate: subscribe first and buffer, query the history queryable
@@ -19,158 +21,22 @@ Exit codes: 0 on Ctrl-C/SIGTERM, 2 bad arguments or config, 3 router unreachable
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import math
 import os
-import re
 import sys
 import time
-from dataclasses import dataclass
-
-import numpy as np
 
 from common import exitcodes, keys
 from common.codec import WireError, decode
 from common.logs import RejectCounter, kv, setup_logging
-from common.messages import CLASSES, Alert
+from common.messages import CLASSES, SEVERITIES, Alert
+from services.alerts_view import AlertFilter, AlertMerger, AlertTable, alert_json, parse_duration_s, parse_polygon
 
 __all__ = ["AlertFilter", "AlertMerger", "AlertTable", "add_arguments", "parse_duration_s", "parse_polygon", "run"]
 
 log = logging.getLogger("uavfuse.alerts")
 BELL = "\a"
-
-
-def parse_duration_s(text: str) -> float:
-    """``"90"``, ``"90s"``, ``"10m"``, ``"2h"``, ``"1d"`` -> seconds; ValueError otherwise."""
-    m = re.fullmatch(r"\s*(\d+(?:\.\d+)?)\s*([smhd]?)\s*", str(text))
-    if not m:
-        raise ValueError(f"not a duration: {text!r} (use e.g. 30s, 10m, 2h)")
-    return float(m.group(1)) * {"": 1, "s": 1, "m": 60, "h": 3600, "d": 86400}[m.group(2)]
-
-
-def parse_polygon(text: str) -> np.ndarray:
-    """``"E,N E,N E,N"`` (or ``;``-separated) -> (K, 2) ENU metres, K >= 3."""
-    pts = [p for p in re.split(r"[;\s]+", text.strip()) if p]
-    try:
-        arr = np.array([[float(x) for x in p.split(",")] for p in pts], float)
-    except ValueError:
-        raise ValueError(f"not a polygon: {text!r} (use \"E,N E,N E,N\")") from None
-    if arr.ndim != 2 or arr.shape[1] != 2 or len(arr) < 3 or not np.all(np.isfinite(arr)):
-        raise ValueError("a polygon needs at least three E,N vertices")
-    return arr
-
-
-def _inside_polygon(e: float, n: float, poly: np.ndarray) -> bool:
-    """Even-odd rule point-in-polygon test (ENU metres)."""
-    inside = False
-    k = len(poly)
-    for i in range(k):
-        (x1, y1), (x2, y2) = poly[i], poly[(i + 1) % k]
-        if (y1 > n) != (y2 > n) and e < x1 + (n - y1) * (x2 - x1) / (y2 - y1):
-            inside = not inside
-    return inside
-
-
-@dataclass(frozen=True)
-class AlertFilter:
-    """Which alerts to show. ``labels`` empty means all; region filters need a position."""
-
-    labels: frozenset[str] = frozenset()
-    min_confidence: float = 0.0
-    within_enu_m: tuple[float, float, float] | None = None  # (east, north, radius), metres
-    polygon_enu_m: np.ndarray | None = None  # (K, 2)
-
-    def __call__(self, alert: Alert) -> bool:
-        if self.labels and alert.label not in self.labels:
-            return False
-        if alert.confidence < self.min_confidence:
-            return False
-        if self.within_enu_m is not None or self.polygon_enu_m is not None:
-            if alert.p_enu_m is None:
-                return False
-            e, n = alert.p_enu_m[0], alert.p_enu_m[1]
-            if self.within_enu_m is not None:
-                ce, cn, r = self.within_enu_m
-                if math.hypot(e - ce, n - cn) > r:
-                    return False
-            if self.polygon_enu_m is not None and not _inside_polygon(e, n, self.polygon_enu_m):
-                return False
-        return True
-
-
-class AlertMerger:
-    """History-then-live merge by ``alert_id``: every alert once, none missing.
-
-    Live alerts that arrive before the history is in are buffered (:meth:`live`); when the
-    history comes (:meth:`history`), it is emitted in order, then the buffered live alerts
-    not already in it. After that, live alerts pass straight through (duplicates dropped).
-    """
-
-    def __init__(self, replaying: bool):
-        self._seen: set[int] = set()
-        self._buffer: list[Alert] | None = [] if replaying else None
-
-    def live(self, alert: Alert) -> list[Alert]:
-        if self._buffer is not None:
-            self._buffer.append(alert)
-            return []
-        return self._emit([alert])
-
-    def history(self, alerts: list[Alert]) -> list[Alert]:
-        ordered = sorted(alerts, key=lambda a: (a.published_ns, a.alert_id))
-        buffered = self._buffer or []
-        self._buffer = None
-        return self._emit(ordered + sorted(buffered, key=lambda a: (a.published_ns, a.alert_id)))
-
-    def _emit(self, alerts: list[Alert]) -> list[Alert]:
-        out = []
-        for a in alerts:
-            if a.alert_id in self._seen:
-                continue
-            self._seen.add(a.alert_id)
-            out.append(a)
-        return out
-
-
-def alert_json(alert: Alert) -> str:
-    d = alert.model_dump(mode="json")
-    if alert.v_enu_mps is not None:
-        d["speed_mps"] = round(float(np.linalg.norm(alert.v_enu_mps)), 3)
-    return json.dumps(d, separators=(",", ":"))
-
-
-class AlertTable:
-    """The latest alert per track, formatted as a fixed-width table."""
-
-    HEADER = f"{'id':>5} {'label':<10} {'conf':>5} {'position E,N,U (m)':>24} {'speed':>6} {'sensors':<28} " \
-             f"{'age':>6} state"
-
-    def __init__(self, keep_lost_s: float = 10.0):
-        self.rows: dict[int, tuple[Alert, float]] = {}  # track id -> (alert, wall time it arrived)
-        self.keep_lost_s = keep_lost_s
-
-    def update(self, alert: Alert, now_s: float) -> None:
-        self.rows[alert.track_id] = (alert, now_s)
-
-    def lines(self, now_s: float) -> list[str]:
-        for tid, (a, t) in list(self.rows.items()):
-            if a.event == "lost" and now_s - t > self.keep_lost_s:
-                del self.rows[tid]
-        out = [self.HEADER]
-        for tid in sorted(self.rows):
-            a, t = self.rows[tid]
-            pos = "ray only" if a.p_enu_m is None else "{:8.1f},{:7.1f},{:6.1f}".format(*a.p_enu_m)
-            speed = "-" if a.v_enu_mps is None else f"{np.linalg.norm(a.v_enu_mps):5.1f}"
-            age_s = max(0.0, time.time() - a.stamp_ns / 1e9)
-            sensors = ",".join(a.sensors)
-            sensors = sensors if len(sensors) <= 28 else sensors[:25] + "..."
-            state = {"new": "NEW *", "update": "tracking", "lost": "lost"}[a.event]
-            if a.degraded:
-                state += f" (degraded: {','.join(a.degraded)})"
-            out.append(f"{a.track_id:>5} {a.label:<10} {a.confidence:5.2f} {pos:>24} {speed:>6} {sensors:<28} "
-                       f"{age_s:5.1f}s {state}")
-        return out
 
 
 # -- the command -----------------------------------------------------------------------
@@ -187,6 +53,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--min-confidence", type=float, default=0.0, help="show only alerts at least this confident")
     p.add_argument("--within", default=None, metavar="E,N,R", help="only within R metres (horizontal) of E,N")
     p.add_argument("--polygon", default=None, metavar="\"E,N E,N E,N\"", help="only inside this ENU polygon")
+    p.add_argument("--zone", action="append", default=None, metavar="NAME",
+                   help="only alerts about or inside this zone (repeatable; the site's [[zones]])")
+    p.add_argument("--severity", default=None, choices=SEVERITIES, help="only alerts of at least this severity")
     p.add_argument("--since", default=None, metavar="DURATION", help="replay history first, e.g. 10m")
     p.add_argument("--duration", default=None, metavar="DURATION",
                    help="stop after this long: 90, 30s, 5m, 2h (as --since; scripts, tests)")
@@ -228,7 +97,8 @@ def _build_filter(args) -> AlertFilter:
     poly = parse_polygon(args.polygon) if args.polygon else None
     if not 0 <= args.min_confidence <= 1:
         raise ValueError("--min-confidence must be within 0..1")
-    return AlertFilter(frozenset(args.label or ()), args.min_confidence, within, poly)
+    return AlertFilter(frozenset(args.label or ()), args.min_confidence, within, poly, frozenset(args.zone or ()),
+                       args.severity)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -323,7 +193,7 @@ def _watch(bus, site_name, flt, since_s, as_json, args, stop, rejects) -> int:
         print(f"uavfuse alerts: the fusion service of site {site_name!r} is not alive (no token at {service_key}); "
               "waiting for it", file=err)
     merger = AlertMerger(replaying=since_s is not None)
-    table = AlertTable()
+    table = AlertTable(colour=not as_json and sys.stdout.isatty() and not os.environ.get("NO_COLOR"))
     deadline = None if args.duration is None else time.monotonic() + args.duration
 
     def show(alerts: list[Alert]) -> None:

@@ -23,7 +23,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "fusion": ("services.fusion.service", "run the fusion service"),
     "eval": ("services.evaluation.command", "score a run against ground truth"),
     "sim": ("services.sim", "simulate: play or render a scenario, run the whole deployment, reproduce the paper"),
-    "alerts": ("services.alerts_cli", "watch fused alerts live (table or JSON), with history replay"),
+    "alerts": ("services.alerts_cli", "watch fused alerts live (table or JSON), with history replay; 'alerts ack'"),
+    "zones": ("services.zones_cmd", "protected zones: 'zones check' draws them and lists sensor coverage"),
     "console": ("services.console.command", "serve the operator console: the live site map in a browser"),
     "notify": ("services.notify.service", "deliver the site's alerts out of the site: signed webhooks, MQTT"),
     "doctor": ("services.ops.doctor", "pre-flight: config, router, live agents, camera-radar calibration"),
@@ -35,6 +36,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
 NESTED: dict[tuple[str, str], tuple[str, str]] = {
     ("camera", "evaluate"): ("services.camera.evaluate",
                              "score the camera pipeline on a labelled video: AP50, recall, MOTA, IDF1, ID switches"),
+    ("alerts", "ack"): ("services.alerts_ack", "acknowledge an alert (ALERT_ID --by NAME [--note T])"),
     ("console", "passwd"): ("services.console.passwd", "add or change a console account (viewer or operator)"),
 }
 

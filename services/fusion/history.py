@@ -7,6 +7,11 @@ payload is stored as is, so a history reply is byte-for-byte what was published.
 Queries filter on ``published_ns`` (wall time the service published the alert, ns since
 the epoch; ``since_ns`` inclusive, ``until_ns`` exclusive) and on ``label``. Safe to use
 from the service loop and the queryable's worker thread (one connection, one lock).
+
+Acknowledgements (schema version 3): table ``acks``, one row per acknowledged alert (who,
+when, note, the request id); table ``critical`` lists every critical alert as it is stored,
+so the unacknowledged ones survive a restart. Both are created in an older history file
+on first open (``CREATE TABLE IF NOT EXISTS``); the alerts table is unchanged.
 """
 
 from __future__ import annotations
@@ -31,6 +36,19 @@ CREATE TABLE IF NOT EXISTS alerts (
     payload      BLOB NOT NULL
 );
 CREATE INDEX IF NOT EXISTS alerts_published ON alerts (published_ns);
+CREATE TABLE IF NOT EXISTS acks (
+    alert_id   INTEGER PRIMARY KEY,
+    by_name    TEXT NOT NULL,
+    note       TEXT NOT NULL,
+    ack_ns     INTEGER NOT NULL,
+    request_id TEXT NOT NULL,
+    ack_alert_id INTEGER NOT NULL
+);
+CREATE TABLE IF NOT EXISTS critical (
+    alert_id INTEGER PRIMARY KEY,
+    track_id INTEGER NOT NULL,
+    zone     TEXT
+);
 """
 
 
@@ -67,7 +85,38 @@ class AlertHistory:
                 "INSERT INTO alerts (alert_id, track_id, event, label, stamp_ns, published_ns, payload) "
                 "VALUES (?, ?, ?, ?, ?, ?, ?)",
                 (alert.alert_id, alert.track_id, alert.event, alert.label, alert.stamp_ns, alert.published_ns, data))
+            if alert.severity == "critical" and alert.event != "escalate":
+                self._db.execute("INSERT INTO critical (alert_id, track_id, zone) VALUES (?, ?, ?)",
+                                 (alert.alert_id, alert.track_id, alert.zone))
         return data
+
+    def payload(self, alert_id: int) -> bytes | None:
+        """The stored payload of one alert, or None."""
+        with self._lock:
+            row = self._db.execute("SELECT payload FROM alerts WHERE alert_id = ?", (int(alert_id),)).fetchone()
+        return None if row is None else bytes(row[0])
+
+    def record_ack(self, alert_id: int, by: str, note: str, ack_ns: int, request_id: str, ack_alert_id: int) -> bool:
+        """Store an acknowledgement; False if ``alert_id`` was acknowledged before (nothing changed)."""
+        with self._lock:
+            cur = self._db.execute(
+                "INSERT OR IGNORE INTO acks (alert_id, by_name, note, ack_ns, request_id, ack_alert_id) "
+                "VALUES (?, ?, ?, ?, ?, ?)", (int(alert_id), by, note, int(ack_ns), request_id, int(ack_alert_id)))
+        return cur.rowcount == 1
+
+    def ack_of(self, alert_id: int) -> dict | None:
+        """``{"by", "note", "ack_ns", "request_id", "ack_alert_id"}`` of an acknowledged alert, or None."""
+        with self._lock:
+            row = self._db.execute("SELECT by_name, note, ack_ns, request_id, ack_alert_id FROM acks WHERE alert_id = ?",
+                                   (int(alert_id),)).fetchone()
+        return None if row is None else dict(zip(("by", "note", "ack_ns", "request_id", "ack_alert_id"), row))
+
+    def unacked_critical(self, limit: int = 1000) -> list[int]:
+        """Ids of the critical alerts no one has acknowledged, oldest first."""
+        with self._lock:
+            rows = self._db.execute("SELECT c.alert_id FROM critical c LEFT JOIN acks a ON a.alert_id = c.alert_id "
+                                    "WHERE a.alert_id IS NULL ORDER BY c.alert_id LIMIT ?", (int(limit),)).fetchall()
+        return [int(r[0]) for r in rows]
 
     def query(self, since_ns: int | None = None, until_ns: int | None = None, label: str | None = None,
               limit: int = 10_000) -> list[bytes]:

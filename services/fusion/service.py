@@ -14,7 +14,11 @@ on capture time, and publishes:
   sensors online/offline/stale (``sensors_stale``: token up, nothing sent for
   ``fusion.stale_after_periods`` of the sensor's period; not in ``sensors_online``), late / ``over_rate`` / ``seq_gaps`` counts per sensor, clock
   skew, rates;
-* ``uavfuse/<site>/fusion/service`` liveliness token.
+* ``uavfuse/<site>/fusion/service`` liveliness token;
+* ``uavfuse/<site>/fusion/ack`` subscribed: operators' ``AlertAck`` puts
+  (:class:`services.fusion.acks.AckDesk`: stored in the history, an ``ack`` alert published;
+  refused ones counted ``ack_<result>``), and ``uavfuse/<site>/fusion/acks`` queryable (JSON:
+  a request's result, an alert's acknowledgement, ``unacked=1`` for the open critical ones).
 
 Every bad input is rejected and counted (:class:`RejectCounter`), never fatal:
 ``bad_key``, the codec's reasons (``malformed``, ``invalid``, ``schema_version``,
@@ -51,10 +55,11 @@ from common.codec import WireError, encode, fast_decoder
 from common.logs import RejectCounter, kv
 from common.messages import CameraDetections, RadarDetections
 from common.sd_notify import Notifier
-from services.ops.acl import FUSION_CN
 from services.common_args import add_service_arguments, check_identity, load_site_or_exit
+from services.fusion.acks import AckDesk
 from services.fusion.engine import FusionEngine, Rejected, build_engine
 from services.fusion.history import AlertHistory, parse_history_parameters
+from services.ops.acl import FUSION_CN
 
 log = logging.getLogger("uavfuse.fusion")
 STATUS_EVERY_S = 5.0
@@ -88,6 +93,7 @@ class FusionService:
         self._stale: set[str] = set()
         self.latency_counts = [0] * (len(LATENCY_BUCKETS_MS) + 1)  # per bucket, the last one past the largest
         self.latency_sum_ms = 0.0
+        self.acks = AckDesk(self.name, history, engine)
 
     # -- input ------------------------------------------------------------------------
     def _route(self, key: str) -> tuple:
@@ -159,6 +165,24 @@ class FusionService:
         if sk.topic is None and sk.site == self.name and sk.sensor_id in self.engine.suite.kind_of:
             self.engine.set_online(sk.sensor_id, ev.alive, time.time_ns())
             log.info("sensor %s", kv(sensor=sk.sensor_id, online=ev.alive))
+
+    def on_acks(self, payloads: list[bytes], alerts_pub) -> None:
+        """Operators' acknowledgements: store, publish the ``ack`` alert; bad ones counted, never fatal."""
+        for payload in payloads:
+            try:
+                msg, result = self.acks.on_ack(payload, time.time_ns())
+            except WireError as e:
+                self.rejects.reject(e.reason, str(e), "ack")
+                continue
+            except Exception as e:  # noqa: BLE001 -- an ack the service cannot use must not stop it
+                self.rejects.reject("processing", f"{type(e).__name__}: {e}", "ack")
+                continue
+            self.counts[f"ack_{result['result']}"] += 1
+            if msg is not None:
+                alerts_pub.put(self.history.append(msg))
+                self.counts["alerts_ack"] += 1
+                log.info("alert acknowledged %s", kv(alert=result["alert_id"], by=result.get("by"),
+                                                      ack_alert=msg.alert_id))
 
     # -- output -----------------------------------------------------------------------
     def step(self, alerts_pub, tracks_pub) -> None:
@@ -270,6 +294,8 @@ def run(args: argparse.Namespace) -> int:
             presence = bus.watch_presence(keys.all_presence(name))
             bus.serve(keys.fusion(name, "history"), svc.answer_history, name="history")
             bus.serve(keys.fusion(name, "status"), svc.answer_status, name="status")
+            bus.serve(keys.fusion(name, "acks"), lambda _k, params: svc.acks.answer(params), name="acks")
+            ack_inbox = bus.subscribe(keys.fusion(name, "ack"), capacity=1024)
             alerts_pub = bus.publisher(keys.fusion(name, "alerts"), fanout=True)
             tracks_pub = bus.publisher(keys.fusion(name, "tracks"), fanout=True)
             svc.refresh_status(0)
@@ -289,6 +315,8 @@ def run(args: argparse.Namespace) -> int:
                 for ev in presence.drain():
                     svc.on_presence(ev)
                 svc.ingest(batch)
+                if len(ack_inbox):
+                    svc.on_acks([r.payload for r in ack_inbox.drain()], alerts_pub)
                 svc.step(alerts_pub, tracks_pub)
                 now = time.monotonic()
                 if now - last_status >= 0.5:
