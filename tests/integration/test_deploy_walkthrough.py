@@ -23,6 +23,7 @@ import pytest
 
 from common import exitcodes
 from tests.conftest import ROOT, free_port, stop_process, wait_port
+from tests.integration.test_security import without_bus_tables
 
 pytestmark = pytest.mark.slow
 SYSTEMD = ROOT / "deploy" / "systemd"
@@ -53,14 +54,8 @@ def _unit(unit: str, log: Path, env: dict, instance: str = "", replace: tuple[st
 
 
 def _paste_secure_bus(site_text: str, etc: Path, endpoint: str) -> str:
-    out, skip = [], False
-    for line in site_text.splitlines():
-        if re.match(r"^\[\[?[A-Za-z]", line):
-            skip = line.startswith("[bus")
-        if not skip:
-            out.append(line)
     secure = (ROOT / "deploy/secure/bus-secure.toml").read_text()
-    return "\n".join(out) + "\n" + secure.replace("/etc/uavfuse", str(etc)).replace("tls/router.example.net:7447",
+    return without_bus_tables(site_text) + "\n" + secure.replace("/etc/uavfuse", str(etc)).replace("tls/router.example.net:7447",
                                                                                      endpoint)
 
 

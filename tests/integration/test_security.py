@@ -31,15 +31,20 @@ def _run(*args: str) -> subprocess.CompletedProcess:
                           env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
 
 
-def secure_site_text(base_toml: str, endpoint: str, ca: Path, key: Path, crt: Path) -> str:
-    """``base_toml`` with its [bus] tables replaced by a secure (mutual TLS) bus section."""
+def without_bus_tables(base_toml: str) -> str:
+    """``base_toml`` without its ``[bus]`` and ``[bus.*]`` tables (to paste another bus section)."""
     out, skip = [], False
     for line in base_toml.splitlines():
         if re.match(r"^\[\[?[A-Za-z]", line):
             skip = line.startswith("[bus")
         if not skip:
             out.append(line)
-    return "\n".join(out) + f"""
+    return "\n".join(out)
+
+
+def secure_site_text(base_toml: str, endpoint: str, ca: Path, key: Path, crt: Path) -> str:
+    """``base_toml`` with its [bus] tables replaced by a secure (mutual TLS) bus section."""
+    return without_bus_tables(base_toml) + f"""
 
 [bus]
 mode = "client"
@@ -226,6 +231,19 @@ def test_alerts_identity_can_only_subscribe_and_query(sessions):
     # what it may do: query the fusion history
     for _ in range(3):
         assert [r.payload for r in alerts.query(keys.fusion(SITE, "history"), timeout_s=3)] == [b"history"]
+
+
+def test_only_the_operator_may_acknowledge_alerts(sessions):
+    """A put on fusion/ack reaches fusion from the operator identity only (issue 16)."""
+    fusion = sessions("fusion")
+    inbox = fusion.subscribe(keys.fusion(SITE, "ack"))
+    time.sleep(0.5)
+    for cn in ("alerts", "ops", "rooftop-west"):
+        _burst(sessions(cn), keys.fusion(SITE, "ack"), f"{cn}-ack".encode())
+    sent = _burst(sessions("operator"), keys.fusion(SITE, "ack"), b"operator-ack")
+    got = [r.payload for r in _collect_until(inbox, lambda r: r.payload == sent[-1])]
+    assert sent[-1] in got
+    assert all(p.startswith(b"operator-ack") for p in got), got
 
 
 def test_agents_get_their_frames_and_answer_status(sessions):
