@@ -23,10 +23,10 @@ import uuid
 
 from common import exitcodes, keys
 from common.logs import setup_logging
+from services.ops.acl import OPERATOR_CN  # the certificate identity that may acknowledge (uavfuse deploy acl)
 
 __all__ = ["OPERATOR_CN", "add_arguments", "run"]
 
-OPERATOR_CN = "operator"  # the certificate identity that may acknowledge (uavfuse deploy acl)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

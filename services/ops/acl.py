@@ -6,6 +6,7 @@ which are not authenticated). For a site with rooftops ``r1 … rn`` they are::
     rooftop-<id>   every agent on that rooftop (camera and radar agents share it)
     fusion         the fusion service
     alerts, ops    read-only operator tools (the alerts CLI; doctor): subscribe and query only
+    operator       an operator who may acknowledge alerts (uavfuse alerts ack, the web console)
     simulator      scenario playback: puts raw frame/dwell streams to the agents
     router         the router's own listening certificate (no rights as a client)
 
@@ -20,6 +21,7 @@ What each may do (flows are seen from the router: *ingress* is what a client sen
                   subscribe, liveliness subscribe/query, query   uavfuse/<site>/**
     ops           subscribe, liveliness subscribe/query, query   uavfuse/<site>/**  (nothing else)
     alerts        the same, but subscribe only to uavfuse/<site>/fusion/**
+    operator      as alerts, and put   uavfuse/<site>/fusion/ack  (the only identity that may)
     simulator     put          every configured sensor's .../frames key
 
 Every publisher (rooftops, fusion, simulator) also receives the site's *subscriber
@@ -48,6 +50,7 @@ __all__ = [
     "ALERTS_CN",
     "ALERTS_CNS",
     "OPS_CN",
+    "OPERATOR_CN",
     "FUSION_CN",
     "ROUTER_CN",
     "SIMULATOR_CN",
@@ -61,6 +64,7 @@ FUSION_CN = "fusion"
 ALERTS_CN = "alerts"
 OPS_CN = "ops"
 ALERTS_CNS = (ALERTS_CN, OPS_CN)  # the read-only identities
+OPERATOR_CN = "operator"  # may acknowledge alerts (put on fusion/ack); reads like alerts
 SIMULATOR_CN = "simulator"
 ROUTER_CN = "router"
 
@@ -78,7 +82,8 @@ def rooftop_identity(rooftop_id: str) -> str:
 
 def identities(site: SiteConfig) -> list[str]:
     """Every certificate common name a site needs, router first."""
-    return [ROUTER_CN, FUSION_CN, *ALERTS_CNS, SIMULATOR_CN, *(rooftop_identity(r.id) for r in site.rooftops)]
+    return [ROUTER_CN, FUSION_CN, *ALERTS_CNS, OPERATOR_CN, SIMULATOR_CN,
+            *(rooftop_identity(r.id) for r in site.rooftops)]
 
 
 def _sensors(site: SiteConfig) -> list[tuple[str, str, str]]:
@@ -141,6 +146,9 @@ def build_access_control(site: SiteConfig) -> dict[str, Any]:
               everything + fusion_adv),
         _rule("alerts_sub", ["ingress"], ["declare_subscriber"], fusion_own + fusion_adv),
         _rule("ro_read_out", ["egress"], _READ_OUT + ["declare_queryable"], everything + fusion_adv),
+        # acknowledgements: only the operator puts on fusion/ack, and learns of fusion's subscriber there
+        _rule("operator_ack", ["ingress"], ["put"], [keys.fusion(name, "ack")]),
+        _rule("operator_matching", ["egress"], ["declare_subscriber"], [keys.fusion(name, "ack")]),
         _rule("sim_frames", ["ingress"], ["put"], [keys.frames(name, r, k, s) for r, k, s in _sensors(site)]),
         _rule("sim_matching", ["egress"], ["declare_subscriber"], everything),
     ]
@@ -148,6 +156,7 @@ def build_access_control(site: SiteConfig) -> dict[str, Any]:
         {"id": "fusion", "cert_common_names": [FUSION_CN]},
         {"id": "ops", "cert_common_names": [OPS_CN]},
         {"id": "alerts", "cert_common_names": [ALERTS_CN]},
+        {"id": "operator", "cert_common_names": [OPERATOR_CN]},
         {"id": "simulator", "cert_common_names": [SIMULATOR_CN]},
     ]
     policies += [
@@ -155,6 +164,8 @@ def build_access_control(site: SiteConfig) -> dict[str, Any]:
          "subjects": ["fusion"]},
         {"id": "ops", "rules": ["ro_read_in", "ro_read_out"], "subjects": ["ops"]},
         {"id": "alerts", "rules": ["alerts_read_in", "alerts_sub", "ro_read_out"], "subjects": ["alerts"]},
+        {"id": "operator", "rules": ["alerts_read_in", "alerts_sub", "ro_read_out", "operator_ack",
+                                     "operator_matching"], "subjects": ["operator"]},
         {"id": "simulator", "rules": ["sim_frames", "sim_matching"], "subjects": ["simulator"]},
     ]
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,

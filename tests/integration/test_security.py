@@ -246,6 +246,15 @@ def test_only_the_operator_may_acknowledge_alerts(sessions):
     assert all(p.startswith(b"operator-ack") for p in got), got
 
 
+def test_alerts_ack_refuses_an_identity_other_than_the_operator(secure):
+    certs = secure["certs"]
+    res = subprocess.run(uavfuse_cmd("alerts", "ack", "1", "--by", "Jane", "--site", str(secure["dir"] / "site.toml")),
+                         cwd=ROOT, capture_output=True, text=True, timeout=60,
+                         env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin",
+                              "UAVFUSE_TLS_CERT": str(certs / "alerts.crt"), "UAVFUSE_TLS_KEY": str(certs / "alerts.key")})
+    assert res.returncode == 2 and "only the 'operator' identity may acknowledge" in res.stderr, res.stderr
+
+
 def test_agents_get_their_frames_and_answer_status(sessions):
     west, sim, ops = sessions("rooftop-west"), sessions("simulator"), sessions("ops")
     frames = west.subscribe(keys.frames(SITE, "west", "camera", "west-cam1"))
