@@ -4,7 +4,10 @@ One process: the Zenoh session (:mod:`.bridge`) and the ASGI server (uvicorn, on
 share one asyncio loop. ``--listen HOST:PORT`` (default ``127.0.0.1:8080``); listening on
 anything but loopback needs ``--accounts FILE`` (no anonymous access outside loopback).
 HTTPS with ``--https-cert/--https-key`` (a certificate from the site CA: ``uavfuse certs issue
---cn console --san DNS:host``). Stops within 2 s of SIGTERM/SIGINT.
+--cn console --san DNS:host``). On a TLS bus its Zenoh identity is ``operator`` (the router's
+access control lets only that identity put acknowledgements; it reads like ``alerts``, so agent
+presence and agent status are not visible to it there and sensor health comes from the fusion
+status). Stops within 2 s of SIGTERM/SIGINT.
 
 Exit codes: 0 stopped by a signal; 2 bad site file, accounts file or arguments; 3 the Zenoh
 router could not be reached, or the listen address is taken.
@@ -24,7 +27,7 @@ import time
 
 from common import exitcodes
 from common.logs import kv
-from services.common_args import add_service_arguments, load_site_or_exit
+from services.common_args import add_service_arguments, check_identity, load_site_or_exit
 
 __all__ = ["add_arguments", "parse_listen", "run"]
 
@@ -76,7 +79,10 @@ def _bind(host: str, port: int) -> socket.socket:
 
 def run(args: argparse.Namespace) -> int:
     site = load_site_or_exit(args)
-    if site is None:
+    from services.ops.acl import OPERATOR_CN
+
+    # on a TLS bus the console is the operator identity: the ACL lets only it put on fusion/ack
+    if site is None or not check_identity(site, OPERATOR_CN):
         return exitcodes.BAD_CONFIG
     from services.console.auth import AccountsError, SessionStore, load_accounts
 

@@ -226,3 +226,33 @@ def test_exit_codes(module_router, tmp_path):
                                    "--listen", f"127.0.0.1:{free_port()}"), check=False, cwd=ROOT, env=ENV, capture_output=True,
                        text=True, timeout=30)
     assert r.returncode == 3 and "bus unavailable" in r.stderr
+
+
+def test_https_with_a_site_ca_certificate(module_router, tmp_path):
+    import ssl
+    import urllib.request
+
+    from services.ops.certs import init_ca, issue
+
+    ca_crt, _ = init_ca(tmp_path, "uavfuse-test-ca")
+    crt, key = issue(tmp_path, "console", tmp_path)
+    port = free_port()
+    proc = subprocess.Popen(uavfuse_cmd("console", "--site", str(SITE), "--connect", module_router, "--listen",
+                                        f"127.0.0.1:{port}", "--https-cert", str(crt), "--https-key", str(key)),
+                            cwd=ROOT, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        ctx = ssl.create_default_context(cafile=str(ca_crt))
+        deadline = time.monotonic() + 20
+        while True:
+            try:
+                r = urllib.request.urlopen(f"https://localhost:{port}/healthz", context=ctx, timeout=2)
+                break
+            except OSError:
+                assert time.monotonic() < deadline and proc.poll() is None, "the HTTPS console did not come up"
+                time.sleep(0.2)
+        assert r.status == 200 and "max-age" in r.headers["Strict-Transport-Security"]
+        with pytest.raises(OSError):  # a client without the site CA refuses the console's certificate
+            urllib.request.urlopen(f"https://localhost:{port}/healthz", context=ssl.create_default_context(),
+                                   timeout=2)
+    finally:
+        stop_process(proc)
