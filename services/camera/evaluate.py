@@ -207,7 +207,7 @@ def _motmetrics():
 
 
 def evaluate_video(video_path: str | Path, labels: VideoLabels, detector, max_frames: int | None = None,
-                   agnostic_nms_iou: float = 0.45) -> dict:
+                   agnostic_nms_iou: float = 0.45, tracker=None) -> dict:
     """Run the camera agent's pipeline unpaced over a labelled video and score it (module notes).
 
     Parameters
@@ -218,6 +218,7 @@ def evaluate_video(video_path: str | Path, labels: VideoLabels, detector, max_fr
         ``detect(bgr, score_threshold=...)``).
     max_frames : stop after this many frames (None: the whole video).
     agnostic_nms_iou : the agent's class-agnostic NMS IoU.
+    tracker : the agent's DeepSORT tracker (None: the agent's default).
 
     Returns
     -------
@@ -230,7 +231,7 @@ def evaluate_video(video_path: str | Path, labels: VideoLabels, detector, max_fr
 
     mm = _motmetrics()
     recorder = _RecordingDetector(detector)
-    agent = CameraAgent(_video_site(labels.size_wh_px, labels.fps), CAMERA_ID, recorder,
+    agent = CameraAgent(_video_site(labels.size_wh_px, labels.fps), CAMERA_ID, recorder, tracker=tracker,
                         agnostic_nms_iou=agnostic_nms_iou)
     scored = set(CLASSES) & set(detector.classes)  # a class the wire or the model lacks cannot be called right
     source = CaptureSource(str(video_path), RejectCounter(log), fallback_fps=labels.fps, paced=False)
