@@ -19,7 +19,7 @@ if the loop stalls for its whole capacity); per sink, ``offered`` = ``delivered`
 or in the dead-letter file. ``alert_id_gaps`` counts alert ids never seen here (lost on Zenoh
 or while this service was down: fusion's history has them).
 
-Stops within 2 s of SIGTERM/SIGINT (sinks get 1 s to finish, then the rest is dead-lettered).
+Stops within 2 s of SIGTERM/SIGINT (sinks get 0.5 s to finish, then the rest is dead-lettered).
 Exit codes: 0 stopped, 2 bad site file / no ``[notify]`` / a secret that cannot be read,
 3 router unreachable.
 """
@@ -50,7 +50,7 @@ __all__ = ["NotifyService", "add_arguments", "build_sinks", "run"]
 
 log = logging.getLogger("uavfuse.notify")
 INBOX_CAPACITY = 65536
-STOP_BUDGET_S = 1.0  # of the 2 s after SIGTERM: what the sinks get to finish in-flight deliveries
+STOP_BUDGET_S = 0.5  # of the 2 s after SIGTERM: what the sinks get to finish in-flight deliveries (the rest: exit under load)
 STATUS_EVERY_S = 10.0
 
 
