@@ -124,6 +124,7 @@ def test_a_track_is_drawn_within_1s_of_its_first_alert_where_the_alert_says(rig)
     rig.feed.set_targets([target])
     a, t_alert = rig.wait_alert(lambda a: a.event == "new", 20, "new")
     drawn = wait_for(lambda: rig.op.evaluate(DRAWN, a.track_id), 1.0, f"track {a.track_id} on the map")
+    print(f"track drawn {time.monotonic() - t_alert:.3f} s after its first alert reached this process")
     assert time.monotonic() - t_alert <= 1.0
     assert drawn["label"] == a.label == "quadrotor"
     assert np.hypot(drawn["e"] - a.p_enu_m[0], drawn["n"] - a.p_enu_m[1]) < 5.0, (drawn, a.p_enu_m)
@@ -184,10 +185,14 @@ def test_a_lost_track_fades(rig):
 def test_a_router_restart_is_shown_and_survived(rig):
     connects = rig.op.evaluate("() => window.__uavfuse.link.connects")
     stop_process(rig.router)
+    t0 = time.monotonic()
     wait_for(lambda: "router unreachable" in (banner(rig.op) or ""), 4, "the router banner")
+    print(f"router banner {time.monotonic() - t0:.2f} s after the router stopped")
     rig.op.screenshot(path=str(SHOTS / "router-down.png"))
     rig.router = start_router(rig.port)
+    t0 = time.monotonic()
     wait_for(lambda: banner(rig.op) is None, 15, "the banner to clear")
+    print(f"router banner cleared {time.monotonic() - t0:.2f} s after the router was back")
     t = SyntheticTarget(2, "helicopter", np.array([100.0, 60.0, 70.0]), np.array([0.0, 2.0, 0.0]), time.time_ns())
     rig.feed.set_targets([t])
     a, _ = rig.wait_alert(lambda a: a.event == "new" and a.label == "helicopter", 20, "new after the restart")
@@ -197,9 +202,13 @@ def test_a_router_restart_is_shown_and_survived(rig):
 
 def test_a_fusion_restart_is_shown_and_survived(rig):
     stop_process(rig.fusion)
+    t0 = time.monotonic()
     wait_for(lambda: "Fusion service not running" in (banner(rig.op) or ""), 4, "the fusion banner")
+    print(f"fusion banner {time.monotonic() - t0:.2f} s after fusion stopped")
     rig.fusion = rig.start_fusion()
+    t0 = time.monotonic()
     wait_for(lambda: banner(rig.op) is None, 20, "the banner to clear")
+    print(f"fusion banner cleared {time.monotonic() - t0:.2f} s after fusion was started")
     a, _ = rig.wait_alert(lambda a: a.event in ("new", "update"), 20, "an alert from the restarted fusion")
     wait_for(lambda: rig.op.evaluate(DRAWN, a.track_id), 2, "its track on the map")
 
@@ -216,7 +225,9 @@ def test_the_page_reconnects_by_itself_after_a_console_restart(rig):
         wait_for(lambda: "Console connection lost" in (banner(page) or ""), 4, "the lost-console banner")
         console, _ = start_console(SITE_PATH, rig.endpoint, rig.tmp / "console2.log", "--loopback-role", "viewer",
                                    port=port)
+        t0 = time.monotonic()
         wait_for(lambda: page.evaluate("() => window.__uavfuse.link.connects") == 2, 10, "the page to reconnect")
+        print(f"page reconnected {time.monotonic() - t0:.2f} s after the console answered again")
         wait_for(lambda: banner(page) is None, 5, "the banner to clear")
         wait_for(lambda: page.evaluate("() => Object.keys(window.__uavfuse.drawn).length"), 5, "tracks again")
     finally:
