@@ -21,7 +21,7 @@ import re
 from dataclasses import dataclass
 
 __all__ = [
-    "ROOT", "SensorKey", "detections", "frames", "presence", "status", "fusion", "notify",
+    "ROOT", "SensorKey", "detections", "frames", "presence", "status", "fusion", "notify", "router",
     "all_detections", "all_presence", "parse_sensor_key",
 ]
 
@@ -75,6 +75,12 @@ def notify(site: str, topic: str) -> str:
     if topic not in ("status", "service"):
         raise ValueError("notify topic must be 'status' or 'service'")
     return f"{ROOT}/{site}/notify/{topic}"
+
+
+def router(site: str) -> str:
+    """The site router's status queryable (refused TLS handshakes, ACL denials)."""
+    _check(site)
+    return f"{ROOT}/{site}/router/status"
 
 
 def all_detections(site: str, kind: str | None = None) -> str:

@@ -152,6 +152,7 @@ def run(args: argparse.Namespace) -> int:
     problems = 0
     try:
         print(f"[ ok ] router {', '.join(settings.connect)} (routers seen: {len(bus.routers())})", file=out)
+        _router_refusals(bus, name, out)
         expected = {keys.presence(name, s.rooftop, "camera", s.id): f"camera {s.id} on {s.rooftop}" for s in site.cameras}
         expected.update({keys.presence(name, s.rooftop, "radar", s.id): f"radar {s.id} on {s.rooftop}"
                          for s in site.radars})
@@ -188,6 +189,26 @@ def _own_identity(site, settings, out) -> bool:
     print(f"[FAIL] TLS identity {settings.tls.certificate} is not doctor's (CN {OPS_CN}): set UAVFUSE_TLS_CERT and "
           f"UAVFUSE_TLS_KEY to the {OPS_CN} pair (uavfuse certs init made ops.crt/ops.key)", file=out)
     return False
+
+
+def _router_refusals(bus, name: str, out) -> None:
+    """What the router refused since it started (``[warn]``: a scanner, or a client with the wrong files)."""
+    import json
+
+    replies = bus.query(keys.router(name), timeout_s=2.0)
+    try:
+        st = json.loads(replies[0].payload) if replies else None
+    except (ValueError, UnicodeDecodeError):
+        st = None
+    if not isinstance(st, dict):
+        return  # an older router, or one started without --site
+    tls, acl = st.get("tls_refused") or {}, st.get("acl_denied") or {}
+    tls = {k: v for k, v in tls.items() if k != "handshake_eof"}  # a port probe (ours included), not a client
+    for what, counts in (("TLS handshakes refused", tls), ("ACL denials", acl)):
+        if counts:
+            worst = ", ".join(f"{k} {v}" for k, v in sorted(counts.items(), key=lambda kv: -kv[1])[:4])
+            print(f"[warn] router: {sum(counts.values())} {what} since it started ({worst}); its journal says "
+                  f"which client", file=out)
 
 
 def _fusion_view(bus, name: str, out) -> int:

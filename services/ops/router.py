@@ -7,7 +7,8 @@ anyway, with one warning line per such problem (a lab, never production).
 
 Refused TLS handshakes and ACL denials are counted from Zenoh's own log
 (:mod:`services.ops.router_log`): one warning per reason per 5 s, a ``status`` line when the
-counts moved (at most every ``STATUS_EVERY_S``), and ``--metrics-port`` (Prometheus
+counts moved (at most every ``STATUS_EVERY_S``), the status queryable
+``uavfuse/<site>/router/status`` (with ``--site``; doctor shows it), and ``--metrics-port`` (Prometheus
 ``uavfuse_tls_refused_total{key=reason}``, ``uavfuse_acl_denied_total{key=cn:action}``).
 """
 
@@ -56,10 +57,11 @@ def secure_site_problems(listen: list[str], acl: dict | None) -> list[str]:
 
 def run(args: argparse.Namespace) -> int:
     setup_logging(args.log_level)
-    settings = BusSettings()
+    settings, site_name = BusSettings(), None
     if args.site:
         try:
-            settings = load_site(args.site).bus
+            site = load_site(args.site)
+            settings, site_name = site.bus, site.site.name
         except ConfigError as err:
             log.error("bad config %s", str(err).replace("\n", " |"))
             return exitcodes.BAD_CONFIG
@@ -90,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
     watch = RouterLogWatch()
     capture_router_log(watch, acl=acl is not None and not args.no_count_denials)
     try:
-        serve_router(settings, listen, stop, acl, watch, args.metrics_port)
+        serve_router(settings, listen, stop, acl, watch, args.metrics_port, site_name)
     except BusUnavailable as err:
         log.error("cannot start router %s", kv(error=err))
         return exitcodes.BUS_UNAVAILABLE
@@ -141,9 +143,12 @@ def dials_itself(endpoint: str, listen: list[str]) -> bool:
 
 
 def serve_router(settings: BusSettings, listen: list[str], stop, acl: dict | None, watch: RouterLogWatch,
-                 metrics_port: int | None) -> None:
-    """Run the router session until ``stop``; status lines and metrics from ``watch``."""
+                 metrics_port: int | None, site_name: str | None = None) -> None:
+    """Run the router session until ``stop``; status lines, metrics and (with a site) the status queryable."""
+    import json
     import time
+
+    from common import keys
 
     peers = [e for e in settings.connect if not dials_itself(e, listen)]
     if peers != list(settings.connect):
@@ -151,6 +156,8 @@ def serve_router(settings: BusSettings, listen: list[str], stop, acl: dict | Non
     settings = settings.model_copy(update={"connect": peers})
     with Bus(settings, mode="router", listen=listen, access_control=acl).open() as bus:
         log.info("router up %s", kv(zid=bus.zid(), listen=",".join(listen), acl="on" if acl else "off"))
+        if site_name:
+            bus.serve(keys.router(site_name), lambda _k, _p: json.dumps(watch.status()).encode(), name="router-status")
         Notifier().ready(f"router up listen={','.join(listen)}")
         if metrics_port:
             from services.ops.metrics import start_metrics_endpoint

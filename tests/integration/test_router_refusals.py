@@ -8,6 +8,7 @@ TLS port, and a rooftop publishing as another rooftop. Checked at both ends: the
 
 from __future__ import annotations
 
+import json
 import re
 import subprocess
 import time
@@ -15,6 +16,7 @@ import urllib.request
 
 import pytest
 
+from common import keys
 from common.bus import Bus, BusUnavailable, with_tls_identity
 from common.config import BusSettings, load_site
 from tests.conftest import ROOT, free_port, stop_process, uavfuse_cmd, wait_port
@@ -91,6 +93,20 @@ def test_refused_handshakes_are_counted_and_the_client_told_it_was_tls(router):
     text = router["log"].read_text()
     # rate-limited: one line per reason per 5 s however often the clients retried
     assert text.count("reason=not_tls") <= 2, text
+    # the router's status queryable, as doctor reads it (ops identity)
+    ops = Bus(with_tls_identity(site.bus, str(router["certs"] / "ops.crt"), str(router["certs"] / "ops.key"))).open()
+    try:
+        replies = ops.query(keys.router(site.site.name), timeout_s=3.0)
+    finally:
+        ops.close()
+    assert replies, "no reply from the router's status queryable"
+    st = json.loads(replies[0].payload)
+    assert st["tls_refused"].get("not_tls", 0) >= 1 and st["tls_refused_total"] >= 3, st
+    doctor = subprocess.run(uavfuse_cmd("doctor", "--site", str(router["log"].parent / "site.toml"), "--listen", "0.5"),
+                            cwd=ROOT, capture_output=True, text=True, timeout=60, check=False,
+                            env={**ENV, "UAVFUSE_TLS_CERT": str(router["certs"] / "ops.crt"),
+                                 "UAVFUSE_TLS_KEY": str(router["certs"] / "ops.key")})
+    assert "[warn] router:" in doctor.stdout and "TLS handshakes refused" in doctor.stdout, doctor.stdout
     print(f"\nrefused handshakes: bad_certificate {bad:.0f}, not_tls {not_tls:.0f} "
           f"(a refused client retries for its whole connect timeout)")
 

@@ -35,3 +35,9 @@ def test_non_agent_keys_are_refused(key):
 def test_fusion_topics_are_closed():
     with pytest.raises(ValueError):
         keys.fusion("demo", "anything")
+
+
+def test_the_router_status_key():
+    from common import keys as k
+
+    assert k.router("demo") == "uavfuse/demo/router/status"
