@@ -17,7 +17,9 @@ alerts, by reason, logged once per reason per interval) + ``dropped`` (inbox ove
 if the loop stalls for its whole capacity); per sink, ``offered`` = ``delivered`` +
 ``dead_lettered`` + ``queue_depth``, and after a stop every offered notification is delivered
 or in the dead-letter file. ``alert_id_gaps`` counts alert ids never seen here (lost on Zenoh
-or while this service was down: fusion's history has them).
+or while this service was down); those missed while it runs are fetched back from fusion's
+history (:mod:`services.notify.recovery`, ``gap_recovery``: requested, recovered,
+unrecovered) and notified late.
 
 Stops within 2 s of SIGTERM/SIGINT (sinks get 0.5 s to finish, then the rest is dead-lettered).
 Exit codes: 0 stopped, 2 bad site file / no ``[notify]`` / a secret that cannot be read,
@@ -42,6 +44,7 @@ from common.sd_notify import Notifier
 from services.common_args import add_service_arguments, check_identity, load_site_or_exit
 from services.notify.dead_letter import DeadLetter
 from services.notify.delivery import SinkWorker
+from services.notify.recovery import GapRecovery
 from services.notify.routing import fan_out, notification
 from services.notify.signing import SecretError, load_secret
 from services.ops.acl import ALERTS_CN
@@ -82,6 +85,8 @@ class NotifyService:
         self.counts: Counter[str] = Counter()
         self.started = time.monotonic()
         self.last_alert_id: int | None = None
+        self.last_published_ns = 0
+        self.recovery = None  # a GapRecovery once the bus is open
         self.inbox_dropped = 0
         self._status_json = b"{}"
 
@@ -100,8 +105,14 @@ class NotifyService:
         last = self.last_alert_id
         if last is not None and alert.alert_id > last + 1:
             self.counts["alert_id_gaps"] += alert.alert_id - last - 1
+            if self.recovery is not None:
+                self.recovery.request(range(last + 1, alert.alert_id), self.last_published_ns, alert.published_ns)
         if last is None or alert.alert_id > last:
-            self.last_alert_id = alert.alert_id
+            self.last_alert_id, self.last_published_ns = alert.alert_id, alert.published_ns
+        self.route(alert, arrival_ns)
+
+    def route(self, alert: Alert, arrival_ns: int) -> None:
+        """Offer ``alert`` to every sink that takes it (a live alert, or one recovered from the history)."""
         offered, queued = fan_out(notification(alert, self.cfg.default_severity, arrival_ns), self.sinks)
         self.counts["notifications"] += offered
         if not offered:
@@ -124,6 +135,7 @@ class NotifyService:
             "counters": {k: v for k, v in self.counts.items() if k != "alert_id_gaps"},
             "rejected": self.rejects.as_dict(), "rejected_total": self.rejects.total, "dropped": inbox_dropped,
             "alert_id_gaps": self.counts["alert_id_gaps"], "last_alert_id": self.last_alert_id,
+            "gap_recovery": self.recovery.snapshot() if self.recovery is not None else {},
             "offered": {n: c.get("offered", 0) for n, c in per.items()},
             "delivered": {n: c.get("delivered", 0) for n, c in per.items()},
             "retried": {n: c.get("retried", 0) for n, c in per.items()},
@@ -177,6 +189,8 @@ def run(args: argparse.Namespace) -> int:
         for s in sinks:
             s.start()
         inbox = bus.subscribe(keys.fusion(name, "alerts"), INBOX_CAPACITY)
+        svc.recovery = GapRecovery(bus, name)
+        svc.recovery.start()
         bus.serve(keys.notify(name, "status"), svc.answer_status, name="status")
         svc.refresh_status(0)
         if args.metrics_port:
@@ -195,6 +209,8 @@ def run(args: argparse.Namespace) -> int:
             if item is not None:
                 for r in (item, *inbox.drain(1024)):
                     svc.on_alert(r.payload, r.key, r.arrival_ns)
+            for alert in svc.recovery.take():
+                svc.route(alert, time.time_ns())
             now = time.monotonic()
             if now - last_status >= 0.5:
                 st = svc.refresh_status(inbox.dropped)
@@ -206,6 +222,8 @@ def run(args: argparse.Namespace) -> int:
                                              dead_lettered=sum(st["dead_lettered"].values()),
                                              queued=sum(st["queue_depth"].values()), rejected=st["rejected_total"]))
     finally:
+        if svc.recovery is not None:
+            svc.recovery.stop()
         svc.close()
         bus.close()
     st = svc.refresh_status(svc.inbox_dropped)

@@ -3,16 +3,23 @@
 Publishes COUNT alerts on the site's alerts key at RATE_HZ (``fanout=True``, as fusion does),
 tracks in a cycle ``new, update, update, lost`` (track ids from 1), severities cycling
 ``info, warning, critical`` per track when the wire has a ``severity`` field (schema 3), and
-consecutive alert ids from 0. It waits until the notify service's liveliness token is up
-(when WAIT_NOTIFY is 1), prints ``ready``, publishes, then prints ``done COUNT`` and exits.
+consecutive alert ids from 0. Like fusion, it keeps every alert in a history (before
+publishing it) and answers the history queryable (``since_ns``/``until_ns`` on
+``published_ns``, one msgpack array of encoded alerts). With SKIP_EVERY = k > 0, every
+alert whose id is 5 modulo k goes to the history but is not published: an alert lost on
+Zenoh. It waits until the notify service's liveliness token is up (when WAIT_NOTIFY is 1),
+prints ``ready``, publishes, then prints ``done COUNT`` and stays up (answering history
+queries) for LINGER_S more seconds.
 
-Run: python -m tests.integration.notify_alert_source ENDPOINT SITE COUNT RATE_HZ [WAIT_NOTIFY]
+Run: python -m tests.integration.notify_alert_source ENDPOINT SITE COUNT RATE_HZ [WAIT_NOTIFY [SKIP_EVERY [LINGER_S]]]
 """
 
 from __future__ import annotations
 
 import sys
 import time
+
+import msgpack
 
 from common import keys
 from common.bus import Bus
@@ -38,7 +45,17 @@ def make_alert(site: str, i: int) -> Alert:
 def main() -> int:
     endpoint, site, count, rate = sys.argv[1], sys.argv[2], int(sys.argv[3]), float(sys.argv[4])
     wait_notify = len(sys.argv) > 5 and sys.argv[5] == "1"
+    skip_every = int(sys.argv[6]) if len(sys.argv) > 6 else 0
+    linger_s = float(sys.argv[7]) if len(sys.argv) > 7 else 0.0
+    history: list[tuple[int, bytes]] = []
+
+    def answer(_key: str, params: str) -> bytes:
+        p = dict(kv.split("=", 1) for kv in params.replace("&", ";").split(";") if "=" in kv)
+        since, until = int(p.get("since_ns", 0)), int(p.get("until_ns", 2**63 - 1))
+        return msgpack.packb([b for t, b in list(history) if since <= t <= until], use_bin_type=True)
+
     with Bus(BusSettings(connect=[endpoint])) as bus:
+        bus.serve(keys.fusion(site, "history"), answer, name="history")
         key = keys.fusion(site, "alerts")
         bus.publisher(key, fanout=True)
         deadline = time.monotonic() + 20
@@ -51,9 +68,14 @@ def main() -> int:
         t0 = time.monotonic()
         for i in range(count):
             time.sleep(max(0.0, t0 + i / rate - time.monotonic()))
-            bus.put(key, encode(make_alert(site, i)), fanout=True)
+            a = make_alert(site, i)
+            payload = encode(a)
+            history.append((a.published_ns, payload))
+            if not (skip_every and i % skip_every == 5):
+                bus.put(key, payload, fanout=True)
         time.sleep(0.2)
         print(f"done {count}", flush=True)
+        time.sleep(linger_s)
     return 0
 
 

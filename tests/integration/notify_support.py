@@ -154,11 +154,12 @@ def raised_priority() -> list[str]:
 
 
 def run_source(endpoint: str, count: int, rate_hz: float, wait_notify: bool = True, timeout_s: float = 120.0,
-               prefix: list[str] | None = None) -> subprocess.CompletedProcess:
-    """Publish ``count`` alerts (``notify_alert_source``) and wait for it to finish (``prefix``: e.g. nice)."""
+               prefix: list[str] | None = None, skip_every: int = 0, linger_s: float = 0.0) -> subprocess.CompletedProcess:
+    """Publish ``count`` alerts (``notify_alert_source``) and wait for it to finish (``prefix``: e.g. nice;
+    ``skip_every``: alerts kept in its history but not published; ``linger_s``: it answers history that long after)."""
     return subprocess.run([*(prefix or []), sys.executable, "-m", "tests.integration.notify_alert_source", endpoint, "demo",
-                           str(count), str(rate_hz), "1" if wait_notify else "0"], cwd=ROOT, env=ENV,
-                          capture_output=True, text=True, timeout=timeout_s)
+                           str(count), str(rate_hz), "1" if wait_notify else "0", str(skip_every), str(linger_s)],
+                          cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=timeout_s)
 
 
 def sigterm(proc: subprocess.Popen, timeout_s: float = 10.0) -> tuple[int, float, str]:

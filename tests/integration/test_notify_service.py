@@ -117,3 +117,29 @@ def test_bad_alerts_are_counted_and_logged_once_per_interval(router, tmp_path):
     assert rc == 0
     assert sum("rejected" in line and "reason=malformed" in line for line in out.splitlines()) == 1, out
     assert rx.delivered == []
+
+
+def test_alerts_lost_on_zenoh_are_fetched_back_from_fusions_history(router, tmp_path):
+    rx = Receiver("ok")
+    site = write_site(tmp_path, webhook_toml("all", rx.url, severities=["info", "warning", "critical"],
+                                             events=["new", "update", "lost"]))
+    proc = start_notify(site, router)
+    try:
+        # ids 5, 15, 25, 35 go to the source's history but never onto Zenoh
+        src = run_source(router, 40, 50.0, skip_every=10, linger_s=4.0)
+        assert src.returncode == 0, src.stdout + src.stderr
+        assert _wait(lambda: len(rx.delivered_ids()) >= 40, 10), sorted(rx.delivered_ids())
+        with Bus(BusSettings(connect=[router])) as bus:
+            assert _wait(lambda: json.loads(bus.query(keys.notify("demo", "status"), 5)[0].payload)
+                         ["gap_recovery"].get("recovered") == 4, 5)
+            status = json.loads(bus.query(keys.notify("demo", "status"), 5)[0].payload)
+        rc, _took, out = sigterm(proc)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        rx.close()
+    assert rc == 0, out
+    assert sorted(rx.delivered_ids()) == list(range(40))
+    assert status["counters"]["received"] == 36 and status["alert_id_gaps"] == 4
+    assert status["gap_recovery"] == {"requested": 4, "recovered": 4}
+    assert read_dead_letter(tmp_path) == []
