@@ -26,6 +26,7 @@ _NAME = re.compile(r"[^a-zA-Z0-9_]")
 # status fields (top level) that only grow while the process runs: Prometheus counters
 COUNTER_FIELDS = frozenset({
     "offered", "delivered", "retried", "dead_lettered", "dead_letter_reasons", "overflow", "alert_id_gaps",  # notify
+    "gap_recovery",  # notify
     "counters", "rejected", "rejected_total", "rejects", "late", "over_rate", "over_rate_total", "seq_gaps",
     "duplicates", "engine_rejected", "inbox_dropped", "dropped", "dwells", "published", "detections",
     "fused_messages", "tls_refused", "acl_denied", "acl_withheld",
