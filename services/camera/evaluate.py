@@ -22,7 +22,9 @@ Figures (IoU >= 0.5 against the labels as they are; they are loose on small targ
   the wire both have; ``matched_unscorable`` counts the others) and
   ``unmatched_per_frame`` (false boxes);
 * tracking, via motmetrics on the published detections that carry a confirmed track id:
-  ``mota``, ``idf1``, ``id_switches`` and ``id_switches_per_min`` (per minute of video).
+  ``mota``, ``idf1``, ``id_switches`` and ``id_switches_per_min`` (per minute of video), and
+  ``idf1_centre_hit`` / ``id_switches_centre_hit`` with a track matching a label when its
+  box's centre lies inside the label box (the labels are loose; both figures are reported).
   Ground-truth identities: one target per frame keeps one identity through the video; k
   targets are linked frame to frame by the Hungarian method on centre distance (gate: two
   box sizes), each class stream on its own.
@@ -183,6 +185,18 @@ def _iou_matrix(a_px: np.ndarray, b_px: np.ndarray) -> np.ndarray:
     return np.vstack([iou(box, b_px) for box in a_px])
 
 
+def _centre_distance(gt_px: np.ndarray, det_px: np.ndarray) -> np.ndarray:
+    """(len(gt), len(det)) centre distance over the label box's diagonal where the detection's
+    centre lies inside the label box, NaN (no match) elsewhere."""
+    c = 0.5 * (det_px[:, :2] + det_px[:, 2:])
+    g = 0.5 * (gt_px[:, :2] + gt_px[:, 2:])
+    diag = np.hypot(gt_px[:, 2] - gt_px[:, 0], gt_px[:, 3] - gt_px[:, 1]).clip(1e-6)
+    d = np.linalg.norm(c[None, :, :] - g[:, None, :], axis=2) / diag[:, None]
+    inside = ((c[None, :, 0] >= gt_px[:, None, 0]) & (c[None, :, 0] <= gt_px[:, None, 2])
+              & (c[None, :, 1] >= gt_px[:, None, 1]) & (c[None, :, 1] <= gt_px[:, None, 3]))
+    return np.where(inside, d, np.nan)
+
+
 def _greedy_match(gt_px: np.ndarray, det_px: np.ndarray, det_scores: np.ndarray, min_iou: float = 0.5):
     """Detections (highest score first) to the free ground truth of highest IoU >= ``min_iou``: {det: gt}."""
     m = _iou_matrix(det_px, gt_px)
@@ -235,7 +249,7 @@ def evaluate_video(video_path: str | Path, labels: VideoLabels, detector, max_fr
                         agnostic_nms_iou=agnostic_nms_iou)
     scored = set(CLASSES) & set(detector.classes)  # a class the wire or the model lacks cannot be called right
     source = CaptureSource(str(video_path), RejectCounter(log), fallback_fps=labels.fps, paced=False)
-    acc = mm.MOTAccumulator(auto_id=True)
+    acc, acc_centre = mm.MOTAccumulator(auto_id=True), mm.MOTAccumulator(auto_id=True)
     ap_frames, n_gt, hits, centre_hits, unmatched, right, judged, unscorable, proc_ms = [], 0, 0, 0, 0, 0, 0, 0, []
     t0 = time.perf_counter()
     try:
@@ -273,6 +287,8 @@ def evaluate_video(video_path: str | Path, labels: VideoLabels, detector, max_fr
             dist = 1.0 - _iou_matrix(gt, np.asarray([b for _, b in tracked], float).reshape(-1, 4))
             dist[dist > 0.5] = np.nan
             acc.update([int(i) for i in gt_ids], [int(t) for t, _ in tracked], dist)
+            acc_centre.update([int(i) for i in gt_ids], [int(t) for t, _ in tracked],
+                              _centre_distance(gt, np.asarray([b for _, b in tracked], float).reshape(-1, 4)))
     finally:
         source.close()
     wall_s = time.perf_counter() - t0
@@ -282,6 +298,7 @@ def evaluate_video(video_path: str | Path, labels: VideoLabels, detector, max_fr
     names = ["mota", "idf1", "idtp", "idfp", "idfn", "num_switches", "num_false_positives", "num_misses",
              "num_unique_objects"]
     mot = mm.metrics.create().compute(acc, metrics=names, name="camera").iloc[0]
+    mot_c = mm.metrics.create().compute(acc_centre, metrics=["idf1", "num_switches"], name="centre").iloc[0]
     minutes = n / labels.fps / 60.0
 
     def r4(v):
@@ -297,6 +314,7 @@ def evaluate_video(video_path: str | Path, labels: VideoLabels, detector, max_fr
         "classification_accuracy": r4(right / judged) if judged else None, "matched": hits,
         "matched_unscorable": unscorable, "unmatched_per_frame": r4(unmatched / n),
         "mota": r4(mot["mota"]), "idf1": r4(mot["idf1"]), "id_switches": int(mot["num_switches"]),
+        "idf1_centre_hit": r4(mot_c["idf1"]), "id_switches_centre_hit": int(mot_c["num_switches"]),
         "idtp": int(mot["idtp"]), "idfp": int(mot["idfp"]), "idfn": int(mot["idfn"]),
         "id_switches_per_min": r4(mot["num_switches"] / minutes), "track_false_positives": int(mot["num_false_positives"]),
         "track_misses": int(mot["num_misses"]), "gt_identities": int(mot["num_unique_objects"]),

@@ -68,6 +68,8 @@ def main() -> int:
     minutes = sum(t["frames"] / t["fps"] for t in tracking) / 60
     track_summary = {"videos": len(tracking), "idf1_overall": round(2 * idtp / max(2 * idtp + idfp + idfn, 1), 4),
                      "idf1_median_video": round(float(np.median([t["idf1"] or 0 for t in tracking])), 4),
+                     "idf1_centre_hit_median_video": round(float(np.median([t["idf1_centre_hit"] or 0
+                                                                              for t in tracking])), 4),
                      "id_switches_per_min": round(sum(t["id_switches"] for t in tracking) / minutes, 3),
                      "mota_median_video": round(float(np.median([t["mota"] or 0 for t in tracking])), 4),
                      "per_video": tracking}
@@ -132,7 +134,10 @@ def _report(split, paths, results, track_summary, out_md, out_json) -> int:
     lines += ["", (f"The camera agent's pipeline (int8 detector, class-agnostic NMS, DeepSORT; `camera evaluate`) "
               f"over every frame of the {ts['videos']} validation videos: IDF1 {ts['idf1_overall']} overall (median "
               f"per video {ts['idf1_median_video']}), identity switches {ts['id_switches_per_min']} per minute, MOTA "
-              f"median per video {ts['mota_median_video']}.")]
+              f"median per video {ts['mota_median_video']}."
+              + (f" Matching a track to a label by its box centre inside the label box (the labels are loose): "
+                 f"IDF1 median per video {ts['idf1_centre_hit_median_video']}."
+                 if "idf1_centre_hit_median_video" in ts else ""))]
     lines += ["", f"Inference on real 640x512 frames, {N} runs interleaved round-robin with the peer, 2 threads:", "",
               "| model | input | infer ms median | p90 | min |", "|---|---|---|---|---|"]
     for n, s in speed.items():

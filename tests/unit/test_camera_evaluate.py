@@ -132,3 +132,14 @@ def test_camera_unpaced_needs_a_file_source():
     camera_agent.add_arguments(p)
     args = p.parse_args(["--site", str(SITES / "demo.toml"), "--camera", "west-cam1", "--unpaced"])
     assert args.unpaced and camera_agent.run(args) == exitcodes.BAD_CONFIG
+
+
+def test_centre_hit_tracking_distance_matches_only_centres_inside_the_label_box():
+    from services.camera.evaluate import _centre_distance
+
+    gt = np.array([[0.0, 0.0, 40.0, 40.0], [100.0, 100.0, 110.0, 110.0]])
+    det = np.array([[15.0, 15.0, 25.0, 25.0],  # tight box on the first label: IoU 0.06, centre inside
+                    [102.0, 90.0, 108.0, 98.0]])  # above the second label: centre outside
+    d = _centre_distance(gt, det)
+    assert d.shape == (2, 2)
+    assert d[0, 0] == 0.0 and np.isnan(d[0, 1]) and np.isnan(d[1, 0]) and np.isnan(d[1, 1])
