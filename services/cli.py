@@ -37,6 +37,8 @@ NESTED: dict[tuple[str, str], tuple[str, str]] = {
     ("camera", "evaluate"): ("services.camera.evaluate",
                              "score the camera pipeline on a labelled video: AP50, recall, MOTA, IDF1, ID switches"),
     ("alerts", "ack"): ("services.alerts_ack", "acknowledge an alert (ALERT_ID --by NAME [--note T])"),
+    ("eval", "zones"): ("services.evaluation.zones_command",
+                        "zone events on the city scenarios against the truth: entries found, delay, false alerts"),
     ("console", "passwd"): ("services.console.passwd", "add or change a console account (viewer or operator)"),
 }
 

@@ -27,7 +27,8 @@ import numpy as np
 
 from services.evaluation.synthetic import DetectionSynth, run_synthetic
 
-__all__ = ["EARLY_S", "GATE_M", "LATE_S", "ScenarioTarget", "score_zone_events", "synthetic_run"]
+__all__ = ["EARLY_S", "GATE_M", "LATE_S", "ScenarioTarget", "replay_recorded", "score_zone_events", "summarise",
+           "synthetic_run"]
 
 GATE_M = 15.0   # alert position to the true target
 EARLY_S = 2.0   # an entry event may come this early (the covariance straddles the edge)
@@ -81,6 +82,38 @@ def synthetic_run(scenario, seed: int, t0_ns: int = 1_800_000_000_000_000_000, p
                         visible=visible, tail_s=3.0)
     out["t0_ns"] = t0_ns
     return out
+
+
+def replay_recorded(recorded_path, scenario, tick_s: float = 0.02) -> dict:
+    """The engine over a recorded run's detections (the run recorder's JSON lines: the rendered
+    frames' detector output and the radar agents' dwells), each admitted at its recorded
+    arrival time, the engine stepped every ``tick_s`` of that clock. Returns ``{"alerts"}``."""
+    import json
+
+    from common.messages import CameraDetections, RadarDetections
+    from services.fusion.engine import build_engine
+
+    msgs = []
+    with open(recorded_path, encoding="utf-8") as f:
+        for line in f:
+            rec = json.loads(line)
+            if rec.get("type") == "camera_detections":
+                msgs.append((rec["arrival_ns"], CameraDetections.model_validate(rec["msg"])))
+            elif rec.get("type") == "radar_detections":
+                msgs.append((rec["arrival_ns"], RadarDetections.model_validate(rec["msg"])))
+    msgs.sort(key=lambda m: m[0])
+    engine = build_engine(scenario.site, scenario.site_path.parent if scenario.site_path else None)
+    alerts, i, tick = [], 0, int(tick_s * 1e9)
+    now = msgs[0][0] if msgs else 0
+    end = (msgs[-1][0] if msgs else 0) + int(3e9)
+    while now <= end:
+        while i < len(msgs) and msgs[i][0] <= now:
+            arrival, m = msgs[i]
+            (engine.admit_camera if m.kind == "camera_detections" else engine.admit_radar)(m, arrival)
+            i += 1
+        alerts += engine.step(now).alerts
+        now += tick
+    return {"alerts": alerts}
 
 
 def _alert_pos(a) -> np.ndarray | None:

@@ -17,7 +17,9 @@ announced. The rules (``common/README.md``, "Zone events"):
   band +- ``approach_m``, and heading in: a finite time to entry from the velocity (it ends
   25 % past the buffer, so noise on the buffer's edge does not repeat it);
 * bearing-only tracks: inside when the whole ray segment is, ``possible`` when part of it
-  is; a possible event is never ``critical`` (capped at ``warning``);
+  is; a possible event is ``info`` whatever the rule says (one ray does not place a target in
+  a zone: it may be anywhere along hundreds of metres; ``uavfuse zones check`` lists the
+  areas only one rooftop sees, where this happens);
 * an allow-listed track (zone, time window, class; identifiers only match tracks that
   carry one, which no sensor provides yet) gets ``allowed`` and severity ``info``.
 
@@ -102,7 +104,7 @@ class Escalation:
 
 
 def _cap(severity: str, possible: bool) -> str:
-    return "warning" if possible and severity == "critical" else severity
+    return "info" if possible else severity
 
 
 class ZoneMonitor:
@@ -229,9 +231,9 @@ class ZoneMonitor:
         near = ~now_in & active & (signed >= -m) & (z_m >= g.floor_z_m - m) & (z_m <= g.ceiling_z_m + m)
         approach_ev = near & any_match & ~approach & np.isfinite(eta)
         approach = near & (approach | approach_ev)
-        # severity of the rules satisfied now (allow-listed: info; possible: capped at warning)
+        # severity of the rules satisfied now (allow-listed or possible: info)
         rank = np.where(fired & match, self._rule_rank, 0).max(-1)
-        rank = np.where(allowed >= 0, 0, np.where(possible, np.minimum(rank, 1), rank))
+        rank = np.where((allowed >= 0) | possible, 0, rank)
         rank_in = np.where(now_in, rank, 0).max(-1)
         for i, (t, v) in enumerate(zip(conf, st)):
             v.inside, v.since_ns, v.announced, v.approach, v.fired = now_in[i], since[i], announced[i], approach[i], fired[i]

@@ -100,7 +100,7 @@ def test_enter_dwell_exit_with_rules_severity_and_hysteresis():
     assert bird.zones == ("stadium",) and bird.zone_severity == "info"
 
 
-def test_an_allow_listed_flight_is_info_and_a_possible_ray_is_never_critical():
+def test_an_allow_listed_flight_and_a_possible_ray_are_info():
     site = _site(camera_range_m=30.0)
     mon = ZoneMonitor(site)
     heli = _track(1, (100.0, 70.0, 50.0), label="helicopter")
@@ -110,8 +110,8 @@ def test_an_allow_listed_flight_is_info_and_a_possible_ray_is_never_critical():
     assert {e.event for e in h} == {"zone_enter", "zone_dwell"} and {e.severity for e in h} == {"info"}
     assert {e.allowed for e in h} == {"police-heli"}
     r = [e for _, e in evs if e.track is ray]
-    assert r and all(e.possible for e in r) and "critical" not in {e.severity for e in r}
-    assert {e.severity for e in r} == {"warning"}  # the loiter rule's critical, capped
+    assert r and all(e.possible for e in r) and {e.severity for e in r} == {"info"}  # warning / critical rules
+    assert {e.rule for e in r} == {"uav-inside", "uav-loiter"} and ray.zone_severity == "info"
 
 
 def test_critical_alerts_are_renotified_until_acknowledged_or_exit():
