@@ -92,6 +92,7 @@ class RouterLogWatch:
         self.acl_denied: Counter[str] = Counter()
         self.acl_withheld: Counter[str] = Counter()
         self.zenoh_warnings = 0
+        self.unparsed = 0  # lines the reader could not handle (see capture_router_log)
         self._tls_log = RejectCounter(logger, interval_s, message="tls handshake refused")
         self._acl_log = RejectCounter(logger, interval_s, message="acl denied")
         self._other_log = RejectCounter(logger, interval_s, message="zenoh")
@@ -104,7 +105,7 @@ class RouterLogWatch:
             return {"tls_refused": dict(self.tls_refused), "tls_refused_total": sum(self.tls_refused.values()),
                     "acl_denied": dict(self.acl_denied), "acl_denied_total": sum(self.acl_denied.values()),
                     "acl_withheld": dict(self.acl_withheld),
-                    "zenoh_warnings": self.zenoh_warnings}
+                    "zenoh_warnings": self.zenoh_warnings, "log_lines_unparsed": self.unparsed}
 
     def feed(self, raw: str) -> None:
         """One line of Zenoh's log (ANSI colours allowed)."""
@@ -174,38 +175,52 @@ def rust_log_filter(acl: bool, environ: dict | None = None) -> str:
     return ",".join(parts)
 
 
-def capture_router_log(watch: RouterLogWatch, acl: bool) -> None:
+def capture_router_log(watch: RouterLogWatch, acl: bool) -> bool:
     """Send Zenoh's log (fd 1) through ``watch`` from now on; call before the router opens.
 
     Lines that are not Zenoh's go on to the original stdout. The reader is a daemon thread
-    reading large chunks, so Zenoh's writer never waits on Python for long.
+    reading large chunks, and it never stops while the router runs: a line it cannot
+    handle is counted (``unparsed``) and skipped, a stdout that went away is given up, so
+    Zenoh's writer never blocks on a full pipe. Returns False (counts unavailable, logged)
+    when fd 1 cannot be redirected.
     """
     import zenoh
 
+    try:
+        out_fd = os.dup(1)
+        read_fd, write_fd = os.pipe()
+        os.dup2(write_fd, 1)
+        os.close(write_fd)
+    except OSError as err:
+        log.warning("cannot read Zenoh's log: refused handshakes and ACL denials are not counted (%s)", err)
+        return False
     os.environ["RUST_LOG"] = rust_log_filter(acl)
-    out_fd = os.dup(1)
-    read_fd, write_fd = os.pipe()
-    os.dup2(write_fd, 1)
-    os.close(write_fd)
+    threading.Thread(target=_read_lines, args=(read_fd, out_fd, watch), name="router-log", daemon=True).start()
+    zenoh.init_log_from_env_or("warn")
+    return True
 
-    def _reader() -> None:
-        pending = b""
-        while True:
+
+def _read_lines(read_fd: int, out_fd: int | None, watch: RouterLogWatch) -> None:
+    pending = b""
+    while True:
+        try:
+            chunk = os.read(read_fd, 1 << 20)
+        except OSError:
+            return
+        if not chunk:
+            return
+        *lines, pending = (pending + chunk).split(b"\n")
+        pending = pending[-65536:]  # a line without an end is cut, not grown without bound
+        for b in lines:
+            if b"Using cached result" in b and b" is authorized" in b:
+                continue  # a permitted message: the hot path, nothing to count
             try:
-                chunk = os.read(read_fd, 1 << 20)
-            except OSError:
-                return
-            if not chunk:
-                return
-            *lines, pending = (pending + chunk).split(b"\n")
-            for b in lines:
-                if b"Using cached result" in b and b" is authorized" in b:
-                    continue  # a permitted message: the hot path, nothing to count
                 text = b.decode("utf-8", "replace")
                 if _LEVEL.match(_ANSI.sub("", text)):
                     watch.feed(text)
-                else:
+                elif out_fd is not None:
                     os.write(out_fd, b + b"\n")
-
-    threading.Thread(target=_reader, name="router-log", daemon=True).start()
-    zenoh.init_log_from_env_or("warn")
+            except OSError:
+                out_fd = None  # stdout went away: Zenoh's lines are still counted
+            except Exception:  # noqa: BLE001 -- a line we cannot parse must not stop the reader (the pipe would fill)
+                watch.unparsed += 1

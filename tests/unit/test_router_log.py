@@ -100,3 +100,33 @@ def test_a_tls_client_timeout_is_told_apart_by_the_probe(tmp_path):
                          certificate="c", enable_mtls=False)
     msg = explain(err, "client", [f"tls/127.0.0.1:{port}"], [], tls=tls_ok, probe=True)
     assert f"nothing listens at 127.0.0.1:{port}" in msg and ".rs:" not in msg, msg
+
+
+def test_the_reader_survives_what_it_cannot_handle_and_a_closed_stdout():
+    """The reader must never stop: Zenoh's writer would block on the full pipe and stall the router."""
+    import os
+    import threading
+
+    from services.ops import router_log
+
+    watch = RouterLogWatch(logging.getLogger("t.router"), interval_s=60)
+    boom = {"n": 0}
+    real_feed = watch.feed
+
+    def feed(line):
+        boom["n"] += 1
+        if boom["n"] == 1:
+            raise RuntimeError("a line we did not foresee")
+        real_feed(line)
+
+    watch.feed = feed
+    r, w = os.pipe()
+    out_r, out_w = os.pipe()
+    os.close(out_r)  # stdout gone: writing to it raises BrokenPipeError
+    t = threading.Thread(target=router_log._read_lines, args=(r, out_w, watch), daemon=True)
+    t.start()
+    os.write(w, (TLS_PLAIN + "\n" + "plain text for stdout\n" + TLS_PLAIN + "\n").encode())
+    os.close(w)
+    t.join(5)
+    assert not t.is_alive()  # ended at EOF, not by an exception
+    assert watch.unparsed == 1 and watch.status()["tls_refused"] == {"not_tls": 1}
