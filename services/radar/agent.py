@@ -341,9 +341,9 @@ def _run_analyze(args: argparse.Namespace) -> int:
                   f"v_r={r['radial_velocity_mps']:+.2f} m/s snr={r['snr_db']:.1f} dB flash={r['flash_rate_hz']} Hz "
                   f"rotation={r['rotation_rate_hz']} rev/s blades={r['blade_count']} {scores} -> {r['label']}")
     if args.plot and res is not None:
-        from services.radar.plot import render_analysis
-
         import cv2
+
+        from services.radar.plot import render_analysis
 
         try:
             render_analysis(res, args.plot)
