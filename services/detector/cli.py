@@ -116,6 +116,7 @@ def _train(args) -> int:
     # before torch loads: OpenMP threads that spin while another process holds a core slow a
     # 2-thread run down several-fold (measured: 110 -> 13 crops/s on the shared 2-core machine)
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    from services.detector.real_video import load_split
     from services.detector.train import TrainConfig, train
 
     cfg = TrainConfig(out_dir=args.out, train_frames=args.frames, train_seed=args.seed, eval_frames=args.eval_frames,
@@ -125,6 +126,7 @@ def _train(args) -> int:
                       init_onnx=args.init or "")
     if args.split:
         cfg.real_split = args.split
+        cfg.real_sensor = load_split(args.split).get("sensor", "visible")  # visible or ir videos
     if args.backbone == "darknet53":
         cfg.widths = ()
     ckpt = train(cfg, resume=not args.fresh)
@@ -186,8 +188,9 @@ def _evaluate_real(args) -> int:
         root = Path(args.real)
         if not root.is_dir():
             raise FileNotFoundError(f"no real-video folder at {root}")
-        names = load_split(split_path)[args.part]
-        frames, timing = collect_videos(det, root, names, every=args.every, progress=log.info)
+        split = load_split(split_path)
+        frames, timing = collect_videos(det, root, split[args.part], sensor=split.get("sensor", "visible"),
+                                        every=args.every, progress=log.info)
         source = {"split": str(split_path), "part": args.part, "every": args.every}
     metrics = {"model": Path(args.model).name, **source, **real_metrics(frames, list(det.classes), thr),
                "timing": timing}

@@ -41,6 +41,7 @@ __all__ = [
 
 DEFAULT_ROOT = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "drone-videos"
 SPLIT_PATH = Path(__file__).with_name("splits") / "drone-videos-visible-v1.json"
+IR_SPLIT_PATH = SPLIT_PATH.with_name("drone-videos-ir-v1.json")  # the thermal videos, same rule
 SPLIT_SALT = "uavfuse-detector-split-v1/"
 VAL_FRACTION = 0.25
 TUNE_FRACTION = 0.1

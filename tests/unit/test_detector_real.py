@@ -14,6 +14,7 @@ from services.detector.data import CropDataset
 from services.detector.real_eval import ap, real_metrics
 from services.detector.real_video import (
     DEFAULT_ROOT,
+    IR_SPLIT_PATH,
     SPLIT_PATH,
     build_video_cache,
     load_split,
@@ -63,6 +64,9 @@ def test_split_is_by_whole_video_stratified_and_deterministic(videos):
 @pytest.mark.skipif(not (DEFAULT_ROOT / "visible").is_dir(), reason="../shared/data/drone-videos absent")
 def test_the_stored_split_is_the_rule_applied_to_the_shared_videos():
     assert load_split(SPLIT_PATH) == make_split(DEFAULT_ROOT)
+    ir = load_split(IR_SPLIT_PATH)
+    assert ir == make_split(DEFAULT_ROOT, "ir") and ir["sensor"] == "ir"
+    assert (len(ir["train"]), len(ir["tune"]), len(ir["val"])) == (153, 25, 59)
 
 
 def test_video_cache_samples_frames_with_their_labels(videos, tmp_path):
