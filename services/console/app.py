@@ -247,7 +247,10 @@ def build_app(*, gate: Gate, state, hub, bridge, plan: dict, acker=None, notifie
             await asyncio.sleep(1.0)
             if notifier is not None:
                 notifier.ping()  # a stuck loop stops pinging: systemd restarts the console
-            gone = state.expire(time.time_ns())
+            now_ns = time.time_ns()
+            lost, gone = state.expire(now_ns)
+            if lost:
+                hub.broadcast({"type": "tracks", "now_ns": now_ns, "tracks": lost})
             if gone:
                 hub.broadcast({"type": "gone", "ids": gone})
 

@@ -161,7 +161,8 @@ class Bridge:
                     self.rejects.reject(e.reason, str(e), item.key)
                     continue
                 rec, trk = self.state.on_alert(a, now_ns)
-                tracks_out.pop(trk["id"], None)
+                if trk is not None:
+                    tracks_out.pop(trk["id"], None)
                 self.hub.broadcast({"type": "alert", "alert": rec, "track": trk})
                 ms = (time.time_ns() - a.published_ns) / 1e6
                 self.latency_counts[bisect.bisect_left(LATENCY_BUCKETS_MS, ms)] += 1

@@ -75,13 +75,19 @@ class _Live:
     trail: deque = field(default_factory=lambda: deque(maxlen=TRAIL_MAX_POINTS))  # (t_ns, e, n)
     belief: deque = field(default_factory=lambda: deque(maxlen=BELIEF_HISTORY))  # (t_ns, {class: p})
     lost_ns: int | None = None
+    seen_ns: int = 0  # wall time of the last message about it
+
+
+TRACK_EVENTS = ("new", "update")  # the alert events that say a track is alive; "lost" ends it; the
+# others (zone events, ack, escalate) carry its geometry but do not change its life cycle
 
 
 class ConsoleState:
     """Live picture of one site, updated from the bus, read by the WebSocket hub."""
 
-    def __init__(self, trail_s: float = 30.0, fade_s: float = 10.0, max_alerts: int = 500):
+    def __init__(self, trail_s: float = 30.0, fade_s: float = 10.0, max_alerts: int = 500, silent_s: float = 5.0):
         self.trail_ns = int(trail_s * 1e9)
+        self.silent_ns = int(silent_s * 1e9)  # a live track nothing has mentioned for this long is lost
         self.fade_ns = int(fade_s * 1e9)
         self.tracks: dict[int, _Live] = {}
         self.alerts: deque[dict] = deque(maxlen=max_alerts)
@@ -96,6 +102,7 @@ class ConsoleState:
             live = self.tracks[rec["id"]] = _Live(rec)
         else:
             live.rec.update(rec)
+        live.seen_ns = now_ns
         if rec.get("p") is not None:
             tr = live.trail
             if not tr or rec["t_ns"] > tr[-1][0]:
@@ -132,8 +139,8 @@ class ConsoleState:
                 out.append(live.rec)
         return out
 
-    def on_alert(self, a, now_ns: int) -> tuple[dict, dict]:
-        """An alert: (its record for the list, the track record it updates)."""
+    def on_alert(self, a, now_ns: int) -> tuple[dict, dict | None]:
+        """An alert: (its record for the list, the track record it updates, or None)."""
         self.counts["alerts"] += 1
         rec = alert_json(a)
         rec.update(self.acks.get(rec["alert_id"], {}))
@@ -146,10 +153,15 @@ class ConsoleState:
                "belief": rec["belief"], "state": "lost" if a.event == "lost" else "confirmed"}
         if a.p_enu_m is None and a.ray_origin_enu_m is not None:
             trk["ray"] = [list(a.ray_origin_enu_m), list(a.ray_dir_enu)]
+        known = self.tracks.get(trk["id"])
+        if a.event not in TRACK_EVENTS and a.event != "lost" and (known is None or known.lost_ns is not None):
+            return rec, None  # a zone event or ack about a track gone from the map does not bring it back
+        if a.event not in TRACK_EVENTS:
+            trk.pop("state")
         live = self._touch(trk, now_ns)
         if a.event == "lost":
             self._lose(live, now_ns)
-        else:
+        elif a.event in TRACK_EVENTS:
             live.lost_ns = None
         return rec, live.rec
 
@@ -161,13 +173,19 @@ class ConsoleState:
             if rec["alert_id"] == alert_id:
                 rec["acknowledged"] = ack
 
-    def expire(self, now_ns: int) -> list[int]:
-        """Forget tracks lost more than ``fade_s`` ago; returns their ids."""
+    def expire(self, now_ns: int) -> tuple[list[dict], list[int]]:
+        """Lose tracks silent for ``silent_s`` (fusion publishes no empty track list), forget tracks
+        lost more than ``fade_s`` ago; returns (the records just lost, the forgotten ids)."""
+        lost = []
+        for live in self.tracks.values():
+            if live.lost_ns is None and now_ns - live.seen_ns > self.silent_ns:
+                self._lose(live, now_ns)
+                lost.append(live.rec)
         gone = [tid for tid, live in self.tracks.items()
                 if live.lost_ns is not None and now_ns - live.lost_ns > self.fade_ns]
         for tid in gone:
             del self.tracks[tid]
-        return gone
+        return lost, gone
 
     # -- reads ----------------------------------------------------------------------------
     def snapshot(self, now_ns: int) -> dict:

@@ -44,15 +44,15 @@ def _pct(xs, q):
 
 
 def _cpu_s(pid: int) -> float:
-    parts = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(parts[11]) + int(parts[12])) / os.sysconf("SC_CLK_TCK")
+    from tests.benchmarks.load import _cpu_s as cpu_s
+
+    return cpu_s(pid)
 
 
 def _rss_mb(pid: int) -> float:
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024.0
-    return float("nan")
+    from tests.benchmarks.load import _rss_mb as rss_mb
+
+    return rss_mb(pid) or float("nan")
 
 
 def _open_page(browser, base: str):
@@ -64,16 +64,13 @@ def _open_page(browser, base: str):
 
 def part_latency(browser, tmp: Path, n_roofs: int, n_targets: int, duration_s: float, n_pub: int) -> dict:
     from tests.benchmarks.load import ENV, TICK_NS, write_site
-    from tests.conftest import free_port, start_router, stop_process, uavfuse_cmd
-    from tests.integration.console_support import start_console
+    from tests.conftest import free_port, start_router, stop_process
+    from tests.integration.console_support import start_console, start_fusion
 
-    port = free_port()
-    ep = f"tcp/127.0.0.1:{port}"
-    site_path = tmp / "ring.toml"
-    write_site(site_path, n_roofs, ep, tmp / "ring.sqlite")
+    ep = f"tcp/127.0.0.1:{(port := free_port())}"
+    write_site(site_path := tmp / "ring.toml", n_roofs, ep, tmp / "ring.sqlite")
     router = start_router(port)
-    fusion = subprocess.Popen(uavfuse_cmd("fusion", "--site", str(site_path)), cwd=ROOT, env=ENV,
-                              stdout=(tmp / "ring-fusion.log").open("w"), stderr=subprocess.STDOUT)
+    fusion = start_fusion(site_path, ep, tmp / "ring.sqlite", tmp / "ring-fusion.log")
     console, base = start_console(site_path, ep, tmp / "ring-console.log")
     pubs = []
     try:

@@ -98,26 +98,23 @@ class Feed:
             for s in (*self.cameras, *self.radars):
                 kind = "camera" if s in self.cameras else "radar"
                 bus.declare_presence(keys.presence(name, self.synth.suite.rooftop_of[s], kind, s))
-            next_cam = next_rad = time.time_ns()
+            # (kind, sensors, message maker, period ns): cameras at 5 Hz, radars at 4 Hz
+            kinds = [("camera", self.cameras, self.synth.camera, 200_000_000),
+                     ("radar", self.radars, self.synth.radar, 250_000_000)]
+            due = [time.time_ns()] * len(kinds)
             while not self._stop.is_set():
                 now = time.time_ns()
                 with self._lock:
                     targets = list(self.targets)
-                if now >= next_cam:
-                    for cam in self.cameras:
-                        roof = self.synth.suite.rooftop_of[cam]
-                        bus.put(keys.detections(name, roof, "camera", cam), encode(self.synth.camera(cam, next_cam,
-                                                                                                      targets)))
-                    next_cam += 200_000_000
+                for k, (kind, sensors, make, period_ns) in enumerate(kinds):
+                    if now < due[k]:
+                        continue
+                    for sid in sensors:
+                        key = keys.detections(name, self.synth.suite.rooftop_of[sid], kind, sid)
+                        bus.put(key, encode(make(sid, due[k], targets)))
+                    due[k] += period_ns
                     self.sent += 1
-                if now >= next_rad:
-                    for rad in self.radars:
-                        roof = self.synth.suite.rooftop_of[rad]
-                        bus.put(keys.detections(name, roof, "radar", rad), encode(self.synth.radar(rad, next_rad,
-                                                                                                    targets)))
-                    next_rad += 250_000_000
                 self._stop.wait(0.01)
-
 
 def launch_browser(pw):
     return pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)

@@ -236,6 +236,8 @@ def test_the_page_reconnects_by_itself_after_a_console_restart(rig):
 
 
 def test_the_history_slider_replays_the_fusion_history(rig):
+    # the lost track of the first test has left the live map (faded out over 10 s)
+    wait_for(lambda: rig.op.evaluate(DRAWN, rig.track_id) is None, 10, "the lost track to leave the map")
     t_first = rig.seen[0][0].published_ns
     rig.op.click("#history-toggle")
     rig.op.wait_for_function("() => window.__uavfuse.history.active", timeout=5000)

@@ -41,7 +41,19 @@ def test_tracks_get_trails_and_a_missing_track_is_lost_then_forgotten():
     assert snap["cov"] == [4.0, 1.0, 9.0] and snap["conf"] == 0.8 and snap["state"] == "confirmed"
     out = st.on_tracks(tracks(5 * S), 5 * S)  # no longer listed: lost (the page fades it)
     assert out[0]["state"] == "lost"
-    assert st.expire(9 * S) == [] and st.expire(11 * S) == [1] and not st.tracks
+    assert st.expire(9 * S) == ([], []) and st.expire(11 * S) == ([], [1]) and not st.tracks
+
+
+def test_a_track_nothing_mentions_any_more_is_lost_and_a_zone_event_does_not_revive_it():
+    st = ConsoleState(fade_s=5.0, silent_s=3.0)
+    st.on_tracks(tracks(0, track(1, 0, 0.0)), 0)
+    assert st.expire(2 * S) == ([], [])
+    lost, gone = st.expire(4 * S)  # fusion sends no track list once it has no tracks: silence is loss
+    assert [r["id"] for r in lost] == [1] and lost[0]["state"] == "lost" and gone == []
+    _, trk = st.on_alert(alert(5, 1, 4 * S, event="zone_exit", zone="stadium", severity="info", schema_version=3),
+                         4 * S)
+    assert trk is None and st.tracks[1].rec["state"] == "lost" and st.tracks[1].lost_ns == 4 * S
+    assert st.expire(10 * S) == ([], [1])
 
 
 def test_an_alert_draws_its_track_at_once_and_lost_fades_it():

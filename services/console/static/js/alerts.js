@@ -68,7 +68,7 @@ export class AlertList {
       const k = document.createElement("span"); k.className = "acked";
       k.textContent = `ack ${a.acknowledged.by || ""}`; k.title = a.acknowledged.note || "";
       li.append(k);
-    } else if (!["lost", "ack", "zone_exit"].includes(a.event)) {
+    } else if (this.until_ns === null && !["lost", "ack", "zone_exit"].includes(a.event)) {  // not in history mode
       const b = document.createElement("button"); b.type = "button"; b.className = "ack"; b.textContent = "Ack";
       b.disabled = !(this.session.can_ack && this.session.ack_available);
       b.title = !this.session.can_ack ? "only operators acknowledge" :

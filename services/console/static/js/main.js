@@ -69,7 +69,8 @@ async function boot() {
         break;
       case "tracks": for (const t of m.tracks) live.apply(t, now); break;
       case "alert":
-        live.apply(m.track, now); alerts.add(m.alert); perf.alertArrived(m.alert.published_ns);
+        if (m.track) live.apply(m.track, now);
+        alerts.add(m.alert); perf.alertArrived(m.alert.published_ns);
         if (m.alert.event === "ack" && m.alert.about_alert_id != null) {
           alerts.acked(m.alert.about_alert_id, { by: m.alert.ack_by, note: m.alert.ack_note });
         }
