@@ -35,7 +35,7 @@ from pydantic import Field, model_validator
 
 from common.config_checks import StrictBase
 
-__all__ = ["SEVERITIES", "DEFAULT_EVENTS", "Severity", "WebhookSink", "MqttSink", "NotifyConfig"]
+__all__ = ["DEFAULT_EVENTS", "SEVERITIES", "MqttSink", "NotifyConfig", "Severity", "WebhookSink"]
 
 SEVERITIES = ("info", "warning", "critical")  # lowest first
 Severity = Literal["info", "warning", "critical"]
@@ -73,8 +73,10 @@ class _Sink(StrictBase):
         return _refuse_secrets_in_clear(data)
 
     @model_validator(mode="after")
-    def _known_events(self) -> "_Sink":
-        from common.messages import ALERT_EVENTS  # the wire's alert events (messages imports no config)
+    def _known_events(self) -> _Sink:
+        from common.messages import (
+            ALERT_EVENTS,  # the wire's alert events (messages imports no config)
+        )
 
         unknown = [e for e in self.events or () if e not in ALERT_EVENTS]
         if unknown:
@@ -102,7 +104,7 @@ class WebhookSink(_Sink):
     backoff_max_s: float = Field(30.0, gt=0, le=3600, description="longest retry delay, seconds")
 
     @model_validator(mode="after")
-    def _one_secret(self) -> "WebhookSink":
+    def _one_secret(self) -> WebhookSink:
         if (self.secret_file is None) == (self.secret_env is None):
             raise ValueError("give exactly one of secret_file or secret_env (the HMAC key)")
         if self.backoff_max_s < self.backoff_initial_s:
@@ -115,7 +117,7 @@ class MqttSink(_Sink):
     last state of each track retained on ``<prefix>/<site>/tracks/<track_id>`` (cleared on lost)."""
 
     name: Ident = "mqtt"
-    severities: Annotated[list[Severity], Field(min_length=1)] = ["info", "warning", "critical"]
+    severities: Annotated[list[Severity], Field(min_length=1)] = Field(["info", "warning", "critical"])
     queue_capacity: int = Field(10_000, ge=1, le=1_000_000)
     host: str = Field(pattern=r"^[A-Za-z0-9.:_-]{1,253}$", description="broker host name or address")
     port: int = Field(1883, ge=1, le=65535)
@@ -134,7 +136,7 @@ class MqttSink(_Sink):
                                     description="a notification not acknowledged (PUBACK) by then goes to the dead letter")
 
     @model_validator(mode="after")
-    def _auth(self) -> "MqttSink":
+    def _auth(self) -> MqttSink:
         if self.password_file is not None and self.password_env is not None:
             raise ValueError("give at most one of password_file or password_env")
         if (self.password_file or self.password_env) and not self.username:
@@ -154,11 +156,11 @@ class NotifyConfig(StrictBase):
     dead_letter: str = Field("notify-dead-letter.jsonl",
                              description="JSON-lines file of notifications that could not be delivered "
                                          "(relative paths: the service's working directory)")
-    webhooks: Annotated[list[WebhookSink], Field(max_length=64)] = []
+    webhooks: Annotated[list[WebhookSink], Field(max_length=64)] = Field([])
     mqtt: MqttSink | None = None
 
     @model_validator(mode="after")
-    def _unique_names(self) -> "NotifyConfig":
+    def _unique_names(self) -> NotifyConfig:
         names = [w.name for w in self.webhooks] + ([self.mqtt.name] if self.mqtt else [])
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:

@@ -22,7 +22,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
-__all__ = ["DeadLetter", "REASONS"]
+__all__ = ["REASONS", "DeadLetter"]
 
 REASONS = ("failed", "refused", "overflow", "shutdown")
 

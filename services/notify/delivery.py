@@ -190,7 +190,7 @@ class SinkWorker:
                 self.deliver(n)
             except GiveUp as g:
                 self._settle(n, g.reason, g.attempts, g.error)
-            except Exception as err:  # noqa: BLE001 -- a sink bug must not stop the other notifications
+            except Exception as err:
                 log.exception("sink failed %s", kv(sink=self.name, alert_id=n.alert_id))
                 self._settle(n, "failed", 0, f"{type(err).__name__}: {err}")
             else:

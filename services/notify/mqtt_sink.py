@@ -137,8 +137,8 @@ class MqttWorker(SinkWorker):
         try:
             self.client.disconnect()
             self.client.loop_stop()
-        except Exception:  # noqa: BLE001 -- closing a client whose link is gone must not raise at exit
-            pass
+        except Exception as err:  # noqa: BLE001 -- closing a client whose link is gone must not raise at exit
+            log.debug("closing the MQTT client: %s", err)
 
     def accepts(self, n: Notification) -> bool:
         """Main thread: whether ``n`` goes to the broker, deciding its alert topics and its track state.

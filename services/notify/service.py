@@ -113,7 +113,7 @@ class NotifyService:
 
     def route(self, alert: Alert, arrival_ns: int) -> None:
         """Offer ``alert`` to every sink that takes it (a live alert, or one recovered from the history)."""
-        offered, queued = fan_out(notification(alert, self.cfg.default_severity, arrival_ns), self.sinks)
+        offered, _queued = fan_out(notification(alert, self.cfg.default_severity, arrival_ns), self.sinks)
         self.counts["notifications"] += offered
         if not offered:
             self.counts["not_routed"] += 1

@@ -17,7 +17,6 @@ same request again cannot help.
 from __future__ import annotations
 
 import http.client
-import socket
 import ssl
 from urllib.parse import urlsplit
 
@@ -96,7 +95,7 @@ class WebhookWorker(SinkWorker):
                    **signature_headers(self.key, n.body)}
         try:
             status, rh = post(self.cfg.url, n.body, headers, self.cfg.timeout_s, self.context)
-        except (socket.timeout, TimeoutError):
+        except TimeoutError:
             raise _Retry(f"timed out after {self.cfg.timeout_s:g} s") from None
         except (OSError, http.client.HTTPException) as err:
             raise _Retry(f"{type(err).__name__}: {err}") from None

@@ -28,11 +28,19 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parents[1]))
 
-from tests.conftest import free_port, stop_process  # noqa: E402
-from tests.integration.notify_latency import best_round, interleaved, summary  # noqa: E402
-from tests.integration.notify_support import (  # noqa: E402
-    Receiver, mqtt_toml, raised_priority, run_source, sigterm, start_mosquitto, start_notify, start_router_process,
-    webhook_toml, write_site,
+from tests.conftest import free_port, stop_process
+from tests.integration.notify_latency import best_round, interleaved, summary
+from tests.integration.notify_support import (
+    Receiver,
+    mqtt_toml,
+    raised_priority,
+    run_source,
+    sigterm,
+    start_mosquitto,
+    start_notify,
+    start_router_process,
+    webhook_toml,
+    write_site,
 )
 
 ROUNDS, COUNT, RATE_HZ = 5, 200, 100.0
@@ -110,9 +118,9 @@ def main() -> int:
     out.mkdir(exist_ok=True)
     (out / "notify.json").write_text(json.dumps(res, indent=1))
     md = ["## Notify: alert latency on Zenoh beside a hanging webhook; MQTT delivery", "",
-          f"{res['when']}, load average {res['load_avg_start']} -> {res['load_avg_end']} on {res['cpus']} cores, "
-          f"processes at `{res['priority']}`. {ROUNDS} rounds x {COUNT} alerts at {RATE_HZ:g}/s per phase, phases "
-          "alternating; publish -> alerts-subscriber latency (`python tests/benchmarks/notify.py`).", "",
+          (f"{res['when']}, load average {res['load_avg_start']} -> {res['load_avg_end']} on {res['cpus']} cores, "
+           f"processes at `{res['priority']}`. {ROUNDS} rounds x {COUNT} alerts at {RATE_HZ:g}/s per phase, phases "
+           "alternating; publish -> alerts-subscriber latency (`python tests/benchmarks/notify.py`)."), "",
           "| phase | best round p99 (ms) | its max (ms) | pooled median (ms) | pooled p99 (ms) | p99 per round (ms) |",
           "|---|---|---|---|---|---|"]
     for name, r in zen.items():

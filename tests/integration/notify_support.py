@@ -47,7 +47,7 @@ class Receiver:
         rec = self
 
         class Handler(http.server.BaseHTTPRequestHandler):
-            def do_POST(self):  # noqa: N802 -- http.server's name
+            def do_POST(self):
                 body = self.rfile.read(int(self.headers.get("Content-Length", 0)))
                 ok = verify(rec.key, self.headers.get(TIMESTAMP_HEADER), self.headers.get(SIGNATURE_HEADER), body)
                 delivery = self.headers.get("X-Uavfuse-Delivery", "")
@@ -159,7 +159,7 @@ def run_source(endpoint: str, count: int, rate_hz: float, wait_notify: bool = Tr
     ``skip_every``: alerts kept in its history but not published; ``linger_s``: it answers history that long after)."""
     return subprocess.run([*(prefix or []), sys.executable, "-m", "tests.integration.notify_alert_source", endpoint, "demo",
                            str(count), str(rate_hz), "1" if wait_notify else "0", str(skip_every), str(linger_s)],
-                          cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=timeout_s)
+                          cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=timeout_s, check=False)
 
 
 def sigterm(proc: subprocess.Popen, timeout_s: float = 10.0) -> tuple[int, float, str]:

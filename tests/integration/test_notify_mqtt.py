@@ -13,7 +13,14 @@ import pytest
 
 from tests.conftest import stop_process
 from tests.integration.notify_support import (
-    MOSQUITTO, expected_ids, mqtt_toml, read_dead_letter, run_source, sigterm, start_mosquitto, start_notify,
+    MOSQUITTO,
+    expected_ids,
+    mqtt_toml,
+    read_dead_letter,
+    run_source,
+    sigterm,
+    start_mosquitto,
+    start_notify,
     write_site,
 )
 
@@ -61,7 +68,7 @@ def test_alerts_by_severity_and_zone_qos1_and_retained_track_state(router, tmp_p
         src = run_source(router, COUNT, 100.0)
         assert src.returncode == 0, src.stdout + src.stderr
         want = expected_ids(COUNT, lambda ev, sev: ev != "update")
-        alerts = lambda: [m for m in listener.messages if "/alerts/" in m[0]]  # noqa: E731
+        alerts = lambda: [m for m in listener.messages if "/alerts/" in m[0]]
         assert _wait(lambda: len(alerts()) >= len(want) and len([m for m in listener.messages if "/tracks/" in m[0]])
                      >= COUNT, 15), listener.messages[-3:]
         time.sleep(0.3)
@@ -79,7 +86,7 @@ def test_alerts_by_severity_and_zone_qos1_and_retained_track_state(router, tmp_p
     assert rc == 0 and took < 2.0, out
     got = {json.loads(p)["alert_id"]: (t, q) for t, p, q, _r, _a in alerts()}
     assert set(got) == want and len(alerts()) == len(want)  # each once, updates not on alert topics
-    for alert_id, (topic, qos) in got.items():
+    for topic, qos in got.values():
         doc_sev = topic.split("/")[3]
         assert topic == f"uavfuse/demo/alerts/{doc_sev}/none" and qos == 1
     tracks = [m for m in listener.messages if "/tracks/" in m[0]]

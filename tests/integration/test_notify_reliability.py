@@ -21,7 +21,13 @@ import pytest
 from tests.conftest import free_port, stop_process
 from tests.integration.notify_latency import best_round, interleaved
 from tests.integration.notify_support import (
-    Receiver, expected_ids, raised_priority, read_dead_letter, start_notify, start_router_process, webhook_toml,
+    Receiver,
+    expected_ids,
+    raised_priority,
+    read_dead_letter,
+    start_notify,
+    start_router_process,
+    webhook_toml,
     write_site,
 )
 

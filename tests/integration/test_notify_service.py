@@ -14,7 +14,15 @@ from common.bus import Bus
 from common.config import BusSettings
 from tests.conftest import ROOT, SITES, free_port, uavfuse_cmd
 from tests.integration.notify_support import (
-    ENV, Receiver, expected_ids, read_dead_letter, run_source, sigterm, start_notify, webhook_toml, write_site,
+    ENV,
+    Receiver,
+    expected_ids,
+    read_dead_letter,
+    run_source,
+    sigterm,
+    start_notify,
+    webhook_toml,
+    write_site,
 )
 
 COUNT = 60
@@ -84,7 +92,8 @@ def test_each_sink_gets_its_severities_and_every_alert_is_delivered_or_dead_lett
 def test_exit_codes_say_what_is_wrong(router, tmp_path):
     def run(site, endpoint, env_extra=None):
         return subprocess.run(uavfuse_cmd("notify", "--site", str(site), "--connect", endpoint), cwd=ROOT,
-                              env={**ENV, **(env_extra or {})}, capture_output=True, text=True, timeout=60)
+                              env={**ENV, **(env_extra or {})}, capture_output=True, text=True, timeout=60,
+                              check=False)
 
     res = run(SITES / "demo.toml", router)
     assert res.returncode == 2 and "nothing to notify" in res.stderr

@@ -32,7 +32,8 @@ def _worker(tmp_path, url: str, **opts) -> tuple[WebhookWorker, DeadLetter]:
 
 
 def _offer(w: WebhookWorker, i: int) -> None:
-    assert w.accepts(n := notification(_alert(i), "warning", time.time_ns()))
+    n = notification(_alert(i), "warning", time.time_ns())
+    assert w.accepts(n)
     w.offer(n)
 
 
