@@ -139,6 +139,10 @@ def main(argv: list[str] | None = None) -> int:
               f"p99 {_fmt(lat['p99_ms'], ' ms')}")
     for m in summary["run"]["not_started"]:
         print(f"not started: {m}")
+    from services.evaluation.zones_eval import zone_lines
+
+    for line in zone_lines(summary.get("zones")):
+        print(line)
     print(f"report: {where['markdown']} (map {where['map']})")
     if paper_md:
         print(f"paper tables: {paper_md}")

@@ -28,7 +28,7 @@ import numpy as np
 from services.evaluation.synthetic import DetectionSynth, run_synthetic
 
 __all__ = ["EARLY_S", "GATE_M", "LATE_S", "ScenarioTarget", "replay_recorded", "score_zone_events", "summarise",
-           "synthetic_run"]
+           "synthetic_run", "zone_lines", "zone_summary"]
 
 GATE_M = 15.0   # alert position to the true target
 EARLY_S = 2.0   # an entry event may come this early (the covariance straddles the edge)
@@ -204,3 +204,45 @@ def summarise(scores: list[dict]) -> dict:
             "initial_visits": len(init), "initial_found": sum(r["found"] for r in init),
             "false_alerts": n_false, "false_alerts_per_h": None if hours == 0 else round(n_false / hours, 2),
             "allowed_entries_info": sum(r["severity"] == "info" for r in allowed), "allowed_entries": len(allowed)}
+
+
+def zone_summary(scenario, recorded: list[dict], t0_ns: int, speed: float = 1.0) -> dict | None:
+    """A recorded sim run's zone events (counts by event, severity and zone) and their score
+    against the truth (None for a site without zones; no score at a playback speed other than 1)."""
+    from common.messages import Alert
+
+    if not scenario.site.zones:
+        return None
+    alerts = []
+    for r in recorded:
+        if r.get("type") == "alert":
+            try:
+                alerts.append(Alert.model_validate(r["msg"]))
+            except ValueError:
+                continue
+    counts: dict[str, int] = {}
+    for a in alerts:
+        if a.event.startswith("zone_") or a.event in ("escalate", "ack"):
+            k = f"{a.event} {a.zone or '-'} {a.severity}"
+            counts[k] = counts.get(k, 0) + 1
+    out = {"events": dict(sorted(counts.items()))}
+    if abs(speed - 1.0) < 1e-9:
+        s = score_zone_events(scenario, alerts, int(t0_ns))
+        out["score"] = summarise([s])
+        out["false_alerts"] = s["false_alerts"]
+    return out
+
+
+def zone_lines(z: dict | None) -> list[str]:
+    """The summary's zone lines (``services.sim.run_cmd.summary_lines``)."""
+    if not z:
+        return []
+    ev = ", ".join(f"{k} x{v}" for k, v in z["events"].items()) or "none"
+    out = [f"zone events (event zone severity): {ev}"]
+    sc = z.get("score")
+    if sc:
+        out.append(f"zones vs truth: entries found {sc['entries_found']}/{sc['entries']}, median delay "
+                   f"{sc['delay_median_s']} s, initial visits found {sc['initial_found']}/{sc['initial_visits']}, "
+                   f"false zone alerts {sc['false_alerts']}, allow-listed entries raised as info "
+                   f"{sc['allowed_entries_info']}/{sc['allowed_entries']}")
+    return out

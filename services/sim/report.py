@@ -1,8 +1,8 @@
 """The run report: summary JSON + Markdown, a top-down map and per-camera snapshots (OpenCV).
 
 * ``map.png`` -- rooftops, camera fields of view and radar beams (from the shared sensor
-  models), the true target paths (from the scenario) and the fused tracks (alert positions
-  by track id);
+  models), the site's protected zones, the true target paths (from the scenario) and the
+  fused tracks (alert positions by track id);
 * ``snapshot-<camera>.png`` -- the camera's frame (re-rendered: playback is deterministic)
   with the camera agent's boxes and the radar detections of the same moment projected with
   the same camera model (the paper's Figures 10-11), and a zoom on the first target.
@@ -72,6 +72,13 @@ def draw_map(scenario, alerts: list[dict], size_px: tuple[int, int] = (1000, 800
         a = cc.yaw_rad
         cv2.putText(img, cc.id, px(o + 0.08 * reach * np.array([np.sin(a), np.cos(a)])), cv2.FONT_HERSHEY_SIMPLEX,
                     0.4, (90, 90, 90), 1, cv2.LINE_AA)
+    from common.zones_config import prism_enu
+
+    for zone in site.zones:  # protected zones (issue 16): outline and name
+        poly = np.array([px(p) for p in prism_enu(zone, site.site.origin)[0]], np.int32)
+        cv2.polylines(img, [poly], True, (40, 40, 160), 2, cv2.LINE_AA)
+        cv2.putText(img, f"zone {zone.name}", tuple(int(x) for x in poly.min(0) + [4, 14]), cv2.FONT_HERSHEY_SIMPLEX,
+                    0.45, (40, 40, 160), 1, cv2.LINE_AA)
     for roof in site.rooftops:
         from common.sensors import rooftop_enu_m
 
@@ -99,7 +106,7 @@ def draw_map(scenario, alerts: list[dict], size_px: tuple[int, int] = (1000, 800
         cv2.putText(img, f"#{tid} {seq[-1]['label']}", tuple(line[-1] + [5, 12]), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
                     col, 1, cv2.LINE_AA)
     legend = "true paths: helicopter red, quadrotor blue, bird green | dots: fused tracks (#id label) | " \
-             "shaded: radar beams | grey lines: camera fields of view"
+             "shaded: radar beams | grey lines: camera fields of view | dark red: zones"
     cv2.putText(img, legend, (10, h - 30), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (30, 30, 30), 1, cv2.LINE_AA)
     mag = 10 ** np.floor(np.log10(max(span / 4, 1e-3)))
     bar_m = max(m * mag for m in (1, 2, 5) if m * mag <= max(span / 4, 1e-3))

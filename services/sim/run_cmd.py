@@ -62,6 +62,9 @@ def execute(scenario, run_dir: Path, *, rooftops=None, speed=1.0, log_level="war
     recorded = load_jsonl(result.recorded) if result.recorded else []
     summary = score_run(scenario, result.t0_ns or 0, truth, recorded, result.play_wall_s or None, speed)
     summary["evaluation"] = evaluate(scenario, truth, recorded, speed)
+    from services.evaluation.zones_eval import zone_summary  # zones (issue 16): events and their score
+
+    summary["zones"] = zone_summary(scenario, recorded, result.t0_ns or 0, speed)
     rec_tail = [r for r in recorded if r.get("type") == "recorder_summary"]
     for name, st in result.statuses.items():  # playbacks measure their own CPU (they exit first)
         if name.startswith("playback:") and isinstance(st, dict) and "cpu_s" in st:
@@ -151,9 +154,11 @@ def summary_lines(s: dict) -> list[str]:
     for m in run.get("not_started", []):
         out.append(f"not started: {m}")
     ev = s.get("evaluation") if isinstance(s.get("evaluation"), dict) and "fused" in s.get("evaluation", {}) else None
+    from services.evaluation.zones_eval import zone_lines
+
     if ev is not None:
         out += _evaluation_lines(s, ev)
-        return out + _run_lines(s)
+        return out + zone_lines(s.get("zones")) + _run_lines(s)
     out.append(f"{'sensor':<14} {'kind':<7} {'msgs':>5} {'det rate':>9} {'class acc':>9} {'false al':>8} {'err p50':>9}")
     for sid, v in s["sensors"].items():
         err = v.get("pixel_error_px", v.get("position_error_m"))
@@ -166,7 +171,7 @@ def summary_lines(s: dict) -> list[str]:
                f"{_fmt(f['classification_accuracy'], True)}, detection rate {_fmt(f['detection_rate'], True)}, "
                f"localisation error p50 {_fmt(loc['p50'], unit=' m')} p90 {_fmt(loc['p90'], unit=' m')}, "
                f"identity switches {f['identity_switches']}, targets tracked {f['targets_tracked']}")
-    return out + _latency_line(s) + _run_lines(s)
+    return out + _latency_line(s) + zone_lines(s.get("zones")) + _run_lines(s)
 
 
 def _latency_line(s: dict) -> list[str]:
