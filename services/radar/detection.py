@@ -87,11 +87,25 @@ def os_cfar(profile: np.ndarray, guard: int, train: int, pfa: float, looks: int)
     padded = np.pad(profile, pad, mode="constant", constant_values=np.nan)
     win = np.lib.stride_tricks.sliding_window_view(padded, 2 * pad + 1)  # (n, 2 pad + 1)
     cells = np.concatenate([win[:, :train], win[:, train + 2 * guard + 1:]], axis=1)
-    noise = np.nanmedian(cells, axis=1)
+    noise = _row_nanmedian(cells)
     noise = np.where(np.isfinite(noise), noise, np.median(profile))
     med_to_mean, factor = _gamma_factors(max(1, int(looks)), float(pfa))
     noise = noise * med_to_mean
     return noise, noise * factor
+
+
+def _row_nanmedian(cells: np.ndarray) -> np.ndarray:
+    """``np.nanmedian(cells, axis=1)`` for (n, m) rows (NaN for a row with no number), by one sort.
+
+    NaN sorts last, so a row's numbers are its first ``count`` entries; this avoids the
+    masked-array path ``nanmedian`` takes on small rows (3 ms for a 64-bin profile).
+    """
+    srt = np.sort(cells, axis=1)
+    cnt = np.count_nonzero(~np.isnan(cells), axis=1)
+    rows = np.arange(cells.shape[0])
+    lo, hi = np.maximum((cnt - 1) // 2, 0), np.maximum(cnt // 2, 0)
+    med = 0.5 * (srt[rows, lo] + srt[rows, np.minimum(hi, cells.shape[1] - 1)])
+    return np.where(cnt > 0, med, np.nan)
 
 
 @lru_cache(maxsize=64)

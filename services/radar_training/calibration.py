@@ -1,0 +1,77 @@
+"""Score calibration of the radar classifier: an SNR-dependent temperature and the calibration error.
+
+The classifier's logits ``z`` are divided by a temperature that depends on the dwell's SNR,
+
+    T(snr) = exp(a + b * s),   s = clip(snr_db, -10, 60) / 30   (the ``snr`` feature),
+
+so the confidence of a weak echo is softened more than that of a strong one (a single
+temperature either over-trusts 5 dB dwells or under-trusts 30 dB ones). ``(a, b)`` are
+fitted by minimising the negative log-likelihood of a calibration split that the optimiser
+never saw (:mod:`services.radar_training.splits`), never on the reported held-out grid.
+
+:func:`expected_calibration_error` is the usual top-label ECE: dwells binned by their
+highest score (equal-width bins over [1/C, 1]), the mean |accuracy - confidence| weighted
+by the bins' counts. Pure numpy/scipy.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.optimize
+import scipy.special
+
+__all__ = ["ECE_BINS", "expected_calibration_error", "fit_snr_temperature", "snr_scale", "temperature"]
+
+ECE_BINS = 10
+
+
+def snr_scale(snr_db: np.ndarray) -> np.ndarray:
+    """The classifier's ``snr`` feature: clip(snr_db, -10, 60) / 30."""
+    return np.clip(np.asarray(snr_db, float), -10.0, 60.0) / 30.0
+
+
+def temperature(params: tuple[float, float], snr_db: np.ndarray) -> np.ndarray:
+    """T(snr) = exp(a + b * snr_scale(snr_db)) for ``params`` = (a, b)."""
+    a, b = params
+    return np.exp(a + b * snr_scale(snr_db))
+
+
+def fit_snr_temperature(logits: np.ndarray, y: np.ndarray, snr_db: np.ndarray) -> tuple[float, float]:
+    """(a, b) minimising the mean NLL of softmax(logits / T(snr)) on labelled dwells.
+
+    Parameters
+    ----------
+    logits : (n, C) uncalibrated logits.
+    y : (n,) true class indices.
+    snr_db : (n,) dwell SNRs, dB.
+    """
+    z = np.asarray(logits, float)
+    y = np.asarray(y, int)
+    s = snr_scale(snr_db)
+
+    def nll(p):
+        t = np.exp(p[0] + p[1] * s)[:, None]
+        lp = scipy.special.log_softmax(z / t, axis=1)
+        return -float(lp[np.arange(y.size), y].mean())
+
+    res = scipy.optimize.minimize(nll, x0=np.zeros(2), method="Nelder-Mead",
+                                  options={"xatol": 1e-4, "fatol": 1e-7, "maxiter": 2000})
+    return float(res.x[0]), float(res.x[1])
+
+
+def expected_calibration_error(probs: np.ndarray, y: np.ndarray, n_bins: int = ECE_BINS) -> float | None:
+    """Top-label ECE of (n, C) scores against (n,) true indices; None for no dwells."""
+    p = np.asarray(probs, float)
+    if p.shape[0] == 0:
+        return None
+    conf = p.max(axis=1)
+    right = (p.argmax(axis=1) == np.asarray(y)).astype(float)
+    lo = 1.0 / p.shape[1]
+    edges = np.linspace(lo, 1.0, n_bins + 1)
+    idx = np.clip(np.searchsorted(edges, conf, side="right") - 1, 0, n_bins - 1)
+    err = 0.0
+    for b in range(n_bins):
+        m = idx == b
+        if m.any():
+            err += m.sum() * abs(right[m].mean() - conf[m].mean())
+    return float(err / conf.size)
