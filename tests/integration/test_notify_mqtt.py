@@ -5,6 +5,7 @@ broker that is down at start."""
 from __future__ import annotations
 
 import json
+import subprocess
 import threading
 import time
 
@@ -49,6 +50,17 @@ class Listener:
         self.c.loop_stop()
 
 
+def _cleanup(proc: subprocess.Popen, *others) -> None:
+    """Kill notify if it still runs; close the listeners and receivers, stop the brokers given (None: skipped)."""
+    if proc.poll() is None:
+        proc.kill()
+    for x in others:
+        if isinstance(x, subprocess.Popen):
+            stop_process(x)
+        elif x is not None:
+            x.close()
+
+
 def _wait(cond, timeout_s: float) -> bool:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline and not cond():
@@ -78,11 +90,7 @@ def test_alerts_by_severity_and_zone_qos1_and_retained_track_state(router, tmp_p
         late.close()
         rc, took, out = sigterm(proc)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-        if listener:
-            listener.close()
-        stop_process(broker)
+        _cleanup(proc, listener, broker)
     assert rc == 0 and took < 2.0, out
     got = {json.loads(p)["alert_id"]: (t, q) for t, p, q, _r, _a in alerts()}
     assert set(got) == want and len(alerts()) == len(want)  # each once, updates not on alert topics
@@ -119,12 +127,7 @@ def test_a_broker_down_at_start_gets_everything_once_it_is_up(router, tmp_path):
             len(listener.messages)
         rc, took, out = sigterm(proc)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-        if listener:
-            listener.close()
-        if broker:
-            stop_process(broker)
+        _cleanup(proc, listener, broker)
     assert rc == 0 and took < 2.0, out
     assert read_dead_letter(tmp_path) == []
     assert "broker" in out and "connected=True" in out
@@ -147,12 +150,7 @@ def test_a_hanging_webhook_does_not_hold_up_mqtt(router, tmp_path):
         assert _wait(lambda: len(listener.messages) >= len(want), 10), len(listener.messages)
         rc, took, out = sigterm(proc)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-        if listener:
-            listener.close()
-        hung.close()
-        stop_process(broker)
+        _cleanup(proc, listener, hung, broker)
     assert rc == 0 and took < 2.0, out
     delays_s = [(a - json.loads(p)["published_ns"]) / 1e9 for _t, p, _q, _r, a in listener.messages]
     assert {json.loads(p)["alert_id"] for _t, p, *_ in listener.messages} == want

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import random
 import time
+from contextlib import contextmanager
 
 import pytest
 
@@ -22,13 +23,21 @@ def _alert(i: int, event: str = "new") -> Alert:
                  confidence=0.9, class_scores={"quadrotor": 0.9}, rule="max", sensors=["cam"])
 
 
-def _worker(tmp_path, url: str, **opts) -> tuple[WebhookWorker, DeadLetter]:
-    cfg = WebhookSink(name="hook", url=url, secret_env="K", severities=["info", "warning", "critical"],
+@contextmanager
+def _running(tmp_path, rx: Receiver | None, url: str | None = None, **opts):
+    """A started webhook worker posting to ``rx`` (or ``url``); closed with its dead letter and ``rx``."""
+    cfg = WebhookSink(name="hook", url=url or rx.url, secret_env="K", severities=["info", "warning", "critical"],
                       **{"backoff_initial_s": 0.05, "backoff_max_s": 0.2, **opts})
     dl = DeadLetter(tmp_path / "dl.jsonl")
     w = WebhookWorker(cfg, SECRET.encode(), "demo", dl, rng=random.Random(1))
     w.start()
-    return w, dl
+    try:
+        yield w
+    finally:
+        w.close(1.0)
+        dl.close()
+        if rx is not None:
+            rx.close()
 
 
 def _offer(w: WebhookWorker, i: int) -> None:
@@ -51,15 +60,10 @@ def _dead(tmp_path) -> list[dict]:
 
 def test_delivers_signed_json_with_a_stable_delivery_id(tmp_path):
     rx = Receiver("ok")
-    w, dl = _worker(tmp_path, rx.url)
-    try:
+    with _running(tmp_path, rx) as w:
         for i in range(5):
             _offer(w, i)
         _wait(lambda: w.snapshot().get("delivered", 0) == 5)
-    finally:
-        w.close(1.0)
-        dl.close()
-        rx.close()
     assert rx.delivered_ids() == [0, 1, 2, 3, 4]  # in order
     assert rx.bad_signatures == 0
     assert rx.delivered[0]["severity"] == "warning"  # no severity on the alert: the default
@@ -69,15 +73,10 @@ def test_delivers_signed_json_with_a_stable_delivery_id(tmp_path):
 
 def test_retries_with_backoff_until_the_receiver_recovers(tmp_path):
     rx = Receiver("flaky", fail_first=2)
-    w, dl = _worker(tmp_path, rx.url, max_attempts=4)
     t0 = time.monotonic()
-    try:
+    with _running(tmp_path, rx, max_attempts=4) as w:
         _offer(w, 7)
         _wait(lambda: w.snapshot().get("delivered", 0) == 1)
-    finally:
-        w.close(1.0)
-        dl.close()
-        rx.close()
     took = time.monotonic() - t0
     assert rx.attempts["demo-7"] == 3 and w.snapshot()["retried"] == 2
     assert [h["X-Uavfuse-Attempt"] for h in rx.headers] == ["1", "2", "3"]
@@ -87,32 +86,22 @@ def test_retries_with_backoff_until_the_receiver_recovers(tmp_path):
 
 def test_a_refusing_receiver_is_not_retried_and_the_alert_is_dead_lettered(tmp_path):
     rx = Receiver("refuse")
-    w, dl = _worker(tmp_path, rx.url, max_attempts=5)
-    try:
+    with _running(tmp_path, rx, max_attempts=5) as w:
         _offer(w, 3)
         _wait(lambda: w.snapshot().get("dead_lettered", 0) == 1)
-    finally:
-        w.close(1.0)
-        dl.close()
-        rx.close()
     assert rx.attempts["demo-3"] == 1
     (line,) = _dead(tmp_path)
     assert line["reason"] == "refused" and line["error"] == "HTTP 400" and line["alert"]["alert_id"] == 3
 
 
 def test_a_hanging_receiver_times_out_and_every_alert_is_delivered_or_dead_lettered(tmp_path):
-    rx = Receiver("hang")
-    w, dl = _worker(tmp_path, rx.url, timeout_s=0.2, max_attempts=2, queue_capacity=3)
-    try:
+    with _running(tmp_path, Receiver("hang"), timeout_s=0.2, max_attempts=2, queue_capacity=3) as w:
         for i in range(10):  # the first is taken by the worker, three wait, the rest overflow
             _offer(w, i)
         time.sleep(0.1)
         t0 = time.monotonic()
         w.close(0.3)
         closed_in = time.monotonic() - t0
-    finally:
-        dl.close()
-        rx.close()
     c = w.snapshot()
     dead = _dead(tmp_path)
     assert closed_in < 0.6
@@ -125,14 +114,9 @@ def test_a_hanging_receiver_times_out_and_every_alert_is_delivered_or_dead_lette
 
 def test_retries_run_out_into_the_dead_letter_with_the_last_error(tmp_path):
     rx = Receiver("hang")
-    w, dl = _worker(tmp_path, rx.url, timeout_s=0.1, max_attempts=2)
-    try:
+    with _running(tmp_path, rx, timeout_s=0.1, max_attempts=2) as w:
         _offer(w, 1)
         _wait(lambda: w.snapshot().get("dead_lettered", 0) == 1)
-    finally:
-        w.close(1.0)
-        dl.close()
-        rx.close()
     (line,) = _dead(tmp_path)
     assert line["reason"] == "failed" and line["attempts"] == 2 and "timed out" in line["error"]
     assert rx.attempts["demo-1"] == 2
@@ -141,13 +125,9 @@ def test_retries_run_out_into_the_dead_letter_with_the_last_error(tmp_path):
 def test_a_receiver_that_is_not_there_is_retried_then_dead_lettered(tmp_path):
     from tests.conftest import free_port
 
-    w, dl = _worker(tmp_path, f"http://127.0.0.1:{free_port()}/x", max_attempts=3)
-    try:
+    with _running(tmp_path, None, f"http://127.0.0.1:{free_port()}/x", max_attempts=3) as w:
         _offer(w, 1)
         _wait(lambda: w.snapshot().get("dead_lettered", 0) == 1)
-    finally:
-        w.close(1.0)
-        dl.close()
     (line,) = _dead(tmp_path)
     assert line["reason"] == "failed" and line["attempts"] == 3 and "Refused" in line["error"]
     assert w.snapshot()["retried"] == 2
