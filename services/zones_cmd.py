@@ -109,40 +109,13 @@ def draw_plan(site, cov: list[dict], size_px: tuple[int, int] = (1000, 800)) -> 
     """Top-down site plan (BGR): rooftops, camera fields of view, radar beams, zones shaded by ranged coverage."""
     import cv2
 
-    from common.sensors import build_cameras, build_radars, rooftop_enu_m
-    from services.fusion.observations import SensorSuite
+    from common.sensors import rooftop_enu_m
+    from services.sim.report import draw_rooftops, draw_scale, draw_sensors, plan_canvas
 
-    suite, cams, rads = SensorSuite(site), build_cameras(site), build_radars(site)
-    pts = [np.asarray(c["polygon_enu_m"]) for c in cov] + [np.array([rooftop_enu_m(site, r.id)[:2]])
-                                                           for r in site.rooftops]
-    allp = np.concatenate(pts)
-    lo, hi = allp.min(0), allp.max(0)
-    span = max(float((hi - lo).max()), 1.0)
-    lo, hi = lo - 0.15 * span, hi + 0.15 * span
-    w, h = size_px
-    scale = min((w - 40) / (hi[0] - lo[0]), (h - 80) / (hi[1] - lo[1]))
-
-    def px(p) -> tuple[int, int]:
-        return int(20 + (p[0] - lo[0]) * scale), int(h - 60 - (p[1] - lo[1]) * scale)
-
-    img = np.full((h, w, 3), 250, np.uint8)
-    for rc in site.radars:
-        o = rads[rc.id].position_enu_m[:2]
-        half = np.radians(rc.link.beamwidth_az_deg) / 2
-        rng = suite.radar_max_range_m[rc.id]
-        a = np.linspace(rc.yaw_rad - half, rc.yaw_rad + half, 40)
-        poly = [o] + [o + rng * np.array([np.sin(x), np.cos(x)]) for x in a]
-        over = img.copy()
-        cv2.fillPoly(over, [np.array([px(p) for p in poly], np.int32)], (235, 215, 200))
-        img = cv2.addWeighted(over, 0.5, img, 0.5, 0)
-    reach = 1.5 * span
-    for cc in site.cameras:
-        cam = cams[cc.id]
-        half = np.arctan(cam.image_size_px[0] / 2 / cam.K[0, 0])
-        o = cam.position_enu_m[:2]
-        for sgn in (-1, 1):
-            a = cc.yaw_rad + sgn * half
-            cv2.line(img, px(o), px(o + reach * np.array([np.sin(a), np.cos(a)])), (170, 170, 170), 1, cv2.LINE_AA)
+    pts = np.concatenate([np.asarray(c["polygon_enu_m"]) for c in cov]
+                         + [np.array([rooftop_enu_m(site, r.id)[:2]]) for r in site.rooftops])
+    img, px, scale, span = plan_canvas(pts, size_px, margin=0.15)
+    img = draw_sensors(img, site, px, 1.5 * span, camera_labels=False)
     for c in cov:
         poly = np.array([px(p) for p in c["polygon_enu_m"]], np.int32)
         ranged = c["levels"][0]["ranged"] if c["levels"] else 0.0
@@ -154,18 +127,11 @@ def draw_plan(site, cov: list[dict], size_px: tuple[int, int] = (1000, 800)) -> 
         label = f"{c['zone']} {c['floor_m']:g}-{c['ceiling_m']:g} m ({c['heights_above']}), ranged {ranged:.0%}"
         cv2.putText(img, label, tuple(int(x) for x in poly.mean(0)), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (20, 20, 120),
                     1, cv2.LINE_AA)
-    for roof in site.rooftops:
-        p = px(rooftop_enu_m(site, roof.id)[:2])
-        cv2.rectangle(img, (p[0] - 6, p[1] - 6), (p[0] + 6, p[1] + 6), (60, 60, 60), -1)
-        cv2.putText(img, roof.id, (p[0] + 8, p[1] + 14), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (40, 40, 40), 1, cv2.LINE_AA)
+    draw_rooftops(img, site, px)
     legend = (f"site {site.site.name}: zones shaded by the share with a 3D fix (radar or 2 rooftops) at their lowest "
               "checked level | blue: radar beams | grey: camera fields of view")
-    cv2.putText(img, legend, (10, h - 30), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (30, 30, 30), 1, cv2.LINE_AA)
-    mag = 10 ** np.floor(np.log10(max(span / 4, 1e-3)))
-    bar_m = max(m * mag for m in (1, 2, 5) if m * mag <= max(span / 4, 1e-3))
-    cv2.line(img, (10, h - 12), (10 + int(bar_m * scale), h - 12), (0, 0, 0), 2)
-    cv2.putText(img, f"{bar_m:g} m", (16 + int(bar_m * scale), h - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1,
-                cv2.LINE_AA)
+    cv2.putText(img, legend, (10, img.shape[0] - 30), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (30, 30, 30), 1, cv2.LINE_AA)
+    draw_scale(img, span, scale)
     return img
 
 

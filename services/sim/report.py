@@ -19,7 +19,7 @@ import numpy as np
 from common.sensors import build_cameras, build_radars
 from simulators.truth import radar_max_range_m
 
-__all__ = ["draw_map", "draw_snapshot", "write_report"]
+__all__ = ["draw_map", "draw_rooftops", "draw_scale", "draw_sensors", "draw_snapshot", "plan_canvas", "write_report"]
 
 CLASS_BGR = {"helicopter": (40, 40, 220), "quadrotor": (200, 90, 20), "bird": (30, 160, 30), "airplane": (160, 60, 160),
              "unknown": (128, 128, 128)}
@@ -28,6 +28,68 @@ CLASS_BGR = {"helicopter": (40, 40, 220), "quadrotor": (200, 90, 20), "bird": (3
 def _palette(i: int) -> tuple[int, int, int]:
     hsv = np.uint8([[[(i * 47) % 180, 200, 220]]])
     return tuple(int(c) for c in cv2.cvtColor(hsv, cv2.COLOR_HSV2BGR)[0, 0])
+
+
+def plan_canvas(pts_enu_m: np.ndarray, size_px: tuple[int, int], margin: float = 0.12):
+    """A blank top-down canvas fitting ``pts_enu_m`` (N, 2): ``(img, px, scale_px_per_m, span_m)``;
+    ``px(p)`` maps an ENU point (east right, north up) to pixel coordinates."""
+    pts = np.asarray(pts_enu_m, float).reshape(-1, 2)
+    lo, hi = pts.min(0), pts.max(0)
+    span = max(float((hi - lo).max()), 1.0)
+    lo, hi = lo - margin * span, hi + margin * span
+    w, h = size_px
+    scale = min((w - 40) / max(hi[0] - lo[0], 1e-9), (h - 80) / max(hi[1] - lo[1], 1e-9))
+
+    def px(p) -> tuple[int, int]:
+        return (int(20 + (p[0] - lo[0]) * scale), int(h - 60 - (p[1] - lo[1]) * scale))
+
+    return np.full((h, w, 3), 250, np.uint8), px, scale, span
+
+
+def draw_sensors(img: np.ndarray, site, px, reach_m: float, camera_labels: bool = True) -> np.ndarray:
+    """Radar beams (shaded, to the radar's range or ``reach_m``), camera fields of view (grey lines),
+    rooftops (squares); returns the image."""
+    cams, rads = build_cameras(site), build_radars(site)
+    for rc in site.radars:
+        g = rads[rc.id]
+        rng = min(radar_max_range_m(rc), reach_m)
+        half = np.radians(rc.link.beamwidth_az_deg) / 2
+        a = np.linspace(rc.yaw_rad - half, rc.yaw_rad + half, 40)
+        poly = [g.position_enu_m[:2]] + [g.position_enu_m[:2] + rng * np.array([np.sin(x), np.cos(x)]) for x in a]
+        over = img.copy()
+        cv2.fillPoly(over, [np.array([px(p) for p in poly], np.int32)], (235, 215, 200))
+        img = cv2.addWeighted(over, 0.5, img, 0.5, 0)
+    for cc in site.cameras:
+        cam = cams[cc.id]
+        half = np.arctan(cam.image_size_px[0] / 2 / cam.K[0, 0])
+        o = cam.position_enu_m[:2]
+        for sgn in (-1, 1):
+            a = cc.yaw_rad + sgn * half
+            cv2.line(img, px(o), px(o + reach_m * np.array([np.sin(a), np.cos(a)])), (170, 170, 170), 1, cv2.LINE_AA)
+        if camera_labels:
+            a = cc.yaw_rad
+            cv2.putText(img, cc.id, px(o + 0.08 * reach_m * np.array([np.sin(a), np.cos(a)])),
+                        cv2.FONT_HERSHEY_SIMPLEX, 0.4, (90, 90, 90), 1, cv2.LINE_AA)
+    return img
+
+
+def draw_rooftops(img: np.ndarray, site, px) -> None:
+    from common.sensors import rooftop_enu_m
+
+    for roof in site.rooftops:
+        p = px(rooftop_enu_m(site, roof.id)[:2])
+        cv2.rectangle(img, (p[0] - 6, p[1] - 6), (p[0] + 6, p[1] + 6), (60, 60, 60), -1)
+        cv2.putText(img, roof.id, (p[0] + 8, p[1] + 14), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (40, 40, 40), 1, cv2.LINE_AA)
+
+
+def draw_scale(img: np.ndarray, span_m: float, scale: float, text: str = "") -> None:
+    """A scale bar (1, 2 or 5 x a power of ten metres) and ``text`` along the bottom edge."""
+    h = img.shape[0]
+    mag = 10 ** np.floor(np.log10(max(span_m / 4, 1e-3)))
+    bar_m = max(m * mag for m in (1, 2, 5) if m * mag <= max(span_m / 4, 1e-3))
+    cv2.line(img, (10, h - 12), (10 + int(bar_m * scale), h - 12), (0, 0, 0), 2)
+    cv2.putText(img, f"{bar_m:g} m   {text}".rstrip(), (16 + int(bar_m * scale), h - 8), cv2.FONT_HERSHEY_SIMPLEX,
+                0.45, (0, 0, 0), 1, cv2.LINE_AA)
 
 
 def draw_map(scenario, alerts: list[dict], size_px: tuple[int, int] = (1000, 800)) -> np.ndarray:
@@ -42,36 +104,10 @@ def draw_map(scenario, alerts: list[dict], size_px: tuple[int, int] = (1000, 800
     pts = [p for v in paths.values() for p, _ in v] + [c.position_enu_m[:2] for c in cams.values()] + \
           [r.position_enu_m[:2] for r in rads.values()]
     pts = np.array(pts, float).reshape(-1, 2)
-    lo, hi = pts.min(0), pts.max(0)
-    span = max(float((hi - lo).max()), 1.0)
-    lo, hi = lo - 0.12 * span, hi + 0.12 * span
-    w, h = size_px
-    scale = min((w - 40) / (hi[0] - lo[0]), (h - 80) / (hi[1] - lo[1]))
-
-    def px(p) -> tuple[int, int]:
-        return (int(20 + (p[0] - lo[0]) * scale), int(h - 60 - (p[1] - lo[1]) * scale))
-
-    img = np.full((h, w, 3), 250, np.uint8)
+    img, px, scale, span = plan_canvas(pts, size_px)
+    h = size_px[1]
     reach = 1.3 * max(float(np.max(np.linalg.norm(pts[:, None] - pts[None], axis=2))), 1.0)
-    for rc in site.radars:
-        g = rads[rc.id]
-        rng = min(radar_max_range_m(rc), reach)
-        half = np.radians(rc.link.beamwidth_az_deg) / 2
-        a = np.linspace(rc.yaw_rad - half, rc.yaw_rad + half, 40)
-        poly = [g.position_enu_m[:2]] + [g.position_enu_m[:2] + rng * np.array([np.sin(x), np.cos(x)]) for x in a]
-        over = img.copy()
-        cv2.fillPoly(over, [np.array([px(p) for p in poly], np.int32)], (235, 215, 200))
-        img = cv2.addWeighted(over, 0.5, img, 0.5, 0)
-    for cc in site.cameras:
-        cam = cams[cc.id]
-        half = np.arctan(cam.image_size_px[0] / 2 / cam.K[0, 0])
-        o = cam.position_enu_m[:2]
-        for sgn in (-1, 1):
-            a = cc.yaw_rad + sgn * half
-            cv2.line(img, px(o), px(o + reach * np.array([np.sin(a), np.cos(a)])), (170, 170, 170), 1, cv2.LINE_AA)
-        a = cc.yaw_rad
-        cv2.putText(img, cc.id, px(o + 0.08 * reach * np.array([np.sin(a), np.cos(a)])), cv2.FONT_HERSHEY_SIMPLEX,
-                    0.4, (90, 90, 90), 1, cv2.LINE_AA)
+    img = draw_sensors(img, site, px, reach)
     from common.zones_config import prism_enu
 
     for zone in site.zones:  # protected zones (issue 16): outline and name
@@ -79,12 +115,7 @@ def draw_map(scenario, alerts: list[dict], size_px: tuple[int, int] = (1000, 800
         cv2.polylines(img, [poly], True, (40, 40, 160), 2, cv2.LINE_AA)
         cv2.putText(img, f"zone {zone.name}", tuple(int(x) for x in poly.min(0) + [4, 14]), cv2.FONT_HERSHEY_SIMPLEX,
                     0.45, (40, 40, 160), 1, cv2.LINE_AA)
-    for roof in site.rooftops:
-        from common.sensors import rooftop_enu_m
-
-        p = px(rooftop_enu_m(site, roof.id)[:2])
-        cv2.rectangle(img, (p[0] - 6, p[1] - 6), (p[0] + 6, p[1] + 6), (60, 60, 60), -1)
-        cv2.putText(img, roof.id, (p[0] + 8, p[1] + 14), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (40, 40, 40), 1, cv2.LINE_AA)
+    draw_rooftops(img, site, px)
     for tid, v in paths.items():
         line = np.array([px(p) for p, _ in v], np.int32)
         col = CLASS_BGR.get(v[0][1], (0, 0, 0))
@@ -108,11 +139,7 @@ def draw_map(scenario, alerts: list[dict], size_px: tuple[int, int] = (1000, 800
     legend = "true paths: helicopter red, quadrotor blue, bird green | dots: fused tracks (#id label) | " \
              "shaded: radar beams | grey lines: camera fields of view | dark red: zones"
     cv2.putText(img, legend, (10, h - 30), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (30, 30, 30), 1, cv2.LINE_AA)
-    mag = 10 ** np.floor(np.log10(max(span / 4, 1e-3)))
-    bar_m = max(m * mag for m in (1, 2, 5) if m * mag <= max(span / 4, 1e-3))
-    cv2.line(img, (10, h - 12), (10 + int(bar_m * scale), h - 12), (0, 0, 0), 2)
-    cv2.putText(img, f"{bar_m:g} m   scenario {scenario.name}", (16 + int(bar_m * scale), h - 8),
-                cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    draw_scale(img, span, scale, f"scenario {scenario.name}")
     return img
 
 
