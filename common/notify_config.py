@@ -156,6 +156,9 @@ class NotifyConfig(StrictBase):
     dead_letter: str = Field("notify-dead-letter.jsonl",
                              description="JSON-lines file of notifications that could not be delivered "
                                          "(relative paths: the service's working directory)")
+    catch_up_s: float = Field(600.0, ge=0, le=7 * 86400,
+                              description="at start, alerts published while the service was down (after the last it "
+                                          "saw, at most this long ago) are fetched from fusion's history; 0: none")
     webhooks: Annotated[list[WebhookSink], Field(max_length=64)] = Field([])
     mqtt: MqttSink | None = None
 

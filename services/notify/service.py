@@ -19,7 +19,8 @@ if the loop stalls for its whole capacity); per sink, ``offered`` = ``delivered`
 or in the dead-letter file. ``alert_id_gaps`` counts alert ids never seen here (lost on Zenoh
 or while this service was down); those missed while it runs are fetched back from fusion's
 history (:mod:`services.notify.recovery`, ``gap_recovery``: requested, recovered,
-unrecovered) and notified late.
+unrecovered) and notified late; at start, those published while it was down (after the last
+it saw: ``<dead_letter>.state``; at most ``catch_up_s`` ago) likewise (``caught_up``).
 
 Stops within 2 s of SIGTERM/SIGINT (sinks get 0.5 s to finish, then the rest is dead-lettered).
 Exit codes: 0 stopped, 2 bad site file / no ``[notify]`` / a secret that cannot be read,
@@ -32,7 +33,8 @@ import argparse
 import json
 import logging
 import time
-from collections import Counter
+from collections import Counter, deque
+from pathlib import Path
 
 from common import exitcodes, keys
 from common.bus import Bus, BusUnavailable, stop_event_on_signals
@@ -44,7 +46,7 @@ from common.sd_notify import Notifier
 from services.common_args import add_service_arguments, check_identity, load_site_or_exit
 from services.notify.dead_letter import DeadLetter
 from services.notify.delivery import SinkWorker
-from services.notify.recovery import GapRecovery
+from services.notify.recovery import GapRecovery, load_state, save_state
 from services.notify.routing import fan_out, notification
 from services.notify.signing import SecretError, load_secret
 from services.ops.acl import ALERTS_CN
@@ -55,6 +57,7 @@ log = logging.getLogger("uavfuse.notify")
 INBOX_CAPACITY = 65536
 STOP_BUDGET_S = 0.5  # of the 2 s after SIGTERM: what the sinks get to finish in-flight deliveries (the rest: exit under load)
 STATUS_EVERY_S = 10.0
+SEEN_IDS = 100_000  # alert ids remembered to drop a second copy (live and recovered)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -87,6 +90,10 @@ class NotifyService:
         self.last_alert_id: int | None = None
         self.last_published_ns = 0
         self.recovery = None  # a GapRecovery once the bus is open
+        self._seen: set[int] = set()  # alert ids routed (live or recovered), the newest SEEN_IDS
+        self._seen_order: deque[int] = deque()
+        self.state_path = Path(str(dead_letter.path) + ".state")
+        self._state_saved: int | None = None
         self.inbox_dropped = 0
         self._status_json = b"{}"
 
@@ -107,12 +114,20 @@ class NotifyService:
             self.counts["alert_id_gaps"] += alert.alert_id - last - 1
             if self.recovery is not None:
                 self.recovery.request(range(last + 1, alert.alert_id), self.last_published_ns, alert.published_ns)
-        if last is None or alert.alert_id > last:
-            self.last_alert_id, self.last_published_ns = alert.alert_id, alert.published_ns
         self.route(alert, arrival_ns)
 
     def route(self, alert: Alert, arrival_ns: int) -> None:
-        """Offer ``alert`` to every sink that takes it (a live alert, or one recovered from the history)."""
+        """Offer ``alert`` to every sink that takes it (a live alert, or one recovered from the history),
+        unless it was routed before (by id)."""
+        if alert.alert_id in self._seen:
+            self.counts["duplicates"] += 1
+            return
+        if self.last_alert_id is None or alert.alert_id > self.last_alert_id:  # recovered ones count too
+            self.last_alert_id, self.last_published_ns = alert.alert_id, alert.published_ns
+        self._seen.add(alert.alert_id)
+        self._seen_order.append(alert.alert_id)
+        if len(self._seen_order) > SEEN_IDS:
+            self._seen.discard(self._seen_order.popleft())
         offered, _queued = fan_out(notification(alert, self.cfg.default_severity, arrival_ns), self.sinks)
         self.counts["notifications"] += offered
         if not offered:
@@ -127,8 +142,27 @@ class NotifyService:
             s.close(end - time.monotonic())
         self.dead_letter.close()
 
+    def start_recovery(self, bus) -> None:
+        """Gap recovery on, and at start the catch-up from the last alert the state file names."""
+        self.recovery = GapRecovery(bus, self.name)
+        self.recovery.start()
+        state = load_state(self.state_path)
+        if state is not None and self.cfg.catch_up_s > 0:
+            last_id, last_ns = state
+            self.recovery.catch_up(last_id, max(last_ns, time.time_ns() - int(self.cfg.catch_up_s * 1e9)))
+            log.info("catching up %s", kv(after_alert_id=last_id, state=self.state_path))
+
+    def save_state(self) -> None:
+        if self.last_alert_id is not None and self.last_alert_id != self._state_saved:
+            try:
+                save_state(self.state_path, self.last_alert_id, self.last_published_ns)
+                self._state_saved = self.last_alert_id
+            except OSError as err:
+                log.warning("cannot write the state file %s", kv(path=self.state_path, error=err))
+
     def refresh_status(self, inbox_dropped: int) -> dict:
         self.inbox_dropped = inbox_dropped
+        self.save_state()
         per = {s.name: s.snapshot() for s in self.sinks}
         st = {
             "site": self.name, "uptime_s": round(time.monotonic() - self.started, 3),
@@ -189,8 +223,7 @@ def run(args: argparse.Namespace) -> int:
         for s in sinks:
             s.start()
         inbox = bus.subscribe(keys.fusion(name, "alerts"), INBOX_CAPACITY)
-        svc.recovery = GapRecovery(bus, name)
-        svc.recovery.start()
+        svc.start_recovery(bus)
         bus.serve(keys.notify(name, "status"), svc.answer_status, name="status")
         svc.refresh_status(0)
         if args.metrics_port:

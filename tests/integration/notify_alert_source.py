@@ -11,7 +11,10 @@ Zenoh. It waits until the notify service's liveliness token is up (when WAIT_NOT
 prints ``ready``, publishes, then prints ``done COUNT`` and stays up (answering history
 queries) for LINGER_S more seconds.
 
-Run: python -m tests.integration.notify_alert_source ENDPOINT SITE COUNT RATE_HZ [WAIT_NOTIFY [SKIP_EVERY [LINGER_S]]]
+Alert ids run from FIRST_ID (default 0).
+
+Run: python -m tests.integration.notify_alert_source ENDPOINT SITE COUNT RATE_HZ [WAIT_NOTIFY [SKIP_EVERY [LINGER_S
+[FIRST_ID]]]]
 """
 
 from __future__ import annotations
@@ -47,6 +50,7 @@ def main() -> int:
     wait_notify = len(sys.argv) > 5 and sys.argv[5] == "1"
     skip_every = int(sys.argv[6]) if len(sys.argv) > 6 else 0
     linger_s = float(sys.argv[7]) if len(sys.argv) > 7 else 0.0
+    first_id = int(sys.argv[8]) if len(sys.argv) > 8 else 0
     history: list[tuple[int, bytes]] = []
 
     def answer(_key: str, params: str) -> bytes:
@@ -66,8 +70,8 @@ def main() -> int:
         time.sleep(0.3)  # let the router learn every subscriber of the key
         print("ready", flush=True)
         t0 = time.monotonic()
-        for i in range(count):
-            time.sleep(max(0.0, t0 + i / rate - time.monotonic()))
+        for k, i in enumerate(range(first_id, first_id + count)):
+            time.sleep(max(0.0, t0 + k / rate - time.monotonic()))
             a = make_alert(site, i)
             payload = encode(a)
             history.append((a.published_ns, payload))

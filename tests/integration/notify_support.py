@@ -153,12 +153,18 @@ def raised_priority() -> list[str]:
     return ["nice", "-n", "-10"] if hasattr(os, "geteuid") and os.geteuid() == 0 and shutil.which("nice") else []
 
 
+def source_cmd(endpoint: str, count: int, rate_hz: float, wait_notify: bool = True, skip_every: int = 0,
+               linger_s: float = 0.0, first_id: int = 0) -> list[str]:
+    """The ``notify_alert_source`` command line (see its docstring for the arguments)."""
+    return [sys.executable, "-m", "tests.integration.notify_alert_source", endpoint, "demo", str(count), str(rate_hz),
+            "1" if wait_notify else "0", str(skip_every), str(linger_s), str(first_id)]
+
+
 def run_source(endpoint: str, count: int, rate_hz: float, wait_notify: bool = True, timeout_s: float = 120.0,
                prefix: list[str] | None = None, skip_every: int = 0, linger_s: float = 0.0) -> subprocess.CompletedProcess:
     """Publish ``count`` alerts (``notify_alert_source``) and wait for it to finish (``prefix``: e.g. nice;
     ``skip_every``: alerts kept in its history but not published; ``linger_s``: it answers history that long after)."""
-    return subprocess.run([*(prefix or []), sys.executable, "-m", "tests.integration.notify_alert_source", endpoint, "demo",
-                           str(count), str(rate_hz), "1" if wait_notify else "0", str(skip_every), str(linger_s)],
+    return subprocess.run([*(prefix or []), *source_cmd(endpoint, count, rate_hz, wait_notify, skip_every, linger_s)],
                           cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=timeout_s, check=False)
 
 

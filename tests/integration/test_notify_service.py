@@ -20,6 +20,7 @@ from tests.integration.notify_support import (
     read_dead_letter,
     run_source,
     sigterm,
+    source_cmd,
     start_notify,
     webhook_toml,
     write_site,
@@ -152,3 +153,37 @@ def test_alerts_lost_on_zenoh_are_fetched_back_from_fusions_history(router, tmp_
     assert status["counters"]["received"] == 36 and status["alert_id_gaps"] == 4
     assert status["gap_recovery"] == {"requested": 4, "recovered": 4}
     assert read_dead_letter(tmp_path) == []
+
+
+def test_alerts_published_while_notify_was_down_are_caught_up_at_its_start(router, tmp_path):
+    rx = Receiver("ok")
+    site = write_site(tmp_path, webhook_toml("all", rx.url, severities=["info", "warning", "critical"],
+                                             events=["new", "update", "lost"]))
+    first = start_notify(site, router)
+    try:
+        assert run_source(router, 20, 50.0).returncode == 0
+        assert _wait(lambda: len(rx.delivered_ids()) >= 20, 10)
+        rc, _took, out = sigterm(first)  # writes the state file: last alert 19
+        assert rc == 0, out
+        # ids 20..39 are published while no notify runs; the source then keeps answering history queries
+        src = subprocess.Popen(source_cmd(router, 20, 50.0, wait_notify=False, linger_s=15.0, first_id=20), cwd=ROOT,
+                               env=ENV, stdout=subprocess.PIPE, text=True)
+        assert src.stdout.readline().strip() == "ready" and src.stdout.readline().startswith("done")
+        second = start_notify(site, router)
+        try:
+            assert _wait(lambda: len(rx.delivered_ids()) >= 40, 15), sorted(rx.delivered_ids())
+            time.sleep(0.5)
+            rc, _took, out = sigterm(second)
+        finally:
+            if second.poll() is None:
+                second.kill()
+            src.kill()
+            src.wait()
+    finally:
+        if first.poll() is None:
+            first.kill()
+        rx.close()
+    assert rc == 0 and "caught up" in out and "alerts=20" in out, out
+    assert sorted(rx.delivered_ids()) == list(range(40))  # each once
+    # the recovered alerts count as seen: a third start would not send them again
+    assert json.loads((tmp_path / "dead-letter.jsonl.state").read_text())["last_alert_id"] == 39
