@@ -13,6 +13,7 @@ Layout::
     uavfuse/<site>/fusion/acks                               acknowledgement state (queryable, JSON)
     uavfuse/<site>/fusion/service                            fusion liveliness token
     uavfuse/<site>/notify/status | service                   notify service: status queryable, token
+    uavfuse/<site>/interop/<bridge>/status | service | cue   SAPIENT / CoT bridges: status, token, look_at cues
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ import re
 from dataclasses import dataclass
 
 __all__ = [
-    "ROOT", "SensorKey", "detections", "frames", "presence", "status", "fusion", "notify", "router",
+    "ROOT", "SensorKey", "detections", "frames", "presence", "status", "fusion", "notify", "router", "interop",
     "all_detections", "all_presence", "parse_sensor_key",
 ]
 
@@ -75,6 +76,17 @@ def notify(site: str, topic: str) -> str:
     if topic not in ("status", "service"):
         raise ValueError("notify topic must be 'status' or 'service'")
     return f"{ROOT}/{site}/notify/{topic}"
+
+
+INTEROP_BRIDGES = ("sapient-out", "sapient-in", "cot")
+
+
+def interop(site: str, bridge: str, topic: str) -> str:
+    """A bridge's keys (services/interop): ``status`` (queryable), ``service`` (token), ``cue`` (look_at cues, JSON)."""
+    _check(site)
+    if bridge not in INTEROP_BRIDGES or topic not in ("status", "service", "cue"):
+        raise ValueError(f"interop bridge must be one of {INTEROP_BRIDGES}, topic status, service or cue")
+    return f"{ROOT}/{site}/interop/{bridge}/{topic}"
 
 
 def router(site: str) -> str:
