@@ -94,6 +94,7 @@ class CameraConfig(Pose):
     fps: float = Field(10.0, gt=0, le=240, description="frame rate, frames per second")
     pixel_noise_px: float = Field(1.5, gt=0, le=50, description="1-sigma detection centre noise, pixels")
     detector_score: float | None = Field(None, gt=0, lt=1, description="score threshold (None: the card's)")
+    modality: Literal["visible", "thermal"] = Field("visible", description="picks the detector model by its card")
 
     @field_validator("distortion")
     @classmethod

@@ -258,24 +258,26 @@ class CameraAgent:
 
 
 # -- command line ----------------------------------------------------------------------
-def _is_detector(onnx_path: Path) -> bool:
-    """True when the model card beside ``onnx_path`` describes a YOLO detector (not, say, the radar model)."""
+def _is_detector(onnx_path: Path, modality: str = "visible") -> bool:
+    """True when the model card beside ``onnx_path`` describes a YOLO detector (not, say, the radar
+    model) for cameras of ``modality`` (a card without ``modality`` is for visible cameras)."""
     from services.camera.detector import card_path_for
 
     try:
         card = json.loads(card_path_for(onnx_path).read_text())
     except (OSError, ValueError):
         return False
-    return isinstance(card, dict) and str(card.get("format", "")).startswith("uavfuse-yolov3-card")
+    return (isinstance(card, dict) and str(card.get("format", "")).startswith("uavfuse-yolov3-card")
+            and card.get("modality", "visible") == modality)
 
 
-def default_model_path() -> Path | None:
-    """``$UAVFUSE_CAMERA_MODEL``, else the detector in the model directory (int8 first; see
-    :mod:`common.model_files`)."""
+def default_model_path(modality: str = "visible") -> Path | None:
+    """``$UAVFUSE_CAMERA_MODEL``, else the detector for ``modality`` cameras in the model
+    directory (int8 first; see :mod:`common.model_files`)."""
     env = os.environ.get(ENV_CAMERA_MODEL)
     if env:
         return Path(env)
-    models = sorted((p for p in model_dir().glob("*.onnx") if _is_detector(p)),
+    models = sorted((p for p in model_dir().glob("*.onnx") if _is_detector(p, modality)),
                     key=lambda p: (0 if "int8" in p.name else 1, p.name))
     return models[0] if models else None
 
@@ -328,7 +330,7 @@ def run(args: argparse.Namespace) -> int:
     if args.unpaced and parse_source(source_spec)[0] != "file":
         log.error("--unpaced needs a video file source %s", kv(source=redact(args.source)))
         return exitcodes.BAD_CONFIG
-    model = Path(args.model) if args.model else default_model_path()
+    model = Path(args.model) if args.model else default_model_path(cam.modality)
     if model is None or not model.is_file():
         how = "--model" if args.model else (f"${ENV_CAMERA_MODEL}" if os.environ.get(ENV_CAMERA_MODEL)
                                              else "model directory")

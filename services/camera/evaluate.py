@@ -332,6 +332,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", type=int, default=None, metavar="N", help="score only the first N frames")
     p.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads")
     p.add_argument("--agnostic-nms", type=float, default=0.45, metavar="IOU", help="as the agent's --agnostic-nms")
+    p.add_argument("--modality", choices=["visible", "thermal"], default="visible",
+                   help="without --model: the shipped detector for this kind of camera")
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
 
 
@@ -342,7 +344,7 @@ def run(args: argparse.Namespace) -> int:
     setup_logging(args.log_level)
     video = Path(args.source)
     labels_path = Path(args.labels) if args.labels else video.with_suffix(".json")
-    model = Path(args.model) if args.model else default_model_path()
+    model = Path(args.model) if args.model else default_model_path(args.modality)
     for what, p in (("video", video), ("labels", labels_path), ("model", model)):
         if p is None or not p.is_file():
             log.error("%s missing %s", what, kv(path=p))

@@ -40,6 +40,7 @@ def build_card(ck: dict, onnx_name: str, input_hw=None) -> dict:
         "backbone": cfg["backbone"],
         "widths": list(cfg.get("widths") or []),
         "classes": classes,
+        "modality": "thermal" if cfg.get("real_sensor") == "ir" else "visible",  # the cameras it is for
         "input": {"name": "images", "shape": [1, 3, H, W], "size_hw": [H, W], "dtype": "float32", "layout": "NCHW",
                   "color": "RGB", "range": [0.0, 1.0], "letterbox": "centred", "pad_value": 114,
                   "source_scale_note": "a 1280x720 frame is letterboxed at scale 0.5 (the training scale)"},

@@ -160,6 +160,11 @@ def test_default_model_is_the_shipped_detector_int8_first(tmp_path, monkeypatch)
     assert agent_mod.default_model_path() == tmp_path / "yolo.onnx"
     (tmp_path / "yolo-int8.onnx").write_bytes(b"x")  # shares yolo.json
     assert agent_mod.default_model_path() == tmp_path / "yolo-int8.onnx"
+    assert agent_mod.default_model_path("thermal") is None  # a card without modality is for visible cameras
+    (tmp_path / "ir.onnx").write_bytes(b"x")
+    (tmp_path / "ir.json").write_text(json.dumps({"format": "uavfuse-yolov3-card/1", "modality": "thermal"}))
+    assert agent_mod.default_model_path("thermal") == tmp_path / "ir.onnx"
+    assert agent_mod.default_model_path() == tmp_path / "yolo-int8.onnx"
     monkeypatch.setenv("UAVFUSE_CAMERA_MODEL", "/somewhere/else.onnx")
     assert str(agent_mod.default_model_path()) == "/somewhere/else.onnx"
 
