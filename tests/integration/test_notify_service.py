@@ -187,3 +187,33 @@ def test_alerts_published_while_notify_was_down_are_caught_up_at_its_start(route
     assert sorted(rx.delivered_ids()) == list(range(40))  # each once
     # the recovered alerts count as seen: a third start would not send them again
     assert json.loads((tmp_path / "dead-letter.jsonl.state").read_text())["last_alert_id"] == 39
+
+
+def test_notify_says_ready_to_systemd_and_pings_its_watchdog(router, tmp_path):
+    import socket
+
+    path = str(tmp_path / "sd.sock")
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(path)
+    rx = Receiver("hang")  # the loop pings whatever the sinks are doing
+    site = write_site(tmp_path, webhook_toml("a", rx.url, severities=["info", "warning", "critical"]))
+    proc = subprocess.Popen(uavfuse_cmd("notify", "--site", str(site), "--connect", router), cwd=ROOT,
+                            env={**ENV, "UAVFUSE_TEST_SECRET": "x", "NOTIFY_SOCKET": path, "WATCHDOG_USEC": "1000000"},
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        sock.settimeout(30.0)
+        assert sock.recv(512).startswith(b"READY=1")
+        pings, deadline = [], time.monotonic() + 2.2
+        while time.monotonic() < deadline:
+            sock.settimeout(max(0.01, deadline - time.monotonic()))
+            try:
+                pings.append(sock.recv(512))
+            except TimeoutError:
+                break
+        assert 3 <= pings.count(b"WATCHDOG=1") <= 6, pings  # every 0.5 s for a 1 s watchdog
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+            proc.wait(10)
+        rx.close()
+        sock.close()
