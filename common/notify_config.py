@@ -133,7 +133,7 @@ class MqttSink(_Sink):
     keepalive_s: int = Field(30, ge=5, le=3600)
     retain_tracks: bool = Field(True, description="retain each track's last state (cleared on lost)")
     deliver_within_s: float = Field(60.0, gt=0, le=86400,
-                                    description="a notification not acknowledged (PUBACK) by then goes to the dead letter")
+                                    description="a notification not acknowledged (PUBACK) this long after it arrived goes to the dead letter")
 
     @model_validator(mode="after")
     def _auth(self) -> MqttSink:

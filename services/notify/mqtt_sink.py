@@ -18,8 +18,8 @@ The client is paho-mqtt 2.x on its own network thread (``loop_start``), connecti
 background and reconnecting (1 s, doubling to 30 s) on its own, so the service starts and
 runs while the broker is down. The worker publishes a notification's messages and waits for
 their PUBACKs; a message published while the link is down is kept by the client and sent when
-it is back. A notification not acknowledged within ``deliver_within_s`` goes to the dead letter
-(``failed``; the client may still deliver it later: at least once).
+it is back. A notification not acknowledged within ``deliver_within_s`` of its arrival goes to
+the dead letter (``failed``; the client may still deliver it later: at least once).
 """
 
 from __future__ import annotations
@@ -169,7 +169,8 @@ class MqttWorker(SinkWorker):
         return out
 
     def deliver(self, n: Notification) -> None:
-        deadline = time.monotonic() + self.cfg.deliver_within_s
+        # counted from the alert's arrival here: one that waited in the queue through an outage goes sooner
+        deadline = time.monotonic() + self.cfg.deliver_within_s - max(0.0, time.time() - n.received_ns / 1e9)
         msgs = self.messages(n)
         if not self._wait_connected(deadline):
             raise GiveUp("shutdown" if self.stopping else "failed", 1,
