@@ -68,19 +68,18 @@ class Hub:
         c = Client(ws, session, self.capacity)
         self.clients.add(c)
         self.connections += 1
-        receiver = asyncio.create_task(self._discard_incoming(ws))
+        sender = asyncio.current_task()
+        receiver = asyncio.create_task(self._discard_incoming(ws, sender))
         try:
             await ws.send_text(dumps(first))
             await ws.send_text(dumps(self.snapshot()))
-            while not receiver.done():
-                get = asyncio.create_task(c.queue.get())
-                done, _ = await asyncio.wait({get, receiver}, return_when=asyncio.FIRST_COMPLETED)
-                if get not in done:
-                    get.cancel()
-                    break
-                item = get.result()
+            while True:  # one await per message: no task per message
+                item = await c.queue.get()
                 await ws.send_text(dumps(self.snapshot()) if item is RESYNC else item)
                 self.sent += 1
+        except asyncio.CancelledError:
+            if not receiver.done():
+                raise  # the server is stopping, not the page
         except Exception as err:  # noqa: BLE001 -- a page that went away ends its own loop only
             log.debug("websocket closed: %s", err)
         finally:
@@ -88,9 +87,14 @@ class Hub:
             receiver.cancel()
 
     @staticmethod
-    async def _discard_incoming(ws) -> None:
-        """Read (and ignore) what the page sends, so a close is noticed; pages only listen."""
-        while True:
-            msg = await ws.receive()
-            if msg["type"] == "websocket.disconnect":
-                return
+    async def _discard_incoming(ws, sender: asyncio.Task) -> None:
+        """Read (and ignore) what the page sends; on its close, stop ``sender``. Pages only listen."""
+        try:
+            while True:
+                msg = await ws.receive()
+                if msg["type"] == "websocket.disconnect":
+                    return
+        except Exception as err:  # noqa: BLE001 -- a broken socket is a close
+            log.debug("websocket receive ended: %s", err)
+        finally:
+            sender.cancel()

@@ -71,7 +71,8 @@ def part_latency(browser, tmp: Path, n_roofs: int, n_targets: int, duration_s: f
     write_site(site_path := tmp / "ring.toml", n_roofs, ep, tmp / "ring.sqlite")
     router = start_router(port)
     fusion = start_fusion(site_path, ep, tmp / "ring.sqlite", tmp / "ring-fusion.log")
-    console, base = start_console(site_path, ep, tmp / "ring-console.log")
+    metrics_port = free_port()
+    console, base = start_console(site_path, ep, tmp / "ring-console.log", "--metrics-port", str(metrics_port))
     pubs = []
     try:
         page = _open_page(browser, base)
@@ -91,6 +92,9 @@ def part_latency(browser, tmp: Path, n_roofs: int, n_targets: int, duration_s: f
         time.sleep(max(1.0, (t_end - time.time_ns()) / 1e9))
         cpu = (_cpu_s(console.pid) - cpu0) / (time.monotonic() - w0)
         lat = page.evaluate("() => window.__uavfuse.perf.alertLatencyMs.slice()")
+        frames = page.evaluate("() => window.__uavfuse.perf.frameMs.slice()")
+        arrival = page.evaluate("() => window.__uavfuse.perf.arrivalLatencyMs.slice()")
+        server = _histogram_quantiles(metrics_port, "uavfuse_alert_to_pages_ms")
         tracks = page.evaluate("() => Object.keys(window.__uavfuse.drawn).length")
         for p in pubs:
             p.communicate(timeout=30)
@@ -104,7 +108,26 @@ def part_latency(browser, tmp: Path, n_roofs: int, n_targets: int, duration_s: f
     return {"rooftops": n_roofs, "targets": n_targets, "measured_s": duration_s - 5.0, "alerts_drawn": len(lat),
             "tracks_on_map": tracks, "published_to_drawn_ms": {"p50": _pct(lat, 50), "p99": _pct(lat, 99),
                                                                  "max": max(lat) if lat else None},
-            "console_cpu_share": round(cpu, 3), "load_1min": os.getloadavg()[0]}
+            "console_cpu_share": round(cpu, 3), "load_1min": os.getloadavg()[0],
+            "published_to_queued_for_pages_ms": server,
+            "published_to_page_ms": {"p50": _pct(arrival, 50), "p99": _pct(arrival, 99)}, "page_frame_interval_ms": {"p50": _pct(frames, 50)}}
+
+
+def _histogram_quantiles(port: int, name: str) -> dict:
+    """p50 / p99 (bucket upper bounds, ms) of a histogram on a console's metrics endpoint."""
+    import urllib.request
+
+    text = urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=5).read().decode()
+    buckets = []
+    for line in text.splitlines():
+        if line.startswith(name + "_bucket"):
+            le = line.split('le="')[1].split('"')[0]
+            buckets.append((float("inf") if le == "+Inf" else float(le), float(line.rsplit(" ", 1)[1])))
+    buckets.sort()
+    total = buckets[-1][1] if buckets else 0
+    q = {k: next((le for le, n in buckets if n >= f * total), None) if total else None
+         for k, f in (("p50_le", 0.5), ("p99_le", 0.99))}
+    return {**q, "count": total}
 
 
 def _track_list(n: int, t_ns: int):
@@ -218,6 +241,14 @@ def write_markdown(r: dict) -> None:
                      f"targets at 10 Hz, {x['alerts_drawn']} alerts, load {x['load_1min']:.1f}) | "
                      f"{lat['p50'] or float('nan'):.0f} / {lat['p99'] or float('nan'):.0f} / "
                      f"{lat['max'] or float('nan'):.0f} | p99 <= 250 |")
+        srv = x.get("published_to_queued_for_pages_ms") or {}
+        lines.append(f"| of which published -> queued for the pages by the console, p50 / p99 (bucket bounds, ms) | "
+                     f"<= {srv.get('p50_le')} / <= {srv.get('p99_le')} | - |")
+        arr = x.get("published_to_page_ms") or {}
+        lines.append(f"| of which published -> in the page (WebSocket message handled), p50 / p99 ms | "
+                     f"{arr.get('p50') or float('nan'):.0f} / {arr.get('p99') or float('nan'):.0f} | - |")
+        lines.append(f"| the page's frame interval meanwhile p50 ms | "
+                     f"{(x.get('page_frame_interval_ms') or {}).get('p50') or float('nan'):.0f} | - |")
         lines.append(f"| console CPU at that load (cores) | {x['console_cpu_share']:.2f} | - |")
     if "frames" in r:
         x = r["frames"]

@@ -3,6 +3,14 @@
 
 import { glyphIcon } from "./glyphs.js";
 
+const ICONS = {};  // class -> data URL of its glyph (one canvas per class, not per list item)
+function iconImg(label) {
+  if (!ICONS[label]) ICONS[label] = glyphIcon(label, 16).toDataURL();
+  const img = document.createElement("img");
+  img.src = ICONS[label]; img.width = img.height = 16; img.alt = label;
+  return img;
+}
+
 const MAX_KEPT = 1000, MAX_SHOWN = 200;
 
 function fmtTime(ns) { return new Date(ns / 1e6).toLocaleTimeString([], { hour12: false }); }
@@ -11,6 +19,7 @@ export class AlertList {
   constructor(root, session, plan, onSelect) {
     this.root = root; this.session = session; this.onSelect = onSelect;
     this.alerts = new Map();  // alert_id -> record
+    this.nodes = new Map();   // alert_id -> [record it was made from, its <li>]: unchanged items are reused
     this.dirty = false; this.until_ns = null;  // history mode shows alerts up to a time
     this.filters = { zone: "", severity: "", cls: "" };
     const zoneSel = document.getElementById("f-zone");
@@ -30,7 +39,10 @@ export class AlertList {
     this.dirty = true;
   }
 
-  acked(alertId, ack) { const a = this.alerts.get(alertId); if (a) { a.acknowledged = ack; this.dirty = true; } }
+  acked(alertId, ack) {
+    const a = this.alerts.get(alertId);
+    if (a) { this.alerts.set(alertId, { ...a, acknowledged: ack }); this.dirty = true; }
+  }
 
   _pass(a) {
     const f = this.filters;
@@ -45,8 +57,14 @@ export class AlertList {
     this.dirty = false;
     const shown = [...this.alerts.values()].filter((a) => this._pass(a))
       .sort((x, y) => y.alert_id - x.alert_id).slice(0, MAX_SHOWN);
-    const frag = document.createDocumentFragment();
-    for (const a of shown) frag.append(this._item(a));
+    const frag = document.createDocumentFragment(), nodes = new Map(), history = this.until_ns !== null;
+    for (const a of shown) {
+      const old = this.nodes.get(a.alert_id);
+      const li = old && old[0] === a && old[2] === history ? old[1] : this._item(a);
+      nodes.set(a.alert_id, [a, li, history]);
+      frag.append(li);
+    }
+    this.nodes = nodes;
     this.root.replaceChildren(frag);
     document.getElementById("alert-count").textContent = `(${this.alerts.size})`;
   }
@@ -58,7 +76,7 @@ export class AlertList {
     li.dataset.alertId = a.alert_id; li.dataset.trackId = a.track_id; li.dataset.event = a.event;
     li.dataset.label = a.label;
     const s = document.createElement("span"); s.className = "sev"; s.textContent = sev || a.event;
-    const icon = glyphIcon(a.label, 16);
+    const icon = iconImg(a.label);
     const what = document.createElement("span"); what.className = "what";
     const zones = a.zone || (a.zones || []).join(",");
     what.textContent = `${fmtTime(a.published_ns)} #${a.track_id} ${a.label} ${a.confidence.toFixed(2)} ` +

@@ -4,7 +4,10 @@
 const KEEP = 20000;
 
 export class PerfProbe {
-  constructor() { this.drawMs = []; this.frameMs = []; this.alertLatencyMs = []; this.pending = []; this.lastFrame = null; }
+  constructor() {
+    this.drawMs = []; this.frameMs = []; this.alertLatencyMs = []; this.arrivalLatencyMs = [];
+    this.pending = []; this.lastFrame = null;
+  }
 
   frame(t) { if (this.lastFrame !== null) this._push(this.frameMs, t - this.lastFrame); this.lastFrame = t; }
 
@@ -16,9 +19,15 @@ export class PerfProbe {
     this.pending.length = 0;
   }
 
-  alertArrived(publishedNs) { this.pending.push(publishedNs); }
+  alertArrived(publishedNs) {
+    this.pending.push(publishedNs);
+    this._push(this.arrivalLatencyMs, performance.timeOrigin + performance.now() - publishedNs / 1e6);
+  }
 
   _push(arr, x) { if (arr.length >= KEEP) arr.splice(0, KEEP / 2); arr.push(x); }
 
-  reset() { this.drawMs.length = 0; this.frameMs.length = 0; this.alertLatencyMs.length = 0; this.lastFrame = null; }
+  reset() {
+    for (const a of [this.drawMs, this.frameMs, this.alertLatencyMs, this.arrivalLatencyMs]) a.length = 0;
+    this.lastFrame = null;
+  }
 }
