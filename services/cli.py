@@ -27,6 +27,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "zones": ("services.zones_cmd", "protected zones: 'zones check' draws them and lists sensor coverage"),
     "console": ("services.console.command", "serve the operator console: the live site map in a browser"),
     "notify": ("services.notify.service", "deliver the site's alerts out of the site: signed webhooks, MQTT"),
+    "sapient": ("services.interop.sapient_cmd", "SAPIENT (BSI Flex 335 v2.0) bridges: 'sapient out' to a DMM, 'sapient in'"),
     "doctor": ("services.ops.doctor", "pre-flight: config, router, live agents, camera-radar calibration"),
     "certs": ("services.ops.certs", "make a site CA and mutual-TLS certificates (init/issue)"),
     "deploy": ("services.ops.acl", "generate deployment files: the router access control (deploy acl)"),
@@ -40,6 +41,7 @@ NESTED: dict[tuple[str, str], tuple[str, str]] = {
     ("eval", "zones"): ("services.evaluation.zones_command",
                         "zone events on the city scenarios against the truth: entries found, delay, false alerts"),
     ("console", "passwd"): ("services.console.passwd", "add or change a console account (viewer or operator)"),
+    ("sapient", "out"): ("services.interop.sapient_out", "the site as a SAPIENT node towards a DMM over TCP"),
 }
 
 
