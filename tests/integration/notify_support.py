@@ -14,6 +14,7 @@ import json
 import os
 import shutil
 import signal
+import ssl
 import subprocess
 import sys
 import threading
@@ -33,10 +34,11 @@ class Receiver:
     """A webhook endpoint: ``mode`` is ``ok``, ``hang``, ``refuse`` (HTTP 400) or ``flaky``
     (HTTP 503 for the first ``fail_first`` attempts at each delivery, then 200)."""
 
-    def __init__(self, mode: str = "ok", fail_first: int = 0, key: bytes = SECRET.encode()):
+    def __init__(self, mode: str = "ok", fail_first: int = 0, key: bytes = SECRET.encode(),
+                 tls: tuple[Path, Path] | None = None):
         self.mode, self.fail_first, self.key = mode, fail_first, key
         self.port = free_port()
-        self.url = f"http://127.0.0.1:{self.port}/hook"
+        self.url = f"{'https' if tls else 'http'}://127.0.0.1:{self.port}/hook"
         self.delivered: list[dict] = []     # bodies answered 200, in arrival order
         self.arrivals_ns: list[int] = []
         self.bad_signatures = 0
@@ -78,6 +80,10 @@ class Receiver:
 
         self.server = http.server.ThreadingHTTPServer(("127.0.0.1", self.port), Handler)
         self.server.daemon_threads = True
+        if tls is not None:  # (certificate, key): serve HTTPS
+            ctx = ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER)
+            ctx.load_cert_chain(str(tls[0]), str(tls[1]))
+            self.server.socket = ctx.wrap_socket(self.server.socket, server_side=True)
         self._thread = threading.Thread(target=self.server.serve_forever, daemon=True)
         self._thread.start()
 
@@ -89,6 +95,15 @@ class Receiver:
         self._release.set()
         self.server.shutdown()
         self.server.server_close()
+
+
+def self_signed_certificate(tmp: Path) -> tuple[Path, Path]:
+    """A self-signed certificate for 127.0.0.1 (openssl), as (certificate, key); it is its own CA."""
+    crt, key = tmp / "rx.crt", tmp / "rx.key"
+    subprocess.run(["openssl", "req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes",
+                    "-keyout", str(key), "-out", str(crt), "-days", "2", "-subj", "/CN=127.0.0.1",
+                    "-addext", "subjectAltName=IP:127.0.0.1"], check=True, capture_output=True)
+    return crt, key
 
 
 def start_mosquitto(tmp: Path, port: int | None = None, persist: bool = False) -> tuple[subprocess.Popen, int]:

@@ -15,7 +15,7 @@ from services.notify.dead_letter import DeadLetter
 from services.notify.delivery import backoff_delay_s
 from services.notify.routing import notification
 from services.notify.webhook import WebhookWorker
-from tests.integration.notify_support import SECRET, Receiver
+from tests.integration.notify_support import SECRET, Receiver, self_signed_certificate
 
 
 def _alert(i: int, event: str = "new") -> Alert:
@@ -131,6 +131,22 @@ def test_a_receiver_that_is_not_there_is_retried_then_dead_lettered(tmp_path):
     (line,) = _dead(tmp_path)
     assert line["reason"] == "failed" and line["attempts"] == 3 and "Refused" in line["error"]
     assert w.snapshot()["retried"] == 2
+
+
+def test_https_with_the_sites_ca_file_delivers_and_without_it_is_refused(tmp_path):
+    crt, key = self_signed_certificate(tmp_path)
+    rx = Receiver("ok", tls=(crt, key))
+    with _running(tmp_path, rx, ca_file=str(crt)) as w:
+        _offer(w, 1)
+        _wait(lambda: w.snapshot().get("delivered", 0) == 1)
+    assert rx.delivered_ids() == [1] and rx.bad_signatures == 0
+    rx = Receiver("ok", tls=(crt, key))
+    with _running(tmp_path, rx, max_attempts=2) as w:  # the system's CAs do not know this certificate
+        _offer(w, 2)
+        _wait(lambda: w.snapshot().get("dead_lettered", 0) == 1)
+    assert rx.delivered_ids() == []
+    (line,) = _dead(tmp_path)
+    assert line["reason"] == "failed" and "CERTIFICATE_VERIFY_FAILED" in line["error"]
 
 
 @pytest.mark.parametrize("attempt", [1, 2, 3, 8, 30])
