@@ -43,6 +43,8 @@ NESTED: dict[tuple[str, str], tuple[str, str]] = {
                         "zone events on the city scenarios against the truth: entries found, delay, false alerts"),
     ("console", "passwd"): ("services.console.passwd", "add or change a console account (viewer or operator)"),
     ("sapient", "out"): ("services.interop.sapient_out", "the site as a SAPIENT node towards a DMM over TCP"),
+    ("sapient", "in"): ("services.interop.sapient_in",
+                        "listen as a DMM for third-party SAPIENT sensor nodes; their detections into fusion"),
 }
 
 

@@ -60,9 +60,10 @@ def wait_alive(bus: Bus, key: str, timeout_s: float = 30.0) -> None:
 class Player(threading.Thread):
     """Publishes real-time detections of ``targets``: two cameras at 5 Hz, one radar at 4 Hz, for ``duration_s``."""
 
-    def __init__(self, endpoint: str, site, targets: list[SyntheticTarget], duration_s: float, seed: int = 11):
+    def __init__(self, endpoint: str, site, targets: list[SyntheticTarget], duration_s: float, seed: int = 11,
+                 radars: tuple[str, ...] = ("west-radar",)):
         super().__init__(daemon=True)
-        self.endpoint, self.targets, self.duration_s = endpoint, targets, duration_s
+        self.endpoint, self.targets, self.duration_s, self.radars = endpoint, targets, duration_s, radars
         self.synth = DetectionSynth(site, np.random.default_rng(seed), camera_score=0.9, radar_score=0.8)
         self.done = threading.Event()
 
@@ -80,8 +81,9 @@ class Player(threading.Thread):
                                 encode(synth.camera(cam, next_cam, self.targets)))
                     next_cam += 200_000_000
                 if now >= next_rad:
-                    bus.put(keys.detections(SITE, "west", "radar", "west-radar"),
-                            encode(synth.radar("west-radar", next_rad, self.targets)))
+                    for radar in self.radars:
+                        bus.put(keys.detections(SITE, synth.suite.rooftop_of[radar], "radar", radar),
+                                encode(synth.radar(radar, next_rad, self.targets)))
                     next_rad += 250_000_000
                 time.sleep(0.01)
         self.done.set()
