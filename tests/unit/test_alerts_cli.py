@@ -81,3 +81,22 @@ def test_duration_takes_the_same_units_as_since(capsys):
     assert p.parse_args(["--duration", "5m", "--site-name", "demo"]).duration == "5m"  # no argparse error
     assert run(p.parse_args(["--duration", "5x", "--site-name", "demo", "--connect", "tcp/127.0.0.1:9"])) == 2
     assert "not a duration: '5x'" in capsys.readouterr().err
+
+
+def test_zone_and_severity_filters_and_the_table_shows_them_in_colour_only_when_asked():
+    inside = _alert(1, event="zone_dwell").model_copy(update={"zone": "stadium", "zones": ["stadium"],
+                                                              "severity": "critical", "zone_rule": "uav-loiter"})
+    exit_ = _alert(2, event="zone_exit").model_copy(update={"zone": "stadium", "severity": "info"})
+    other = _alert(3).model_copy(update={"zones": ["hospital"], "severity": "warning"})
+    old = _alert(4)  # a version-2 alert: no severity, no zones
+    f = AlertFilter(zones=frozenset({"stadium"}))
+    assert f(inside) and f(exit_) and not f(other) and not f(old)
+    s = AlertFilter(min_severity="warning")
+    assert s(inside) and s(other) and not s(exit_) and not s(old)
+    assert AlertFilter()(old)
+    plain, coloured = AlertTable(), AlertTable(colour=True)
+    for t in (plain, coloured):
+        t.update(inside, 0.0)
+    row = plain.lines(0.0)[1]
+    assert "critical" in row and "stadium" in row and "IN stadium (uav-loiter)" in row and "\x1b[" not in row
+    assert coloured.lines(0.0)[1].startswith("\x1b[1;31m") and coloured.lines(0.0)[1].endswith("\x1b[0m")
