@@ -13,7 +13,8 @@ target, so detection weakens in poor light as the physics says.
 
 Layout of a dataset directory:
 
-* ``meta.json``: seed, frame count, source size, stored scale, generator version, and
+* ``meta.json``: seed, frame count, source size, stored scale, generator version,
+  ``"modality": "thermal"`` for thermal frames (``modality="thermal"``; absent for visible), and
   ``"scenery": true`` when the frames show ground scenery below the horizon (``scenery=True``:
   fields, treelines, buildings; :mod:`simulators.scenery`), absent otherwise;
 * ``labels.json``: one record per frame: ``lux``, ``weather``, ``light`` (day/dusk/night),
@@ -38,11 +39,14 @@ from common.camera_model import K_from_fov, PinholeCamera
 from simulators.camera_render import render_frame
 from simulators.environment import Environment
 from simulators.targets import TargetState, draw_params
+from simulators.thermal_render import render_frame as render_thermal_frame
 
 __all__ = [
     "CLASS_MIX",
     "MIN_CNR",
     "MIN_HEIGHT_PX",
+    "THERMAL_HFOV_DEG",
+    "THERMAL_SIZE_PX",
     "build_dataset",
     "load_labels",
     "random_camera",
@@ -53,13 +57,15 @@ __all__ = [
 MIN_CNR = 1.0
 MIN_HEIGHT_PX = 3.0
 CLASS_MIX = {"helicopter": 0.33, "quadrotor": 0.37, "bird": 0.30}
+THERMAL_SIZE_PX = (640, 512)
+THERMAL_HFOV_DEG = (18.0, 95.0)  # thermal cores' lens range (narrow telephoto to wide)
 JPEG_QUALITY = 90
 
 
-def random_camera(rng: np.random.Generator, image_size_px=(1280, 720)) -> PinholeCamera:
-    """A rooftop camera with random heading, pitch 0-35 deg, hfov 45-100 deg, square pixels."""
+def random_camera(rng: np.random.Generator, image_size_px=(1280, 720), hfov_deg=(45.0, 100.0)) -> PinholeCamera:
+    """A rooftop camera with random heading, pitch 0-35 deg, hfov within ``hfov_deg`` (45-100 deg), square pixels."""
     w, h = image_size_px
-    hfov = np.radians(rng.uniform(45, 100))
+    hfov = np.radians(rng.uniform(*hfov_deg))
     vfov = 2 * np.arctan(np.tan(hfov / 2) * h / w)
     K = K_from_fov(w, h, hfov, vfov)
     pos = np.array([0.0, 0.0, rng.uniform(10, 40)])
@@ -106,20 +112,22 @@ def _record(env: Environment, labels) -> dict:
 
 def _render_span(out: Path, k0: int, k1: int, rng: np.random.Generator, store: str, image_size_px,
                  frames_per_camera: int, n_total: int, progress=None, t0: float = 0.0,
-                 scenery: bool = False) -> list[dict]:
+                 scenery: bool = False, modality: str = "visible") -> list[dict]:
     """Render frames ``k0..k1-1`` from one random stream into ``out``; returns their label records."""
     arr = np.load(out / "frames.npy.tmp", mmap_mode="r+") if store == "array" else None
     sw_sh = (arr.shape[2], arr.shape[1]) if arr is not None else None  # the stored (w, h)
     records = []
     camera, bg_seed = None, 0
+    render = render_frame if modality == "visible" else render_thermal_frame
+    lens_deg = THERMAL_HFOV_DEG if modality == "thermal" else (45.0, 100.0)
     for k in range(k0, k1):
         if (k - k0) % frames_per_camera == 0:
-            camera = random_camera(rng, image_size_px)
+            camera = random_camera(rng, image_size_px, lens_deg)
             bg_seed = int(rng.integers(1 << 30))
         env = random_environment(rng)
         t_s = float(rng.uniform(0, 100))
         states = random_targets(camera, rng, t_s)
-        bgr, labels = render_frame(camera, states, env, t_s, rng, background=bg_seed, scenery=scenery)
+        bgr, labels = render(camera, states, env, t_s, rng, background=bg_seed, scenery=scenery)
         _, jpg = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
         if arr is not None:
             arr[k] = cv2.resize(cv2.imdecode(jpg, cv2.IMREAD_COLOR), sw_sh, interpolation=cv2.INTER_AREA)
@@ -135,14 +143,15 @@ def _render_span(out: Path, k0: int, k1: int, rng: np.random.Generator, store: s
 
 
 def _render_chunk(args) -> list[dict]:
-    out, k0, k1, seed, chunk, store, size, fpc, n, scenery = args
+    out, k0, k1, seed, chunk, store, size, fpc, n, scenery, modality = args
     rng = np.random.default_rng([seed, chunk])
-    return _render_span(Path(out), k0, k1, rng, store, size, fpc, n, scenery=scenery)
+    return _render_span(Path(out), k0, k1, rng, store, size, fpc, n, scenery=scenery, modality=modality)
 
 
 def build_dataset(out_dir: str | Path, n_frames: int, seed: int, store: str = "array", scale: float = 0.5,
-                  image_size_px=(1280, 720), frames_per_camera: int = 3, progress=None,
-                  chunk_frames: int | None = None, workers: int = 1, scenery: bool = False) -> Path:
+                  image_size_px=None, frames_per_camera: int = 3, progress=None,
+                  chunk_frames: int | None = None, workers: int = 1, scenery: bool = False,
+                  modality: str = "visible") -> Path:
     """Render ``n_frames`` random scenes into ``out_dir`` (see the module docstring).
 
     ``store="array"`` keeps frames resized by ``scale`` in one ``frames.npy`` (training);
@@ -157,7 +166,17 @@ def build_dataset(out_dir: str | Path, n_frames: int, seed: int, store: str = "a
     false-positive sources of real rooftop cameras); the random scenes are the same draws, so
     the boxes match the dataset without it (the CNR, measured against what lies behind each
     target, does not). Off (the default) renders exactly as before.
+
+    ``modality="thermal"`` renders the same kind of random scenes with the thermal simulator
+    (:func:`simulators.thermal_render.render_frame`: white-hot grey frames, the CNR against
+    the core's NETD) through thermal lenses (hfov ``THERMAL_HFOV_DEG``), at 640x512 unless
+    ``image_size_px`` says otherwise; same labels, ``"modality": "thermal"`` in ``meta.json``.
+    ``image_size_px`` None is 1280x720 for visible frames.
     """
+    if modality not in ("visible", "thermal"):
+        raise ValueError(f"modality must be 'visible' or 'thermal', got {modality!r}")
+    if image_size_px is None:
+        image_size_px = THERMAL_SIZE_PX if modality == "thermal" else (1280, 720)
     if chunk_frames is not None and (chunk_frames < 1 or chunk_frames % frames_per_camera):
         raise ValueError(f"chunk_frames must be a positive multiple of frames_per_camera, got {chunk_frames}")
     out = Path(out_dir)
@@ -172,10 +191,10 @@ def build_dataset(out_dir: str | Path, n_frames: int, seed: int, store: str = "a
     t0 = time.monotonic()
     if chunk_frames is None:
         records = _render_span(out, 0, n_frames, np.random.default_rng(seed), store, image_size_px,
-                               frames_per_camera, n_frames, progress, t0, scenery)
+                               frames_per_camera, n_frames, progress, t0, scenery, modality)
     else:
         jobs = [(str(out), k0, min(k0 + chunk_frames, n_frames), seed, c, store, tuple(image_size_px),
-                 frames_per_camera, n_frames, scenery)
+                 frames_per_camera, n_frames, scenery, modality)
                 for c, k0 in enumerate(range(0, n_frames, chunk_frames))]
         records = []
         with (ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) if workers > 1
@@ -195,6 +214,8 @@ def build_dataset(out_dir: str | Path, n_frames: int, seed: int, store: str = "a
         meta.update(version=2, chunk_frames=chunk_frames)
     if scenery:
         meta["scenery"] = True
+    if modality == "thermal":
+        meta["modality"] = "thermal"
     (out / "meta.json").write_text(json.dumps(meta))
     return out
 

@@ -2,7 +2,8 @@
 
 A :class:`Player` walks a scenario's sensor clock (:func:`simulators.truth.sensor_schedule`)
 and, for each tick, renders the camera frame (:func:`simulators.camera_render.render_frame`,
-JPEG through ``cv2.imencode``) or synthesises the radar dwell
+or :func:`simulators.thermal_render.render_frame` for a camera whose site entry says
+``modality = "thermal"``; JPEG through ``cv2.imencode``) or synthesises the radar dwell
 (:func:`simulators.radar_echo.synthesize_dwell`) from the scenario's target states. Each
 tick draws from its own generator seeded with ``(scenario seed, sensor index, seq)``, so
 a frame is the same whichever subset of sensors a process plays and whatever the speed.
@@ -135,8 +136,12 @@ class Player:
         return self._env
 
     def render_camera(self, tick: SensorTick, states) -> tuple[np.ndarray, list]:
-        """(H, W, 3) uint8 BGR frame and its labels for a camera tick."""
-        from simulators.camera_render import render_frame
+        """(H, W, 3) uint8 BGR frame and its labels for a camera tick (a ``modality = "thermal"``
+        camera gets :func:`simulators.thermal_render.render_frame`: grey, white hot)."""
+        if self._cam_cfg[tick.sensor_id].modality == "thermal":
+            from simulators.thermal_render import render_frame
+        else:
+            from simulators.camera_render import render_frame
 
         return render_frame(self.cameras[tick.sensor_id], states, self.env, tick.t_s, self.rng(tick),
                             scenery=self.scenario.scenery)
