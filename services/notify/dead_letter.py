@@ -35,6 +35,7 @@ class DeadLetter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._f = open(self.path, "a", encoding="utf-8", buffering=1)  # noqa: SIM115 -- held open, closed in close()
         self._lock = threading.Lock()
+        self._dirty = False  # written since open: fsync at close
         self.by_sink: Counter[str] = Counter()
         self.by_reason: Counter[str] = Counter()
 
@@ -46,6 +47,7 @@ class DeadLetter:
         with self._lock:
             if not self._f.closed:
                 self._f.write(line + "\n")
+                self._dirty = True
             self.by_sink[sink] += 1
             self.by_reason[reason] += 1
 
@@ -54,8 +56,9 @@ class DeadLetter:
             if self._f.closed:
                 return
             self._f.flush()
-            try:
-                os.fsync(self._f.fileno())
-            except OSError:
-                pass
+            if self._dirty:
+                try:
+                    os.fsync(self._f.fileno())
+                except OSError:
+                    pass
             self._f.close()

@@ -32,6 +32,8 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
+import sys
 import time
 from collections import Counter, deque
 from pathlib import Path
@@ -255,11 +257,32 @@ def run(args: argparse.Namespace) -> int:
                                              dead_lettered=sum(st["dead_lettered"].values()),
                                              queued=sum(st["queue_depth"].values()), rejected=st["rejected_total"]))
     finally:
+        t_stop = time.monotonic()
+        log.info("stopping %s", kv(queued=sum(s.depth() for s in sinks)))
         if svc.recovery is not None:
             svc.recovery.stop()
         svc.close()
+        t_sinks = time.monotonic()
         bus.close()
-    st = svc.refresh_status(svc.inbox_dropped)
+        log.info("stopped parts %s", kv(sinks_s=round(t_sinks - t_stop, 3), bus_s=round(time.monotonic() - t_sinks, 3)))
+    st = svc.refresh_status(svc.inbox_dropped)  # also writes the state file
     log.info("notify stopped %s", kv(delivered=sum(st["delivered"].values()),
                                      dead_lettered=sum(st["dead_lettered"].values()), dropped=st["dropped"]))
+    _exit_now(exitcodes.OK)
     return exitcodes.OK
+
+
+def _exit_now(code: int) -> None:
+    """End the process at once, everything being closed and flushed (logs, stdio, dead letter, state).
+
+    After a Zenoh session was open, the interpreter's own exit (zenoh-python's runtime
+    teardown) took 0.8-1.9 s at load 20-29 on the 2-core machine, 0.1 s without zenoh: on top
+    of the sinks' 0.5 s that alone broke the 2 s SIGTERM budget. Nothing is left for it to do.
+    """
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(code)
