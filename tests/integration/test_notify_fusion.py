@@ -1,5 +1,7 @@
-"""``uavfuse notify`` behind the real fusion service: every alert fusion stores and a sink takes
-is delivered, signed, with the severity fusion gave it.
+"""``uavfuse notify`` behind the real fusion service: what fusion stores is what the webhook gets.
+
+Every alert fusion stores and a sink takes is delivered, signed, with the severity fusion
+gave it.
 
 A real router, the real fusion service fed with synthetic detections of one quadrotor (the
 test process plays two cameras and a radar, as in ``test_fusion_service``), notify with one

@@ -1,6 +1,7 @@
-"""The notify service's MQTT sink against a real mosquitto broker, a real router and separate
-processes: topics per severity and zone, QoS 1, retained track state cleared on lost, and a
-broker that is down at start."""
+"""The notify service's MQTT sink against a real mosquitto broker.
+
+A real router and separate processes: topics per severity and zone, QoS 1, retained track
+state cleared on lost, a broker that is down at start, a hanging webhook beside it."""
 
 from __future__ import annotations
 

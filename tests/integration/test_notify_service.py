@@ -1,5 +1,6 @@
-"""``uavfuse notify`` as a process, against a real router, a separate alert publisher and real
-HTTP receivers: what each sink gets, the books, the stop, the exit codes."""
+"""``uavfuse notify`` as a process: what each sink gets, the books, recovery, the stop, exit codes.
+
+Against a real router, a separate alert publisher and real HTTP receivers."""
 
 from __future__ import annotations
 
