@@ -136,12 +136,12 @@ def _draw_target(camera, state: TargetState, t_s: float, cond: ThermalConditions
             return None
         projected.append((uv, l_part, alpha, hull))
     uv_all = np.vstack([q[0] for q in projected])
-    x1, y1 = np.floor(uv_all.min(0)).astype(int) - 3
-    x2, y2 = np.ceil(uv_all.max(0)).astype(int) + 4
-    rx1, ry1, rx2, ry2 = max(x1, 0), max(y1, 0), min(x2, w), min(y2, h)
-    if rx2 - rx1 < 1 or ry2 - ry1 < 1:
-        return None
-    roi = (slice(ry1, ry2), slice(rx1, rx2))
+    lo_px = np.maximum(np.floor(uv_all.min(0)).astype(int) - 3, 0)  # 3 px for the optics' blur
+    hi_px = np.minimum(np.ceil(uv_all.max(0)).astype(int) + 4, (w, h))
+    if np.any(hi_px - lo_px < 1):
+        return None  # off the image
+    rx1, ry1 = (int(v) for v in lo_px)
+    roi = (slice(ry1, int(hi_px[1])), slice(rx1, int(hi_px[0])))
     rng_m = float(np.linalg.norm(p0 - camera.position_enu_m))
     tau = float(cond.transmission(rng_m))
     l_path = (1.0 - tau) * float(band_radiance_w_m2sr(cond.air_k))

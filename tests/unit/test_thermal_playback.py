@@ -12,25 +12,13 @@ import pytest
 from simulators.frame_dataset import build_dataset, load_labels
 from simulators.playback import Player
 from simulators.scenario import load_scenario
+from tests.unit.test_scenario_playback import _short
 
-ROOT = Path(__file__).resolve().parents[2]
 
-
-def _scenario(tmp_path: Path, light: str = "night") -> Path:
-    p = tmp_path / "s.toml"
-    p.write_text(f"""
-[scenario]
-name = "thermal-pb"
-site = "{ROOT / 'deploy/sites/paper-thermal.toml'}"
-duration_s = 1.0
-seed = 9
-light = "{light}"
-camera_fps = 4.0
-radar_dwell_rate_hz = 2.0
-[[targets]]
-class = "quadrotor"
-trajectory = {{ type = "hover", center_enu_m = [0.3, 3.5, 2.0] }}
-""")
+def _scenario(tmp_path: Path) -> Path:
+    """The playback tests' one-second hover scenario, at night, on the paper site with a thermal camera."""
+    p = _short(tmp_path, extra='light = "night"')
+    p.write_text(p.read_text().replace("deploy/sites/paper.toml", "deploy/sites/paper-thermal.toml"))
     return p
 
 

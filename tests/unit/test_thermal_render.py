@@ -168,9 +168,18 @@ def test_labels_share_the_visible_format_and_geometry(camera):
     assert np.allclose(lt.bbox_px, lv.bbox_px, atol=2.0)  # one airframe; the exhaust is not in the box
 
 
-def test_targets_behind_or_outside_are_not_labelled(camera):
-    st = _target(camera, "bird", (320.0, 256.0), 30.0)
-    behind = TargetState(2, st.params, 0.0, 2 * camera.position_enu_m - st.p_enu_m, np.zeros(3))
-    side = TargetState(3, st.params, 0.0, camera.position_enu_m + 30.0 * camera.R_enu_from_cam[:, 0], np.zeros(3))
-    _, labels = render_frame(camera, [st, behind, side], Environment.preset("night"), 0.0, np.random.default_rng(0))
-    assert [lab.target_id for lab in labels] == [1]
+def test_only_targets_mostly_in_front_and_inside_are_labelled(camera):
+    params = draw_params("bird", np.random.default_rng(0))
+    ahead = camera.position_enu_m + 30.0 * camera.optical_axis_enu
+
+    def at(tid, p_enu_m):
+        return TargetState(tid, params, 0.0, np.asarray(p_enu_m, float), np.zeros(3))
+
+    w, _ = camera.image_size_px
+    o, d = camera.pixel_to_ray(np.array([[w - 0.5, 256.0]]))  # centred on the right edge: half inside
+    edge = o + d[0] * 30.0
+    states = [at(1, ahead), at(2, 2 * camera.position_enu_m - ahead), at(3, camera.position_enu_m + [0, 0, 30.0]),
+              at(4, edge)]
+    _, labels = render_radiance(camera, states, Environment.preset("night"), 0.0)
+    assert [lab.target_id for lab in labels] == [1, 4]
+    assert labels[1].bbox_px[2] == w and labels[1].bbox_px[0] < w - 2
