@@ -108,9 +108,10 @@ class Bridge:
         self._poller.start()
 
     def stop(self) -> None:
+        """Stop polling; a query in flight is left to the bus's close (the poller is a daemon thread)."""
         self._stop.set()
         if self._poller is not None:
-            self._poller.join(2.0)
+            self._poller.join(0.3)
 
     # -- the poller thread ------------------------------------------------------------------
     def _poll(self) -> None:
@@ -134,7 +135,7 @@ class Bridge:
     def _agent_statuses(self) -> dict[str, dict]:
         out = {}
         for roof, kind, sid in self.sensors:
-            if sid not in self.agents_alive:
+            if sid not in self.agents_alive or self._stop.is_set():
                 continue
             replies = self.bus.query(keys.status(self.site, roof, kind, sid), timeout_s=0.5)
             if replies:

@@ -23,6 +23,7 @@ import logging
 import os
 import signal
 import socket
+import sys
 import time
 
 from common import exitcodes
@@ -108,12 +109,23 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         with Bus(site.bus) as bus:
-            return _serve(args, site, bus, sock, accounts, loopback, SessionStore(args.session_ttl, args.session_idle))
+            rc = _serve(args, site, bus, sock, accounts, loopback, SessionStore(args.session_ttl, args.session_idle))
+        log.info("console stopped %s", kv(rc=rc))
+        _exit_now(rc)
     except BusUnavailable as err:
         log.error("bus unavailable %s", kv(error=err))
         return exitcodes.BUS_UNAVAILABLE
     finally:
         sock.close()
+
+
+def _exit_now(rc: int) -> None:
+    """Exit at once: the session is closed and the server stopped; the interpreter's own teardown
+    (Zenoh's runtime among it) took 0.3-3 s on a loaded machine, past the 2 s stop budget."""
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(rc)
 
 
 def _server_class():
@@ -170,7 +182,7 @@ def _serve(args, site, bus, sock, accounts, loopback: bool, sessions) -> int:
                     "alert_to_pages_ms": bridge.latency_histogram()}
 
         start_metrics_endpoint(args.metrics_port, "console", status)
-    config = uvicorn.Config(app, log_level="warning", access_log=False, timeout_graceful_shutdown=1,
+    config = uvicorn.Config(app, log_level="warning", access_log=False, timeout_graceful_shutdown=0.5,
                             ssl_certfile=args.https_cert, ssl_keyfile=args.https_key, ws_ping_interval=10,
                             ws_ping_timeout=10, lifespan="on", server_header=False)
     server = _Server(config)
@@ -180,5 +192,5 @@ def _serve(args, site, bus, sock, accounts, loopback: bool, sessions) -> int:
     log.info("console up %s", kv(site=name, url=url, accounts=len(accounts), loopback_role=args.loopback_role))
     print(json.dumps({"console_url": url}), flush=True)
     asyncio.run(server.serve(sockets=[sock]))
-    log.info("console stopped %s", kv(connections=hub.connections))
+    log.info("console server stopped %s", kv(connections=hub.connections))
     return exitcodes.OK

@@ -24,7 +24,14 @@ from common.codec import decode
 from common.config import BusSettings, load_site
 from common.messages import Alert
 from services.evaluation.synthetic import SyntheticTarget
-from tests.conftest import ROOT, SITES, free_port, start_router, stop_process
+from tests.conftest import (
+    ROOT,
+    SITES,
+    assert_stops_on_sigterm,
+    free_port,
+    start_router,
+    stop_process,
+)
 from tests.integration.console_support import (
     Feed,
     add_account,
@@ -120,7 +127,7 @@ def rig(tmp_path_factory):
 
 def test_a_track_is_drawn_within_1s_of_its_first_alert_where_the_alert_says(rig):
     # a quadrotor west of the stadium flying east into it, seen by both cameras and the west radar
-    target = SyntheticTarget(1, "quadrotor", np.array([30.0, 70.0, 60.0]), np.array([4.0, 0.0, 0.0]), time.time_ns())
+    target = SyntheticTarget(1, "quadrotor", np.array([40.0, 70.0, 60.0]), np.array([4.0, 0.0, 0.0]), time.time_ns())
     rig.feed.set_targets([target])
     a, t_alert = rig.wait_alert(lambda a: a.event == "new", 20, "new")
     drawn = wait_for(lambda: rig.op.evaluate(DRAWN, a.track_id), 1.0, f"track {a.track_id} on the map")
@@ -221,7 +228,7 @@ def test_the_page_reconnects_by_itself_after_a_console_restart(rig):
     try:
         page.goto(base + "/")
         page.wait_for_function("() => window.__uavfuse && window.__uavfuse.link.state === 'open'", timeout=10000)
-        stop_process(console)
+        assert_stops_on_sigterm(console)  # exits 0 within 2 s with a page connected
         wait_for(lambda: "Console connection lost" in (banner(page) or ""), 4, "the lost-console banner")
         console, _ = start_console(SITE_PATH, rig.endpoint, rig.tmp / "console2.log", "--loopback-role", "viewer",
                                    port=port)
