@@ -22,7 +22,7 @@ import numpy as np
 
 from common import exitcodes, keys
 from common.bus import Bus, BusUnavailable, stop_event_on_signals
-from common.codec import WireError, decode
+from common.codec import WireError, decode, fast_decoder
 from common.geodesy import enu2geodetic
 from common.logs import RejectCounter, kv
 from common.messages import ALERT_EVENTS, Alert, TrackList
@@ -58,11 +58,12 @@ class CotBridge:
         self.stale_s, self.alert_stale_s, self.alert_events = stale_s, alert_stale_s, alert_events
         self.last_sent: dict[int, int] = {}
         self.counts = Counter()
+        self._decode_tracks = fast_decoder(TrackList, 16 << 20)
         self.rejects = RejectCounter(log)
 
     def on_tracks(self, payload: bytes, now_ns: int) -> list[bytes]:
         try:
-            tl = decode(payload, TrackList, max_bytes=16 << 20)
+            tl = self._decode_tracks(payload)  # msgspec view: ~4x pydantic's speed, same checks
         except WireError as e:
             self.rejects.reject(e.reason, str(e), "tracks")
             return []

@@ -9,7 +9,6 @@ the same node. :class:`ObjectIds` gives each fused track one object ULID for its
 
 from __future__ import annotations
 
-import base64
 import os
 import time
 import uuid
@@ -21,7 +20,14 @@ _CROCKFORD = "0123456789ABCDEFGHJKMNPQRSTVWXYZ"
 _NAMESPACE = uuid.UUID("6f1e2c1a-9b7d-5e8c-a3f4-2d1b0c9e8f7a")  # uavfuse's uuid5 namespace (fixed)
 
 
-_FROM_RFC4648 = str.maketrans("ABCDEFGHIJKLMNOPQRSTUVWXYZ234567", _CROCKFORD)
+_PAIRS = [a + b for a in _CROCKFORD for b in _CROCKFORD]  # 10 bits -> two characters
+
+
+def _b32_80(v: int) -> str:
+    """80 bits as 16 Crockford base-32 characters (eight table look-ups; base64's b32 is pure Python)."""
+    p = _PAIRS
+    return (p[(v >> 70) & 1023] + p[(v >> 60) & 1023] + p[(v >> 50) & 1023] + p[(v >> 40) & 1023]
+            + p[(v >> 30) & 1023] + p[(v >> 20) & 1023] + p[(v >> 10) & 1023] + p[v & 1023])
 
 
 @lru_cache(maxsize=4)
@@ -33,8 +39,8 @@ def _time_chars(ms: int) -> str:
 def new_ulid(ms: int | None = None, rand80: int | None = None) -> str:
     """A ULID for time ``ms`` (ms since the epoch; default now) with 80 random bits (``rand80``: given)."""
     ms = time.time_ns() // 1_000_000 if ms is None else ms
-    raw = os.urandom(10) if rand80 is None else (rand80 & ((1 << 80) - 1)).to_bytes(10, "big")
-    return _time_chars(ms) + base64.b32encode(raw).decode("ascii").translate(_FROM_RFC4648)  # 80 bits = 16 chars
+    r = int.from_bytes(os.urandom(10), "big") if rand80 is None else rand80 & ((1 << 80) - 1)
+    return _time_chars(ms) + _b32_80(r)
 
 
 def ulid_ms(ulid: str) -> int:
@@ -57,7 +63,7 @@ def child_ulid(object_ulid: str, part: str) -> str:
     import hashlib
 
     raw = hashlib.blake2b(f"{object_ulid}/{part}".encode(), digest_size=10).digest()
-    return object_ulid[:10] + base64.b32encode(raw).decode("ascii").translate(_FROM_RFC4648)
+    return object_ulid[:10] + _b32_80(int.from_bytes(raw, "big"))
 
 
 class ObjectIds:

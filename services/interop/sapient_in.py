@@ -117,9 +117,9 @@ class SapientIn:
                     break
                 replies = []
                 for payload in reader.feed(data):
-                    out, msgs = session.on_frame(payload, time.time_ns())
+                    out, _msgs = session.on_frame(payload, time.time_ns())
                     replies += out
-                    self._publish(msgs, session)
+                self._publish(session.flush(complete_only=True), session)
                 if token is None and session.radar_id is not None:
                     token = self.bus.declare_presence(keys.presence(self.site.site.name, session._radars[
                         session.radar_id].rooftop, "radar", session.radar_id))

@@ -34,7 +34,7 @@ from collections import Counter, OrderedDict
 
 from common import exitcodes, keys
 from common.bus import Bus, BusUnavailable, stop_event_on_signals
-from common.codec import WireError, decode, encode
+from common.codec import WireError, decode, encode, fast_decoder
 from common.logs import RejectCounter, kv
 from common.messages import SCHEMA_VERSION, ZONE_EVENTS, Alert, AlertAck, TrackList
 from common.version import package_version
@@ -79,12 +79,13 @@ class SapientOut:
         self.live: set[int] = set()
         self.tasks: set[str] = set()
         self.counts = Counter()
+        self._decode_tracks = fast_decoder(TrackList, 16 << 20)
         self.rejects = RejectCounter(log)
         self.last_active_task: str | None = None
 
     def on_tracks(self, payload: bytes, send) -> None:
         try:
-            tl = decode(payload, TrackList, max_bytes=16 << 20)
+            tl = self._decode_tracks(payload)  # msgspec view: ~4x pydantic's speed, same checks
         except WireError as e:
             self.rejects.reject(e.reason, str(e), "tracks")
             return

@@ -8,6 +8,7 @@ No I/O and no clock except the ``now_ns`` passed in.
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 
@@ -155,14 +156,19 @@ def status_report(site, node_id: str, now_ns: int, system: str, faults: list[str
     return envelope(node_id, now_ns, status_report=body)
 
 
-def _fill_classifications(dr, scores: dict[str, float], label: str) -> None:
-    for c in sorted(scores, key=lambda c: (c != label, -scores[c])):
+@lru_cache(maxsize=4096)
+def _classification_bytes(label: str, scores: tuple) -> bytes:
+    """The ``classification`` entries of a report as serialised DetectionReport bytes (merged in: same wire
+    format as setting them one by one; cached, since a track's scores repeat once its belief settles)."""
+    dr = detection_report_pb2.DetectionReport()
+    for c, v in sorted(scores, key=lambda cv: (cv[0] != label, -cv[1])):
         cls, sub = taxonomy.sapient_class_of(c)
         k = dr.classification.add()
-        k.type, k.confidence = cls, scores[c]
+        k.type, k.confidence = cls, v
         if sub:
             sc = k.sub_class.add()
-            sc.type, sc.confidence, sc.level = sub, scores[c], 1
+            sc.type, sc.confidence, sc.level = sub, v, 1
+    return dr.SerializeToString()
 
 
 def detection_reports(tracks: list[FusedTrack], site, node_id: str, now_ns: int, objects: ObjectIds,
@@ -192,7 +198,7 @@ def detection_reports(tracks: list[FusedTrack], site, node_id: str, now_ns: int,
             loc.x_error, loc.y_error, loc.z_error = e
         scores = t.belief or t.class_scores
         dr.detection_confidence = max(scores.values(), default=0.0)
-        _fill_classifications(dr, scores, t.label)
+        dr.MergeFromString(_classification_bytes(t.label, tuple((c, round(v, 4)) for c, v in scores.items())))
         ti = dr.track_info.add()
         ti.type, ti.value = "sensors", ",".join(t.sensors)
         ti = dr.track_info.add()

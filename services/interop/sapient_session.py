@@ -13,8 +13,9 @@ the ``RadarDetections`` messages to publish. The rules:
   reason) and counted by reason; the connection stays open (framing errors close it: see
   :mod:`services.interop.sapient_in`);
 * DetectionReports are converted (:mod:`services.interop.sapient_in_convert`) and batched:
-  reports with one timestamp (one scan) become one ``RadarDetections`` (at most 256), flushed
-  when a report with another timestamp arrives or when :meth:`flush` is called (idle);
+  reports with one timestamp (one scan) become one ``RadarDetections`` (at most 256); a scan
+  is published once a report with another timestamp has arrived, or when the node goes quiet
+  (:meth:`flush`);
 * StatusReports are counted and their system state kept (``system``); ``SYSTEM_GOODBYE`` is
   noted; a later disconnect then is not a fault.
 """
@@ -51,8 +52,7 @@ class NodeSession:
         self.radar_id: str | None = None
         self.system = "UNSPECIFIED"
         self.said_goodbye = False
-        self._pending: list = []
-        self._pending_ns: int | None = None
+        self._pending: list = []  # (stamp_ns, DetectionReport) not yet published
         self._seq = 0
         self._geom = None
         self._radars = {r.id: r for r in site.radars}
@@ -119,34 +119,62 @@ class NodeSession:
 
     # -- reports -> RadarDetections ----------------------------------------------------
     def _add(self, msg, now_ns: int) -> list[RadarDetections]:
-        stamp = msg.timestamp.ToNanoseconds()
-        out = []
-        if self._pending and (stamp != self._pending_ns or len(self._pending) >= MAX_BATCH):
-            out = self.flush()
-        self._pending.append(msg.detection_report)
-        self._pending_ns = stamp
+        self._pending.append((msg.timestamp.ToNanoseconds(), msg.detection_report))
         self.counts["detection_reports"] += 1
+        return []
+
+    def flush(self, complete_only: bool = False) -> list[RadarDetections]:
+        """The batched scans, one ``RadarDetections`` per scan (timestamp), at most 256 detections each.
+
+        ``complete_only``: keep the newest scan back (more of its reports may follow); the
+        server flushes everything when the node has been quiet for ``IDLE_FLUSH_S``. All the
+        scans of one flush are converted in one vectorised call; a report that cannot be used
+        is counted and left out, the others are published.
+        """
+        pending = self._pending
+        if complete_only:
+            k = len(pending)
+            while k > 0 and pending[k - 1][0] == pending[-1][0]:
+                k -= 1
+            todo, self._pending = pending[:k], pending[k:]
+        else:
+            todo, self._pending = pending, []
+        if not todo:
+            return []
+        reports = [dr for _s, dr in todo]
+        try:
+            fields = self._convert(reports)
+        except (MessageError, ValueError):  # one bad report: convert one by one to find it
+            fields = []
+            for dr in reports:
+                try:
+                    fields += self._convert([dr])
+                except (MessageError, ValueError) as e:
+                    self.rejects.reject(getattr(e, "reason", "invalid"), str(e)[:300], self.node_id or "-")
+                    fields.append(None)
+        radar = self._radars[self.radar_id]
+        out, group, stamp = [], [], None
+        for (s, _dr), f in zip(todo, fields):
+            if group and (s != stamp or len(group) >= MAX_BATCH):
+                out.append(self._message(radar, stamp, group))
+                group = []
+            stamp = s
+            if f is not None:
+                group.append(f)
+        if group:
+            out.append(self._message(radar, stamp, group))
         return out
 
-    def flush(self) -> list[RadarDetections]:
-        """The batched scan as one ``RadarDetections`` (or nothing); reports it cannot use are counted."""
-        if not self._pending:
-            return []
-        reports, stamp = self._pending, self._pending_ns
-        self._pending, self._pending_ns = [], None
-        try:
-            fields = to_radar_detections(reports, self._geom, self.site.site.origin, self.default_error_m,
-                                         self.error_scale)
-            dets = [RadarDetection(**f) for f in fields]
-        except (MessageError, ValueError) as e:  # pydantic's ValidationError is a ValueError
-            self.rejects.reject(getattr(e, "reason", "invalid"), str(e)[:300], self.node_id or "-")
-            return []
-        radar = self._radars[self.radar_id]
+    def _convert(self, reports) -> list:
+        fields = to_radar_detections(reports, self._geom, self.site.site.origin, self.default_error_m, self.error_scale)
+        return [RadarDetection(**f) for f in fields]  # pydantic's ValidationError is a ValueError
+
+    def _message(self, radar, stamp: int, dets: list) -> RadarDetections:
         self._seq += 1
         self.counts["detections_published"] += len(dets)
-        return [RadarDetections(site=self.site.site.name, rooftop=radar.rooftop, radar_id=radar.id,
-                                stamp_ns=stamp, seq=self._seq, detections=dets,
-                                processing_ms=max(0.0, (time.time_ns() - stamp) / 1e6))]
+        return RadarDetections(site=self.site.site.name, rooftop=radar.rooftop, radar_id=radar.id, stamp_ns=stamp,
+                               seq=self._seq, detections=dets,
+                               processing_ms=min(max(0.0, (time.time_ns() - stamp) / 1e6), 1e6))
 
     def close(self) -> None:
         if self.radar_id is not None:

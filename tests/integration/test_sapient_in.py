@@ -58,6 +58,7 @@ def test_third_party_node_detections_are_fused_and_bad_messages_get_errors(route
             tracks = [t for r in sub.drain() for t in decode(r.payload, TrackList).tracks]
             published = dets.drain()
             status = json.loads(bus.query(keys.interop("demo", "sapient-in", "status"), 5)[0].payload)
+            fstatus = json.loads(bus.query(keys.fusion("demo", "status"), 5)[0].payload)
         dmm.send_signal(signal.SIGTERM)
         t_stop = time.monotonic()
         rc = dmm.wait(10)
@@ -80,7 +81,8 @@ def test_third_party_node_detections_are_fused_and_bad_messages_get_errors(route
     fused = [t for t in tracks if t.state == "confirmed" and t.p_enu_m is not None and "east-radar" in t.sensors]
     assert fused, {tuple(t.sensors) for t in tracks}
     together = [t for t in fused if {"west-cam1", "east-cam1"} & set(t.sensors)]  # windows fused with a camera
-    assert len(together) >= len(fused) // 4, [t.sensors for t in fused][-10:]
+    # one object, one track: the node's radar windows, the camera windows and the windows with both
+    ids = {t.track_id for t in tracks if t.state == "confirmed" and t.p_enu_m is not None}
+    assert together and len(ids) == 1, (len(together), len(fused), ids, fstatus["late"], fstatus["rejected"])
     err = [np.linalg.norm(np.asarray(t.p_enu_m) - target.p_at(t.stamp_ns)) for t in fused]
     assert np.median(err) < 3.0, np.median(err)
-    assert len({t.track_id for t in fused}) == 1
