@@ -32,6 +32,15 @@ LATENCY_BUCKETS_MS = (5, 10, 25, 50, 100, 250, 500, 1000)  # alert published -> 
 AGENT_STATUS_EVERY_S = 5.0
 
 
+def _agent_rate_hz(status: dict) -> float | None:
+    """An agent's output rate from its status: a camera's ``fps``, a radar's published dwells per second."""
+    if status.get("fps") is not None:
+        return status["fps"]
+    if status.get("published") is not None and status.get("uptime_s"):
+        return status["published"] / status["uptime_s"]
+    return None
+
+
 class LoopQueue:
     """Bounded hand-off from any thread to one asyncio loop (drop-oldest, counted)."""
 
@@ -217,8 +226,9 @@ class Bridge:
             sensors[sid] = {"kind": kind, "state": st, "token": sid in self.agents_alive,
                             "skew_s": (status or {}).get("clock_skew_s", {}).get(sid),
                             "late": (status or {}).get("late", {}).get(sid, 0),
-                            "rate_hz": agent.get("rate_hz") or (agent.get("rates") or {}).get("published_per_s"),
-                            "rejected": agent.get("rejected_total")}
+                            "rate_hz": _agent_rate_hz(agent),
+                            "rejected": sum((agent.get("rejects") or agent.get("rejected") or {}).values())
+                            if agent else None}
         new = {"router_connected": router_connected, "sensors": sensors,
                "fusion_status": status is not None,
                "fusion": None if status is None else {k: status.get(k) for k in ("tracks", "confirmed", "rates",

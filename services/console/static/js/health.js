@@ -9,7 +9,8 @@ export class HealthPanel {
       const tr = document.createElement("tr"); tr.dataset.sensor = id;
       const state = h.router_connected === false ? "unknown" : s.state;
       for (const [text, cls] of [[`${id} (${s.kind})`, ""], [state, state],
-        [s.rate_hz != null ? `${Number(s.rate_hz).toFixed(1)}/s` : "–", ""], [String(s.late ?? 0), ""],
+        [s.rate_hz != null ? `${Number(s.rate_hz).toFixed(1)}/s` : "–", ""],
+        [s.rejected != null ? String(s.rejected) : "–", ""], [String(s.late ?? 0), ""],
         [s.skew_s != null ? `${(1000 * s.skew_s).toFixed(0)} ms` : "–", ""]]) {
         const td = document.createElement("td"); td.textContent = text; if (cls) td.className = cls; tr.append(td);
       }
