@@ -20,9 +20,12 @@ Atmosphere (LWIR window): clear air attenuates little (water-vapour continuum,
 ``LWIR_EXTINCTION_PER_KM``); haze, whose small particles scatter visible light strongly,
 scatters 10 um much less (the reason thermal sees through haze); rain attenuates both.
 Clear-sky emissivity rises from its zenith value towards 1 at the horizon,
-``eps(el) = 1 - (1 - eps_zenith) ** (1 / sin el)`` (the air-mass law), so a clear sky is
-tens of kelvin colder than the air overhead and as warm as the air at the horizon; haze and
-rain raise the zenith emissivity; clouds are warmer than the clear sky around them.
+``eps(el) = 1 - (1 - eps_zenith) ** (m ** SKY_AIRMASS_POWER)`` with the air mass
+``m = 1 / sin el`` (an air-mass law flattened to the measured LWIR sky profiles: about 45 K
+colder than the air at the zenith, 40 K at 30 deg, 20 K at 10 deg), emitting at
+``SKY_EMISSION_DROP_K`` below the ground air (the water vapour that emits is up where the air
+is colder), so even the horizon sky is colder than the ground; haze and rain raise the zenith
+emissivity; clouds are warmer than the clear sky around them.
 """
 
 from __future__ import annotations
@@ -37,6 +40,8 @@ __all__ = [
     "DAY_AIR_RISE_K",
     "LWIR_EXTINCTION_PER_KM",
     "NIGHT_AIR_K",
+    "SKY_AIRMASS_POWER",
+    "SKY_EMISSION_DROP_K",
     "SKY_ZENITH_EMISSIVITY",
     "ThermalConditions",
     "band_radiance_w_m2sr",
@@ -49,7 +54,9 @@ BAND_UM = (8.0, 14.0)
 NIGHT_AIR_K = 283.0  # air temperature at night, kelvin (10 C)
 DAY_AIR_RISE_K = 6.0  # the air is this much warmer at full daylight
 LWIR_EXTINCTION_PER_KM = {"clear": 0.08, "haze": 0.35, "rain": 0.9}  # 1/km, band-averaged
-SKY_ZENITH_EMISSIVITY = {"clear": 0.35, "haze": 0.6, "rain": 0.9}  # 8-14 um window: clear zenith ~ -45 K
+SKY_ZENITH_EMISSIVITY = {"clear": 0.4, "haze": 0.65, "rain": 0.92}  # 8-14 um window: clear zenith ~ -45 K
+SKY_AIRMASS_POWER = 0.6
+SKY_EMISSION_DROP_K = 8.0
 CLOUD_HEIGHT_M = {"clear": 1500.0, "haze": 1200.0, "rain": 600.0}
 CLOUD_COVER = {"clear": (0.0, 0.5), "haze": (0.3, 0.8), "rain": (0.85, 1.0)}  # drawn per background
 LAPSE_K_PER_M = 6.5e-3  # standard atmosphere: colder with height
@@ -111,9 +118,19 @@ class ThermalConditions:
         return self.air_k - LAPSE_K_PER_M * np.maximum(np.asarray(height_m, float), 0.0)
 
     def sky_emissivity(self, el_rad) -> np.ndarray:
-        """Effective clear-sky emissivity looking up at elevation ``el_rad`` (radians, > 0 above the horizon)."""
+        """Effective clear-sky emissivity looking up at elevation ``el_rad`` (radians, > 0 above
+        the horizon), relative to a black body at :attr:`sky_emission_k`."""
         s = np.maximum(np.sin(np.asarray(el_rad, float)), 0.02)
-        return 1.0 - (1.0 - self.sky_zenith_emissivity) ** (1.0 / s)
+        return 1.0 - (1.0 - self.sky_zenith_emissivity) ** ((1.0 / s) ** SKY_AIRMASS_POWER)
+
+    @property
+    def sky_emission_k(self) -> float:
+        """Temperature the clear sky emits at, kelvin (the air aloft, ``SKY_EMISSION_DROP_K`` colder)."""
+        return self.air_k - SKY_EMISSION_DROP_K
+
+    def sky_radiance_w_m2sr(self, el_rad) -> np.ndarray:
+        """Clear-sky band radiance looking up at elevation ``el_rad``, W m^-2 sr^-1."""
+        return self.sky_emissivity(el_rad) * band_radiance_w_m2sr(self.sky_emission_k)
 
     def surface_k(self, absorptance, vegetation=False, sky_view: float = 0.5) -> np.ndarray:
         """Temperature of an opaque ground-level surface, kelvin.

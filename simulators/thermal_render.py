@@ -76,15 +76,15 @@ def _transfer(size_px: tuple[int, int], seed: int, cond: ThermalConditions) -> t
     """Radiance -> counts of one core, ``counts_k = L gain_k + offset_k`` before temporal noise (cached).
 
     Folds the vignetting with the housing's emission, the kelvin-equivalent scale at
-    ``REF_K`` and the fixed pattern (gain and offset) into two (H, W) float32 maps.
+    ``REF_K`` (counts from the shutter, at the housing's temperature: the core's flat field)
+    and the fixed pattern (gain and offset) into two (H, W) float32 maps.
     """
     def build():
         pattern = sensor_pattern(size_px, seed)
-        l_housing = float(band_radiance_w_m2sr(cond.air_k + HOUSING_RISE_K))
+        l_housing = float(band_radiance_w_m2sr(cond.air_k + HOUSING_RISE_K))  # also the shutter's
         per_k = 1.0 / d_radiance_d_t(REF_K)
-        l_ref = float(band_radiance_w_m2sr(REF_K))
         gain_k = pattern.vignette * pattern.gain * np.float32(per_k)
-        offset_k = ((1 - pattern.vignette) * l_housing - l_ref) * pattern.gain * np.float32(per_k) + pattern.offset_k
+        offset_k = ((1 - pattern.vignette) * l_housing - l_housing) * pattern.gain * np.float32(per_k) + pattern.offset_k
         return gain_k.astype(np.float32), offset_k.astype(np.float32)
 
     return _lru_get(_TRANSFER_CACHE, (tuple(size_px), seed, cond), build)
@@ -92,8 +92,7 @@ def _transfer(size_px: tuple[int, int], seed: int, cond: ThermalConditions) -> t
 
 def _env_radiance(cond: ThermalConditions) -> float:
     """What target surfaces reflect: half sky (at 30 deg), half ground at the air temperature."""
-    l_air = float(band_radiance_w_m2sr(cond.air_k))
-    return 0.5 * (l_air * float(cond.sky_emissivity(np.radians(30.0))) + l_air)
+    return 0.5 * (float(cond.sky_radiance_w_m2sr(np.radians(30.0))) + float(band_radiance_w_m2sr(cond.air_k)))
 
 
 def _coverage(uv_px: np.ndarray, hull: bool, shape_hw: tuple[int, int]) -> np.ndarray:

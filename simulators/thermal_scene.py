@@ -5,8 +5,8 @@ radiance (W m^-2 sr^-1, :mod:`simulators.thermal_physics`) arriving at the lens 
 static scene, atmosphere included, before the optics' blur and the sensor. Directions come
 from the camera model's pixel centres (:func:`simulators.backgrounds.pixel_dirs_enu`, ENU).
 
-* Sky (elevation ``el`` > 0): the clear-sky emissivity law, ``eps(el) L(T_air)``: coldest at
-  the zenith, as warm as the air at the horizon; clouds are a layer ``CLOUD_HEIGHT_M`` up
+* Sky (elevation ``el`` > 0): the clear-sky emissivity law, ``eps(el) L(T_sky)``
+  (:meth:`ThermalConditions.sky_radiance_w_m2sr`): coldest at the zenith, warmest at the horizon; clouds are a layer ``CLOUD_HEIGHT_M`` up
   (so they thin out in perspective towards the horizon) at the lapse-rate temperature of
   their height, adding ``c (1 - eps(el)) L(T_cloud)`` where their cover ``c`` is drawn.
 * Below the horizon: the ground plane z = 0 (ground temperature mottled by fractal noise in
@@ -47,9 +47,8 @@ def direction_elevation_rad(dirs_enu: np.ndarray) -> np.ndarray:
 
 
 def _sky(cond: ThermalConditions, d, el, noise: _Noise, cover: float, fp_rad: float) -> np.ndarray:
-    l_air = float(band_radiance_w_m2sr(cond.air_k))
     eps = cond.sky_emissivity(el)
-    sky = eps * l_air
+    sky = cond.sky_radiance_w_m2sr(el)
     up = np.nonzero(el > np.radians(0.3))
     if cover > 0 and len(up[0]):
         h_m = CLOUD_HEIGHT_M[cond.weather]
@@ -108,7 +107,7 @@ def build_thermal_background(camera: PinholeCamera, cond: ThermalConditions, see
     fp_rad = 1.0 / camera.focal_px
     cover = float(rng.uniform(*CLOUD_COVER[cond.weather]))
     rad = _sky(cond, d, el, noise, cover, fp_rad)
-    l_sky_mean = float(band_radiance_w_m2sr(cond.air_k)) * float(cond.sky_emissivity(np.radians(30.0)))
+    l_sky_mean = float(cond.sky_radiance_w_m2sr(np.radians(30.0)))
     # ground plane below the horizon
     h_m = max(float(camera.position_enu_m[2]), 2.0)
     down = np.nonzero(el < -1e-4)

@@ -7,13 +7,15 @@ Signal chain of one frame, per pixel (all (H, W) float32):
    12 um pixels wide) and shaded by vignetting: transmission ``v = 1 - VIGNETTE_CORNER r^2``
    (``r`` = 1 in the image corners), the rest filled by the housing's own emission at
    ``T_air + HOUSING_RISE_K``: ``v L + (1 - v) L(T_housing)``;
-2. the detector: counts in kelvin-equivalent at 300 K, ``(L' - L(300)) / (dL/dT)(300)``,
-   times a per-pixel gain (``FPN_GAIN`` rms) plus a per-pixel and per-column offset
+2. the detector: counts in kelvin-equivalent at 300 K from the shutter's flat field (at the
+   housing's temperature), ``(L' - L(T_housing)) / (dL/dT)(300)``, times a per-pixel gain
+   (``FPN_GAIN`` rms, the residual of a two-point correction) plus a per-pixel and per-column offset
    (``FPN_OFFSET_K``, ``FPN_COLUMN_K`` rms; the residual after the core's non-uniformity
    correction), all FIXED per camera (:func:`sensor_pattern`, seeded from the camera), plus
    temporal noise of ``NETD_K`` rms drawn per frame;
 3. the AGC of a radiometric-less core (:func:`agc_8bit`): plateau histogram equalisation
-   blended with a linear stretch between tail-rejected limits, a maximum gain (a uniform
+   blended with a linear stretch between tail-rejected limits (the pixels beyond them, hot
+   targets first, go into a headroom at each end, as in the real thermal videos), a maximum gain (a uniform
    scene does not blow its noise up to the full range), then detail enhancement (a local
    contrast boost that leaves the dark halos real cores show around hot objects); white hot.
 """
@@ -31,7 +33,7 @@ __all__ = ["NETD_K", "PSF_SIGMA_PX", "AgcSettings", "SensorPattern", "agc_8bit",
 NETD_K = 0.05  # noise-equivalent temperature difference at 300 K, kelvin rms
 FPN_OFFSET_K = 0.04
 FPN_COLUMN_K = 0.03
-FPN_GAIN = 0.01
+FPN_GAIN = 0.002
 VIGNETTE_CORNER = 0.12
 HOUSING_RISE_K = 5.0
 PSF_SIGMA_PX = 0.6
@@ -49,6 +51,8 @@ class AgcSettings:
     linear_share : weight of the linear stretch against the equalisation (0..1).
     tail_reject : share of pixels clipped at each end before the stretch.
     max_gain_dn_per_k : the steepest mapping allowed, output levels per kelvin.
+    headroom_dn : output levels kept at each end for the tail-rejected pixels (hot targets
+        saturate there; the scene's bulk spans ``headroom_dn .. 255 - headroom_dn``).
     detail_gain, detail_sigma_px : local contrast boost and the size of its base layer, pixels.
     """
 
@@ -56,6 +60,7 @@ class AgcSettings:
     linear_share: float = 0.2
     tail_reject: float = 0.002
     max_gain_dn_per_k: float = 40.0
+    headroom_dn: float = 20.0
     detail_gain: float = 0.5
     detail_sigma_px: float = 8.0
 
@@ -125,8 +130,12 @@ def agc_8bit(counts_k: np.ndarray, settings: AgcSettings = AgcSettings()) -> np.
     hc += floor  # a uniform floor caps the equalisation's slope at the maximum gain
     he = (np.cumsum(hc) - 0.5 * hc) / hc.sum()  # each bin at the middle of its share
     lin = (np.arange(n_bins) + 0.5) / n_bins
-    lut = (255.0 * ((1.0 - settings.linear_share) * he + settings.linear_share * lin)).astype(np.float32)
+    lo_dn, hi_dn = settings.headroom_dn, 255.0 - settings.headroom_dn
+    lut = (lo_dn + (hi_dn - lo_dn) * ((1.0 - settings.linear_share) * he + settings.linear_share * lin)).astype(np.float32)
     y = lut[q]
+    tail = np.float32(min(g, 4.0 * (hi_dn - lo_dn) / (hi - lo)))  # beyond the limits: steep, into the headroom
+    np.copyto(y, np.float32(hi_dn) + (x - np.float32(hi)) * tail, where=x > hi)
+    np.copyto(y, np.float32(lo_dn) + (x - np.float32(lo)) * tail, where=x < lo)
     if settings.detail_gain > 0:
         small = cv2.resize(y, (max(1, y.shape[1] // 4), max(1, y.shape[0] // 4)), interpolation=cv2.INTER_AREA)
         base = cv2.resize(cv2.GaussianBlur(small, (0, 0), settings.detail_sigma_px / 4), (y.shape[1], y.shape[0]),

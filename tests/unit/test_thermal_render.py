@@ -82,7 +82,7 @@ def test_radiance_of_a_body_follows_the_atmosphere(weather):
     tau = float(cond.transmission(lab.range_m))
     air_k = float(cond.air_k_at(st.p_enu_m[2]))
     l_air = float(band_radiance_w_m2sr(cond.air_k))
-    l_env = 0.5 * (l_air * float(cond.sky_emissivity(np.radians(30.0))) + l_air)
+    l_env = 0.5 * (float(cond.sky_radiance_w_m2sr(np.radians(30.0))) + l_air)
     l_body = 0.95 * float(band_radiance_w_m2sr(air_k + thermal_targets.BIRD_BODY_RISE_K)) + 0.05 * l_env
     u, v = (round(x) for x in lab.center_uv_px)
     assert rad[v, u] == pytest.approx(tau * l_body + (1 - tau) * l_air, rel=0.01)
@@ -108,13 +108,19 @@ def test_integrated_contrast_falls_as_range_squared_and_with_haze(camera):
 
 
 def test_hotter_motors_give_more_contrast(camera, monkeypatch):
-    st = _target(camera, "quadrotor", (320.0, 256.0), 12.0, seed=3)
+    st = _target(camera, "quadrotor", (320.0, 256.0), 6.0, seed=3)  # motors 4 px wide
     env = Environment.preset("day")
-    a0, b0, (l0,) = _pair(camera, [st], env)
+
+    def measure():
+        a, b, (lab,) = _pair(camera, [st], env)
+        with_t, _ = render_radiance(camera, [st], env, 0.0, background=5)
+        without, _ = render_radiance(camera, [], env, 0.0, background=5)
+        return float((with_t - without).max()), lab.cnr, float(np.abs(a - b).sum())
+
+    peak0, cnr0, dn0 = measure()
     monkeypatch.setattr(thermal_targets, "MOTOR_RISE_K", 5.0)  # motors barely warmer than the shell
-    a1, b1, (l1,) = _pair(camera, [st], env)
-    assert l1.cnr < 0.8 * l0.cnr
-    assert np.abs(a1 - b1).sum() < 0.9 * np.abs(a0 - b0).sum()
+    peak1, cnr1, dn1 = measure()
+    assert peak1 < 0.7 * peak0 and cnr1 < cnr0 and dn1 < dn0
 
 
 def test_day_and_night_keep_the_target_and_change_the_ground():
