@@ -30,6 +30,12 @@ from tests.integration.notify_support import (
 COUNT = 60
 
 
+def _site_taking_everything(tmp_path, rx: Receiver):
+    """A site file whose one webhook (to ``rx``) takes every severity and track event."""
+    return write_site(tmp_path, webhook_toml("all", rx.url, severities=["info", "warning", "critical"],
+                                             events=["new", "update", "lost"]))
+
+
 def _wait(cond, timeout_s: float) -> bool:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -132,8 +138,7 @@ def test_bad_alerts_are_counted_and_logged_once_per_interval(router, tmp_path):
 
 def test_alerts_lost_on_zenoh_are_fetched_back_from_fusions_history(router, tmp_path):
     rx = Receiver("ok")
-    site = write_site(tmp_path, webhook_toml("all", rx.url, severities=["info", "warning", "critical"],
-                                             events=["new", "update", "lost"]))
+    site = _site_taking_everything(tmp_path, rx)
     proc = start_notify(site, router)
     try:
         # ids 5, 15, 25, 35 go to the source's history but never onto Zenoh
@@ -158,8 +163,7 @@ def test_alerts_lost_on_zenoh_are_fetched_back_from_fusions_history(router, tmp_
 
 def test_alerts_published_while_notify_was_down_are_caught_up_at_its_start(router, tmp_path):
     rx = Receiver("ok")
-    site = write_site(tmp_path, webhook_toml("all", rx.url, severities=["info", "warning", "critical"],
-                                             events=["new", "update", "lost"]))
+    site = _site_taking_everything(tmp_path, rx)
     first = start_notify(site, router)
     try:
         assert run_source(router, 20, 50.0).returncode == 0
@@ -193,6 +197,8 @@ def test_alerts_published_while_notify_was_down_are_caught_up_at_its_start(route
 def test_notify_says_ready_to_systemd_and_pings_its_watchdog(router, tmp_path):
     import socket
 
+    from tests.integration.test_systemd_notify import _messages  # its notify-socket reader
+
     path = str(tmp_path / "sd.sock")
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     sock.bind(path)
@@ -204,13 +210,7 @@ def test_notify_says_ready_to_systemd_and_pings_its_watchdog(router, tmp_path):
     try:
         sock.settimeout(30.0)
         assert sock.recv(512).startswith(b"READY=1")
-        pings, deadline = [], time.monotonic() + 2.2
-        while time.monotonic() < deadline:
-            sock.settimeout(max(0.01, deadline - time.monotonic()))
-            try:
-                pings.append(sock.recv(512))
-            except TimeoutError:
-                break
+        pings = _messages(sock, 2.2)
         assert 3 <= pings.count(b"WATCHDOG=1") <= 6, pings  # every 0.5 s for a 1 s watchdog
     finally:
         if proc.poll() is None:
