@@ -6,8 +6,15 @@ one model serves every FMCW radar that writes the dwell format. The model file
 ``deploy/models/radar_classifier.onnx`` takes ``features`` (n, F) float32 and returns
 ``probs`` (n, C) in the order of the classes its ``.json`` lists (:data:`RADAR_CLASSES`
 by default: the radar scores helicopter, quadrotor and bird; a wire class it does not
-score, such as ``airplane``, is left out of its score maps: no evidence either way); its
-scores are temperature-calibrated on held-out dwells (see ``services/radar_training``).
+score, such as ``airplane``, is left out of its score maps: no evidence either way).
+
+Its scores are calibrated at every SNR: the model is trained on dwells from the detection
+floor up; its MLP reads every feature but the SNR, and its logits are divided by a
+temperature that grows as the SNR falls (``T = exp(a + b snr / 30)``, b < 0, fitted on a
+calibration split; ``services/radar_training``), so the same micro-Doppler read at a weaker
+SNR is always less certain, and a 5 dB dwell gives honest partial evidence rather than none. The agent's
+``microdoppler_min_snr_db`` stays an operator's floor below which scores are uniform
+(:func:`gated_scores`); the sites set it at their detection floor.
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ __all__ = [
     "RADAR_CLASSES",
     "UNIFORM",
     "Classifier",
+    "ClassifierModelError",
     "feature_vector",
     "gated_scores",
     "probs_to_scores",
@@ -34,7 +42,8 @@ RADAR_CLASSES: tuple[str, ...] = ("helicopter", "quadrotor", "bird")  # what the
 UNIFORM = {c: 1.0 / len(RADAR_CLASSES) for c in RADAR_CLASSES}
 DEFAULT_MODEL_PATH = Path(__file__).resolve().parents[2] / "deploy" / "models" / "radar_classifier.onnx"
 FEATURE_NAMES = ("log2_flash_rate", "has_flash", "tip_speed", "v_spread", "periodicity", "parity",
-                 "blade_ratio", "cepstral_prominence", "snr", "has_tip", "side_periodicity", "flash_confidence")
+                 "blade_ratio", "cepstral_prominence", "snr", "has_tip", "side_periodicity", "flash_confidence",
+                 "v_share_0p3_2", "v_share_2_8", "v_share_8_25", "v_share_25_up")
 
 
 def feature_vector(f: MicroFeatures, snr_db: float) -> np.ndarray:
@@ -53,11 +62,16 @@ def feature_vector(f: MicroFeatures, snr_db: float) -> np.ndarray:
         1.0 if f.tip_doppler_hz > 0 else 0.0,
         f.side_periodicity,
         f.flash_confidence,
+        *f.v_band_shares,
     ], dtype=np.float32)
 
 
+class ClassifierModelError(ValueError):
+    """The model file's card lists other features than :data:`FEATURE_NAMES` (a model of another release)."""
+
+
 class Classifier:
-    """onnxruntime session over the radar classifier model."""
+    """onnxruntime session over the radar classifier model (its card, the ``.json`` beside it, names the features)."""
 
     def __init__(self, path: str | Path = DEFAULT_MODEL_PATH):
         import onnxruntime as ort
@@ -69,8 +83,11 @@ class Classifier:
         self._sess = ort.InferenceSession(str(self.path), opts, providers=["CPUExecutionProvider"])
         self._input = self._sess.get_inputs()[0].name
         meta = self.path.with_suffix(".json")
-        self.classes: tuple[str, ...] = tuple(json.loads(meta.read_text()).get("classes", RADAR_CLASSES)
-                                              ) if meta.is_file() else RADAR_CLASSES
+        card = json.loads(meta.read_text()) if meta.is_file() else {}
+        self.classes: tuple[str, ...] = tuple(card.get("classes", RADAR_CLASSES))
+        if "features" in card and tuple(card["features"]) != FEATURE_NAMES:
+            raise ClassifierModelError(f"{self.path}: the model takes features {card['features']}, this release "
+                                       f"computes {list(FEATURE_NAMES)}; retrain it (python -m services.radar_training.train)")
 
     def probs(self, X: np.ndarray) -> np.ndarray:
         """(n, F) features -> (n, 3) class probabilities."""
@@ -89,10 +106,10 @@ def probs_to_scores(p: np.ndarray, classes: tuple[str, ...] = RADAR_CLASSES) -> 
 
 def gated_scores(classifier: Classifier | None, X: np.ndarray, snr_db: np.ndarray,
                  microdoppler_min_snr_db: float) -> np.ndarray:
-    """(n, 3) scores as the agent reports them: uniform below the micro-Doppler SNR.
+    """(n, 3) scores as the agent reports them: the calibrated model's, uniform below the operator's floor.
 
-    Below ``microdoppler_min_snr_db`` (or with no model) the blade signature is not
-    extracted reliably and the radar says so with uninformative scores.
+    Below ``microdoppler_min_snr_db`` (or with no model) the radar says it cannot classify
+    with uninformative scores; above it the model's own confidence falls with the SNR.
     """
     X = np.atleast_2d(X)
     n_cls = len(classifier.classes) if classifier is not None else len(RADAR_CLASSES)

@@ -13,13 +13,16 @@ From the target's beamformed slow-time signal (K, B) and its Gabor spectrogram:
 * periodicity: the envelope's normalised autocorrelation at one flash period;
 * parity: correlation of the approaching-side and receding-side envelopes (even blade
   counts flash on both sides at once, odd counts alternate, giving 2 N Omega flashes);
-* blade/body power ratio, Doppler spread (second moment) in m/s;
+* blade/body power ratio, Doppler spread (second moment) in m/s, and the moving power's
+  shares per band of speed relative to the body (:mod:`services.radar.doppler_bands`);
 * flash confidence: the envelope's periodicity at the rate and the share of its harmonic
   level on the rate's own lines (an octave-low rate, whose odd harmonics are empty, is
   doubled first); below :data:`FLASH_MIN_CONFIDENCE` the rate is not published;
-* wingbeat: the strongest 1-15 Hz line of the same envelope, only when the dwell spans
-  two beats (a 20-90 ms dwell never does: one dwell cannot measure a 2-12 Hz wingbeat,
-  so it says None rather than passing a blade-band rate off as one).
+* wingbeat: not estimated (None). One 20-90 ms dwell holds under one beat of a 2-12 Hz
+  wingbeat; on dwells long enough (0.42 s, 9.5 GHz) the wing-band envelope repeats at twice
+  the wingbeat, and its harmonics (2, 4, 6 times) and the up/down-stroke symmetry leave the
+  fundamental ambiguous: a comb over that envelope found 5 of 13 simulated birds, the
+  earlier strongest-line estimate 0 of 6, so nothing is published rather than a wrong rate.
 
 Pure numpy/scipy, no I/O.
 """
@@ -33,6 +36,7 @@ import numpy as np
 import scipy.fft
 import scipy.stats
 
+from services.radar.doppler_bands import velocity_band_shares
 from services.radar.gabor import Spectrogram
 
 __all__ = ["FLASH_MAX_HZ", "FLASH_MIN_CONFIDENCE", "FLASH_MIN_HZ", "MicroFeatures", "blade_count_and_rate", "body_doppler_hz",
@@ -50,8 +54,6 @@ SHS_DECAY = 0.85  # harmonic weights of the subharmonic summation
 ODD_HARMONIC_MIN = 0.35  # odd-harmonic level over even below which a rate is an octave low
 PERIODICITY_FULL = 0.5  # envelope periodicity that counts as a fully periodic flash train
 FLASH_MIN_CONFIDENCE = 0.3  # below it the flash rate (and rotation rate) is published as null
-WINGBEAT_BAND_HZ = (1.0, 15.0)  # birds beat their wings at 2-12 Hz
-WINGBEAT_MIN_CYCLES = 2.0  # a wingbeat is measured only when the dwell holds two beats
 
 
 @dataclass(frozen=True)
@@ -72,7 +74,8 @@ class MicroFeatures:
     cepstrum_q_s: np.ndarray
     cepstrum: np.ndarray
     flash_confidence: float = 0.0  # [0, 1]: envelope periodicity at the rate and its harmonic support
-    wingbeat_hz: float | None = None  # a bird's wingbeat; None: the dwell holds under two beats
+    wingbeat_hz: float | None = None  # a bird's wingbeat: not estimated (module docstring), always None
+    v_band_shares: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)  # moving power per speed band (doppler_bands)
 
     @property
     def published_flash_rate_hz(self) -> float | None:
@@ -267,6 +270,8 @@ def microdoppler_features(x_kb: np.ndarray, spec: Spectrogram, prf_hz: float, wa
     p_rest = P[~body_sel].sum()
     ratio_db = float(10 * np.log10((p_rest + 1e-30) / (p_body + 1e-30)))
     v_spread = float(np.sqrt((P * frel_long**2).sum() / max(P.sum(), 1e-30)) * wavelength_m / 2)
+    bands = velocity_band_shares(P, frel_long, wavelength_m,
+                                 noise_per_sample * float(np.sum(np.hanning(P.size) ** 2)) * x_kb.shape[1])
 
     S = spec.normalised  # noise mean 1 per cell
     F, T = S.shape
@@ -337,25 +342,7 @@ def microdoppler_features(x_kb: np.ndarray, spec: Spectrogram, prf_hz: float, wa
         # side alone repeats only every 2/F
         side_periodicity = 0.5 * (_autocorr_at(ep, lag) + _autocorr_at(en, lag))
     return MicroFeatures(body_f, float(v_r), float(tip), tip_speed, flash, periodicity, parity, prominence,
-                         ratio_db, v_spread, side_periodicity, t, env, q, ceps, confidence, _wingbeat_hz(d, hop))
-
-
-def _wingbeat_hz(d: np.ndarray, hop_s: float) -> float | None:
-    """Strongest 1-15 Hz line of a zero-mean envelope (T,), if the series spans two beats of it."""
-    span_s = d.size * hop_s
-    lo = max(WINGBEAT_BAND_HZ[0], WINGBEAT_MIN_CYCLES / max(span_s, 1e-9))
-    if lo >= WINGBEAT_BAND_HZ[1] or not np.any(d != 0):
-        return None
-    n = 1 << int(np.ceil(np.log2(max(8 * d.size, 256))))
-    mag = np.abs(np.fft.rfft(d * np.hanning(d.size), n=n))
-    f = np.fft.rfftfreq(n, hop_s)
-    band = (f >= lo) & (f <= WINGBEAT_BAND_HZ[1])
-    if band.sum() < 3:
-        return None
-    i = int(np.argmax(mag[band]))
-    if mag[band][i] < 4.0 * np.median(mag[f > WINGBEAT_BAND_HZ[1]] + 1e-30):
-        return None
-    return float(f[band][i])
+                         ratio_db, v_spread, side_periodicity, t, env, q, ceps, confidence, None, bands)
 
 
 def blade_count_and_rate(cls: str, feats: MicroFeatures) -> tuple[int | None, float | None]:

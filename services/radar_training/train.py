@@ -1,13 +1,24 @@
 """Train the radar classifier on simulated dwells and export it to ONNX (offline; needs torch).
 
-    python -m services.radar_training.train [--n 3000] [--seed 1] [--random-radars 0.5] [--cache FILE.pkl]
+    python -m services.radar_training.train [--train PART.pkl ...] [--calibration FILE.pkl] [--hidden 128]
+        [--epochs 300] [--seed 1]
 
-A small MLP (features -> 32 -> 32 -> 3) with the feature standardisation and a
-calibration temperature folded into the exported graph, so the ONNX model maps raw
-feature vectors (:func:`services.radar.classifier.feature_vector`) to probabilities.
-80 % of the samples train, 20 % (never seen by the optimiser) fit the temperature by
-minimising their negative log-likelihood. The evaluation set of ``tests/benchmarks/radar.py``
-uses another seed and is never trained on. torch is used here only, never at runtime.
+The recipe (CPU, minutes; the splits and their seeds are in :mod:`services.radar_training.splits`):
+
+1. features of every detected dwell rebuilt from its raw micro-Doppler fields
+   (:func:`sample_features`, :func:`services.radar.classifier.feature_vector`);
+2. an MLP (features -> hidden -> hidden -> 3, tanh) with the feature standardisation folded
+   in, trained with Adam on the ``train`` split less a 15 % validation part that picks the
+   epoch (lowest validation NLL, checked every 10 epochs). The MLP does not see the SNR
+   feature (its column is zeroed): the SNR acts only through the temperature below, so the
+   same micro-Doppler read at a weaker SNR is always less certain (an MLP that saw the SNR
+   scored a strong signature more confidently at 7 dB than at 30 dB: out of its data);
+3. an SNR-dependent temperature ``T(snr) = exp(a + b s)`` fitted on the ``calibration``
+   split (:mod:`services.radar_training.calibration`), folded into the exported graph, so
+   the ONNX model maps raw feature vectors to calibrated probabilities at every SNR.
+
+The held-out ``grid`` and ``held_out_radar`` splits are never loaded here. torch is used
+here only, never at runtime. A split file missing is simulated (and written).
 """
 
 from __future__ import annotations
@@ -16,29 +27,51 @@ import argparse
 import json
 import pickle
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
-from services.radar.classifier import DEFAULT_MODEL_PATH, FEATURE_NAMES
+from services.radar.classifier import DEFAULT_MODEL_PATH, FEATURE_NAMES, feature_vector
+from services.radar_training.calibration import expected_calibration_error, fit_snr_temperature
+
+__all__ = ["CLASS_LIST", "sample_features", "train"]
 
 CLASS_LIST = ("helicopter", "quadrotor", "bird")
+I_SNR = FEATURE_NAMES.index("snr")
 
 
-def _arrays(samples):
-    X = np.stack([s.features for s in samples if s.detected]).astype(np.float32)
-    y = np.array([CLASS_LIST.index(s.cls) for s in samples if s.detected])
-    snr = np.array([s.snr_db for s in samples if s.detected])
-    return X, y, snr
+def sample_features(samples) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(X (n, F) float32, y (n,), snr_db (n,)) of the detected samples, X rebuilt from ``Sample.raw``."""
+    det = [s for s in samples if s.detected]
+    X = np.stack([feature_vector(SimpleNamespace(**s.raw), s.raw["snr_db"]) for s in det]).astype(np.float32)
+    y = np.array([CLASS_LIST.index(s.cls) for s in det])
+    return X, y, np.array([s.snr_db for s in det])
 
 
-def train(samples, out: Path, seed: int = 0, epochs: int = 400) -> dict:
+def _load(path: str, split: str, seed: int | None = None) -> list:
+    p = Path(path)
+    if p.exists():
+        return pickle.loads(p.read_bytes())
+    from services.radar_training.splits import make_split
+
+    samples = make_split(split, seed=seed)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_bytes(pickle.dumps(samples))
+    return samples
+
+
+def train(train_samples, calibration_samples, out: Path, seed: int = 1, hidden: int = 128,
+          epochs: int = 300) -> dict:
+    """Fit, calibrate and export; returns the model card's figures (also written to ``out``'s .json)."""
     import torch
 
     torch.manual_seed(seed)
-    X, y, _snr = _arrays(samples)
+    torch.set_num_threads(1)
+    X, y, _ = sample_features(train_samples)
+    Xc, yc, snr_c = sample_features(calibration_samples)
     rng = np.random.default_rng(seed)
     idx = rng.permutation(len(y))
-    n_val = len(y) // 5
+    n_val = int(0.15 * len(y))
     va, tr = idx[:n_val], idx[n_val:]
     mu = X[tr].mean(axis=0)
     sd = X[tr].std(axis=0) + 1e-3
@@ -48,21 +81,28 @@ def train(samples, out: Path, seed: int = 0, epochs: int = 400) -> dict:
             super().__init__()
             self.mu = torch.nn.Parameter(torch.tensor(mu), requires_grad=False)
             self.sd = torch.nn.Parameter(torch.tensor(sd), requires_grad=False)
-            self.log_t = torch.nn.Parameter(torch.zeros(()), requires_grad=False)
-            self.body = torch.nn.Sequential(torch.nn.Linear(X.shape[1], 32), torch.nn.Tanh(),
-                                            torch.nn.Linear(32, 32), torch.nn.Tanh(), torch.nn.Linear(32, 3))
+            self.t_ab = torch.nn.Parameter(torch.zeros(2), requires_grad=False)
+            # the SNR reaches the scores only through the temperature (module docstring)
+            self.keep = torch.nn.Parameter(torch.tensor([0.0 if i == I_SNR else 1.0 for i in range(X.shape[1])]),
+                                           requires_grad=False)
+            self.body = torch.nn.Sequential(torch.nn.Linear(X.shape[1], hidden), torch.nn.Tanh(),
+                                            torch.nn.Linear(hidden, hidden), torch.nn.Tanh(),
+                                            torch.nn.Linear(hidden, 3))
 
         def logits(self, x):
-            return self.body((x - self.mu) / self.sd)
+            return self.body((x - self.mu) / self.sd * self.keep)
 
         def forward(self, x):
-            return torch.softmax(self.logits(x) / torch.exp(self.log_t), dim=-1)
+            t = torch.exp(self.t_ab[0] + self.t_ab[1] * x[:, I_SNR: I_SNR + 1])
+            return torch.softmax(self.logits(x) / t, dim=-1)
 
     net = Net()
-    opt = torch.optim.Adam(net.body.parameters(), lr=3e-3, weight_decay=1e-4)
+    opt = torch.optim.Adam(net.body.parameters(), lr=2e-3, weight_decay=1e-4)
     Xt, yt = torch.tensor(X[tr]), torch.tensor(y[tr])
+    Xv, yv = torch.tensor(X[va]), torch.tensor(y[va])
     lossf = torch.nn.CrossEntropyLoss()
-    for _ in range(epochs):
+    best = (np.inf, None, 0)
+    for ep in range(epochs):
         perm = torch.randperm(len(yt))
         for b in range(0, len(yt), 128):
             j = perm[b: b + 128]
@@ -70,48 +110,49 @@ def train(samples, out: Path, seed: int = 0, epochs: int = 400) -> dict:
             loss = lossf(net.logits(Xt[j]), yt[j])
             loss.backward()
             opt.step()
-    # temperature on the held-out validation split
+        if ep % 10 == 9:
+            with torch.no_grad():
+                v = float(lossf(net.logits(Xv), yv))
+            if v < best[0]:
+                best = (v, {k: t.clone() for k, t in net.body.state_dict().items()}, ep + 1)
+    net.body.load_state_dict(best[1])
     with torch.no_grad():
-        lv = net.logits(torch.tensor(X[va]))
-        yv = torch.tensor(y[va])
-        grid = np.linspace(-1.0, 1.5, 101)
-        nll = [float(lossf(lv / np.exp(g), yv)) for g in grid]
-        net.log_t.fill_(float(grid[int(np.argmin(nll))]))
-        acc_val = float((lv.argmax(dim=1) == yv).float().mean())
+        acc_val = float((net.logits(Xv).argmax(dim=1) == yv).float().mean())
+        zc = net.logits(torch.tensor(Xc)).numpy()
+    a, b = fit_snr_temperature(zc, yc, snr_c)
+    with torch.no_grad():
+        net.t_ab.copy_(torch.tensor([a, b]))
+        pc = net(torch.tensor(Xc)).numpy()
     out.parent.mkdir(parents=True, exist_ok=True)
     net.eval()
     torch.onnx.export(net, torch.zeros(1, X.shape[1]), str(out), input_names=["features"], output_names=["probs"],
                       dynamic_axes={"features": {0: "n"}, "probs": {0: "n"}}, opset_version=17, dynamo=False)
-    meta = {"features": list(FEATURE_NAMES), "classes": list(CLASS_LIST), "n_train": len(tr),
-            "n_dwells_simulated": len(samples),
-            "n_validation": int(n_val), "temperature": float(np.exp(float(net.log_t))),
-            "validation_accuracy": acc_val, "seed": seed}
+    meta = {"features": list(FEATURE_NAMES), "classes": list(CLASS_LIST), "hidden": hidden, "seed": seed,
+            "n_dwells_simulated": len(train_samples), "n_train": len(tr), "n_validation": int(n_val),
+            "epoch_chosen": best[2], "validation_nll": round(float(best[0]), 4), "validation_accuracy": round(acc_val, 4),
+            "n_calibration": int(len(yc)), "temperature_a_b": [round(a, 4), round(b, 4)],
+            "calibration_accuracy": round(float((pc.argmax(axis=1) == yc).mean()), 4),
+            "calibration_ece": round(expected_calibration_error(pc, yc), 4)}
     out.with_suffix(".json").write_text(json.dumps(meta, indent=2) + "\n")
     return meta
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--n", type=int, default=3000)
-    ap.add_argument("--random-radars", type=float, default=0.5,
-                    help="share of dwells on randomly drawn radars (services.radar_training.radars)")
+    ap.add_argument("--train", nargs="+", default=["runs/radar/train_1.pkl", "runs/radar/train_11.pkl"],
+                    help="the train split's parts, one pickle per seed of splits.SPLITS (simulated if missing)")
+    ap.add_argument("--calibration", default="runs/radar/calibration.pkl", help="calibration split pickle")
+    ap.add_argument("--hidden", type=int, default=128)
+    ap.add_argument("--epochs", type=int, default=300)
     ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--cache", help="pickle of samples (written if missing)")
     ap.add_argument("--out", default=str(DEFAULT_MODEL_PATH))
     args = ap.parse_args()
-    if args.cache and Path(args.cache).exists():
-        samples = pickle.loads(Path(args.cache).read_bytes())
-    else:
-        from common.config import load_site
-        from services.radar_training.dataset import make_dataset
+    from services.radar_training.splits import SPLITS
 
-        root = Path(__file__).resolve().parents[2] / "deploy" / "sites"
-        sp, sd = load_site(root / "paper.toml"), load_site(root / "demo.toml")
-        samples = make_dataset([(sp, sp.radar("rad0")), (sd, sd.radar("west-radar"))], args.n, args.seed,
-                               random_radars=args.random_radars)
-        if args.cache:
-            Path(args.cache).write_bytes(pickle.dumps(samples))
-    print(json.dumps(train(samples, Path(args.out), seed=args.seed), indent=2))
+    parts = [_load(f, "train", sd) for f, sd in zip(args.train, SPLITS["train"][0])]
+    meta = train([s for part in parts for s in part], _load(args.calibration, "calibration"), Path(args.out),
+                 args.seed, args.hidden, args.epochs)
+    print(json.dumps(meta, indent=2))
 
 
 if __name__ == "__main__":

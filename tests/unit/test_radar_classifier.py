@@ -4,11 +4,19 @@ import json
 
 import numpy as np
 import onnx
+import pytest
 
 from common.config import load_site
 from common.sensors import build_radar_geometry
 from services.radar.chain import process_dwell
-from services.radar.classifier import DEFAULT_MODEL_PATH, FEATURE_NAMES, RADAR_CLASSES, Classifier
+from services.radar.classifier import (
+    DEFAULT_MODEL_PATH,
+    FEATURE_NAMES,
+    RADAR_CLASSES,
+    Classifier,
+    ClassifierModelError,
+    feature_vector,
+)
 from services.radar.dwell_check import check_dwell
 from simulators.radar_echo import dwell_message, synthesize_dwell
 from simulators.targets import TargetState, draw_params
@@ -53,3 +61,34 @@ def test_recall_precision_table_for_fusion():
     for key in ("recall", "precision"):
         assert set(table[key]) == set(CLASSES)
         assert all(0.0 <= v <= 1.0 for v in table[key].values())
+
+
+def test_confidence_falls_with_snr_and_no_gate_hides_a_weak_dwell():
+    """The calibrated model: the same micro-Doppler read at a weak SNR is less certain (the
+    temperature grows as the SNR falls), and the demo radar reports it from its detection floor."""
+    site = load_site(SITES / "demo.toml")
+    r = site.radar("west-radar")
+    g = build_radar_geometry(site, r)
+    rng = np.random.default_rng(31)
+    st = TargetState(1, draw_params("quadrotor", rng), 0.0, g.rae_to_enu(100.0, r.yaw_rad, r.pitch_rad),
+                     np.array([3.0, 1.0, 0.0]))
+    res = process_dwell(check_dwell(dwell_message(r, g, synthesize_dwell(r, g, [st], 0.0, rng), 0, 0)),
+                        r.detection, Classifier())
+    t = max(res.targets, key=lambda t: t.detection.snr_db)
+    clf = Classifier()
+    tops = [clf.probs(feature_vector(t.features, snr)[None])[0].max() for snr in (30.0, 15.0, 7.0)]
+    # the MLP never sees the SNR: it acts through the temperature alone, so the order is strict
+    assert tops[0] > tops[1] > tops[2] > 1.0 / 3.0 + 0.02
+    assert json.loads(DEFAULT_MODEL_PATH.with_suffix(".json").read_text())["temperature_a_b"][1] < 0
+    assert r.detection.microdoppler_min_snr_db <= r.detection.min_snr_db
+
+
+def test_a_model_of_other_features_is_refused(tmp_path):
+    import shutil
+
+    shutil.copy(DEFAULT_MODEL_PATH, tmp_path / "m.onnx")
+    card = json.loads(DEFAULT_MODEL_PATH.with_suffix(".json").read_text())
+    card["features"] = card["features"][:-1]
+    (tmp_path / "m.json").write_text(json.dumps(card))
+    with pytest.raises(ClassifierModelError, match="retrain"):
+        Classifier(tmp_path / "m.onnx")
