@@ -6,9 +6,9 @@ import { CLASS_COLOURS, CLASS_SHORT, drawGlyph } from "./glyphs.js";
 const SIGMA2 = 2.4477;  // sqrt(chi2(2 dof, 95 %)): the ellipse holds 95 % of the position belief
 const VELOCITY_LOOKAHEAD_S = 10;
 const TRAIL_REBUILD_MS = 2000;
-// trail colours: the class colours at 55 % over the map's background (no alpha blending per segment)
+// trail colours: the class colours at 80 % over the map's background (no alpha blending per segment)
 const TRAIL_COLOURS = Object.fromEntries(Object.entries(CLASS_COLOURS).map(([k, c]) => {
-  const v = [1, 3, 5].map((i) => Math.round(0.55 * parseInt(c.slice(i, i + 2), 16) + 0.45 * 11));
+  const v = [1, 3, 5].map((i) => Math.round(0.8 * parseInt(c.slice(i, i + 2), 16) + 0.2 * 11));
   return [k, `rgb(${v.join(",")})`];
 }));
 
@@ -77,11 +77,11 @@ export class TrackStore {
           const lbl = CLASS_COLOURS[t.rec.label] ? t.rec.label : "unknown";
           if (t.lostAtMs === null && lbl === label && t.rec.p && t.trail.length > 1) { this._path(lc, view, t.trail); any = true; }
         }
-        if (any) { lc.strokeStyle = TRAIL_COLOURS[label]; lc.lineWidth = 1; lc.stroke(); }
+        if (any) { lc.strokeStyle = TRAIL_COLOURS[label]; lc.lineWidth = 1.5; lc.stroke(); }
       }
       this.trailsView = view.version; this.trailsBuiltMs = nowMs; this.newSegments.length = 0;
     } else if (this.newSegments.length) {
-      lc.setTransform(view.dpr, 0, 0, view.dpr, 0, 0); lc.lineWidth = 1;
+      lc.setTransform(view.dpr, 0, 0, view.dpr, 0, 0); lc.lineWidth = 1.5;
       for (const [label, col] of Object.entries(TRAIL_COLOURS)) {
         lc.beginPath();
         for (const [l, e0, n0, e1, n1] of this.newSegments) {
