@@ -26,7 +26,7 @@ from xml.sax.saxutils import escape, quoteattr
 
 from common.messages import Alert, FusedTrack
 
-__all__ = ["COT_TYPES", "ALERT_TYPE", "cot_time", "track_event", "alert_event", "NO_VALUE"]
+__all__ = ["ALERT_TYPE", "COT_TYPES", "NO_VALUE", "alert_event", "cot_time", "track_event"]
 
 COT_TYPES = {
     "quadrotor": "a-u-A-M-H-Q",   # air, unknown affiliation / military / rotary wing / drone (UAV)

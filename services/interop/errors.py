@@ -18,9 +18,19 @@ be closed, because the byte stream can no longer be split into frames)::
 
 from __future__ import annotations
 
-__all__ = ["SapientError", "FramingError", "FrameTooLarge", "TruncatedFrame", "MessageError",
-           "UndecodableMessage", "WrongMessageType", "MissingMandatory", "InvalidIdentifier", "InvalidValue",
-           "UnexpectedMessage"]
+__all__ = [
+    "FrameTooLarge",
+    "FramingError",
+    "InvalidIdentifier",
+    "InvalidValue",
+    "MessageError",
+    "MissingMandatory",
+    "SapientError",
+    "TruncatedFrame",
+    "UndecodableMessage",
+    "UnexpectedMessage",
+    "WrongMessageType",
+]
 
 
 class SapientError(Exception):

@@ -15,12 +15,24 @@ import struct
 from google.protobuf.empty_pb2 import Empty
 from google.protobuf.message import DecodeError
 
-from services.interop.errors import FrameTooLarge, TruncatedFrame, UndecodableMessage, WrongMessageType
+from services.interop.errors import (
+    FrameTooLarge,
+    TruncatedFrame,
+    UndecodableMessage,
+    WrongMessageType,
+)
 from services.interop.sapient_pb.bsi_flex_335_v2_0.sapient_message_pb2 import SapientMessage
 from services.interop.validation import check_message
 
-__all__ = ["HEADER", "MAX_FRAME_BYTES", "encode_frame", "encode_payload", "FrameReader", "parse_message",
-           "read_frame"]
+__all__ = [
+    "HEADER",
+    "MAX_FRAME_BYTES",
+    "FrameReader",
+    "encode_frame",
+    "encode_payload",
+    "parse_message",
+    "read_frame",
+]
 
 HEADER = struct.Struct("<I")  # unsigned 32-bit little-endian length of the protobuf bytes
 MAX_FRAME_BYTES = 4 * 2**20  # no SAPIENT message of this site is near it (a Registration is ~2 KB)

@@ -35,14 +35,14 @@ def _rewrite(text: str, depth: int) -> str:
     """protoc's absolute ``sapient_msg`` imports -> relative imports inside ``sapient_pb``."""
     up = "." * depth
     text = re.sub(rf"^from sapient_msg\.{_V2} import ", f"from {up if depth == 1 else up[:-1]} import ",
-                  text, flags=re.M)
-    return re.sub(r"^from sapient_msg import ", f"from {up} import ", text, flags=re.M)
+                  text, flags=re.MULTILINE)
+    return re.sub(r"^from sapient_msg import ", f"from {up} import ", text, flags=re.MULTILINE)
 
 
 def generate(out_dir: Path) -> dict[str, str]:
     """Run protoc on every vendored .proto; returns relative path -> rewritten module text."""
-    from grpc_tools import protoc  # the protos extra
     import grpc_tools
+    from grpc_tools import protoc  # the protos extra
 
     include = str(Path(grpc_tools.__file__).parent / "_proto")  # google/protobuf/*.proto
     with tempfile.TemporaryDirectory() as tmp:

@@ -13,7 +13,7 @@ import threading
 
 from common import keys
 
-__all__ = ["site_health", "HealthPoller"]
+__all__ = ["HealthPoller", "site_health"]
 
 
 def site_health(status: dict | None, sensor_ids: list[str]) -> tuple[str, list[str]]:
@@ -40,7 +40,7 @@ class HealthPoller:
         self._snap: tuple[str, list[str]] = ("ERROR", ["starting"])
         self._thread = threading.Thread(target=self._run, name="sapient-health", daemon=True)
 
-    def start(self) -> "HealthPoller":
+    def start(self) -> HealthPoller:
         self._thread.start()
         return self
 

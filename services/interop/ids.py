@@ -14,7 +14,7 @@ import time
 import uuid
 from functools import lru_cache
 
-__all__ = ["new_ulid", "ulid_ms", "node_uuid", "child_ulid", "ObjectIds"]
+__all__ = ["ObjectIds", "child_ulid", "new_ulid", "node_uuid", "ulid_ms"]
 
 _CROCKFORD = "0123456789ABCDEFGHJKMNPQRSTVWXYZ"
 _NAMESPACE = uuid.UUID("6f1e2c1a-9b7d-5e8c-a3f4-2d1b0c9e8f7a")  # uavfuse's uuid5 namespace (fixed)

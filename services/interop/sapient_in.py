@@ -80,7 +80,7 @@ class SapientIn:
         while not self.stop.is_set():
             try:
                 conn, addr = srv.accept()
-            except socket.timeout:
+            except TimeoutError:
                 continue
             except OSError:
                 return
@@ -141,7 +141,7 @@ class SapientIn:
             if token is not None:
                 try:
                     token.undeclare()
-                except Exception:  # noqa: BLE001 -- the session may be closing
+                except Exception:  # noqa: BLE001, S110 -- the session may be closing: nothing to undo
                     pass
             with self._lock:
                 self.sessions.pop(id(session), None)

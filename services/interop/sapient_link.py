@@ -28,7 +28,7 @@ import select
 import socket
 import threading
 import time
-from typing import Callable
+from collections.abc import Callable
 
 from common.logs import RejectCounter, kv
 from services.interop.errors import FramingError, SapientError
@@ -92,7 +92,7 @@ class SapientLink:
         return len(self._q)
 
     # -- lifecycle --------------------------------------------------------------------
-    def start(self) -> "SapientLink":
+    def start(self) -> SapientLink:
         self._thread.start()
         return self
 

@@ -18,7 +18,10 @@ reports; reconnection with backoff). Sends:
 
 Nothing here can slow fusion: fusion publishes with DROP congestion control, this process
 drains Zenoh into its own loop, and the link's queue drops the oldest frames when the DMM
-is slow or away (``dropped``). Status queryable ``uavfuse/<site>/interop/sapient-out/status``;
+is slow or away (``dropped``). A bridge that falls behind (a starved CPU) reports only the
+newest waiting TrackList, which holds every track (``tracklists_superseded`` counts the
+skipped ones): the DMM sees the present late, never the past later and later. Lost tracks
+are taken from each TrackList it reads, so a skipped one can delay a ``lost`` report. Status queryable ``uavfuse/<site>/interop/sapient-out/status``;
 ``--metrics-port``; stops within 2 s of SIGTERM (a ``SYSTEM_GOODBYE`` StatusReport first).
 """
 
@@ -28,7 +31,6 @@ import argparse
 import json
 import logging
 import os
-import threading
 import time
 from collections import Counter, OrderedDict
 
@@ -76,7 +78,7 @@ class SapientOut:
         self.site, self.node_id, self.alert_events = site, node_id, alert_events
         self.objects = ObjectIds()
         self.alert_ulids: OrderedDict[str, int] = OrderedDict()  # SAPIENT alert ULID -> uavfuse alert_id
-        self.live: set[int] = set()
+        self.live: dict = {}  # track id -> its newest confirmed FusedTrack view (for its 'lost' report)
         self.tasks: set[str] = set()
         self.counts = Counter()
         self._decode_tracks = fast_decoder(TrackList, 16 << 20)
@@ -91,8 +93,9 @@ class SapientOut:
             return
         now = time.time_ns()
         confirmed = [t for t in tl.tracks if t.state == "confirmed"]
+        listed = {t.track_id for t in tl.tracks}
         gone = [t for t in tl.tracks if t.state == "lost" and t.track_id in self.live]
-        ids = {t.track_id for t in confirmed}
+        gone += [t for tid, t in self.live.items() if tid not in listed]  # its 'lost' list was skipped or dropped
         for i in range(0, len(confirmed), CHUNK):
             msgs = build.detection_reports(confirmed[i:i + CHUNK], self.site, self.node_id, now, self.objects)
             send([encode_frame(m) for m in msgs])
@@ -103,7 +106,9 @@ class SapientOut:
             self.counts["lost_reports"] += len(msgs)
         for t in gone:
             self.objects.forget(t.track_id)
-        self.live = (self.live | ids) - {t.track_id for t in gone}
+        for t in gone:
+            self.live.pop(t.track_id, None)
+        self.live.update((t.track_id, t) for t in confirmed)
         self.counts["track_lists"] += 1
 
     def on_alert(self, payload: bytes, send) -> None:
@@ -192,7 +197,11 @@ def run(args: argparse.Namespace) -> int:
             log.info("sapient out up %s", kv(site=name, dmm=f"{host}:{port}", node_id=node_id))
             next_status, last_state = time.monotonic(), None
             while not stop.is_set():
-                for _key, payload, _t in tracks.drain_wait(0.05, 16):
+                waiting = tracks.drain_wait(0.05, 64)
+                if len(waiting) > 1:  # behind: each TrackList holds every track, so the newest supersedes the rest
+                    bridge.counts["tracklists_superseded"] += len(waiting) - 1
+                    waiting = waiting[-1:]
+                for _key, payload, _t in waiting:
                     bridge.on_tracks(payload, link.send)
                 for r in alerts.drain(256):
                     bridge.on_alert(r.payload, link.send)

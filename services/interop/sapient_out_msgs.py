@@ -17,13 +17,31 @@ from common.messages import FusedTrack
 from services.interop import taxonomy
 from services.interop.ids import ObjectIds, child_ulid, new_ulid, node_uuid
 from services.interop.sapient_geo import enu_to_location_deg
-from services.interop.sapient_pb.bsi_flex_335_v2_0 import alert_pb2, associated_detection_pb2, detection_report_pb2
-from services.interop.sapient_pb.bsi_flex_335_v2_0 import error_pb2, location_pb2, range_bearing_pb2
+from services.interop.sapient_pb.bsi_flex_335_v2_0 import (
+    alert_pb2,
+    associated_detection_pb2,
+    detection_report_pb2,
+    error_pb2,
+    location_pb2,
+    range_bearing_pb2,
+    sapient_message_pb2,
+    status_report_pb2,
+    task_ack_pb2,
+    velocity_pb2,
+)
 from services.interop.sapient_pb.bsi_flex_335_v2_0 import registration_pb2 as reg
-from services.interop.sapient_pb.bsi_flex_335_v2_0 import sapient_message_pb2, status_report_pb2, task_ack_pb2, velocity_pb2
 
-__all__ = ["ICD_VERSION", "envelope", "registration", "status_report", "detection_reports", "alert", "task_ack",
-           "error", "location_deg"]
+__all__ = [
+    "ICD_VERSION",
+    "alert",
+    "detection_reports",
+    "envelope",
+    "error",
+    "location_deg",
+    "registration",
+    "status_report",
+    "task_ack",
+]
 
 ICD_VERSION = "BSI Flex 335 v2.0"
 LL_DEG = location_pb2.LOCATION_COORDINATE_SYSTEM_LAT_LNG_DEG_M
@@ -62,7 +80,7 @@ def _loc_type() -> reg.Registration.LocationType:
 
 def _class_definitions() -> list:
     tree: dict[str, list[str]] = {}
-    for _label, (cls, sub) in taxonomy.OUR_TREE.items():
+    for cls, sub in taxonomy.OUR_TREE.values():
         tree.setdefault(cls, [])
         if sub:
             tree[cls].append(sub)

@@ -72,8 +72,8 @@ def decide(task: task_pb2.Task, origin, now_ns: int, known_tasks: set[str]) -> T
                                            "stamp_ns": now_ns})
         return TaskDecision(False, [f"no running task {task.task_id}"], None)
     if task.region:
-        return TaskDecision(False, ["region tasks are not supported: fusion has no runtime zones (zones come from "
-                                    "the site file)"], None)
+        why = "region tasks are not supported: fusion has no runtime zones (zones come from the site file)"
+        return TaskDecision(False, [why], None)
     if not task.HasField("command"):
         return TaskDecision(False, ["a task needs a command (this node takes look_at)"], None)
     which = task.command.WhichOneof("command")

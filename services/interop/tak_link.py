@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 from common.logs import kv
 
-__all__ = ["TakEndpoint", "parse_tak_endpoint", "UdpSender", "StreamSender", "make_sender"]
+__all__ = ["StreamSender", "TakEndpoint", "UdpSender", "make_sender", "parse_tak_endpoint"]
 
 log = logging.getLogger("uavfuse.cot.link")
 
@@ -76,7 +76,7 @@ class UdpSender:
                 if self.counts["dropped"] in (1, 100) or self.counts["dropped"] % 10000 == 0:
                     log.warning("CoT datagram not sent %s", kv(endpoint=self.ep, error=e, dropped=self.counts["dropped"]))
 
-    def start(self) -> "UdpSender":
+    def start(self) -> UdpSender:
         return self
 
     def stop(self) -> None:
@@ -113,7 +113,7 @@ class StreamSender:
             self._q.extend(events)
             self._cv.notify()
 
-    def start(self) -> "StreamSender":
+    def start(self) -> StreamSender:
         self._thread.start()
         return self
 

@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import re
 
-__all__ = ["OUR_TREE", "sapient_class_of", "our_class", "our_scores"]
+__all__ = ["OUR_TREE", "our_class", "our_scores", "sapient_class_of"]
 
 # uavfuse label -> (SAPIENT class, level-1 sub-class or None)
 OUR_TREE: dict[str, tuple[str, str | None]] = {

@@ -17,12 +17,17 @@ from __future__ import annotations
 import math
 import re
 import uuid
-from functools import lru_cache
+from functools import cache
 
 from google.protobuf import unknown_fields
 from google.protobuf.descriptor import FieldDescriptor
 
-from services.interop.errors import InvalidIdentifier, InvalidValue, MissingMandatory, WrongMessageType
+from services.interop.errors import (
+    InvalidIdentifier,
+    InvalidValue,
+    MissingMandatory,
+    WrongMessageType,
+)
 from services.interop.sapient_pb import proto_options_pb2 as po
 
 __all__ = ["check_message", "is_ulid", "is_uuid", "mandatory_fields"]
@@ -53,7 +58,7 @@ def _opts(fd) -> po.ValidationOptions | None:
     return o.Extensions[po.field_options] if o.HasExtension(po.field_options) else None
 
 
-@lru_cache(maxsize=None)
+@cache
 def _plan(desc) -> tuple:
     """(mandatory fields, ULID fields, UUID fields, mandatory oneofs, message fields, float fields)."""
     mand, ulid, uid, subs, floats = [], [], [], [], []

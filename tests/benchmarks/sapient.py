@@ -34,9 +34,9 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
 sys.path.insert(0, str(ROOT))
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from tests.conftest import free_port, start_router, stop_process, uavfuse_cmd, wait_port  # noqa: E402
+from tests.conftest import free_port, start_router, stop_process, uavfuse_cmd, wait_port
 
 ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
 PRIO = ["nice", "-n", "-10"] if os.geteuid() == 0 else []  # as the notify benchmark: the box is shared and loaded
@@ -52,7 +52,8 @@ NODE = "3b0f1e9a-5c2d-4e8f-9a1b-7c6d5e4f3a21"
 
 # -- the peer DMM (a process of its own) ------------------------------------------------
 def peer(port: int, out: str, capture: str) -> None:
-    from services.interop.sapient_pb.bsi_flex_335_v2_0 import registration_ack_pb2, sapient_message_pb2
+    from services.interop.sapient_pb.bsi_flex_335_v2_0 import sapient_message_pb2
+    from tests.integration.sapient_dmm import registration_ack_frame, split_frames
 
     srv = socket.create_server(("127.0.0.1", port))
     srv.settimeout(0.5)
@@ -61,7 +62,7 @@ def peer(port: int, out: str, capture: str) -> None:
     while not os.path.exists(out + ".stop"):
         try:
             conn, _ = srv.accept()  # the first may be a port probe that closes at once
-        except socket.timeout:
+        except TimeoutError:
             continue
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         conn.settimeout(0.5)
@@ -69,29 +70,20 @@ def peer(port: int, out: str, capture: str) -> None:
         while not os.path.exists(out + ".stop"):
             try:
                 data = conn.recv(1 << 20)
-            except socket.timeout:
+            except TimeoutError:
                 continue
             if not data:
                 break
             now = time.time_ns()
-            buf += data
-            while len(buf) >= 4:
-                (n,) = struct.unpack_from("<I", buf)
-                if len(buf) < 4 + n:
-                    break
-                body, buf = buf[4:4 + n], buf[4 + n:]
+            bodies, buf = split_frames(buf + data)
+            for body in bodies:
                 m = sapient_message_pb2.SapientMessage.FromString(body)
                 kind = m.WhichOneof("content")
                 if kind == "registration":
-                    ack = sapient_message_pb2.SapientMessage(node_id="7d0c6c8e-0a41-4b6e-9b55-0d7e4f1b2a11",
-                                                             registration_ack=registration_ack_pb2.RegistrationAck(
-                                                                 acceptance=True))
-                    ack.timestamp.GetCurrentTime()
-                    b = ack.SerializeToString()
-                    conn.sendall(struct.pack("<I", len(b)) + b)
+                    conn.sendall(registration_ack_frame())
                 elif kind == "detection_report":
                     rows.append((now, m.detection_report.associated_detection[0].timestamp.ToNanoseconds()))
-                    cap.write(struct.pack("<I", n) + body)
+                    cap.write(struct.pack("<I", len(body)) + body)
         conn.close()
     cap.close()
     Path(out).write_text(json.dumps(rows))
@@ -183,6 +175,9 @@ def part_out(endpoint: str, tmp: Path, seconds: float) -> dict:
                 time.sleep(max(0.0, t_next - time.monotonic()))
             time.sleep(2.0)
             cpu_used = cpu_s(bridge.pid) - cpu0
+            import json as _json
+
+            st = _json.loads(bus.query(keys.interop("demo", "sapient-out", "status"), 5)[0].payload)
     finally:
         (tmp / "peer.json.stop").write_text("")
         stop_process(bridge)
@@ -195,7 +190,9 @@ def part_out(endpoint: str, tmp: Path, seconds: float) -> dict:
             "latency_ms": {"p50": round(float(np.percentile(warm, 50)), 2), "p99": round(float(np.percentile(warm, 99)), 2),
                            "max": round(float(warm.max()), 2)},
             "needed_frames_per_s": 2000, "raw_socket": raw,
-            "bridge_cpu_ms_per_tracklist": round(cpu_used * 1e3 / max(sent, 1), 2),
+            "tracklists_superseded": st["counters"].get("tracklists_superseded", 0),
+            "bridge_cpu_ms_per_tracklist": round(cpu_used * 1e3 / max(sent - st["counters"].get(
+                "tracklists_superseded", 0), 1), 2),
             "bridge_cpu_us_per_report": round(cpu_used * 1e6 / max(len(rows), 1), 1)}
 
 
@@ -204,8 +201,8 @@ def part_in(endpoint: str, count: int, per_scan: int) -> dict:
     from common.bus import Bus
     from common.config import BusSettings, load_site
     from common.geodesy import enu2geodetic
-    from tests.integration.sapient_node import frame, registration, report
     from services.interop.sapient_geo import metres_per_deg
+    from tests.integration.sapient_node import frame, registration, report
 
     site = load_site(SITE)
     o = site.site.origin
@@ -286,7 +283,8 @@ def main(argv: list[str]) -> int:
           "| figure | value | target |", "|---|---|---|",
           f"| `sapient out`: 200 tracks at 10 Hz, publish on Zenoh -> DMM socket, p50 / p99 / max | "
           f"{lo['p50']} / {lo['p99']} / {lo['max']} ms | p99 <= 20 ms |",
-          f"| reports received / expected | {out['reports_received']} / {out['reports_expected']} | all |",
+          f"| reports received / expected (TrackLists superseded by a newer one while the bridge was behind) | "
+          f"{out['reports_received']} / {out['reports_expected']} ({out['tracklists_superseded']}) | all |",
           f"| `sapient out` CPU per TrackList of 200 (per report) | {out['bridge_cpu_ms_per_tracklist']} ms "
           f"({out['bridge_cpu_us_per_report']} us) | (100 ms of one core per update would be the limit) |",
           f"| raw socket, the same frames ({out['raw_socket']['frame_bytes']} B each) | "

@@ -21,8 +21,13 @@ import sys
 import threading
 import time
 
-from services.interop.sapient_pb.bsi_flex_335_v2_0 import location_pb2, registration_ack_pb2, sapient_message_pb2
-from services.interop.sapient_pb.bsi_flex_335_v2_0 import range_bearing_pb2, task_pb2
+from services.interop.sapient_pb.bsi_flex_335_v2_0 import (
+    location_pb2,
+    range_bearing_pb2,
+    registration_ack_pb2,
+    sapient_message_pb2,
+    task_pb2,
+)
 
 DMM_NODE = "7d0c6c8e-0a41-4b6e-9b55-0d7e4f1b2a11"
 
@@ -30,6 +35,22 @@ DMM_NODE = "7d0c6c8e-0a41-4b6e-9b55-0d7e4f1b2a11"
 def frame(msg) -> bytes:
     body = msg.SerializeToString()
     return struct.pack("<I", len(body)) + body
+
+
+def split_frames(buf: bytes) -> tuple[list[bytes], bytes]:
+    """The bodies of the whole frames at the start of ``buf``, and the bytes left (a partial frame)."""
+    out = []
+    while len(buf) >= 4:
+        (n,) = struct.unpack_from("<I", buf)
+        if len(buf) < 4 + n:
+            break
+        out.append(buf[4:4 + n])
+        buf = buf[4 + n:]
+    return out, buf
+
+
+def registration_ack_frame() -> bytes:
+    return frame(envelope(registration_ack=registration_ack_pb2.RegistrationAck(acceptance=True)))
 
 
 def envelope(**content):
@@ -85,26 +106,22 @@ def serve_connection(conn: socket.socket, out, lock: threading.Lock, task_after_
             task_at = None
         try:
             data = conn.recv(1 << 16)
-        except socket.timeout:
+        except TimeoutError:
             continue
         except OSError:
             return
         if not data:
             return
         now = time.time_ns()
-        buf += data
-        while len(buf) >= 4:
-            (n,) = struct.unpack_from("<I", buf)
-            if len(buf) < 4 + n:
-                break
-            msg = sapient_message_pb2.SapientMessage.FromString(buf[4:4 + n])
-            buf = buf[4 + n:]
+        bodies, buf = split_frames(buf + data)
+        for body in bodies:
+            msg = sapient_message_pb2.SapientMessage.FromString(body)
             rec = record(msg, now)
             with lock:
                 out.write(json.dumps(rec) + "\n")
                 out.flush()
             if rec["kind"] == "registration":
-                conn.sendall(frame(envelope(registration_ack=registration_ack_pb2.RegistrationAck(acceptance=True))))
+                conn.sendall(registration_ack_frame())
                 if task_after_s is not None:
                     task_at = time.monotonic() + task_after_s
 

@@ -24,9 +24,16 @@ import numpy as np
 
 from common.config import load_site
 from common.geodesy import enu2geodetic
-from services.interop.sapient_pb.bsi_flex_335_v2_0 import detection_report_pb2, location_pb2, registration_pb2
-from services.interop.sapient_pb.bsi_flex_335_v2_0 import sapient_message_pb2, status_report_pb2, task_pb2
+from services.interop.sapient_pb.bsi_flex_335_v2_0 import (
+    detection_report_pb2,
+    location_pb2,
+    registration_pb2,
+    sapient_message_pb2,
+    status_report_pb2,
+    task_pb2,
+)
 from tests.conftest import SITES
+from tests.integration.sapient_dmm import split_frames
 
 CROCK = "0123456789ABCDEFGHJKMNPQRSTVWXYZ"
 
@@ -125,11 +132,9 @@ def main() -> int:
                 return
             if not data:
                 return
-            buf += data
-            while len(buf) >= 4 and len(buf) >= 4 + struct.unpack_from("<I", buf)[0]:
-                n = struct.unpack_from("<I", buf)[0]
-                msg = sapient_message_pb2.SapientMessage.FromString(buf[4:4 + n])
-                buf = buf[4 + n:]
+            bodies, buf = split_frames(buf + data)
+            for body in bodies:
+                msg = sapient_message_pb2.SapientMessage.FromString(body)
                 kind = msg.WhichOneof("content")
                 rec = {"kind": kind, "arrival_ns": time.time_ns()}
                 if kind == "registration_ack":

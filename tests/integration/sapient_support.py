@@ -18,7 +18,8 @@ from common.codec import encode
 from common.config import BusSettings
 from common.geodesy import geodetic2enu
 from services.evaluation.synthetic import DetectionSynth, SyntheticTarget
-from tests.conftest import ROOT, SITES, uavfuse_cmd, wait_port
+from tests.conftest import ROOT, uavfuse_cmd, wait_port
+from tests.integration.test_fusion_service import start_fusion, wait_alive  # noqa: F401 -- re-exported for the bridge tests
 
 ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
 SITE = "demo"
@@ -27,10 +28,6 @@ SITE = "demo"
 def start(*args: str) -> subprocess.Popen:
     return subprocess.Popen(uavfuse_cmd(*args), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True, env=ENV)
-
-
-def start_fusion(endpoint: str, db: Path) -> subprocess.Popen:
-    return start("fusion", "--site", str(SITES / "demo.toml"), "--connect", endpoint, "--history-db", str(db))
 
 
 def start_dmm(port: int, out: Path, task_after_s: float | None = None) -> subprocess.Popen:
@@ -46,15 +43,6 @@ def read_jsonl(path: Path) -> list[dict]:
     if not path.exists():
         return []
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-
-
-def wait_alive(bus: Bus, key: str, timeout_s: float = 30.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if bus.alive(key, timeout_s=0.5):
-            return
-        time.sleep(0.1)
-    raise TimeoutError(f"no liveliness token at {key}")
 
 
 class Player(threading.Thread):

@@ -22,7 +22,13 @@ from common.config import BusSettings, load_site
 from services.evaluation.synthetic import SyntheticTarget
 from tests.conftest import SITES, free_port, stop_process
 from tests.integration.sapient_support import (
-    Player, normalised_errors, read_jsonl, start, start_dmm, start_fusion, wait_alive,
+    Player,
+    normalised_errors,
+    read_jsonl,
+    start,
+    start_dmm,
+    start_fusion,
+    wait_alive,
 )
 
 pytestmark = pytest.mark.slow
@@ -90,4 +96,6 @@ def test_sapient_out_registers_reports_survives_a_dmm_restart_and_acks_look_at(r
     assert two and two[0]["kind"] == "registration"
     resumed = [r["arrival_ns"] for r in two if r["kind"] == "detection_report"]
     assert resumed and (resumed[0] - restarted_ns) / 1e9 < 5.0, (resumed[:1], restarted_ns)
+    print(f"reports resumed {(resumed[0] - restarted_ns) / 1e9:.2f} s after the DMM restart; {len(reports)} reports, "
+          f"{len(statuses)} status reports, SIGTERM -> exit {took:.2f} s")
     assert status["counters"]["registrations"] >= 2 and status["registered"]
