@@ -153,30 +153,36 @@ class ZoneMonitor:
         return np.array([not z.schedule or any(s.active(stamp_ns) for s in z.schedule) for z in self.zones])
 
     # -- evaluation ---------------------------------------------------------------------
-    def membership(self, tracks: list[Track]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(p_inside (T, Z), possible (T, Z) bool, signed distance m (T, Z), eta s (T, Z)) for ``tracks``."""
+    def membership(self, tracks: list[Track]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(p_inside (T, Z), possible (T, Z) bool, signed horizontal distance m (T, Z)) for ``tracks``."""
         g = self.geometry
         t_n, z_n = len(tracks), len(g)
         ranged = [i for i, t in enumerate(tracks) if t.ranged]
         rays = [i for i, t in enumerate(tracks) if not t.ranged and t.last_ray is not None]
         if len(ranged) == t_n:  # the usual case: no scatter
-            x = np.array([t.x for t in tracks])
-            cov = np.array([t.P[:3, :3] for t in tracks])
-            p_in, signed = inside_probability(g, x[:, :3], cov)
-            return p_in, np.zeros((t_n, z_n), bool), signed, time_to_entry_s(g, x[:, :3], x[:, 3:])
+            p_in, signed = inside_probability(g, np.array([t.x[:3] for t in tracks]),
+                                              np.array([t.P[:3, :3] for t in tracks]))
+            return p_in, np.zeros((t_n, z_n), bool), signed
         p_in, possible = np.zeros((t_n, z_n)), np.zeros((t_n, z_n), bool)
-        signed, eta = np.full((t_n, z_n), -np.inf), np.full((t_n, z_n), np.inf)
+        signed = np.full((t_n, z_n), -np.inf)
         if ranged:
-            x = np.array([tracks[i].x for i in ranged])
-            cov = np.array([tracks[i].P[:3, :3] for i in ranged])
-            p_in[ranged], signed[ranged] = inside_probability(g, x[:, :3], cov)
-            eta[ranged] = time_to_entry_s(g, x[:, :3], x[:, 3:])
+            p_in[ranged], signed[ranged] = inside_probability(g, np.array([tracks[i].x[:3] for i in ranged]),
+                                                              np.array([tracks[i].P[:3, :3] for i in ranged]))
         if rays:
             frac = ray_inside_fraction(g, np.array([tracks[i].last_ray[0] for i in rays]),
                                        np.array([tracks[i].last_ray[1] for i in rays]))
             p_in[rays] = np.where(frac > 0, 1.0, 0.0)  # any part inside counts as in, flagged possible if not all
             possible[rays] = (frac > 0) & (frac < 1)
-        return p_in, possible, signed, eta
+        return p_in, possible, signed
+
+    def _eta(self, tracks: list[Track], want: np.ndarray) -> np.ndarray:
+        """(T, Z) time to entry, s, computed only for the ranged tracks with a ``want`` pair (inf elsewhere)."""
+        eta = np.full(want.shape, np.inf)
+        rows = [i for i in np.flatnonzero(want.any(1)) if tracks[i].ranged]
+        if rows:
+            x = np.array([tracks[i].x for i in rows])
+            eta[rows] = time_to_entry_s(self.geometry, x[:, :3], x[:, 3:])
+        return eta
 
     def evaluate(self, tracks: list[Track], stamp_ns: int) -> list[ZoneEvent]:
         """Update every confirmed track's visits; the events, in track then zone order.
@@ -190,7 +196,7 @@ class ZoneMonitor:
         if not conf:
             return []
         z_n, r_n = len(self.zones), self._r_n
-        p_in, possible, signed, eta = self.membership(conf)
+        p_in, possible, signed = self.membership(conf)
         active = self._active(stamp_ns)
         st = [self.visits.get(t.track_id) or self.visits.setdefault(t.track_id, Visits.empty(z_n, r_n))
               for t in conf]
@@ -229,7 +235,9 @@ class ZoneMonitor:
         z_m = np.array([t.x[2] for t in conf])[:, None]
         g = self.geometry
         near = ~now_in & active & (signed >= -m) & (z_m >= g.floor_z_m - m) & (z_m <= g.ceiling_z_m + m)
-        approach_ev = near & any_match & ~approach & np.isfinite(eta)
+        want = near & any_match & ~approach
+        eta = self._eta(conf, want) if want.any() else np.full(want.shape, np.inf)
+        approach_ev = want & np.isfinite(eta)
         approach = near & (approach | approach_ev)
         # severity of the rules satisfied now (allow-listed or possible: info)
         rank = np.where(fired & match, self._rule_rank, 0).max(-1)

@@ -11,7 +11,12 @@ zones, and the zone part alone (``ZoneMonitor.evaluate`` + the zone alerts and
 re-notifications), timed inside the step. Writes ``results/zones.json`` and
 ``results/zones.md``.
 
-Run: ``.venv/bin/python tests/benchmarks/zones.py [--quick]``.
+The zone-event figures against the simulator's truth (``uavfuse eval zones``: the four city
+scenarios replayed ``--eval-runs`` times each, and the recorded ``make demo`` run when
+``reports/demo-run`` holds one) are run here too (or read from ``--eval-json``, the JSON
+``uavfuse eval zones --json`` printed) and go into the same fragment.
+
+Run: ``.venv/bin/python tests/benchmarks/zones.py [--quick] [--eval-runs N | --eval-json F]``.
 """
 
 from __future__ import annotations
@@ -101,9 +106,62 @@ def stats(runs: list[dict], key: str) -> dict:
     return {"p99_ms": float(np.median(p99)), "median_ms": float(np.median(med)), "p99_ms_runs": p99}
 
 
+def eval_section(args) -> list[str]:
+    """The zone events against the truth: the synthetic replays and the recorded demo run."""
+    import subprocess
+
+    if args.eval_json:
+        ev = json.loads(Path(args.eval_json).read_text())
+    else:
+        out = subprocess.run([sys.executable, "-m", "services.cli", "eval", "zones", "--runs", str(args.eval_runs),
+                              "--seed", "100", "--json"], cwd=ROOT, capture_output=True, text=True, check=True)
+        ev = json.loads(out.stdout)
+    rec = None
+    if (ROOT / "reports" / "demo-run" / "recorded.jsonl").is_file():
+        out = subprocess.run([sys.executable, "-m", "services.cli", "eval", "zones", "--recorded",
+                              str(ROOT / "reports" / "demo-run"), "--json"], cwd=ROOT, capture_output=True, text=True)
+        rec = json.loads(out.stdout)["total"] if out.returncode == 0 else None
+    (RESULTS / "zones_eval.json").write_text(json.dumps({"synthetic": ev, "recorded_demo": rec}, indent=1))
+    t = ev["total"]
+    lines = ["", "### Zone events against the simulator's truth", "",
+             (f"`uavfuse eval zones`: the four city scenarios (demo site: stadium in ENU, hospital in WGS84, the "
+              f"police helicopter allow-listed) replayed {t['runs'] // max(len(ev['scenarios']), 1)} times each "
+              f"through the fusion engine with detections from the site's sensor models (pixel and radar noise, "
+              f"each sensor missing each target 15 % of frames, class scores 0.75 camera / 0.7 radar: no "
+              f"misclassification, no clutter), {t['simulated_h']} h of simulated time. Entries: true visits of a "
+              f"class a zone's rule names that begin with a crossing; found = a zone_enter for that zone within "
+              f"15 m of the target, -2 .. +5 s. False zone alert: a warning/critical zone_enter, zone_dwell or "
+              f"escalate that no true, non-allow-listed visit of an alerting class explains."), "",
+             "| run | entries found | median delay s (p90) | false zone alerts (per h) | initial visits found | "
+             "allow-listed entries as info |", "|---|---:|---:|---:|---:|---:|"]
+
+    def row(name, x):
+        return (f"| {name} | {x['entries_found']}/{x['entries']} ({x['entry_recall']}) | {x['delay_median_s']} "
+                f"({x['delay_p90_s']}) | {x['false_alerts']} ({x['false_alerts_per_h']}) | "
+                f"{x['initial_found']}/{x['initial_visits']} | {x['allowed_entries_info']}/{x['allowed_entries']} |")
+
+    lines += [row(f"{k} x{v['runs']}", v) for k, v in ev["scenarios"].items()]
+    lines.append(row("**all synthetic**", t))
+    if rec:
+        lines.append(row("recorded make demo run (rendered frames, detector, radar DSP), replayed", rec))
+    lines += ["", (f"Targets: entries >= 98 % found ({t['entry_recall']}), median delay <= 1 s "
+                   f"({t['delay_median_s']} s), <= 1 false zone alert per hour ({t['false_alerts_per_h']}). "
+                   "A negative delay is an entry event before the true crossing (the track's estimate "
+                   "crossed first).")]
+    if ev.get("false_alerts"):
+        lines.append("False alerts: " + "; ".join(f"{f['scenario']} {f['event']} {f['zone']} {f['label']} "
+                                                 f"{f['severity']} at {f['t_s']} s" for f in ev["false_alerts"][:10]))
+    if ev.get("missed"):
+        lines.append("Missed entries: " + "; ".join(f"{m['scenario']} target {m['target_id']} {m['cls']} "
+                                                   f"{m['zone']} at {m['enter_s']} s" for m in ev["missed"][:10]))
+    return lines
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--eval-runs", type=int, default=25, help="replays per city scenario for the zone figures")
+    ap.add_argument("--eval-json", default=None, help="use this 'uavfuse eval zones --json' output instead")
     args = ap.parse_args(argv)
     n_windows = 80 if args.quick else 200
     base_site, _synth, _targets, windows = scenario(20, 10, n_windows)
@@ -138,6 +196,7 @@ def main(argv=None) -> int:
           (f"Added to a step: the zone part's own p99 is {zp['p99_ms']:.3f} ms CPU (target <= 1 ms); the "
            f"difference of the step p99s is {res['added_cpu_p99_ms']:+.2f} ms CPU, within the run-to-run spread "
            f"of the p99 (without zones: {', '.join(f'{x:.2f}' for x in wo['cpu']['p99_ms_runs'])} ms).")]
+    md += eval_section(args)
     (RESULTS / "zones.md").write_text("\n".join(md) + "\n")
     print("\n".join(md))
     return 0
