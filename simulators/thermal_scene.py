@@ -16,11 +16,14 @@ from the camera model's pixel centres (:func:`simulators.backgrounds.pixel_dirs_
   (fields, roads, treelines, buildings, poles) with temperatures from each surface's
   reflectance (its solar absorptance, vegetation by its green) and range.
 
-Deterministic: the thermal background has its own random stream from the variant seed.
+The smooth parts (sky, clouds, the ground's mottling) are computed every ``_SMOOTH_STEP``
+pixels and upsampled; edges (skyline, horizon, scenery) at full resolution. Deterministic:
+the thermal background has its own random stream from the variant seed.
 """
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from common.camera_model import PinholeCamera
@@ -37,6 +40,7 @@ __all__ = ["build_thermal_background", "direction_elevation_rad"]
 
 _STREAM = 0x7E4A1  # second word of the thermal background's seed
 _BINS = 720  # skyline azimuth bins (0.5 deg)
+_SMOOTH_STEP = 4  # sky, clouds and ground mottle are computed on a grid this many pixels apart
 GLASS_EMISSIVITY = 0.85
 SURFACE_EMISSIVITY = 0.93
 
@@ -71,20 +75,24 @@ def _seen(cond: ThermalConditions, t_k, range_m, l_reflected) -> np.ndarray:
 
 
 def _skyline(rng, el, az):
-    """Buildings as azimuth intervals: (mask (H, W), distance m, wall offset K, window mask)."""
+    """Buildings as azimuth intervals: (pixels (rows, cols) it covers, their distance m, wall offset K, windows)."""
     widths = rng.integers(4, 30, _BINS)
     starts = np.concatenate([[0], np.cumsum(widths)])
     n_seg = int(np.searchsorted(starts, _BINS)) + 1
     seg_of_bin = np.searchsorted(starts[1:n_seg + 1], np.arange(_BINS), side="right")
-    top_rad = np.radians(rng.uniform(-1.0, 1.0, n_seg) + rng.exponential(2.5, n_seg))[seg_of_bin]
-    dist_m = rng.uniform(300.0, 3000.0, n_seg)[seg_of_bin]
-    wall_k = rng.uniform(-2.0, 2.0, n_seg)[seg_of_bin]
-    ib = ((az + np.pi) / (2 * np.pi) * _BINS).astype(np.int32) % _BINS
-    mask = el < top_rad[ib]
-    floors = np.mod(el * dist_m[ib] / 3.0, 1.0)  # 3 m floors, metres up the facade over its distance
-    cols = np.mod(az * dist_m[ib] / 2.6, 1.0)  # 2.6 m window pitch
-    windows = mask & (floors > 0.3) & (floors < 0.75) & (cols < 0.5) & (el < top_rad[ib] - 1.5 / dist_m[ib])
-    return mask, dist_m[ib], wall_k[ib], windows
+    top_rad = np.radians(rng.uniform(-1.0, 1.0, n_seg) + rng.exponential(2.5, n_seg))[seg_of_bin].astype(np.float32)
+    dist_m = rng.uniform(300.0, 3000.0, n_seg)[seg_of_bin].astype(np.float32)
+    wall_k = rng.uniform(-2.0, 2.0, n_seg)[seg_of_bin].astype(np.float32)
+    cand = np.nonzero(el < top_rad.max())  # the sky above the tallest building is not looked at
+    e, a = el[cand], az[cand]
+    ib = ((a + np.pi) / (2 * np.pi) * _BINS).astype(np.int32) % _BINS
+    top, dist = top_rad[ib], dist_m[ib]
+    hit = np.nonzero(e < top)[0]
+    e, a, top, dist, ib = e[hit], a[hit], top[hit], dist[hit], ib[hit]
+    floors = np.mod(e * dist / 3.0, 1.0)  # 3 m floors, metres up the facade over its distance
+    cols = np.mod(a * dist / 2.6, 1.0)  # 2.6 m window pitch
+    windows = (floors > 0.3) & (floors < 0.75) & (cols < 0.5) & (e < top - 1.5 / dist)
+    return (cand[0][hit], cand[1][hit]), dist, wall_k[ib], windows
 
 
 def build_thermal_background(camera: PinholeCamera, cond: ThermalConditions, seed: int,
@@ -104,36 +112,49 @@ def build_thermal_background(camera: PinholeCamera, cond: ThermalConditions, see
     d = pixel_dirs_enu(camera)
     el = direction_elevation_rad(d)
     az = np.arctan2(d[..., 0], d[..., 1])
+    h, w = el.shape
     fp_rad = 1.0 / camera.focal_px
     cover = float(rng.uniform(*CLOUD_COVER[cond.weather]))
-    rad = _sky(cond, d, el, noise, cover, fp_rad)
+    # smooth fields (sky, clouds, ground mottle) on a grid _SMOOTH_STEP times coarser, then upsampled
+    lo_wh = (max(1, w // _SMOOTH_STEP), max(1, h // _SMOOTH_STEP))
+    d_lo = cv2.resize(d, lo_wh, interpolation=cv2.INTER_AREA)
+    d_lo /= np.linalg.norm(d_lo, axis=-1, keepdims=True)
+    el_lo = direction_elevation_rad(d_lo)
+    fp_lo = fp_rad * w / lo_wh[0]
+    rad = cv2.resize(_sky(cond, d_lo, el_lo, noise, cover, fp_lo).astype(np.float32), (w, h),
+                     interpolation=cv2.INTER_LINEAR)
     l_sky_mean = float(cond.sky_radiance_w_m2sr(np.radians(30.0)))
     # ground plane below the horizon
     h_m = max(float(camera.position_enu_m[2]), 2.0)
+    mottle_lo = np.zeros(el_lo.shape, np.float32)
+    dn = np.nonzero(el_lo < -1e-4)
+    sin_lo = -d_lo[..., 2][dn]
+    r_lo = h_m / sin_lo
+    mottle_lo[dn] = 3.0 * noise.fbm(d_lo[..., 0][dn] * r_lo / 25.0, d_lo[..., 1][dn] * r_lo / 25.0,
+                                    r_lo * fp_lo / np.maximum(sin_lo, 1e-3) / 25.0, 4)
+    mottle_k = cv2.resize(mottle_lo, (w, h), interpolation=cv2.INTER_LINEAR)
     down = np.nonzero(el < -1e-4)
     sin_dep = -d[..., 2][down]
-    ground_m = np.full(el.shape, np.inf, np.float32)
-    ground_m[down] = h_m / sin_dep
-    horiz = np.hypot(d[..., 0][down], d[..., 1][down])
-    e_m = d[..., 0][down] / sin_dep * h_m
-    n_m = d[..., 1][down] / sin_dep * h_m
-    fp_m = ground_m[down] * fp_rad / np.maximum(sin_dep, 1e-3)
-    mottle_k = 3.0 * noise.fbm(e_m / 25.0, n_m / 25.0, fp_m / 25.0, 4)
-    t_ground = cond.surface_k(0.8, sky_view=1.0) + mottle_k
-    rad[down] = _seen(cond, t_ground, ground_m[down], l_sky_mean)
+    ground_m = h_m / sin_dep
+    t_ground = cond.surface_k(0.8, sky_view=1.0) + mottle_k[down]
+    rad[down] = _seen(cond, t_ground, ground_m, l_sky_mean)
     # skyline buildings, in front of the ground beyond them
-    bmask, dist_m, wall_k, windows = _skyline(rng, el, az)
-    horiz_ground = np.full(el.shape, np.inf)
-    horiz_ground[down] = ground_m[down] * horiz
-    bmask &= dist_m < horiz_ground
-    t_wall = cond.surface_k(0.6, sky_view=0.5) + 2.0 + wall_k  # heated buildings leak heat
-    slant_m = dist_m / np.maximum(np.cos(el), 1e-3)
+    (rows, cols), dist_m, wall_k, windows = _skyline(rng, el, az)
+    horiz_ground = np.full(el.shape, np.inf, np.float32)
+    horiz_ground[down] = ground_m * np.hypot(d[..., 0][down], d[..., 1][down])
+    front = np.nonzero(dist_m < horiz_ground[rows, cols])[0]
+    on = (rows[front], cols[front])
+    skyline_m = np.full(el.shape, np.inf, np.float32)
+    skyline_m[on] = dist_m[front]
+    t_wall = cond.surface_k(0.6, sky_view=0.5) + 2.0 + wall_k[front]  # heated buildings leak heat
+    slant_m = dist_m[front] / np.maximum(np.cos(el[on]), 1e-3)
     walls = _seen(cond, t_wall, slant_m, l_sky_mean)
     l_glass = GLASS_EMISSIVITY * band_radiance_w_m2sr(t_wall - 1.0) + (1 - GLASS_EMISSIVITY) * l_sky_mean
-    glass = cond.transmission(slant_m) * l_glass + (1 - cond.transmission(slant_m)) * band_radiance_w_m2sr(cond.air_k)
-    rad = np.where(bmask, np.where(windows, glass, walls), rad)
+    tau = cond.transmission(slant_m)
+    glass = tau * l_glass + (1 - tau) * band_radiance_w_m2sr(cond.air_k)
+    rad[on] = np.where(windows[front], glass, walls)
     if scenery:  # below the horizon only, nearer than the skyline
-        sc = render_scenery(camera, d, seed, np.where(bmask, dist_m, np.inf).astype(np.float32))
+        sc = render_scenery(camera, d, seed, skyline_m)
         refl = sc.reflectance.astype(float)
         b, g, r = refl[:, 0], refl[:, 1], refl[:, 2]
         vegetation = g > 1.3 * np.maximum(b, r)
