@@ -141,7 +141,8 @@ def accuracy(samples, clf, gate_db: dict[str, float]) -> dict:
     X = np.stack([s.features for s in det])
     snr = np.array([s.snr_db for s in det])
     y = np.array([CLASSES.index(s.cls) for s in det])
-    gates = np.array([gate_db[s.radar_id] for s in det])
+    # random radars (services.radar_training.radars) copy the demo west-radar's detection settings
+    gates = np.array([gate_db.get(s.radar_id, gate_db["west-radar"]) for s in det])
     P = np.vstack([gated_scores(clf, X[i:i + 1], snr[i:i + 1], gates[i])[0] for i in range(len(det))])
     raw = clf.probs(X) if clf is not None else np.full((len(det), 3), 1 / 3)
     informative = snr >= gates

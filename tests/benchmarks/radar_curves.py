@@ -34,7 +34,7 @@ def snr_curves(snr_db: np.ndarray, right: np.ndarray, conf: np.ndarray, groups: 
     return out
 
 
-def _panel(title: str, series: list[tuple[str, list, list]], x_range=(0.0, 50.0), y_range=(0.3, 1.0)) -> np.ndarray:
+def _panel(title: str, series: list[tuple[str, list, list]], x_range=(0.0, 50.0), y_range=(0.0, 1.0)) -> np.ndarray:
     img = np.full((H, W, 3), 255, np.uint8)
     x0, x1, y0, y1 = 60, W - 170, 30, H - 40
     cv2.rectangle(img, (x0, y0), (x1, y1), (0, 0, 0), 1)
