@@ -37,7 +37,7 @@ from simulators.thermal_physics import (
     d_radiance_d_t,
     thermal_conditions,
 )
-from simulators.thermal_scene import build_thermal_background
+from simulators.thermal_scene import scene_geometry, scene_radiance
 from simulators.thermal_sensor import (
     HOUSING_RISE_K,
     NETD_K,
@@ -55,6 +55,7 @@ __all__ = ["Label", "noise_radiance_w_m2sr", "render_frame", "render_radiance"]
 
 _SUPERSAMPLE = 4
 _BG_CACHE: OrderedDict = OrderedDict()
+_GEOM_CACHE: OrderedDict = OrderedDict()
 _TRANSFER_CACHE: OrderedDict = OrderedDict()
 
 
@@ -64,12 +65,15 @@ def noise_radiance_w_m2sr() -> float:
 
 
 def _background(camera: PinholeCamera, cond: ThermalConditions, seed: int, scenery: bool) -> np.ndarray:
-    """Cached static background radiance after the optics' blur, (H, W) float32."""
-    def build():
-        rad = build_thermal_background(camera, cond, seed, scenery)
-        return cv2.GaussianBlur(rad, (0, 0), PSF_SIGMA_PX, borderType=cv2.BORDER_REFLECT)
+    """Cached static background radiance after the optics' blur, (H, W) float32 (the view's
+    geometry cached apart, so other light levels of one view cost only their radiance)."""
+    key = (_camera_key(camera), cond.weather, seed, scenery)
 
-    return _lru_get(_BG_CACHE, (_camera_key(camera), cond, seed, scenery), build)
+    def build():
+        geom = _lru_get(_GEOM_CACHE, key, lambda: scene_geometry(camera, cond.weather, seed, scenery))
+        return cv2.GaussianBlur(scene_radiance(geom, cond), (0, 0), PSF_SIGMA_PX, borderType=cv2.BORDER_REFLECT)
+
+    return _lru_get(_BG_CACHE, (*key, cond), build)
 
 
 def _transfer(size_px: tuple[int, int], seed: int, cond: ThermalConditions) -> tuple[np.ndarray, np.ndarray]:
