@@ -78,6 +78,7 @@ class SapientOut:
         self.site, self.node_id, self.alert_events = site, node_id, alert_events
         self.objects = ObjectIds()
         self.alert_ulids: OrderedDict[str, int] = OrderedDict()  # SAPIENT alert ULID -> uavfuse alert_id
+        self.templates: dict = {}  # track id -> its last report (services.interop.sapient_out_msgs)
         self.live: dict = {}  # track id -> its newest confirmed FusedTrack view (for its 'lost' report)
         self.tasks: set[str] = set()
         self.counts = Counter()
@@ -97,7 +98,8 @@ class SapientOut:
         gone = [t for t in tl.tracks if t.state == "lost" and t.track_id in self.live]
         gone += [t for tid, t in self.live.items() if tid not in listed]  # its 'lost' list was skipped or dropped
         for i in range(0, len(confirmed), CHUNK):
-            msgs = build.detection_reports(confirmed[i:i + CHUNK], self.site, self.node_id, now, self.objects)
+            msgs = build.detection_reports(confirmed[i:i + CHUNK], self.site, self.node_id, now, self.objects,
+                                           templates=self.templates)
             send([encode_frame(m) for m in msgs])
             self.counts["detection_reports"] += len(msgs)
         if gone:
@@ -106,6 +108,7 @@ class SapientOut:
             self.counts["lost_reports"] += len(msgs)
         for t in gone:
             self.objects.forget(t.track_id)
+            self.templates.pop(t.track_id, None)
         for t in gone:
             self.live.pop(t.track_id, None)
         self.live.update((t.track_id, t) for t in confirmed)

@@ -8,7 +8,6 @@ No I/O and no clock except the ``now_ns`` passed in.
 from __future__ import annotations
 
 import math
-from functools import lru_cache
 
 import numpy as np
 
@@ -174,26 +173,14 @@ def status_report(site, node_id: str, now_ns: int, system: str, faults: list[str
     return envelope(node_id, now_ns, status_report=body)
 
 
-@lru_cache(maxsize=4096)
-def _classification_bytes(label: str, scores: tuple) -> bytes:
-    """The ``classification`` entries of a report as serialised DetectionReport bytes (merged in: same wire
-    format as setting them one by one; cached, since a track's scores repeat once its belief settles)."""
-    dr = detection_report_pb2.DetectionReport()
-    for c, v in sorted(scores, key=lambda cv: (cv[0] != label, -cv[1])):
-        cls, sub = taxonomy.sapient_class_of(c)
-        k = dr.classification.add()
-        k.type, k.confidence = cls, v
-        if sub:
-            sc = k.sub_class.add()
-            sc.type, sc.confidence, sc.level = sub, v, 1
-    return dr.SerializeToString()
-
-
 def detection_reports(tracks: list[FusedTrack], site, node_id: str, now_ns: int, objects: ObjectIds,
-                      lost: bool = False) -> list[sapient_message_pb2.SapientMessage]:
+                      lost: bool = False, templates: dict | None = None) -> list[sapient_message_pb2.SapientMessage]:
     """One ``DetectionReport`` per located (3D) track; bearing-only tracks have no location and are left out.
 
-    Filled field by field (no temporary messages to copy): this is the bridge's hot path.
+    The bridge's hot path. ``templates`` (track id -> the track's previous report, kept by the
+    caller) lets an update copy everything that did not change (object id, classes and their
+    order, sensors, associated detections) in one C call and set only what did: time, report
+    ULID, position and errors, velocity, confidences.
     """
     located = [t for t in tracks if t.p_enu_m is not None]
     if not located:
@@ -203,36 +190,66 @@ def detection_reports(tracks: list[FusedTrack], site, node_id: str, now_ns: int,
     has_err = not np.isnan(err).any()
     lla, err = lla.tolist(), err.tolist()
     now_ms, secs, nanos = now_ns // 1_000_000, now_ns // 1_000_000_000, now_ns % 1_000_000_000
-    site_name, out = site.site.name, []
+    templates = {} if templates is None else templates
+    out = []
     for t, p, e in zip(located, lla, err):
+        scores = t.belief or t.class_scores
+        order = tuple(sorted(scores, key=lambda c: (c != t.label, -scores[c])))
+        key = (order, tuple(t.sensors), "lost" if lost else t.state, has_err, t.v_enu_mps is not None)
         m = sapient_message_pb2.SapientMessage()
-        m.timestamp.seconds, m.timestamp.nanos, m.node_id = secs, nanos, node_id
+        entry = templates.get(t.track_id)
+        if entry is not None and entry[0] == key:
+            m.CopyFrom(entry[1])
+        else:
+            _fill_static(m, t, site.site.name, node_id, objects, order, key[2])
+            templates[t.track_id] = (key, m)  # m itself: the copies below never write into it
+            m = sapient_message_pb2.SapientMessage()
+            m.CopyFrom(templates[t.track_id][1])
+        m.timestamp.seconds, m.timestamp.nanos = secs, nanos
         dr = m.detection_report
-        oid = objects.get(t.track_id, t.stamp_ns)
-        dr.report_id, dr.object_id, dr.state = new_ulid(now_ms), oid, "lost" if lost else t.state
+        dr.report_id = new_ulid(now_ms)
         loc = dr.location
-        loc.x, loc.y, loc.z, loc.coordinate_system, loc.datum = p[0], p[1], p[2], LL_DEG, WGS84_E
+        loc.x, loc.y, loc.z = p
         if has_err:
             loc.x_error, loc.y_error, loc.z_error = e
-        scores = t.belief or t.class_scores
         dr.detection_confidence = max(scores.values(), default=0.0)
-        dr.MergeFromString(_classification_bytes(t.label, tuple((c, round(v, 4)) for c, v in scores.items())))
-        ti = dr.track_info.add()
-        ti.type, ti.value = "sensors", ",".join(t.sensors)
-        ti = dr.track_info.add()
-        ti.type, ti.value = "track_id", str(t.track_id)
+        for k, c in zip(dr.classification, order):
+            k.confidence = scores[c]
+            for sc in k.sub_class:
+                sc.confidence = scores[c]
         if t.v_enu_mps is not None:
             v = dr.enu_velocity
             v.east_rate, v.north_rate, v.up_rate = t.v_enu_mps
         s_secs, s_nanos = t.stamp_ns // 1_000_000_000, t.stamp_ns % 1_000_000_000
-        for sensor in t.sensors:
-            ad = dr.associated_detection.add()
-            ad.node_id = node_uuid(site_name, sensor)
-            ad.object_id = child_ulid(oid, sensor)
-            ad.association_type = associated_detection_pb2.ASSOCIATION_RELATION_CHILD
+        for ad in dr.associated_detection:
             ad.timestamp.seconds, ad.timestamp.nanos = s_secs, s_nanos
         out.append(m)
     return out
+
+
+def _fill_static(m, t, site_name: str, node_id: str, objects: ObjectIds, order: tuple, state: str) -> None:
+    """The parts of a track's report that stay while its classes, sensors and state do."""
+    m.node_id = node_id
+    dr = m.detection_report
+    oid = objects.get(t.track_id, t.stamp_ns)
+    dr.object_id, dr.state = oid, state
+    dr.location.coordinate_system, dr.location.datum = LL_DEG, WGS84_E
+    for c in order:
+        cls, sub = taxonomy.sapient_class_of(c)
+        k = dr.classification.add()
+        k.type = cls
+        if sub:
+            sc = k.sub_class.add()
+            sc.type, sc.level = sub, 1
+    ti = dr.track_info.add()
+    ti.type, ti.value = "sensors", ",".join(t.sensors)
+    ti = dr.track_info.add()
+    ti.type, ti.value = "track_id", str(t.track_id)
+    for sensor in t.sensors:
+        ad = dr.associated_detection.add()
+        ad.node_id = node_uuid(site_name, sensor)
+        ad.object_id = child_ulid(oid, sensor)
+        ad.association_type = associated_detection_pb2.ASSOCIATION_RELATION_CHILD
 
 
 def alert(a: UfAlert, node_id: str, now_ns: int, alert_ulid: str, object_id: str | None) -> sapient_message_pb2.SapientMessage:
