@@ -28,6 +28,14 @@ failed)" at the uninformative 1/3 a sensor reports when it cannot classify. Then
 paper's published values and a check of the paper's claims on this system's numbers (the
 never-worse check is made for the belief and, on a line of its own, for the window's rule
 output alone).
+
+``--thermal`` (issue 19) also runs ``paper-poor-short-thermal`` (the Table 2 case with a
+thermal camera beside the visible one, ``deploy/sites/paper-thermal.toml``) into a table of
+its own, "Table 2T", beside the paper's (Tables 1-3 are unchanged): the visible camera's
+rows, the thermal camera's coordinate and recognition accuracy (:func:`thermal_table`), the
+radar's rows and the proposed system; improved accuracy there is against the weaker of the
+thermal camera and the radar. It needs a thermal detector (a model card with ``modality =
+"thermal"``, or ``UAVFUSE_CAMERA_MODEL``): without one it stops before running (exit 6).
 """
 
 from __future__ import annotations
@@ -42,7 +50,7 @@ import numpy as np
 
 from common import exitcodes
 
-__all__ = ["PAPER_TABLES", "add_paper_arguments", "format_table", "paper_table", "run_paper"]
+__all__ = ["PAPER_TABLES", "add_paper_arguments", "format_table", "paper_table", "run_paper", "thermal_table"]
 
 SCENARIOS = (("Table 1", "paper-good-short", "good light and short distance"),
              ("Table 2", "paper-poor-short", "poor light and short distance"),
@@ -72,6 +80,8 @@ PAPER_TABLES = {
                 "Recognition accuracy by the proposed system": ["0.86", "0.79", "0.85", "0.74"]},
 }
 ROWS = list(PAPER_TABLES["Table 1"])
+THERMAL_SCENARIO = ("Table 2T", "paper-poor-short-thermal", "poor light and short distance, with a thermal camera,")
+THERMAL_ROWS = ROWS[:2] + ["Coordinate in the thermal image", "Recognition accuracy by the thermal camera"] + ROWS[2:]
 
 
 CHANCE = 1.0 / 3.0  # the true-class score of an uninformative sensor (three classes)
@@ -90,9 +100,11 @@ def _score_txt(x: float | None) -> str:
     return f"{x:.2f}" + (" (chance: failed)" if x <= CHANCE + 0.02 else "")
 
 
-def paper_table(scenario, t0_ns: int, truth_records: list[dict], recorded: list[dict]) -> dict:
+def paper_table(scenario, t0_ns: int, truth_records: list[dict], recorded: list[dict],
+                camera_id: str | None = None) -> dict:
     """The four cells (group 1 heli, group 1 drone, group 2 heli, group 2 drone) of each row.
 
+    ``camera_id`` is the camera of the camera rows (default: the site's first camera).
     Returns {"cells": [{row: text}], "values": [{numbers}]} in the paper's column order.
     """
     from common.sensors import build_cameras
@@ -105,7 +117,7 @@ def paper_table(scenario, t0_ns: int, truth_records: list[dict], recorded: list[
     )
 
     site = scenario.site
-    cam_id, radar_id = site.cameras[0].id, site.radars[0].id
+    cam_id, radar_id = camera_id or site.cameras[0].id, site.radars[0].id
     camera = build_cameras(site)[cam_id]
     index, tol = MessageIndex(recorded), tick_tolerance_ns(scenario)
     alerts = [r["msg"] for r in recorded if r.get("type") == "alert" and r["msg"]["event"] != "lost"]
@@ -185,6 +197,23 @@ def paper_table(scenario, t0_ns: int, truth_records: list[dict], recorded: list[
     return {"cells": cells, "values": values}
 
 
+def thermal_table(scenario, t0_ns: int, truth_records: list[dict], recorded: list[dict]) -> dict:
+    """Table 2T: :func:`paper_table` for the visible camera (the site's first), with the rows of
+    the site's first ``modality = "thermal"`` camera added; improved accuracy against the
+    weaker of the thermal camera and the radar. Values carry ``thermal`` (its score)."""
+    thermal_id = next(c.id for c in scenario.site.cameras if c.modality == "thermal")
+    vis = paper_table(scenario, t0_ns, truth_records, recorded)
+    th = paper_table(scenario, t0_ns, truth_records, recorded, camera_id=thermal_id)
+    cells, values = [], []
+    for cv, ct, vv, vt in zip(vis["cells"], th["cells"], vis["values"], th["values"], strict=True):
+        cells.append({**cv, "Coordinate in the thermal image": ct["Coordinate in the image"],
+                      "Recognition accuracy by the thermal camera": ct["Recognition accuracy by YOLOv3"],
+                      "Improved accuracy": ct["Improved accuracy"]})
+        values.append({**vv, "thermal": vt["camera"], "thermal_uv_px": vt["uv_px"], "improved": vt["improved"],
+                       "n_thermal": vt["n"]})
+    return {"cells": cells, "values": values, "thermal_camera": thermal_id}
+
+
 def format_table(title: str, caption: str, cells: list[dict], rows=ROWS, width: int = 22) -> list[str]:
     out = [f"{title}: identification of UAVs by the information fusion model in a {caption} scenario", ""]
     head = f"{'Group number':<44}" + f"{'1':<{2 * width}}" + f"{'2':<{2 * width}}"
@@ -220,11 +249,20 @@ def claims(tables: dict[str, dict]) -> list[str]:
         rad_fail = all(_failed(x["radar"]) for x in v)
         cam_ok = all(not _failed(x["camera"]) and x["camera"] >= 0.5 for x in v)
         out.append(f"Table 3 (good light, long): the radar fails -- {ok(rad_fail)}; the camera works -- {ok(cam_ok)}")
+    t2t = tables.get("Table 2T")
+    if t2t:
+        v = t2t["values"]
+        cam_fail = all(_failed(x["camera"]) for x in v)
+        th_ok = all(not _failed(x["thermal"]) and x["thermal"] >= 0.5 for x in v)
+        beyond = all(x["fused"] is not None and not _failed(x["thermal"]) and not _failed(x["radar"]) for x in v)
+        out.append(f"Table 2T (poor light, short, thermal camera added): the visible camera fails -- {ok(cam_fail)}; "
+                   f"the thermal camera works -- {ok(th_ok)}; the proposed system no longer falls back to the "
+                   f"radar alone (thermal camera and radar both inform it) -- {ok(beyond)}")
     for key, what in (("fused", "fused score (track belief)"), ("fused_window", "window's rule output alone")):
         never_worse = []
         for t in tables.values():
             for x in t["values"]:
-                singles = [s for s in (x["camera"], x["radar"]) if not _failed(s)]
+                singles = [s for s in (x["camera"], x["radar"], x.get("thermal")) if not _failed(s)]
                 if singles and x.get(key) is not None:
                     never_worse.append(x[key] >= max(singles) - 0.05)
                 elif singles:
@@ -238,7 +276,10 @@ def claims(tables: dict[str, dict]) -> list[str]:
 def add_paper_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenarios", default=None, metavar="DIR", help="folder with paper-*.toml (default: deploy/scenarios)")
     p.add_argument("--report", default=None, metavar="DIR", help="write tables (JSON + Markdown) and run reports here")
-    p.add_argument("--only", default=None, choices=[s[1] for s in SCENARIOS], help="run one of the three")
+    p.add_argument("--only", default=None, choices=[s[1] for s in (*SCENARIOS, THERMAL_SCENARIO)],
+                   help="run one of the three (or the thermal one)")
+    p.add_argument("--thermal", action="store_true",
+                   help="also run paper-poor-short-thermal: Table 2 with a thermal camera added, as Table 2T")
     p.add_argument("--without", action="append", default=[], choices=["camera", "radar", "fusion"],
                    help="leave out this kind of agent (repeatable)")
     p.add_argument("--no-progress", action="store_true")
@@ -258,9 +299,16 @@ def run_paper(args: argparse.Namespace) -> int:
     report.mkdir(parents=True, exist_ok=True)
     stop = stop_event_on_signals()
     tables, lines, failed = {}, [], False
-    for title, name, caption in SCENARIOS:
-        if args.only and name != args.only:
-            continue
+    runs = [s for s in SCENARIOS if not args.only or s[1] == args.only]
+    if args.thermal or args.only == THERMAL_SCENARIO[1]:
+        from services.camera.agent import default_model_path
+
+        if "camera" not in args.without and default_model_path("thermal") is None:
+            print("sim paper --thermal: no thermal detector (no model card with modality 'thermal' in the model "
+                  "directory, no UAVFUSE_CAMERA_MODEL): the thermal camera's agent could not start", file=sys.stderr)
+            return exitcodes.MODEL_MISSING
+        runs.append(THERMAL_SCENARIO)
+    for title, name, caption in runs:
         try:
             scenario = load_scenario(folder / f"{name}.toml")
         except ConfigError as err:
@@ -275,8 +323,13 @@ def run_paper(args: argparse.Namespace) -> int:
                 break
         truth = sorted((r for f in result.plan.truth_files for r in load_jsonl(f) if not r.get("header")),
                        key=lambda r: (r["stamp_ns"], r["sensor"]))
-        tables[title] = paper_table(scenario, result.t0_ns or 0, truth, load_jsonl(result.recorded))
+        build = paper_table if title in PAPER_TABLES else thermal_table
+        tables[title] = build(scenario, result.t0_ns or 0, truth, load_jsonl(result.recorded))
         tables[title]["summary"] = summary
+        if title not in PAPER_TABLES:
+            lines += format_table(title, caption, tables[title]["cells"], rows=THERMAL_ROWS) + [""]
+            lines += ["  the paper has no thermal camera: the same case without one is its Table 2", ""]
+            continue
         lines += format_table(title, caption, tables[title]["cells"]) + [""]
         lines += ["  the paper's published values:"] + ["  " + x for x in format_table(
             title, caption, [{r: PAPER_TABLES[title].get(r, ["-"] * 4)[i] for r in ROWS} for i in range(4)])[2:]]
@@ -284,7 +337,9 @@ def run_paper(args: argparse.Namespace) -> int:
     lines += ["Claims of the paper, on this system's measurements:"] + ["  " + c for c in claims(tables)]
     text = "\n".join(lines)
     print(text)
-    (report / "paper_tables.md").write_text("# The paper's Tables 1-3, reproduced\n\n```\n" + text + "\n```\n")
+    heading = "# The paper's Tables 1-3, reproduced" + (", and Table 2T (a thermal camera added)"
+                                                        if THERMAL_SCENARIO[0] in tables else "")
+    (report / "paper_tables.md").write_text(heading + "\n\n```\n" + text + "\n```\n")
     (report / "paper_tables.json").write_text(json.dumps({k: {"cells": v["cells"], "values": v["values"]}
                                                           for k, v in tables.items()}, indent=1))
     print(f"paper tables: {report / 'paper_tables.md'}")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.sim.paper import claims, paper_table
+from services.sim.paper import THERMAL_ROWS, claims, format_table, paper_table, thermal_table
 from tests.unit.test_scenario_scoring import T0, _recorded, _world
 
 
@@ -56,3 +56,22 @@ def test_alerts_give_their_belief_when_no_track_lists_were_recorded():
             r["msg"]["belief"] = {r["msg"]["label"]: 0.99}
     v = paper_table(sc, T0, truth, rec)["values"][0]
     assert v["fused"] == pytest.approx(0.99) and v["fused_window"] == pytest.approx(0.9)
+
+
+def test_table_2t_adds_the_thermal_cameras_rows_and_checks_its_claim():
+    sc, truth = _world("paper-poor-short-thermal")
+    rec = _recorded(sc, truth, cam_score=0.85, radar_score=0.8) + _track_lists(sc, belief=0.9, window=0.85)
+    for r in rec:  # the night: the visible camera sends empty messages, the thermal camera and the radar work
+        if r["type"] == "camera_detections" and r["msg"]["camera_id"] == "cam0":
+            r["msg"]["detections"] = []
+    t = thermal_table(sc, T0, truth, rec)
+    assert t["thermal_camera"] == "tcam0"
+    for cell, v in zip(t["cells"], t["values"], strict=True):
+        assert cell["Coordinate in the image"] == "Failed" and v["camera"] is None
+        assert cell["Recognition accuracy by the thermal camera"] == "0.85" and v["thermal"] == pytest.approx(0.85)
+        assert cell["Coordinate in the thermal image"].startswith("(")
+        assert v["improved"] == pytest.approx((0.9 - 0.8) / 0.8) and cell["Improved accuracy"] == "12.5%"
+    lines = claims({"Table 2T": t})
+    assert any(c.startswith("Table 2T") and c.count("-- holds") == 3 for c in lines), lines
+    assert next(c for c in lines if c.startswith("fused score")).endswith("4/4 cells -- holds")
+    assert format_table("Table 2T", "x", t["cells"], rows=THERMAL_ROWS)[6].startswith("Coordinate in the thermal image")
