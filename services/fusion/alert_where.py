@@ -15,9 +15,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pymap3d
 
 from common.config import SiteConfig
-from common.geodesy import enu2geodetic, geodetic2enu
+from common.geodesy import geodetic2enu
 
 __all__ = ["AlertWhere"]
 
@@ -28,6 +29,7 @@ class AlertWhere:
     def __init__(self, site: SiteConfig):
         o = site.site.origin
         self.origin = (o.lat_deg, o.lon_deg, o.alt_m)
+        self._ell = pymap3d.Ellipsoid.from_name("wgs84")  # built once: pymap3d makes one per call otherwise
         roofs = {}
         for r in site.rooftops:
             roofs[r.id] = (np.asarray(r.enu_m, float) if r.enu_m is not None else
@@ -54,7 +56,8 @@ class AlertWhere:
         if not p_enu_m:
             return []
         p = np.asarray(p_enu_m, float).reshape(-1, 3)
-        geo = enu2geodetic(p, *self.origin)  # (N, 3): one vectorised call (~1 ms per scalar call otherwise)
+        lat, lon, alt = pymap3d.enu2geodetic(p[:, 0], p[:, 1], p[:, 2], *self.origin, ell=self._ell)  # one call
+        geo = np.stack([np.asarray(lat, float), np.asarray(lon, float), np.asarray(alt, float)], -1).reshape(-1, 3)
         return [self._one(p[i], geo[i], z) for i, z in enumerate(zones)]
 
     def _one(self, p: np.ndarray, geo: np.ndarray, zone: str | None) -> dict:
