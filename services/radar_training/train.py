@@ -130,7 +130,7 @@ def train(train_samples, calibration_samples, out: Path, seed: int = 1, hidden: 
     meta = {"features": list(FEATURE_NAMES), "classes": list(CLASS_LIST), "hidden": hidden, "seed": seed,
             "n_dwells_simulated": len(train_samples), "n_train": len(tr), "n_validation": int(n_val),
             "epoch_chosen": best[2], "validation_nll": round(float(best[0]), 4), "validation_accuracy": round(acc_val, 4),
-            "n_calibration": int(len(yc)), "temperature_a_b": [round(a, 4), round(b, 4)],
+            "n_calibration": len(yc), "temperature_a_b": [round(a, 4), round(b, 4)],
             "calibration_accuracy": round(float((pc.argmax(axis=1) == yc).mean()), 4),
             "calibration_ece": round(expected_calibration_error(pc, yc), 4)}
     out.with_suffix(".json").write_text(json.dumps(meta, indent=2) + "\n")

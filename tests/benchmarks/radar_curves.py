@@ -8,6 +8,8 @@ per motion state, accuracy against mean confidence). No matplotlib on the edge b
 
 from __future__ import annotations
 
+import itertools
+
 import cv2
 import numpy as np
 
@@ -24,7 +26,7 @@ def snr_curves(snr_db: np.ndarray, right: np.ndarray, conf: np.ndarray, groups: 
     out = {}
     for name, m in groups.items():
         acc, cf, n, mid = [], [], [], []
-        for lo, hi in zip(edges[:-1], edges[1:]):
+        for lo, hi in itertools.pairwise(edges):
             sel = m & (snr_db >= lo) & (snr_db < hi)
             mid.append(round(float(0.5 * (lo + hi)), 2))
             n.append(int(sel.sum()))

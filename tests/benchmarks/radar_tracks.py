@@ -69,7 +69,7 @@ def run_track(site, radar, rng, cls: str, motion: str, clf: Classifier) -> dict:
     dwells = []
     for i in range(N_DWELLS):
         t0 = i / radar.dwell_rate_hz
-        stamp_ns = int(round(t0 * 1e9)) + 1
+        stamp_ns = round(t0 * 1e9) + 1
         x = synthesize_dwell(radar, geom, w.states, t0, rng, scene=w.scene, multipath=w.multipath)
         res = process_dwell(check_dwell(dwell_message(radar, geom, x, stamp_ns, i)), radar.detection, clf, *bw,
                             clutter_map=cmap)
@@ -139,12 +139,12 @@ def summarise(tracks: list[dict]) -> dict:
 
 
 def _md(s: dict) -> str:
-    out = [f"## Radar class of a track over dwells (through fusion's class belief)\n",
-           f"{s['n_tracks']} held-out tracks (seed {SEED}) x {N_DWELLS} dwells; {s['detected_dwells']} dwells "
+    out = ["## Radar class of a track over dwells (through fusion's class belief)\n",
+           (f"{s['n_tracks']} held-out tracks (seed {SEED}) x {N_DWELLS} dwells; {s['detected_dwells']} dwells "
            f"detected at the target. Per-dwell accuracy **{s['per_dwell_accuracy'][0]}**; time from the first dwell "
            f"to the first correct track label: median {s['time_to_correct_s']['median']} s, p90 "
            f"{s['time_to_correct_s']['p90']} s ({s['time_to_correct_s']['reached']} of {s['n_tracks']} tracks get "
-           f"there).\n", "| tracks | n | label correct after 5 dwells | after 10 dwells |", "|---|---|---|---|"]
+           f"there).\n"), "| tracks | n | label correct after 5 dwells | after 10 dwells |", "|---|---|---|---|"]
     for g, v in s["groups"].items():
         if v["after_5"][1]:
             out.append(f"| {g} | {v['after_5'][1]} | {v['after_5'][0]} | {v['after_10'][0]} |")

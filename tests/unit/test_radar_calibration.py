@@ -4,7 +4,11 @@ import numpy as np
 import scipy.special
 
 from services.radar.doppler_bands import velocity_band_shares
-from services.radar_training.calibration import expected_calibration_error, fit_snr_temperature, temperature
+from services.radar_training.calibration import (
+    expected_calibration_error,
+    fit_snr_temperature,
+    temperature,
+)
 
 
 def _draw(rng, n, a, b):
@@ -25,7 +29,7 @@ def test_fit_recovers_a_temperature_that_falls_with_snr():
 
 def test_ece_small_for_calibrated_scores_large_for_overconfident_ones():
     rng = np.random.default_rng(1)
-    z, y, snr, p = _draw(rng, 6000, 0.5, -0.5)
+    z, y, _snr, p = _draw(rng, 6000, 0.5, -0.5)
     assert expected_calibration_error(p, y) < 0.03
     over = scipy.special.softmax(3 * z, axis=1)
     assert expected_calibration_error(over, y) > 0.1

@@ -45,7 +45,6 @@ def test_path_echo_of_a_scatterer_with_itself_is_the_monostatic_echo():
 
 def test_no_reflection_leaves_the_direct_echo_and_a_high_radar_sees_the_bounce_further_out():
     r, g = _radar()
-    wf = r.waveform
     body = TargetParams("bird", 0.3, 0.1, 0.05, (), body_rcs_m2=0.05)
     p = g.rae_to_enu(120.0, r.yaw_rad, r.pitch_rad)
     st = TargetState(1, body, 0.0, p, np.zeros(3))
