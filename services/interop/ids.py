@@ -9,7 +9,7 @@ the same node. :class:`ObjectIds` gives each fused track one object ULID for its
 
 from __future__ import annotations
 
-import os
+import random
 import time
 import uuid
 from functools import lru_cache
@@ -20,6 +20,9 @@ _CROCKFORD = "0123456789ABCDEFGHJKMNPQRSTVWXYZ"
 _NAMESPACE = uuid.UUID("6f1e2c1a-9b7d-5e8c-a3f4-2d1b0c9e8f7a")  # uavfuse's uuid5 namespace (fixed)
 
 
+# random bits of ULIDs: a Mersenne Twister seeded from os.urandom (ULIDs need to be unique, not secret;
+# os.urandom per ULID cost more than the rest of a report)
+_rand = random.Random().getrandbits
 _PAIRS = [a + b for a in _CROCKFORD for b in _CROCKFORD]  # 10 bits -> two characters
 
 
@@ -39,7 +42,7 @@ def _time_chars(ms: int) -> str:
 def new_ulid(ms: int | None = None, rand80: int | None = None) -> str:
     """A ULID for time ``ms`` (ms since the epoch; default now) with 80 random bits (``rand80``: given)."""
     ms = time.time_ns() // 1_000_000 if ms is None else ms
-    r = int.from_bytes(os.urandom(10), "big") if rand80 is None else rand80 & ((1 << 80) - 1)
+    r = _rand(80) if rand80 is None else rand80 & ((1 << 80) - 1)
     return _time_chars(ms) + _b32_80(r)
 
 

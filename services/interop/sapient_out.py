@@ -93,13 +93,15 @@ class SapientOut:
             self.rejects.reject(e.reason, str(e), "tracks")
             return
         now = time.time_ns()
-        confirmed = [t for t in tl.tracks if t.state == "confirmed"]
+        confirmed = [t for t in tl.tracks if t.state == "confirmed" and t.p_enu_m is not None]
+        lla, err, has_err = build.locate(confirmed, self.site.site.origin)
         listed = {t.track_id for t in tl.tracks}
         gone = [t for t in tl.tracks if t.state == "lost" and t.track_id in self.live]
         gone += [t for tid, t in self.live.items() if tid not in listed]  # its 'lost' list was skipped or dropped
         for i in range(0, len(confirmed), CHUNK):
             msgs = build.detection_reports(confirmed[i:i + CHUNK], self.site, self.node_id, now, self.objects,
-                                           templates=self.templates)
+                                           templates=self.templates,
+                                           geo=(lla[i:i + CHUNK], err[i:i + CHUNK], has_err))
             send([encode_frame(m) for m in msgs])
             self.counts["detection_reports"] += len(msgs)
         if gone:

@@ -173,22 +173,31 @@ def status_report(site, node_id: str, now_ns: int, system: str, faults: list[str
     return envelope(node_id, now_ns, status_report=body)
 
 
+def locate(tracks: list[FusedTrack], origin) -> tuple[list, list, bool]:
+    """WGS84 (lon, lat, alt) and 1-sigma errors of 3D tracks, in one pymap3d call (it costs ~0.5 ms a call)."""
+    located = [t for t in tracks if t.p_enu_m is not None]
+    if not located:
+        return [], [], False
+    covs = None if any(t.cov_enu_m2 is None for t in located) else [t.cov_enu_m2 for t in located]
+    lla, err = enu_to_location_deg([t.p_enu_m for t in located], covs, origin)
+    return lla.tolist(), err.tolist(), not np.isnan(err).any()
+
+
 def detection_reports(tracks: list[FusedTrack], site, node_id: str, now_ns: int, objects: ObjectIds,
-                      lost: bool = False, templates: dict | None = None) -> list[sapient_message_pb2.SapientMessage]:
+                      lost: bool = False, templates: dict | None = None,
+                      geo: tuple | None = None) -> list[sapient_message_pb2.SapientMessage]:
     """One ``DetectionReport`` per located (3D) track; bearing-only tracks have no location and are left out.
 
     The bridge's hot path. ``templates`` (track id -> the track's previous report, kept by the
     caller) lets an update copy everything that did not change (object id, classes and their
     order, sensors, associated detections) in one C call and set only what did: time, report
-    ULID, position and errors, velocity, confidences.
+    ULID, position and errors, velocity, confidences. ``geo``: :func:`locate` of the same tracks,
+    when the caller has it.
     """
     located = [t for t in tracks if t.p_enu_m is not None]
     if not located:
         return []
-    covs = None if any(t.cov_enu_m2 is None for t in located) else [t.cov_enu_m2 for t in located]
-    lla, err = enu_to_location_deg([t.p_enu_m for t in located], covs, site.site.origin)
-    has_err = not np.isnan(err).any()
-    lla, err = lla.tolist(), err.tolist()
+    lla, err, has_err = geo if geo is not None else locate(located, site.site.origin)
     now_ms, secs, nanos = now_ns // 1_000_000, now_ns // 1_000_000_000, now_ns % 1_000_000_000
     templates = {} if templates is None else templates
     out = []
