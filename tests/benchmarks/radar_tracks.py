@@ -14,7 +14,9 @@ settings and fusion's default label hysteresis). Reported:
 
 * per-dwell accuracy (argmax of the reported scores; uniform scores count as wrong);
 * per-track accuracy of the belief's label after 5 and after 10 dwells ("unknown" is wrong),
-  overall, per class, per motion state and per band of the track's median SNR;
+  overall, over the tracks detected in at least one dwell (the others are below the
+  detection floor throughout: no class to give), per class, per motion state and per band
+  of the track's median SNR;
 * time to a correct class: capture time from the first dwell to the first dwell whose
   label is the true class (median and 90th percentile over tracks that get there).
 
@@ -126,7 +128,9 @@ def summarise(tracks: list[dict]) -> dict:
         hit = [d["t_s"] for d in tr["dwells"] if d["track_label"] == tr["cls"]]
         if hit:
             ttc.append(hit[0] - tr["dwells"][0]["t_s"])
-    groups = {"all": tracks, **{c: [t for t in tracks if t["cls"] == c] for c in RADAR_CLASSES},
+    seen = [t for t in tracks if any(d["detected"] for d in t["dwells"])]  # a track fusion can hold at all
+    groups = {"all": tracks, "detected in at least one dwell": seen,
+              **{c: [t for t in tracks if t["cls"] == c] for c in RADAR_CLASSES},
               **{m: [t for t in tracks if t["motion"] == m] for m in MOTIONS}}
     for lo, hi in SNR_BANDS:
         groups[f"median SNR [{lo}, {hi}) dB"] = [t for t in tracks if lo <= med_snr(t) < hi]
@@ -154,8 +158,10 @@ def _md(s: dict) -> str:
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--per-combo", type=int, default=5, help="tracks per class and motion state")
+    ap.add_argument("--from-json", action="store_true", help="summarise the tracks of the last run's JSON again")
     args = ap.parse_args()
-    tracks = simulate(args.per_combo)
+    tracks = (json.loads((RESULTS / "radar_tracks.json").read_text())["tracks"] if args.from_json
+              else simulate(args.per_combo))
     s = summarise(tracks)
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / "radar_tracks.json").write_text(json.dumps({"summary": s, "tracks": tracks}, indent=1) + "\n")
