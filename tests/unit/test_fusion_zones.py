@@ -135,3 +135,39 @@ def test_an_inactive_schedule_raises_nothing():
     mon = ZoneMonitor(_site(schedule=[{"days": ["mon"], "start": "00:00", "end": "00:01"}]))
     tr = _track(1, (100.0, 70.0, 50.0))
     assert _run(mon, [tr], 3 * 86400.0, 3 * 86400.0 + 5) == []  # 1970-01-04 was a Sunday
+
+
+def _hover_run(ack: bool):
+    from common.config import load_site
+    from services.evaluation.synthetic import DetectionSynth, SyntheticTarget, run_synthetic
+    from services.fusion.engine import build_engine
+
+    site = load_site(DEMO)
+    eng = build_engine(site)
+    step = eng.step
+
+    def step_and_ack(now_ns):  # an operator who acknowledges every critical alert at once
+        out = step(now_ns)
+        for a in out.alerts:
+            if ack and a.severity == "critical" and a.event != "escalate":
+                eng.acknowledge(a.alert_id)
+        return out
+
+    eng.step = step_and_ack
+    t0 = 1_800_000_000_000_000_000
+    target = SyntheticTarget(1, "quadrotor", np.array([100.0, 70.0, 60.0]), np.zeros(3), t0)
+    out = run_synthetic(eng, DetectionSynth(site, np.random.default_rng(4)), [target], t0, 28.0, camera_fps=2.0,
+                        radar_hz=1.0, tick_s=0.1)
+    return out["alerts"], t0
+
+
+def test_the_engine_renotifies_an_unacknowledged_critical_alert_and_stops_once_acknowledged():
+    alerts, t0 = _hover_run(ack=False)
+    dwell = [a for a in alerts if a.event == "zone_dwell"]
+    assert len(dwell) == 1 and dwell[0].severity == "critical" and dwell[0].lat_deg is not None
+    esc = [a for a in alerts if a.event == "escalate"]
+    assert esc and all(a.about_alert_id == dwell[0].alert_id and a.severity == "critical" for a in esc)
+    assert [a.renotify for a in esc] == list(range(1, len(esc) + 1))
+    assert (esc[0].stamp_ns - dwell[0].stamp_ns) * 1e-9 == pytest.approx(20.0, abs=1.1)  # the rule's renotify_s
+    acked, _ = _hover_run(ack=True)
+    assert [a for a in acked if a.event == "zone_dwell"] and not [a for a in acked if a.event == "escalate"]
