@@ -8,6 +8,13 @@ id), in site ENU metres. :meth:`AlertWhere.fields` gives the alert's ``lat_deg``
 (horizontal), ``ref_bearing_deg`` (clockwise from true north, [0, 360)) for an ENU
 position; the reference is the zone's for a zone event or a track inside a zone, else the
 site origin.
+
+WGS84 comes from pymap3d: within ``LOCAL_RADIUS_M`` of the origin through its second-order
+expansion (value, Jacobian and Hessian of pymap3d's ``enu2geodetic`` at the origin, taken by
+central differences of pymap3d itself once at start; within 5 km it agrees with pymap3d to
+3 mm horizontally and 1 mm in height: ``tests/unit/test_fusion_zones.py`` checks it), since one scalar
+``enu2geodetic`` call costs ~60 us (iterative ECEF -> geodetic) and an alert needs one;
+beyond that radius pymap3d is called directly.
 """
 
 from __future__ import annotations
@@ -20,7 +27,10 @@ import pymap3d
 from common.config import SiteConfig
 from common.geodesy import geodetic2enu
 
-__all__ = ["AlertWhere"]
+__all__ = ["AlertWhere", "LOCAL_RADIUS_M"]
+
+LOCAL_RADIUS_M = 5000.0
+_STEP_M = 50.0  # finite-difference step of the expansion
 
 
 class AlertWhere:
@@ -30,6 +40,7 @@ class AlertWhere:
         o = site.site.origin
         self.origin = (o.lat_deg, o.lon_deg, o.alt_m)
         self._ell = pymap3d.Ellipsoid.from_name("wgs84")  # built once: pymap3d makes one per call otherwise
+        self._f0, self._jac, self._hess = self._expansion()
         roofs = {}
         for r in site.rooftops:
             roofs[r.id] = (np.asarray(r.enu_m, float) if r.enu_m is not None else
@@ -47,6 +58,34 @@ class AlertWhere:
                 else:
                     self.refs[z.name] = (z.reference, roofs[z.reference])
 
+    def _exact(self, p: np.ndarray) -> np.ndarray:
+        """(N, 3) ENU metres -> (N, 3) lat_deg, lon_deg, alt_m through pymap3d."""
+        lat, lon, alt = pymap3d.enu2geodetic(p[:, 0], p[:, 1], p[:, 2], *self.origin, ell=self._ell)
+        return np.stack([np.asarray(lat, float), np.asarray(lon, float), np.asarray(alt, float)], -1).reshape(-1, 3)
+
+    def _expansion(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """pymap3d's enu2geodetic at the origin: value (3,), Jacobian (3, 3), Hessian (3, 3, 3), by central differences."""
+        h, e = _STEP_M, np.eye(3)
+        f0 = self._exact(np.zeros((1, 3)))[0]
+        jac = np.stack([(self._exact(h * e[i][None])[0] - self._exact(-h * e[i][None])[0]) / (2 * h)
+                        for i in range(3)], -1)
+        hess = np.zeros((3, 3, 3))
+        for i in range(3):
+            for j in range(3):
+                pp, pm, mp, mm = (self._exact((si * h * e[i] + sj * h * e[j])[None])[0]
+                                  for si, sj in ((1, 1), (1, -1), (-1, 1), (-1, -1)))
+                hess[:, i, j] = (pp - pm - mp + mm) / (4 * h * h)
+        return f0, jac, hess
+
+    def geodetic(self, p_enu_m) -> np.ndarray:
+        """(N, 3) ENU metres -> (N, 3) WGS84 (lat_deg, lon_deg, alt_m above the ellipsoid)."""
+        p = np.asarray(p_enu_m, float).reshape(-1, 3)
+        out = self._f0 + p @ self._jac.T + 0.5 * np.einsum("ni,kij,nj->nk", p, self._hess, p)
+        far = np.linalg.norm(p, axis=1) > LOCAL_RADIUS_M
+        if far.any():
+            out[far] = self._exact(p[far])
+        return out
+
     def fields(self, p_enu_m, zone: str | None = None) -> dict:
         """Where-fields for one position (None: a bearing-only track, every field null)."""
         return {} if p_enu_m is None else self.fields_many([p_enu_m], [zone])[0]
@@ -56,8 +95,7 @@ class AlertWhere:
         if not p_enu_m:
             return []
         p = np.asarray(p_enu_m, float).reshape(-1, 3)
-        lat, lon, alt = pymap3d.enu2geodetic(p[:, 0], p[:, 1], p[:, 2], *self.origin, ell=self._ell)  # one call
-        geo = np.stack([np.asarray(lat, float), np.asarray(lon, float), np.asarray(alt, float)], -1).reshape(-1, 3)
+        geo = self.geodetic(p)
         return [self._one(p[i], geo[i], z) for i, z in enumerate(zones)]
 
     def _one(self, p: np.ndarray, geo: np.ndarray, zone: str | None) -> dict:

@@ -171,3 +171,19 @@ def test_the_engine_renotifies_an_unacknowledged_critical_alert_and_stops_once_a
     assert (esc[0].stamp_ns - dwell[0].stamp_ns) * 1e-9 == pytest.approx(20.0, abs=1.1)  # the rule's renotify_s
     acked, _ = _hover_run(ack=True)
     assert [a for a in acked if a.event == "zone_dwell"] and not [a for a in acked if a.event == "escalate"]
+
+
+def test_alert_wgs84_agrees_with_pymap3d_within_the_local_radius_and_beyond():
+    from common.config import load_site
+    from services.fusion.alert_where import AlertWhere
+
+    w = AlertWhere(load_site(DEMO))
+    rng = np.random.default_rng(0)
+    near = np.column_stack([rng.uniform(-3500, 3500, (500, 2)), rng.uniform(-50, 1500, 500)])
+    far = np.array([[20_000.0, -15_000.0, 300.0]])
+    for p, tol_deg, tol_m in ((near, 5e-8, 0.005), (far, 1e-12, 1e-6)):
+        a, b = w.geodetic(p), w._exact(p)
+        assert np.abs(a[:, :2] - b[:, :2]).max() < tol_deg and np.abs(a[:, 2] - b[:, 2]).max() < tol_m
+    f = w.fields([0.0, 100.0, 50.0], None)
+    assert f["ref_name"] == "origin" and f["ref_range_m"] == 100.0 and f["ref_bearing_deg"] == 0.0
+    assert f["lat_deg"] == pytest.approx(51.5074 + 100 / 111_260, abs=2e-6) and f["alt_m"] == pytest.approx(61.0, abs=0.01)
