@@ -32,7 +32,9 @@ def parse_event(text: str) -> dict:
 class TakReceiver:
     """Listens on UDP (``group``: join that multicast group on 127.0.0.1) and/or TCP; collects events."""
 
-    def __init__(self, udp_port: int | None = None, tcp_port: int | None = None, group: str | None = None):
+    def __init__(self, udp_port: int | None = None, tcp_port: int | None = None, group: str | None = None,
+                 tls=None):
+        self.tls = tls  # an ssl.SSLContext (server side): the TCP listener speaks TLS
         self.events: dict[str, list[dict]] = {"udp": [], "tcp": []}
         self.bad: list[str] = []
         self._stop = threading.Event()
@@ -68,7 +70,7 @@ class TakReceiver:
         while not self._stop.is_set():
             try:
                 data, _ = self._udp.recvfrom(65536)
-            except socket.timeout:
+            except TimeoutError:
                 continue
             self._keep("udp", data.decode())
 
@@ -76,14 +78,22 @@ class TakReceiver:
         while not self._stop.is_set():
             try:
                 conn, _ = self._tcp.accept()
-            except socket.timeout:
+            except TimeoutError:
                 continue
+            if self.tls is not None:
+                try:
+                    conn.settimeout(5)
+                    conn = self.tls.wrap_socket(conn, server_side=True)
+                except OSError:  # ssl.SSLError is an OSError: a client that does not trust us
+                    self.bad.append("tls handshake failed")
+                    conn.close()
+                    continue
             conn.settimeout(0.2)
             buf = b""
             while not self._stop.is_set():
                 try:
                     data = conn.recv(65536)
-                except socket.timeout:
+                except TimeoutError:
                     continue
                 if not data:
                     break
