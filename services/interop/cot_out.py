@@ -145,10 +145,13 @@ def run(args: argparse.Namespace) -> int:
             log.info("cot up %s", kv(site=name, tak=",".join(map(str, endpoints))))
             while not stop.is_set():
                 events = []
-                for _key, payload, _t in tracks.drain_wait(0.05, 16):
-                    events += bridge.on_tracks(payload, time.time_ns())
-                for r in alerts.drain(256):
-                    events += bridge.on_alert(r.payload, time.time_ns())
+                try:
+                    for _key, payload, _t in tracks.drain_wait(0.05, 16):
+                        events += bridge.on_tracks(payload, time.time_ns())
+                    for r in alerts.drain(256):
+                        events += bridge.on_alert(r.payload, time.time_ns())
+                except Exception as e:  # noqa: BLE001 -- bad data must not stop the bridge
+                    bridge.rejects.reject("processing", f"{type(e).__name__}: {e}", "bus")
                 if events:
                     for s in senders:
                         s.send(events)

@@ -135,6 +135,8 @@ class SapientIn:
         except OSError as e:
             self.counts["link_errors"] += 1
             log.warning("node link lost %s", kv(peer=peer, error=e))
+        except Exception as e:  # noqa: BLE001 -- one node's bad data ends its connection, never the service
+            self.rejects.reject("processing", f"{type(e).__name__}: {e}", peer)
         finally:
             self._publish(session.flush(), session)
             session.close()

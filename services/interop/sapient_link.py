@@ -182,7 +182,10 @@ class SapientLink:
             if not self._pump_in(sock, reader, pending, 0.5):
                 return True
             for msg in pending:
-                self.on_message(msg)
+                try:
+                    self.on_message(msg)
+                except Exception as e:  # noqa: BLE001 -- a message we cannot act on must not end the link
+                    self.rejects.reject("processing", f"{type(e).__name__}: {e}", "dmm")
             pending.clear()
         goodbye = getattr(self, "_goodbye", None)
         if goodbye:

@@ -206,10 +206,13 @@ def run(args: argparse.Namespace) -> int:
                 if len(waiting) > 1:  # behind: each TrackList holds every track, so the newest supersedes the rest
                     bridge.counts["tracklists_superseded"] += len(waiting) - 1
                     waiting = waiting[-1:]
-                for _key, payload, _t in waiting:
-                    bridge.on_tracks(payload, link.send)
-                for r in alerts.drain(256):
-                    bridge.on_alert(r.payload, link.send)
+                try:
+                    for _key, payload, _t in waiting:
+                        bridge.on_tracks(payload, link.send)
+                    for r in alerts.drain(256):
+                        bridge.on_alert(r.payload, link.send)
+                except Exception as e:  # noqa: BLE001 -- bad data must not stop the bridge
+                    bridge.rejects.reject("processing", f"{type(e).__name__}: {e}", "bus")
                 if time.monotonic() >= next_status:
                     state, faults = health.snapshot()
                     if link.registered.is_set():

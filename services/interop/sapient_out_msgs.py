@@ -19,7 +19,6 @@ from services.interop.sapient_geo import enu_to_location_deg
 from services.interop.sapient_pb.bsi_flex_335_v2_0 import (
     alert_pb2,
     associated_detection_pb2,
-    detection_report_pb2,
     error_pb2,
     location_pb2,
     range_bearing_pb2,

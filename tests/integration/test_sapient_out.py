@@ -99,3 +99,30 @@ def test_sapient_out_registers_reports_survives_a_dmm_restart_and_acks_look_at(r
     print(f"reports resumed {(resumed[0] - restarted_ns) / 1e9:.2f} s after the DMM restart; {len(reports)} reports, "
           f"{len(statuses)} status reports, SIGTERM -> exit {took:.2f} s")
     assert status["counters"]["registrations"] >= 2 and status["registered"]
+
+
+def test_bad_bus_data_is_counted_and_the_bridges_carry_on(router, tmp_path):
+    port = free_port()
+    dmm = start_dmm(port, tmp_path / "dmm.jsonl")
+    out = start("sapient", "out", "--site", str(SITES / "demo.toml"), "--connect", router, "--dmm", f"127.0.0.1:{port}",
+                "--status-period", "1")
+    cot = start("cot", "--site", str(SITES / "demo.toml"), "--connect", router, "--tak", f"udp://127.0.0.1:{free_port()}")
+    try:
+        with Bus(BusSettings(connect=[router])) as bus:
+            for b in ("sapient-out", "cot"):
+                wait_alive(bus, keys.interop("demo", b, "service"))
+            for i in range(40):
+                bus.put(keys.fusion("demo", "tracks"), b"\xc1 not msgpack" if i % 2 else b"\x81\xa1k\x01", fanout=True)
+                bus.put(keys.fusion("demo", "alerts"), b"garbage", fanout=True)
+            time.sleep(1.5)
+            st = {b: json.loads(bus.query(keys.interop("demo", b, "status"), 5)[0].payload) for b in ("sapient-out", "cot")}
+        assert out.poll() is None and cot.poll() is None
+        # 40 bad alerts and 40 bad TrackLists each: refused and counted by reason (sapient out reads only the
+        # newest of the TrackLists waiting at once, the others counted superseded)
+        assert sum(st["cot"]["rejected"].values()) == 80, st["cot"]["rejected"]
+        so = st["sapient-out"]
+        assert sum(so["rejected"].values()) + so["counters"].get("tracklists_superseded", 0) == 80, so
+        assert st["sapient-out"]["registered"]
+    finally:
+        for p in (out, cot, dmm):
+            stop_process(p)
