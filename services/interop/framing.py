@@ -31,7 +31,6 @@ __all__ = [
     "encode_frame",
     "encode_payload",
     "parse_message",
-    "read_frame",
 ]
 
 HEADER = struct.Struct("<I")  # unsigned 32-bit little-endian length of the protobuf bytes
@@ -116,17 +115,3 @@ def parse_message(payload: bytes) -> SapientMessage:
         raise WrongMessageType("protobuf, but not a SapientMessage (its fields do not fit)") from None
     check_message(msg)
     return msg
-
-
-def read_frame(sock, reader: FrameReader, pending: list[bytes], bufsize: int = 65536) -> bytes | None:
-    """Next frame from a blocking socket (``pending`` keeps frames read ahead); None at a clean EOF.
-
-    Raises :class:`FramingError` subclasses (too large, truncated) and ``OSError``.
-    """
-    while not pending:
-        data = sock.recv(bufsize)
-        if not data:
-            reader.close()
-            return None
-        pending.extend(reader.feed(data))
-    return pending.pop(0)

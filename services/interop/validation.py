@@ -90,14 +90,6 @@ def mandatory_fields(desc) -> list[str]:
     return [name for _n, name in mand] + list(oneofs)
 
 
-def _is_set(msg, fd) -> bool:
-    if fd.is_repeated:
-        return len(getattr(msg, fd.name)) > 0
-    if fd.has_presence:
-        return msg.HasField(fd.name)
-    return getattr(msg, fd.name) != fd.default_value
-
-
 def _walk(msg, path: str) -> None:
     mand, ulid, uid, oneofs, _subs, _floats = _plan(msg.DESCRIPTOR)
     present = msg.ListFields()  # (descriptor, value) of the set fields only: one C call
