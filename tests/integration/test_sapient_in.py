@@ -21,7 +21,14 @@ from common.config import BusSettings, load_site
 from common.messages import TrackList
 from services.evaluation.synthetic import SyntheticTarget
 from tests.conftest import ROOT, SITES, free_port, stop_process, wait_port
-from tests.integration.sapient_support import ENV, Player, read_jsonl, start, start_fusion, wait_alive
+from tests.integration.sapient_support import (
+    ENV,
+    Player,
+    read_jsonl,
+    start,
+    start_fusion,
+    wait_alive,
+)
 
 pytestmark = pytest.mark.slow
 NODE = "3b0f1e9a-5c2d-4e8f-9a1b-7c6d5e4f3a21"

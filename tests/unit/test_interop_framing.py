@@ -17,8 +17,17 @@ from hypothesis import strategies as st
 from common.config import load_site
 from common.messages import FusedTrack
 from services.interop import sapient_out_msgs as build
-from services.interop.errors import (FrameTooLarge, FramingError, InvalidIdentifier, InvalidValue, MessageError,
-                                     MissingMandatory, SapientError, TruncatedFrame, WrongMessageType)
+from services.interop.errors import (
+    FrameTooLarge,
+    FramingError,
+    InvalidIdentifier,
+    InvalidValue,
+    MessageError,
+    MissingMandatory,
+    SapientError,
+    TruncatedFrame,
+    WrongMessageType,
+)
 from services.interop.framing import MAX_FRAME_BYTES, FrameReader, encode_frame, parse_message
 from services.interop.ids import ObjectIds, new_ulid, node_uuid
 from services.interop.validation import _plan

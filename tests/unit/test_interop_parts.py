@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
+import logging
 import xml.etree.ElementTree as ET
 from collections import Counter
-import logging
 
 import numpy as np
 import pytest
@@ -17,8 +17,12 @@ from services.interop.cot import COT_TYPES, cot_time, track_event
 from services.interop.framing import FrameReader, parse_message
 from services.interop.health import site_health
 from services.interop.ids import new_ulid, node_uuid
-from services.interop.sapient_pb.bsi_flex_335_v2_0 import detection_report_pb2, location_pb2, range_bearing_pb2
-from services.interop.sapient_pb.bsi_flex_335_v2_0 import task_pb2
+from services.interop.sapient_pb.bsi_flex_335_v2_0 import (
+    detection_report_pb2,
+    location_pb2,
+    range_bearing_pb2,
+    task_pb2,
+)
 from services.interop.sapient_session import NodeSession
 from services.interop.sapient_tasks import decide
 from tests.conftest import SITES
