@@ -4,8 +4,9 @@ Part 1 (issue 18: "200 tracks updated at 10 Hz leave the SAPIENT bridge with <= 
 latency p99"): a real router, ``uavfuse sapient out`` and a peer DMM (this file's ``peer``
 mode: acknowledges the Registration, stamps each DetectionReport's arrival) as separate
 processes; this process publishes a ``TrackList`` of 200 confirmed tracks every 100 ms on
-fusion's key, every track stamped with the publish time (the report's associated-detection
-timestamp carries it through). Latency = arrival at the peer's socket - publish on Zenoh: the
+fusion's key, its tracks stamped with an id of the update (the report's associated-detection
+timestamp carries it through) and the instant of the put recorded (building and encoding
+the TrackList is the publisher's, not the bridge's). Latency = arrival at the peer's socket - put on Zenoh: the
 bridge's added latency plus one Zenoh hop (~0.5 ms here). Then, in the same run, the same
 frames (as the peer captured them) are written by a raw socket to a raw reader: the
 throughput of the bytes alone, for scale.
@@ -151,7 +152,7 @@ def part_out(endpoint: str, tmp: Path, seconds: float) -> dict:
                                           f"127.0.0.1:{port}", "--status-period", "5", "--log-level", "warning"),
                               cwd=ROOT, env=ENV)
     rng = np.random.default_rng(1)
-    sent = 0
+    sent, put_ns = 0, {}
     try:
         with Bus(BusSettings(connect=[endpoint])) as bus:
             key = keys.fusion("demo", "tracks")
@@ -169,7 +170,9 @@ def part_out(endpoint: str, tmp: Path, seconds: float) -> dict:
                 tl = base.model_copy(update={"stamp_ns": now, "tracks": [t.model_copy(update={
                     "stamp_ns": now, "class_scores": {"quadrotor": float(q[i]), "bird": float(1 - q[i])}})
                     for i, t in enumerate(base.tracks)]})
-                bus.put(key, encode(tl), fanout=True)
+                payload = encode(tl)
+                put_ns[now] = time.time_ns()  # the publish instant: building this TrackList is not the bridge's
+                bus.put(key, payload, fanout=True)
                 sent += 1
                 t_next += 0.1
                 time.sleep(max(0.0, t_next - time.monotonic()))
@@ -183,7 +186,7 @@ def part_out(endpoint: str, tmp: Path, seconds: float) -> dict:
         stop_process(bridge)
         p.wait(30)
     rows = json.loads(out.read_text())
-    lat = np.array([(a - b) / 1e6 for a, b in rows])
+    lat = np.array([(a - put_ns[b]) / 1e6 for a, b in rows])  # arrival at the DMM - put on Zenoh
     warm = lat[len(lat) // 10:]  # the first second: connection set-up, imports
     raw = raw_throughput(capture.read_bytes())
     return {"tracklists_sent": sent, "reports_expected": sent * 200, "reports_received": len(rows),
