@@ -1,9 +1,12 @@
 """The TCP link of a SAPIENT node to its DMM: connect, register, send, read, reconnect with backoff.
 
-One worker thread owns the socket. Producers (the bridge's Zenoh loop) call :meth:`send`
-with ready frames: they go into a bounded queue that drops the **oldest** when full (a
-track report superseded by a newer one is worth less than the newer one), counted in
-``dropped``, so a slow or absent DMM never holds up the producer. The worker:
+One worker thread owns the connection. Producers (the bridge's Zenoh loop) call :meth:`send`
+with ready frames: while registered with nothing queued they are written at once from the
+producer's thread, non-blocking (the worker finishes what the socket buffer did not take,
+before anything else; one lock orders the writers); otherwise they go into a bounded queue
+that drops the **oldest** when full (a track report superseded by a newer one is worth less
+than the newer one), counted in ``dropped``, so a slow or absent DMM never holds up the
+producer. The worker:
 
 1. connects (``connect_timeout_s``); on failure waits a backoff (``backoff_initial_s``,
    doubling to ``backoff_max_s``) and tries again;
@@ -56,6 +59,9 @@ class SapientLink:
         self._wake_r.setblocking(False)
         self._wake_w.setblocking(False)
         self._armed = False
+        self._wlock = threading.Lock()  # one writer to the socket at a time (producer or worker)
+        self._sock: socket.socket | None = None  # set while registered
+        self._partial = b""  # the unsent rest of a direct write
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="sapient-link", daemon=True)
         self.rejects = RejectCounter(log, message="refused from DMM")
@@ -66,13 +72,43 @@ class SapientLink:
 
     # -- producer side --------------------------------------------------------------
     def send(self, frames: list[bytes]) -> None:
-        """Queue frames (never blocks; the oldest are dropped when the queue is full)."""
+        """Send or queue frames; never blocks (the oldest queued are dropped when the queue is full).
+
+        When registered with nothing queued, the frames are written to the socket from the caller's
+        thread at once (non-blocking: what the socket buffer does not take is finished by the worker,
+        before anything else): no wait for the worker thread to get the interpreter.
+        """
+        if self.registered.is_set() and not self._q and not self._partial and self._wlock.acquire(blocking=False):
+            try:
+                if self._direct(frames):
+                    return
+            finally:
+                self._wlock.release()
         q = self._q
         over = len(q) + len(frames) - self.capacity
         if over > 0:
             self.counts["dropped"] += over
         q.extend(frames)
         self._wake()
+
+    def _direct(self, frames: list[bytes]) -> bool:
+        """Write ``frames`` now (holding the write lock); False if they must be queued instead."""
+        sock = self._sock
+        if sock is None or self._q or self._partial:
+            return False
+        data = b"".join(frames)
+        try:
+            n = sock.send(data, socket.MSG_DONTWAIT)
+        except (BlockingIOError, InterruptedError):
+            n = 0
+        except OSError:  # the link is failing: the worker finds out and reconnects; these wait for it
+            return False
+        if n < len(data):
+            self._partial = data[n:]  # the rest of a frame: the worker sends it before any other
+            self._wake()
+        self.counts["frames_sent"] += len(frames)
+        self.counts["sent_direct"] += len(frames)
+        return True
 
     def send_priority(self, frames: list[bytes]) -> None:
         """Queue frames ahead of the reports (acks, errors): sent first once registered."""
@@ -163,21 +199,34 @@ class SapientLink:
                         log.warning("registration refused %s", kv(reasons="; ".join(ack.ack_response_reason) or "-"))
                         return False
                     self.dmm_node_id = msg.node_id
+                    with self._wlock:
+                        self._sock, self._partial = sock, b""
                     self.registered.set()
                     self.counts["registrations"] += 1
                     log.info("registered with DMM %s", kv(dmm=f"{self.host}:{self.port}", dmm_node=msg.node_id))
                 else:
                     self.counts["before_ack"] += 1
             pending.clear()
+        try:
+            return self._pump(sock, reader, pending)
+        finally:
+            with self._wlock:
+                self._sock, self._partial = None, b""
+
+    def _pump(self, sock, reader: FrameReader, pending: list) -> bool:
         while not self._stop.is_set():
-            out = list(self._prio)
-            self._prio.clear()
-            q = self._q
-            while q and len(out) < 4096:
-                out.append(q.popleft())
+            with self._wlock:
+                out = [self._partial] if self._partial else []
+                self._partial = b""
+                n_prio = len(self._prio)
+                out += [self._prio.popleft() for _ in range(n_prio)]
+                q = self._q
+                while q and len(out) < 4096:
+                    out.append(q.popleft())
+                if out:
+                    sock.sendall(b"".join(out))
+                    self.counts["frames_sent"] += len(out)
             if out:
-                sock.sendall(b"".join(out))
-                self.counts["frames_sent"] += len(out)
                 continue  # more may have arrived meanwhile
             if not self._pump_in(sock, reader, pending, 0.5):
                 return True
@@ -189,11 +238,12 @@ class SapientLink:
             pending.clear()
         goodbye = getattr(self, "_goodbye", None)
         if goodbye:
-            try:
-                sock.settimeout(0.3)
-                sock.sendall(goodbye)
-            except OSError:
-                pass
+            with self._wlock:
+                try:
+                    sock.settimeout(0.3)
+                    sock.sendall(self._partial + goodbye)
+                except OSError:
+                    pass
         return True
 
     def _pump_in(self, sock, reader: FrameReader, pending: list, timeout_s: float) -> bool:

@@ -28,6 +28,7 @@ are taken from each TrackList it reads, so a skipped one can delay a ``lost`` re
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import logging
 import os
@@ -180,7 +181,9 @@ def run(args: argparse.Namespace) -> int:
     version = package_version()
     try:
         with Bus(site.bus) as bus:
-            tracks = bus.subscribe_stream(keys.fusion(name, "tracks"), 64, lossless=False)
+            # a callback inbox, not a polled stream: the loop wakes the moment a TrackList lands (10 Hz: the
+            # per-sample callback costs nothing; the 2 ms poll of a stream would be added latency)
+            tracks = bus.subscribe(keys.fusion(name, "tracks"), capacity=64)
             alerts = bus.subscribe(keys.fusion(name, "alerts"), capacity=4096)
             health = HealthPoller(bus, site, args.status_period, stop).start()
             link = SapientLink(host, port, lambda: build.registration(site, node_id, time.time_ns(),
@@ -199,16 +202,18 @@ def run(args: argparse.Namespace) -> int:
                 start_metrics_endpoint(args.metrics_port, "sapient_out", lambda: json.loads(status()))
             link.start()
             bus.declare_presence(keys.interop(name, "sapient-out", "service"))
+            gc.freeze()  # what start-up made is never collected: collections stay short (the latency tail)
             log.info("sapient out up %s", kv(site=name, dmm=f"{host}:{port}", node_id=node_id))
             next_status, last_state = time.monotonic(), None
             while not stop.is_set():
-                waiting = tracks.drain_wait(0.05, 64)
+                first = tracks.get(0.05)
+                waiting = [] if first is None else [first, *tracks.drain(64)]
                 if len(waiting) > 1:  # behind: each TrackList holds every track, so the newest supersedes the rest
                     bridge.counts["tracklists_superseded"] += len(waiting) - 1
                     waiting = waiting[-1:]
                 try:
-                    for _key, payload, _t in waiting:
-                        bridge.on_tracks(payload, link.send)
+                    for r in waiting:
+                        bridge.on_tracks(r.payload, link.send)
                     for r in alerts.drain(256):
                         bridge.on_alert(r.payload, link.send)
                 except Exception as e:  # noqa: BLE001 -- bad data must not stop the bridge

@@ -187,11 +187,17 @@ def part_out(endpoint: str, tmp: Path, seconds: float) -> dict:
         p.wait(30)
     rows = json.loads(out.read_text())
     lat = np.array([(a - put_ns[b]) / 1e6 for a, b in rows])  # arrival at the DMM - put on Zenoh
+    first: dict[int, float] = {}
+    for a, b in rows:  # each update's first report: what comes before the building (Zenoh, the decode)
+        first[b] = min(first.get(b, 1e18), (a - put_ns[b]) / 1e6)
+    first_ms = np.array(list(first.values()))[len(first) // 10:]
     warm = lat[len(lat) // 10:]  # the first second: connection set-up, imports
     raw = raw_throughput(capture.read_bytes())
     return {"tracklists_sent": sent, "reports_expected": sent * 200, "reports_received": len(rows),
             "latency_ms": {"p50": round(float(np.percentile(warm, 50)), 2), "p99": round(float(np.percentile(warm, 99)), 2),
                            "max": round(float(warm.max()), 2)},
+            "first_report_of_update_ms": {"p50": round(float(np.percentile(first_ms, 50)), 2),
+                                          "p99": round(float(np.percentile(first_ms, 99)), 2)},
             "needed_frames_per_s": 2000, "raw_socket": raw,
             "tracklists_superseded": st["counters"].get("tracklists_superseded", 0),
             "bridge_cpu_ms_per_tracklist": round(cpu_used * 1e3 / max(sent - st["counters"].get(
@@ -286,6 +292,8 @@ def main(argv: list[str]) -> int:
           "| figure | value | target |", "|---|---|---|",
           f"| `sapient out`: 200 tracks at 10 Hz, publish on Zenoh -> DMM socket, p50 / p99 / max | "
           f"{lo['p50']} / {lo['p99']} / {lo['max']} ms | p99 <= 20 ms |",
+          f"| the first report of each update (Zenoh hop, decode: before any building), p50 / p99 | "
+          f"{out['first_report_of_update_ms']['p50']} / {out['first_report_of_update_ms']['p99']} ms | |",
           f"| reports received / expected (TrackLists superseded by a newer one while the bridge was behind) | "
           f"{out['reports_received']} / {out['reports_expected']} ({out['tracklists_superseded']}) | all |",
           f"| `sapient out` CPU per TrackList of 200 (per report) | {out['bridge_cpu_ms_per_tracklist']} ms "
