@@ -5,12 +5,14 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import sys
 
 from common.bus import tls_identity_from_env, with_tls_identity
 from common.config import ConfigError, SiteConfig, load_site
 from common.logs import kv, setup_logging
 
-__all__ = ["add_service_arguments", "apply_bus_overrides", "certificate_cn", "check_identity", "load_site_or_exit"]
+__all__ = ["add_service_arguments", "apply_bus_overrides", "certificate_cn", "check_identity", "exit_now",
+           "load_site_or_exit"]
 
 
 def add_service_arguments(p: argparse.ArgumentParser, site_required: bool = True) -> None:
@@ -99,3 +101,19 @@ def apply_bus_overrides(site: SiteConfig, args: argparse.Namespace) -> SiteConfi
     if bus is not site.bus:
         site = site.model_copy(update={"bus": bus})
     return site
+
+
+def exit_now(code: int) -> None:
+    """End a stopped service's process at once, its bus closed and everything flushed (logs, stdio).
+
+    After a Zenoh session was open, the interpreter's own exit (zenoh-python's runtime teardown)
+    took 0.3-3 s on the loaded 2-core machine (0.1 s without zenoh), past the 2 s SIGTERM budget;
+    nothing is left for it to do.
+    """
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(code)

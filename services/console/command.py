@@ -23,12 +23,11 @@ import logging
 import os
 import signal
 import socket
-import sys
 import time
 
 from common import exitcodes
 from common.logs import kv
-from services.common_args import add_service_arguments, check_identity, load_site_or_exit
+from services.common_args import add_service_arguments, check_identity, exit_now, load_site_or_exit
 
 __all__ = ["add_arguments", "parse_listen", "run"]
 
@@ -111,21 +110,12 @@ def run(args: argparse.Namespace) -> int:
         with Bus(site.bus) as bus:
             rc = _serve(args, site, bus, sock, accounts, loopback, SessionStore(args.session_ttl, args.session_idle))
         log.info("console stopped %s", kv(rc=rc))
-        _exit_now(rc)
+        exit_now(rc)
     except BusUnavailable as err:
         log.error("bus unavailable %s", kv(error=err))
         return exitcodes.BUS_UNAVAILABLE
     finally:
         sock.close()
-
-
-def _exit_now(rc: int) -> None:
-    """Exit at once: the session is closed and the server stopped; the interpreter's own teardown
-    (Zenoh's runtime among it) took 0.3-3 s on a loaded machine, past the 2 s stop budget."""
-    logging.shutdown()
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(rc)
 
 
 def _server_class():

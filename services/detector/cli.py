@@ -197,7 +197,8 @@ def _evaluate_real(args) -> int:
     if args.pictures and args.real:
         from services.detector.real_report import write_mosaics
 
-        metrics["pictures"] = [str(p) for p in write_mosaics(frames, root, list(det.classes), thr, args.pictures)]
+        metrics["pictures"] = [str(p) for p in write_mosaics(frames, root, list(det.classes), thr, args.pictures,
+                                                             sensor=split.get("sensor", "visible"))]
     if args.json:
         Path(args.json).write_text(json.dumps(metrics, indent=1))
     if args.update_card:

@@ -26,7 +26,7 @@ from common.codec import WireError, decode, fast_decoder
 from common.geodesy import enu2geodetic
 from common.logs import RejectCounter, kv
 from common.messages import ALERT_EVENTS, Alert, TrackList
-from services.common_args import add_service_arguments, load_site_or_exit
+from services.common_args import add_service_arguments, exit_now, load_site_or_exit
 from services.interop.cot import alert_event, track_event
 from services.interop.tak_link import make_sender, parse_tak_endpoint
 
@@ -161,4 +161,5 @@ def run(args: argparse.Namespace) -> int:
         log.error("bus unavailable %s", kv(error=err))
         return exitcodes.BUS_UNAVAILABLE
     log.info("cot stopped %s", kv(**bridge.counts))
+    exit_now(exitcodes.OK)  # the interpreter's exit after Zenoh can take seconds
     return exitcodes.OK

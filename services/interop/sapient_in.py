@@ -27,7 +27,7 @@ from common import exitcodes, keys
 from common.bus import Bus, BusUnavailable, stop_event_on_signals
 from common.codec import encode
 from common.logs import RejectCounter, kv
-from services.common_args import add_service_arguments, load_site_or_exit
+from services.common_args import add_service_arguments, exit_now, load_site_or_exit
 from services.interop import sapient_out_msgs as build
 from services.interop.errors import FramingError
 from services.interop.framing import FrameReader, encode_frame
@@ -196,4 +196,5 @@ def run(args: argparse.Namespace) -> int:
         srv.close()
     log.info("sapient in stopped %s", kv(**{k: v for k, v in dmm.counts.items() if k in (
         "detection_reports", "detections_published", "errors_sent")}))
+    exit_now(exitcodes.OK)  # the interpreter's exit after Zenoh can take seconds
     return exitcodes.OK

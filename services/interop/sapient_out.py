@@ -41,7 +41,7 @@ from common.codec import WireError, decode, encode, fast_decoder
 from common.logs import RejectCounter, kv
 from common.messages import SCHEMA_VERSION, ZONE_EVENTS, Alert, AlertAck, TrackList
 from common.version import package_version
-from services.common_args import add_service_arguments, load_site_or_exit
+from services.common_args import add_service_arguments, exit_now, load_site_or_exit
 from services.interop import sapient_out_msgs as build
 from services.interop.framing import encode_frame
 from services.interop.health import HealthPoller
@@ -233,6 +233,7 @@ def run(args: argparse.Namespace) -> int:
         return exitcodes.BUS_UNAVAILABLE
     log.info("sapient out stopped %s", kv(**{k: v for k, v in bridge.counts.items() if k in (
         "detection_reports", "alerts", "status_reports")}))
+    exit_now(exitcodes.OK)  # the interpreter's exit after Zenoh can take seconds
     return exitcodes.OK
 
 

@@ -32,8 +32,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
-import sys
 import time
 from collections import Counter, deque
 from pathlib import Path
@@ -45,7 +43,7 @@ from common.logs import RejectCounter, kv
 from common.messages import Alert
 from common.notify_config import NotifyConfig
 from common.sd_notify import Notifier
-from services.common_args import add_service_arguments, check_identity, load_site_or_exit
+from services.common_args import add_service_arguments, check_identity, exit_now, load_site_or_exit
 from services.notify.dead_letter import DeadLetter
 from services.notify.delivery import SinkWorker
 from services.notify.recovery import GapRecovery, load_state, save_state
@@ -268,21 +266,5 @@ def run(args: argparse.Namespace) -> int:
     st = svc.refresh_status(svc.inbox_dropped)  # also writes the state file
     log.info("notify stopped %s", kv(delivered=sum(st["delivered"].values()),
                                      dead_lettered=sum(st["dead_lettered"].values()), dropped=st["dropped"]))
-    _exit_now(exitcodes.OK)
+    exit_now(exitcodes.OK)
     return exitcodes.OK
-
-
-def _exit_now(code: int) -> None:
-    """End the process at once, everything being closed and flushed (logs, stdio, dead letter, state).
-
-    After a Zenoh session was open, the interpreter's own exit (zenoh-python's runtime
-    teardown) took 0.8-1.9 s at load 20-29 on the 2-core machine, 0.1 s without zenoh: on top
-    of the sinks' 0.5 s that alone broke the 2 s SIGTERM budget. Nothing is left for it to do.
-    """
-    logging.shutdown()
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-        except (OSError, ValueError):
-            pass
-    os._exit(code)

@@ -171,7 +171,8 @@ def test_closing_with_a_full_lossless_stream_does_not_hang(router):
     stream = bus.subscribe_stream("uavfuse/t/*/camera/*/detections", capacity=10)
     proc = _spawn(router, "publish", "2000")
     try:
-        time.sleep(1.0)  # the FIFO is full and Zenoh's reader waits on it
+        assert stream.drain_wait(30.0, limit=1)  # the publisher is up (its start takes seconds under load)
+        time.sleep(1.0)  # the FIFO is full again and Zenoh's reader waits on it
         assert len(stream.drain(5)) == 5
         t0 = time.monotonic()
         bus.close()
