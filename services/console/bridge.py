@@ -10,7 +10,6 @@ check) run on a poller thread or in ``asyncio.to_thread``, never on the loop.
 from __future__ import annotations
 
 import asyncio
-import bisect
 import json
 import logging
 import threading
@@ -23,6 +22,7 @@ from common import keys
 from common.codec import WireError, fast_decoder
 from common.logs import RejectCounter, kv
 from common.messages import Alert, TrackList
+from services.ops.metrics import LatencyHistogram
 
 __all__ = ["Bridge", "LoopQueue"]
 
@@ -102,8 +102,7 @@ class Bridge:
         self._decode_alert = fast_decoder(Alert)
         self._decode_tracks = fast_decoder(TrackList, max_bytes=16 << 20)
         self.agents_alive: set[str] = set()
-        self.latency_counts = [0] * (len(LATENCY_BUCKETS_MS) + 1)
-        self.latency_sum_ms = 0.0
+        self.latency = LatencyHistogram(LATENCY_BUCKETS_MS)
         self.agent_status: dict[str, dict] = {}
 
     # -- start / stop (called on the loop) ------------------------------------------------
@@ -175,8 +174,7 @@ class Bridge:
                     tracks_out.pop(trk["id"], None)
                 self.hub.broadcast({"type": "alert", "alert": rec, "track": trk})
                 ms = (time.time_ns() - a.published_ns) / 1e6
-                self.latency_counts[bisect.bisect_left(LATENCY_BUCKETS_MS, ms)] += 1
-                self.latency_sum_ms += ms
+                self.latency.book(ms)
             elif tag == "tracks":
                 try:
                     msg = self._decode_tracks(item.payload)
@@ -199,11 +197,7 @@ class Bridge:
 
     def latency_histogram(self) -> dict:
         """Alert published -> queued for every page, ms: the metrics' histogram shape (cumulative)."""
-        cum, buckets = 0, {}
-        for le, n in zip((*map(str, LATENCY_BUCKETS_MS), "+Inf"), self.latency_counts):
-            cum += n
-            buckets[le] = cum
-        return {"histogram": True, "buckets": buckets, "sum": round(self.latency_sum_ms, 3), "count": cum}
+        return self.latency.as_status()
 
     def _agent_presence(self, ev) -> None:
         try:

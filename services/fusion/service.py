@@ -40,7 +40,6 @@ messages it fuses, per window). The books, all in the status: ``counters.message
 from __future__ import annotations
 
 import argparse
-import bisect
 import json
 import logging
 import time
@@ -60,6 +59,7 @@ from services.fusion.acks import AckDesk
 from services.fusion.engine import FusionEngine, Rejected, build_engine
 from services.fusion.history import AlertHistory, parse_history_parameters
 from services.ops.acl import FUSION_CN
+from services.ops.metrics import LatencyHistogram
 
 log = logging.getLogger("uavfuse.fusion")
 STATUS_EVERY_S = 5.0
@@ -91,8 +91,7 @@ class FusionService:
         self.rates = {"messages_per_s": 0.0, "detections_per_s": 0.0, "accepted_per_s": 0.0, "fused_per_s": 0.0}
         self._keys: dict[str, tuple] = {}
         self._stale: set[str] = set()
-        self.latency_counts = [0] * (len(LATENCY_BUCKETS_MS) + 1)  # per bucket, the last one past the largest
-        self.latency_sum_ms = 0.0
+        self.latency = LatencyHistogram(LATENCY_BUCKETS_MS)
         self.acks = AckDesk(self.name, history, engine)
 
     # -- input ------------------------------------------------------------------------
@@ -204,16 +203,11 @@ class FusionService:
 
     def book_latency(self, ms: float) -> None:
         """One alert's capture -> publish latency into the histogram."""
-        self.latency_counts[bisect.bisect_left(LATENCY_BUCKETS_MS, ms)] += 1
-        self.latency_sum_ms += ms
+        self.latency.book(ms)
 
     def latency_histogram(self) -> dict:
         """``alert_latency_ms`` of the status: cumulative counts per upper bound (ms), sum, count."""
-        cum, buckets = 0, {}
-        for le, n in zip((*map(str, LATENCY_BUCKETS_MS), "+Inf"), self.latency_counts):
-            cum += n
-            buckets[le] = cum
-        return {"histogram": True, "buckets": buckets, "sum": round(self.latency_sum_ms, 3), "count": cum}
+        return self.latency.as_status()
 
     # -- queries ----------------------------------------------------------------------
     def answer_history(self, _key: str, params: str) -> bytes:

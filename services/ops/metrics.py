@@ -15,11 +15,13 @@ Nothing is computed twice and nothing runs unless scraped.
 
 from __future__ import annotations
 
+import bisect
 import logging
 import re
 from typing import Callable
 
-__all__ = ["COUNTER_FIELDS", "counter_metrics", "flatten_status", "histograms", "start_metrics_endpoint"]
+__all__ = ["COUNTER_FIELDS", "LatencyHistogram", "counter_metrics", "flatten_status", "histograms",
+           "start_metrics_endpoint"]
 
 log = logging.getLogger("uavfuse.metrics")
 _NAME = re.compile(r"[^a-zA-Z0-9_]")
@@ -117,3 +119,24 @@ def start_metrics_endpoint(port: int, service: str, status_fn: Callable[[], dict
         return None
     log.info("metrics endpoint up port=%s service=%s", port, service)
     return server
+
+
+class LatencyHistogram:
+    """Latencies (ms) counted per upper bound, shown in a status as the metrics' histogram shape."""
+
+    def __init__(self, buckets_ms: tuple[float, ...]):
+        self.buckets_ms = tuple(buckets_ms)
+        self.counts = [0] * (len(self.buckets_ms) + 1)  # per bucket, the last one past the largest
+        self.sum_ms = 0.0
+
+    def book(self, ms: float) -> None:
+        self.counts[bisect.bisect_left(self.buckets_ms, ms)] += 1
+        self.sum_ms += ms
+
+    def as_status(self) -> dict:
+        """Cumulative counts per upper bound (``"+Inf"`` last), sum and count."""
+        cum, buckets = 0, {}
+        for le, n in zip((*map(str, self.buckets_ms), "+Inf"), self.counts):
+            cum += n
+            buckets[le] = cum
+        return {"histogram": True, "buckets": buckets, "sum": round(self.sum_ms, 3), "count": cum}
