@@ -134,6 +134,7 @@ class RunResult:
     exits: dict[str, str] = field(default_factory=dict)
     statuses: dict[str, dict] = field(default_factory=dict)
     crashed: str | None = None
+    crashed_rc: int | None = None  # the crashed child's exit code (6: its model is missing)
     interrupted: bool = False
     startup_s: float = 0.0
     play_wall_s: float = 0.0
@@ -248,7 +249,7 @@ def run_deployment(scenario, run_dir: str | Path, *, rooftops: int | None = None
             for name in ("recorder",):
                 sup.stop(name)
     except ChildCrashed as err:
-        result.crashed = str(err)
+        result.crashed, result.crashed_rc = str(err), err.child.proc.returncode
         log.error("child crashed, tearing down: %s", err)
     except KeyboardInterrupt:
         result.interrupted = True

@@ -252,6 +252,6 @@ def run_run(args: argparse.Namespace) -> int:
         if args.report:
             print(f"report: {summary['report']['markdown']}")
     log.info("run done %s", kv(run_dir=run_dir))
-    if result.crashed:
-        return exitcodes.FAILURE
+    if result.crashed:  # a child whose model is missing makes the run say so (exit 6); else a failure
+        return exitcodes.MODEL_MISSING if result.crashed_rc == exitcodes.MODEL_MISSING else exitcodes.FAILURE
     return exitcodes.INTERRUPTED if result.interrupted else exitcodes.OK

@@ -51,6 +51,14 @@ def test_a_thermal_camera_does_not_fall_back_to_the_visible_detector(tmp_path):
                           timeout=60)
     assert proc.returncode == exitcodes.MODEL_MISSING, proc.stderr[-2000:]
     assert "detector model missing" in proc.stderr
+    for name in ("radar_classifier.onnx", "radar_classifier.json"):  # only the thermal camera lacks its model
+        shutil.copy(VISIBLE.with_name(name), models / name)
+    run = subprocess.run(uavfuse_cmd("sim", "run", str(ROOT / "deploy/scenarios/paper-poor-short-thermal.toml"),
+                                     "--run-dir", str(tmp_path / "run"), "--no-progress"),
+                         cwd=ROOT, env=_env(UAVFUSE_MODEL_DIR=str(models)), capture_output=True, text=True,
+                         check=False, timeout=180)
+    assert run.returncode == exitcodes.MODEL_MISSING, run.stderr[-2000:]  # the run says why, not just "failed"
+    assert "camera-tcam0" in run.stderr and "exited 6" in run.stderr
 
 
 @pytest.mark.slow
