@@ -284,11 +284,12 @@ def evaluate_video(video_path: str | Path, labels: VideoLabels, detector, max_fr
                 judged += 1
                 right += int(max(cs, key=cs.get) == gt_cls[g])
             tracked = [(d.track_id, d.bbox_px) for d in msg.detections if d.track_id is not None]
-            dist = 1.0 - _iou_matrix(gt, np.asarray([b for _, b in tracked], float).reshape(-1, 4))
+            track_boxes = np.asarray([b for _, b in tracked], float).reshape(-1, 4)
+            gt_list, track_ids = [int(i) for i in gt_ids], [int(t) for t, _ in tracked]
+            dist = 1.0 - _iou_matrix(gt, track_boxes)
             dist[dist > 0.5] = np.nan
-            acc.update([int(i) for i in gt_ids], [int(t) for t, _ in tracked], dist)
-            acc_centre.update([int(i) for i in gt_ids], [int(t) for t, _ in tracked],
-                              _centre_distance(gt, np.asarray([b for _, b in tracked], float).reshape(-1, 4)))
+            acc.update(gt_list, track_ids, dist)
+            acc_centre.update(gt_list, track_ids, _centre_distance(gt, track_boxes))
     finally:
         source.close()
     wall_s = time.perf_counter() - t0
