@@ -15,9 +15,14 @@ From the target's beamformed slow-time signal (K, B) and its Gabor spectrogram:
   counts flash on both sides at once, odd counts alternate, giving 2 N Omega flashes);
 * blade/body power ratio, Doppler spread (second moment) in m/s, and the moving power's
   shares per band of speed relative to the body (:mod:`services.radar.doppler_bands`);
+* fixed-grid profiles of the Doppler spectrum (occupancy and level per band of speed
+  relative to the body) and of the flash envelope's spectrum (on a grid of rates), for the
+  classifier (:mod:`services.radar.spectral_profile`);
 * flash confidence: the envelope's periodicity at the rate and the share of its harmonic
   level on the rate's own lines (an octave-low rate, whose odd harmonics are empty, is
-  doubled first); below :data:`FLASH_MIN_CONFIDENCE` the rate is not published;
+  doubled first); below :data:`FLASH_MIN_CONFIDENCE` the rate is not published; beside it
+  the harmonic support alone and the comb share (the share of the envelope spectrum's
+  level on the rate's harmonics);
 * wingbeat: not estimated (None). One 20-90 ms dwell holds under one beat of a 2-12 Hz
   wingbeat; on dwells long enough (0.42 s, 9.5 GHz) the wing-band envelope repeats at twice
   the wingbeat, and its harmonics (2, 4, 6 times) and the up/down-stroke symmetry leave the
@@ -38,6 +43,7 @@ import scipy.stats
 
 from services.radar.doppler_bands import velocity_band_shares
 from services.radar.gabor import Spectrogram
+from services.radar.spectral_profile import N_ENV, N_VEL, envelope_profile, velocity_profile
 
 __all__ = ["FLASH_MAX_HZ", "FLASH_MIN_CONFIDENCE", "FLASH_MIN_HZ", "MicroFeatures", "blade_count_and_rate", "body_doppler_hz",
            "microdoppler_features"]
@@ -76,6 +82,10 @@ class MicroFeatures:
     flash_confidence: float = 0.0  # [0, 1]: envelope periodicity at the rate and its harmonic support
     wingbeat_hz: float | None = None  # a bird's wingbeat: not estimated (module docstring), always None
     v_band_shares: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)  # moving power per speed band (doppler_bands)
+    v_profile: tuple[float, ...] = (0.0,) * (2 * N_VEL)  # occupancy, level per speed band (spectral_profile)
+    env_profile: tuple[float, ...] = (0.0,) * N_ENV  # flash-envelope spectrum on a grid of rates (spectral_profile)
+    flash_support: float = 0.0  # share of the first harmonics' level on the rate's own lines (_octave_check)
+    flash_comb_share: float = 0.0  # share of the envelope spectrum's excess level on the rate's harmonics
 
     @property
     def published_flash_rate_hz(self) -> float | None:
@@ -255,6 +265,19 @@ def _octave_check(mag: np.ndarray, df: float, fr: float, fmax: float) -> tuple[f
     return fr, float(on / max(on + half, 1e-30))
 
 
+def _comb_share(mag: np.ndarray, df: float, fr: float, fmax: float) -> float:
+    """Share of the envelope spectrum's level above its median, over [FLASH_MIN_HZ, min(fmax, 12 fr)],
+    within +-4 % of a harmonic of ``fr`` (1: every line is the rate's own)."""
+    f = np.arange(mag.size) * df
+    band = (f >= 0.9 * FLASH_MIN_HZ) & (f <= min(fmax, 12 * fr))
+    ex = np.maximum(mag[band] - np.median(mag), 0.0)
+    rel = f[band] / fr
+    h = np.rint(rel)
+    near = (h >= 1) & (np.abs(rel - h) < 0.04)
+    tot = float(ex.sum())
+    return float(ex[near].sum() / tot) if tot > 0 else 0.0
+
+
 def microdoppler_features(x_kb: np.ndarray, spec: Spectrogram, prf_hz: float, wavelength_m: float,
                           noise_per_sample: float, el_rad: float, body_f_hz: float | None = None) -> MicroFeatures:
     """Features of one target from its beamformed slow time (K, B) and Gabor spectrogram.
@@ -270,8 +293,9 @@ def microdoppler_features(x_kb: np.ndarray, spec: Spectrogram, prf_hz: float, wa
     p_rest = P[~body_sel].sum()
     ratio_db = float(10 * np.log10((p_rest + 1e-30) / (p_body + 1e-30)))
     v_spread = float(np.sqrt((P * frel_long**2).sum() / max(P.sum(), 1e-30)) * wavelength_m / 2)
-    bands = velocity_band_shares(P, frel_long, wavelength_m,
-                                 noise_per_sample * float(np.sum(np.hanning(P.size) ** 2)) * x_kb.shape[1])
+    noise_long = noise_per_sample * float(np.sum(np.hanning(P.size) ** 2)) * x_kb.shape[1]
+    bands = velocity_band_shares(P, frel_long, wavelength_m, noise_long)
+    v_prof = velocity_profile(P, frel_long, wavelength_m, noise_long)
 
     S = spec.normalised  # noise mean 1 per cell
     F, T = S.shape
@@ -311,11 +335,15 @@ def microdoppler_features(x_kb: np.ndarray, spec: Spectrogram, prf_hz: float, wa
     q = np.arange(ceps.size) * hop
     q_lo, q_hi = 1.0 / FLASH_MAX_HZ, min(1.0 / FLASH_MIN_HZ, 0.45 * d.size * hop)
     rng_q = (q >= q_lo) & (q <= q_hi)
+    n2 = 1 << 14  # zero-padded envelope spectrum: the rate refinement and the envelope profile
+    df = 1.0 / (n2 * hop)
+    mag = np.abs(np.fft.rfft(d * np.hanning(d.size), n=n2)) if np.any(d != 0) else None
     flash = None
     prominence = 0.0
     periodicity = 0.0
     side_periodicity = 0.0
     confidence = 0.0
+    support = comb = 0.0
     if tip > 0 and rng_q.sum() >= 3 and np.any(d != 0):
         cq = ceps[rng_q]
         i = int(np.argmax(cq))
@@ -323,9 +351,6 @@ def microdoppler_features(x_kb: np.ndarray, spec: Spectrogram, prf_hz: float, wa
         f0 = 1.0 / q[rng_q][i]
         # refine on a zero-padded envelope spectrum: the cepstral rate and its octave
         # relatives, each within +-15 %, scored by subharmonic summation
-        n2 = 1 << 14
-        mag = np.abs(np.fft.rfft(d * np.hanning(d.size), n=n2))
-        df = 1.0 / (n2 * hop)
         fmax = 0.5 / hop
         cands = [f0 * m for m in (1.0, 0.5, 2.0, 1.0 / 3.0, 3.0) if FLASH_MIN_HZ <= f0 * m <= FLASH_MAX_HZ]
         grid = np.concatenate([np.linspace(0.85 * c, 1.15 * c, 121) for c in cands])
@@ -338,11 +363,13 @@ def microdoppler_features(x_kb: np.ndarray, spec: Spectrogram, prf_hz: float, wa
         lag = 1.0 / fr / hop
         periodicity = _autocorr_at(d, lag)
         confidence = float(np.clip(min(periodicity / PERIODICITY_FULL, support), 0.0, 1.0))
+        comb = _comb_share(mag, df, fr, fmax)
         # even blade counts flash on both sides every 1/F; odd counts alternate, so each
         # side alone repeats only every 2/F
         side_periodicity = 0.5 * (_autocorr_at(ep, lag) + _autocorr_at(en, lag))
     return MicroFeatures(body_f, float(v_r), float(tip), tip_speed, flash, periodicity, parity, prominence,
-                         ratio_db, v_spread, side_periodicity, t, env, q, ceps, confidence, None, bands)
+                         ratio_db, v_spread, side_periodicity, t, env, q, ceps, confidence, None, bands,
+                         v_prof, envelope_profile(mag, df), support, comb)
 
 
 def blade_count_and_rate(cls: str, feats: MicroFeatures) -> tuple[int | None, float | None]:
