@@ -1,4 +1,4 @@
-"""The Zenoh seam: the only common module that imports zenoh.
+"""The Zenoh seam: with its channels (:mod:`common.bus_channels`), the only common code that imports zenoh.
 
 Sessions are opened from :class:`common.config.BusSettings`. Everything that arrives is
 handed to the caller through bounded channels (:class:`Inbox`), never processed inside a
@@ -20,15 +20,14 @@ from __future__ import annotations
 
 import json
 import logging
-import queue
 import signal
 import threading
 import time
-from dataclasses import dataclass
 from typing import Any, Callable
 
 import zenoh
 
+from common.bus_channels import Inbox, PresenceEvent, Received, SampleStream, discard_until
 from common.config import BusSettings, TlsSettings
 
 __all__ = [
@@ -42,138 +41,6 @@ ENCODING = "application/msgpack"
 
 class BusUnavailable(RuntimeError):
     """The session could not be opened (router unreachable, bad endpoint, TLS refused)."""
-
-
-@dataclass(frozen=True)
-class Received:
-    key: str
-    payload: bytes
-    arrival_ns: int
-
-
-@dataclass(frozen=True)
-class PresenceEvent:
-    key: str
-    alive: bool
-    arrival_ns: int
-
-
-class Inbox:
-    """A bounded channel fed by a Zenoh callback and drained by the caller's own thread.
-
-    When full, the oldest item is dropped and counted in ``dropped`` (only reachable
-    under overload; the counter is reported by every service's status).
-    """
-
-    def __init__(self, capacity: int):
-        self._q: queue.Queue = queue.Queue(maxsize=capacity)
-        self.dropped = 0
-        self.received = 0
-
-    def _push(self, item) -> None:
-        self.received += 1
-        while True:
-            try:
-                self._q.put_nowait(item)
-                return
-            except queue.Full:
-                try:
-                    self._q.get_nowait()
-                    self.dropped += 1
-                except queue.Empty:
-                    pass
-
-    def get(self, timeout_s: float | None = None):
-        """Next item, or None after ``timeout_s`` (None: wait forever)."""
-        try:
-            return self._q.get(timeout=timeout_s)
-        except queue.Empty:
-            return None
-
-    def get_nowait(self):
-        try:
-            return self._q.get_nowait()
-        except queue.Empty:
-            return None
-
-    def drain(self, limit: int = 1 << 30) -> list:
-        out = []
-        while len(out) < limit:
-            try:
-                out.append(self._q.get_nowait())
-            except queue.Empty:
-                break
-        return out
-
-    def __len__(self) -> int:
-        return self._q.qsize()
-
-
-class SampleStream:
-    """One subscription's samples in a Zenoh channel, drained in bulk by the caller's thread.
-
-    No Python runs per sample on Zenoh's threads. A lossless (FIFO) stream never drops;
-    a ring stream drops the oldest when full without telling anyone (a consumer that
-    must account for that counts the gaps in its messages' sequence numbers).
-    ``received`` counts samples drained; ``lossless`` says which kind this is.
-    """
-
-    POLL_S = 0.002  # idle poll period of :meth:`drain_wait` (adds at most this much latency; ~2 % of a core)
-
-    def __init__(self, subscriber, closed: threading.Event, lossless: bool):
-        self._sub = subscriber
-        self._closed = closed
-        self.lossless = lossless
-        self.received = 0
-        self.discarded_at_close = 0
-
-    def drain(self, limit: int = 4096) -> list[tuple[str, bytes, int]]:
-        """Up to ``limit`` waiting samples as ``(key, payload, arrival_ns)``, oldest first; never blocks.
-
-        ``arrival_ns`` is the wall clock when the sample was taken from the ring.
-        """
-        if self._closed.is_set():
-            return []
-        out = []
-        recv, now = self._sub.try_recv, time.time_ns
-        try:
-            for _ in range(limit):
-                s = recv()
-                if s is None:
-                    break
-                out.append((str(s.key_expr), s.payload.to_bytes(), now()))
-        except zenoh.ZError:  # the session closed under us: nothing more will come
-            pass
-        self.received += len(out)
-        return out
-
-    def drain_wait(self, timeout_s: float, limit: int = 4096) -> list[tuple[str, bytes, int]]:
-        """:meth:`drain`, waiting (polling every ``POLL_S``) up to ``timeout_s`` for a first sample."""
-        out = self.drain(limit)
-        if out or timeout_s <= 0:
-            return out
-        deadline = time.monotonic() + timeout_s
-        while not self._closed.is_set():
-            time.sleep(min(self.POLL_S, max(0.0, deadline - time.monotonic())))
-            out = self.drain(limit)
-            if out or time.monotonic() >= deadline:
-                return out
-        return []
-
-
-def _discard_until(streams: list[SampleStream], done: threading.Event) -> None:
-    """Empty the streams (counting what is thrown away) until ``done``: the bus is closing."""
-    while not done.is_set():
-        n = 0
-        for st in streams:
-            try:
-                while st._sub.try_recv() is not None:
-                    n += 1
-                    st.discarded_at_close += 1
-            except Exception:  # noqa: BLE001 -- the session is gone: nothing left to empty
-                return
-        if not n:
-            done.wait(0.001)
 
 
 def _tls_json(tls: TlsSettings, listening: bool) -> dict:
@@ -258,7 +125,7 @@ class Bus:
         done = threading.Event()
         drainer = None
         if fifos and s is not None:
-            drainer = threading.Thread(target=_discard_until, args=(fifos, done), name="bus-close-drain", daemon=True)
+            drainer = threading.Thread(target=discard_until, args=(fifos, done), name="bus-close-drain", daemon=True)
             drainer.start()
         if s is not None:
             try:
