@@ -47,6 +47,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "videos of --split are read, every --real-every-th frame")
     t.add_argument("--split", default=None, help="whole-video split JSON (default: services/detector/splits/)")
     t.add_argument("--real-every", type=int, default=6)
+    t.add_argument("--render-modality", default="visible", choices=["visible", "thermal"],
+                   help="what the --frames rendered frames are: visible (camera_render) or thermal "
+                        "(thermal_render, 640x512 thermal lenses); with --real, they train together with the real videos")
+    t.add_argument("--render-scenery", action="store_true",
+                   help="rendered frames show ground, fields, treelines and buildings below the horizon")
+    t.add_argument("--render-repeat", type=int, default=1,
+                   help="draw the rendered frames this many times per epoch (weights them against --real/--data sets)")
+    t.add_argument("--data-scale", type=float, default=0.5,
+                   help="rendered training frames are stored at this scale of the source (0.5: 1280x720 -> 640x360; "
+                        "1 keeps a 640x512 thermal frame at the size the detector runs it)")
     t.add_argument("--data", action="append", default=[], metavar="CACHE",
                    help="another training cache (see 'detector import'); repeatable")
     t.add_argument("--init", default=None, metavar="ONNX",
@@ -123,7 +133,9 @@ def _train(args) -> int:
                       eval_seed=args.seed + 1000, backbone=args.backbone, epochs=args.epochs, batch=args.batch,
                       crop_px=args.crop, lr=args.lr, threads=args.threads, max_minutes=args.max_minutes,
                       real_root=args.real or "", real_every=args.real_every, extra_data=tuple(args.data),
-                      init_onnx=args.init or "")
+                      init_onnx=args.init or "", render_modality=args.render_modality,
+                      render_scenery=args.render_scenery, render_repeat=args.render_repeat,
+                      data_scale=args.data_scale)
     if args.split:
         cfg.real_split = args.split
         cfg.real_sensor = load_split(args.split).get("sensor", "visible")  # visible or ir videos
@@ -133,9 +145,16 @@ def _train(args) -> int:
     log.info("trained %s", kv(checkpoint=ckpt))
     if args.no_eval:
         return OK
-    from services.detector.evaluate import evaluate_checkpoint
+    from services.detector.evaluate import evaluate_checkpoint, evaluate_onnx
 
-    metrics = evaluate_checkpoint(ckpt, cfg)
+    if cfg.render_modality == "thermal":  # the held-out set is rendered thermal too (seed + 1000)
+        from services.detector.export import export_onnx
+        from services.detector.train import ensure_dataset
+
+        export_onnx(ckpt, Path(args.out) / "eval_model.onnx")
+        metrics = evaluate_onnx(Path(args.out) / "eval_model.onnx", ensure_dataset(cfg, "eval"), threads=cfg.threads)
+    else:
+        metrics = evaluate_checkpoint(ckpt, cfg)
     (Path(args.out) / "heldout_metrics.json").write_text(json.dumps(metrics, indent=1))
     log.info("held-out %s", kv(ap50_day_ge16=metrics["summary"]["ap50_day_ge16px"],
                                ap50_all=metrics["summary"]["ap50_all"]))

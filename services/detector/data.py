@@ -48,6 +48,8 @@ class FrameStore:
 class CropDataset(torch.utils.data.Dataset):
     """Random augmented crops; ``len`` is the number of crops per epoch.
 
+    ``repeats`` (one integer per directory, default all 1) weights the sources: a directory
+    with 2 is drawn twice per epoch (mixing a small rendered set with a larger real one).
     A crop is centred near a target with probability ``target_fraction``, near a hard
     negative (``hard_negatives``: (N, 5) rows ``[frame, cx_px, cy_px, h_px, score]``,
     working-scale pixels, set by the trainer) with ``hard_fraction`` once there are any,
@@ -56,18 +58,24 @@ class CropDataset(torch.utils.data.Dataset):
 
     def __init__(self, data_dir: str | Path | list, crop_px: int = 256, crops_per_frame: int = 2, seed: int = 0,
                  scale_jitter=(0.7, 1.4), augment: bool = True, target_fraction: float = 0.7,
-                 hard_fraction: float = 0.0, classes: tuple[str, ...] = DETECTOR_CLASSES):
+                 hard_fraction: float = 0.0, classes: tuple[str, ...] = DETECTOR_CLASSES,
+                 repeats: tuple[int, ...] | None = None):
         dirs = list(data_dir) if isinstance(data_dir, (list, tuple)) else [data_dir]
-        self.records, arrays, scales = [], [], []
-        for d in dirs:
+        repeats = tuple(repeats) if repeats is not None else (1,) * len(dirs)
+        if len(repeats) != len(dirs) or min(repeats) < 1:
+            raise ValueError(f"repeats {repeats}: one integer >= 1 per data directory ({len(dirs)})")
+        self.records, arrays, scales, reps = [], [], [], []
+        for d, r in zip(dirs, repeats):
             meta, recs = load_labels(d)
             arrays.append(np.load(Path(d) / "frames.npy", mmap_mode="r"))
             if len(arrays[-1]) != len(recs):
                 raise ValueError(f"{d}: {len(arrays[-1])} frames but {len(recs)} label records")
             self.records += recs
             scales += [float(meta["scale"])] * len(recs)
+            reps += [int(r)] * len(recs)
         self.meta = {"sources": [str(d) for d in dirs]}
         self.frames = FrameStore(arrays)
+        self.order = np.repeat(np.arange(len(self.records)), reps)  # epoch slot -> frame (a repeated source twice)
         self.classes = tuple(classes)
         self.crop = crop_px
         self.cpf = crops_per_frame
@@ -84,10 +92,10 @@ class CropDataset(torch.utils.data.Dataset):
             self.boxes.append(np.array(b, np.float32).reshape(-1, 6))
 
     def __len__(self) -> int:
-        return len(self.records) * self.cpf
+        return len(self.order) * self.cpf
 
     def __getitem__(self, idx: int):
-        k = idx % len(self.records)
+        k = int(self.order[idx % len(self.order)])
         img = self.frames[k]
         boxes = self.boxes[k]
         rng = self.rng

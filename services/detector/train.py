@@ -72,6 +72,9 @@ class TrainConfig:
     ckpt_every: int = 200
     max_minutes: float = 0.0  # 0: no time limit
     data_scale: float = 0.5
+    render_modality: str = "visible"  # rendered frames: "visible" (camera_render) or "thermal" (thermal_render)
+    render_scenery: bool = False  # rendered frames show ground, fields, treelines, buildings below the horizon
+    render_repeat: int = 1  # the rendered training set is drawn this many times per epoch (mixing with real sets)
     ema_decay: float = 0.999  # 0: no weight average
     ema_ramp_steps: int = 500  # decay ramps up as 1 - exp(-updates / ramp)
     target_fraction: float = 0.7  # crops centred near a target
@@ -107,8 +110,11 @@ class ModelEMA:
 
 
 def dataset_dir(cfg: TrainConfig, split: str) -> Path:
+    """The rendered cache of ``split``; thermal and scenery sets carry it in the name (visible names as before)."""
     n, seed = (cfg.train_frames, cfg.train_seed) if split == "train" else (cfg.eval_frames, cfg.eval_seed)
-    return Path(cfg.out_dir) / "data" / f"{split}_seed{seed}_n{n}"
+    kind = ("_thermal" if cfg.render_modality == "thermal" else "") + ("_scenery" if cfg.render_scenery else "")
+    scale = f"_s{cfg.data_scale:g}" if split == "train" and cfg.render_modality == "thermal" else ""
+    return Path(cfg.out_dir) / "data" / f"{split}{kind}{scale}_seed{seed}_n{n}"
 
 
 def video_dir(cfg: TrainConfig) -> Path:
@@ -132,12 +138,13 @@ def ensure_dataset(cfg: TrainConfig, split: str) -> Path:
     d = dataset_dir(cfg, split)
     if (d / "meta.json").exists():
         return d
-    log.info("rendering dataset %s", kv(split=split, dir=d))
+    log.info("rendering dataset %s", kv(split=split, dir=d, modality=cfg.render_modality, scenery=cfg.render_scenery))
+    kw = {"modality": cfg.render_modality, "scenery": cfg.render_scenery}
     if split == "train":
         build_dataset(d, cfg.train_frames, cfg.train_seed, store="array", scale=cfg.data_scale, frames_per_camera=4,
-                      progress=log.info, chunk_frames=200, workers=cfg.threads)
+                      progress=log.info, chunk_frames=200, workers=cfg.threads, **kw)
     else:
-        build_dataset(d, cfg.eval_frames, cfg.eval_seed, store="jpeg", frames_per_camera=4, progress=log.info)
+        build_dataset(d, cfg.eval_frames, cfg.eval_seed, store="jpeg", frames_per_camera=4, progress=log.info, **kw)
     return d
 
 
@@ -188,8 +195,9 @@ def train(cfg: TrainConfig, resume: bool = True) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     ckpt_path = out / "last.pt"
     data = training_dirs(cfg)
+    repeats = [cfg.render_repeat if k == 0 and cfg.train_frames > 0 else 1 for k in range(len(data))]
     ds = CropDataset(data, cfg.crop_px, cfg.crops_per_frame, seed=cfg.seed, target_fraction=cfg.target_fraction,
-                     hard_fraction=cfg.hard_fraction, classes=tuple(cfg.classes))
+                     hard_fraction=cfg.hard_fraction, classes=tuple(cfg.classes), repeats=repeats)
     n_cls = len(cfg.classes)
     model = build_model(n_cls, cfg.backbone, tuple(cfg.widths) if cfg.backbone == "tiny" else None)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
