@@ -13,7 +13,7 @@ import numpy as np
 from services.fusion import kalman
 from services.fusion.classification import ClassBelief
 
-__all__ = ["CONFIRMED", "LOST", "TENTATIVE", "Track"]
+__all__ = ["CONFIRMED", "LOST", "TENTATIVE", "Track", "belief_state", "restore_belief"]
 
 TENTATIVE, CONFIRMED, LOST = "tentative", "confirmed", "lost"
 
@@ -119,3 +119,67 @@ class Track:
     def position_sigma_m(self) -> float:
         """Largest 1-sigma position uncertainty (m): the along-ray spread of a bearing-only track."""
         return float(np.sqrt(max(np.linalg.eigvalsh(self.P[:3, :3]).max(), 0.0)))
+
+    # -- state export / import (city handover: services.city.handover) ----------------
+    def export_state(self) -> dict:
+        """The track's state as plain data (msgpack-ready): global id, Kalman mean (6,) and
+        covariance (36,) at ``stamp_ns``, lifecycle, class belief, alert state. Sensor
+        bookkeeping (per-sensor scores, camera track ids, the last ray) is not exported:
+        the next shard sees the target through its own sensors."""
+        return {"id": int(self.track_id), "x": self.x.tolist(), "P": self.P.ravel().tolist(),
+                "stamp_ns": int(self.stamp_ns), "first_ns": int(self.first_ns),
+                "last_update_ns": int(self.last_update_ns), "newest_ns": int(self.newest_measurement_ns),
+                "hits": int(self.hits), "state": self.state, "ranged": bool(self.ranged),
+                "quality": float(self.quality), "alerted": bool(self.alerted),
+                "last_alert_ns": int(self.last_alert_ns), "last_alert_label": self.last_alert_label,
+                "belief": belief_state(self.belief)}
+
+    @classmethod
+    def from_state(cls, d: dict, belief: ClassBelief) -> "Track":
+        """A track from :meth:`export_state` output; ``belief`` (fresh, the receiver's
+        settings) takes the exported belief. Raises KeyError/ValueError on a malformed state."""
+        x = np.asarray(d["x"], float).reshape(6)
+        P = np.asarray(d["P"], float).reshape(6, 6)
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
+            raise ValueError("non-finite track state")
+        restore_belief(belief, d["belief"])
+        tr = cls(int(d["id"]), x, 0.5 * (P + P.T), int(d["stamp_ns"]), int(d["first_ns"]), belief,
+                 last_update_ns=int(d["last_update_ns"]), hits=int(d["hits"]), state=str(d["state"]),
+                 ranged=bool(d["ranged"]))
+        tr.newest_measurement_ns = int(d["newest_ns"])
+        tr.quality = float(d["quality"])
+        tr.adopt_alert_state(d)
+        return tr
+
+    def adopt_alert_state(self, d: dict) -> None:
+        """Take the alert state of an exported track (same object, handed over)."""
+        self.alerted = bool(d["alerted"]) or self.alerted
+        self.last_alert_ns = max(int(d["last_alert_ns"]), self.last_alert_ns if self.alerted else 0)
+        self.last_alert_label = str(d["last_alert_label"])
+
+
+def _floats(v) -> list | None:
+    return None if v is None else np.asarray(v, float).tolist()
+
+
+def belief_state(b: ClassBelief) -> dict:
+    """A :class:`ClassBelief`'s full state (including its label hysteresis) as plain data."""
+    return {"belief": _floats(b.belief), "known": np.asarray(b.known, bool).tolist(),
+            "scores_ema": _floats(b.scores_ema), "label": b.label, "last_fused": _floats(b.last_fused),
+            "t_ns": b._t_ns, "t_ema_ns": list(b._t_ema_ns), "challenger": b._challenger,
+            "challenge_since_ns": b._challenge_since_ns}
+
+
+def restore_belief(b: ClassBelief, d: dict) -> None:
+    """Set ``b`` to the state :func:`belief_state` wrote (sizes checked)."""
+    n = len(b.belief)
+    belief, known, ema = (np.asarray(d[k], float) for k in ("belief", "known", "scores_ema"))
+    if belief.shape != (n,) or known.shape != (n,) or ema.shape != (n,) or len(d["t_ema_ns"]) != n:
+        raise ValueError("class belief of another class list")
+    b.belief, b.known, b.scores_ema = belief, known.astype(bool), ema
+    b.label = str(d["label"])
+    b.last_fused = None if d["last_fused"] is None else np.asarray(d["last_fused"], float)
+    b._t_ns = d["t_ns"]
+    b._t_ema_ns = list(d["t_ema_ns"])
+    b._challenger = d["challenger"]
+    b._challenge_since_ns = d["challenge_since_ns"]

@@ -201,9 +201,7 @@ class Tracker:
         P[:3, :3] = cov
         P[3:, 3:] = self.params.init_speed_sigma_mps ** 2 * np.eye(3)
         x = np.concatenate([np.asarray(p, float), np.zeros(3)])
-        belief = ClassBelief(self.settings.classification, self.params.label_margin, self.params.label_sustain_s,
-                             self.settings.alerts.min_confidence)
-        tr = Track(self.next_id, x, P, stamp_ns, stamp_ns, belief, last_update_ns=stamp_ns)
+        tr = Track(self.next_id, x, P, stamp_ns, stamp_ns, self.new_belief(), last_update_ns=stamp_ns)
         self.next_id += 1
         self.tracks.append(tr)
         return tr
@@ -383,3 +381,18 @@ class Tracker:
         self.tracks = keep
         removed, self.removed = self.removed, []
         return confirmed, removed
+
+    # -- state hand-off (city shards: services.city.handover) -----------------------------
+    def new_belief(self) -> ClassBelief:
+        """A fresh class belief with this tracker's settings."""
+        return ClassBelief(self.settings.classification, self.params.label_margin, self.params.label_sustain_s,
+                           self.settings.alerts.min_confidence)
+
+    def id_in_use(self, track_id: int) -> bool:
+        return any(t.track_id == track_id for t in self.tracks)
+
+    def adopt(self, tr: Track) -> None:
+        """Take a handed-over track under its global id (unused here: each shard counts ids in its own range)."""
+        if self.id_in_use(tr.track_id):
+            raise ValueError(f"track {tr.track_id} is already here")
+        self.tracks.append(tr)

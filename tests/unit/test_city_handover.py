@@ -1,0 +1,98 @@
+"""Track state export/import, the reconcile and take-over rules, covariance intersection, the merge."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common.config import load_site
+from common.messages import FusedTrack
+from services.city.handover import Handover, covariance_intersection
+from services.city.merge import merge_tracks
+from services.fusion.engine import build_engine
+from services.fusion.track import CONFIRMED, Track
+
+SITE = Path(__file__).resolve().parents[2] / "deploy" / "sites" / "demo.toml"
+Q = 4.0
+
+
+@pytest.fixture(scope="module")
+def site():
+    return load_site(SITE)
+
+
+def _tracker(site, first_id):
+    return build_engine(site, SITE.parent, first_track_id=first_id).tracker
+
+
+def _track(tracker, p, first_ns, stamp_ns=10**18, label_scores=None):
+    tr = tracker._new_track(stamp_ns, p, 4.0 * np.eye(3))
+    tr.first_ns, tr.state, tr.ranged, tr.x[3:] = first_ns, CONFIRMED, True, [10.0, 0.0, 0.0]
+    tr.belief.update(np.array(label_scores or [0.05, 0.85, 0.05, 0.05]), stamp_ns)
+    return tr
+
+
+def test_export_import_round_trip_keeps_state_belief_and_alert_state(site):
+    a = _tracker(site, 100)
+    tr = _track(a, [50.0, 60.0, 70.0], 10**18 - 5 * 10**9)
+    tr.alerted, tr.last_alert_ns, tr.last_alert_label = True, 10**18 - 10**9, "quadrotor"
+    back = Track.from_state(tr.export_state(), _tracker(site, 900).new_belief())
+    assert back.track_id == tr.track_id and back.state == CONFIRMED and back.alerted
+    assert np.allclose(back.x, tr.x) and np.allclose(back.P, tr.P)
+    assert back.belief.label == tr.belief.label and np.allclose(back.belief.belief, tr.belief.belief)
+    assert (back.last_alert_ns, back.last_alert_label, back.first_ns) == (tr.last_alert_ns, "quadrotor", tr.first_ns)
+    bad = tr.export_state() | {"x": [float("nan")] * 6}
+    with pytest.raises(ValueError):
+        Track.from_state(bad, a.new_belief())
+
+
+def test_the_younger_copy_takes_the_older_id_and_its_alert_history(site):
+    a, b = _tracker(site, 1000), _tracker(site, 2000)
+    old = _track(a, [100.0, 50.0, 60.0], first_ns=10**18 - 8 * 10**9)
+    old.alerted, old.last_alert_ns = True, 10**18 - 5 * 10**8
+    young = _track(b, [100.8, 49.5, 60.3], first_ns=10**18 - 10**9)
+    far = _track(b, [400.0, 300.0, 60.0], first_ns=10**18 - 10**9)
+    hb, ha = Handover(b, 16.3, Q), Handover(a, 16.3, Q)
+    assert ha.reconcile([young.export_state(), far.export_state()]) == []   # the older side keeps its id
+    assert hb.reconcile([old.export_state()]) == [(2000, 1000)]
+    assert young.track_id == 1000 and young.alerted and young.last_alert_ns == old.last_alert_ns
+    assert young.first_ns == old.first_ns and far.track_id == 2001
+    assert hb.reconcile([old.export_state()]) == []                        # idempotent
+
+
+def test_take_over_imports_unmatched_tracks_under_their_ids(site):
+    gone, heir = _tracker(site, 5000), _tracker(site, 7000)
+    t1 = _track(gone, [10.0, 10.0, 50.0], 10**18 - 3 * 10**9)
+    t2 = _track(gone, [300.0, 10.0, 50.0], 10**18 - 3 * 10**9)
+    local = _track(heir, [300.5, 10.2, 50.0], 10**18 - 10**9)
+    got = Handover(heir, 16.3, Q).take_over([t1.export_state(), t2.export_state()])
+    assert got == [5000]
+    assert sorted(t.track_id for t in heir.tracks) == [5000, 5001] and local.track_id == 5001
+
+
+def test_covariance_intersection_is_consistent_and_no_worse_than_either():
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        A = rng.normal(size=(3, 3))
+        B = rng.normal(size=(3, 3))
+        Pa, Pb = A @ A.T + 0.5 * np.eye(3), B @ B.T + 0.5 * np.eye(3)
+        x, P = covariance_intersection(np.zeros(3), Pa, np.ones(3), Pb)
+        assert np.trace(P) <= min(np.trace(Pa), np.trace(Pb)) + 1e-9
+        assert np.all(np.linalg.eigvalsh(P) > 0)
+
+
+def _ft(tid, p, state="confirmed", sigma_m=2.0):
+    return FusedTrack(track_id=tid, stamp_ns=1, p_enu_m=list(p), cov_enu_m2=(sigma_m**2 * np.eye(3)).ravel().tolist(),
+                      label="quadrotor", class_scores={}, rule="max", sensors=["s1"], state=state)
+
+
+def test_merge_unions_disjoint_lists_and_fuses_one_object_once():
+    owner = lambda p: "w" if p[0] < 750 else "e"  # noqa: E731
+    out, st = merge_tracks({"w": [_ft(1, [100, 0, 50])], "e": [_ft(2, [1000, 0, 50])]}, owner, 16.3)
+    assert [t.track_id for t in out] == [1, 2] and st.border_merges == 0
+    out, st = merge_tracks({"w": [_ft(1, [749, 0, 50])], "e": [_ft(1, [751, 0, 50])]}, owner, 16.3)
+    assert len(out) == 1 and st.same_id_fused == 1 and 749 < out[0].p_enu_m[0] < 751
+    out, st = merge_tracks({"w": [_ft(7, [748, 0, 50])], "e": [_ft(3, [752, 0, 50])]}, owner, 16.3)
+    assert [t.track_id for t in out] == [3] and st.border_merges == 1   # e owns x = 750 (fused position)
