@@ -39,9 +39,9 @@ from common.logs import RejectCounter, kv, setup_logging
 from common.messages import CLASSES, RadarDwell
 from common.model_files import ModelMissing, radar_model_path, require_model
 from common.sd_notify import Notifier
+from services.common_args import add_service_arguments, check_identity, load_site_or_exit
 from services.ops.acl import rooftop_identity
 from services.ops.agent_health import InputWatch
-from services.common_args import add_service_arguments, check_identity, load_site_or_exit
 from services.radar.chain import ChainResult, process_dwell
 from services.radar.classifier import Classifier
 from services.radar.dwell_check import DwellError, check_dwell

@@ -35,11 +35,15 @@ from services.radar.clutter_map import (
     ClutterMap,
     doppler_notch,
     map_key,
-    static_component,
     update_clutter_map,
     zero_doppler_excess,
 )
-from services.radar.detection import RangeDetection, detect_targets, integrate, suppress_clutter
+from services.radar.detection import (
+    RangeDetection,
+    detect_targets,
+    integrate,
+    suppress_clutter_with_static,
+)
 from services.radar.direction import Direction, estimate_direction
 from services.radar.dwell_check import Dwell
 from services.radar.gabor import Spectrogram, gabor_spectrogram
@@ -47,6 +51,7 @@ from services.radar.microdoppler import (
     MicroFeatures,
     blade_count_and_rate,
     body_doppler_hz,
+    body_spectrum,
     microdoppler_features,
 )
 from services.radar.range_profile import fast_time_window, range_fft
@@ -118,8 +123,7 @@ def process_dwell(dwell: Dwell, settings: RadarDetectionSettings, classifier: Cl
     X = range_fft(dwell.samples, workers=workers)
     t1 = time.perf_counter()
     tm["range_fft"] = (t1 - t0) * 1e3
-    S = static_component(X)
-    Xc = suppress_clutter(X)
+    Xc, S = suppress_clutter_with_static(X)  # S: the zero-Doppler echo (slow-time mean), (M, N)
     prof = integrate(Xc)
     axis = dwell.range_axis_m()
     M, K, _ = Xc.shape
@@ -153,7 +157,8 @@ def process_dwell(dwell: Dwell, settings: RadarDetectionSettings, classifier: Cl
         x_full = x_kb
         x_kb = doppler_notch(x_kb, dwell.prf_hz, band_hz)
         in_band = 1.0 - float(np.vdot(x_kb, x_kb).real) / max(p_all, 1e-300)
-        f_body = body_doppler_hz(x_kb, dwell.prf_hz, noise)
+        spectrum = body_spectrum(x_kb, dwell.prf_hz, noise)  # reused by the features unless the body is kept
+        f_body = body_doppler_hz(x_kb, dwell.prf_hz, noise, spectrum)
         if abs(f_body) <= SLOW_BAND_FACTOR * band_hz:
             # a slow target: the notch's hole, centred on zero, pulls the blades' centre of
             # symmetry towards zero; measured on the full signal, it is the body's own
@@ -174,7 +179,7 @@ def process_dwell(dwell: Dwell, settings: RadarDetectionSettings, classifier: Cl
         spec = gabor_spectrogram(x_kb, dwell.prf_hz, noise)
         tc = time.perf_counter()
         feats = microdoppler_features(x_kb, spec, dwell.prf_hz, dwell.wavelength_m, noise, dirn.el_rad,
-                                      None if body_zero else f_body)
+                                      None if body_zero else f_body, None if body_zero else spectrum)
         td = time.perf_counter()
         tm["direction"] += (tb - ta) * 1e3
         tm["gabor"] += (tc - tb) * 1e3

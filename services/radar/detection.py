@@ -26,7 +26,7 @@ import numpy as np
 import scipy.ndimage
 import scipy.stats
 
-__all__ = ["RangeDetection", "detect_targets", "integrate", "os_cfar", "suppress_clutter"]
+__all__ = ["RangeDetection", "detect_targets", "integrate", "os_cfar", "suppress_clutter", "suppress_clutter_with_static"]
 
 MAINLOBE_BINS = 2  # Hann mainlobe half-width
 SIDELOBE_BINS = 8
@@ -60,17 +60,34 @@ def suppress_clutter(spectra: np.ndarray, order: int = CLUTTER_POLY_ORDER) -> np
     zero-Doppler notch about ``order / dwell`` wide that takes out ground and buildings,
     slowly swaying clutter, and the body of a hovering target. (M, K, N) -> (M, K, N).
     """
-    M, K, N = spectra.shape
+    return suppress_clutter_with_static(spectra, order)[0]
+
+
+def suppress_clutter_with_static(spectra: np.ndarray, order: int = CLUTTER_POLY_ORDER
+                                 ) -> tuple[np.ndarray, np.ndarray]:
+    """(:func:`suppress_clutter` of ``spectra``, its slow-time mean (M, N) complex64).
+
+    The mean is the polynomial's constant term, read off the same projection (the basis'
+    first column is the constant 1 / sqrt(K)), so the dwell is not passed over again.
+    """
+    K = spectra.shape[1]
     B = _slow_time_basis(K, order)
     Bt = np.ascontiguousarray(B.T)
-    xt = np.ascontiguousarray(spectra.transpose(1, 0, 2), dtype=np.complex64).reshape(K, M * N)
-    xv = xt.view(np.float32)  # (K, 2 M N) real view: real BLAS on I and Q at once
-    xv -= B @ (Bt @ xv)
-    return xt.reshape(K, M, N).transpose(1, 0, 2)
+    out = np.array(spectra, dtype=np.complex64, order="C")  # (M, K, N), a copy
+    xv = out.view(np.float32)  # (M, K, 2 N) real view: real BLAS on I and Q at once, no transpose
+    coef = np.matmul(Bt, xv)  # (M, order + 1, 2 N)
+    xv -= np.matmul(B, coef)
+    static = np.ascontiguousarray(coef[:, 0, :]).view(np.complex64) / np.float32(B[0, 0] * K)
+    return out, static
 
 
 def integrate(spectra: np.ndarray) -> np.ndarray:
     """Non-coherent integration over channels and chirps: (M, K, N) -> (N,) power."""
+    M, K, N = spectra.shape
+    if spectra.dtype == np.complex64 and spectra.flags.c_contiguous:
+        v = spectra.view(np.float32)  # one pass, no |x|^2 temporary
+        p = np.einsum("mkj,mkj->j", v, v).astype(np.float64).reshape(N, 2).sum(axis=1)
+        return p / (M * K)
     p = spectra.real**2 + spectra.imag**2
     return p.mean(axis=(0, 1), dtype=np.float64)
 

@@ -42,22 +42,26 @@ import scipy.fft
 import scipy.stats
 
 from services.radar.doppler_bands import velocity_band_shares
+from services.radar.flash_comb import (
+    FLASH_MAX_HZ,
+    FLASH_MIN_HZ,
+    autocorr_at,
+    comb_share,
+    octave_check,
+    shs,
+)
 from services.radar.gabor import Spectrogram
 from services.radar.spectral_profile import N_ENV, N_VEL, envelope_profile, velocity_profile
 
 __all__ = ["FLASH_MAX_HZ", "FLASH_MIN_CONFIDENCE", "FLASH_MIN_HZ", "MicroFeatures", "blade_count_and_rate", "body_doppler_hz",
-           "microdoppler_features"]
+           "body_spectrum", "microdoppler_features"]
 
-FLASH_MIN_HZ = 25.0
-FLASH_MAX_HZ = 450.0
 BODY_HALF_WIDTH_HZ = 600.0  # spectrogram body line (window resolution) excluded from the blade band
 GAP_BINS = 2
 MIN_BAND_BINS = 2  # a flash band holds at least two above-noise cells clear of the body's leakage
 ODD_SIDE_PERIODICITY = 0.5  # per-side periodicity below half the combined one: odd blade count
 LEAK_MARGIN = 10.0  # flash band must exceed the body line's window leakage by 10 dB
 FAST_BODY_RATIO = 8.0  # power near the faster symmetry centre over the slower one's to pick it
-SHS_DECAY = 0.85  # harmonic weights of the subharmonic summation
-ODD_HARMONIC_MIN = 0.35  # odd-harmonic level over even below which a rate is an octave low
 PERIODICITY_FULL = 0.5  # envelope periodicity that counts as a fully periodic flash train
 FLASH_MIN_CONFIDENCE = 0.3  # below it the flash rate (and rotation rate) is published as null
 
@@ -103,9 +107,18 @@ def _wrap(f, prf):
     return (f + prf / 2) % prf - prf / 2
 
 
-def _body_spectrum(x_kb: np.ndarray, prf_hz: float, noise_per_sample: float):
+@lru_cache(maxsize=32)
+def _hann(n: int, dtype: str = "float64") -> np.ndarray:
+    """np.hanning(n) (cached, read-only)."""
+    w = np.hanning(n).astype(dtype)
+    w.flags.writeable = False
+    return w
+
+
+def body_spectrum(x_kb: np.ndarray, prf_hz: float, noise_per_sample: float) -> tuple[np.ndarray, np.ndarray]:
+    """(P (K,), f (K,)): the noise-subtracted dwell-long Doppler power of slow time (K, B), Hann window."""
     K = x_kb.shape[0]
-    w = np.hanning(K).astype(np.float32)
+    w = _hann(K, "float32")
     X = scipy.fft.fft(x_kb * w[:, None], axis=0)
     P = (X.real**2 + X.imag**2).sum(axis=1) - noise_per_sample * float(np.sum(w**2)) * x_kb.shape[1]
     f = scipy.fft.fftfreq(K, 1.0 / prf_hz)
@@ -152,9 +165,11 @@ def _body_doppler(P: np.ndarray, prf_hz: float) -> float:
     return float(f - prf_hz if f >= prf_hz / 2 else f)
 
 
-def body_doppler_hz(x_kb: np.ndarray, prf_hz: float, noise_per_sample: float) -> float:
-    """Body Doppler of a target's beamformed slow time (K, B), Hz (centre of symmetry)."""
-    P, _ = _body_spectrum(x_kb, prf_hz, noise_per_sample)
+def body_doppler_hz(x_kb: np.ndarray, prf_hz: float, noise_per_sample: float,
+                    spectrum: tuple[np.ndarray, np.ndarray] | None = None) -> float:
+    """Body Doppler of a target's beamformed slow time (K, B), Hz (centre of symmetry); ``spectrum``:
+    its :func:`body_spectrum` when already computed."""
+    P, _ = body_spectrum(x_kb, prf_hz, noise_per_sample) if spectrum is None else spectrum
     return _body_doppler(P, prf_hz)
 
 
@@ -203,88 +218,15 @@ def _tip_edge(tmax: np.ndarray, frel: np.ndarray, side: float, thr_f: np.ndarray
     return float(fr[i])
 
 
-def _autocorr_at(d: np.ndarray, lag: float) -> float:
-    """Normalised autocorrelation of a zero-mean series at a fractional lag, in [0, 1]."""
-    ac0 = float(d @ d)
-    if ac0 <= 0 or lag >= d.size - 2:
-        return 0.0
-    l0 = int(np.floor(lag))
-    w1 = lag - l0
-    a0 = float(d[:-l0] @ d[l0:]) if l0 > 0 else ac0
-    a1 = float(d[:-(l0 + 1)] @ d[l0 + 1:])
-    return float(np.clip(((1 - w1) * a0 + w1 * a1) / ac0 * d.size / (d.size - lag), 0.0, 1.0))
-
-
-def _shs(spec_mag: np.ndarray, df: float, F: np.ndarray, f_max: float, n_harm: int = 12) -> np.ndarray:
-    """Subharmonic summation: sum_h SHS_DECAY^(h-1) |E(h F)| for each candidate rate F (G,).
-
-    Decaying weights make the true rate beat both its subharmonics (odd harmonics
-    missing) and its harmonics (fundamental missing).
-    """
-    h = np.arange(1, n_harm + 1)
-    fh = F[:, None] * h[None, :]
-    idx = np.rint(fh / df).astype(int)
-    ok = (fh <= f_max) & (idx < spec_mag.size)
-    vals = np.where(ok, spec_mag[np.minimum(idx, spec_mag.size - 1)], 0.0)
-    return (vals * SHS_DECAY ** (h - 1)[None, :]).sum(axis=1)
-
-
-def _harmonic_levels(mag: np.ndarray, df: float, f: float, fmax: float, n: int = 8) -> np.ndarray:
-    """Peak envelope-spectrum level (above its median) within +-2 % of each harmonic h f, h = 1..n."""
-    floor = float(np.median(mag))
-    out = np.zeros(n)
-    for h in range(1, n + 1):
-        fh = h * f
-        if fh > fmax:
-            break
-        i0, i1 = int(np.floor(0.98 * fh / df)), int(np.ceil(1.02 * fh / df)) + 1
-        if i0 >= mag.size:
-            break
-        out[h - 1] = max(float(mag[i0: min(i1, mag.size)].max()) - floor, 0.0)
-    return out
-
-
-def _octave_check(mag: np.ndarray, df: float, fr: float, fmax: float) -> tuple[float, float]:
-    """Correct a rate one octave low, and measure how well its harmonics support it.
-
-    A train of flashes at F has lines at every multiple of F; read at F / 2, its odd
-    harmonics (F / 2, 3 F / 2, ...) are empty. So while the odd harmonics of the rate hold
-    less than ``ODD_HARMONIC_MIN`` of the even ones' level, the rate is doubled (within the
-    flash band). Support: the share of the first harmonics' level on the rate's own lines
-    rather than halfway between them (1: clean; near 0.5: as likely the octave below).
-    """
-    for _ in range(2):
-        lv = _harmonic_levels(mag, df, fr, fmax)
-        odd, even = lv[0::2].sum(), lv[1::2].sum()
-        if 2 * fr <= FLASH_MAX_HZ and even > 0 and odd < ODD_HARMONIC_MIN * even:
-            fr *= 2.0
-        else:
-            break
-    on = _harmonic_levels(mag, df, fr, fmax, 4).sum()
-    half = _harmonic_levels(mag, df, fr / 2, fmax, 8)[0::2].sum()  # the lines between
-    return fr, float(on / max(on + half, 1e-30))
-
-
-def _comb_share(mag: np.ndarray, df: float, fr: float, fmax: float) -> float:
-    """Share of the envelope spectrum's level above its median, over [FLASH_MIN_HZ, min(fmax, 12 fr)],
-    within +-4 % of a harmonic of ``fr`` (1: every line is the rate's own)."""
-    f = np.arange(mag.size) * df
-    band = (f >= 0.9 * FLASH_MIN_HZ) & (f <= min(fmax, 12 * fr))
-    ex = np.maximum(mag[band] - np.median(mag), 0.0)
-    rel = f[band] / fr
-    h = np.rint(rel)
-    near = (h >= 1) & (np.abs(rel - h) < 0.04)
-    tot = float(ex.sum())
-    return float(ex[near].sum() / tot) if tot > 0 else 0.0
-
-
 def microdoppler_features(x_kb: np.ndarray, spec: Spectrogram, prf_hz: float, wavelength_m: float,
-                          noise_per_sample: float, el_rad: float, body_f_hz: float | None = None) -> MicroFeatures:
+                          noise_per_sample: float, el_rad: float, body_f_hz: float | None = None,
+                          spectrum: tuple[np.ndarray, np.ndarray] | None = None) -> MicroFeatures:
     """Features of one target from its beamformed slow time (K, B) and Gabor spectrogram.
 
-    ``body_f_hz``: the body Doppler when already measured (:func:`body_doppler_hz`), Hz.
+    ``body_f_hz``: the body Doppler when already measured (:func:`body_doppler_hz`), Hz;
+    ``spectrum``: :func:`body_spectrum` of ``x_kb`` when already computed.
     """
-    P, f_long = _body_spectrum(x_kb, prf_hz, noise_per_sample)
+    P, f_long = body_spectrum(x_kb, prf_hz, noise_per_sample) if spectrum is None else spectrum
     body_f = _body_doppler(P, prf_hz) if body_f_hz is None else float(body_f_hz)
     v_r = -body_f * wavelength_m / 2
     frel_long = _wrap(f_long - body_f, prf_hz)
@@ -293,7 +235,7 @@ def microdoppler_features(x_kb: np.ndarray, spec: Spectrogram, prf_hz: float, wa
     p_rest = P[~body_sel].sum()
     ratio_db = float(10 * np.log10((p_rest + 1e-30) / (p_body + 1e-30)))
     v_spread = float(np.sqrt((P * frel_long**2).sum() / max(P.sum(), 1e-30)) * wavelength_m / 2)
-    noise_long = noise_per_sample * float(np.sum(np.hanning(P.size) ** 2)) * x_kb.shape[1]
+    noise_long = noise_per_sample * float(np.sum(_hann(P.size) ** 2)) * x_kb.shape[1]
     bands = velocity_band_shares(P, frel_long, wavelength_m, noise_long)
     v_prof = velocity_profile(P, frel_long, wavelength_m, noise_long)
 
@@ -329,7 +271,7 @@ def microdoppler_features(x_kb: np.ndarray, spec: Spectrogram, prf_hz: float, wa
 
     # real cepstrum of the flash envelope
     n = 1 << int(np.ceil(np.log2(max(2 * d.size, 64))))
-    E = np.fft.rfft(d * np.hanning(d.size), n=n)
+    E = np.fft.rfft(d * _hann(d.size), n=n)
     mag2 = E.real**2 + E.imag**2
     ceps = np.fft.irfft(np.log(mag2 + 1e-12 * (mag2.max() + 1e-30)), n=n)[: d.size]
     q = np.arange(ceps.size) * hop
@@ -337,7 +279,8 @@ def microdoppler_features(x_kb: np.ndarray, spec: Spectrogram, prf_hz: float, wa
     rng_q = (q >= q_lo) & (q <= q_hi)
     n2 = 1 << 14  # zero-padded envelope spectrum: the rate refinement and the envelope profile
     df = 1.0 / (n2 * hop)
-    mag = np.abs(np.fft.rfft(d * np.hanning(d.size), n=n2)) if np.any(d != 0) else None
+    mag = np.abs(np.fft.rfft(d * _hann(d.size), n=n2)) if np.any(d != 0) else None
+    floor = float(np.median(mag)) if mag is not None else 0.0
     flash = None
     prominence = 0.0
     periodicity = 0.0
@@ -354,19 +297,19 @@ def microdoppler_features(x_kb: np.ndarray, spec: Spectrogram, prf_hz: float, wa
         fmax = 0.5 / hop
         cands = [f0 * m for m in (1.0, 0.5, 2.0, 1.0 / 3.0, 3.0) if FLASH_MIN_HZ <= f0 * m <= FLASH_MAX_HZ]
         grid = np.concatenate([np.linspace(0.85 * c, 1.15 * c, 121) for c in cands])
-        sc = _shs(mag, df, grid, fmax)
+        sc = shs(mag, df, grid, fmax)
         fr = float(grid[int(np.argmax(sc))])
         g2 = np.linspace(0.98 * fr, 1.02 * fr, 81)
-        fr = float(g2[int(np.argmax(_shs(mag, df, g2, fmax)))])
-        fr, support = _octave_check(mag, df, fr, fmax)
+        fr = float(g2[int(np.argmax(shs(mag, df, g2, fmax)))])
+        fr, support = octave_check(mag, df, fr, fmax, floor)
         flash = fr
         lag = 1.0 / fr / hop
-        periodicity = _autocorr_at(d, lag)
+        periodicity = autocorr_at(d, lag)
         confidence = float(np.clip(min(periodicity / PERIODICITY_FULL, support), 0.0, 1.0))
-        comb = _comb_share(mag, df, fr, fmax)
+        comb = comb_share(mag, df, fr, fmax, floor)
         # even blade counts flash on both sides every 1/F; odd counts alternate, so each
         # side alone repeats only every 2/F
-        side_periodicity = 0.5 * (_autocorr_at(ep, lag) + _autocorr_at(en, lag))
+        side_periodicity = 0.5 * (autocorr_at(ep, lag) + autocorr_at(en, lag))
     return MicroFeatures(body_f, float(v_r), float(tip), tip_speed, flash, periodicity, parity, prominence,
                          ratio_db, v_spread, side_periodicity, t, env, q, ceps, confidence, None, bands,
                          v_prof, envelope_profile(mag, df), support, comb)

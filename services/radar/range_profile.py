@@ -21,4 +21,5 @@ def fast_time_window(n: int) -> np.ndarray:
 def range_fft(samples: np.ndarray, workers: int | None = None) -> np.ndarray:
     """(M, K, N) beat samples -> (M, K, N) complex64 range spectra (bin k = beat k fs / N)."""
     w = fast_time_window(samples.shape[-1])
-    return scipy.fft.fft(samples * w, axis=-1, workers=workers).astype(np.complex64, copy=False)
+    # the windowed copy is a temporary: transform it in place (one pass less over the dwell)
+    return scipy.fft.fft(samples * w, axis=-1, workers=workers, overwrite_x=True).astype(np.complex64, copy=False)

@@ -8,7 +8,7 @@ from common.sensors import build_radar_geometry
 from services.radar.chain import process_dwell
 from services.radar.classifier import DEFAULT_MODEL_PATH, Classifier
 from services.radar.dwell_check import check_dwell
-from services.radar.microdoppler import _octave_check
+from services.radar.flash_comb import octave_check as _octave_check
 from services.radar.range_profile import range_fft
 from simulators.radar_clutter import ClutterScene, draw_clutter_scene
 from simulators.radar_echo import dwell_message, synthesize_dwell
