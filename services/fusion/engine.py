@@ -56,7 +56,11 @@ from services.fusion.alert_where import AlertWhere
 from services.fusion.alerting import AlertPolicy, fused_track
 from services.fusion.alignment import TimeAligner, max_per_window
 from services.fusion.classification import SensorFusion, load_weight_table
-from services.fusion.observations import SensorSuite, camera_observations_many, radar_observations
+from services.fusion.observations import (
+    SensorSuite,
+    camera_observations_many,
+    radar_observations_many,
+)
 from services.fusion.replay_guard import ReplayGuard
 from services.fusion.tracker import StepResult, Tracker, TrackerParams
 from services.fusion.zone_events import ZoneMonitor
@@ -96,7 +100,7 @@ class FusionEngine:
         self.suite = SensorSuite(site)
         w_s = self.settings.time_window_s
         caps = {**{c.id: max_per_window(c.fps, w_s) for c in site.cameras},
-                **{r.id: max_per_window(r.dwell_rate_hz, w_s) for r in site.radars}}
+                **{r.id: max_per_window(r.dwell_rate_hz, w_s) for r in site.all_radars}}
         self.aligner = TimeAligner(w_s, self.settings.late_allowance_s, caps)
         self.tracker = Tracker(self.suite, self.settings, fusion, params, first_track_id)
         self.policy = AlertPolicy(site.site.name, self.settings, self.suite, first_alert_id, AlertWhere(site))
@@ -105,7 +109,7 @@ class FusionEngine:
         self.online_since_ns: dict[str, int] = {}     # when each token last came up (service clock)
         k, floor_s = self.settings.stale_after_periods, self.settings.offline_after_s
         self.stale_after_ns = {**{c.id: max(floor_s, k / c.fps) * 1e9 for c in site.cameras},
-                               **{r.id: max(floor_s, k / r.dwell_rate_hz) * 1e9 for r in site.radars}}
+                               **{r.id: max(floor_s, k / r.dwell_rate_hz) * 1e9 for r in site.all_radars}}
         self.last_arrival_ns: dict[str, int] = {}
         self.skew_s: dict[str, float] = {}
         self.clock_ahead: set[str] = set()          # refused until their clock agrees again
@@ -253,27 +257,32 @@ class FusionEngine:
         return self.zones.acknowledge(alert_id)
 
     def _observations(self, items) -> tuple[list, list, set[str]]:
-        """A released window's messages -> (camera obs, radar obs, sensors reporting)."""
-        cam_msgs, rads, reporting = [], [], set()
+        """A released window's messages -> (camera obs, radar obs, sensors reporting).
+
+        Each kind is converted in one batch (:func:`camera_observations_many`,
+        :func:`radar_observations_many`); if a batch fails, its messages are converted one
+        by one so that only the unusable ones are lost (counted ``processing``).
+        """
+        cam_msgs, rad_msgs, reporting = [], [], set()
         for _, sensor_id, (kind, msg) in items:
             reporting.add(sensor_id)
-            if kind == "camera":
-                cam_msgs.append(msg)
-                continue
-            try:
-                rads += radar_observations(msg)
-            except Exception:  # noqa: BLE001 -- one unusable message must not cost the window
-                self.rejected["processing"] += 1
-        try:
-            cams = camera_observations_many(cam_msgs, self.suite)
-        except Exception:  # noqa: BLE001 -- find the message at fault, keep the rest
-            cams = []
-            for m in cam_msgs:
-                try:
-                    cams += camera_observations_many([m], self.suite)
-                except Exception:  # noqa: BLE001
-                    self.rejected["processing"] += 1
+            (cam_msgs if kind == "camera" else rad_msgs).append(msg)
+        cams = self._convert(camera_observations_many, cam_msgs, self.suite)
+        rads = self._convert(radar_observations_many, rad_msgs)
         return cams, rads, reporting
+
+    def _convert(self, convert, msgs: list, *args) -> list:
+        """``convert(msgs, *args)``, or message by message when the batch fails."""
+        try:
+            return convert(msgs, *args)
+        except Exception:  # noqa: BLE001 -- find the message at fault, keep the rest
+            out = []
+            for m in msgs:
+                try:
+                    out += convert([m], *args)
+                except Exception:  # noqa: BLE001 -- one unusable message must not cost the window
+                    self.rejected["processing"] += 1
+            return out
 
     def track_list(self, stamp_ns: int) -> TrackList:
         w = self.policy.window_ns

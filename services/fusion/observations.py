@@ -10,6 +10,7 @@ Pure numpy; no I/O.
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -18,7 +19,7 @@ from common.camera_model import PinholeCamera, resize_uv_px
 from common.config import SiteConfig
 from common.messages import CLASSES, SCHEMA_VERSION, V1_CLASSES, CameraDetections, RadarDetections
 from common.radar_model import RadarGeometry
-from common.sensors import build_cameras, build_radars
+from common.sensors import build_all_radars, build_cameras
 
 __all__ = [
     "CameraObs",
@@ -27,6 +28,8 @@ __all__ = [
     "camera_observations",
     "camera_observations_many",
     "radar_observations",
+    "radar_observations_many",
+    "score_rows",
     "scores_vector",
 ]
 
@@ -36,6 +39,12 @@ C_MPS = 299_792_458.0
 UNINFORMATIVE_SPREAD = 0.02  # scores this flat (max - min) say nothing about the class
 _NOT_SCORED = float("nan")
 _NEW_CLASSES = CLASSES[len(V1_CLASSES):]  # classes after schema version 1 (airplane)
+_V1_CLASSES_T = tuple(V1_CLASSES)
+_TAKE_ALL = operator.itemgetter(*CLASSES)  # a score map with every class -> its row in CLASSES order
+_TAKE_V1 = operator.itemgetter(*V1_CLASSES)
+_ALL_KEYS, _V1_KEYS = frozenset(CLASSES), frozenset(V1_CLASSES)
+_NOT_NEW = (_NOT_SCORED,) * len(_NEW_CLASSES)  # the classes after v1, in a map of the v1 classes only
+_NO_ROW = [_NOT_SCORED] * len(CLASSES)     # no class reported
 
 
 def scores_vector(class_scores: dict, schema_version: int = SCHEMA_VERSION) -> np.ndarray | None:
@@ -60,7 +69,7 @@ def scores_vector(class_scores: dict, schema_version: int = SCHEMA_VERSION) -> n
     return np.array(v, float)
 
 
-@dataclass
+@dataclass(slots=True)
 class CameraObs:
     """One camera detection.
 
@@ -93,7 +102,7 @@ class CameraObs:
     kind: str = field(default="camera", init=False)
 
 
-@dataclass
+@dataclass(slots=True)
 class RadarObs:
     """One radar detection.
 
@@ -124,14 +133,12 @@ class SensorSuite:
     def __init__(self, site: SiteConfig):
         self.site = site
         self.cameras: dict[str, PinholeCamera] = build_cameras(site)
-        self.radars: dict[str, RadarGeometry] = build_radars(site)
+        self.radars: dict[str, RadarGeometry] = build_all_radars(site)  # FMCW and plot-level
         self.camera_cfg = {c.id: c for c in site.cameras}
-        self.radar_cfg = {r.id: r for r in site.radars}
-        self.rooftop_of = {**{c.id: c.rooftop for c in site.cameras}, **{r.id: r.rooftop for r in site.radars}}
-        self.kind_of = {**{c.id: "camera" for c in site.cameras}, **{r.id: "radar" for r in site.radars}}
-        self.radar_max_range_m = {
-            r.id: r.waveform.range_offset_m + r.waveform.range_bin_m * r.waveform.samples_per_chirp
-            for r in site.radars}
+        self.radar_cfg = {r.id: r for r in site.all_radars}
+        self.rooftop_of = {**{c.id: c.rooftop for c in site.cameras}, **{r.id: r.rooftop for r in site.all_radars}}
+        self.kind_of = {**{c.id: "camera" for c in site.cameras}, **{r.id: "radar" for r in site.all_radars}}
+        self.radar_max_range_m = {r.id: r.max_range_m for r in site.all_radars}
 
     @property
     def sensor_ids(self) -> list[str]:
@@ -146,8 +153,8 @@ class SensorSuite:
         cfg = self.radar_cfg[sensor_id]
         r, az, el = geo.enu_to_boresight(p)[0]
         return bool(r <= self.radar_max_range_m[sensor_id]
-                    and abs(az) <= np.radians(cfg.link.beamwidth_az_deg) / 2
-                    and abs(el) <= np.radians(cfg.link.beamwidth_el_deg) / 2)
+                    and abs(az) <= np.radians(cfg.coverage_az_deg) / 2
+                    and abs(el) <= np.radians(cfg.coverage_el_deg) / 2)
 
     def sees_many(self, sensor_id: str, p_enu_m) -> np.ndarray:
         """:meth:`sees` for (T, 3) points at once, (T,) bool."""
@@ -157,8 +164,8 @@ class SensorSuite:
         cfg = self.radar_cfg[sensor_id]
         rae = self.radars[sensor_id].enu_to_boresight(p)
         return ((rae[:, 0] <= self.radar_max_range_m[sensor_id])
-                & (np.abs(rae[:, 1]) <= np.radians(cfg.link.beamwidth_az_deg) / 2)
-                & (np.abs(rae[:, 2]) <= np.radians(cfg.link.beamwidth_el_deg) / 2))
+                & (np.abs(rae[:, 1]) <= np.radians(cfg.coverage_az_deg) / 2)
+                & (np.abs(rae[:, 2]) <= np.radians(cfg.coverage_el_deg) / 2))
 
     def sees_ray(self, sensor_id: str, origin_enu_m, dir_enu, ranges_m=(5.0, 20.0, 50.0, 100.0, 200.0)) -> bool:
         """For a track known only as a ray: does any point along it fall in the sensor's view?"""
@@ -171,12 +178,46 @@ def camera_observations(msg: CameraDetections, suite: SensorSuite) -> list[Camer
     return camera_observations_many([msg], suite)
 
 
+def score_rows(dets, versions) -> list[np.ndarray | None]:
+    """:func:`scores_vector` for many detections at once (the hot path of a fusion window).
+
+    ``dets``: detections (read by ``class_scores``); ``versions``: each one's message
+    ``schema_version``. Returns per detection what :func:`scores_vector` returns for it
+    (each vector a row of one (N, M) array), built with one numpy array for the window.
+    """
+    rows, nan = [], _NOT_SCORED
+    take_all, take_v1, v1_get, new_get = _TAKE_ALL, _TAKE_V1, _V1_CLASSES_T, _NEW_CLASSES
+    all_keys, v1_keys, n_all, n_v1, not_new = _ALL_KEYS, _V1_KEYS, len(_ALL_KEYS), len(_V1_KEYS), _NOT_NEW
+    for d, version in zip(dets, versions):
+        cs = d.class_scores
+        if not cs:
+            rows.append(_NO_ROW)
+            continue
+        n = len(cs)
+        if n == n_all and cs.keys() == all_keys:  # every class scored: one C-level lookup
+            rows.append(take_all(cs))
+        elif n == n_v1 and cs.keys() == v1_keys:  # the first classes only: the rest not scored
+            rows.append(take_v1(cs) + not_new)
+        else:
+            absent = 0.0 if version == 1 else nan
+            get = cs.get
+            rows.append([get(c, absent) for c in v1_get] + [get(c, nan) for c in new_get])
+    if not rows:
+        return []
+    S = np.array(rows, float).reshape(len(rows), len(CLASSES))
+    with np.errstate(invalid="ignore"):
+        spread = np.fmax.reduce(S, axis=1) - np.fmin.reduce(S, axis=1)  # NaN where nothing is scored
+        informative = spread >= UNINFORMATIVE_SPREAD
+    return [S[i] if ok else None for i, ok in enumerate(informative.tolist())]
+
+
 def camera_observations_many(msgs, suite: SensorSuite) -> list[CameraObs]:
     """Turn camera messages (a fusion window's, any cameras of the suite) into rays.
 
-    One vectorised pixel -> ray conversion per camera for all its messages' detections.
-    Messages are read by attribute, so the codec's fast views and the pydantic models both
-    serve. Returns the observations camera by camera, each camera's in message order.
+    One vectorised pixel -> ray conversion per camera for all its messages' detections,
+    and one class-score array for the window (:func:`score_rows`). Messages are read by
+    attribute, so the codec's fast views and the pydantic models both serve. Returns the
+    observations camera by camera, each camera's in message order.
     """
     by_cam: dict[str, list] = {}
     for m in msgs:
@@ -186,34 +227,39 @@ def camera_observations_many(msgs, suite: SensorSuite) -> list[CameraObs]:
     for cam_id, ms in by_cam.items():
         cam, cfg = suite.cameras[cam_id], suite.camera_cfg[cam_id]
         model_w, model_h = cam.image_size_px
-        scale = np.array([[m.image_size_px[0] / model_w, m.image_size_px[1] / model_h]
-                          for m in ms for _ in m.detections])  # (N, 2) message px per model px
-        uv = np.array([d.center_uv_px for m in ms for d in m.detections], float)
+        dets = [d for m in ms for d in m.detections]
+        owner = [m for m in ms for _ in m.detections]
+        scale = np.repeat(np.array([[m.image_size_px[0] / model_w, m.image_size_px[1] / model_h] for m in ms]),
+                          [len(m.detections) for m in ms], axis=0)  # (N, 2) message px per model px
+        uv = np.array([d.center_uv_px for d in dets], float)
         uv_cam = resize_uv_px(uv, 1.0 / scale)  # detections in a resized image: back to the model's pixels
-        bbox = np.array([d.bbox_px for m in ms for d in m.detections], float) / np.tile(scale, 2)
+        bbox = np.array([d.bbox_px for d in dets], float) / np.tile(scale, 2)
         origin, dirs = cam.pixel_to_ray(uv_cam)
         sigma_rad = cfg.pixel_noise_px / cam.focal_px
-        i = 0
-        for m in ms:
-            for d in m.detections:
-                out.append(CameraObs(
-                    sensor_id=cam_id, rooftop=m.rooftop, stamp_ns=m.stamp_ns, uv_px=uv_cam[i],
-                    sigma_px=cfg.pixel_noise_px, origin_enu_m=origin, dir_enu=dirs[i], sigma_rad=sigma_rad,
-                    scores=scores_vector(d.class_scores, m.schema_version), det_score=d.score, bbox_px=bbox[i],
-                    camera_track_id=d.track_id))
-                i += 1
+        sigma_px = cfg.pixel_noise_px
+        scores = score_rows(dets, [m.schema_version for m in owner])
+        out += [CameraObs(cam_id, m.rooftop, m.stamp_ns, u, sigma_px, origin, dr, sigma_rad, sc, d.score, b,
+                          d.track_id)
+                for m, d, u, dr, sc, b in zip(owner, dets, uv_cam, dirs, scores, bbox)]
     return out
 
 
 def radar_observations(msg: RadarDetections) -> list[RadarObs]:
     """Turn one radar message into ENU points with covariance (as the agent computed them)."""
-    if not msg.detections:
+    return radar_observations_many([msg])
+
+
+def radar_observations_many(msgs) -> list[RadarObs]:
+    """:func:`radar_observations` for many radar messages (a fusion window's), in message order,
+    with one numpy conversion for all their detections."""
+    owner = [m for m in msgs for _ in m.detections]
+    if not owner:
         return []
-    P = np.array([d.p_enu_m for d in msg.detections], float)
-    C = np.array([d.cov_enu_m2 for d in msg.detections], float).reshape(-1, 3, 3)
+    dets = [d for m in msgs for d in m.detections]
+    P = np.array([d.p_enu_m for d in dets], float).reshape(-1, 3)
+    C = np.array([d.cov_enu_m2 for d in dets], float).reshape(-1, 3, 3)
     C = 0.5 * (C + C.transpose(0, 2, 1)) + 1e-6 * np.eye(3)
-    return [RadarObs(sensor_id=msg.radar_id, rooftop=msg.rooftop, stamp_ns=msg.stamp_ns, p_enu_m=P[i],
-                     cov_enu_m2=C[i], range_m=d.range_m, az_rad=d.az_rad, el_rad=d.el_rad,
-                     radial_velocity_mps=d.radial_velocity_mps,
-                     scores=scores_vector(d.class_scores, msg.schema_version), snr_db=d.snr_db)
-            for i, d in enumerate(msg.detections)]
+    scores = score_rows(dets, [m.schema_version for m in owner])
+    return [RadarObs(m.radar_id, m.rooftop, m.stamp_ns, p, c, d.range_m, d.az_rad, d.el_rad,
+                     d.radial_velocity_mps, sc, d.snr_db)
+            for m, d, p, c, sc in zip(owner, dets, P, C, scores)]
