@@ -9,7 +9,6 @@ Loading (:func:`load_site`) is separate from validating (:func:`validate_site`);
 
 from __future__ import annotations
 
-import math
 import tomllib
 from pathlib import Path
 from typing import Annotated, Literal
@@ -18,11 +17,13 @@ from pydantic import Field, ValidationError, field_validator, model_validator
 
 from common.config_checks import ConfigError, StrictBase, site_problems, pydantic_problems as _problems  # noqa: F401
 from common.notify_config import NotifyConfig
+from common.plot_radar_config import PlotRadarConfig
+from common.pose_config import Ident, Pose, Vec2, Vec3  # noqa: F401  (re-exported)
 from common.zones_config import AllowEntry, ZoneConfig
 
 __all__ = [
     "ConfigError", "Wgs84", "Rooftop", "CameraConfig", "Waveform", "LinkBudget", "RadarDetectionSettings",
-    "RadarConfig", "ClassificationSettings", "FusionSettings", "TlsSettings", "BusSettings", "SiteConfig",
+    "RadarConfig", "PlotRadarConfig", "ClassificationSettings", "FusionSettings", "TlsSettings", "BusSettings", "SiteConfig",
     "load_site", "validate_site"]
 
 C_MPS = 299_792_458.0
@@ -31,10 +32,7 @@ DECISION_RULES = ("max", "min", "mean", "product", "recall", "accuracy")
 
 _Strict = StrictBase  # extra="forbid", no NaN/inf, frozen, no text for numbers (common.config_checks)
 
-Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
-Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
-Ident = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,32}$")]
-
+# Vec2, Vec3, Ident and Pose live in common.pose_config (the plot-radar entry shares them)
 
 class Wgs84(_Strict):
     lat_deg: float = Field(ge=-90, le=90, description="geodetic latitude, degrees")
@@ -52,25 +50,6 @@ class Rooftop(_Strict):
         if (self.enu_m is None) == (self.wgs84 is None):
             raise ValueError("give exactly one of enu_m or wgs84")
         return self
-
-
-class Pose(_Strict):
-    offset_m: Vec3 = Field([0.0, 0.0, 0.0], description="offset from the rooftop point, ENU metres")
-    yaw_deg: float = Field(0.0, ge=-360, le=360, description="boresight heading, clockwise from north, degrees")
-    pitch_deg: float = Field(0.0, ge=-90, le=90, description="boresight elevation above horizontal, degrees")
-    roll_deg: float = Field(0.0, ge=-180, le=180, description="roll about the boresight, degrees (right side down +)")
-
-    @property
-    def yaw_rad(self) -> float:
-        return math.radians(self.yaw_deg)
-
-    @property
-    def pitch_rad(self) -> float:
-        return math.radians(self.pitch_deg)
-
-    @property
-    def roll_rad(self) -> float:
-        return math.radians(self.roll_deg)
 
 
 class CameraConfig(Pose):
@@ -191,6 +170,19 @@ class RadarConfig(Pose):
     detection: RadarDetectionSettings = RadarDetectionSettings()
     dwell_rate_hz: float = Field(5.0, gt=0, le=100, description="dwells per second")
 
+    @property
+    def max_range_m(self) -> float:
+        """The far edge of the last range bin, metres (what fusion's coverage uses)."""
+        return self.waveform.range_offset_m + self.waveform.range_bin_m * self.waveform.samples_per_chirp
+
+    @property
+    def coverage_az_deg(self) -> float:
+        return self.link.beamwidth_az_deg
+
+    @property
+    def coverage_el_deg(self) -> float:
+        return self.link.beamwidth_el_deg
+
 
 class AlertSettings(_Strict):
     min_confidence: float = Field(0.5, ge=0, le=1, description="fused score needed to raise an alert")
@@ -296,6 +288,7 @@ class SiteConfig(_Strict):
     rooftops: list[Rooftop] = Field(min_length=1)
     cameras: list[CameraConfig] = []
     radars: list[RadarConfig] = []
+    plot_radars: list[PlotRadarConfig] = Field([], description="plot-level radars (common/plot_radar_config.py)")
     fusion: FusionSettings = FusionSettings()
     bus: BusSettings = BusSettings()
     zones: list[ZoneConfig] = Field([], max_length=64, description="protected zones (common/zones_config.py)")
@@ -307,16 +300,16 @@ class SiteConfig(_Strict):
         roof_ids = [r.id for r in self.rooftops]
         if len(set(roof_ids)) != len(roof_ids):
             raise ValueError("rooftop ids must be unique")
-        sensor_ids = [c.id for c in self.cameras] + [r.id for r in self.radars]
+        sensor_ids = [c.id for c in self.cameras] + [r.id for r in self.all_radars]
         if len(set(sensor_ids)) != len(sensor_ids):
             raise ValueError("sensor ids must be unique across cameras and radars")
         if "fusion" in roof_ids:
             raise ValueError("'fusion' is reserved and cannot be a rooftop id")
-        for kind, sensors in (("cameras", self.cameras), ("radars", self.radars)):
+        for kind, sensors in (("cameras", self.cameras), ("radars", self.radars), ("plot_radars", self.plot_radars)):
             for s in sensors:
                 if s.rooftop not in roof_ids:
                     raise ValueError(f"{kind} {s.id!r} names unknown rooftop {s.rooftop!r}")
-        if not self.cameras and not self.radars:
+        if not self.cameras and not self.all_radars:
             raise ValueError("a site needs at least one camera or radar")
         return self
 
@@ -332,6 +325,17 @@ class SiteConfig(_Strict):
             if r.id == radar_id:
                 return r
         raise KeyError(f"no radar {radar_id!r} in site {self.site.name!r}")
+
+    def plot_radar(self, radar_id: str) -> PlotRadarConfig:
+        for r in self.plot_radars:
+            if r.id == radar_id:
+                return r
+        raise KeyError(f"no plot radar {radar_id!r} in site {self.site.name!r}")
+
+    @property
+    def all_radars(self) -> list[RadarConfig | PlotRadarConfig]:
+        """FMCW and plot-level radars: what fusion fuses (both answer dwell_rate_hz, max_range_m, coverage_*)."""
+        return [*self.radars, *self.plot_radars]
 
     def rooftop(self, rooftop_id: str) -> Rooftop:
         for r in self.rooftops:

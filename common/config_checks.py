@@ -17,7 +17,7 @@ from pydantic import BaseModel, ConfigDict, ValidationError, field_validator
 
 __all__ = ["ConfigError", "StrictBase", "named_path", "number_as_text", "pydantic_problems", "reference_problems", "site_problems"]
 
-SENSOR_LISTS = ("cameras", "radars")
+SENSOR_LISTS = ("cameras", "radars", "plot_radars")
 POSE_FIELDS = ("yaw_deg", "pitch_deg")  # required in a site file (roll_deg defaults to 0: level mounts)
 
 

@@ -9,11 +9,12 @@ from __future__ import annotations
 import numpy as np
 
 from common.camera_model import K_from_fov, PinholeCamera
-from common.config import CameraConfig, RadarConfig, SiteConfig
+from common.config import CameraConfig, PlotRadarConfig, RadarConfig, SiteConfig
 from common.geodesy import geodetic2enu
 from common.radar_model import RadarGeometry
 
-__all__ = ["rooftop_enu_m", "build_camera", "build_cameras", "build_radar_geometry", "build_radars"]
+__all__ = ["rooftop_enu_m", "build_camera", "build_cameras", "build_radar_geometry", "build_radars",
+           "build_all_radars"]
 
 
 def rooftop_enu_m(site: SiteConfig, rooftop_id: str) -> np.ndarray:
@@ -41,10 +42,15 @@ def build_cameras(site: SiteConfig) -> dict[str, PinholeCamera]:
     return {c.id: build_camera(site, c) for c in site.cameras}
 
 
-def build_radar_geometry(site: SiteConfig, radar: RadarConfig) -> RadarGeometry:
+def build_radar_geometry(site: SiteConfig, radar: RadarConfig | PlotRadarConfig) -> RadarGeometry:
     pos = rooftop_enu_m(site, radar.rooftop) + np.asarray(radar.offset_m, float)
     return RadarGeometry.from_pose(pos, radar.yaw_rad, radar.pitch_rad, radar.roll_rad)
 
 
 def build_radars(site: SiteConfig) -> dict[str, RadarGeometry]:
     return {r.id: build_radar_geometry(site, r) for r in site.radars}
+
+
+def build_all_radars(site: SiteConfig) -> dict[str, RadarGeometry]:
+    """FMCW and plot-level radars (``site.all_radars``): the geometry fusion fuses."""
+    return {r.id: build_radar_geometry(site, r) for r in site.all_radars}

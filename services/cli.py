@@ -29,6 +29,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "notify": ("services.notify.service", "deliver the site's alerts out of the site: signed webhooks, MQTT"),
     "sapient": ("services.interop.sapient_cmd", "SAPIENT (BSI Flex 335 v2.0) bridges: 'sapient out' to a DMM, 'sapient in'"),
     "cot": ("services.interop.cot_out", "tracks and alerts as Cursor-on-Target XML to a TAK endpoint (UDP, TCP)"),
+    "plots": ("services.interop.plots", "a plot-level radar's bridge: its UDP plot reports as radar detections"),
     "doctor": ("services.ops.doctor", "pre-flight: config, router, live agents, camera-radar calibration"),
     "certs": ("services.ops.certs", "make a site CA and mutual-TLS certificates (init/issue)"),
     "deploy": ("services.ops.acl", "generate deployment files: the router access control (deploy acl)"),

@@ -149,7 +149,7 @@ def _serve(args, site, bus, sock, accounts, loopback: bool, sessions) -> int:
     name = site.site.name
     state = ConsoleState(trail_s=args.trail_s)
     hub = Hub(lambda: state.snapshot(time.time_ns()))
-    sensors = [(c.rooftop, "camera", c.id) for c in site.cameras] + [(r.rooftop, "radar", r.id) for r in site.radars]
+    sensors = [(c.rooftop, "camera", c.id) for c in site.cameras] + [(r.rooftop, "radar", r.id) for r in site.all_radars]
     bridge = Bridge(bus, name, sensors, state, hub)
     role = None if args.loopback_role == "none" else args.loopback_role
     tls = bool(args.https_cert)

@@ -41,8 +41,10 @@ def camera_hfov_rad(cam) -> float:
 
 
 def radar_range_window_m(radar) -> tuple[float, float]:
-    """(nearest, farthest) range of the radar's range window, metres."""
-    wf = radar.waveform
+    """(nearest, farthest) range of the radar's range window, metres (a plot radar: its stated ranges)."""
+    wf = getattr(radar, "waveform", None)
+    if wf is None:
+        return radar.min_range_m, radar.max_range_m
     slope_hz_per_s = wf.bandwidth_hz / wf.chirp_duration_s
     bin_m = C_MPS / (2 * slope_hz_per_s * wf.samples_per_chirp / wf.sample_rate_hz)
     return wf.range_offset_m, wf.range_offset_m + wf.samples_per_chirp * bin_m
@@ -80,11 +82,11 @@ def site_plan(site: SiteConfig) -> dict:
         cams.append({"id": c.id, "rooftop": c.rooftop, "e_m": float(p[0]), "n_m": float(p[1]),
                      "yaw_rad": c.yaw_rad, "hfov_rad": camera_hfov_rad(c), "range_m": camera_range_m(c)})
     rads = []
-    for r in site.radars:
+    for r in site.all_radars:
         p = rooftop_enu_m(site, r.rooftop) + np.asarray(r.offset_m, float)
         near_m, far_m = radar_range_window_m(r)
         rads.append({"id": r.id, "rooftop": r.rooftop, "e_m": float(p[0]), "n_m": float(p[1]), "yaw_rad": r.yaw_rad,
-                     "beam_az_rad": math.radians(r.link.beamwidth_az_deg), "min_range_m": near_m, "max_range_m": far_m})
+                     "beam_az_rad": math.radians(r.coverage_az_deg), "min_range_m": near_m, "max_range_m": far_m})
     zones = _zones(site)
     pts = [(x["e_m"], x["n_m"]) for x in roofs]
     for s in cams:

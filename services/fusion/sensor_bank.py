@@ -55,8 +55,8 @@ class SensorBank:
         self.radar_position_enu_m = np.array([suite.radars[r].position_enu_m for r in self.radar_ids],
                                              float).reshape(-1, 3)
         self.max_range_m = np.array([suite.radar_max_range_m[r] for r in self.radar_ids], float)
-        self.half_beam_az_rad = np.radians([suite.radar_cfg[r].link.beamwidth_az_deg for r in self.radar_ids]) / 2
-        self.half_beam_el_rad = np.radians([suite.radar_cfg[r].link.beamwidth_el_deg for r in self.radar_ids]) / 2
+        self.half_beam_az_rad = np.radians([suite.radar_cfg[r].coverage_az_deg for r in self.radar_ids]) / 2
+        self.half_beam_el_rad = np.radians([suite.radar_cfg[r].coverage_el_deg for r in self.radar_ids]) / 2
 
     # -- cameras -----------------------------------------------------------------------
     def _to_cam(self, cam_rows: np.ndarray, p_enu_m: np.ndarray) -> np.ndarray:

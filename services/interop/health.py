@@ -36,7 +36,7 @@ class HealthPoller:
     def __init__(self, bus, site, period_s: float, stop: threading.Event):
         self.bus, self.site, self.period_s, self.stop = bus, site, period_s, stop
         self._key = keys.fusion(site.site.name, "status")
-        self._ids = [c.id for c in site.cameras] + [r.id for r in site.radars]
+        self._ids = [c.id for c in site.cameras] + [r.id for r in site.all_radars]
         self._snap: tuple[str, list[str]] = ("ERROR", ["starting"])
         self._thread = threading.Thread(target=self._run, name="sapient-health", daemon=True)
 

@@ -165,7 +165,7 @@ def run(args: argparse.Namespace) -> int:
         return exitcodes.BAD_CONFIG
     try:
         host, port = parse_endpoint(args.listen)
-        mapping = parse_mapping(args.sensor, {r.id for r in site.radars})
+        mapping = parse_mapping(args.sensor, {r.id for r in site.all_radars})
     except ValueError as e:
         log.error("bad arguments %s", kv(error=e))
         return exitcodes.BAD_CONFIG

@@ -147,12 +147,10 @@ def coverage(site, camera_range_m: float = 400.0) -> list:
         hfov = math.radians(c.hfov_deg) if c.hfov_deg else 2 * math.atan(c.image_size_px[0] / (2 * c.K[0][0]))
         apex = rooftop_enu_m(site, c.rooftop) + np.asarray(c.offset_m)
         out.append(location_pb2.LocationList(locations=_fan(apex, c.yaw_rad, hfov / 2, camera_range_m, o)))
-    for r in site.radars:
-        w = r.waveform
+    for r in site.all_radars:  # FMCW and plot-level radars
         apex = rooftop_enu_m(site, r.rooftop) + np.asarray(r.offset_m)
-        max_m = w.range_offset_m + w.samples_per_chirp * w.range_bin_m
-        out.append(location_pb2.LocationList(locations=_fan(apex, r.yaw_rad, math.radians(r.link.beamwidth_az_deg) / 2,
-                                                            max_m, o)))
+        out.append(location_pb2.LocationList(locations=_fan(apex, r.yaw_rad, math.radians(r.coverage_az_deg) / 2,
+                                                            r.max_range_m, o)))
     return [range_bearing_pb2.LocationOrRangeBearing(location_list=ll) for ll in out]
 
 

@@ -55,7 +55,7 @@ class NodeSession:
         self._pending: list = []  # (stamp_ns, DetectionReport) not yet published
         self._seq = 0
         self._geom = None
-        self._radars = {r.id: r for r in site.radars}
+        self._radars = {r.id: r for r in site.all_radars}  # FMCW or plot-level
 
     # -- frames in ---------------------------------------------------------------------
     def on_frame(self, payload: bytes, now_ns: int) -> tuple[list[bytes], list[RadarDetections]]:

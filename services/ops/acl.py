@@ -89,7 +89,7 @@ def identities(site: SiteConfig) -> list[str]:
 def _sensors(site: SiteConfig) -> list[tuple[str, str, str]]:
     """(rooftop, kind, sensor id) of every configured sensor."""
     return ([(c.rooftop, "camera", c.id) for c in site.cameras]
-            + [(r.rooftop, "radar", r.id) for r in site.radars])
+            + [(r.rooftop, "radar", r.id) for r in site.all_radars])
 
 
 def _rule(rid: str, flows: list[str], messages: list[str], key_exprs: list[str]) -> dict[str, Any]:

@@ -137,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
         return exitcodes.BAD_CONFIG
     name = site.site.name
     print(f"[ ok ] config {args.site}: site {name}, {len(site.rooftops)} rooftops, {len(site.cameras)} cameras, "
-          f"{len(site.radars)} radars", file=out)
+          f"{len(site.all_radars)} radars", file=out)
     from common.bus import tls_identity_from_env
 
     settings = tls_identity_from_env(site.bus).model_copy(update={"connect_timeout_ms": 3000, **({"connect": list(args.connect)}
@@ -155,7 +155,7 @@ def run(args: argparse.Namespace) -> int:
         _router_refusals(bus, name, out)
         expected = {keys.presence(name, s.rooftop, "camera", s.id): f"camera {s.id} on {s.rooftop}" for s in site.cameras}
         expected.update({keys.presence(name, s.rooftop, "radar", s.id): f"radar {s.id} on {s.rooftop}"
-                         for s in site.radars})
+                         for s in site.all_radars})
         expected[keys.fusion(name, "service")] = "fusion service"
         alive = set(bus.alive(keys.all_presence(name), timeout_s=2.0)) | set(bus.alive(keys.fusion(name, "service")))
         for key, what in expected.items():
@@ -279,7 +279,7 @@ def _calibration(bus, site, cameras, args, out) -> int:
     from common.codec import WireError, decode
     from common.messages import CameraDetections, RadarDetections
 
-    if not site.cameras or not site.radars:
+    if not site.cameras or not site.all_radars:
         print("[skip] calibration: needs at least one camera and one radar", file=out)
         return 0
     rejects = RejectCounter(log)
