@@ -7,6 +7,7 @@ which are not authenticated). For a site with rooftops ``r1 … rn`` they are::
     fusion         the fusion service
     alerts, ops    read-only operator tools (the alerts CLI; doctor): subscribe and query only
     operator       an operator who may acknowledge alerts (uavfuse alerts ack, the web console)
+    interop        the outward bridges (sapient out, cot): read like alerts, own uavfuse/<site>/interop/**
     simulator      scenario playback: puts raw frame/dwell streams to the agents
     router         the router's own listening certificate (no rights as a client)
 
@@ -22,6 +23,7 @@ What each may do (flows are seen from the router: *ingress* is what a client sen
     ops           subscribe, liveliness subscribe/query, query   uavfuse/<site>/**  (nothing else)
     alerts        the same, but subscribe only to uavfuse/<site>/fusion/**
     operator      as alerts, and put   uavfuse/<site>/fusion/ack  (the only identity that may)
+    interop       as alerts, and put/delete, token, queryable   uavfuse/<site>/interop/**
     simulator     put          every configured sensor's .../frames key
 
 Every publisher (rooftops, fusion, simulator) also receives the site's *subscriber
@@ -51,6 +53,7 @@ __all__ = [
     "ALERTS_CNS",
     "OPS_CN",
     "OPERATOR_CN",
+    "INTEROP_CN",
     "FUSION_CN",
     "ROUTER_CN",
     "SIMULATOR_CN",
@@ -65,6 +68,7 @@ ALERTS_CN = "alerts"
 OPS_CN = "ops"
 ALERTS_CNS = (ALERTS_CN, OPS_CN)  # the read-only identities
 OPERATOR_CN = "operator"  # may acknowledge alerts (put on fusion/ack); reads like alerts
+INTEROP_CN = "interop"  # the outward bridges: read like alerts, publish and serve under interop/**
 SIMULATOR_CN = "simulator"
 ROUTER_CN = "router"
 
@@ -82,7 +86,7 @@ def rooftop_identity(rooftop_id: str) -> str:
 
 def identities(site: SiteConfig) -> list[str]:
     """Every certificate common name a site needs, router first."""
-    return [ROUTER_CN, FUSION_CN, *ALERTS_CNS, OPERATOR_CN, SIMULATOR_CN,
+    return [ROUTER_CN, FUSION_CN, *ALERTS_CNS, OPERATOR_CN, INTEROP_CN, SIMULATOR_CN,
             *(rooftop_identity(r.id) for r in site.rooftops)]
 
 
@@ -103,6 +107,7 @@ def build_access_control(site: SiteConfig) -> dict[str, Any]:
     fusion_own = [f"{keys.ROOT}/{name}/fusion/**"]
     # zenoh.ext advanced pub/sub (history recovery) uses '@adv' chunks, which '**' never matches
     fusion_adv = [f"{keys.ROOT}/{name}/fusion/*/@adv/**"]
+    interop_own = [f"{keys.ROOT}/{name}/interop/**"]
     rules: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
@@ -149,6 +154,10 @@ def build_access_control(site: SiteConfig) -> dict[str, Any]:
         # acknowledgements: only the operator puts on fusion/ack, and learns of fusion's subscriber there
         _rule("operator_ack", ["ingress"], ["put"], [keys.fusion(name, "ack")]),
         _rule("operator_matching", ["egress"], ["declare_subscriber"], [keys.fusion(name, "ack")]),
+        # the outward bridges' own keys: status queryables, service tokens, sapient out's look_at cues
+        _rule("interop_own", ["ingress"], _PUT + ["liveliness_token", "declare_queryable", "reply"], interop_own),
+        _rule("interop_queried", ["egress"], ["query"], interop_own),
+        _rule("interop_matching", ["egress"], ["declare_subscriber"], everything),
         _rule("sim_frames", ["ingress"], ["put"], [keys.frames(name, r, k, s) for r, k, s in _sensors(site)]),
         _rule("sim_matching", ["egress"], ["declare_subscriber"], everything),
     ]
@@ -157,6 +166,7 @@ def build_access_control(site: SiteConfig) -> dict[str, Any]:
         {"id": "ops", "cert_common_names": [OPS_CN]},
         {"id": "alerts", "cert_common_names": [ALERTS_CN]},
         {"id": "operator", "cert_common_names": [OPERATOR_CN]},
+        {"id": "interop", "cert_common_names": [INTEROP_CN]},
         {"id": "simulator", "cert_common_names": [SIMULATOR_CN]},
     ]
     policies += [
@@ -166,6 +176,8 @@ def build_access_control(site: SiteConfig) -> dict[str, Any]:
         {"id": "alerts", "rules": ["alerts_read_in", "alerts_sub", "ro_read_out"], "subjects": ["alerts"]},
         {"id": "operator", "rules": ["alerts_read_in", "alerts_sub", "ro_read_out", "operator_ack",
                                      "operator_matching"], "subjects": ["operator"]},
+        {"id": "interop", "rules": ["alerts_read_in", "alerts_sub", "ro_read_out", "interop_own", "interop_queried",
+                                    "interop_matching"], "subjects": ["interop"]},
         {"id": "simulator", "rules": ["sim_frames", "sim_matching"], "subjects": ["simulator"]},
     ]
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,

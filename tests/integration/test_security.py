@@ -246,6 +246,32 @@ def test_only_the_operator_may_acknowledge_alerts(sessions):
     assert all(p.startswith(b"operator-ack") for p in got), got
 
 
+def test_interop_identity_reads_alerts_and_owns_only_the_interop_keys(sessions):
+    """The outward bridges' identity (sapient out, cot): alerts in, its status/token/cues out, nothing else."""
+    fusion, bridge, ops = sessions("fusion"), sessions("interop"), sessions("ops")
+    alerts_in = bridge.subscribe(keys.fusion(SITE, "alerts"))
+    cues = fusion.subscribe(keys.interop(SITE, "sapient-out", "cue"))
+    acks = fusion.subscribe(keys.fusion(SITE, "ack"))
+    dets = fusion.subscribe(keys.all_detections(SITE))
+    events = ops.watch_presence(f"uavfuse/{SITE}/**")
+    bridge.serve(keys.interop(SITE, "sapient-out", "status"), lambda k, p: b"bridge-ok")
+    bridge.declare_presence(keys.interop(SITE, "sapient-out", "service"))
+    bridge.declare_presence(keys.presence(SITE, "west", "radar", "west-radar"))  # not its token
+    time.sleep(0.5)
+    sent = _burst(fusion, keys.fusion(SITE, "alerts"), b"alert-")
+    assert [r.payload for r in _collect_until(alerts_in, lambda r: r.payload == sent[-1])] == sent
+    cue = _burst(bridge, keys.interop(SITE, "sapient-out", "cue"), b"cue-")
+    assert [r.payload for r in _collect_until(cues, lambda r: r.payload == cue[-1])] == cue
+    _burst(bridge, keys.fusion(SITE, "ack"), b"bridge-ack")
+    _burst(bridge, keys.detections(SITE, "west", "radar", "west-radar"), b"bridge-det")
+    time.sleep(GRACE_S)
+    assert acks.drain() == [] and dets.drain() == []
+    for _ in range(3):
+        assert [r.payload for r in ops.query(keys.interop(SITE, "sapient-out", "status"), timeout_s=3)] == [b"bridge-ok"]
+    keys_seen = {e.key for e in _collect_until(events, lambda e: e.key.endswith("sapient-out/service"))}
+    assert not any(k.endswith("/west-radar") for k in keys_seen), keys_seen
+
+
 def test_alerts_ack_refuses_an_identity_other_than_the_operator(secure):
     certs = secure["certs"]
     res = subprocess.run(uavfuse_cmd("alerts", "ack", "1", "--by", "Jane", "--site", str(secure["dir"] / "site.toml")),
