@@ -49,6 +49,9 @@ class CityInfo(StrictBase):
     margin_m: float = Field(150.0, ge=0, le=5000, description="overlap margin around a shard's cells, metres")
     state_rate_hz: float = Field(5.0, gt=0, le=50, description="shard track-state publications per second")
     handover_gate_chi2: float = Field(16.3, gt=0, le=1000, description="same-object gate (chi-square, 3 dof)")
+    handover_floor_m: float = Field(5.0, ge=0, le=1000, description="1-sigma added to each shard's position "
+                                    "covariance in that gate, metres (two filters fed by different sensor subsets "
+                                    "disagree by more than their covariances say)")
     peer_state_max_age_s: float = Field(1.0, gt=0, le=30, description="a peer's state older than this is ignored")
     camera_range_m: float = Field(300.0, gt=0, le=20_000, description="a camera detects small UAVs up to this range "
                                   "(metres): which cameras a shard subscribes to")

@@ -33,6 +33,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "doctor": ("services.ops.doctor", "pre-flight: config, router, live agents, camera-radar calibration"),
     "certs": ("services.ops.certs", "make a site CA and mutual-TLS certificates (init/issue)"),
     "deploy": ("services.ops.acl", "generate deployment files: the router access control (deploy acl)"),
+    "city": ("services.city.command", "city scale: 'city check' a city file; 'city shard|picture|router|feed'"),
 }
 
 # (command, subcommand) -> (module, one-line help): a tool under a service's command, with its own arguments.
@@ -46,6 +47,11 @@ NESTED: dict[tuple[str, str], tuple[str, str]] = {
     ("sapient", "out"): ("services.interop.sapient_out", "the site as a SAPIENT node towards a DMM over TCP"),
     ("sapient", "in"): ("services.interop.sapient_in",
                         "listen as a DMM for third-party SAPIENT sensor nodes; their detections into fusion"),
+    ("city", "shard"): ("services.city.shard", "one fusion shard of a city: the cells it owns, handover"),
+    ("city", "picture"): ("services.city.picture", "the city picture: all shards' tracks and alerts as one"),
+    ("city", "router"): ("services.city.mesh", "a city router: the core, or a district's peered with the core"),
+    ("city", "feed"): ("services.city.feed", "every sensor of a city at detection level (synthetic) on Zenoh"),
+    ("sim", "city"): ("services.city.sim_city", "run a city (routers, shards, picture, sensors) and report"),
 }
 
 

@@ -54,6 +54,14 @@ class CityTargets:
         self.labels = [UAV_LABELS[i] for i in rng.integers(0, len(UAV_LABELS), n)]
         self.ids = list(range(n))
 
+    @classmethod
+    def fixed(cls, p0_enu_m, v_enu_mps, labels: list[str], lo_enu_m, hi_enu_m) -> "CityTargets":
+        """Targets with given start positions (n, 3) and velocities (n, 3) (tests: a border crossing)."""
+        t = cls(np.random.default_rng(0), 0, lo_enu_m, hi_enu_m)
+        t.p0, t.v = np.asarray(p0_enu_m, float).reshape(-1, 3), np.asarray(v_enu_mps, float).reshape(-1, 3)
+        t.labels, t.ids = list(labels), list(range(len(labels)))
+        return t
+
     def positions(self, t_s: float) -> np.ndarray:
         """(n, 3) ENU positions at ``t_s`` seconds from the start (reflected at the box edges)."""
         p = self.p0 + self.v * t_s
@@ -107,7 +115,8 @@ class DetectionSensors:
                 continue
             s = max(2.0, cam.focal_px * nz.span_m / rng_m[i])
             scores = _scores(rng, labels[i], nz)
-            dets.append(CameraDetection(bbox_px=[u - s / 2, v - s / 2, u + s / 2, v + s / 2], center_uv_px=[u, v],
+            box = [max(u - s / 2, 0.0), max(v - s / 2, 0.0), min(u + s / 2, w - 1.0), min(v + s / 2, h - 1.0)]
+            dets.append(CameraDetection(bbox_px=box, center_uv_px=[u, v],
                                         class_scores=scores, score=max(scores.values())))
         return CameraDetections(site=self.site.site.name, rooftop=cfg.rooftop, camera_id=cam_id, stamp_ns=stamp_ns,
                                 seq=seq, image_size_px=[w, h], detections=dets)

@@ -32,18 +32,24 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--city", required=True)
     p.add_argument("--targets", type=int, default=50)
     p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--targets-file", default=None, help="JSON {p0_enu_m: [[x,y,z]...], v_enu_mps: [...], labels: [...]} "
+                   "instead of --targets random ones")
     p.add_argument("--t0-ns", type=int, default=None, help="scenario time zero, ns since the epoch (default: now)")
     p.add_argument("--duration", type=float, default=30.0, help="seconds to publish")
     p.add_argument("--summary", default=None, help="write the published counts here (JSON)")
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
 
 
-def city_targets(city, n: int, seed: int) -> CityTargets:
+def city_targets(city, n: int, seed: int, targets_file: str | None = None) -> CityTargets:
     """The scenario's targets (the same for the feed and the evaluator)."""
     g = city.config.cells
-    lo = np.asarray(g.origin_enu_m, float)
-    hi = lo + g.size_m * np.array([g.cols, g.rows])
-    return CityTargets(np.random.default_rng(seed), n, lo + 20.0, hi - 20.0)
+    lo = np.asarray(g.origin_enu_m, float) + 20.0
+    hi = lo - 40.0 + g.size_m * np.array([g.cols, g.rows])
+    if targets_file:
+        with open(targets_file) as f:
+            d = json.load(f)
+        return CityTargets.fixed(d["p0_enu_m"], d["v_enu_mps"], d["labels"], lo, hi)
+    return CityTargets(np.random.default_rng(seed), n, lo, hi)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -54,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
         log.error("bad config %s", str(err).replace("\n", " |"))
         return exitcodes.BAD_CONFIG
     site, name = city.site, city.name
-    targets = city_targets(city, args.targets, args.seed)
+    targets = city_targets(city, args.targets, args.seed, args.targets_file)
     sensors = DetectionSensors(site, np.random.default_rng(args.seed + 1),
                                SensorNoise(camera_max_range_m=city.config.city.camera_range_m))
     t0_ns = args.t0_ns or time.time_ns()
@@ -75,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
             bus.declare_presence(keys.presence(name, roof, kind, sid))
             due[sid] = start + float(rng.uniform(0, period))
         seq = dict.fromkeys(pubs, 0)
-        log.info("feed up %s", kv(city=name, sensors=len(plan), targets=args.targets, districts=len(buses)))
+        log.info("feed up %s", kv(city=name, sensors=len(plan), targets=len(targets.labels), districts=len(buses)))
         end = start + args.duration
         while not stop.is_set() and time.monotonic() < end:
             now = time.monotonic()

@@ -1,8 +1,8 @@
 """Track identity across shards: one object, one global id, from the shards' published states.
 
 Every shard publishes the exported state (:meth:`services.fusion.track.Track.export_state`)
-of its confirmed ranged tracks, those in its own cells and those in its margin, a few times
-a second. Each shard then applies two rules to what its peers published (:class:`PeerBook`):
+of all its confirmed ranged tracks (in its cells, its margin and as far as its sensors
+reach) a few times a second. Each shard then applies two rules to what its peers published (:class:`PeerBook`):
 
 * **reconcile** (:meth:`Handover.reconcile`): a local track and a fresh peer track that are
   one object (3D Mahalanobis of the positions, both covariances, within the handover gate)
@@ -14,8 +14,9 @@ a second. Each shard then applies two rules to what its peers published (:class:
   object under one id; only the cell's owner publishes it and forwards its alerts, so a
   target crossing a border keeps its id and its alert history ("new" once, then updates).
 * **take over** (:meth:`Handover.take_over`): when a shard gains cells whose owner is gone,
-  each track that owner last published in those cells and that no local track matches is
-  imported (same id, state, belief, alert state) and continues on this shard's sensors.
+  each track that owner last published in those cells continues here under its id: a
+  local track that is the same object takes that id and state (the city saw the owner's
+  id), the others are imported (state, belief, alert state) and go on with this shard's sensors.
 
 Pure; no I/O. Times are capture stamps in ns.
 """
@@ -61,6 +62,7 @@ class PeerState:
     cells: set[str]
     tracks: list[dict]            # exported track states
     received_ns: int = 0
+    owned: list[int] = field(default_factory=list)   # ids of the tracks in its own cells
 
 
 @dataclass
@@ -95,11 +97,13 @@ class Handover:
     tracker : the shard's :class:`services.fusion.tracker.Tracker`.
     gate_chi2 : same-object gate on the 3D position (chi-square, 3 dof).
     q_m2ps3 : the tracker's process noise (to predict peer states to a common time).
+    floor_m : 1-sigma added to each side's position covariance in the gate, metres.
     """
 
-    def __init__(self, tracker, gate_chi2: float, q_m2ps3: float):
+    def __init__(self, tracker, gate_chi2: float, q_m2ps3: float, floor_m: float = 0.0):
         self.tracker = tracker
         self.gate_chi2 = gate_chi2
+        self.floor_m2 = 2.0 * floor_m ** 2  # added to the sum of the two covariances
         self.q = q_m2ps3
         self.renamed = 0      # local tracks that took an older peer id
         self.imported = 0     # tracks taken over from a gone shard's state
@@ -115,7 +119,7 @@ class Handover:
         xl, Pl = tr.predicted(t, self.q)
         xp, Pp = self._peer_at(d, t)
         r = xl[:3] - xp[:3]
-        S = Pl[:3, :3] + Pp[:3, :3] + 1e-9 * np.eye(3)
+        S = Pl[:3, :3] + Pp[:3, :3] + (self.floor_m2 + 1e-9) * np.eye(3)
         return float(r @ np.linalg.solve(S, r)), xp, Pp
 
     def _matches(self, peer_tracks: list[dict]) -> list[tuple[float, Track, dict]]:
@@ -147,13 +151,19 @@ class Handover:
             pid = int(d["id"])
             if tr.track_id in same_id or not _older(int(d["first_ns"]), pid, tr.first_ns, tr.track_id):
                 continue  # the peer also holds our id, or ours is the older: the peer renames
-            if self.tracker.id_in_use(pid):
-                continue
-            self._absorb(tr, d)
-            out.append((tr.track_id, pid))
-            tr.track_id = pid
-            self.renamed += 1
+            old_id = tr.track_id
+            if self._rename(tr, d):
+                out.append((old_id, pid))
         return out
+
+    def _rename(self, tr: Track, d: dict) -> bool:
+        pid = int(d["id"])
+        if self.tracker.id_in_use(pid):
+            return False
+        self._absorb(tr, d)
+        tr.track_id = pid
+        self.renamed += 1
+        return True
 
     def _absorb(self, tr: Track, d: dict) -> None:
         """``tr`` becomes the object ``d`` describes: CI-fused state, its belief, first time, alert state."""
@@ -170,17 +180,19 @@ class Handover:
         tr.adopt_alert_state(d)
 
     def take_over(self, orphan_tracks: list[dict]) -> list[int]:
-        """Import a gone shard's tracks (those in cells this shard just gained); returns their ids.
+        """Continue a gone shard's tracks (those in cells this shard just gained); returns their ids.
 
-        A track matching a local one is reconciled instead (by the age rule); a malformed
-        state is skipped and counted by the caller (ValueError/KeyError propagate per track).
+        The gone shard owned them, so its ids are the ones the city saw: a local track that
+        is the same object takes the orphan's id and state (whatever its age), the others
+        are imported. A malformed state raises ValueError/KeyError (the caller counts it).
         """
-        matched = {int(d["id"]) for _, _, d in self._matches(orphan_tracks)}
-        self.reconcile(orphan_tracks)
         out = []
+        for _, tr, d in self._matches(orphan_tracks):
+            if self._rename(tr, d):
+                out.append(int(d["id"]))
         for d in orphan_tracks:
             pid = int(d["id"])
-            if pid in matched or self.tracker.id_in_use(pid):
+            if pid in out or self.tracker.id_in_use(pid):
                 continue
             self.tracker.adopt(Track.from_state(d, self.tracker.new_belief()))
             out.append(pid)

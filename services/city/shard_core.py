@@ -37,11 +37,19 @@ from services.fusion.engine import build_engine
 from services.fusion.history import AlertHistory
 from services.fusion.service import FusionService
 from services.fusion.track import CONFIRMED
+from services.fusion.tracker import TrackerParams
 
-__all__ = ["ShardCore", "id_base"]
+__all__ = ["CITY_TRACKER_PARAMS", "ShardCore", "id_base"]
 
 log = logging.getLogger("uavfuse.city.shard")
 ID_SPACE = 10**12
+# The tracker's quality rule (drop a ranged track most sensors that "should see" it did not
+# detect) is off in the city: the fusion sensor model bounds a camera by its field of view
+# only, while a city camera detects a small UAV to ``camera_range_m``, so every camera beyond
+# that range would count as a miss (on the synthetic city, 15 s, 20 targets, one engine:
+# 205 new track ids with the rule, 40 without). The single-site peer in the city benchmark
+# runs with the same parameters.
+CITY_TRACKER_PARAMS = TrackerParams(min_quality=0.0)
 
 
 def id_base(ordinal: int, now_s: float) -> int:
@@ -58,11 +66,13 @@ class ShardCore:
         cfg = city.config.city
         self.margin_m, self.max_age_s, self.camera_range_m = cfg.margin_m, cfg.peer_state_max_age_s, cfg.camera_range_m
         base = id_base(city.ordinal[shard_id], time.time() if now_s is None else now_s)
-        self.engine = build_engine(city.site, city.site_path.parent, first_alert_id=base, first_track_id=base)
+        self.engine = build_engine(city.site, city.site_path.parent, first_alert_id=base, first_track_id=base,
+                                   params=CITY_TRACKER_PARAMS)
         self.svc = FusionService(city.site, self.engine, AlertHistory(":memory:"))
         self.cells = CellMap(city.config.cells)
         self.home = home_shards(city)
-        self.handover = Handover(self.engine.tracker, cfg.handover_gate_chi2, self.engine.tracker.params.q_m2ps3)
+        self.handover = Handover(self.engine.tracker, cfg.handover_gate_chi2, self.engine.tracker.params.q_m2ps3,
+                                 cfg.handover_floor_m)
         self.peers = PeerBook()
         self.live: set[str] = {shard_id}
         self.owned: set[str] = owned_cells(shard_id, self.cells.ids, self.live, self.home)
@@ -82,7 +92,8 @@ class ShardCore:
         orphans = []
         for s in gone:
             st = self.peers.peers.pop(s)
-            orphans += [t for t in st.tracks if self.cells.cell_of(t["x"][:2]) in gained]
+            owned_ids = set(st.owned)
+            orphans += [t for t in st.tracks if t["id"] in owned_ids and self.cells.cell_of(t["x"][:2]) in gained]
         if orphans:
             try:
                 ids = self.handover.take_over(orphans)
@@ -108,7 +119,8 @@ class ShardCore:
         """A peer's state message (msgpack map); a bad one is rejected and counted."""
         try:
             d = msgpack.unpackb(payload, raw=False)
-            st = PeerState(str(d["shard"]), int(d["stamp_ns"]), set(d["cells"]), list(d["tracks"]), now_ns)
+            st = PeerState(str(d["shard"]), int(d["stamp_ns"]), set(d["cells"]), list(d["tracks"]), now_ns,
+                           [int(i) for i in d["owned"]])
         except (ValueError, KeyError, TypeError, msgpack.UnpackException) as e:
             self.svc.rejects.reject("bad_state", f"{type(e).__name__}: {e}", "state")
             return
@@ -116,13 +128,11 @@ class ShardCore:
             self.peers.update(st)
 
     def state_message(self, now_ns: int) -> bytes:
-        """Our confirmed ranged tracks within the owned cells + margin, for the peers."""
+        """All our confirmed ranged tracks (see :mod:`services.city.handover`), for the peers."""
         trs = [t for t in self.engine.tracker.tracks if t.state == CONFIRMED and t.ranged]
-        if trs:
-            near = self.cells.distance_outside_m(self.owned, np.array([t.x[:2] for t in trs])) <= self.margin_m
-            trs = [t for t, k in zip(trs, near) if k]
         return msgpack.packb({"shard": self.shard_id, "stamp_ns": now_ns, "cells": sorted(self.owned),
                               "tracks": [t.export_state() for t in trs],
+                              "owned": sorted(self.owned_ids),
                               "load": {"detections_per_s": self.svc.rates["detections_per_s"],
                                        "tracks": len(self.engine.tracker.tracks), "owned_tracks": len(self.owned_ids)}},
                              use_bin_type=True)

@@ -62,13 +62,13 @@ def test_the_younger_copy_takes_the_older_id_and_its_alert_history(site):
     assert hb.reconcile([old.export_state()]) == []                        # idempotent
 
 
-def test_take_over_imports_unmatched_tracks_under_their_ids(site):
+def test_take_over_continues_the_gone_shards_ids(site):
     gone, heir = _tracker(site, 5000), _tracker(site, 7000)
     t1 = _track(gone, [10.0, 10.0, 50.0], 10**18 - 3 * 10**9)
     t2 = _track(gone, [300.0, 10.0, 50.0], 10**18 - 3 * 10**9)
-    local = _track(heir, [300.5, 10.2, 50.0], 10**18 - 10**9)
+    local = _track(heir, [300.5, 10.2, 50.0], 10**18 - 5 * 10**9)  # older, but the city showed 5001
     got = Handover(heir, 16.3, Q).take_over([t1.export_state(), t2.export_state()])
-    assert got == [5000]
+    assert sorted(got) == [5000, 5001]
     assert sorted(t.track_id for t in heir.tracks) == [5000, 5001] and local.track_id == 5001
 
 
@@ -96,3 +96,21 @@ def test_merge_unions_disjoint_lists_and_fuses_one_object_once():
     assert len(out) == 1 and st.same_id_fused == 1 and 749 < out[0].p_enu_m[0] < 751
     out, st = merge_tracks({"w": [_ft(7, [748, 0, 50])], "e": [_ft(3, [752, 0, 50])]}, owner, 16.3)
     assert [t.track_id for t in out] == [3] and st.border_merges == 1   # e owns x = 750 (fused position)
+
+
+def test_two_shard_cores_exchange_state_and_count_bad_ones():
+    from common.city_config import load_city
+    from services.city.shard_core import ShardCore
+
+    city = load_city(SITE.parent / "city-small.toml")
+    w, e = ShardCore(city, "shard-west", now_s=0), ShardCore(city, "shard-east", now_s=0)
+    for c in (w, e):
+        c.set_live({"shard-west", "shard-east"}, 0)
+    assert w.owned.isdisjoint(e.owned) and len(w.owned | e.owned) == 12
+    _track(w.engine.tracker, [700.0, 500.0, 80.0], 10**18)
+    e.on_state(w.state_message(10**18), 10**18)
+    got = e.peers.fresh(10**18, 1.0)
+    assert [(s, t["id"]) for s, t in got] == [("shard-west", w.engine.tracker.tracks[0].track_id)]
+    e.on_state(b"\x93garbage", 10**18)
+    assert e.svc.rejects.as_dict().get("bad_state") == 1
+    assert len(w.wanted_keys()) < len(city.site.cameras) + len(city.site.radars)
