@@ -33,6 +33,7 @@ from services.fusion.track import CONFIRMED, Track
 __all__ = ["Handover", "PeerBook", "PeerState", "covariance_intersection"]
 
 OMEGAS = np.linspace(0.0, 1.0, 21)
+COARSE_GATE_M = 150.0  # pairs further apart than this (at their own stamps) are never tested
 
 
 def covariance_intersection(xa, Pa, xb, Pb) -> tuple[np.ndarray, np.ndarray]:
@@ -126,8 +127,14 @@ class Handover:
         """(d2, local, peer) pairs within the gate, one-to-one, nearest first."""
         local = [t for t in self.tracker.tracks if t.ranged]
         cand = []
-        for d in peer_tracks:
-            for tr in local:
+        if not local or not peer_tracks:
+            return []
+        XL = np.array([t.x[:3] for t in local])
+        XP = np.array([np.asarray(d["x"][:3], float) for d in peer_tracks])
+        near = np.linalg.norm(XL[None] - XP[:, None], axis=2) <= COARSE_GATE_M  # (peers, local)
+        for k, d in enumerate(peer_tracks):
+            for i in np.nonzero(near[k])[0]:
+                tr = local[i]
                 if tr.track_id == int(d["id"]):
                     continue
                 d2, _, _ = self._d2(tr, d)
