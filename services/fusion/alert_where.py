@@ -27,7 +27,7 @@ import pymap3d
 from common.config import SiteConfig
 from common.geodesy import geodetic2enu
 
-__all__ = ["AlertWhere", "LOCAL_RADIUS_M"]
+__all__ = ["LOCAL_RADIUS_M", "AlertWhere"]
 
 LOCAL_RADIUS_M = 5000.0
 _STEP_M = 50.0  # finite-difference step of the expansion
@@ -41,6 +41,7 @@ class AlertWhere:
         self.origin = (o.lat_deg, o.lon_deg, o.alt_m)
         self._ell = pymap3d.Ellipsoid.from_name("wgs84")  # built once: pymap3d makes one per call otherwise
         self._f0, self._jac, self._hess = self._expansion()
+        self._hess9 = 0.5 * self._hess.reshape(3, 9).T        # (9, 3): 0.5 p' H_k p as one product
         roofs = {}
         for r in site.rooftops:
             roofs[r.id] = (np.asarray(r.enu_m, float) if r.enu_m is not None else
@@ -80,8 +81,9 @@ class AlertWhere:
     def geodetic(self, p_enu_m) -> np.ndarray:
         """(N, 3) ENU metres -> (N, 3) WGS84 (lat_deg, lon_deg, alt_m above the ellipsoid)."""
         p = np.asarray(p_enu_m, float).reshape(-1, 3)
-        out = self._f0 + p @ self._jac.T + 0.5 * np.einsum("ni,kij,nj->nk", p, self._hess, p)
-        far = np.linalg.norm(p, axis=1) > LOCAL_RADIUS_M
+        pp = (p[:, :, None] * p[:, None, :]).reshape(-1, 9)   # p_i p_j, for the Hessian term
+        out = self._f0 + p @ self._jac.T + pp @ self._hess9
+        far = pp[:, 0] + pp[:, 4] + pp[:, 8] > LOCAL_RADIUS_M ** 2
         if far.any():
             out[far] = self._exact(p[far])
         return out

@@ -50,8 +50,8 @@ def scores_dict(v: np.ndarray | None) -> dict[str, float]:
     """(M,) scores in :data:`CLASSES` order -> the wire map; a NaN (a class not scored) is left out."""
     if v is None:
         return {}
-    return {c: x for c, x in zip(CLASSES, np.clip(np.asarray(v, float), 0.0, 1.0).tolist())
-            if not math.isnan(x)}
+    return {c: min(max(x, 0.0), 1.0) for c, x in zip(CLASSES, np.asarray(v, float).tolist())
+            if not math.isnan(x)}  # Python min/max: np.clip's dispatch costs more than the dict on 4 values
 
 
 def _vec(a) -> list[float]:
@@ -145,7 +145,7 @@ class AlertPolicy:
         msg = Alert(
             site=self.site_name, alert_id=self.next_alert_id, track_id=tr.track_id, event=event,
             stamp_ns=max(tr.newest_measurement_ns, 0), published_ns=max(int(now_ns), 0), label=tr.belief.label,
-            confidence=float(np.clip(tr.belief.confidence, 0, 1)), class_scores=scores_dict(fused),
+            confidence=min(max(float(tr.belief.confidence), 0.0), 1.0), class_scores=scores_dict(fused),
             sensor_scores={s: scores_dict(v) for s, v in tr.sensor_scores.items()} if track_alert else {},
             rule=self.settings.rule,
             sensors=_recent_sensors(tr, self.window_ns), degraded=self.degraded(tr, offline),

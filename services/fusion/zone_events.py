@@ -2,7 +2,7 @@
 
 :class:`ZoneMonitor` is evaluated after each fusion window on the confirmed tracks
 (:meth:`ZoneMonitor.evaluate`, capture time ``stamp_ns``). Per track it keeps
-:class:`Visits`, per zone: whether the track is inside (probability >= ``p_enter``, left below
+:class:`VisitTable` row, per zone: whether the track is inside (probability >= ``p_enter``, left below
 ``p_exit``: hysteresis), since when (capture ns), which rules fired, whether an approach was
 announced. The rules (``common/README.md``, "Zone events"):
 
@@ -45,31 +45,64 @@ from services.fusion.zones import (
     time_to_entry_s,
 )
 
-__all__ = ["Escalation", "Visits", "ZoneEvent", "ZoneMonitor"]
+__all__ = ["Escalation", "VisitTable", "ZoneEvent", "ZoneMonitor"]
 
 _RANK = {s: i for i, s in enumerate(SEVERITIES)}
 LABELS = (*CLASSES, "unknown")  # a track's label; the rules' classes are among them
+_LABEL_INDEX = {c: i for i, c in enumerate(LABELS)}
 APPROACH_HYSTERESIS = 0.25  # an announced approach ends 25 % past the buffer
 
 
-@dataclass
-class Visits:
-    """One track's state with respect to every zone (Z of them; R rules at most per zone).
+class VisitTable:
+    """Every track's state with respect to every zone, one row per track (a free list of rows).
 
-    inside, announced, approach : (Z,) bool; since_ns : (Z,) int64 capture time of entry;
-    fired : (Z, R) bool, the rules that fired in the current visit.
+    inside, announced, approach : (N, Z) bool; since_ns : (N, Z) int64 capture time of entry;
+    fired : (N, Z, R) bool, the rules that fired in the current visit. ``rows(ids)`` gives the
+    rows of track ids (new ones cleared); ``drop(id)`` frees a row and returns its
+    (inside, announced) state.
     """
 
-    inside: np.ndarray
-    since_ns: np.ndarray
-    announced: np.ndarray
-    approach: np.ndarray
-    fired: np.ndarray
+    def __init__(self, z_n: int, r_n: int, capacity: int = 64):
+        self.z_n, self.r_n = z_n, r_n
+        self.slot: dict[int, int] = {}
+        self._free: list[int] = []
+        self._alloc(capacity)
 
-    @classmethod
-    def empty(cls, z_n: int, r_n: int) -> Visits:
-        return cls(np.zeros(z_n, bool), np.zeros(z_n, np.int64), np.zeros(z_n, bool), np.zeros(z_n, bool),
-                   np.zeros((z_n, r_n), bool))
+    def _alloc(self, cap: int) -> None:
+        old = getattr(self, "inside", None)
+        new = {"inside": np.zeros((cap, self.z_n), bool), "since_ns": np.zeros((cap, self.z_n), np.int64),
+               "announced": np.zeros((cap, self.z_n), bool), "approach": np.zeros((cap, self.z_n), bool),
+               "fired": np.zeros((cap, self.z_n, self.r_n), bool)}
+        n_old = 0 if old is None else len(old)
+        for name, arr in new.items():
+            if n_old:
+                arr[:n_old] = getattr(self, name)
+            setattr(self, name, arr)
+        self._free += list(range(cap - 1, n_old - 1, -1))
+
+    def rows(self, track_ids: list[int]) -> np.ndarray:
+        out = np.empty(len(track_ids), np.intp)
+        for i, tid in enumerate(track_ids):
+            r = self.slot.get(tid)
+            if r is None:
+                if not self._free:
+                    self._alloc(2 * len(self.inside))
+                r = self.slot[tid] = self._free.pop()
+                self.inside[r] = self.announced[r] = self.approach[r] = False
+                self.since_ns[r] = 0
+                self.fired[r] = False
+            out[i] = r
+        return out
+
+    def drop(self, track_id: int) -> tuple[np.ndarray, np.ndarray] | None:
+        r = self.slot.pop(track_id, None)
+        if r is None:
+            return None
+        self._free.append(r)
+        return self.inside[r].copy(), self.announced[r].copy()
+
+    def __contains__(self, track_id: int) -> bool:
+        return track_id in self.slot
 
 
 @dataclass(frozen=True)
@@ -119,10 +152,12 @@ class ZoneMonitor:
         self.zones = list(site.zones)
         self.allow = list(site.allow)
         self.geometry = compile_zones(site) if self.zones else None
-        self.visits: dict[int, Visits] = {}
         self.escalations: dict[int, Escalation] = {}
         z_n, r_n = len(self.zones), max((len(z.rules) for z in self.zones), default=1)
         self._r_n = r_n
+        self.visits = VisitTable(z_n, r_n)
+        self._bits = 1 << np.arange(z_n, dtype=np.int64)  # a track's zones inside as one integer
+        self._zone_sets: dict[int, tuple[str, ...]] = {0: ()}
         self._rule_cls = np.zeros((z_n, r_n, len(LABELS)), bool)
         self._rule_conf = np.full((z_n, r_n), np.inf)
         self._rule_lo, self._rule_hi = np.zeros((z_n, r_n)), np.zeros((z_n, r_n))
@@ -135,11 +170,14 @@ class ZoneMonitor:
                 self._rule_lo[zi, ri], self._rule_hi[zi, ri] = r.speed_mps
                 self._rule_min_ns[zi, ri] = r.min_inside_s * 1e9
                 self._rule_rank[zi, ri] = _RANK[r.severity]
+        self._rule_cls_t = np.ascontiguousarray(self._rule_cls.transpose(2, 0, 1))  # (labels, Z, R)
+        self._rule_instant, self._rule_timed = self._rule_min_ns <= 0, self._rule_min_ns > 0
         self._names = np.array([z.name for z in self.zones], object)
         self._p_enter = np.array([z.p_enter for z in self.zones])
         self._p_exit = np.array([z.p_exit for z in self.zones])
         self._approach_m = np.array([z.approach_m for z in self.zones])
         self._always = np.array([not z.schedule for z in self.zones], bool)
+        self._always_all = bool(self._always.all())
         self._allow_zones = np.array([[z.name in a.zones for z in self.zones] for a in self.allow], bool)
         self._allow_cls = np.array([[not a.classes or c in a.classes for c in LABELS] for a in self.allow], bool)
         self._allow_usable = [not a.identifiers for a in self.allow]  # no sensor reports an identifier yet
@@ -153,20 +191,21 @@ class ZoneMonitor:
         return np.array([not z.schedule or any(s.active(stamp_ns) for s in z.schedule) for z in self.zones])
 
     # -- evaluation ---------------------------------------------------------------------
-    def membership(self, tracks: list[Track]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(p_inside (T, Z), possible (T, Z) bool, signed horizontal distance m (T, Z)) for ``tracks``."""
+    def membership(self, tracks: list[Track], x: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(p_inside (T, Z), possible (T, Z) bool, signed horizontal distance m (T, Z)) for ``tracks``
+        (``x``: their (T, 6) states, if the caller has stacked them)."""
         g = self.geometry
         t_n, z_n = len(tracks), len(g)
+        x = np.array([t.x[:6] for t in tracks]) if x is None else x
+        if all(t.ranged for t in tracks):  # the usual case: no scatter
+            p_in, signed = inside_probability(g, x[:, :3], np.array([t.P[:3, :3] for t in tracks]))
+            return p_in, np.zeros((t_n, z_n), bool), signed
         ranged = [i for i, t in enumerate(tracks) if t.ranged]
         rays = [i for i, t in enumerate(tracks) if not t.ranged and t.last_ray is not None]
-        if len(ranged) == t_n:  # the usual case: no scatter
-            p_in, signed = inside_probability(g, np.array([t.x[:3] for t in tracks]),
-                                              np.array([t.P[:3, :3] for t in tracks]))
-            return p_in, np.zeros((t_n, z_n), bool), signed
         p_in, possible = np.zeros((t_n, z_n)), np.zeros((t_n, z_n), bool)
         signed = np.full((t_n, z_n), -np.inf)
         if ranged:
-            p_in[ranged], signed[ranged] = inside_probability(g, np.array([tracks[i].x[:3] for i in ranged]),
+            p_in[ranged], signed[ranged] = inside_probability(g, x[ranged, :3],
                                                               np.array([tracks[i].P[:3, :3] for i in ranged]))
         if rays:
             frac = ray_inside_fraction(g, np.array([tracks[i].last_ray[0] for i in rays]),
@@ -175,14 +214,13 @@ class ZoneMonitor:
             possible[rays] = (frac > 0) & (frac < 1)
         return p_in, possible, signed
 
-    def _eta(self, tracks: list[Track], want: np.ndarray) -> np.ndarray:
-        """(T, Z) time to entry, s, computed only for the ranged tracks with a ``want`` pair (inf elsewhere)."""
-        eta = np.full(want.shape, np.inf)
-        rows = [i for i in np.flatnonzero(want.any(1)) if tracks[i].ranged]
-        if rows:
-            x = np.array([tracks[i].x for i in rows])
-            eta[rows] = time_to_entry_s(self.geometry, x[:, :3], x[:, 3:])
-        return eta
+    def _allowed(self, lab: np.ndarray, stamp_ns: int) -> np.ndarray:
+        """(T, Z) index of the allow entry covering each track and zone now, -1 for none (the first listed wins)."""
+        allowed = np.full((len(lab), len(self.zones)), -1)
+        for ai in range(len(self.allow) - 1, -1, -1):
+            if self._allow_usable[ai] and self.allow[ai].active(stamp_ns):
+                allowed[self._allow_zones[ai][None, :] & self._allow_cls[ai][lab][:, None]] = ai
+        return allowed
 
     def evaluate(self, tracks: list[Track], stamp_ns: int) -> list[ZoneEvent]:
         """Update every confirmed track's visits; the events, in track then zone order.
@@ -195,65 +233,76 @@ class ZoneMonitor:
         conf = [t for t in tracks if t.state == CONFIRMED]
         if not conf:
             return []
-        z_n, r_n = len(self.zones), self._r_n
-        p_in, possible, signed = self.membership(conf)
+        x = np.array([t.x[:6] for t in conf])
+        p_in, possible, signed = self.membership(conf, x)
         active = self._active(stamp_ns)
-        st = [self.visits.get(t.track_id) or self.visits.setdefault(t.track_id, Visits.empty(z_n, r_n))
-              for t in conf]
-        was = np.array([v.inside for v in st])
-        announced = np.array([v.announced for v in st])
-        approach = np.array([v.approach for v in st])
-        fired = np.array([v.fired for v in st])
-        since = np.array([v.since_ns for v in st])
+        vt = self.visits
+        rows = vt.rows([t.track_id for t in conf])
+        was, announced, approach = vt.inside[rows], vt.announced[rows], vt.approach[rows]
+        fired, since = vt.fired[rows], vt.since_ns[rows]
         # rules: (T, Z, R)
-        lab = np.array([LABELS.index(t.belief.label) for t in conf])
-        cf = np.array([float(t.belief.confidence) for t in conf])
-        speed = np.array([float(np.sqrt(t.x[3] ** 2 + t.x[4] ** 2 + t.x[5] ** 2)) for t in conf])
-        match = (self._rule_cls[:, :, lab].transpose(2, 0, 1) & (cf[:, None, None] >= self._rule_conf)
-                 & (speed[:, None, None] >= self._rule_lo) & (speed[:, None, None] <= self._rule_hi))
+        lab = np.fromiter((_LABEL_INDEX[t.belief.label] for t in conf), np.intp, len(conf))
+        cf = np.fromiter((t.belief.confidence for t in conf), float, len(conf))[:, None, None]
+        speed = np.sqrt(np.einsum("ij,ij->i", x[:, 3:6], x[:, 3:6]))[:, None, None]
+        match = (self._rule_cls_t[lab] & (cf >= self._rule_conf) & (speed >= self._rule_lo)
+                 & (speed <= self._rule_hi))
         any_match = match.any(-1)
-        allowed = np.full((len(conf), z_n), -1)
-        for ai in range(len(self.allow) - 1, -1, -1):  # the first listed entry wins
-            if self._allow_usable[ai] and self.allow[ai].active(stamp_ns):
-                hit = self._allow_zones[ai][None, :] & self._allow_cls[ai][lab][:, None]
-                allowed[hit] = ai
+        allowed = self._allowed(lab, stamp_ns) if self.allow else None
         # membership with hysteresis; an inactive zone is left
-        now_in = active & (p_in >= np.where(was, self._p_exit, self._p_enter))
-        entered, left = now_in & ~was, was & ~now_in
+        now_in = p_in >= np.where(was, self._p_exit, self._p_enter)
+        if not self._always_all:
+            now_in &= active
+        entered = now_in & ~was
         since = np.where(entered, stamp_ns, since)
-        exit_ev = left & announced
-        announced = announced & now_in
-        fired = fired & now_in[..., None]
+        exit_ev = was & ~now_in & announced
+        announced &= now_in
+        fired &= now_in[..., None]
         enter_ev = now_in & any_match & ~announced
-        instant = match & (self._rule_min_ns <= 0)
-        new_fired = enter_ev[..., None] & instant
-        announced = announced | enter_ev
-        dwell_ev = (now_in[..., None] & announced[..., None] & match & ~fired & (self._rule_min_ns > 0)
+        new_fired = enter_ev[..., None] & match & self._rule_instant
+        announced |= enter_ev
+        dwell_ev = ((announced[..., None] & match & ~fired & self._rule_timed)
                     & ((stamp_ns - since)[..., None] >= self._rule_min_ns))
-        fired = fired | new_fired | dwell_ev
+        fired |= new_fired | dwell_ev
         m = self._approach_m * np.where(approach, 1.0 + APPROACH_HYSTERESIS, 1.0)
-        z_m = np.array([t.x[2] for t in conf])[:, None]
+        z_m = x[:, 2:3]
         g = self.geometry
-        near = ~now_in & active & (signed >= -m) & (z_m >= g.floor_z_m - m) & (z_m <= g.ceiling_z_m + m)
+        near = ~now_in & (signed >= -m) & (z_m >= g.floor_z_m - m) & (z_m <= g.ceiling_z_m + m)
+        if not self._always_all:
+            near &= active
         want = near & any_match & ~approach
-        eta = self._eta(conf, want) if want.any() else np.full(want.shape, np.inf)
-        approach_ev = want & np.isfinite(eta)
+        eta = self._eta(conf, x, want) if want.any() else None
+        approach_ev = want & np.isfinite(eta) if eta is not None else want & False
         approach = near & (approach | approach_ev)
         # severity of the rules satisfied now (allow-listed or possible: info)
         rank = np.where(fired & match, self._rule_rank, 0).max(-1)
-        rank = np.where((allowed >= 0) | possible, 0, rank)
-        rank_in = np.where(now_in, rank, 0).max(-1)
-        for i, (t, v) in enumerate(zip(conf, st)):
-            v.inside, v.since_ns, v.announced, v.approach, v.fired = now_in[i], since[i], announced[i], approach[i], fired[i]
-            t.zones = tuple(self._names[now_in[i]]) if now_in[i].any() else ()
-            t.zone_severity = SEVERITIES[int(rank_in[i])]
-        out: list[ZoneEvent] = []
+        quiet = possible if allowed is None else possible | (allowed >= 0)
+        rank_in = np.where(now_in & ~quiet, rank, 0).max(-1)
+        vt.inside[rows], vt.announced[rows], vt.approach[rows], vt.fired[rows], vt.since_ns[rows] = (
+            now_in, announced, approach, fired, since)
+        bits = now_in.astype(np.int64) @ self._bits
+        for t, b, r in zip(conf, bits.tolist(), rank_in.tolist()):
+            names = self._zone_sets.get(b)
+            if names is None:
+                names = self._zone_sets[b] = tuple(self._names[(b & self._bits) != 0])
+            t.zones, t.zone_severity = names, SEVERITIES[r]
         ev_any = exit_ev | enter_ev | dwell_ev.any(-1) | approach_ev
+        if not ev_any.any():
+            return []
+        out: list[ZoneEvent] = []
         for ti, zi in zip(*np.nonzero(ev_any)):
             out += self._events(conf[ti], int(zi), exit_ev[ti, zi], enter_ev[ti, zi], dwell_ev[ti, zi],
                                 approach_ev[ti, zi], new_fired[ti, zi], float(p_in[ti, zi]), bool(possible[ti, zi]),
-                                int(allowed[ti, zi]), float(eta[ti, zi]))
+                                -1 if allowed is None else int(allowed[ti, zi]),
+                                float(eta[ti, zi]) if eta is not None else np.inf)
         return out
+
+    def _eta(self, tracks: list[Track], x: np.ndarray, want: np.ndarray) -> np.ndarray:
+        """(T, Z) time to entry, s, computed only for the ranged tracks with a ``want`` pair (inf elsewhere)."""
+        eta = np.full(want.shape, np.inf)
+        rows = [i for i in np.flatnonzero(want.any(1)) if tracks[i].ranged]
+        if rows:
+            eta[rows] = time_to_entry_s(self.geometry, x[rows, :3], x[rows, 3:6])
+        return eta
 
     def _events(self, tr, zi, exit_ev, enter_ev, dwell_ev, approach_ev, instant, p, poss, ai, eta):
         """The events of one (track, zone) in a window, in the order exit, enter, dwell, approach."""
@@ -289,10 +338,10 @@ class ZoneMonitor:
         gone = {t.track_id: t for t in removed}
         for t in removed:
             t.zones, t.zone_severity = (), "info"
-            v = self.visits.pop(t.track_id, None)
-            if v is not None:
+            st = self.visits.drop(t.track_id)
+            if st is not None:
                 out += [ZoneEvent(t, "zone_exit", self.zones[zi].name, "info", p_inside=0.0)
-                        for zi in np.flatnonzero(v.inside & v.announced)]
+                        for zi in np.flatnonzero(st[0] & st[1])]
         for aid, esc in list(self.escalations.items()):
             if esc.track_id in gone:
                 del self.escalations[aid]
