@@ -15,10 +15,11 @@ from typing import Annotated, Literal
 
 from pydantic import Field, ValidationError, field_validator, model_validator
 
-from common.config_checks import ConfigError, StrictBase, site_problems, pydantic_problems as _problems  # noqa: F401
+from common.config_checks import ConfigError, StrictBase, site_problems
+from common.config_checks import pydantic_problems as _problems
 from common.notify_config import NotifyConfig
 from common.plot_radar_config import PlotRadarConfig
-from common.pose_config import Ident, Pose, Vec2, Vec3  # noqa: F401  (re-exported)
+from common.pose_config import Ident, Pose, Vec2, Vec3
 from common.zones_config import AllowEntry, ZoneConfig
 
 __all__ = [

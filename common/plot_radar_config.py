@@ -43,7 +43,7 @@ class PlotRadarConfig(Pose):
         "the radar) or boresight (relative to the panel's boresight, right and up positive)")
 
     @model_validator(mode="after")
-    def _ranges(self) -> "PlotRadarConfig":
+    def _ranges(self) -> PlotRadarConfig:
         if self.min_range_m >= self.max_range_m:
             raise ValueError("min_range_m must be below max_range_m")
         return self

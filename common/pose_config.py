@@ -13,7 +13,7 @@ from pydantic import Field
 
 from common.config_checks import StrictBase
 
-__all__ = ["Vec2", "Vec3", "Ident", "Pose"]
+__all__ = ["Ident", "Pose", "Vec2", "Vec3"]
 
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]

@@ -52,6 +52,16 @@ def assert_stops_on_sigterm(proc: subprocess.Popen, within_s: float = 2.0) -> No
     assert time.monotonic() - t0 < within_s
 
 
+def wait_alive(bus, key: str, timeout_s: float = 20.0) -> None:
+    """Until a liveliness token matches ``key`` on ``bus`` (a :class:`common.bus.Bus`); TimeoutError after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if bus.alive(key, timeout_s=0.5):
+            return
+        time.sleep(0.1)
+    raise TimeoutError(f"no liveliness token at {key}")
+
+
 def stop_process(proc: subprocess.Popen, timeout_s: float = 5.0) -> int:
     if proc.poll() is None:
         proc.terminate()

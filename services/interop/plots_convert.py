@@ -32,7 +32,7 @@ from common.config_checks import StrictBase
 from common.messages import CLASSES, RadarDetection, RadarDetections
 from common.radar_model import RadarGeometry
 
-__all__ = ["PlotError", "PlotReport", "parse_report", "to_message", "MAX_REPORT_BYTES"]
+__all__ = ["MAX_REPORT_BYTES", "PlotError", "PlotReport", "parse_report", "to_message"]
 
 MAX_REPORT_BYTES = 65_507  # one UDP datagram
 _ClassName = Literal[CLASSES]  # type: ignore[valid-type]
@@ -55,7 +55,7 @@ class Plot(StrictBase):
     range_std_m: float | None = Field(None, gt=0, le=1e4)
     az_std_deg: float | None = Field(None, gt=0, le=90)
     el_std_deg: float | None = Field(None, gt=0, le=90)
-    class_scores: dict[_ClassName, Annotated[float, Field(ge=0, le=1)]] = {}
+    class_scores: dict[_ClassName, Annotated[float, Field(ge=0, le=1)]] = Field(default_factory=dict)
 
 
 class PlotReport(StrictBase):
@@ -68,7 +68,7 @@ class PlotReport(StrictBase):
 
     @property
     def time_ns(self) -> int:
-        return self.stamp_ns if self.stamp_ns is not None else int(round(self.t_s * 1e9))
+        return self.stamp_ns if self.stamp_ns is not None else round(self.t_s * 1e9)
 
 
 def parse_report(payload: bytes, radar: PlotRadarConfig) -> PlotReport:

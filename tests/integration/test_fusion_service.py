@@ -21,7 +21,14 @@ from common.codec import decode, encode
 from common.config import BusSettings, load_site
 from common.messages import Alert
 from services.evaluation.synthetic import DetectionSynth, SyntheticTarget
-from tests.conftest import ROOT, SITES, assert_stops_on_sigterm, stop_process, uavfuse_cmd
+from tests.conftest import (
+    ROOT,
+    SITES,
+    assert_stops_on_sigterm,
+    stop_process,
+    uavfuse_cmd,
+    wait_alive,
+)
 
 pytestmark = pytest.mark.slow
 SITE = "demo"
@@ -32,15 +39,6 @@ def start_fusion(endpoint: str, db) -> subprocess.Popen:
                                         "--history-db", str(db)),
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             env={**os.environ, "PYTHONPATH": str(ROOT)})
-
-
-def wait_alive(bus: Bus, key: str, timeout_s: float = 20.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if bus.alive(key, timeout_s=0.5):
-            return
-        time.sleep(0.1)
-    raise TimeoutError(f"no liveliness token at {key}")
 
 
 def status(bus: Bus) -> dict:

@@ -23,7 +23,15 @@ from common.config import BusSettings, load_site
 from common.messages import Alert
 from common.sensors import build_radar_geometry
 from services.evaluation.synthetic import DetectionSynth, SyntheticTarget
-from tests.conftest import ROOT, SITES, assert_stops_on_sigterm, free_port, stop_process, uavfuse_cmd
+from tests.conftest import (
+    ROOT,
+    SITES,
+    assert_stops_on_sigterm,
+    free_port,
+    stop_process,
+    uavfuse_cmd,
+    wait_alive,
+)
 
 pytestmark = pytest.mark.slow
 SITE = "demo"
@@ -45,15 +53,6 @@ accuracy = { range_std_m = 1.5, az_std_deg = 0.4, el_std_deg = 0.6 }
 def service(*args: str) -> subprocess.Popen:
     return subprocess.Popen(uavfuse_cmd(*args), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             env={**os.environ, "PYTHONPATH": str(ROOT)})
-
-
-def wait_alive(bus: Bus, key: str, timeout_s: float = 20.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if bus.alive(key, timeout_s=0.5):
-            return
-        time.sleep(0.1)
-    raise TimeoutError(f"no liveliness token at {key}")
 
 
 def test_plot_radar_detections_become_fused_tracks(router, tmp_path):
