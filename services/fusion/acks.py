@@ -11,11 +11,17 @@ alert's re-notification (:meth:`services.fusion.engine.FusionEngine.acknowledge`
 (the newest ``RESULTS_KEPT``) for the ``uavfuse/<site>/fusion/acks`` queryable:
 ``request_id=R``, ``alert_id=N`` or ``unacked=1`` -> JSON. Bad payloads are refused with
 the codec's typed errors and counted by the caller; nothing here raises on bad input.
+
+On construction (the service's start) the desk resumes the history's unacknowledged
+critical alerts in the engine's zone monitor (:mod:`services.fusion.escalation`), so a
+fusion restart neither forgets an open escalation nor repeats an acknowledged one.
 """
 
 from __future__ import annotations
 
 import json
+import logging
+import time
 from collections import OrderedDict
 
 from common.codec import WireError, decode, encode
@@ -24,6 +30,7 @@ from common.messages import Alert, AlertAck
 __all__ = ["RESULTS_KEPT", "AckDesk", "ack_payload", "parse_ack_parameters"]
 
 RESULTS_KEPT = 1024
+log = logging.getLogger("uavfuse.fusion")
 
 
 def parse_ack_parameters(params: str) -> dict:
@@ -51,6 +58,13 @@ class AckDesk:
         self.history = history
         self.engine = engine
         self.results: OrderedDict[str, dict] = OrderedDict()
+        self.resumed: list[int] = []
+        zones = getattr(engine, "zones", None)
+        if zones:
+            self.resumed = zones.resume(history.open_escalations(), time.time_ns())
+            if self.resumed:
+                log.info("resumed %d unacknowledged critical alert(s): %s", len(self.resumed),
+                         ",".join(map(str, self.resumed)))
 
     def _result(self, request_id: str, result: dict) -> dict:
         self.results[request_id] = result

@@ -10,8 +10,11 @@ from the service loop and the queryable's worker thread (one connection, one loc
 
 Acknowledgements (schema version 3): table ``acks``, one row per acknowledged alert (who,
 when, note, the request id); table ``critical`` lists every critical alert as it is stored,
-so the unacknowledged ones survive a restart. Both are created in an older history file
-on first open (``CREATE TABLE IF NOT EXISTS``); the alerts table is unchanged.
+so the unacknowledged ones survive a restart; table ``escalated``, per critical alert, the
+re-notifications sent and the capture time of the last (from each stored ``escalate``), so
+a restarted fusion resumes them (:meth:`AlertHistory.open_escalations`). All are created in
+an older history file on first open (``CREATE TABLE IF NOT EXISTS``); the alerts table is
+unchanged.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ import sqlite3
 import threading
 from pathlib import Path
 
-from common.codec import encode
+from common.codec import WireError, decode, encode
 from common.messages import CLASSES, Alert
 
 __all__ = ["AlertHistory", "parse_history_parameters"]
@@ -48,6 +51,11 @@ CREATE TABLE IF NOT EXISTS critical (
     alert_id INTEGER PRIMARY KEY,
     track_id INTEGER NOT NULL,
     zone     TEXT
+);
+CREATE TABLE IF NOT EXISTS escalated (
+    alert_id INTEGER PRIMARY KEY,
+    count    INTEGER NOT NULL,
+    last_ns  INTEGER NOT NULL
 );
 """
 
@@ -88,6 +96,10 @@ class AlertHistory:
             if alert.severity == "critical" and alert.event != "escalate":
                 self._db.execute("INSERT INTO critical (alert_id, track_id, zone) VALUES (?, ?, ?)",
                                  (alert.alert_id, alert.track_id, alert.zone))
+            elif alert.event == "escalate" and alert.about_alert_id is not None:
+                self._db.execute("INSERT INTO escalated (alert_id, count, last_ns) VALUES (?, ?, ?) ON CONFLICT "
+                                 "(alert_id) DO UPDATE SET count = excluded.count, last_ns = excluded.last_ns",
+                                 (alert.about_alert_id, alert.renotify, alert.stamp_ns))
         return data
 
     def payload(self, alert_id: int) -> bytes | None:
@@ -117,6 +129,28 @@ class AlertHistory:
             rows = self._db.execute("SELECT c.alert_id FROM critical c LEFT JOIN acks a ON a.alert_id = c.alert_id "
                                     "WHERE a.alert_id IS NULL ORDER BY c.alert_id LIMIT ?", (int(limit),)).fetchall()
         return [int(r[0]) for r in rows]
+
+    def open_escalations(self, limit: int = 1000) -> list[dict]:
+        """The unacknowledged critical zone alerts, oldest first, as
+        :meth:`services.fusion.escalation.Escalations.resume` takes them: ``{"alert_id", "track_id",
+        "zone", "rule", "stamp_ns", "count": re-notifications sent, "last_ns": capture time of the
+        last notification}``. A stored payload that no longer decodes is left out."""
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT c.alert_id, p.payload, e.count, e.last_ns FROM critical c JOIN alerts p ON p.alert_id = "
+                "c.alert_id LEFT JOIN acks a ON a.alert_id = c.alert_id LEFT JOIN escalated e ON e.alert_id = "
+                "c.alert_id WHERE a.alert_id IS NULL AND c.zone IS NOT NULL ORDER BY c.alert_id LIMIT ?",
+                (int(limit),)).fetchall()
+        out = []
+        for aid, payload, count, last_ns in rows:
+            try:
+                a = decode(bytes(payload), Alert, max_bytes=64 << 20)
+            except WireError:
+                continue
+            out.append({"alert_id": int(aid), "track_id": a.track_id, "zone": a.zone, "rule": a.zone_rule,
+                        "stamp_ns": a.stamp_ns, "count": int(count or 0),
+                        "last_ns": int(last_ns if last_ns is not None else a.stamp_ns)})
+        return out
 
     def query(self, since_ns: int | None = None, until_ns: int | None = None, label: str | None = None,
               limit: int = 10_000) -> list[bytes]:

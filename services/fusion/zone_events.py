@@ -23,10 +23,12 @@ announced. The rules (``common/README.md``, "Zone events"):
 * an allow-listed track (zone, time window, class; identifiers only match tracks that
   carry one, which no sensor provides yet) gets ``allowed`` and severity ``info``.
 
-Critical events are registered for escalation (:meth:`register_critical`) and re-notified
-every ``renotify_s`` of capture time (:meth:`due_escalations`) until acknowledged
-(:meth:`acknowledge`), the track leaves the zone or is dropped, or ``max_renotify`` is reached. Pure: the
-caller turns :class:`ZoneEvent` into alerts.
+Critical events are registered for escalation (:meth:`register_critical`; re-notified every
+``renotify_s`` of capture time by :meth:`due_escalations` until acknowledged, the track leaves
+the zone or is dropped, or ``max_renotify`` is reached) in :mod:`services.fusion.escalation`,
+which also resumes the unacknowledged ones after a restart (:meth:`resume`; the first
+matching track inside the zone takes a resumed one over and its visit counts as announced).
+Pure: the caller turns :class:`ZoneEvent` into alerts.
 """
 
 from __future__ import annotations
@@ -37,7 +39,9 @@ import numpy as np
 
 from common.config import SiteConfig
 from common.messages import CLASSES, SEVERITIES
+from services.fusion.escalation import Escalation, Escalations
 from services.fusion.track import CONFIRMED, Track
+from services.fusion.zone_visits import VisitTable
 from services.fusion.zones import (
     compile_zones,
     inside_probability,
@@ -45,64 +49,12 @@ from services.fusion.zones import (
     time_to_entry_s,
 )
 
-__all__ = ["Escalation", "VisitTable", "ZoneEvent", "ZoneMonitor"]
+__all__ = ["ZoneEvent", "ZoneMonitor"]
 
 _RANK = {s: i for i, s in enumerate(SEVERITIES)}
 LABELS = (*CLASSES, "unknown")  # a track's label; the rules' classes are among them
 _LABEL_INDEX = {c: i for i, c in enumerate(LABELS)}
 APPROACH_HYSTERESIS = 0.25  # an announced approach ends 25 % past the buffer
-
-
-class VisitTable:
-    """Every track's state with respect to every zone, one row per track (a free list of rows).
-
-    inside, announced, approach : (N, Z) bool; since_ns : (N, Z) int64 capture time of entry;
-    fired : (N, Z, R) bool, the rules that fired in the current visit. ``rows(ids)`` gives the
-    rows of track ids (new ones cleared); ``drop(id)`` frees a row and returns its
-    (inside, announced) state.
-    """
-
-    def __init__(self, z_n: int, r_n: int, capacity: int = 64):
-        self.z_n, self.r_n = z_n, r_n
-        self.slot: dict[int, int] = {}
-        self._free: list[int] = []
-        self._alloc(capacity)
-
-    def _alloc(self, cap: int) -> None:
-        old = getattr(self, "inside", None)
-        new = {"inside": np.zeros((cap, self.z_n), bool), "since_ns": np.zeros((cap, self.z_n), np.int64),
-               "announced": np.zeros((cap, self.z_n), bool), "approach": np.zeros((cap, self.z_n), bool),
-               "fired": np.zeros((cap, self.z_n, self.r_n), bool)}
-        n_old = 0 if old is None else len(old)
-        for name, arr in new.items():
-            if n_old:
-                arr[:n_old] = getattr(self, name)
-            setattr(self, name, arr)
-        self._free += list(range(cap - 1, n_old - 1, -1))
-
-    def rows(self, track_ids: list[int]) -> np.ndarray:
-        out = np.empty(len(track_ids), np.intp)
-        for i, tid in enumerate(track_ids):
-            r = self.slot.get(tid)
-            if r is None:
-                if not self._free:
-                    self._alloc(2 * len(self.inside))
-                r = self.slot[tid] = self._free.pop()
-                self.inside[r] = self.announced[r] = self.approach[r] = False
-                self.since_ns[r] = 0
-                self.fired[r] = False
-            out[i] = r
-        return out
-
-    def drop(self, track_id: int) -> tuple[np.ndarray, np.ndarray] | None:
-        r = self.slot.pop(track_id, None)
-        if r is None:
-            return None
-        self._free.append(r)
-        return self.inside[r].copy(), self.announced[r].copy()
-
-    def __contains__(self, track_id: int) -> bool:
-        return track_id in self.slot
 
 
 @dataclass(frozen=True)
@@ -122,20 +74,6 @@ class ZoneEvent:
     max_renotify: int = 0
 
 
-@dataclass
-class Escalation:
-    """A critical alert waiting for acknowledgement."""
-
-    alert_id: int
-    track_id: int
-    zone: str
-    rule: str | None
-    period_ns: int
-    left: int
-    next_ns: int
-    count: int = 0
-
-
 def _cap(severity: str, possible: bool) -> str:
     return "info" if possible else severity
 
@@ -152,7 +90,8 @@ class ZoneMonitor:
         self.zones = list(site.zones)
         self.allow = list(site.allow)
         self.geometry = compile_zones(site) if self.zones else None
-        self.escalations: dict[int, Escalation] = {}
+        self.escalation = Escalations(self.zones)
+        self.escalations = self.escalation.open  # alert id -> Escalation
         z_n, r_n = len(self.zones), max((len(z.rules) for z in self.zones), default=1)
         self._r_n = r_n
         self.visits = VisitTable(z_n, r_n)
@@ -173,6 +112,8 @@ class ZoneMonitor:
         self._rule_cls_t = np.ascontiguousarray(self._rule_cls.transpose(2, 0, 1))  # (labels, Z, R)
         self._rule_instant, self._rule_timed = self._rule_min_ns <= 0, self._rule_min_ns > 0
         self._names = np.array([z.name for z in self.zones], object)
+        self._zone_index = {z.name: i for i, z in enumerate(self.zones)}
+        self._rule_index = {(z.name, r.name): ri for z in self.zones for ri, r in enumerate(z.rules)}
         self._p_enter = np.array([z.p_enter for z in self.zones])
         self._p_exit = np.array([z.p_exit for z in self.zones])
         self._approach_m = np.array([z.approach_m for z in self.zones])
@@ -257,6 +198,8 @@ class ZoneMonitor:
         exit_ev = was & ~now_in & announced
         announced &= now_in
         fired &= now_in[..., None]
+        if self.escalation.open and any(e.track_id is None for e in self.escalation.open.values()):
+            self._bind_resumed(conf, stamp_ns, p_in, now_in, match, announced, fired)
         enter_ev = now_in & any_match & ~announced
         new_fired = enter_ev[..., None] & match & self._rule_instant
         announced |= enter_ev
@@ -314,7 +257,7 @@ class ZoneMonitor:
 
         if exit_ev:
             out.append(ZoneEvent(tr, "zone_exit", zone.name, "info", p_inside=p, possible=poss, allowed=allowed))
-            self._cancel(tr.track_id, zone.name)
+            self.escalation.cancel(tr.track_id, zone.name)
         if enter_ev:
             now = [r for ri, r in enumerate(zone.rules) if instant[ri]]
             top = max(now, key=lambda r: _RANK[r.severity]) if now else None
@@ -342,36 +285,39 @@ class ZoneMonitor:
             if st is not None:
                 out += [ZoneEvent(t, "zone_exit", self.zones[zi].name, "info", p_inside=0.0)
                         for zi in np.flatnonzero(st[0] & st[1])]
-        for aid, esc in list(self.escalations.items()):
-            if esc.track_id in gone:
-                del self.escalations[aid]
+        self.escalation.drop_tracks(gone)
         return out
 
     # -- escalation -----------------------------------------------------------------------
     def register_critical(self, alert_id: int, ev: ZoneEvent, stamp_ns: int) -> None:
         """Remember a published critical alert for re-notification (its rule's period and count)."""
-        if ev.severity == "critical" and ev.renotify_s > 0 and ev.max_renotify > 0:
-            period = int(ev.renotify_s * 1e9)
-            self.escalations[alert_id] = Escalation(alert_id, ev.track.track_id, ev.zone, ev.rule, period,
-                                                    ev.max_renotify, stamp_ns + period)
-
-    def _cancel(self, track_id: int, zone: str) -> None:
-        for aid in [a for a, e in self.escalations.items() if e.track_id == track_id and e.zone == zone]:
-            del self.escalations[aid]
+        if ev.severity == "critical":
+            self.escalation.register(alert_id, ev.track.track_id, ev.zone, ev.rule, ev.renotify_s, ev.max_renotify,
+                                     stamp_ns)
 
     def acknowledge(self, alert_id: int) -> bool:
         """Stop re-notifying ``alert_id``; whether it was waiting."""
-        return self.escalations.pop(alert_id, None) is not None
+        return self.escalation.acknowledge(alert_id)
 
     def due_escalations(self, stamp_ns: int) -> list[Escalation]:
         """Escalations whose next re-notification is due at capture time ``stamp_ns`` (counted)."""
-        out = []
-        for aid, esc in list(self.escalations.items()):
-            if stamp_ns >= esc.next_ns:
-                esc.count += 1
-                esc.left -= 1
-                esc.next_ns = stamp_ns + esc.period_ns
-                out.append(esc)
-                if esc.left <= 0:
-                    del self.escalations[aid]
-        return out
+        return self.escalation.due(stamp_ns)
+
+    def resume(self, rows: list[dict], now_ns: int) -> list[int]:
+        """After a restart: the history's open escalations (see :mod:`services.fusion.escalation`)."""
+        return self.escalation.resume(rows, now_ns)
+
+    def _bind_resumed(self, conf, stamp_ns, p_in, now_in, match, announced, fired) -> None:
+        """Give each resumed escalation to the likeliest matching track inside its zone; its visit is announced."""
+        for esc in self.escalation.waiting(stamp_ns):
+            zi = self._zone_index.get(esc.zone)
+            ri = self._rule_index.get((esc.zone, esc.rule))
+            if zi is None or ri is None:
+                continue
+            cand = now_in[:, zi] & match[:, zi, ri] & ~announced[:, zi]
+            if cand.any():
+                ti = int(np.argmax(np.where(cand, p_in[:, zi], -1.0)))
+                announced[ti, zi] = True
+                fired[ti, zi] |= match[ti, zi] & self._rule_instant[zi]
+                fired[ti, zi, ri] = True
+                self.escalation.bind(esc, conf[ti].track_id, stamp_ns)
