@@ -20,8 +20,10 @@ announced. The rules (``common/README.md``, "Zone events"):
   is; a possible event is ``info`` whatever the rule says (one ray does not place a target in
   a zone: it may be anywhere along hundreds of metres; ``uavfuse zones check`` lists the
   areas only one rooftop sees, where this happens);
-* an allow-listed track (zone, time window, class; identifiers only match tracks that
-  carry one, which no sensor provides yet) gets ``allowed`` and severity ``info``.
+* an allow-listed track (zone, time window, class, and where the entry names identifiers,
+  the identifier associated with the track: :meth:`ZoneMonitor.identify`, e.g. from a Remote ID
+  or ADS-B match; an entry with identifiers never matches a track without one) gets
+  ``allowed`` and severity ``info``.
 
 Critical events are registered for escalation (:meth:`register_critical`; re-notified every
 ``renotify_s`` of capture time by :meth:`due_escalations` until acknowledged, the track leaves
@@ -121,7 +123,8 @@ class ZoneMonitor:
         self._always_all = bool(self._always.all())
         self._allow_zones = np.array([[z.name in a.zones for z in self.zones] for a in self.allow], bool)
         self._allow_cls = np.array([[not a.classes or c in a.classes for c in LABELS] for a in self.allow], bool)
-        self._allow_usable = [not a.identifiers for a in self.allow]  # no sensor reports an identifier yet
+        self._allow_ids = [frozenset(a.identifiers) for a in self.allow]
+        self.identities: dict[int, str] = {}  # track id -> associated identifier (identify())
 
     def __bool__(self) -> bool:
         return bool(self.zones)
@@ -155,12 +158,24 @@ class ZoneMonitor:
             possible[rays] = (frac > 0) & (frac < 1)
         return p_in, possible, signed
 
-    def _allowed(self, lab: np.ndarray, stamp_ns: int) -> np.ndarray:
+    def identify(self, track_id: int, identifier: str | None) -> None:
+        """Associate ``identifier`` with a track (None: the association ended); allow entries with
+        ``identifiers`` match only tracks associated with one of theirs. Forgotten when the track drops."""
+        if identifier is None:
+            self.identities.pop(track_id, None)
+        else:
+            self.identities[track_id] = identifier
+
+    def _allowed(self, conf: list[Track], lab: np.ndarray, stamp_ns: int) -> np.ndarray:
         """(T, Z) index of the allow entry covering each track and zone now, -1 for none (the first listed wins)."""
         allowed = np.full((len(lab), len(self.zones)), -1)
         for ai in range(len(self.allow) - 1, -1, -1):
-            if self._allow_usable[ai] and self.allow[ai].active(stamp_ns):
-                allowed[self._allow_zones[ai][None, :] & self._allow_cls[ai][lab][:, None]] = ai
+            if self.allow[ai].active(stamp_ns):
+                who = self._allow_cls[ai][lab]
+                if self._allow_ids[ai]:
+                    ids = self._allow_ids[ai]
+                    who = who & np.array([self.identities.get(t.track_id) in ids for t in conf], bool)
+                allowed[self._allow_zones[ai][None, :] & who[:, None]] = ai
         return allowed
 
     def evaluate(self, tracks: list[Track], stamp_ns: int) -> list[ZoneEvent]:
@@ -188,7 +203,7 @@ class ZoneMonitor:
         match = (self._rule_cls_t[lab] & (cf >= self._rule_conf) & (speed >= self._rule_lo)
                  & (speed <= self._rule_hi))
         any_match = match.any(-1)
-        allowed = self._allowed(lab, stamp_ns) if self.allow else None
+        allowed = self._allowed(conf, lab, stamp_ns) if self.allow else None
         # membership with hysteresis; an inactive zone is left
         now_in = p_in >= np.where(was, self._p_exit, self._p_enter)
         if not self._always_all:
@@ -286,6 +301,8 @@ class ZoneMonitor:
                 out += [ZoneEvent(t, "zone_exit", self.zones[zi].name, "info", p_inside=0.0)
                         for zi in np.flatnonzero(st[0] & st[1])]
         self.escalation.drop_tracks(gone)
+        for tid in gone:
+            self.identities.pop(tid, None)
         return out
 
     # -- escalation -----------------------------------------------------------------------

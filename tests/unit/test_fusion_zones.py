@@ -118,7 +118,7 @@ def test_critical_alerts_are_renotified_until_acknowledged_or_exit():
     mon = ZoneMonitor(_site())
     tr = _track(1, (100.0, 70.0, 50.0))
     evs = _run(mon, [tr], 0.0, 6.0)
-    dwell = [e for _, e in evs if e.event == "zone_dwell"][0]
+    dwell = next(e for _, e in evs if e.event == "zone_dwell")
     mon.register_critical(41, dwell, 5 * S)
     assert mon.due_escalations(24 * S) == []
     first = mon.due_escalations(25 * S)
@@ -162,7 +162,7 @@ def _hover_run(ack: bool):
 
 
 def test_the_engine_renotifies_an_unacknowledged_critical_alert_and_stops_once_acknowledged():
-    alerts, t0 = _hover_run(ack=False)
+    alerts, _t0 = _hover_run(ack=False)
     dwell = [a for a in alerts if a.event == "zone_dwell"]
     assert len(dwell) == 1 and dwell[0].severity == "critical" and dwell[0].lat_deg is not None
     esc = [a for a in alerts if a.event == "escalate"]
@@ -187,3 +187,20 @@ def test_alert_wgs84_agrees_with_pymap3d_within_the_local_radius_and_beyond():
     f = w.fields([0.0, 100.0, 50.0], None)
     assert f["ref_name"] == "origin" and f["ref_range_m"] == 100.0 and f["ref_bearing_deg"] == 0.0
     assert f["lat_deg"] == pytest.approx(51.5074 + 100 / 111_260, abs=2e-6) and f["alt_m"] == pytest.approx(61.0, abs=0.01)
+
+
+def test_an_allow_entry_with_identifiers_matches_only_a_track_associated_with_one_of_them():
+    data = copy.deepcopy(load_toml(DEMO))
+    data["allow"].append({"name": "survey", "zones": ["stadium"], "identifiers": ["RID-123"],
+                          "schedule": [{"start": "00:00", "end": "24:00"}]})
+    mon = ZoneMonitor(validate_site(data))
+    known, other, bare = (_track(i, (100.0, 70.0, 50.0)) for i in (1, 2, 3))
+    mon.identify(1, "RID-123")
+    mon.identify(2, "RID-999")
+    evs = _run(mon, [known, other, bare], 0.0, 6.0)
+    by = {t.track_id: [e for _, e in evs if e.track is t] for t in (known, other, bare)}
+    assert {e.allowed for e in by[1]} == {"survey"} and {e.severity for e in by[1]} == {"info"}
+    for tid in (2, 3):
+        assert {e.allowed for e in by[tid]} == {None} and "critical" in {e.severity for e in by[tid]}
+    mon.on_removed([known])
+    assert 1 not in mon.identities
