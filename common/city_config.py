@@ -30,7 +30,7 @@ from common.config import ConfigError, SiteConfig, load_site, load_toml
 from common.config_checks import StrictBase, pydantic_problems
 from common.sensors import rooftop_enu_m
 
-__all__ = ["CityConfig", "City", "cell_id", "load_city", "validate_city"]
+__all__ = ["City", "CityConfig", "cell_id", "load_city", "validate_city"]
 
 Ident = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,32}$")]
 Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
@@ -139,8 +139,8 @@ def _reference_problems(cfg: CityConfig) -> list[tuple[str, str]]:
             out.append((f"districts.{i}.router", p))
         for j, c in enumerate(d.cells):
             if c not in known:
-                out.append((f"districts.{i}.cells.{j}", f"unknown cell {c!r} (the grid has c0-0 .. "
-                            f"c{cfg.cells.cols - 1}-{cfg.cells.rows - 1})"))
+                grid = f"c0-0 .. c{cfg.cells.cols - 1}-{cfg.cells.rows - 1}"
+                out.append((f"districts.{i}.cells.{j}", f"unknown cell {c!r} (the grid has {grid})"))
             elif c in cell_at:
                 out.append((f"districts.{i}.cells.{j}", f"cell {c!r} is already in district {cell_at[c]!r}"))
             else:
@@ -179,8 +179,8 @@ def validate_city(data: dict, source: str, base_dir: Path) -> City:
         problems += [("city.site", f"{err.source}: {path}: {why}") for path, why in err.problems]
         raise ConfigError(source, problems) from None
     if site.site.name != cfg.city.name:
-        problems.append(("city.name", f"{cfg.city.name!r} differs from the site's name {site.site.name!r} "
-                                      "(the keys' site chunk must be one)"))
+        why = f"{cfg.city.name!r} differs from the site's name {site.site.name!r} (the keys' site chunk must be one)"
+        problems.append(("city.name", why))
     district_of_cell = {c: d.id for d in cfg.districts for c in d.cells}
     district_of_rooftop = {}
     for i, r in enumerate(site.rooftops):

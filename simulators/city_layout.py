@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import sys
 
-__all__ = ["city_site_toml"]
+__all__ = ["city_site_toml", "two_district_city_toml"]
 
 CAMERA_YAWS_DEG = {"n": 0.0, "e": 90.0, "s": 180.0, "w": 270.0}
 
@@ -52,6 +52,16 @@ def city_site_toml(cols: int = 5, rows: int = 4, spacing_m: float = 300.0, name:
             'history_db = "reports/city/city-history.sqlite"', "",
             "[bus]", 'connect = ["tcp/127.0.0.1:7460"]', ""]
     return "\n".join(out)
+
+
+def two_district_city_toml(site_path: str, core: int, west: int, east: int, cell_m: float = 600.0) -> str:
+    """A city file over ``site_path``: two cells of ``cell_m`` (west ``c0-0``, east ``c1-0``), one
+    district and one shard each, routers on loopback ports ``core``, ``west``, ``east`` (tests, benchmarks)."""
+    districts = "".join(f'[[districts]]\nid = "{d}"\nrouter = "tcp/127.0.0.1:{p}"\ncells = ["{c}"]\n\n'
+                        for d, p, c in (("west", west, "c0-0"), ("east", east, "c1-0")))
+    shards = "".join(f'[[shards]]\nid = "shard-{d}"\ndistrict = "{d}"\n\n' for d in ("west", "east"))
+    return (f'[city]\nname = "city"\nsite = "{site_path}"\ncore_router = "tcp/127.0.0.1:{core}"\nmargin_m = 100.0\n\n'
+            f"[cells]\norigin_enu_m = [0.0, 0.0]\nsize_m = {cell_m}\ncols = 2\nrows = 1\n\n" + districts + shards)
 
 
 if __name__ == "__main__":

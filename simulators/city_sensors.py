@@ -20,7 +20,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from common.config import SiteConfig
-from common.messages import CLASSES, CameraDetection, CameraDetections, RadarDetection, RadarDetections
+from common.messages import (
+    CLASSES,
+    CameraDetection,
+    CameraDetections,
+    RadarDetection,
+    RadarDetections,
+)
 from common.sensors import build_cameras, build_radars
 
 __all__ = ["CityTargets", "DetectionSensors", "SensorNoise"]
@@ -55,7 +61,7 @@ class CityTargets:
         self.ids = list(range(n))
 
     @classmethod
-    def fixed(cls, p0_enu_m, v_enu_mps, labels: list[str], lo_enu_m, hi_enu_m) -> "CityTargets":
+    def fixed(cls, p0_enu_m, v_enu_mps, labels: list[str], lo_enu_m, hi_enu_m) -> CityTargets:
         """Targets with given start positions (n, 3) and velocities (n, 3) (tests: a border crossing)."""
         t = cls(np.random.default_rng(0), 0, lo_enu_m, hi_enu_m)
         t.p0, t.v = np.asarray(p0_enu_m, float).reshape(-1, 3), np.asarray(v_enu_mps, float).reshape(-1, 3)

@@ -13,7 +13,7 @@ import numpy as np
 
 from common.city_config import CellGrid, cell_id
 
-__all__ = ["CellMap", "SAMPLE_ALTITUDES_M"]
+__all__ = ["SAMPLE_ALTITUDES_M", "CellMap"]
 
 SAMPLE_ALTITUDES_M = (30.0, 80.0, 150.0)  # heights above the site origin where coverage is sampled
 SAMPLE_STEP_M = 50.0

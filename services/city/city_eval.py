@@ -17,6 +17,8 @@ received them.
 
 from __future__ import annotations
 
+from itertools import pairwise
+
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
@@ -54,7 +56,7 @@ def border_crossings(assigned, owner_series, window_s: float = 3.0) -> dict:
     kept = changed = untracked = 0
     examples = []
     for j, series in owner_series.items():
-        for (t0, c0, s0), (t1, c1, s1) in zip(series, series[1:]):
+        for (t0, c0, s0), (t1, c1, s1) in pairwise(series):
             if c0 == c1 or s0 == s1 or s0 is None or s1 is None:
                 continue
             tc = 0.5 * (t0 + t1)
@@ -118,5 +120,5 @@ def percentiles(values_ms) -> dict:
     v = np.asarray(list(values_ms), float)
     if not len(v):
         return {"count": 0}
-    return {"count": int(len(v)), "p50_ms": round(float(np.percentile(v, 50)), 1),
+    return {"count": len(v), "p50_ms": round(float(np.percentile(v, 50)), 1),
             "p99_ms": round(float(np.percentile(v, 99)), 1), "max_ms": round(float(v.max()), 1)}

@@ -9,11 +9,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 
 from common import exitcodes
-from common.city_config import ConfigError, load_city
 from services.city.ownership import MAX_OWNERS_PER_CELL, assignment, home_shards
+from services.city.startup import city_or_none
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -34,10 +33,8 @@ def plan(city) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        city = load_city(args.city)
-    except ConfigError as err:
-        print(err, file=sys.stderr)
+    city = city_or_none(args.city)
+    if city is None:
         return exitcodes.BAD_CONFIG
     p = plan(city)
     if args.json:

@@ -20,9 +20,9 @@ import numpy as np
 
 from common import exitcodes, keys
 from common.bus import Bus, BusUnavailable, stop_event_on_signals
-from common.city_config import ConfigError, load_city
 from common.codec import encode
 from common.logs import kv, setup_logging
+from services.city.startup import city_or_none
 from simulators.city_sensors import CityTargets, DetectionSensors, SensorNoise
 
 log = logging.getLogger("uavfuse.city.feed")
@@ -54,10 +54,8 @@ def city_targets(city, n: int, seed: int, targets_file: str | None = None) -> Ci
 
 def run(args: argparse.Namespace) -> int:
     setup_logging(args.log_level)
-    try:
-        city = load_city(args.city)
-    except ConfigError as err:
-        log.error("bad config %s", str(err).replace("\n", " |"))
+    city = city_or_none(args.city, log)
+    if city is None:
         return exitcodes.BAD_CONFIG
     site, name = city.site, city.name
     targets = city_targets(city, args.targets, args.seed, args.targets_file)

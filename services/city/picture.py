@@ -26,13 +26,14 @@ import msgpack
 
 from common import exitcodes, keys
 from common.bus import Bus, BusUnavailable, stop_event_on_signals
-from common.city_config import City, ConfigError, load_city
+from common.city_config import City
 from common.codec import WireError, decode, encode
 from common.logs import RejectCounter, kv, setup_logging
 from common.messages import Alert, TrackList
 from services.city import city_keys
 from services.city.cells import CellMap
 from services.city.merge import MergeStats, merge_tracks
+from services.city.startup import city_or_none, shard_events
 from services.fusion.history import AlertHistory, parse_history_parameters
 from services.ops.metrics import LatencyHistogram
 
@@ -143,10 +144,8 @@ def _shard_of(key: str) -> str | None:
 
 def run(args: argparse.Namespace) -> int:
     setup_logging(args.log_level)
-    try:
-        city = load_city(args.city)
-    except ConfigError as err:
-        log.error("bad config %s", str(err).replace("\n", " |"))
+    city = city_or_none(args.city, log)
+    if city is None:
         return exitcodes.BAD_CONFIG
     name = city.name
     history = AlertHistory(args.history_db or city.site.fusion.history_db)
@@ -170,14 +169,9 @@ def run(args: argparse.Namespace) -> int:
             log.info("city picture up %s", kv(city=name, connect=",".join(settings.connect)))
             last_tracks = last_status = 0.0
             while not stop.is_set():
-                for ev in presence.drain():
-                    try:
-                        sid, topic = city_keys.parse_shard_key(ev.key)
-                    except ValueError:
-                        continue
-                    if topic is None:
-                        core.set_live(sid, ev.alive)
-                        log.info("shard %s", kv(shard=sid, alive=ev.alive))
+                for sid, alive in shard_events(presence.drain()):
+                    core.set_live(sid, alive)
+                    log.info("shard %s", kv(shard=sid, alive=alive))
                 for r in states_in.drain():
                     if (s := _shard_of(r.key)) is not None:
                         core.on_state(s, r.payload, r.arrival_ns)

@@ -26,6 +26,7 @@ from common.codec import encode
 from common.logs import kv, setup_logging
 from services.city import city_keys
 from services.city.shard_core import ShardCore
+from services.city.startup import shard_events
 
 log = logging.getLogger("uavfuse.city.shard")
 TICK_S = 0.02
@@ -75,8 +76,8 @@ class SensorSubscriptions:
         for sub in self._subs.values():
             try:
                 sub.undeclare()
-            except Exception:  # noqa: BLE001 -- the session may be gone already
-                pass
+            except Exception as e:  # noqa: BLE001 -- the session may be gone already
+                log.debug("undeclare at close %s", kv(error=e))
         self._subs.clear()
 
     def __len__(self) -> int:
@@ -119,14 +120,9 @@ def run(args: argparse.Namespace) -> int:
                 last_state = last_status = 0.0
                 while not stop.is_set():
                     changed = False
-                    for ev in presence.drain():
-                        try:
-                            sid, topic = city_keys.parse_shard_key(ev.key)
-                        except ValueError:
-                            continue
-                        if topic is None:
-                            (live.add if ev.alive else live.discard)(sid)
-                            changed = True
+                    for sid, alive in shard_events(presence.drain()):
+                        (live.add if alive else live.discard)(sid)
+                        changed = True
                     if changed and live | {args.shard} != core.live:
                         gained, lost = core.set_live(set(live), time.time_ns())
                         added, removed = subs.update(core.wanted_keys())

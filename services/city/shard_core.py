@@ -142,7 +142,7 @@ class ShardCore:
         """Step the engine; returns (alerts to publish, owned TrackList or None)."""
         try:
             out = self.engine.step(now_ns)
-        except Exception:  # noqa: BLE001 -- as the site service: a failed step must not stop the shard
+        except Exception:
             self.counts["engine_error"] += 1
             log.exception("engine step failed; continuing")
             return [], None

@@ -28,12 +28,13 @@ import numpy as np
 
 from common import exitcodes, keys
 from common.bus import Bus, BusUnavailable
-from common.city_config import ConfigError, load_city
+from common.city_config import load_city
 from common.codec import WireError, decode
 from common.messages import Alert, TrackList
 from services.city import city_eval, city_keys
 from services.city.feed import city_targets
 from services.city.ownership import assignment, home_shards
+from services.city.startup import city_or_none
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -86,7 +87,7 @@ class Procs:
         self.out, self.items = out, []
 
     def start(self, name: str, *args: str) -> subprocess.Popen:
-        log = open(self.out / f"{name}.log", "w")
+        log = open(self.out / f"{name}.log", "w")  # noqa: SIM115 -- closed by stop(), after the process
         p = subprocess.Popen([sys.executable, "-m", "services.cli", *args], cwd=ROOT, stdout=log,
                              stderr=subprocess.STDOUT, env={**os.environ, "PYTHONPATH": str(ROOT)})
         self.items.append((name, p, log))
@@ -125,11 +126,22 @@ def _status(bus: Bus, key: str) -> dict:
     return {}
 
 
-def run(args: argparse.Namespace) -> int:
+def _alerts_cli(city) -> dict:
+    """The operators' ``uavfuse alerts`` (unchanged, on the city's site file) replaying the picture's history."""
+    cmd = [sys.executable, "-m", "services.cli", "alerts", "--site", str(city.site_path), "--connect",
+           city.config.city.core_router, "--since", "1h", "--duration", "1s", "--json"]
     try:
-        city = load_city(args.city)
-    except ConfigError as err:
-        print(err, file=sys.stderr)
+        p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=60, check=False,
+                           env={**os.environ, "PYTHONPATH": str(ROOT)})
+    except subprocess.TimeoutExpired:
+        return {"exit": None, "alerts": None}
+    rows = [json.loads(x) for x in p.stdout.splitlines() if x.startswith("{")]
+    return {"exit": p.returncode, "alerts": len(rows), "alert_ids": len({r.get("alert_id") for r in rows})}
+
+
+def run(args: argparse.Namespace) -> int:
+    city = city_or_none(args.city)
+    if city is None:
         return exitcodes.BAD_CONFIG
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -192,6 +204,7 @@ def run(args: argparse.Namespace) -> int:
             report["picture_status"] = _status(bus, keys.fusion(name, "status"))
             report["shard_status"] = {s: _status(bus, city_keys.shard_topic(name, s, "status")) for s in shards
                                       if shard_procs[s].poll() is None}
+            report["alerts_cli"] = _alerts_cli(city)
         report["cpu_s"] = {n: round(_cpu_s(p.pid), 2) for n, p, _ in procs.items}
         report["load_after"] = os.getloadavg()
     except BusUnavailable as err:
@@ -229,7 +242,7 @@ def score(city, args, t0_ns: int, lists, alerts, shards, killed_at_s) -> dict:
             decoded.append((arr, decode(payload, TrackList)))
         except WireError:
             pass
-    truth_at = lambda stamp_ns: targets.positions((stamp_ns - t0_ns) * 1e-9)  # noqa: E731
+    truth_at = lambda stamp_ns: targets.positions((stamp_ns - t0_ns) * 1e-9)
     assigned = city_eval.assign_lists(decoded, truth_at)
     cells, home = city.config.cells.ids(), home_shards(city)
     owners_all = assignment(cells, shards, home)

@@ -66,6 +66,16 @@ class ReplayResult:
     renamed: int = 0
 
 
+def _arrivals(stream, i: int, until_s: float) -> tuple[list, int]:
+    """The stream's samples from index ``i`` captured by ``until_s``, as (key, payload, arrival_ns); next index."""
+    batch = []
+    while i < len(stream) and stream[i][0] <= until_s:
+        t, key, payload, _ = stream[i]
+        batch.append((key, payload, T0_NS + int(t * 1e9) + TRANSPORT_NS))
+        i += 1
+    return batch, i
+
+
 def _ingest_step(svc: FusionService, engine, msgs, now_ns):
     if msgs:
         svc.ingest(msgs)
@@ -78,11 +88,7 @@ def replay_single(city, stream, duration_s: float) -> ReplayResult:
     svc = FusionService(city.site, eng, AlertHistory(":memory:"))
     res, i, cpu = ReplayResult(), 0, 0.0
     for step_t in np.arange(0.0, duration_s, STEP_S):
-        batch = []
-        while i < len(stream) and stream[i][0] <= step_t:
-            t, key, payload, _ = stream[i]
-            batch.append((key, payload, T0_NS + int(t * 1e9) + TRANSPORT_NS))
-            i += 1
+        batch, i = _arrivals(stream, i, step_t)
         c0 = time.process_time()
         out = _ingest_step(svc, eng, batch, T0_NS + int(step_t * 1e9))
         cpu += time.process_time() - c0
@@ -106,11 +112,7 @@ def replay_shards(city, stream, duration_s: float, shard_ids: list[str]) -> Repl
     owned_lists: dict[str, list] = {s: [] for s in shard_ids}
     period_s, next_state = 1.0 / city.config.city.state_rate_hz, 0.0
     for step_t in np.arange(0.0, duration_s, STEP_S):
-        batch = []
-        while i < len(stream) and stream[i][0] <= step_t:
-            t, key, payload, _ = stream[i]
-            batch.append((key, payload, T0_NS + int(t * 1e9) + TRANSPORT_NS))
-            i += 1
+        batch, i = _arrivals(stream, i, step_t)
         now_ns = T0_NS + int(step_t * 1e9)
         fresh = False
         for s, core in cores.items():

@@ -35,12 +35,12 @@ for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from common.city_config import validate_city  # noqa: E402
-from services.city import city_eval  # noqa: E402
-from services.city.cells import CellMap  # noqa: E402
-from services.city.feed import city_targets  # noqa: E402
-from services.city.ownership import assignment, home_shards  # noqa: E402
-from tests.benchmarks._city_replay import T0_NS, make_stream, replay_shards, replay_single  # noqa: E402
+from common.city_config import validate_city
+from services.city import city_eval
+from services.city.cells import CellMap
+from services.city.feed import city_targets
+from services.city.ownership import assignment, home_shards
+from tests.benchmarks._city_replay import T0_NS, make_stream, replay_shards, replay_single
 
 CITY = ROOT / "deploy" / "sites" / "city-small.toml"
 OUT = Path(__file__).resolve().parent / "results"
@@ -55,7 +55,7 @@ def city_with(n_shards: int):
 
 
 def score(city, targets, res, duration_s: float, shard_ids) -> dict:
-    truth_at = lambda ns: targets.positions((ns - T0_NS) * 1e-9)  # noqa: E731
+    truth_at = lambda ns: targets.positions((ns - T0_NS) * 1e-9)
     assigned = city_eval.assign_lists([(0, tl) for _, tl in res.lists], truth_at)
     owners = assignment(city.config.cells.ids(), shard_ids, home_shards(city))
     cm = CellMap(city.config.cells)
@@ -97,7 +97,7 @@ def main(argv: list[str]) -> int:
         r["busiest_cpu_s"] = round(busiest, 2)
         r["city_detections_per_s"] = round(total_det / busiest, 1)   # each service on its own core
         r["cpu_s"] = {k: round(v, 2) for k, v in r["cpu_s"].items()}
-    out = {"when": dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"), "load_before": load0,
+    out = {"when": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"), "load_before": load0,
            "load_after": os.getloadavg(), "targets": args.targets, "duration_s": args.duration,
            "stream_messages": len(stream), "stream_detections": total_det,
            "stream_detections_per_s": round(total_det / args.duration, 1), "runs": runs}
@@ -109,15 +109,16 @@ def main(argv: list[str]) -> int:
 
 
 def markdown(o: dict) -> str:
-    lines = [f"## City: sharded fusion beside the single-site service ({o['when']})", "",
-             f"Load {o['load_before'][0]:.1f} before / {o['load_after'][0]:.1f} after (2 cores, shared). "
-             f"`deploy/sites/city-small.toml` (20 rooftops, 100 sensors), {o['targets']} targets, {o['duration_s']:.0f} s "
-             f"of detection-level sensors ({o['stream_messages']} messages, {o['stream_detections']} detections, "
-             f"{o['stream_detections_per_s']} detections/s), replayed in process through each configuration "
-             "(`tests/benchmarks/city.py`). *Sustained* = stream detections / the busiest service's CPU seconds "
-             "(each service on its own core: arithmetic from the measured per-service cost, not a parallel run).", "",
-             "| run | CPU s per service | sustained detections/s | border crossings kept id | duplicates > 1 s | ids alerted new |",
-             "|---|---|---|---|---|---|"]
+    head = (f"Load {o['load_before'][0]:.1f} before / {o['load_after'][0]:.1f} after (2 cores, shared). "
+            f"`deploy/sites/city-small.toml` (20 rooftops, 100 sensors), {o['targets']} targets, "
+            f"{o['duration_s']:.0f} s of detection-level sensors ({o['stream_messages']} messages, "
+            f"{o['stream_detections']} detections, {o['stream_detections_per_s']} detections/s), replayed in process "
+            "through each configuration (`tests/benchmarks/city.py`). *Sustained* = stream detections / the busiest "
+            "service's CPU seconds (each service on its own core: arithmetic from the measured per-service cost, "
+            "not a parallel run).")
+    lines = [f"## City: sharded fusion beside the single-site service ({o['when']})", "", head, "",
+             ("| run | CPU s per service | sustained detections/s | border crossings kept id | duplicates > 1 s "
+              "| ids alerted new |"), "|---|---|---|---|---|---|"]
     for name, r in o["runs"].items():
         c = r["crossings"]
         kept = f"{c['kept_id']}/{c['crossings_tracked']} ({c['continuity_pct']} %)" if c["crossings_tracked"] else "-"
@@ -125,11 +126,11 @@ def markdown(o: dict) -> str:
         lines.append(f"| {name} | {cpu} | {r['city_detections_per_s']} | {kept} | {r['duplicates']['over_min']} | "
                      f"{r['new_alert_ids']} |")
     c4 = o["runs"]["4_shard"].get("crossings_own_map", {})
-    lines += ["", "Crossings are counted on the 2-shard owner map (west/east) for every run, so every row scores the "
-              "same crossings (the single-site service has no border: its figure is the tracker's own id keeping "
-              f"over them). On the 4-shard run's own map (borders inside the districts too): "
-              f"{c4.get('kept_id')}/{c4.get('crossings_tracked')} ({c4.get('continuity_pct')} %)."]
-    return "\n".join(lines) + "\n"
+    tail = ("Crossings are counted on the 2-shard owner map (west/east) for every run, so every row scores the "
+            "same crossings (the single-site service has no border: its figure is the tracker's own id keeping "
+            "over them). On the 4-shard run's own map (borders inside the districts too): "
+            f"{c4.get('kept_id')}/{c4.get('crossings_tracked')} ({c4.get('continuity_pct')} %).")
+    return "\n".join([*lines, "", tail]) + "\n"
 
 
 if __name__ == "__main__":

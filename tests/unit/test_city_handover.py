@@ -78,7 +78,7 @@ def test_covariance_intersection_is_consistent_and_no_worse_than_either():
         A = rng.normal(size=(3, 3))
         B = rng.normal(size=(3, 3))
         Pa, Pb = A @ A.T + 0.5 * np.eye(3), B @ B.T + 0.5 * np.eye(3)
-        x, P = covariance_intersection(np.zeros(3), Pa, np.ones(3), Pb)
+        _x, P = covariance_intersection(np.zeros(3), Pa, np.ones(3), Pb)
         assert np.trace(P) <= min(np.trace(Pa), np.trace(Pb)) + 1e-9
         assert np.all(np.linalg.eigvalsh(P) > 0)
 
@@ -89,7 +89,7 @@ def _ft(tid, p, state="confirmed", sigma_m=2.0):
 
 
 def test_merge_unions_disjoint_lists_and_fuses_one_object_once():
-    owner = lambda p: "w" if p[0] < 750 else "e"  # noqa: E731
+    owner = lambda p: "w" if p[0] < 750 else "e"
     out, st = merge_tracks({"w": [_ft(1, [100, 0, 50])], "e": [_ft(2, [1000, 0, 50])]}, owner, 16.3)
     assert [t.track_id for t in out] == [1, 2] and st.border_merges == 0
     out, st = merge_tracks({"w": [_ft(1, [749, 0, 50])], "e": [_ft(1, [751, 0, 50])]}, owner, 16.3)
