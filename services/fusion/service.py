@@ -26,7 +26,9 @@ Every bad input is rejected and counted (:class:`RejectCounter`), never fatal:
 rooftop), the engine's (``unknown_sensor``, ``rooftop_mismatch``, ``site_mismatch``,
 ``future_stamp``, ``late``, ``clock_ahead``, ``duplicate``: the same sensor, ``seq`` and
 ``stamp_ns`` again; per sensor in the status's ``duplicates``) and ``processing`` (an input the engine could not use).
-Stops within 2 s of SIGTERM/SIGINT; the session is closed by ``with``.
+Stops within 2 s of SIGTERM/SIGINT; the session is closed by ``with``. Garbage collection
+is paced (:class:`services.fusion.gc_policy.GcPacer`): start-up objects frozen, full
+collections only between steps; its books are the status's ``gc``.
 
 Input path: detections arrive in a lossless Zenoh FIFO (:meth:`Bus.subscribe_stream`; no
 Python callback per sample) drained in bulk by the service thread, decoded by
@@ -57,6 +59,7 @@ from common.sd_notify import Notifier
 from services.common_args import add_service_arguments, check_identity, load_site_or_exit
 from services.fusion.acks import AckDesk
 from services.fusion.engine import FusionEngine, Rejected, build_engine
+from services.fusion.gc_policy import GcPacer
 from services.fusion.history import AlertHistory, parse_history_parameters
 from services.ops.acl import FUSION_CN
 from services.ops.metrics import LatencyHistogram
@@ -93,6 +96,7 @@ class FusionService:
         self._stale: set[str] = set()
         self.latency = LatencyHistogram(LATENCY_BUCKETS_MS)
         self.acks = AckDesk(self.name, history, engine)
+        self.gc = GcPacer()  # settled by run() once everything is loaded
 
     # -- input ------------------------------------------------------------------------
     def _route(self, key: str) -> tuple:
@@ -259,7 +263,7 @@ class FusionService:
             "over_rate": dict(e.aligner.over_rate), "over_rate_total": sum(e.aligner.over_rate.values()),
             "max_per_window": e.aligner.max_per_window, "seq_gaps": dict(e.seq_gaps),
             "duplicates": dict(e.replays.duplicates), "alert_latency_ms": self.latency_histogram(),
-            "engine_rejected": dict(e.rejected),
+            "engine_rejected": dict(e.rejected), "gc": self.gc.as_status(),
         }
         self._status_json = json.dumps(st).encode()
         return st
@@ -300,6 +304,7 @@ def run(args: argparse.Namespace) -> int:
             bus.declare_presence(keys.fusion(name, "service"))
             log.info("fusion up %s", kv(site=name, history=db_path, next_alert_id=first_alert, rule=site.fusion.rule,
                                         sensors=len(engine.suite.kind_of)))
+            svc.gc.settle()  # start-up objects out of the collector: no 50 ms full collection inside a step
             systemd = Notifier()  # Type=notify / WatchdogSec in the unit; nothing outside systemd
             systemd.ready(f"fusion up site={name}")
             last_log = last_status = time.monotonic()
@@ -312,6 +317,7 @@ def run(args: argparse.Namespace) -> int:
                 if len(ack_inbox):
                     svc.on_acks([r.payload for r in ack_inbox.drain()], alerts_pub)
                 svc.step(alerts_pub, tracks_pub)
+                svc.gc.idle()  # a due full collection runs here, between steps
                 now = time.monotonic()
                 if now - last_status >= 0.5:
                     st = svc.refresh_status(0)  # the FIFO pushes back, it never drops

@@ -45,10 +45,12 @@ from services.evaluation.metrics import gospa
 from services.evaluation.synthetic import DetectionSynth, SyntheticTarget
 from services.fusion.data_association import pair_camera_rays
 from services.fusion.engine import build_engine
+from services.fusion.gc_policy import GcPacer
 from services.fusion.observations import camera_observations, radar_observations
 
 RESULTS = ROOT / "tests" / "benchmarks" / "results"
-HEADLINE_REPEATS = 3  # the shared machine's noise reaches single runs' p99
+HEADLINE_REPEATS = 5  # the shared machine's noise reaches single runs' p99: the median of 5, every one checked
+TARGET_P99_MS, TARGET_P999_MS = 15.0, 20.0  # issue 21: CPU per fusion step at 20 x 10, in every repeat
 T0 = 1_700_000_000_000_000_000
 TICK_NS = 100_000_000
 WAVEFORM = {"carrier_hz": 10e9, "bandwidth_hz": 150e6, "chirp_duration_s": 32e-6, "chirp_interval_s": 40e-6,
@@ -115,7 +117,9 @@ class GcPauses:
             self._start = None
 
 
-def run_uavfuse(site, targets, windows) -> dict:
+def run_uavfuse(site, targets, windows, pacer: GcPacer | None = None) -> dict:
+    """The engine over the windows; ``pacer``: the service's collector policy (its idle()
+    between windows, outside the timed region, as the service loop runs it between steps)."""
     eng = build_engine(site)
     step_s, cpu_s, gc_s, gc_n, gos, dets = [], [], [], [], [], 0
     pauses = GcPauses()
@@ -136,6 +140,8 @@ def run_uavfuse(site, targets, windows) -> dict:
             est = [tr.p_enu_m for tr in tl.tracks if tr.state == "confirmed" and tr.p_enu_m is not None]
             t_w = max(tr.stamp_ns for tr in tl.tracks) if tl.tracks else t
             gos.append(gospa(est, [g.p_at(t_w) for g in targets])["distance"])
+        if pacer is not None:
+            pacer.idle()
     gc.callbacks.remove(pauses)
     return {"step_s": step_s, "cpu_s": cpu_s, "gc_s": gc_s, "gc_n": gc_n, "gospa": gos, "detections": dets,
             "tracks_end": len(eng.tracker.tracks)}
@@ -226,11 +232,40 @@ def stats(run: dict, skip: int) -> dict:
     w = np.asarray(run["step_s"][skip:], float) * 1e3
     c = np.asarray(run["cpu_s"][skip:], float) * 1e3
     out = {"median_ms": float(np.median(w)), "p99_ms": float(np.percentile(w, 99)), "max_ms": float(w.max()),
-           "cpu_median_ms": float(np.median(c)), "cpu_p99_ms": float(np.percentile(c, 99)),
+           "p999_ms": float(np.percentile(w, 99.9)), "cpu_median_ms": float(np.median(c)),
+           "cpu_p99_ms": float(np.percentile(c, 99)), "cpu_p999_ms": float(np.percentile(c, 99.9)),
+           "cpu_max_ms": float(c.max()),
            "gospa_mean_m": float(np.mean(run["gospa"][skip:]))}
     if "gc_s" in run:  # collector pauses inside the timed windows
         out["gc_collections"] = int(np.sum(run["gc_n"][skip:]))
         out["gc_max_ms"] = float(np.max(run["gc_s"][skip:]) * 1e3)
+    return out
+
+
+def headline_sentence(h: dict) -> str:
+    """The 20 x 10 headline: median of the repeats, spread, load, target verdict, peer."""
+    u, ck = h["uavfuse"], h.get("check")
+    out = f"Headline (20 rooftops x 10 targets, {h['detections_per_s']:.0f} detections/s): "
+    if ck:
+        reps = h.get("uavfuse_repeats", [])
+        loads = h.get("load_average_1min_repeats", [[None, None]] * len(reps))
+        per = "; ".join(f"{r['cpu_median_ms']:.1f} / {r['cpu_p99_ms']:.1f} / {r['cpu_p999_ms']:.1f} (load {a}-{b})"
+                        for r, (a, b) in zip(reps, loads))
+        verdict = ("**met in every repeat**" if not ck["missed"] else "**NOT met**: " + "; ".join(ck["missed"]))
+        out += (f"uavfuse CPU per fusion step, median of {ck['repeats']} repeats: median "
+                f"{ck['cpu_median_ms_median']:.1f} ms, **p99 {ck['cpu_p99_ms_median']:.1f} ms** (range "
+                f"{ck['cpu_p99_ms_range'][0]:.1f}-{ck['cpu_p99_ms_range'][1]:.1f}), **p99.9 "
+                f"{ck['cpu_p999_ms_median']:.1f} ms** (range {ck['cpu_p999_ms_range'][0]:.1f}-"
+                f"{ck['cpu_p999_ms_range'][1]:.1f}); targets p99 <= {ck['target_p99_ms']:g}, p99.9 <= "
+                f"{ck['target_p999_ms']:g} ms: {verdict}. Per repeat, median / p99 / p99.9 ms: {per}. Wall p99 of "
+                f"the quoted repeat {u['p99_ms']:.1f} ms, GOSPA {u['gospa_mean_m']:.2f} m.")
+    else:
+        out += (f"uavfuse p99 {u['cpu_p99_ms']:.1f} ms CPU / {u['p99_ms']:.1f} ms wall per fusion step, GOSPA "
+                f"{u['gospa_mean_m']:.2f} m.")
+    if "stonesoup" in h:
+        st = h["stonesoup"]
+        out += (f" Stone Soup ({h.get('stonesoup_windows', h['windows'])} windows) p99 {st['cpu_p99_ms']:.1f} ms "
+                f"CPU / {st['p99_ms']:.1f} ms wall, GOSPA {st['gospa_mean_m']:.2f} m.")
     return out
 
 
@@ -246,20 +281,17 @@ def write_markdown(results: dict, n_windows: int, warm: int) -> None:
              "(GNN with 2D assignment + Kalman, CV, Mahalanobis gate, multi-measurement initiator) gets the same "
              "windows as 3D points: one scan per radar dwell plus one scan of camera triangulations made by our "
              "data association outside its timed region (it has no camera model). GOSPA: c = 10 m, p = 2, over "
-             "confirmed tracks, mean per window. Each row's pre-generated messages (and the loaded modules) are "
-              "frozen out of Python's cyclic garbage collector (`gc.freeze()`) before its runs: the harness holds "
-              "every window's messages at once, which a service never does, and a full collection over them "
-              "costs about 0.1 s; collections that still happen inside timed uavfuse windows are counted in the "
-              "JSON (`gc_collections`, `gc_max_ms`). The headline's uavfuse run is repeated 3 times in the same "
-              "process (identical outputs); its row quotes the repeat with the median CPU p99 and the "
-              "headline sentence the spread."), "",
-             (f"Headline (20 rooftops x 10 targets, {h['detections_per_s']:.0f} detections/s): uavfuse p99 "
-             f"{h['uavfuse']['cpu_p99_ms']:.1f} ms CPU / {h['uavfuse']['p99_ms']:.1f} ms wall per fusion step "
-             f"(target < 20 ms), GOSPA {h['uavfuse']['gospa_mean_m']:.2f} m" +
-             (" (CPU p99 of the repeats: " + ", ".join(f"{st['cpu_p99_ms']:.1f}" for st in h["uavfuse_repeats"])
-              + " ms)." if h.get("uavfuse_repeats") else ".") +
-             (f" Stone Soup p99 {h['stonesoup']['cpu_p99_ms']:.1f} ms CPU / {h['stonesoup']['p99_ms']:.1f} ms wall,"
-              f" GOSPA {h['stonesoup']['gospa_mean_m']:.2f} m." if "stonesoup" in h else "")), "",
+             "confirmed tracks, mean per window. The service's collector policy runs in every row "
+              "(`services.fusion.gc_policy.GcPacer`: after start-up, here after generating the row's windows, "
+              "one collection and `gc.freeze()`; no automatic full collection; a full one between steps at most "
+              "every 10 s, outside the timed region as in the service loop); collections inside timed windows "
+              "are counted in the JSON (`gc_collections`, `gc_max_ms`). The headline's uavfuse run is repeated "
+              f"{h.get('check', {}).get('repeats', 1)} times in the same process (identical outputs); its row "
+              "quotes the repeat with the median CPU p99, the headline sentence the median of the repeats, their "
+              "range and every repeat with the load average before/after it. Targets (issue 21): CPU p99 <= "
+              f"{TARGET_P99_MS:g} ms and p99.9 <= {TARGET_P999_MS:g} ms in every repeat; a miss makes the "
+              "benchmark exit 1."), "",
+             headline_sentence(h), "",
              ("| rooftops | targets | detections/s | uavfuse CPU median / p99 ms | uavfuse wall p99 ms | "
               "uavfuse GOSPA m | Stone Soup CPU median / p99 ms | Stone Soup wall p99 ms | Stone Soup GOSPA m |"),
              "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
@@ -279,51 +311,80 @@ def write_markdown(results: dict, n_windows: int, warm: int) -> None:
     (RESULTS / "fusion.md").write_text("\n".join(lines) + "\n")
 
 
+def headline_check(runs: list[dict]) -> dict:
+    """The repeats of the 20 x 10 headline against the targets: medians, spread, misses."""
+    p99 = [r["cpu_p99_ms"] for r in runs]
+    p999 = [r["cpu_p999_ms"] for r in runs]
+    missed = [f"repeat {i + 1}: CPU p99 {a:.1f} ms > {TARGET_P99_MS:g}" for i, a in enumerate(p99) if a > TARGET_P99_MS]
+    missed += [f"repeat {i + 1}: CPU p99.9 {b:.1f} ms > {TARGET_P999_MS:g}" for i, b in enumerate(p999)
+               if b > TARGET_P999_MS]
+    return {"repeats": len(runs), "cpu_p99_ms_median": float(np.median(p99)), "cpu_p99_ms_range": [min(p99), max(p99)],
+            "cpu_p999_ms_median": float(np.median(p999)), "cpu_p999_ms_range": [min(p999), max(p999)],
+            "cpu_median_ms_median": float(np.median([r["cpu_median_ms"] for r in runs])),
+            "target_p99_ms": TARGET_P99_MS, "target_p999_ms": TARGET_P999_MS, "missed": missed}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--quick", action="store_true", help="fewer windows and no Stone Soup scaling runs")
+    ap.add_argument("--quick", action="store_true", help="no scaling rows; Stone Soup on 60 windows only")
+    ap.add_argument("--repeats", type=int, default=HEADLINE_REPEATS, help="repeats of the 20 x 10 headline")
     ap.add_argument("--markdown-only", action="store_true", help="rewrite fusion.md from fusion.json")
     args = ap.parse_args(argv)
     if args.markdown_only:
         res = json.loads((RESULTS / "fusion.json").read_text())
         write_markdown(res, res["headline"]["windows"], res.get("warm", 20))
         return 0
-    n_windows = 60 if args.quick else 200
+    n_windows = 200  # the headline's p99.9 needs every one of its 180 timed windows
     warm = 20  # the first windows initiate tracks: keep them out of the steady-state figures
-    results = {"headline": None, "scaling": [], "warm": warm}
+    results = {"headline": None, "scaling": [], "warm": warm, "quick": args.quick}
     grid = [(20, 10)] + ([] if args.quick else [(5, 10), (10, 10), (20, 2), (20, 5), (20, 20), (30, 10)])
     for n_roof, n_tg in grid:
-        nw = n_windows if (n_roof, n_tg) == (20, 10) else min(n_windows, 80)
+        headline = (n_roof, n_tg) == (20, 10)
+        nw = n_windows if headline else 80
         site, synth, targets, windows = scenario(n_roof, n_tg, nw)
         # The pre-generated messages of every window sit in memory (a service holds no such
-        # backlog); freeze them and what is loaded out of the cyclic collector, whose full
-        # passes over them would otherwise land in timed windows (about 0.1 s at 20 x 20).
-        gc.collect()
-        gc.freeze()
-        # the headline is run HEADLINE_REPEATS times (the engine is deterministic: same tracks,
+        # backlog); the service's collector policy (GcPacer.settle: collect, freeze) takes them
+        # and what is loaded out of the cyclic collector, and runs full collections only
+        # between steps (idle), as the service loop does.
+        pacer = GcPacer()
+        pacer.settle()
+        # the headline is run args.repeats times (the engine is deterministic: same tracks,
         # same GOSPA); the table quotes the repeat with the median CPU p99, the JSON all of them
-        repeats = HEADLINE_REPEATS if (n_roof, n_tg) == (20, 10) else 1
-        runs = [run_uavfuse(site, targets, windows) for _ in range(repeats)]
+        repeats = args.repeats if headline else 1
+        runs, loads = [], []
+        for _ in range(repeats):
+            la = os.getloadavg()[0]
+            runs.append(run_uavfuse(site, targets, windows, pacer))
+            loads.append([round(la, 2), round(os.getloadavg()[0], 2)])
         per_run = [stats(r, warm) for r in runs]
         pick = int(np.argsort([st["cpu_p99_ms"] for st in per_run])[len(runs) // 2])
         ours = runs[pick]
         row = {"rooftops": n_roof, "targets": n_tg, "windows": nw,
                "detections_per_s": ours["detections"] / (nw * TICK_NS * 1e-9),
                "load_average_1min": os.getloadavg()[0], "uavfuse": per_run[pick],
-               "uavfuse_tracks_at_end": ours["tracks_end"]}
+               "uavfuse_tracks_at_end": ours["tracks_end"], "gc": pacer.as_status()}
         if repeats > 1:
             row["uavfuse_repeats"] = per_run
-        if (n_roof, n_tg) == (20, 10) or (not args.quick and n_roof <= 20 and n_tg <= 10):
-            ss = run_stonesoup(stonesoup_points(synth, windows), targets)
+            row["load_average_1min_repeats"] = loads  # before, after each repeat
+        if headline:
+            row["check"] = headline_check(per_run)
+        if headline or (not args.quick and n_roof <= 20 and n_tg <= 10):
+            peer = windows[:60] if args.quick else windows
+            ss = run_stonesoup(stonesoup_points(synth, peer), targets)
             row["stonesoup"] = stats(ss, warm)
+            row["stonesoup_windows"] = len(peer)
         results["scaling"].append(row)
-        gc.unfreeze()
+        pacer.restore()
         print(json.dumps(row), flush=True)
     results["headline"] = results["scaling"][0]
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / "fusion.json").write_text(json.dumps(results, indent=2))
     write_markdown(results, n_windows, warm)
     print((RESULTS / "fusion.md").read_text())
+    missed = results["headline"]["check"]["missed"]
+    if missed:
+        print("FUSION STEP TARGET MISSED: " + "; ".join(missed), file=sys.stderr, flush=True)
+        return 1
     return 0
 
 
