@@ -14,7 +14,9 @@ reports; reconnection with backoff). Sends:
   ``AlertAck`` (``by = "SAPIENT DMM"``; in secure mode only the operator identity may put
   there, so give this bridge that identity or the router drops it);
 * a ``TaskAck`` per ``Task`` (:mod:`services.interop.sapient_tasks`), the accepted look_at
-  cues published on ``uavfuse/<site>/interop/sapient-out/cue``.
+  cues published on ``uavfuse/<site>/interop/sapient-out/cue``; region tasks become the
+  bridge's zones while they run (:mod:`services.interop.sapient_regions`: an ``Alert`` on entry
+  and exit of an area of interest; tracks in an ignore region, or outside a boundary, withheld).
 
 Nothing here can slow fusion: fusion publishes with DROP congestion control, this process
 drains Zenoh into its own loop, and the link's queue drops the oldest frames when the DMM
@@ -32,6 +34,7 @@ import gc
 import json
 import logging
 import os
+import threading
 import time
 from collections import Counter, OrderedDict
 
@@ -47,6 +50,8 @@ from services.interop.framing import encode_frame
 from services.interop.health import HealthPoller
 from services.interop.ids import ObjectIds, new_ulid, node_uuid
 from services.interop.sapient_link import SapientLink
+from services.interop.sapient_pb.bsi_flex_335_v2_0.task_pb2 import Task
+from services.interop.sapient_regions import RegionBook
 from services.interop.sapient_tasks import decide
 
 log = logging.getLogger("uavfuse.sapient.out")
@@ -86,6 +91,8 @@ class SapientOut:
         self._decode_tracks = fast_decoder(TrackList, 16 << 20)
         self.rejects = RejectCounter(log)
         self.last_active_task: str | None = None
+        self.regions = RegionBook()  # region tasks: zones of the bridge while the task runs
+        self._regions_lock = threading.Lock()  # tasks arrive on the link's thread, tracks on the bus's
 
     def on_tracks(self, payload: bytes, send) -> None:
         try:
@@ -96,6 +103,8 @@ class SapientOut:
         now = time.time_ns()
         confirmed = [t for t in tl.tracks if t.state == "confirmed" and t.p_enu_m is not None]
         lla, err, has_err = build.locate(confirmed, self.site.site.origin)
+        if self.regions.regions:
+            confirmed, lla, err = self._regions(confirmed, lla, err, now, send)
         listed = {t.track_id for t in tl.tracks}
         gone = [t for t in tl.tracks if t.state == "lost" and t.track_id in self.live]
         gone += [t for tid, t in self.live.items() if tid not in listed]  # its 'lost' list was skipped or dropped
@@ -109,6 +118,9 @@ class SapientOut:
             msgs = build.detection_reports(gone, self.site, self.node_id, now, self.objects, lost=True)
             send([encode_frame(m) for m in msgs])
             self.counts["lost_reports"] += len(msgs)
+        if gone and self.regions.regions:
+            with self._regions_lock:
+                self.regions.forget(t.track_id for t in gone)
         for t in gone:
             self.objects.forget(t.track_id)
             self.templates.pop(t.track_id, None)
@@ -116,6 +128,27 @@ class SapientOut:
             self.live.pop(t.track_id, None)
         self.live.update((t.track_id, t) for t in confirmed)
         self.counts["track_lists"] += 1
+
+    def _regions(self, confirmed, lla, err, now_ns: int, send):
+        """Region tasks on this update: their Alerts sent, the tracks they withhold left out."""
+        with self._regions_lock:
+            events, hidden = self.regions.evaluate(confirmed, now_ns)
+        if events:
+            msgs = []
+            for ev in events:
+                t = confirmed[ev.index]
+                scores = t.belief or t.class_scores
+                text = f"{ev.event} {t.label} track {t.track_id} in task region {ev.region.name} (task {ev.region.task_id})"
+                msgs.append(build.region_alert(self.node_id, now_ns, new_ulid(), text, lla[ev.index],
+                                               max(scores.values(), default=0.0), self.objects.known(t.track_id),
+                                               t.stamp_ns))
+            send([encode_frame(m) for m in msgs])
+            self.counts["region_alerts"] += len(msgs)
+        if not hidden:
+            return confirmed, lla, err
+        keep = [i for i in range(len(confirmed)) if i not in hidden]
+        self.counts["withheld_by_region"] += len(hidden)
+        return [confirmed[i] for i in keep], [lla[i] for i in keep], [err[i] for i in keep]
 
     def on_alert(self, payload: bytes, send) -> None:
         try:
@@ -138,7 +171,12 @@ class SapientOut:
         self.counts[f"dmm_{kind}"] += 1
         now = time.time_ns()
         if kind == "task":
-            d = decide(msg.task, self.site.site.origin, now, self.tasks)
+            t = msg.task
+            region_task = len(t.region) > 0 or (t.control in (Task.CONTROL_STOP, Task.CONTROL_PAUSE)
+                                                and self.regions.has(t.task_id))
+            with self._regions_lock:
+                d = (self.regions.decide(t, self.site.site.origin) if region_task
+                     else decide(t, self.site.site.origin, now, self.tasks))
             if d.accepted and d.cue is not None:
                 (self.tasks.discard if d.cue["cancel"] else self.tasks.add)(msg.task.task_id)
                 self.last_active_task = None if d.cue["cancel"] else msg.task.task_id

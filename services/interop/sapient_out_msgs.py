@@ -88,7 +88,7 @@ def _class_definitions() -> list:
 
 
 def registration(site, node_id: str, now_ns: int, status_interval_s: float, version: str) -> sapient_message_pb2.SapientMessage:
-    """The site as one SAPIENT node: fusion of cameras and radars, our taxonomy, look_at tasks."""
+    """The site as one SAPIENT node: fusion of cameras and radars, our taxonomy, look_at and region tasks."""
     nodes = [Reg.NodeDefinition(node_type=Reg.NODE_TYPE_FUSION_NODE, node_sub_type=["uavfuse", "counter-UAS"])]
     if site.cameras:
         nodes.append(Reg.NodeDefinition(node_type=Reg.NODE_TYPE_CAMERA, node_sub_type=[c.id for c in site.cameras]))
@@ -109,7 +109,8 @@ def registration(site, node_id: str, now_ns: int, status_interval_s: float, vers
                                            variation_type="per report, from the track covariance"))
     task = Reg.TaskDefinition(
         concurrent_tasks=8,
-        region_definition=Reg.RegionDefinition(region_type=[Reg.REGION_TYPE_AREA_OF_INTEREST],
+        region_definition=Reg.RegionDefinition(region_type=[Reg.REGION_TYPE_AREA_OF_INTEREST, Reg.REGION_TYPE_IGNORE,
+                                                            Reg.REGION_TYPE_BOUNDARY],
                                                region_area=[_loc_type()]),
         command=[Reg.Command(units="LocationOrRangeBearing", completion_time=_duration(1.0),
                              type=Reg.COMMAND_TYPE_LOOK_AT)])
@@ -274,6 +275,19 @@ def alert(a: UfAlert, node_id: str, now_ns: int, alert_ulid: str, object_id: str
         ad = body.associated_detection.add(node_id=node_id, object_id=object_id,
                                            association_type=associated_detection_pb2.ASSOCIATION_RELATION_PARENT)
         ad.timestamp.FromNanoseconds(a.stamp_ns)
+    return envelope(node_id, now_ns, alert=body)
+
+
+def region_alert(node_id: str, now_ns: int, alert_ulid: str, text: str, lla, confidence: float,
+                 object_id: str | None, stamp_ns: int) -> sapient_message_pb2.SapientMessage:
+    """A region task's entry or exit (:mod:`services.interop.sapient_regions`) as a SAPIENT warning Alert."""
+    body = alert_pb2.Alert(alert_id=alert_ulid, alert_type=_SEVERITY["warning"], status=alert_pb2.Alert.ALERT_STATUS_ACTIVE,
+                           description=text[:200], priority=_PRIORITY["warning"], confidence=float(confidence))
+    body.location.CopyFrom(location_deg(*lla))
+    if object_id:
+        ad = body.associated_detection.add(node_id=node_id, object_id=object_id,
+                                           association_type=associated_detection_pb2.ASSOCIATION_RELATION_PARENT)
+        ad.timestamp.FromNanoseconds(stamp_ns)
     return envelope(node_id, now_ns, alert=body)
 
 

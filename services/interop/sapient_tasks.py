@@ -4,10 +4,10 @@ Accepted: a ``look_at`` command (a ``LocationList`` point, or a ``RangeBearingCo
 the node's location, the site origin) with ``CONTROL_START``: the cue (site ENU metres and
 WGS84) is published as JSON on ``uavfuse/<site>/interop/sapient-out/cue`` for whatever
 points sensors (nothing in uavfuse does yet: the cameras and radars are fixed); a
-``CONTROL_STOP`` / ``CONTROL_PAUSE`` of a known task cancels its cue. Refused, with the reason
-in the TaskAck: region tasks (turning a region into a zone for the task's lifetime needs
-runtime zones in fusion, which it does not have), every other command (this node takes
-``look_at`` only, as its Registration says), a look_at whose point is not a location.
+``CONTROL_STOP`` / ``CONTROL_PAUSE`` of a known task cancels its cue. Region tasks are
+:mod:`services.interop.sapient_regions`'s. Refused, with the reason in the TaskAck: every other
+command (this node takes ``look_at`` only, as its Registration says), a look_at whose point is
+not a location.
 """
 
 from __future__ import annotations
@@ -72,8 +72,7 @@ def decide(task: task_pb2.Task, origin, now_ns: int, known_tasks: set[str]) -> T
                                            "stamp_ns": now_ns})
         return TaskDecision(False, [f"no running task {task.task_id}"], None)
     if task.region:
-        why = "region tasks are not supported: fusion has no runtime zones (zones come from the site file)"
-        return TaskDecision(False, [why], None)
+        return TaskDecision(False, ["region tasks are decided by services.interop.sapient_regions"], None)
     if not task.HasField("command"):
         return TaskDecision(False, ["a task needs a command (this node takes look_at)"], None)
     which = task.command.WhichOneof("command")
