@@ -98,6 +98,8 @@ class WebhookSink(_Sink):
     secret_env: Annotated[str, Field(pattern=r"^[A-Za-z_][A-Za-z0-9_]*$")] | None = Field(
         None, description="environment variable holding the HMAC key")
     ca_file: str | None = Field(None, description="CA bundle for an https URL (default: the system's)")
+    cert_file: str | None = Field(None, description="client certificate for a receiver that wants mutual TLS")
+    key_file: str | None = Field(None, description="its private key")
     timeout_s: float = Field(5.0, gt=0, le=120, description="per attempt: connect + response, seconds")
     max_attempts: int = Field(6, ge=1, le=100, description="attempts before the dead letter")
     backoff_initial_s: float = Field(0.5, gt=0, le=600, description="first retry delay, seconds (doubles)")
@@ -109,6 +111,10 @@ class WebhookSink(_Sink):
             raise ValueError("give exactly one of secret_file or secret_env (the HMAC key)")
         if self.backoff_max_s < self.backoff_initial_s:
             raise ValueError("backoff_max_s must be at least backoff_initial_s")
+        if (self.cert_file is None) != (self.key_file is None):
+            raise ValueError("give both cert_file and key_file, or neither")
+        if self.cert_file and not self.url.startswith("https://"):
+            raise ValueError("a client certificate needs an https:// url")
         return self
 
 

@@ -23,7 +23,7 @@ unrecovered) and notified late; at start, those published while it was down (aft
 it saw: ``<dead_letter>.state``; at most ``catch_up_s`` ago) likewise (``caught_up``).
 
 Stops within 2 s of SIGTERM/SIGINT (sinks get 0.5 s to finish, then the rest is dead-lettered).
-Exit codes: 0 stopped, 2 bad site file / no ``[notify]`` / a secret that cannot be read,
+Exit codes: 0 stopped, 2 bad site file / no ``[notify]`` / a secret or certificate that cannot be read,
 3 router unreachable.
 """
 
@@ -49,7 +49,7 @@ from services.notify.delivery import SinkWorker
 from services.notify.recovery import GapRecovery, load_state, save_state
 from services.notify.routing import fan_out, notification
 from services.notify.signing import SecretError, load_secret
-from services.ops.acl import ALERTS_CN
+from services.ops.acl import NOTIFY_CN
 
 __all__ = ["NotifyService", "add_arguments", "build_sinks", "run"]
 
@@ -192,7 +192,7 @@ class NotifyService:
 
 def run(args: argparse.Namespace) -> int:
     site = load_site_or_exit(args)
-    if site is None or not check_identity(site, ALERTS_CN):  # read-only: it subscribes to alerts
+    if site is None or not check_identity(site, NOTIFY_CN):  # its own identity: reads alerts, serves notify/**
         return exitcodes.BAD_CONFIG
     name, cfg = site.site.name, site.notify
     if cfg is None or not cfg.sinks():
@@ -206,8 +206,8 @@ def run(args: argparse.Namespace) -> int:
         return exitcodes.BAD_CONFIG
     try:
         sinks = build_sinks(cfg, name, dead_letter)
-    except SecretError as err:
-        log.error("bad secret %s", kv(error=err))
+    except (SecretError, OSError) as err:  # OSError (ssl.SSLError too): a CA or client certificate it cannot load
+        log.error("bad secret or certificate %s", kv(error=err))
         dead_letter.close()
         return exitcodes.BAD_CONFIG
     svc = NotifyService(name, cfg, sinks, dead_letter)

@@ -65,7 +65,9 @@ class WebhookWorker(SinkWorker):
     def __init__(self, cfg: WebhookSink, key: bytes, site: str, dead_letter: DeadLetter, rng=None):
         super().__init__(cfg, dead_letter, rng)
         self.key, self.site = key, site
-        self.context = ssl.create_default_context(cafile=cfg.ca_file) if cfg.ca_file else None
+        self.context = ssl.create_default_context(cafile=cfg.ca_file) if cfg.ca_file or cfg.cert_file else None
+        if cfg.cert_file:  # mutual TLS: our certificate to a receiver that asks for one
+            self.context.load_cert_chain(cfg.cert_file, cfg.key_file)
         self.user_agent = f"uavfuse-notify/{package_version()}"
         self.last_error = ""
 

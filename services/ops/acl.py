@@ -8,6 +8,7 @@ which are not authenticated). For a site with rooftops ``r1 … rn`` they are::
     alerts, ops    read-only operator tools (the alerts CLI; doctor): subscribe and query only
     operator       an operator who may acknowledge alerts (uavfuse alerts ack, the web console)
     interop        the outward bridges (sapient out, cot): read like alerts, own uavfuse/<site>/interop/**
+    notify         the notify service (webhooks, MQTT): reads like alerts, owns uavfuse/<site>/notify/**
     simulator      scenario playback: puts raw frame/dwell streams to the agents
     router         the router's own listening certificate (no rights as a client)
 
@@ -24,6 +25,7 @@ What each may do (flows are seen from the router: *ingress* is what a client sen
     alerts        the same, but subscribe only to uavfuse/<site>/fusion/**
     operator      as alerts, and put   uavfuse/<site>/fusion/ack  (the only identity that may)
     interop       as alerts, and put/delete, token, queryable   uavfuse/<site>/interop/**
+    notify        as alerts, and token, queryable   uavfuse/<site>/notify/**  (no put anywhere)
     simulator     put          every configured sensor's .../frames key
 
 Every publisher (rooftops, fusion, simulator) also receives the site's *subscriber
@@ -51,10 +53,11 @@ from common.config import ConfigError, SiteConfig, load_site
 __all__ = [
     "ALERTS_CN",
     "ALERTS_CNS",
-    "OPS_CN",
-    "OPERATOR_CN",
-    "INTEROP_CN",
     "FUSION_CN",
+    "INTEROP_CN",
+    "NOTIFY_CN",
+    "OPERATOR_CN",
+    "OPS_CN",
     "ROUTER_CN",
     "SIMULATOR_CN",
     "build_access_control",
@@ -69,6 +72,7 @@ OPS_CN = "ops"
 ALERTS_CNS = (ALERTS_CN, OPS_CN)  # the read-only identities
 OPERATOR_CN = "operator"  # may acknowledge alerts (put on fusion/ack); reads like alerts
 INTEROP_CN = "interop"  # the outward bridges: read like alerts, publish and serve under interop/**
+NOTIFY_CN = "notify"  # the notify service: reads like alerts (and queries the history), serves notify/** status
 SIMULATOR_CN = "simulator"
 ROUTER_CN = "router"
 
@@ -86,7 +90,7 @@ def rooftop_identity(rooftop_id: str) -> str:
 
 def identities(site: SiteConfig) -> list[str]:
     """Every certificate common name a site needs, router first."""
-    return [ROUTER_CN, FUSION_CN, *ALERTS_CNS, OPERATOR_CN, INTEROP_CN, SIMULATOR_CN,
+    return [ROUTER_CN, FUSION_CN, *ALERTS_CNS, OPERATOR_CN, INTEROP_CN, NOTIFY_CN, SIMULATOR_CN,
             *(rooftop_identity(r.id) for r in site.rooftops)]
 
 
@@ -108,6 +112,7 @@ def build_access_control(site: SiteConfig) -> dict[str, Any]:
     # zenoh.ext advanced pub/sub (history recovery) uses '@adv' chunks, which '**' never matches
     fusion_adv = [f"{keys.ROOT}/{name}/fusion/*/@adv/**"]
     interop_own = [f"{keys.ROOT}/{name}/interop/**"]
+    notify_own = [f"{keys.ROOT}/{name}/notify/**"]
     rules: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
@@ -158,6 +163,9 @@ def build_access_control(site: SiteConfig) -> dict[str, Any]:
         _rule("interop_own", ["ingress"], _PUT + ["liveliness_token", "declare_queryable", "reply"], interop_own),
         _rule("interop_queried", ["egress"], ["query"], interop_own),
         _rule("interop_matching", ["egress"], ["declare_subscriber"], everything),
+        # the notify service's own keys: its status queryable and service token (it puts nothing on the bus)
+        _rule("notify_own", ["ingress"], ["liveliness_token", "declare_queryable", "reply"], notify_own),
+        _rule("notify_queried", ["egress"], ["query"], notify_own),
         _rule("sim_frames", ["ingress"], ["put"], [keys.frames(name, r, k, s) for r, k, s in _sensors(site)]),
         _rule("sim_matching", ["egress"], ["declare_subscriber"], everything),
     ]
@@ -167,6 +175,7 @@ def build_access_control(site: SiteConfig) -> dict[str, Any]:
         {"id": "alerts", "cert_common_names": [ALERTS_CN]},
         {"id": "operator", "cert_common_names": [OPERATOR_CN]},
         {"id": "interop", "cert_common_names": [INTEROP_CN]},
+        {"id": "notify", "cert_common_names": [NOTIFY_CN]},
         {"id": "simulator", "cert_common_names": [SIMULATOR_CN]},
     ]
     policies += [
@@ -178,6 +187,8 @@ def build_access_control(site: SiteConfig) -> dict[str, Any]:
                                      "operator_matching"], "subjects": ["operator"]},
         {"id": "interop", "rules": ["alerts_read_in", "alerts_sub", "ro_read_out", "interop_own", "interop_queried",
                                     "interop_matching"], "subjects": ["interop"]},
+        {"id": "notify", "rules": ["alerts_read_in", "alerts_sub", "ro_read_out", "notify_own", "notify_queried"],
+         "subjects": ["notify"]},
         {"id": "simulator", "rules": ["sim_frames", "sim_matching"], "subjects": ["simulator"]},
     ]
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,

@@ -35,7 +35,7 @@ class Receiver:
     (HTTP 503 for the first ``fail_first`` attempts at each delivery, then 200)."""
 
     def __init__(self, mode: str = "ok", fail_first: int = 0, key: bytes = SECRET.encode(),
-                 tls: tuple[Path, Path] | None = None):
+                 tls: tuple[Path, Path] | None = None, client_ca: Path | None = None):
         self.mode, self.fail_first, self.key = mode, fail_first, key
         self.port = free_port()
         self.url = f"{'https' if tls else 'http'}://127.0.0.1:{self.port}/hook"
@@ -83,6 +83,9 @@ class Receiver:
         if tls is not None:  # (certificate, key): serve HTTPS
             ctx = ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER)
             ctx.load_cert_chain(str(tls[0]), str(tls[1]))
+            if client_ca is not None:  # mutual TLS: only a client certificate this CA signed gets in
+                ctx.verify_mode = ssl.CERT_REQUIRED
+                ctx.load_verify_locations(str(client_ca))
             self.server.socket = ctx.wrap_socket(self.server.socket, server_side=True)
         self._thread = threading.Thread(target=self.server.serve_forever, daemon=True)
         self._thread.start()
@@ -97,9 +100,9 @@ class Receiver:
         self.server.server_close()
 
 
-def self_signed_certificate(tmp: Path) -> tuple[Path, Path]:
+def self_signed_certificate(tmp: Path, name: str = "rx") -> tuple[Path, Path]:
     """A self-signed certificate for 127.0.0.1 (openssl), as (certificate, key); it is its own CA."""
-    crt, key = tmp / "rx.crt", tmp / "rx.key"
+    crt, key = tmp / f"{name}.crt", tmp / f"{name}.key"
     subprocess.run(["openssl", "req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes",
                     "-keyout", str(key), "-out", str(crt), "-days", "2", "-subj", "/CN=127.0.0.1",
                     "-addext", "subjectAltName=IP:127.0.0.1"], check=True, capture_output=True)

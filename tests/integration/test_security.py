@@ -410,3 +410,28 @@ def test_alerts_cli_with_its_own_certificate_shows_alerts(secure, sessions):
         stop_process(cli)
     shown = [json.loads(line) for line in out.splitlines() if line.startswith("{")]
     assert len(shown) == 5, f"the CLI showed {len(shown)} of 5 alerts (stderr: {err[-300:]})"
+
+
+def test_notify_identity_reads_alerts_queries_history_and_owns_only_the_notify_keys(sessions):
+    """The notify service's identity: alerts and the history in, its status/token out, no put anywhere."""
+    fusion, notify, ops = sessions("fusion"), sessions("notify"), sessions("ops")
+    alerts_in = notify.subscribe(keys.fusion(SITE, "alerts"))
+    alerts_spy = ops.subscribe(keys.fusion(SITE, "alerts"))
+    acks = fusion.subscribe(keys.fusion(SITE, "ack"))
+    events = ops.watch_presence(f"uavfuse/{SITE}/**")
+    fusion.serve(keys.fusion(SITE, "history"), lambda k, p: b"history-ok")
+    notify.serve(keys.notify(SITE, "status"), lambda k, p: b"notify-ok")
+    notify.declare_presence(keys.notify(SITE, "service"))
+    notify.declare_presence(keys.fusion(SITE, "service"))  # not its token
+    time.sleep(0.5)
+    sent = _burst(fusion, keys.fusion(SITE, "alerts"), b"alert-")
+    assert [r.payload for r in _collect_until(alerts_in, lambda r: r.payload == sent[-1])] == sent
+    _collect_until(alerts_spy, lambda r: r.payload == sent[-1])
+    assert [r.payload for r in notify.query(keys.fusion(SITE, "history"), timeout_s=3)] == [b"history-ok"]
+    _burst(notify, keys.fusion(SITE, "alerts"), b"forged-")
+    _burst(notify, keys.fusion(SITE, "ack"), b"notify-ack")
+    time.sleep(GRACE_S)
+    assert alerts_spy.drain() == [] and acks.drain() == []
+    assert [r.payload for r in ops.query(keys.notify(SITE, "status"), timeout_s=3)] == [b"notify-ok"]
+    keys_seen = {e.key for e in _collect_until(events, lambda e: e.key.endswith("notify/service"))}
+    assert not any(k.endswith("fusion/service") for k in keys_seen), keys_seen

@@ -156,3 +156,27 @@ def test_backoff_is_exponential_capped_and_jittered(attempt):
     delays = [backoff_delay_s(attempt, 0.5, 10.0, rng) for _ in range(200)]
     assert all(nominal / 2 <= d < nominal for d in delays)
     assert max(delays) - min(delays) > nominal / 4  # jitter spreads them
+
+
+def test_a_receiver_that_wants_a_client_certificate_gets_ours_and_refuses_a_client_without(tmp_path):
+    crt, key = self_signed_certificate(tmp_path)
+    client_crt, client_key = self_signed_certificate(tmp_path, "notify-client")
+    rx = Receiver("ok", tls=(crt, key), client_ca=client_crt)
+    with _running(tmp_path, rx, ca_file=str(crt), cert_file=str(client_crt), key_file=str(client_key)) as w:
+        _offer(w, 1)
+        _wait(lambda: w.snapshot().get("delivered", 0) == 1)
+    assert rx.delivered_ids() == [1]
+    rx = Receiver("ok", tls=(crt, key), client_ca=client_crt)
+    with _running(tmp_path, rx, ca_file=str(crt), max_attempts=1) as w:  # no client certificate
+        _offer(w, 2)
+        _wait(lambda: w.snapshot().get("dead_lettered", 0) == 1)
+    assert rx.delivered_ids() == []
+
+
+def test_a_client_certificate_needs_its_key_and_https():
+    base = {"name": "x", "url": "https://h/x", "secret_env": "S", "severities": ["critical"]}
+    WebhookSink(**base, cert_file="c", key_file="k")
+    with pytest.raises(ValueError, match="both cert_file and key_file"):
+        WebhookSink(**base, cert_file="c")
+    with pytest.raises(ValueError, match="https"):
+        WebhookSink(**{**base, "url": "http://h/x"}, cert_file="c", key_file="k")
