@@ -3,10 +3,17 @@
 Windows are fixed slices ``[k * window, (k + 1) * window)`` of capture time (ns since the
 epoch). A window is released as soon as no *expected* sensor can still add to it: each
 has delivered a message stamped at or after the window's end, or its next message
-(newest stamp plus 0.75 of its measured frame period) would fall after the end. With every
-sensor reporting, fusion therefore waits only for the window's own last message, not for
-a whole sensor period or the allowance. Otherwise the window is released when the clock
-passes its end plus the late allowance (a sensor that went quiet cannot hold fusion back). A message stamped
+(newest stamp plus 0.75 of its measured frame period) would fall after the end, or it is
+*statistically late*: its next message is overdue by its own learned arrival delay
+(:class:`~services.fusion.arrival_delays.ArrivalDelays`, fed with each message's
+``arrival_ns - stamp_ns`` when :meth:`TimeAligner.add` is given the arrival): nothing
+arrived by ``newest stamp + PERIOD_SLACK x period + delay quantile + DELAY_MARGIN_NS``. With
+every sensor reporting, fusion therefore waits only for the window's own last message, not
+for a whole sensor period or the allowance; a sensor that falls silent holds a window back
+only until its own delay quantile has passed, not the fixed allowance. The late allowance
+stays the ceiling: a window is released when the clock passes its end plus the allowance
+whatever the sensors did (and that is all a sensor without enough delays learned, or
+without a measured period, gets). A message stamped
 before the end of the last released window is *late*: it is counted per sensor and
 returned to the caller, never silently dropped from the books.
 
@@ -26,9 +33,13 @@ import bisect
 from collections import Counter
 from dataclasses import dataclass, field
 
-__all__ = ["RATE_SLACK", "TimeAligner", "Window", "max_per_window"]
+from services.fusion.arrival_delays import ArrivalDelays
+
+__all__ = ["DELAY_MARGIN_NS", "PERIOD_SLACK", "RATE_SLACK", "TimeAligner", "Window", "max_per_window"]
 
 RATE_SLACK = 0.25  # a sensor may run this much faster than configured before it is over rate
+PERIOD_SLACK = 1.0 + RATE_SLACK  # a next message is due this many measured periods after the newest stamp
+DELAY_MARGIN_NS = 5_000_000  # beyond the delay quantile before a sensor counts as late (scheduling jitter)
 
 
 def _stamp(item) -> int:
@@ -61,11 +72,15 @@ class TimeAligner:
     window_s : window length on capture time, seconds.
     late_allowance_s : how long past a window's end to wait for a silent sensor, seconds.
     max_per_window : sensor_id -> most messages kept per window (absent: no limit).
+    delays : the learned arrival delays (default: p99 of each sensor's last 256).
     """
 
-    def __init__(self, window_s: float, late_allowance_s: float, max_per_window: dict[str, int] | None = None):
+    def __init__(self, window_s: float, late_allowance_s: float, max_per_window: dict[str, int] | None = None,
+                 delays: ArrivalDelays | None = None):
         self.window_ns = max(1, round(window_s * 1e9))
         self.allowance_ns = round(late_allowance_s * 1e9)
+        self.delays = delays if delays is not None else ArrivalDelays()
+        self.closed_early = Counter()                # sensor_id -> windows released without waiting for it (late)
         self.max_per_window = dict(max_per_window or {})
         self._buffers: dict[int, dict[str, list]] = {}  # window index -> sensor_id -> items
         self.high_water_ns: dict[str, int] = {}      # newest stamp per sensor
@@ -77,11 +92,15 @@ class TimeAligner:
         self.released = Counter()                    # sensor_id -> messages handed out in windows
         self._pending = 0
 
-    def add(self, sensor_id: str, stamp_ns: int, payload) -> bool:
+    def add(self, sensor_id: str, stamp_ns: int, payload, arrival_ns: int | None = None) -> bool:
         """Buffer one measurement; returns False (and counts it) when it is late.
 
         True means booked: it is buffered, or counted ``over_rate`` (see the class docs).
+        ``arrival_ns`` (the release clock when it arrived) feeds the sensor's learned delay,
+        a late message's too.
         """
+        if arrival_ns is not None:
+            self.delays.add(sensor_id, arrival_ns - stamp_ns)
         hw = self.high_water_ns.get(sensor_id)
         if hw is None:
             self.high_water_ns[sensor_id] = stamp_ns
@@ -129,6 +148,14 @@ class TimeAligner:
         period = self.period_ns.get(sensor_id)
         return hw >= end_ns or (period is not None and hw + 0.75 * period >= end_ns)
 
+    def _late(self, sensor_id: str, now_ns: int) -> bool:
+        """True when the sensor's next message is overdue by its own delay quantile at ``now_ns``."""
+        q = self.delays.quantile_ns(sensor_id)
+        period = self.period_ns.get(sensor_id)
+        if q is None or period is None:
+            return False
+        return now_ns > self.high_water_ns[sensor_id] + PERIOD_SLACK * period + q + DELAY_MARGIN_NS
+
     def pending(self) -> int:
         """Messages buffered and not yet released."""
         return self._pending
@@ -140,14 +167,20 @@ class TimeAligner:
         ----------
         now_ns : the capture-time clock now, ns.
         expected : sensors that are online and should report; a window closes early once
-            each of them has been heard from at or after its end.
+            each of them is done with it or statistically late (see the module docs).
         """
         out: list[Window] = []
         for k in sorted(self._buffers):
             end = (k + 1) * self.window_ns
-            all_in = bool(expected) and all(self._done_with(s, end) for s in expected)
-            if not (all_in or now_ns >= end + self.allowance_ns):
-                break
+            waited_out = now_ns >= end + self.allowance_ns
+            if not waited_out:
+                if not expected:
+                    break
+                late = [s for s in expected if not self._done_with(s, end)]
+                if late and not all(self._late(s, now_ns) for s in late):
+                    break
+                for s in late:
+                    self.closed_early[s] += 1
             items = [it for slot in self._buffers.pop(k).values() for it in slot]
             items.sort(key=lambda it: it[0])
             for _, sensor_id, _ in items:

@@ -19,7 +19,10 @@ arrival - stamp difference; a sensor is flagged when it lies outside
 arrival is refused (``clock_ahead``; delay can only make a stamp look older, so this is a
 sensor clock running ahead) and that sensor is no longer waited for, since its
 positions would be fused at the wrong time; one stamping behind is refused as ``late``
-by the time alignment.
+by the time alignment. The time alignment learns each sensor's arrival delay from the
+messages' ``arrival_ns - stamp_ns`` and closes a window once every expected sensor has
+delivered or is late by its own delay quantile (:mod:`services.fusion.alignment`); offline
+and stale sensors are never waited for.
 
 Admission only checks and books a message (the decoded message itself is buffered); the
 pixel -> ray conversion runs at release, vectorised per camera over the window
@@ -152,7 +155,7 @@ class FusionEngine:
             raise Rejected("clock_ahead", f"{sensor_id} stamped {-skew:.3f} s ahead of arrival")
         if self.clock_ahead:
             self.clock_ahead.discard(sensor_id)
-        if not self.aligner.add(sensor_id, stamp_ns, (kind, msg)):
+        if not self.aligner.add(sensor_id, stamp_ns, (kind, msg), arrival_ns):
             self.rejected["late"] += 1
             return False
         return True
@@ -198,7 +201,9 @@ class FusionEngine:
         return out
 
     def expected(self, now_ns: int) -> set[str]:
-        """Sensors a window waits for: online and heard from within ``offline_after_s``."""
+        """Sensors a window may wait for: online and heard from within ``offline_after_s`` (the
+        step also leaves out the stale ones; the aligner waits for each only as long as its
+        learned arrival delay says it can still come)."""
         quiet_ns = self.settings.offline_after_s * 1e9
         return {s for s, t in self.last_arrival_ns.items()
                 if self.presence.get(s, True) and now_ns - t <= quiet_ns and s not in self.clock_ahead}
@@ -212,7 +217,7 @@ class FusionEngine:
         """Fuse every window that is ready at ``now_ns`` (capture-time clock, ns)."""
         out = EngineOutput()
         offline = self.offline(now_ns) | self.stale(now_ns)  # unavailable: in alerts' degraded
-        for w in self.aligner.release(now_ns, self.expected(now_ns)):
+        for w in self.aligner.release(now_ns, self.expected(now_ns) - offline):  # never wait for those
             cams, rads, reporting = self._observations(w.items)
             t_ref = max((o.stamp_ns for o in [*cams, *rads]), default=w.end_ns)
             res = self.tracker.step(cams, rads, t_ref, reporting)

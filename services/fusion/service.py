@@ -13,7 +13,8 @@ on capture time, and publishes:
 * ``uavfuse/<site>/fusion/status``  queryable; JSON with uptime, counters by reason,
   sensors online/offline/stale (``sensors_stale``: token up, nothing sent for
   ``fusion.stale_after_periods`` of the sensor's period; not in ``sensors_online``), late / ``over_rate`` / ``seq_gaps`` counts per sensor, clock
-  skew, rates;
+  skew, rates, each sensor's learned arrival delay (``arrival_delay_p99_s``) and the windows
+  closed without waiting for it (``closed_early``);
 * ``uavfuse/<site>/fusion/service`` liveliness token;
 * ``uavfuse/<site>/fusion/ack`` subscribed: operators' ``AlertAck`` puts
   (:class:`services.fusion.acks.AckDesk`: stored in the history, an ``ack`` alert published;
@@ -262,6 +263,8 @@ class FusionService:
             "pending_in_windows": e.aligner.pending(), "fused_messages": fused,
             "over_rate": dict(e.aligner.over_rate), "over_rate_total": sum(e.aligner.over_rate.values()),
             "max_per_window": e.aligner.max_per_window, "seq_gaps": dict(e.seq_gaps),
+            "arrival_delay_p99_s": {s: round(v * 1e-9, 4) for s, v in e.aligner.delays.quantiles_ns().items()},
+            "closed_early": dict(e.aligner.closed_early),
             "duplicates": dict(e.replays.duplicates), "alert_latency_ms": self.latency_histogram(),
             "engine_rejected": dict(e.rejected), "gc": self.gc.as_status(),
         }

@@ -1,0 +1,67 @@
+"""Each sensor's arrival delay, learned: how long after its capture stamp a message arrives.
+
+The delay of one message is ``arrival_ns - stamp_ns`` (the fusion host's clock at arrival
+minus the sensor's capture stamp, ns: the agent's processing, the network and any clock
+offset between the two). :class:`ArrivalDelays` keeps the last ``depth`` delays of each
+sensor and their ``quantile`` (e.g. 0.99), recomputed every ``refresh`` messages (a sort of
+at most ``depth`` integers, amortised to a few hundred ns per message). With fewer than
+``min_samples`` delays a sensor has no quantile yet (None): the caller falls back to its
+fixed allowance. Late messages count too, so a sensor whose delays grow raises its own
+quantile. Pure Python; no I/O.
+"""
+
+from __future__ import annotations
+
+__all__ = ["ArrivalDelays"]
+
+
+class ArrivalDelays:
+    """Per-sensor arrival delays (ns) and their high quantile.
+
+    Parameters
+    ----------
+    quantile : in (0, 1]; the order statistic reported by :meth:`quantile_ns`.
+    depth : delays remembered per sensor (a ring).
+    min_samples : delays needed before a sensor has a quantile.
+    refresh : a sensor's quantile is recomputed every this many of its delays.
+    """
+
+    def __init__(self, quantile: float = 0.99, depth: int = 256, min_samples: int = 20, refresh: int = 16):
+        if not 0.0 < quantile <= 1.0:
+            raise ValueError(f"quantile {quantile} is not in (0, 1]")
+        self.q = float(quantile)
+        self.depth = max(1, int(depth))
+        self.min_samples = max(1, int(min_samples))
+        self.refresh = max(1, int(refresh))
+        self._ring: dict[str, list[int]] = {}
+        self._next: dict[str, int] = {}          # ring write position per sensor
+        self._since: dict[str, int] = {}         # delays since the quantile was computed
+        self._quantile: dict[str, int] = {}      # sensor -> delay quantile, ns
+
+    def add(self, sensor_id: str, delay_ns: int) -> None:
+        """Book one message's arrival delay (ns; negative for a clock ahead of the host's)."""
+        ring = self._ring.get(sensor_id)
+        if ring is None:
+            ring = self._ring[sensor_id] = []
+            self._next[sensor_id] = 0
+            self._since[sensor_id] = 0
+        if len(ring) < self.depth:
+            ring.append(int(delay_ns))
+        else:
+            i = self._next[sensor_id]
+            ring[i] = int(delay_ns)
+            self._next[sensor_id] = (i + 1) % self.depth
+        n = self._since[sensor_id] + 1
+        if len(ring) >= self.min_samples and (n >= self.refresh or sensor_id not in self._quantile):
+            s = sorted(ring)
+            self._quantile[sensor_id] = s[min(len(s) - 1, int(self.q * (len(s) - 1) + 0.5))]
+            n = 0
+        self._since[sensor_id] = n
+
+    def quantile_ns(self, sensor_id: str) -> int | None:
+        """The sensor's delay quantile (ns), or None while it has fewer than ``min_samples``."""
+        return self._quantile.get(sensor_id)
+
+    def quantiles_ns(self) -> dict[str, int]:
+        """Every sensor's current quantile (sensors without one left out)."""
+        return dict(self._quantile)

@@ -1,0 +1,109 @@
+"""The time alignment's adaptive latency budget: learned arrival delays, silent sensors not waited out."""
+
+from __future__ import annotations
+
+import pytest
+
+from services.fusion.alignment import DELAY_MARGIN_NS, PERIOD_SLACK, TimeAligner
+from services.fusion.arrival_delays import ArrivalDelays
+
+MS = 1_000_000
+W = 100 * MS      # window and frame period
+T0 = 1_000 * W    # a window start
+
+
+def test_arrival_delays_quantile_after_min_samples_and_tracks_growing_delays():
+    d = ArrivalDelays(quantile=0.9, depth=50, min_samples=10, refresh=5)
+    for i in range(9):
+        d.add("a", 10 * MS)
+    assert d.quantile_ns("a") is None
+    d.add("a", 10 * MS)
+    assert d.quantile_ns("a") == 10 * MS
+    for _ in range(50):  # the ring forgets the old delays
+        d.add("a", 40 * MS)
+    assert d.quantile_ns("a") == 40 * MS
+    for i in range(50):
+        d.add("b", i * MS)
+    assert d.quantile_ns("b") == 44 * MS  # 0.9 of 0..49 ms, nearest rank
+    assert d.quantiles_ns() == {"a": 40 * MS, "b": 44 * MS}
+    with pytest.raises(ValueError):
+        ArrivalDelays(quantile=0.0)
+
+
+def feed(al: TimeAligner, sensors: dict[str, int], frames: range) -> None:
+    """Each sensor stamps at every frame start and arrives ``delay`` later; release after each
+    arrival. The last frame's window stays pending (nobody is done with it yet)."""
+    for k in frames:
+        stamp = T0 + k * W
+        for s, delay in sorted(sensors.items(), key=lambda kv: kv[1]):
+            al.add(s, stamp, s, arrival_ns=stamp + delay)
+            al.release(stamp + delay, set(SENSORS))
+
+
+SENSORS = {"cam": 20 * MS, "radar": 60 * MS}
+
+
+def starts(windows) -> list[int]:
+    return [(w.start_ns - T0) // W for w in windows]
+
+
+def test_a_silent_sensor_holds_a_window_only_for_its_own_delay_quantile_not_the_allowance():
+    al = TimeAligner(0.1, 0.3)
+    feed(al, SENSORS, range(40))  # both learn their delays (cam 20 ms, radar 60 ms) and periods
+    assert al.delays.quantile_ns("radar") == 60 * MS
+    # the radar falls silent after frame 39; the camera keeps sending
+    f40 = T0 + 40 * W
+    al.add("cam", f40, "cam", arrival_ns=f40 + 20 * MS)
+    assert al.release(f40 + 20 * MS, set(SENSORS)) == []  # radar's frame 40 may still come
+    due = int(T0 + 39 * W + PERIOD_SLACK * W + 60 * MS + DELAY_MARGIN_NS)  # = frame 40 + 90 ms
+    assert al.release(due - MS, set(SENSORS)) == []
+    assert starts(al.release(due + MS, set(SENSORS))) == [39]  # 91 ms after the window's end, not 300
+    assert al.closed_early["radar"] == 1
+    # every later window closes as soon as the camera is done with it
+    f41 = f40 + W
+    al.add("cam", f41, "cam", arrival_ns=f41 + 20 * MS)
+    assert starts(al.release(f41 + 20 * MS, set(SENSORS))) == [40]
+    assert al.closed_early["radar"] == 2
+
+
+def test_a_sensor_within_its_learned_delay_is_waited_for_and_fused():
+    al = TimeAligner(0.1, 0.3)
+    feed(al, SENSORS, range(40))
+    f40 = T0 + 40 * W
+    al.add("cam", f40, "cam", arrival_ns=f40 + 20 * MS)
+    assert al.release(f40 + 84 * MS, set(SENSORS)) == []  # the radar is slower than usual: still waited for
+    assert al.add("radar", f40, "radar", arrival_ns=f40 + 85 * MS)
+    assert starts(al.release(f40 + 85 * MS, set(SENSORS))) == [39]
+    al.add("cam", f40 + W, "cam", arrival_ns=f40 + W + 20 * MS)
+    assert al.release(f40 + W + 20 * MS, set(SENSORS)) == []  # the radar's frame 41 is due: waited for
+    al.add("radar", f40 + W, "radar", arrival_ns=f40 + W + 60 * MS)
+    got = al.release(f40 + W + 60 * MS, set(SENSORS))
+    assert starts(got) == [40] and {it[1] for it in got[0].items} == {"cam", "radar"}
+    assert al.closed_early["radar"] == 0 and al.late["radar"] == 0
+
+
+def test_without_learned_delays_the_fixed_allowance_still_decides():
+    al = TimeAligner(0.1, 0.3)
+    for k in range(40):  # no arrival times given: nothing learned
+        stamp = T0 + k * W
+        al.add("cam", stamp, "cam")
+        al.add("radar", stamp, "radar")
+        al.release(stamp + 20 * MS, set(SENSORS))
+    f40 = T0 + 40 * W
+    al.add("cam", f40, "cam")
+    assert al.release(f40 + 300 * MS - 1, set(SENSORS)) == []  # radar silent: the allowance is waited out
+    assert starts(al.release(f40 + 300 * MS, set(SENSORS))) == [39]
+
+
+def test_a_late_message_after_an_early_close_is_counted_late_and_raises_the_quantile():
+    al = TimeAligner(0.1, 0.3, delays=ArrivalDelays(min_samples=5, refresh=1, quantile=1.0))
+    feed(al, SENSORS, range(10))
+    assert al.delays.quantile_ns("radar") == 60 * MS
+    f10 = T0 + 10 * W
+    al.add("cam", f10, "cam", arrival_ns=f10 + 20 * MS)
+    assert starts(al.release(f10 + W, set(SENSORS))) == [9]
+    al.add("cam", f10 + W, "cam", arrival_ns=f10 + W + 20 * MS)
+    assert starts(al.release(f10 + W + 20 * MS, set(SENSORS))) == [10]
+    assert al.add("radar", f10, "radar", arrival_ns=f10 + W + 30 * MS) is False  # its window is gone: late
+    assert al.late["radar"] == 1
+    assert al.delays.quantile_ns("radar") == 130 * MS  # the next windows wait for it longer
