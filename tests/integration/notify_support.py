@@ -12,6 +12,7 @@ from __future__ import annotations
 import http.server
 import json
 import os
+import re
 import shutil
 import signal
 import ssl
@@ -135,9 +136,24 @@ def mqtt_toml(port: int, **opts) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_site(tmp: Path, sinks_toml: str, default_severity: str = "warning") -> Path:
-    """The demo site with a ``[notify]`` section (dead letter in ``tmp``)."""
-    text = (SITES / "demo.toml").read_text()
+def demo_without_notify() -> str:
+    """The demo site file's text without its example ``[notify]`` tables."""
+    out, skip = [], False
+    for line in (SITES / "demo.toml").read_text().splitlines():
+        if re.match(r"^\[\[?[A-Za-z]", line):
+            skip = re.match(r"^\[\[?notify[\].]", line) is not None
+        if not skip:
+            out.append(line)
+    return "\n".join(out) + "\n"
+
+
+def write_site(tmp: Path, sinks_toml: str | None, default_severity: str = "warning") -> Path:
+    """The demo site with a ``[notify]`` section of ``sinks_toml`` (dead letter in ``tmp``; None: no section)."""
+    text = demo_without_notify()
+    if sinks_toml is None:
+        path = tmp / "site.toml"
+        path.write_text(text)
+        return path
     text += (f'\n[notify]\ndefault_severity = "{default_severity}"\n'
              f'dead_letter = "{tmp / "dead-letter.jsonl"}"\n\n' + sinks_toml)
     path = tmp / "site.toml"

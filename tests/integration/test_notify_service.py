@@ -103,8 +103,10 @@ def test_exit_codes_say_what_is_wrong(router, tmp_path):
                               env={**ENV, **(env_extra or {})}, capture_output=True, text=True, timeout=60,
                               check=False)
 
-    res = run(SITES / "demo.toml", router)
+    res = run(write_site(tmp_path, None), router)
     assert res.returncode == 2 and "nothing to notify" in res.stderr
+    res = run(SITES / "demo.toml", router)  # the demo's example webhook, its key variable not set
+    assert res.returncode == 2 and "UAVFUSE_WEBHOOK_OPS" in res.stderr
     site = write_site(tmp_path, webhook_toml("a", "http://127.0.0.1:9/x"))
     res = run(site, router)  # UAVFUSE_TEST_SECRET not set
     assert res.returncode == 2 and "UAVFUSE_TEST_SECRET" in res.stderr

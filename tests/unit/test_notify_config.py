@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import tomllib
+
 import pytest
 
 from common.config import ConfigError, load_toml, validate_site
@@ -22,7 +24,11 @@ def _problems(notify: dict) -> dict[str, str]:
 
 
 def test_a_site_without_notify_still_loads_and_one_with_it_gives_the_sinks():
-    assert validate_site(load_toml(SITES / "demo.toml")).notify is None
+    from tests.integration.notify_support import demo_without_notify
+
+    assert validate_site(tomllib.loads(demo_without_notify())).notify is None
+    demo = validate_site(load_toml(SITES / "demo.toml")).notify  # the demo's example: one webhook
+    assert [(s.name, s.severities) for s in demo.sinks()] == [("ops-room", ["warning", "critical"])]
     site = _site({"default_severity": "info", "webhooks": [{"name": "ops", "url": "https://h.example/x",
                                                              "secret_env": "K", "severities": ["critical"]}],
                   "mqtt": {"host": "127.0.0.1"}})
