@@ -51,10 +51,12 @@ def _fuse(a: FusedTrack, b: FusedTrack) -> FusedTrack:
                                 "sensors": sorted(set(a.sensors) | set(b.sensors))[:256]})
 
 
-def merge_tracks(by_shard: dict[str, list[FusedTrack]], owner_at, gate_chi2: float) -> tuple[list[FusedTrack], MergeStats]:
+def merge_tracks(by_shard: dict[str, list[FusedTrack]], owner_at, gate_chi2: float,
+                 floor_m: float = 0.0) -> tuple[list[FusedTrack], MergeStats]:
     """One list from ``{shard: its owned tracks}``.
 
-    ``owner_at(p_enu_m) -> shard id or None``: the owner of the cell holding a point.
+    ``owner_at(p_enu_m) -> shard id or None``: the owner of the cell holding a point;
+    ``floor_m``: 1-sigma added to each position covariance in the gate (as the handover's).
     Returns (tracks in id order, stats).
     """
     st = MergeStats()
@@ -78,7 +80,7 @@ def merge_tracks(by_shard: dict[str, list[FusedTrack]], owner_at, gate_chi2: flo
             if sa == sb or ta.track_id in gone or tb.track_id in gone:
                 continue
             r = pa[0] - pb[0]
-            if float(r @ np.linalg.solve(pa[1] + pb[1] + 1e-9 * np.eye(3), r)) >= gate_chi2:
+            if float(r @ np.linalg.solve(pa[1] + pb[1] + (2 * floor_m**2 + 1e-9) * np.eye(3), r)) >= gate_chi2:
                 continue
             keep_a = owner_at(pa[0]) == sa or owner_at(pb[0]) != sb
             keep, drop = (ta, tb) if keep_a else (tb, ta)

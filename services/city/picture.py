@@ -49,7 +49,7 @@ class PictureCore:
     def __init__(self, city: City, history: AlertHistory):
         self.city, self.history = city, history
         self.cells = CellMap(city.config.cells)
-        self.gate = city.config.city.handover_gate_chi2
+        self.gate, self.floor_m = city.config.city.handover_gate_chi2, city.config.city.handover_floor_m
         self.live: set[str] = set()
         self.tracks: dict[str, tuple[int, list]] = {}
         self.claims: dict[str, tuple[int, set[str], dict]] = {}   # shard -> (received_ns, cells, load)
@@ -112,7 +112,7 @@ class PictureCore:
     def merged(self, now_ns: int) -> TrackList:
         fresh = {s: trs for s, (t, trs) in self.tracks.items() if s in self.live and now_ns - t <= FRESH_S * 1e9}
         owners = self.owners()
-        tracks, st = merge_tracks(fresh, lambda p: owners.get(self.cells.cell_of(p[:2])), self.gate)
+        tracks, st = merge_tracks(fresh, lambda p: owners.get(self.cells.cell_of(p[:2])), self.gate, self.floor_m)
         self.merge.same_id_fused += st.same_id_fused
         self.merge.border_merges += st.border_merges
         self.counts["confirmed_now"] = sum(t.state == "confirmed" for t in tracks)

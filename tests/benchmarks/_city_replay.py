@@ -139,7 +139,7 @@ def replay_shards(city, stream, duration_s: float, shard_ids: list[str]) -> Repl
                         cpu[o] += time.process_time() - c0
         if fresh:
             merged, _ = merge_tracks(owned_lists, lambda p: owners.get(cm.cell_of(p[:2])),
-                                     city.config.city.handover_gate_chi2)
+                                     city.config.city.handover_gate_chi2, city.config.city.handover_floor_m)
             res.lists.append((step_t, TrackList(site=city.name, stamp_ns=now_ns, tracks=merged)))
     res.cpu_s = cpu
     res.detections = {s: c.svc.counts["detections"] for s, c in cores.items()}
