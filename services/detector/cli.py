@@ -23,7 +23,10 @@ from common.logs import kv, setup_logging
 log = logging.getLogger("uavfuse.detector")
 
 # int8 settings chosen by measurement (percentile: on the real tune videos MinMax lost 14 AP50 points; model card)
-INT8_DEFAULTS = {"n_frames": 64, "calibrate_method": "percentile", "keep_float": "first+heads"}
+# (--calib-set balanced: +5 AP50 points and +4 class-accuracy points on the tune videos for runs/detector-real2;
+# mixed stays the default so exports of other models, thermal ones included, are unchanged)
+INT8_DEFAULTS = {"n_frames": 64, "calibrate_method": "percentile", "keep_float": "first+heads", "calib_set": "mixed",
+                 "percentile": 99.999}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -76,6 +79,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     e.add_argument("--calib-method", default=INT8_DEFAULTS["calibrate_method"], choices=["minmax", "entropy", "percentile"])
     e.add_argument("--keep-float", default=INT8_DEFAULTS["keep_float"], choices=["none", "heads", "first+heads"],
                    help="convs left in float: none, the three head output convs, or those and the first conv")
+    e.add_argument("--calib-set", default=INT8_DEFAULTS["calib_set"], choices=["mixed", "balanced"],
+                   help="calibration frames: mixed (an equal share of every training cache) or balanced (real "
+                        "training-video frames, an equal share per class, preprocessed as the runtime)")
+    e.add_argument("--calib-percentile", type=float, default=INT8_DEFAULTS["percentile"],
+                   help="percentile of --calib-method percentile")
     e.add_argument("--metrics", default=None, help="held-out metrics JSON to put into the card")
     e.add_argument("--notes", default=None, help="free-text provenance for the card's training section")
     m = sub.add_parser("import", help="a YOLO folder (data.yaml) or COCO JSON -> a training cache (for --data)")
@@ -171,7 +179,8 @@ def _export(args) -> int:
     log.info("exported %s", kv(onnx=args.out, card=card))
     if args.int8:
         keep = [] if args.keep_float == "none" else sensitive_nodes(args.out, first=args.keep_float == "first+heads")
-        q = quantise_int8(args.out, n_frames=args.calib_frames, calibrate_method=args.calib_method, exclude_nodes=keep)
+        q = quantise_int8(args.out, n_frames=args.calib_frames, calibrate_method=args.calib_method, exclude_nodes=keep,
+                          calib_set=args.calib_set, percentile=args.calib_percentile)
         log.info("quantised %s", kv(onnx=q))
     return OK
 

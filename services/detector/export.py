@@ -1,4 +1,4 @@
-"""Checkpoint -> ONNX (opset 17) + model card; int8 static quantisation calibrated on simulated frames.
+"""Checkpoint -> ONNX (opset 17) + model card; int8 static quantisation calibrated on training frames.
 
 The exported graph (``raw_heads`` layout, see :mod:`services.camera.detector`):
 
@@ -22,7 +22,7 @@ import torch
 from services.detector.model import STRIDES
 from services.detector.train import load_checkpoint
 
-__all__ = ["OPSET", "export_onnx", "quantise_int8", "sensitive_nodes", "write_card"]
+__all__ = ["OPSET", "balanced_calibration_frames", "export_onnx", "quantise_int8", "sensitive_nodes", "write_card"]
 
 OPSET = 17
 
@@ -110,15 +110,19 @@ def export_onnx(checkpoint: str | Path, out_path: str | Path, metrics: dict | No
     return write_card(card, out)
 
 
+def _training_caches(card: dict, data_dir: str | Path | None) -> list[Path]:
+    t = card["training"]
+    run_dir = Path(t.get("run_dir") or "runs/detector")  # the training run's own dataset caches
+    return [Path(data_dir)] if data_dir else [Path(d) for d in t.get("data_dirs") or
+                                              [run_dir / "data" / f"train_seed{t['train_seed']}_n{t['train_frames']}"]]
+
+
 def _calibration_frames(card: dict, n_frames: int, data_dir: str | Path | None) -> np.ndarray:
     """Letterboxed training-set frames (never the held-out set), (n, 3, H, W) float32."""
     from services.camera.detector import letterbox
 
     H, W = card["input"]["size_hw"]
-    t = card["training"]
-    run_dir = Path(t.get("run_dir") or "runs/detector")  # the training run's own dataset caches
-    dirs = [Path(data_dir)] if data_dir else [Path(d) for d in t.get("data_dirs") or
-                                              [run_dir / "data" / f"train_seed{t['train_seed']}_n{t['train_frames']}"]]
+    dirs = _training_caches(card, data_dir)
     out = []
     for j, d in enumerate(dirs):  # an equal share from each training cache
         frames = np.load(d / "frames.npy", mmap_mode="r")
@@ -128,6 +132,51 @@ def _calibration_frames(card: dict, n_frames: int, data_dir: str | Path | None) 
             img, _, _ = letterbox(np.ascontiguousarray(frames[k]), (H, W))
             out.append(img[..., ::-1].transpose(2, 0, 1).astype(np.float32) / 255.0)
     return np.stack(out)
+
+
+def balanced_calibration_frames(onnx_path: str | Path, card: dict, n_frames: int,
+                                data_dir: str | Path | None = None) -> list[np.ndarray]:
+    """Real training-video frames, an equal share per labelled class, preprocessed as the runtime does.
+
+    Reads the training caches of kind ``video`` (never held-out or tune videos); frames are
+    drawn round-robin over the classes present (at most one frame per video per round, each
+    with at least one label), and each becomes the blob the runtime detector would feed
+    (:meth:`services.camera.detector.OnnxDetector.preprocess`: its input size and letterbox).
+    Returns a list of (1, 3, H, W) float32 blobs.
+    """
+    from services.camera.detector import OnnxDetector
+
+    det = OnnxDetector(onnx_path, threads=1)
+    pools: dict[str, list[tuple[Path, int, str]]] = {}
+    for d in _training_caches(card, data_dir):
+        meta = json.loads((d / "meta.json").read_text())
+        if meta.get("kind") != "video":
+            continue
+        for k, lab in enumerate(json.loads((d / "labels.json").read_text())):
+            names = sorted({b["cls"] for b in lab.get("labels", [])})
+            if len(names) == 1:
+                pools.setdefault(names[0], []).append((d, k, lab.get("video", "")))
+    if not pools:
+        raise ValueError("balanced calibration needs a real-video training cache (kind 'video') with labels")
+    rng = np.random.default_rng(7)
+    order = {c: [pools[c][i] for i in rng.permutation(len(pools[c]))] for c in sorted(pools)}
+    picked: list[tuple[Path, int]] = []
+    used: dict[str, set] = {c: set() for c in order}
+    while len(picked) < n_frames and any(order.values()):
+        for c in sorted(order):
+            if len(picked) >= n_frames or not order[c]:
+                continue
+            seen = used[c] if len(used[c]) < len({v for _, _, v in pools[c]}) else set()
+            j = next((i for i, (_, _, v) in enumerate(order[c]) if v not in seen), 0)
+            d, k, v = order[c].pop(j)
+            used[c] = seen | {v}
+            picked.append((d, k))
+    caches = {d: np.load(d / "frames.npy", mmap_mode="r") for d in {d for d, _ in picked}}
+    blobs = []
+    for d, k in picked:
+        frame = np.ascontiguousarray(caches[d][k])
+        blobs.append(det.preprocess(frame)[0].astype(np.float32))
+    return blobs
 
 
 def sensitive_nodes(onnx_path: str | Path, first: bool = True, heads: bool = True) -> list[str]:
@@ -152,13 +201,22 @@ def sensitive_nodes(onnx_path: str | Path, first: bool = True, heads: bool = Tru
 
 def quantise_int8(onnx_path: str | Path, n_frames: int = 64, data_dir: str | Path | None = None,
                   calibrate_method: str = "minmax", exclude_nodes: list[str] | None = None,
-                  dst_path: str | Path | None = None) -> Path:
+                  dst_path: str | Path | None = None, weights: str = "s8", reduce_range: bool = False,
+                  percentile: float = 99.999, calib_set: str = "mixed") -> Path:
     """Static int8 quantisation (QDQ, per-channel symmetric int8 weights, asymmetric uint8 activations).
 
-    Calibrated on ``n_frames`` simulated *training* frames (never the held-out set) with
-    ``calibrate_method`` (``minmax``, ``entropy`` or ``percentile``); ``exclude_nodes`` stay
-    in float (see :func:`sensitive_nodes`). Writes ``dst_path`` (default ``<stem>-int8.onnx``
-    beside the fp32 model, sharing its model card).
+    Calibrated on ``n_frames`` *training* frames (never the held-out set) with
+    ``calibrate_method`` (``minmax``, ``entropy`` or ``percentile`` at ``percentile``);
+    ``calib_set``: ``mixed`` (an equal share of every training cache, letterboxed to the
+    nominal input) or ``balanced`` (real training-video frames, equal per class, at the input
+    the runtime uses: :func:`balanced_calibration_frames`). ``exclude_nodes`` stay in float
+    (see :func:`sensitive_nodes`). ``weights``: ``s8`` (symmetric int8) or ``u8``;
+    ``reduce_range``: 7-bit weights (the AVX2 u8s8 saturation work-around). Writes
+    ``dst_path`` (default ``<stem>-int8.onnx`` beside the fp32 model, sharing its model card).
+
+    Measured on the real tune videos (runs/detector-real2, percentile 99.999, first conv and
+    heads in float): ``balanced`` AP50 >= 16 px 0.812 / class accuracy 0.909 against
+    ``mixed`` 0.760 / 0.866 (fp32 0.798 / 0.891); 7-bit or uint8 weights changed nothing.
     """
     from onnxruntime.quantization import (
         CalibrationDataReader,
@@ -175,7 +233,12 @@ def quantise_int8(onnx_path: str | Path, n_frames: int = 64, data_dir: str | Pat
         raise ValueError(f"unknown calibration method {calibrate_method!r} ({', '.join(methods)})")
     src = Path(onnx_path)
     card = json.loads(src.with_suffix(".json").read_text())
-    calib = _calibration_frames(card, n_frames, data_dir)
+    if calib_set == "mixed":
+        calib = [x[None] for x in _calibration_frames(card, n_frames, data_dir)]
+    elif calib_set == "balanced":
+        calib = balanced_calibration_frames(src, card, n_frames, data_dir)
+    else:
+        raise ValueError(f"unknown calibration set {calib_set!r} (mixed, balanced)")
 
     class Reader(CalibrationDataReader):
         def __init__(self):
@@ -183,22 +246,32 @@ def quantise_int8(onnx_path: str | Path, n_frames: int = 64, data_dir: str | Pat
 
         def get_next(self):
             x = next(self.it, None)
-            return None if x is None else {"images": x[None]}
+            return None if x is None else {"images": x}
 
     dst = Path(dst_path) if dst_path else src.with_name(src.stem + "-int8.onnx")
     pre = dst.with_name(dst.stem + "-pre.onnx")
     quant_pre_process(str(src), str(pre), skip_symbolic_shape=True)
-    extra = {"ActivationSymmetric": False, "WeightSymmetric": True}
+    if weights not in ("s8", "u8"):
+        raise ValueError(f"unknown weight type {weights!r} (s8, u8)")
+    extra = {"ActivationSymmetric": False, "WeightSymmetric": weights == "s8"}
     if calibrate_method == "percentile":
-        extra["CalibPercentile"] = 99.999
+        extra["CalibPercentile"] = float(percentile)
     quantize_static(str(pre), str(dst), Reader(), quant_format=QuantFormat.QDQ, per_channel=True,
-                    activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
+                    reduce_range=reduce_range, activation_type=QuantType.QUInt8,
+                    weight_type=QuantType.QInt8 if weights == "s8" else QuantType.QUInt8,
                     calibrate_method=methods[calibrate_method], nodes_to_exclude=list(exclude_nodes or []),
                     extra_options=extra)
     pre.unlink(missing_ok=True)
-    card["quantisation"] = {"file": dst.name, "format": "QDQ", "weights": "int8 per-channel symmetric",
+    data = ("training set (never held-out)" if calib_set == "mixed" else
+            "real training-video frames (never tune or val), an equal share per class, preprocessed as the runtime")
+    card["quantisation"] = {"file": dst.name, "format": "QDQ",
+                            "weights": f"{'int8' if weights == 's8' else 'uint8'} per-channel "
+                                       f"{'symmetric' if weights == 's8' else 'asymmetric'}"
+                                       + (" (7-bit range)" if reduce_range else ""),
                             "activations": "uint8 asymmetric", "calibrate_method": calibrate_method,
-                            "calibration_frames": len(calib), "calibration_data": "training set (never held-out)",
-                            "float_nodes": list(exclude_nodes or [])}
+                            "calibration_set": calib_set, "calibration_frames": len(calib),
+                            "calibration_data": data, "float_nodes": list(exclude_nodes or [])}
+    if calibrate_method == "percentile":
+        card["quantisation"]["percentile"] = float(percentile)
     write_card(card, src)
     return dst
