@@ -16,6 +16,7 @@ Every stage is timed (``ChainResult.timings_ms``) for the status line and the be
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from dataclasses import dataclass, field
 
@@ -52,6 +53,7 @@ from services.radar.microdoppler import (
     blade_count_and_rate,
     body_doppler_hz,
     body_spectrum,
+    hann_window,
     microdoppler_features,
 )
 from services.radar.range_profile import fast_time_window, range_fft
@@ -65,6 +67,9 @@ BODY_OVER_BLADES = 1e3  # a body's zero-Doppler power stays within 30 dB of its 
 STATIC_DOMINANT = 1.0  # zero-Doppler power over notch residual that makes a still, bladeless echo clutter
 SLOW_BAND_FACTOR = 1.5  # body Doppler within this many clutter bands: measured on the un-notched signal
 CLUTTER_IN_BAND_SHARE = 0.5  # residual power within the clutter band that, with no micro-Doppler, is clutter
+FAR_BAND_FACTOR = 3.0  # Doppler beyond this many clutter bands (3 m/s) is no tree's sway
+FAR_MIN_SNR = 1.2  # mean per-chirp SNR there below which a swaying echo is clutter (noise alone: ~0.27)
+STILL_CENTRE_MPS = 0.3  # a swaying echo's in-band power centred closer to zero Doppler than this is a tree's
 
 
 @dataclass
@@ -104,14 +109,42 @@ def _known_noise(dwell: Dwell) -> float | None:
     return float(dwell.noise_power_w * np.sum(w.astype(np.float64) ** 2))
 
 
-def _is_still_clutter(feats: MicroFeatures, in_band_share: float, static_power: float, resid_power: float) -> bool:
-    """A detection with no micro-Doppler whose power sits at and around zero Doppler: a tree or a wall.
+def _is_still_clutter(feats: MicroFeatures, in_band_share: float, static_power: float, resid_power: float,
+                      far_snr: float, centre_mps) -> bool:
+    """A detection whose power sits at and around zero Doppler: a tree or a wall.
 
     ``in_band_share``: the share of its notch residual within the clutter band (wind sway);
-    ``static_power`` over ``resid_power``: its zero-Doppler line against that residual.
+    ``static_power`` over ``resid_power``: its zero-Doppler line against that residual;
+    ``far_snr``: the mean per-chirp SNR of what lies beyond :data:`FAR_BAND_FACTOR` clutter
+    bands (3 m/s) from zero Doppler (:func:`_far_snr`). Clutter when most of the residual
+    sways in the band and either nothing beyond reaches :data:`FAR_MIN_SNR` (a "flash band"
+    found is then the sway's tail or noise; a rotor's blades reach tens of m/s: a slowly
+    drifting helicopter's blades alone give 1.7) and its in-band power is centred on zero
+    Doppler (``centre_mps()``, called only then: the power-weighted mean radial speed within
+    the band, below :data:`STILL_CENTRE_MPS`; a slow bird's body line sits off zero), or there
+    is no micro-Doppler and a zero-Doppler line dominates. A bird slower than 0.3 m/s
+    radially with nothing beyond 3 m/s, or in the bins of a tree that outshines it, is lost
+    with the tree. A bird slower than 3 m/s in the
+    bins of a tree that outshines it is lost with the tree.
     """
-    return (feats.tip_doppler_hz <= 0 and in_band_share > CLUTTER_IN_BAND_SHARE
-            and static_power > STATIC_DOMINANT * resid_power)
+    if in_band_share <= CLUTTER_IN_BAND_SHARE:
+        return False
+    return (far_snr < FAR_MIN_SNR and abs(centre_mps()) < STILL_CENTRE_MPS) or (feats.tip_doppler_hz <= 0 and static_power > STATIC_DOMINANT * resid_power)
+
+
+def _far_snr(spectrum: tuple[np.ndarray, np.ndarray], far_hz: float, noise_bin: float) -> float:
+    """Mean per-chirp SNR of a dwell-long Doppler spectrum (:func:`body_spectrum`: noise-subtracted, Hann,
+    noise ``noise_bin`` per chirp over the target's bins) beyond +-``far_hz``."""
+    P, f = spectrum
+    w2 = float(np.sum(hann_window(P.size, "float32") ** 2))
+    return float(P[np.abs(f) > far_hz].sum() / max(noise_bin * w2 * P.size, 1e-300))
+
+
+def _band_centre_mps(x_kb: np.ndarray, prf_hz: float, band_hz: float, wavelength_m: float) -> float:
+    """Power-weighted mean radial speed of slow time (K, B) within the clutter band +-``band_hz``, m/s."""
+    P, f = body_spectrum(x_kb, prf_hz, 0.0)
+    m = np.abs(f) <= band_hz
+    return float(-(P[m] * f[m]).sum() / max(P[m].sum(), 1e-300) * wavelength_m / 2)
 
 
 def process_dwell(dwell: Dwell, settings: RadarDetectionSettings, classifier: Classifier | None,
@@ -159,6 +192,7 @@ def process_dwell(dwell: Dwell, settings: RadarDetectionSettings, classifier: Cl
         in_band = 1.0 - float(np.vdot(x_kb, x_kb).real) / max(p_all, 1e-300)
         spectrum = body_spectrum(x_kb, dwell.prf_hz, noise)  # reused by the features unless the body is kept
         f_body = body_doppler_hz(x_kb, dwell.prf_hz, noise, spectrum)
+        far_snr = _far_snr(spectrum, FAR_BAND_FACTOR * band_hz, noise * x_kb.shape[1])
         if abs(f_body) <= SLOW_BAND_FACTOR * band_hz:
             # a slow target: the notch's hole, centred on zero, pulls the blades' centre of
             # symmetry towards zero; measured on the full signal, it is the body's own
@@ -184,7 +218,9 @@ def process_dwell(dwell: Dwell, settings: RadarDetectionSettings, classifier: Cl
         tm["direction"] += (tb - ta) * 1e3
         tm["gabor"] += (tc - tb) * 1e3
         tm["microdoppler"] += (td - tc) * 1e3
-        if _is_still_clutter(feats, in_band, float((S[:, k].real**2 + S[:, k].imag**2).mean()), float(prof[k])):
+        if _is_still_clutter(feats, in_band, float((S[:, k].real**2 + S[:, k].imag**2).mean()), float(prof[k]),
+                             far_snr, functools.partial(_band_centre_mps, x_full, dwell.prf_hz, band_hz,
+                                                        dwell.wavelength_m)):
             rejected += 1
             clutter_bins.append(k)
             continue

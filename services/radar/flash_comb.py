@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["FLASH_MAX_HZ", "FLASH_MIN_HZ", "ODD_HARMONIC_MIN", "SHS_DECAY", "autocorr_at", "comb_share",
-           "harmonic_levels", "octave_check", "shs"]
+           "full_band_rate", "harmonic_levels", "octave_check", "shs"]
 
 FLASH_MIN_HZ = 25.0
 FLASH_MAX_HZ = 450.0
@@ -101,3 +101,17 @@ def comb_share(mag: np.ndarray, df: float, fr: float, fmax: float, floor: float)
     near = (h >= 1) & (np.abs(rel - h) < 0.04)
     tot = float(ex.sum())
     return float(ex[near].sum() / tot) if tot > 0 else 0.0
+
+
+def full_band_rate(mag: np.ndarray, df: float, fmax: float, floor: float) -> tuple[float, float]:
+    """(rate Hz, harmonic support): the best subharmonic sum over the whole flash band.
+
+    No first guess: candidates every 0.5 % from :data:`FLASH_MIN_HZ` to :data:`FLASH_MAX_HZ`,
+    the best refined to 0.05 % within +-1 %, then :func:`octave_check`. (A cepstral first guess
+    at a quarter of a quadrotor's rate leaves the true rate outside its octave relatives.)
+    """
+    grid = np.geomspace(FLASH_MIN_HZ, FLASH_MAX_HZ, int(np.log(FLASH_MAX_HZ / FLASH_MIN_HZ) / np.log(1.005)) + 1)
+    fr = float(grid[int(np.argmax(shs(mag, df, grid, fmax)))])
+    g2 = np.linspace(0.99 * fr, 1.01 * fr, 41)
+    fr = float(g2[int(np.argmax(shs(mag, df, g2, fmax)))])
+    return octave_check(mag, df, fr, fmax, floor)

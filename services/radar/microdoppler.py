@@ -47,6 +47,7 @@ from services.radar.flash_comb import (
     FLASH_MIN_HZ,
     autocorr_at,
     comb_share,
+    full_band_rate,
     octave_check,
     shs,
 )
@@ -54,7 +55,7 @@ from services.radar.gabor import Spectrogram
 from services.radar.spectral_profile import N_ENV, N_VEL, envelope_profile, velocity_profile
 
 __all__ = ["FLASH_MAX_HZ", "FLASH_MIN_CONFIDENCE", "FLASH_MIN_HZ", "MicroFeatures", "blade_count_and_rate", "body_doppler_hz",
-           "body_spectrum", "microdoppler_features"]
+           "body_spectrum", "hann_window", "microdoppler_features"]
 
 BODY_HALF_WIDTH_HZ = 600.0  # spectrogram body line (window resolution) excluded from the blade band
 GAP_BINS = 2
@@ -90,6 +91,11 @@ class MicroFeatures:
     env_profile: tuple[float, ...] = (0.0,) * N_ENV  # flash-envelope spectrum on a grid of rates (spectral_profile)
     flash_support: float = 0.0  # share of the first harmonics' level on the rate's own lines (_octave_check)
     flash_comb_share: float = 0.0  # share of the envelope spectrum's excess level on the rate's harmonics
+    # the rate by subharmonic summation over the whole flash band (flash_comb.full_band_rate) and its quality
+    flash_full_hz: float | None = None
+    flash_full_periodicity: float = 0.0
+    flash_full_support: float = 0.0
+    flash_full_comb: float = 0.0
 
     @property
     def published_flash_rate_hz(self) -> float | None:
@@ -108,7 +114,7 @@ def _wrap(f, prf):
 
 
 @lru_cache(maxsize=32)
-def _hann(n: int, dtype: str = "float64") -> np.ndarray:
+def hann_window(n: int, dtype: str = "float64") -> np.ndarray:
     """np.hanning(n) (cached, read-only)."""
     w = np.hanning(n).astype(dtype)
     w.flags.writeable = False
@@ -118,7 +124,7 @@ def _hann(n: int, dtype: str = "float64") -> np.ndarray:
 def body_spectrum(x_kb: np.ndarray, prf_hz: float, noise_per_sample: float) -> tuple[np.ndarray, np.ndarray]:
     """(P (K,), f (K,)): the noise-subtracted dwell-long Doppler power of slow time (K, B), Hann window."""
     K = x_kb.shape[0]
-    w = _hann(K, "float32")
+    w = hann_window(K, "float32")
     X = scipy.fft.fft(x_kb * w[:, None], axis=0)
     P = (X.real**2 + X.imag**2).sum(axis=1) - noise_per_sample * float(np.sum(w**2)) * x_kb.shape[1]
     f = scipy.fft.fftfreq(K, 1.0 / prf_hz)
@@ -235,7 +241,7 @@ def microdoppler_features(x_kb: np.ndarray, spec: Spectrogram, prf_hz: float, wa
     p_rest = P[~body_sel].sum()
     ratio_db = float(10 * np.log10((p_rest + 1e-30) / (p_body + 1e-30)))
     v_spread = float(np.sqrt((P * frel_long**2).sum() / max(P.sum(), 1e-30)) * wavelength_m / 2)
-    noise_long = noise_per_sample * float(np.sum(_hann(P.size) ** 2)) * x_kb.shape[1]
+    noise_long = noise_per_sample * float(np.sum(hann_window(P.size) ** 2)) * x_kb.shape[1]
     bands = velocity_band_shares(P, frel_long, wavelength_m, noise_long)
     v_prof = velocity_profile(P, frel_long, wavelength_m, noise_long)
 
@@ -271,7 +277,7 @@ def microdoppler_features(x_kb: np.ndarray, spec: Spectrogram, prf_hz: float, wa
 
     # real cepstrum of the flash envelope
     n = 1 << int(np.ceil(np.log2(max(2 * d.size, 64))))
-    E = np.fft.rfft(d * _hann(d.size), n=n)
+    E = np.fft.rfft(d * hann_window(d.size), n=n)
     mag2 = E.real**2 + E.imag**2
     ceps = np.fft.irfft(np.log(mag2 + 1e-12 * (mag2.max() + 1e-30)), n=n)[: d.size]
     q = np.arange(ceps.size) * hop
@@ -279,7 +285,7 @@ def microdoppler_features(x_kb: np.ndarray, spec: Spectrogram, prf_hz: float, wa
     rng_q = (q >= q_lo) & (q <= q_hi)
     n2 = 1 << 14  # zero-padded envelope spectrum: the rate refinement and the envelope profile
     df = 1.0 / (n2 * hop)
-    mag = np.abs(np.fft.rfft(d * _hann(d.size), n=n2)) if np.any(d != 0) else None
+    mag = np.abs(np.fft.rfft(d * hann_window(d.size), n=n2)) if np.any(d != 0) else None
     floor = float(np.median(mag)) if mag is not None else 0.0
     flash = None
     prominence = 0.0
@@ -287,6 +293,7 @@ def microdoppler_features(x_kb: np.ndarray, spec: Spectrogram, prf_hz: float, wa
     side_periodicity = 0.0
     confidence = 0.0
     support = comb = 0.0
+    full = (None, 0.0, 0.0, 0.0)
     if tip > 0 and rng_q.sum() >= 3 and np.any(d != 0):
         cq = ceps[rng_q]
         i = int(np.argmax(cq))
@@ -307,12 +314,14 @@ def microdoppler_features(x_kb: np.ndarray, spec: Spectrogram, prf_hz: float, wa
         periodicity = autocorr_at(d, lag)
         confidence = float(np.clip(min(periodicity / PERIODICITY_FULL, support), 0.0, 1.0))
         comb = comb_share(mag, df, fr, fmax, floor)
+        f_full, s_full = full_band_rate(mag, df, fmax, floor)
+        full = (f_full, autocorr_at(d, 1.0 / f_full / hop), s_full, comb_share(mag, df, f_full, fmax, floor))
         # even blade counts flash on both sides every 1/F; odd counts alternate, so each
         # side alone repeats only every 2/F
         side_periodicity = 0.5 * (autocorr_at(ep, lag) + autocorr_at(en, lag))
     return MicroFeatures(body_f, float(v_r), float(tip), tip_speed, flash, periodicity, parity, prominence,
                          ratio_db, v_spread, side_periodicity, t, env, q, ceps, confidence, None, bands,
-                         v_prof, envelope_profile(mag, df), support, comb)
+                         v_prof, envelope_profile(mag, df), support, comb, *full)
 
 
 def blade_count_and_rate(cls: str, feats: MicroFeatures) -> tuple[int | None, float | None]:

@@ -1,13 +1,17 @@
 """Score calibration of the radar classifier: an SNR-dependent temperature and the calibration error.
 
 The classifier's logits ``z`` are divided by a temperature that depends on the dwell's SNR,
-
-    T(snr) = exp(a + b * s),   s = clip(snr_db, -10, 60) / 30   (the ``snr`` feature),
-
 so the confidence of a weak echo is softened more than that of a strong one (a single
-temperature either over-trusts 5 dB dwells or under-trusts 30 dB ones). ``(a, b)`` are
+temperature either over-trusts 5 dB dwells or under-trusts 30 dB ones). Two forms, both
 fitted by minimising the negative log-likelihood of a calibration split that the optimiser
-never saw (:mod:`services.radar_training.splits`), never on the reported held-out grid.
+never saw (:mod:`services.radar_training.splits`), never on the reported held-out grid:
+
+* per SNR band (what the shipped model uses): ``log T`` takes its own value at each knot
+  of :data:`BAND_KNOTS_DB` (the centres of the reported SNR bands), linear in between and
+  constant beyond the ends (:func:`fit_band_temperature`, :func:`band_log_temperature`);
+  a small penalty on the knots' second differences keeps a sparse band near its neighbours;
+* ``T(snr) = exp(a + b * s)``, ``s = clip(snr_db, -10, 60) / 30`` (the ``snr`` feature;
+  :func:`fit_snr_temperature`): one slope over every SNR.
 
 :func:`expected_calibration_error` is the usual top-label ECE: dwells binned by their
 highest score (equal-width bins over [1/C, 1]), the mean |accuracy - confidence| weighted
@@ -20,9 +24,12 @@ import numpy as np
 import scipy.optimize
 import scipy.special
 
-__all__ = ["ECE_BINS", "expected_calibration_error", "fit_snr_temperature", "snr_scale", "temperature"]
+__all__ = ["BAND_KNOTS_DB", "ECE_BINS", "band_log_temperature", "expected_calibration_error", "fit_band_temperature",
+           "fit_snr_temperature", "snr_scale", "temperature"]
 
 ECE_BINS = 10
+BAND_KNOTS_DB = (2.5, 7.5, 12.5, 17.5, 22.5, 30.0, 45.0)  # centres of the reported SNR bands
+SMOOTHNESS = 0.05  # weight of the knots' squared second differences (log T) in the fit
 
 
 def snr_scale(snr_db: np.ndarray) -> np.ndarray:
@@ -57,6 +64,36 @@ def fit_snr_temperature(logits: np.ndarray, y: np.ndarray, snr_db: np.ndarray) -
     res = scipy.optimize.minimize(nll, x0=np.zeros(2), method="Nelder-Mead",
                                   options={"xatol": 1e-4, "fatol": 1e-7, "maxiter": 2000})
     return float(res.x[0]), float(res.x[1])
+
+
+def band_log_temperature(values: np.ndarray, snr_db: np.ndarray, knots_db=BAND_KNOTS_DB) -> np.ndarray:
+    """log T at ``snr_db``: ``values`` (one per knot) linear between the knots, constant beyond."""
+    return np.interp(np.asarray(snr_db, float), np.asarray(knots_db, float), np.asarray(values, float))
+
+
+def fit_band_temperature(logits: np.ndarray, y: np.ndarray, snr_db: np.ndarray,
+                         knots_db=BAND_KNOTS_DB) -> np.ndarray:
+    """log T per knot of ``knots_db`` minimising the mean NLL of softmax(logits / T(snr)) (module docstring).
+
+    Parameters
+    ----------
+    logits : (n, C) uncalibrated logits.
+    y : (n,) true class indices.
+    snr_db : (n,) dwell SNRs, dB.
+    """
+    z = np.asarray(logits, float)
+    y = np.asarray(y, int)
+    k = np.asarray(knots_db, float)
+    # the interpolation weights of every dwell on the knots (fixed): log T = W @ values
+    W = np.stack([np.interp(np.asarray(snr_db, float), k, np.eye(k.size)[j]) for j in range(k.size)], axis=1)
+
+    def nll(v):
+        t = np.exp(W @ v)[:, None]
+        lp = scipy.special.log_softmax(z / t, axis=1)
+        return -float(lp[np.arange(y.size), y].mean()) + SMOOTHNESS * float(np.sum(np.diff(v, 2) ** 2))
+
+    res = scipy.optimize.minimize(nll, x0=np.zeros(k.size), method="L-BFGS-B", bounds=[(-3.0, 4.0)] * k.size)
+    return np.asarray(res.x, float)
 
 
 def expected_calibration_error(probs: np.ndarray, y: np.ndarray, n_bins: int = ECE_BINS) -> float | None:

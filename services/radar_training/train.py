@@ -13,9 +13,10 @@ The recipe (CPU, minutes; the splits and their seeds are in :mod:`services.radar
    feature (its column is zeroed): the SNR acts only through the temperature below, so the
    same micro-Doppler read at a weaker SNR is always less certain (an MLP that saw the SNR
    scored a strong signature more confidently at 7 dB than at 30 dB: out of its data);
-3. an SNR-dependent temperature ``T(snr) = exp(a + b s)`` fitted on the ``calibration``
-   split (:mod:`services.radar_training.calibration`), folded into the exported graph, so
-   the ONNX model maps raw feature vectors to calibrated probabilities at every SNR.
+3. a temperature per SNR band (``log T`` at the band centres, linear in between:
+   :func:`services.radar_training.calibration.fit_band_temperature`) fitted on the
+   ``calibration`` split, folded into the exported graph, so the ONNX model maps raw
+   feature vectors to calibrated probabilities at every SNR.
 
 The held-out ``grid`` and ``held_out_radar`` splits are never loaded here. torch is used
 here only, never at runtime. A split file missing is simulated (and written).
@@ -32,7 +33,12 @@ from types import SimpleNamespace
 import numpy as np
 
 from services.radar.classifier import DEFAULT_MODEL_PATH, FEATURE_NAMES, feature_vector
-from services.radar_training.calibration import expected_calibration_error, fit_snr_temperature
+from services.radar_training.calibration import (
+    BAND_KNOTS_DB,
+    band_log_temperature,
+    expected_calibration_error,
+    fit_band_temperature,
+)
 
 __all__ = ["CLASS_LIST", "sample_features", "train"]
 
@@ -81,7 +87,8 @@ def train(train_samples, calibration_samples, out: Path, seed: int = 1, hidden: 
             super().__init__()
             self.mu = torch.nn.Parameter(torch.tensor(mu), requires_grad=False)
             self.sd = torch.nn.Parameter(torch.tensor(sd), requires_grad=False)
-            self.t_ab = torch.nn.Parameter(torch.zeros(2), requires_grad=False)
+            self.knots_db = torch.nn.Parameter(torch.tensor(BAND_KNOTS_DB, dtype=torch.float32), requires_grad=False)
+            self.log_t = torch.nn.Parameter(torch.zeros(len(BAND_KNOTS_DB)), requires_grad=False)
             # the SNR reaches the scores only through the temperature (module docstring)
             self.keep = torch.nn.Parameter(torch.tensor([0.0 if i == I_SNR else 1.0 for i in range(X.shape[1])]),
                                            requires_grad=False)
@@ -93,8 +100,11 @@ def train(train_samples, calibration_samples, out: Path, seed: int = 1, hidden: 
             return self.body((x - self.mu) / self.sd * self.keep)
 
         def forward(self, x):
-            t = torch.exp(self.t_ab[0] + self.t_ab[1] * x[:, I_SNR: I_SNR + 1])
-            return torch.softmax(self.logits(x) / t, dim=-1)
+            # log T: linear between the knots, constant beyond (np.interp; the snr feature is dB / 30)
+            k, v = self.knots_db, self.log_t
+            w = torch.clamp((x[:, I_SNR: I_SNR + 1] * 30.0 - k[:-1]) / (k[1:] - k[:-1]), 0.0, 1.0)
+            log_t = v[0] + (w * (v[1:] - v[:-1])).sum(dim=1, keepdim=True)
+            return torch.softmax(self.logits(x) / torch.exp(log_t), dim=-1)
 
     net = Net()
     opt = torch.optim.Adam(net.body.parameters(), lr=2e-3, weight_decay=1e-4)
@@ -119,10 +129,18 @@ def train(train_samples, calibration_samples, out: Path, seed: int = 1, hidden: 
     with torch.no_grad():
         acc_val = float((net.logits(Xv).argmax(dim=1) == yv).float().mean())
         zc = net.logits(torch.tensor(Xc)).numpy()
-    a, b = fit_snr_temperature(zc, yc, snr_c)
+    log_t = fit_band_temperature(zc, yc, snr_c)
     with torch.no_grad():
-        net.t_ab.copy_(torch.tensor([a, b]))
+        net.log_t.copy_(torch.tensor(log_t, dtype=torch.float32))
         pc = net(torch.tensor(Xc)).numpy()
+    # the graph's temperature is the fitted one (np.interp of the knots at the clipped snr feature)
+    t_np = np.exp(band_log_temperature(log_t, np.clip(snr_c, -10, 60)))[:, None]
+    pn = np.exp(zc / t_np - (zc / t_np).max(axis=1, keepdims=True))
+    if not np.allclose(pc, pn / pn.sum(axis=1, keepdims=True), atol=1e-4):
+        raise RuntimeError("the exported temperature differs from the fitted one")
+    bands = [(-np.inf, 5), (5, 10), (10, 15), (15, 20), (20, 25), (25, np.inf)]
+    ece_bands = {f"[{lo}, {hi})": expected_calibration_error(pc[(snr_c >= lo) & (snr_c < hi)],
+                                                            yc[(snr_c >= lo) & (snr_c < hi)]) for lo, hi in bands}
     out.parent.mkdir(parents=True, exist_ok=True)
     net.eval()
     torch.onnx.export(net, torch.zeros(1, X.shape[1]), str(out), input_names=["features"], output_names=["probs"],
@@ -130,16 +148,19 @@ def train(train_samples, calibration_samples, out: Path, seed: int = 1, hidden: 
     meta = {"features": list(FEATURE_NAMES), "classes": list(CLASS_LIST), "hidden": hidden, "seed": seed,
             "n_dwells_simulated": len(train_samples), "n_train": len(tr), "n_validation": int(n_val),
             "epoch_chosen": best[2], "validation_nll": round(float(best[0]), 4), "validation_accuracy": round(acc_val, 4),
-            "n_calibration": len(yc), "temperature_a_b": [round(a, 4), round(b, 4)],
+            "n_calibration": len(yc), "temperature_knots_db": list(BAND_KNOTS_DB),
+            "log_temperature": [round(float(v), 4) for v in log_t],
             "calibration_accuracy": round(float((pc.argmax(axis=1) == yc).mean()), 4),
-            "calibration_ece": round(expected_calibration_error(pc, yc), 4)}
+            "calibration_ece": round(expected_calibration_error(pc, yc), 4),
+            "calibration_ece_per_band": {k: None if v is None else round(v, 4) for k, v in ece_bands.items()}}
     out.with_suffix(".json").write_text(json.dumps(meta, indent=2) + "\n")
     return meta
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--train", nargs="+", default=["runs/radar/train_1.pkl", "runs/radar/train_11.pkl"],
+    ap.add_argument("--train", nargs="+", default=["runs/radar/train_1.pkl", "runs/radar/train_11.pkl",
+                                                   "runs/radar/train_21.pkl"],
                     help="the train split's parts, one pickle per seed of splits.SPLITS (simulated if missing)")
     ap.add_argument("--calibration", default="runs/radar/calibration.pkl", help="calibration split pickle")
     ap.add_argument("--hidden", type=int, default=128)
