@@ -187,6 +187,8 @@ def run(args: argparse.Namespace) -> int:
                 t_run = (time.time_ns() - t0_ns) * 1e-9
                 if args.kill_shard_at is not None and killed_at_s is None and t_run >= args.kill_shard_at:
                     victim = shards[-1]
+                    report["victim_before_kill"] = {**_status(bus, city_keys.shard_topic(name, victim, "status")),
+                                                    "cpu_s": round(_cpu_s(shard_procs[victim].pid), 2)}
                     shard_procs[victim].send_signal(signal.SIGKILL)
                     killed_at_s = t_run
                     k0 = time.monotonic()

@@ -16,7 +16,10 @@ CPU seconds x stream seconds: each shard on its own core), border-crossing id co
 and duplicated confirmed tracks (> 1 s) on the merged picture against the truth, and
 distinct track ids alerted ``new``. Writes ``results/city.json`` and ``results/city.md``.
 
-Run: ``.venv/bin/python tests/benchmarks/city.py [--targets T] [--duration D]``.
+The latest real-process run of ``uavfuse sim city`` (its report copied to
+``results/city_sim.json``) is summarised under the table.
+
+Run: ``.venv/bin/python tests/benchmarks/city.py [--targets T] [--duration D] [--markdown-only]``.
 """
 
 from __future__ import annotations
@@ -74,7 +77,11 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--targets", type=int, default=50)
     ap.add_argument("--duration", type=float, default=30.0)
     ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--markdown-only", action="store_true", help="rewrite results/city.md from results/city.json")
     args = ap.parse_args(argv)
+    if args.markdown_only:
+        (OUT / "city.md").write_text(markdown(json.loads((OUT / "city.json").read_text())))
+        return 0
     load0 = os.getloadavg()
     base = city_with(2)
     targets = city_targets(base, args.targets, args.seed)
@@ -130,7 +137,33 @@ def markdown(o: dict) -> str:
             "same crossings (the single-site service has no border: its figure is the tracker's own id keeping "
             "over them). On the 4-shard run's own map (borders inside the districts too): "
             f"{c4.get('kept_id')}/{c4.get('crossings_tracked')} ({c4.get('continuity_pct')} %).")
-    return "\n".join([*lines, "", tail]) + "\n"
+    return "\n".join([*lines, "", tail, *sim_paragraph()]) + "\n"
+
+
+def sim_paragraph() -> list[str]:
+    """The latest real-process run (``uavfuse sim city``, copied to ``results/city_sim.json``), if any."""
+    try:
+        r = json.loads((OUT / "city_sim.json").read_text())
+    except (OSError, ValueError):
+        return []
+    c, t, ti, lat, d = r["crossings"], r.get("takeover", {}), r.get("takeover_ids", {}), r["alert_latency"], r["duplicates"]
+    per = {**r.get("per_shard", {})}
+    v = r.get("victim_before_kill")
+    shard_load = "; ".join(f"{s}: {p['subscribed_sensors']} sensors, {p['detections']} detections, {p['cpu_s']} CPU s"
+                           for s, p in per.items())
+    if v:
+        shard_load += (f"; {v.get('shard')} before it was killed: {v.get('subscribed_sensors')} sensors, "
+                       f"{v.get('detections')} detections, {v.get('cpu_s')} CPU s")
+    return ["", (f"Real processes (`uavfuse sim city --targets {r['targets']} --duration {r['duration_s']:.0f} "
+                 f"--kill-shard-at {t.get('at_s')}`, load {r['load_before'][0]:.1f} -> {r['load_after'][0]:.1f}): "
+                 f"{r['processes']}. Border crossings kept id {c['kept_id']}/{c['crossings_tracked']} "
+                 f"({c['continuity_pct']} %; {c['untracked']} untracked); duplicated confirmed tracks > 1 s: "
+                 f"{d['over_min']} episodes (longest {d['longest_s']} s); shard {t.get('victim')} SIGKILLed: its cells "
+                 f"served again after {t.get('cells_served_again_s')} s, ids kept by {ti.get('kept_id')}/"
+                 f"{ti.get('targets_tracked')} of the targets in them; capture -> city alert p50 {lat.get('p50_ms')} ms, "
+                 f"p99 {lat.get('p99_ms')} ms ({lat.get('count')} alerts; `uavfuse alerts` replayed "
+                 f"{r['alerts_cli'].get('alert_ids')} from the picture's history); per shard: {shard_load}; "
+                 f"sensor feed {r['feed']['messages']} messages, {r['feed']['detections']} detections.")]
 
 
 if __name__ == "__main__":
