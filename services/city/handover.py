@@ -108,6 +108,7 @@ class Handover:
         self.q = q_m2ps3
         self.renamed = 0      # local tracks that took an older peer id
         self.imported = 0     # tracks taken over from a gone shard's state
+        self.dropped = 0      # second local copies of a track we hold under the peer's id
 
     def _peer_at(self, d: dict, stamp_ns: int) -> tuple[np.ndarray, np.ndarray]:
         x = np.asarray(d["x"], float)
@@ -164,8 +165,14 @@ class Handover:
         return out
 
     def _rename(self, tr: Track, d: dict) -> bool:
+        """``tr`` becomes ``d``'s object under its id; if one of ours already carries that id and is
+        the same object too, ``tr`` is a second copy of it here and is dropped instead."""
         pid = int(d["id"])
         if self.tracker.id_in_use(pid):
+            other = next(t for t in self.tracker.tracks if t.track_id == pid)
+            if other is not tr and self._d2(other, d)[0] < self.gate_chi2:
+                self.tracker.drop(tr)
+                self.dropped += 1
             return False
         self._absorb(tr, d)
         tr.track_id = pid

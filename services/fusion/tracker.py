@@ -382,14 +382,16 @@ class Tracker:
         removed, self.removed = self.removed, []
         return confirmed, removed
 
-    # -- state hand-off (city shards: services.city.handover) -----------------------------
-    def new_belief(self) -> ClassBelief:
-        """A fresh class belief with this tracker's settings."""
+    def new_belief(self) -> ClassBelief:  # state hand-off (city shards): services.city.handover
         return ClassBelief(self.settings.classification, self.params.label_margin, self.params.label_sustain_s,
                            self.settings.alerts.min_confidence)
 
     def id_in_use(self, track_id: int) -> bool:
         return any(t.track_id == track_id for t in self.tracks)
+
+    def drop(self, tr: Track) -> None:
+        """Take ``tr`` out as a copy of another track (reported lost by :meth:`maintain`)."""
+        self._remove({self.tracks.index(tr)})
 
     def adopt(self, tr: Track) -> None:
         """Take a handed-over track under its global id (unused here: each shard counts ids in its own range)."""

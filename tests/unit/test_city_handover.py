@@ -114,3 +114,17 @@ def test_two_shard_cores_exchange_state_and_count_bad_ones():
     e.on_state(b"\x93garbage", 10**18)
     assert e.svc.rejects.as_dict().get("bad_state") == 1
     assert len(w.wanted_keys()) < len(city.site.cameras) + len(city.site.radars)
+
+
+def test_a_second_local_copy_of_a_handed_over_track_is_dropped(site):
+    a, b = _tracker(site, 1000), _tracker(site, 2000)
+    old = _track(a, [100.0, 50.0, 60.0], first_ns=10**18 - 8 * 10**9)
+    first = _track(b, [100.5, 50.0, 60.0], first_ns=10**18 - 10**9)
+    second = _track(b, [99.5, 50.4, 60.0], first_ns=10**18 - 10**9)
+    hb = Handover(b, 16.3, Q, floor_m=2.0)
+    hb.reconcile([old.export_state()])   # the nearer copy takes the id ...
+    hb.reconcile([old.export_state()])   # ... and, next window, the other one goes
+    assert [t.track_id for t in b.tracks] == [1000] and hb.dropped == 1
+    assert {first.track_id, second.track_id} >= {1000}
+    _, removed = b.maintain(10**18)
+    assert len(removed) == 1 and removed[0].track_id in (2000, 2001)
