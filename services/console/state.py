@@ -100,6 +100,13 @@ class ConsoleState:
         live = self.tracks.get(rec["id"])
         if live is None:
             live = self.tracks[rec["id"]] = _Live(rec)
+        elif rec.get("t_ns", 0) < live.rec.get("t_ns", 0):
+            # older than what the map shows (an ack alert carries the acknowledged alert's place and
+            # time; an alert may be queued behind a newer track list): it moves and relabels nothing
+            live.seen_ns = now_ns
+            if "state" in rec:
+                live.rec["state"] = rec["state"]
+            return live
         else:
             live.rec.update(rec)
         live.seen_ns = now_ns

@@ -22,7 +22,7 @@ from common import keys
 from common.bus import Bus
 from common.codec import decode
 from common.config import BusSettings, load_site
-from common.messages import Alert
+from common.messages import Alert, TrackList
 from services.evaluation.synthetic import SyntheticTarget
 from tests.conftest import (
     ROOT,
@@ -66,7 +66,9 @@ class Rig:
         self.feed = Feed(self.site, self.endpoint, []).start()
         self.bus = Bus(BusSettings(connect=[self.endpoint], connect_timeout_ms=5000)).open()
         self.alerts = self.bus.subscribe(keys.fusion("demo", "alerts"))
+        self.track_lists = self.bus.subscribe(keys.fusion("demo", "tracks"))
         self.seen: list[tuple[Alert, float]] = []
+        self.fused: dict[tuple[int, int], list[float]] = {}  # (track id, stamp ns) -> fusion's p_enu_m
 
     def start_fusion(self):
         return start_fusion(SITE_PATH, self.endpoint, self.tmp / "history.sqlite", self.tmp / "fusion.log")
@@ -82,6 +84,19 @@ class Rig:
             if pred(a):
                 return a, time.monotonic()
         raise AssertionError(f"no {what} alert within {timeout_s} s; got {[(a.event, a.label) for a, _ in self.seen]}")
+
+    def fused_at(self, track_id: int, t_ns: float) -> list[float] | None:
+        """Fusion's own position of a track at stamp ``t_ns`` (its alerts and track lists seen so far;
+        the page's stamps are JavaScript doubles: within 1 us)."""
+        while (r := self.track_lists.get(0.0)) is not None:
+            for t in decode(r.payload, TrackList).tracks:
+                if t.p_enu_m is not None:
+                    self.fused[(t.track_id, t.stamp_ns)] = t.p_enu_m
+        for a, _ in self.seen:
+            if a.p_enu_m is not None:
+                self.fused.setdefault((a.track_id, a.stamp_ns), a.p_enu_m)
+        near = [k for k in self.fused if k[0] == track_id and abs(k[1] - t_ns) < 1000]
+        return self.fused[near[0]] if near else None
 
     def close(self):
         self.feed.stop()
@@ -129,13 +144,20 @@ def test_a_track_is_drawn_within_1s_of_its_first_alert_where_the_alert_says(rig)
     # a quadrotor west of the stadium flying east into it, seen by both cameras and the west radar
     target = SyntheticTarget(1, "quadrotor", np.array([40.0, 70.0, 60.0]), np.array([4.0, 0.0, 0.0]), time.time_ns())
     rig.feed.set_targets([target])
+    rig.target = target
     a, t_alert = rig.wait_alert(lambda a: a.event == "new", 20, "new")
     drawn = wait_for(lambda: rig.op.evaluate(DRAWN, a.track_id), 1.0, f"track {a.track_id} on the map")
     print(f"track drawn {time.monotonic() - t_alert:.3f} s after its first alert reached this process")
     assert time.monotonic() - t_alert <= 1.0
     assert drawn["label"] == a.label == "quadrotor"
-    assert np.hypot(drawn["e"] - a.p_enu_m[0], drawn["n"] - a.p_enu_m[1]) < 5.0, (drawn, a.p_enu_m)
-    assert abs(drawn["u"] - a.p_enu_m[2]) < 5.0
+    # where fusion put the track at the instant the map shows (the target moves 4 m/s: the map may
+    # already show a newer track list than the alert; comparing with the alert's place raced)
+    p = rig.fused_at(a.track_id, drawn["t_ns"])
+    assert p is not None, (drawn, sorted(k for k in rig.fused if k[0] == a.track_id))
+    assert drawn["t_ns"] >= a.stamp_ns - 1000  # never an older place than the first alert's
+    assert np.hypot(drawn["e"] - p[0], drawn["n"] - p[1]) < 0.1 and abs(drawn["u"] - p[2]) < 0.1, (drawn, p)
+    print(f"the map showed fusion's place {(drawn['t_ns'] - a.stamp_ns) * 1e-9:.3f} s after the alert's, "
+          f"{np.hypot(drawn['e'] - a.p_enu_m[0], drawn['n'] - a.p_enu_m[1]):.2f} m from it")
     x, y = rig.op.evaluate("([e, n]) => window.__uavfuse.view.toScreen(e, n)", [drawn["e"], drawn["n"]])
     assert abs(x - drawn["x"]) < 1 and abs(y - drawn["y"]) < 1  # drawn where the site frame puts it
     rig.op.wait_for_selector(f"#alerts li[data-alert-id='{a.alert_id}']", timeout=1000)
@@ -149,7 +171,18 @@ def test_a_zone_entry_alert_appears_in_the_list(rig):
     li = rig.op.locator(sel)  # a locator: the list is re-rendered under it
     assert a.zone == "stadium" and f"sev-{a.severity}" in li.get_attribute("class")
     assert a.severity in li.inner_text().lower() and "stadium" in li.inner_text()
-    d = rig.op.evaluate(DRAWN, rig.track_id)
+    # the target hovers from now on: a click at the glyph of a track moving 4 m/s (9 px/s here)
+    # missed its 14 px hit radius whenever the browser took over 1.5 s to act on it under load
+    now = time.time_ns()
+    rig.feed.set_targets([SyntheticTarget(1, "quadrotor", rig.target.p_at(now), np.zeros(3), now)])
+
+    def settled():  # the track's estimate has stopped too: its glyph moves < 2 px in 0.5 s
+        d0 = rig.op.evaluate(DRAWN, rig.track_id)
+        time.sleep(0.5)
+        d1 = rig.op.evaluate(DRAWN, rig.track_id)
+        return d1 if np.hypot(d1["x"] - d0["x"], d1["y"] - d0["y"]) < 2.0 else None
+
+    d = wait_for(settled, 10, "the hovering track's glyph to settle")
     rig.op.click("#map", position={"x": d["x"], "y": d["y"]})  # the track's glyph: its detail panel opens
     rig.op.wait_for_function(f"() => document.getElementById('detail-id').textContent === '#{rig.track_id}'",
                              timeout=3000)

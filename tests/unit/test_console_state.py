@@ -78,6 +78,18 @@ def test_an_ack_alert_marks_the_alert_it_acknowledges():
     assert st.track_detail(99) is None
 
 
+def test_an_older_record_does_not_move_the_track_back():
+    st = ConsoleState()
+    st.on_tracks(tracks(5 * S, track(1, 5 * S, 30.0)), 5 * S)
+    # an ack alert carries the acknowledged alert's place and time (here 1 s, e = 5 m)
+    _, trk = st.on_alert(alert(9, 1, S, event="ack", about_alert_id=7, ack_by="a", severity="info", schema_version=3),
+                         6 * S)
+    assert trk["p"] == [30.0, 2.0, 50.0] and trk["t_ns"] == 5 * S and trk["label"] == "quadrotor"
+    assert [p[1] for p in st.tracks[1].trail] == [30.0]
+    _, trk = st.on_alert(alert(10, 1, 2 * S, event="lost"), 6 * S)  # an older loss still loses it
+    assert trk["state"] == "lost" and trk["p"] == [30.0, 2.0, 50.0]
+
+
 def test_old_alerts_leave_the_list():
     st = ConsoleState(max_alerts=3)
     for k in range(5):

@@ -28,7 +28,11 @@ export class TrackStore {
   apply(rec, nowMs = performance.now()) {
     this.version++;
     let t = this.tracks.get(rec.id);
-    if (!t) { t = { rec, trail: [], lostAtMs: null }; this.tracks.set(rec.id, t); } else { Object.assign(t.rec, rec); }
+    if (!t) { t = { rec, trail: [], lostAtMs: null }; this.tracks.set(rec.id, t); }
+    else if (rec.t_ns !== undefined && t.rec.t_ns !== undefined && rec.t_ns < t.rec.t_ns) {
+      if (rec.state) t.rec.state = rec.state;  // older than what is drawn (an ack's copy of its alert): no move back
+      rec = { state: rec.state };
+    } else { Object.assign(t.rec, rec); }
     if (rec.trail) { t.trail = rec.trail.slice(); delete t.rec.trail; }
     if (rec.p && rec.t_ns !== undefined) {
       const last = t.trail[t.trail.length - 1];
@@ -160,7 +164,8 @@ export class TrackStore {
     if (selected || fading || this._placeLabel(x + 13, y - 6)) ctx.fillText(`#${id} ${CLASS_SHORT[r.label] || r.label} ${r.conf.toFixed(2)} ${Math.round(r.p[2])}m${lost ? " lost" : ""}`,
                  x + 13, y - 6);
     ctx.globalAlpha = 1;
-    drawn[id] = { label: r.label, conf: r.conf, e: r.p[0], n: r.p[1], u: r.p[2], x, y, alpha, state: lost ? "lost" : r.state };
+    drawn[id] = { label: r.label, conf: r.conf, e: r.p[0], n: r.p[1], u: r.p[2], t_ns: r.t_ns, x, y, alpha,
+                  state: lost ? "lost" : r.state };
   }
 
   _path(ctx, view, trail) {  // add a trail polyline to the current path
