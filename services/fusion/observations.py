@@ -24,11 +24,13 @@ from common.sensors import build_all_radars, build_cameras
 __all__ = [
     "CameraObs",
     "RadarObs",
+    "RayTables",
     "SensorSuite",
     "camera_observations",
     "camera_observations_many",
     "radar_observations",
     "radar_observations_many",
+    "ray_tables",
     "score_rows",
     "scores_vector",
 ]
@@ -211,37 +213,83 @@ def score_rows(dets, versions) -> list[np.ndarray | None]:
     return [S[i] if ok else None for i, ok in enumerate(informative.tolist())]
 
 
+class RayTables:
+    """The suite's cameras stacked, so that a window's pixels become rays in one numpy pass.
+
+    ``principal_px`` (C, 2), ``inv_k2_t`` (C, 2, 2) the transposed inverse of each ``K``'s
+    upper-left block, ``r_t`` (C, 3, 3) each ``R_enu_from_cam`` transposed: exactly the
+    factors :meth:`PinholeCamera.pixel_to_ray` uses, so every ray equals the per-camera one.
+    A camera with lens distortion goes through its own model (OpenCV's undistortion).
+    """
+
+    def __init__(self, suite: SensorSuite):
+        ids = list(suite.cameras)
+        cams = [suite.cameras[c] for c in ids]
+        self.row = {c: i for i, c in enumerate(ids)}
+        self.principal_px = np.array([c.K[:2, 2] for c in cams], float).reshape(-1, 2)
+        self.inv_k2_t = np.array([np.linalg.inv(c.K[:2, :2]).T for c in cams], float).reshape(-1, 2, 2)
+        self.r_t = np.array([c.R_enu_from_cam.T for c in cams], float).reshape(-1, 3, 3)
+        self.distorted = np.array([c.distortion is not None for c in cams], bool)
+        self.model_wh_px = np.array([c.image_size_px for c in cams], float).reshape(-1, 2)
+        self.sigma_px = [suite.camera_cfg[c].pixel_noise_px for c in ids]
+        self.sigma_rad = [suite.camera_cfg[c].pixel_noise_px / cam.focal_px for c, cam in zip(ids, cams)]
+
+    def rays(self, rows: np.ndarray, uv_px: np.ndarray, suite: SensorSuite, ids: list[str]) -> np.ndarray:
+        """(N, 3) unit ENU directions of pixels ``uv_px`` (N, 2) of cameras ``rows`` (N,)."""
+        xy = ((uv_px - self.principal_px[rows])[:, None, :] @ self.inv_k2_t[rows])[:, 0, :]
+        d_cam = np.column_stack([xy, np.ones(len(xy))])
+        d_cam /= np.linalg.norm(d_cam, axis=1, keepdims=True)
+        dirs = (d_cam[:, None, :] @ self.r_t[rows])[:, 0, :]
+        if self.distorted.any():
+            for c in np.unique(rows[self.distorted[rows]]):
+                sel = rows == c
+                dirs[sel] = suite.cameras[ids[c]].pixel_to_ray(uv_px[sel])[1]
+        return dirs
+
+
+def ray_tables(suite: SensorSuite) -> RayTables:
+    """The suite's :class:`RayTables`, built on first use."""
+    t = suite.__dict__.get("_ray_tables")
+    if t is None:
+        t = suite._ray_tables = RayTables(suite)
+    return t
+
+
 def camera_observations_many(msgs, suite: SensorSuite) -> list[CameraObs]:
     """Turn camera messages (a fusion window's, any cameras of the suite) into rays.
 
-    One vectorised pixel -> ray conversion per camera for all its messages' detections,
-    and one class-score array for the window (:func:`score_rows`). Messages are read by
-    attribute, so the codec's fast views and the pydantic models both serve. Returns the
-    observations camera by camera, each camera's in message order.
+    One vectorised pixel -> ray conversion for all the window's detections
+    (:class:`RayTables`) and one class-score array (:func:`score_rows`). Messages are read
+    by attribute, so the codec's fast views and the pydantic models both serve. Returns the
+    observations camera by camera (in the order the cameras first appear), each camera's
+    in message order.
     """
     by_cam: dict[str, list] = {}
     for m in msgs:
         if m.detections:
             by_cam.setdefault(m.camera_id, []).append(m)
-    out: list[CameraObs] = []
-    for cam_id, ms in by_cam.items():
-        cam, cfg = suite.cameras[cam_id], suite.camera_cfg[cam_id]
-        model_w, model_h = cam.image_size_px
-        dets = [d for m in ms for d in m.detections]
-        owner = [m for m in ms for _ in m.detections]
-        scale = np.repeat(np.array([[m.image_size_px[0] / model_w, m.image_size_px[1] / model_h] for m in ms]),
-                          [len(m.detections) for m in ms], axis=0)  # (N, 2) message px per model px
-        uv = np.array([d.center_uv_px for d in dets], float)
-        uv_cam = resize_uv_px(uv, 1.0 / scale)  # detections in a resized image: back to the model's pixels
-        bbox = np.array([d.bbox_px for d in dets], float) / np.tile(scale, 2)
-        origin, dirs = cam.pixel_to_ray(uv_cam)
-        sigma_rad = cfg.pixel_noise_px / cam.focal_px
-        sigma_px = cfg.pixel_noise_px
-        scores = score_rows(dets, [m.schema_version for m in owner])
-        out += [CameraObs(cam_id, m.rooftop, m.stamp_ns, u, sigma_px, origin, dr, sigma_rad, sc, d.score, b,
-                          d.track_id)
-                for m, d, u, dr, sc, b in zip(owner, dets, uv_cam, dirs, scores, bbox)]
-    return out
+    if not by_cam:
+        return []
+    tab = ray_tables(suite)
+    ms = [m for cam_ms in by_cam.values() for m in cam_ms]
+    cam_rows = [tab.row[m.camera_id] for m in ms]
+    counts = [len(m.detections) for m in ms]
+    dets = [d for m in ms for d in m.detections]
+    owner = [m for m in ms for _ in m.detections]
+    rows = np.repeat(np.array(cam_rows, int), counts)
+    msg_wh = np.array([m.image_size_px for m in ms], float).reshape(-1, 2)
+    scale = np.repeat(msg_wh / tab.model_wh_px[cam_rows], counts, axis=0)  # (N, 2) message px per model px
+    uv = np.array([d.center_uv_px for d in dets], float).reshape(-1, 2)
+    uv_cam = resize_uv_px(uv, 1.0 / scale)  # detections in a resized image: back to the model's pixels
+    bbox = np.array([d.bbox_px for d in dets], float).reshape(-1, 4) / np.tile(scale, 2)
+    ids = list(suite.cameras)
+    dirs = tab.rays(rows, uv_cam, suite, ids)
+    origins = {c: suite.cameras[c].position_enu_m.copy() for c in by_cam}  # one per camera, shared by its rays
+    scores = score_rows(dets, [m.schema_version for m in owner])
+    sig_px, sig_rad = tab.sigma_px, tab.sigma_rad
+    return [CameraObs(m.camera_id, m.rooftop, m.stamp_ns, u, sig_px[r], origins[m.camera_id], dr, sig_rad[r], sc,
+                      d.score, b, d.track_id)
+            for m, d, r, u, dr, sc, b in zip(owner, dets, rows.tolist(), uv_cam, dirs, scores, bbox)]
 
 
 def radar_observations(msg: RadarDetections) -> list[RadarObs]:

@@ -64,3 +64,40 @@ def test_radar_observations_many_equal_one_message_at_a_time():
         assert (a.scores is None) == (b.scores is None)
         if a.scores is not None:
             assert all(x == y or (math.isnan(x) and math.isnan(y)) for x, y in zip(a.scores, b.scores))
+
+
+def test_a_windows_rays_equal_each_cameras_own_model_with_lens_distortion_and_resized_images():
+    from common.camera_model import resize_uv_px
+    from common.config import validate_site
+    from services.fusion.observations import SensorSuite, camera_observations_many
+    from tests.benchmarks.fusion import ring_site
+
+    cfg = ring_site(6)
+    cfg["cameras"][2]["distortion"] = [-0.2, 0.05, 0.001, -0.002]
+    site = validate_site(cfg)
+    suite = SensorSuite(site)
+    synth = DetectionSynth(site, np.random.default_rng(5))
+    targets = [SyntheticTarget(i + 1, c, np.array([10.0 * i, -5.0 * i, 50.0]), np.zeros(3), T0)
+               for i, c in enumerate(("quadrotor", "bird", "helicopter"))]
+    msgs = [synth.camera(c, T0 + k * 100_000_000, targets) for k in range(2) for c in suite.cameras]
+    half = msgs[1].model_copy(update={"image_size_px": [640, 360], "detections": [  # a half-size image
+        d.model_copy(update={"bbox_px": [x / 2 for x in d.bbox_px]}) for d in msgs[1].detections]})
+    msgs[1] = half
+    obs = camera_observations_many(msgs, suite)
+    assert len(obs) == sum(len(m.detections) for m in msgs) > 10
+    assert any(o.sensor_id == "r2-cam" for o in obs)
+    i = 0
+    for cam_id in dict.fromkeys(m.camera_id for m in msgs if m.detections):
+        cam = suite.cameras[cam_id]
+        for m in (m for m in msgs if m.camera_id == cam_id):
+            s = np.array(m.image_size_px, float) / cam.image_size_px
+            uv = resize_uv_px(np.array([d.center_uv_px for d in m.detections], float).reshape(-1, 2), 1.0 / s)
+            origin, dirs = cam.pixel_to_ray(uv)
+            for d, want in zip(m.detections, dirs):
+                o = obs[i]
+                i += 1
+                assert o.sensor_id == cam_id and o.stamp_ns == m.stamp_ns and o.det_score == d.score
+                np.testing.assert_allclose(o.dir_enu, want, rtol=0, atol=1e-12)
+                np.testing.assert_array_equal(o.origin_enu_m, origin)
+                np.testing.assert_allclose(o.bbox_px, np.array(d.bbox_px) / np.tile(s, 2))
+    assert i == len(obs)
