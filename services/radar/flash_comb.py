@@ -3,8 +3,7 @@
 A rotor's blade flashes form a pulse train at the flash rate F; its envelope spectrum
 holds lines at every multiple of F. These functions score candidate rates by
 subharmonic summation (:func:`shs`), correct a rate one octave low from its empty odd
-harmonics and measure its harmonic support (:func:`octave_check`), the share of the
-spectrum's excess level on a rate's harmonics (:func:`comb_share`) and the envelope's
+harmonics and measure its harmonic support (:func:`octave_check`), and give the envelope's
 normalised autocorrelation at one period (:func:`autocorr_at`).
 Inputs: ``mag`` the magnitude of a zero-padded envelope spectrum, bin spacing ``df`` Hz,
 rates in Hz. Pure numpy.
@@ -14,8 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["FLASH_MAX_HZ", "FLASH_MIN_HZ", "ODD_HARMONIC_MIN", "SHS_DECAY", "autocorr_at", "comb_share",
-           "full_band_rate", "harmonic_levels", "octave_check", "shs"]
+__all__ = ["FLASH_MAX_HZ", "FLASH_MIN_HZ", "ODD_HARMONIC_MIN", "SHS_DECAY", "autocorr_at", "harmonic_levels",
+           "octave_check", "shs"]
 
 FLASH_MIN_HZ = 25.0
 FLASH_MAX_HZ = 450.0
@@ -55,14 +54,17 @@ def harmonic_levels(mag: np.ndarray, df: float, f: float, fmax: float, n: int = 
     harmonic h f, h = 1..n."""
     floor = float(np.median(mag)) if floor is None else floor
     out = np.zeros(n)
-    for h in range(1, n + 1):
-        fh = h * f
-        if fh > fmax:
-            break
-        i0, i1 = int(np.floor(0.98 * fh / df)), int(np.ceil(1.02 * fh / df)) + 1
-        if i0 >= mag.size:
-            break
-        out[h - 1] = max(float(mag[i0: min(i1, mag.size)].max()) - floor, 0.0)
+    fh = np.arange(1, n + 1) * f
+    i0 = np.floor(0.98 * fh / df).astype(int)
+    i1 = np.minimum(np.ceil(1.02 * fh / df).astype(int) + 1, mag.size)
+    ok = (fh <= fmax) & (i0 < mag.size)
+    m = int(np.argmin(ok)) if not ok.all() else n  # harmonics up to the first out of range
+    if m:
+        # one reduceat over the windows [i0, i1) (disjoint and ascending for +-2 % up to h = 24)
+        idx = np.empty(2 * m, int)
+        idx[0::2], idx[1::2] = i0[:m], i1[:m]
+        peaks = np.maximum.reduceat(np.append(mag, -np.inf), idx)[0::2]
+        out[:m] = np.maximum(peaks - floor, 0.0)
     return out
 
 
@@ -88,30 +90,3 @@ def octave_check(mag: np.ndarray, df: float, fr: float, fmax: float,
     on = harmonic_levels(mag, df, fr, fmax, 4, floor).sum()
     half = harmonic_levels(mag, df, fr / 2, fmax, 8, floor)[0::2].sum()  # the lines between
     return fr, float(on / max(on + half, 1e-30))
-
-
-def comb_share(mag: np.ndarray, df: float, fr: float, fmax: float, floor: float) -> float:
-    """Share of the envelope spectrum's level above its median, over [FLASH_MIN_HZ, min(fmax, 12 fr)],
-    within +-4 % of a harmonic of ``fr`` (1: every line is the rate's own)."""
-    f = np.arange(mag.size) * df
-    band = (f >= 0.9 * FLASH_MIN_HZ) & (f <= min(fmax, 12 * fr))
-    ex = np.maximum(mag[band] - floor, 0.0)
-    rel = f[band] / fr
-    h = np.rint(rel)
-    near = (h >= 1) & (np.abs(rel - h) < 0.04)
-    tot = float(ex.sum())
-    return float(ex[near].sum() / tot) if tot > 0 else 0.0
-
-
-def full_band_rate(mag: np.ndarray, df: float, fmax: float, floor: float) -> tuple[float, float]:
-    """(rate Hz, harmonic support): the best subharmonic sum over the whole flash band.
-
-    No first guess: candidates every 0.5 % from :data:`FLASH_MIN_HZ` to :data:`FLASH_MAX_HZ`,
-    the best refined to 0.05 % within +-1 %, then :func:`octave_check`. (A cepstral first guess
-    at a quarter of a quadrotor's rate leaves the true rate outside its octave relatives.)
-    """
-    grid = np.geomspace(FLASH_MIN_HZ, FLASH_MAX_HZ, int(np.log(FLASH_MAX_HZ / FLASH_MIN_HZ) / np.log(1.005)) + 1)
-    fr = float(grid[int(np.argmax(shs(mag, df, grid, fmax)))])
-    g2 = np.linspace(0.99 * fr, 1.01 * fr, 41)
-    fr = float(g2[int(np.argmax(shs(mag, df, g2, fmax)))])
-    return octave_check(mag, df, fr, fmax, floor)

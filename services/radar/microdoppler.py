@@ -21,8 +21,9 @@ From the target's beamformed slow-time signal (K, B) and its Gabor spectrogram:
 * flash confidence: the envelope's periodicity at the rate and the share of its harmonic
   level on the rate's own lines (an octave-low rate, whose odd harmonics are empty, is
   doubled first); below :data:`FLASH_MIN_CONFIDENCE` the rate is not published; beside it
-  the harmonic support alone and the comb share (the share of the envelope spectrum's
-  level on the rate's harmonics);
+  the harmonic support alone. (A subharmonic summation over the whole 25-450 Hz band with
+  no cepstral first guess was tried: within 3 % for 0.895 of the calibration split's
+  rotorcraft at >= 15 dB against 0.898 for this estimate, so it is not used);
 * wingbeat: not estimated (None). One 20-90 ms dwell holds under one beat of a 2-12 Hz
   wingbeat; on dwells long enough (0.42 s, 9.5 GHz) the wing-band envelope repeats at twice
   the wingbeat, and its harmonics (2, 4, 6 times) and the up/down-stroke symmetry leave the
@@ -46,8 +47,6 @@ from services.radar.flash_comb import (
     FLASH_MAX_HZ,
     FLASH_MIN_HZ,
     autocorr_at,
-    comb_share,
-    full_band_rate,
     octave_check,
     shs,
 )
@@ -90,12 +89,6 @@ class MicroFeatures:
     v_profile: tuple[float, ...] = (0.0,) * (2 * N_VEL)  # occupancy, level per speed band (spectral_profile)
     env_profile: tuple[float, ...] = (0.0,) * N_ENV  # flash-envelope spectrum on a grid of rates (spectral_profile)
     flash_support: float = 0.0  # share of the first harmonics' level on the rate's own lines (_octave_check)
-    flash_comb_share: float = 0.0  # share of the envelope spectrum's excess level on the rate's harmonics
-    # the rate by subharmonic summation over the whole flash band (flash_comb.full_band_rate) and its quality
-    flash_full_hz: float | None = None
-    flash_full_periodicity: float = 0.0
-    flash_full_support: float = 0.0
-    flash_full_comb: float = 0.0
 
     @property
     def published_flash_rate_hz(self) -> float | None:
@@ -292,8 +285,7 @@ def microdoppler_features(x_kb: np.ndarray, spec: Spectrogram, prf_hz: float, wa
     periodicity = 0.0
     side_periodicity = 0.0
     confidence = 0.0
-    support = comb = 0.0
-    full = (None, 0.0, 0.0, 0.0)
+    support = 0.0
     if tip > 0 and rng_q.sum() >= 3 and np.any(d != 0):
         cq = ceps[rng_q]
         i = int(np.argmax(cq))
@@ -313,15 +305,12 @@ def microdoppler_features(x_kb: np.ndarray, spec: Spectrogram, prf_hz: float, wa
         lag = 1.0 / fr / hop
         periodicity = autocorr_at(d, lag)
         confidence = float(np.clip(min(periodicity / PERIODICITY_FULL, support), 0.0, 1.0))
-        comb = comb_share(mag, df, fr, fmax, floor)
-        f_full, s_full = full_band_rate(mag, df, fmax, floor)
-        full = (f_full, autocorr_at(d, 1.0 / f_full / hop), s_full, comb_share(mag, df, f_full, fmax, floor))
         # even blade counts flash on both sides every 1/F; odd counts alternate, so each
         # side alone repeats only every 2/F
         side_periodicity = 0.5 * (autocorr_at(ep, lag) + autocorr_at(en, lag))
     return MicroFeatures(body_f, float(v_r), float(tip), tip_speed, flash, periodicity, parity, prominence,
                          ratio_db, v_spread, side_periodicity, t, env, q, ceps, confidence, None, bands,
-                         v_prof, envelope_profile(mag, df), support, comb, *full)
+                         v_prof, envelope_profile(mag, df), support)
 
 
 def blade_count_and_rate(cls: str, feats: MicroFeatures) -> tuple[int | None, float | None]:

@@ -49,17 +49,22 @@ def velocity_profile(power: np.ndarray, f_rel_hz: np.ndarray, wavelength_m: floa
     noise_bin : mean noise power per bin that was subtracted from ``power``.
     """
     v = np.abs(f_rel_hz) * (wavelength_m / 2)
-    g = np.searchsorted(V_EDGES_MPS, v, side="right") - 1
-    ok = (g >= 0) & (g < N_VEL)
-    above = (power > NOISE_FACTOR * noise_bin).astype(float)
-    cnt = np.bincount(g[ok], minlength=N_VEL)
-    occ = np.bincount(g[ok], weights=above[ok], minlength=N_VEL) / np.maximum(cnt, 1)
+    order = np.argsort(v, kind="stable")  # equal speeds (the two sides) keep their order
+    vs, ps = v[order], power[order]
+    above = (ps > NOISE_FACTOR * noise_bin).astype(float)
+    edges = np.searchsorted(vs, V_EDGES_MPS, side="left")  # band j: sorted bins edges[j]:edges[j + 1]
+    occ = np.zeros(N_VEL)
     peak = np.zeros(N_VEL)
-    np.maximum.at(peak, g[ok], power[ok])
-    empty = np.flatnonzero(cnt == 0)
-    if empty.size:
-        near = np.abs(v[None, :] - V_CENTRES_MPS[empty, None]).argmin(axis=1)
-        occ[empty], peak[empty] = above[near], power[near]
+    for j in range(N_VEL):
+        a, b = edges[j], edges[j + 1]
+        if b > a:
+            occ[j], peak[j] = above[a:b].sum() / (b - a), ps[a:b].max()
+        elif vs.size:  # a band finer than the Doppler resolution: the bin nearest its centre
+            c = V_CENTRES_MPS[j]
+            i = min(a, vs.size - 1)
+            if a > 0 and abs(vs[a - 1] - c) <= abs(vs[i] - c):
+                i = int(np.searchsorted(vs, vs[a - 1], side="left"))  # first of equal speeds
+            occ[j], peak[j] = above[i], ps[i]
     top = float(power.max()) if power.size else 0.0
     level = np.clip(10 * np.log10((peak + 1e-30) / (top + 1e-30)), LEVEL_FLOOR_DB, 0.0) / 25.0
     return tuple(float(x) for x in np.concatenate([occ, level]))
