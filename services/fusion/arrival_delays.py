@@ -3,8 +3,9 @@
 The delay of one message is ``arrival_ns - stamp_ns`` (the fusion host's clock at arrival
 minus the sensor's capture stamp, ns: the agent's processing, the network and any clock
 offset between the two). :class:`ArrivalDelays` keeps the last ``depth`` delays of each
-sensor and their ``quantile`` (e.g. 0.99), recomputed every ``refresh`` messages (a sort of
-at most ``depth`` integers, amortised to a few hundred ns per message). With fewer than
+sensor and their ``quantile`` (e.g. 0.99): booking a delay is O(1) (a slot in a ring), and the
+quantile is recomputed (a sort of at most ``depth`` integers) only when asked for after
+``refresh`` new delays, so a flood of messages costs no sort per message. With fewer than
 ``min_samples`` delays a sensor has no quantile yet (None): the caller falls back to its
 fixed allowance. Late messages count too, so a sensor whose delays grow raises its own
 quantile. Pure Python; no I/O.
@@ -39,29 +40,38 @@ class ArrivalDelays:
         self._quantile: dict[str, int] = {}      # sensor -> delay quantile, ns
 
     def add(self, sensor_id: str, delay_ns: int) -> None:
-        """Book one message's arrival delay (ns; negative for a clock ahead of the host's)."""
+        """Book one message's arrival delay (ns; negative for a clock ahead of the host's).
+
+        O(1): a slot of the sensor's ring; the quantile is recomputed when next asked for.
+        """
         ring = self._ring.get(sensor_id)
         if ring is None:
             ring = self._ring[sensor_id] = []
             self._next[sensor_id] = 0
             self._since[sensor_id] = 0
         if len(ring) < self.depth:
-            ring.append(int(delay_ns))
+            ring.append(delay_ns)
         else:
             i = self._next[sensor_id]
-            ring[i] = int(delay_ns)
-            self._next[sensor_id] = (i + 1) % self.depth
-        n = self._since[sensor_id] + 1
-        if len(ring) >= self.min_samples and (n >= self.refresh or sensor_id not in self._quantile):
-            s = sorted(ring)
-            self._quantile[sensor_id] = s[min(len(s) - 1, int(self.q * (len(s) - 1) + 0.5))]
-            n = 0
-        self._since[sensor_id] = n
+            ring[i] = delay_ns
+            self._next[sensor_id] = i + 1 if i + 1 < self.depth else 0
+        self._since[sensor_id] += 1
 
     def quantile_ns(self, sensor_id: str) -> int | None:
-        """The sensor's delay quantile (ns), or None while it has fewer than ``min_samples``."""
+        """The sensor's delay quantile (ns), or None while it has fewer than ``min_samples``.
+
+        Recomputed (one sort of the ring) when ``refresh`` delays arrived since the last time,
+        or when the sensor has none yet.
+        """
+        since = self._since.get(sensor_id, 0)
+        if since and (since >= self.refresh or sensor_id not in self._quantile):
+            ring = self._ring[sensor_id]
+            if len(ring) >= self.min_samples:
+                s = sorted(ring)
+                self._quantile[sensor_id] = int(s[min(len(s) - 1, int(self.q * (len(s) - 1) + 0.5))])
+                self._since[sensor_id] = 0
         return self._quantile.get(sensor_id)
 
     def quantiles_ns(self) -> dict[str, int]:
         """Every sensor's current quantile (sensors without one left out)."""
-        return dict(self._quantile)
+        return {s: q for s in self._ring if (q := self.quantile_ns(s)) is not None}
