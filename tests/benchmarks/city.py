@@ -16,8 +16,8 @@ CPU seconds x stream seconds: each shard on its own core), border-crossing id co
 and duplicated confirmed tracks (> 1 s) on the merged picture against the truth, and
 distinct track ids alerted ``new``. Writes ``results/city.json`` and ``results/city.md``.
 
-The latest real-process run of ``uavfuse sim city`` (its report copied to
-``results/city_sim.json``) is summarised under the table.
+The real-process runs of ``uavfuse sim city`` whose reports were copied to
+``results/city_sim*.json`` are summarised under the table.
 
 Run: ``.venv/bin/python tests/benchmarks/city.py [--targets T] [--duration D] [--markdown-only]``.
 """
@@ -141,11 +141,17 @@ def markdown(o: dict) -> str:
 
 
 def sim_paragraph() -> list[str]:
-    """The latest real-process run (``uavfuse sim city``, copied to ``results/city_sim.json``), if any."""
-    try:
-        r = json.loads((OUT / "city_sim.json").read_text())
-    except (OSError, ValueError):
-        return []
+    """The real-process runs (``uavfuse sim city`` reports copied to ``results/city_sim*.json``), if any."""
+    out = []
+    for path in sorted(OUT.glob("city_sim*.json")):
+        try:
+            out += _sim_lines(json.loads(path.read_text()), path.name)
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+    return out
+
+
+def _sim_lines(r: dict, name: str) -> list[str]:
     c, t, ti, lat, d = r["crossings"], r.get("takeover", {}), r.get("takeover_ids", {}), r["alert_latency"], r["duplicates"]
     per = {**r.get("per_shard", {})}
     v = r.get("victim_before_kill")
@@ -154,7 +160,7 @@ def sim_paragraph() -> list[str]:
     if v:
         shard_load += (f"; {v.get('shard')} before it was killed: {v.get('subscribed_sensors')} sensors, "
                        f"{v.get('detections')} detections, {v.get('cpu_s')} CPU s")
-    return ["", (f"Real processes (`uavfuse sim city --targets {r['targets']} --duration {r['duration_s']:.0f} "
+    return ["", (f"Real processes ({name}: `uavfuse sim city --targets {r['targets']} --duration {r['duration_s']:.0f} "
                  f"--kill-shard-at {t.get('at_s')}`, load {r['load_before'][0]:.1f} -> {r['load_after'][0]:.1f}): "
                  f"{r['processes']}. Border crossings kept id {c['kept_id']}/{c['crossings_tracked']} "
                  f"({c['continuity_pct']} %; {c['untracked']} untracked); duplicated confirmed tracks > 1 s: "
