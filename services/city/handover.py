@@ -6,8 +6,9 @@ reach) a few times a second. Each shard then applies two rules to what its peers
 
 * **reconcile** (:meth:`Handover.reconcile`): a local track and a fresh peer track that are
   one object (3D Mahalanobis of the positions, both covariances, within the handover gate)
-  carry one id: the id of the *older* of the two (``first_ns``, then the smaller id). The
-  younger side renames its track to the older id, takes the older track's class belief,
+  carry one id: the id of the copy held by the shard that owns its cell (the only one the
+  city picture has shown), else, where both or neither do, the *older* id (``first_ns``,
+  then the smaller id). The other side renames its track to that id, takes that track's class belief,
   alert state (``alerted``, last alert time and label) and first time, and fuses the two
   Kalman states by covariance intersection (they share sensors: their errors are
   correlated by an unknown amount, which CI is consistent under). Both shards then hold the
@@ -80,6 +81,11 @@ class PeerBook:
         self.peers[st.shard] = st
         return True
 
+    def owned_ids(self, now_ns: int, max_age_s: float) -> set[int]:
+        """Ids the fresh peers hold in their own cells."""
+        lim = now_ns - max_age_s * 1e9
+        return {i for st in self.peers.values() if st.received_ns >= lim for i in st.owned}
+
     def fresh(self, now_ns: int, max_age_s: float) -> list[tuple[str, dict]]:
         """(shard, track state) of every peer state received within ``max_age_s``."""
         lim = now_ns - max_age_s * 1e9
@@ -151,14 +157,23 @@ class Handover:
             out.append((d2, tr, d))
         return out
 
-    def reconcile(self, peer_tracks: list[dict]) -> list[tuple[int, int]]:
-        """Rename local tracks that are younger copies of a peer's track; returns (old id, new id) pairs."""
+    def reconcile(self, peer_tracks: list[dict], peer_owned: set[int] = frozenset(),
+                  local_owned: set[int] = frozenset()) -> list[tuple[int, int]]:
+        """Give local copies of a peer's track the peer's id where the rule says so; returns (old id, new id).
+
+        ``peer_owned``: ids the peers hold in their own cells; ``local_owned``: ours. The owner's
+        id wins (the city has only ever seen that one); where both or neither own their copy,
+        the older id wins (``first_ns``, then the smaller id). Both sides apply the same rule
+        to the same pair, so one renames.
+        """
         same_id = {int(d["id"]) for d in peer_tracks}
         out = []
         for _, tr, d in self._matches(peer_tracks):
             pid = int(d["id"])
-            if tr.track_id in same_id or not _older(int(d["first_ns"]), pid, tr.first_ns, tr.track_id):
-                continue  # the peer also holds our id, or ours is the older: the peer renames
+            p_owns, l_owns = pid in peer_owned, tr.track_id in local_owned
+            peer_wins = p_owns if p_owns != l_owns else _older(int(d["first_ns"]), pid, tr.first_ns, tr.track_id)
+            if tr.track_id in same_id or not peer_wins:
+                continue  # the peer also holds our id, or ours wins: the peer renames
             old_id = tr.track_id
             if self._rename(tr, d):
                 out.append((old_id, pid))

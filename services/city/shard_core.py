@@ -148,7 +148,8 @@ class ShardCore:
             return [], None
         if out.windows:
             try:
-                renames = self.handover.reconcile([t for _, t in self.peers.fresh(now_ns, self.max_age_s)])
+                renames = self.handover.reconcile([t for _, t in self.peers.fresh(now_ns, self.max_age_s)],
+                                                  self.peers.owned_ids(now_ns, self.max_age_s), self.owned_ids)
             except (KeyError, ValueError, TypeError) as e:
                 self.svc.rejects.reject("bad_state", f"{type(e).__name__}: {e}", "reconcile")
                 renames = []

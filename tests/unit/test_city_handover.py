@@ -128,3 +128,13 @@ def test_a_second_local_copy_of_a_handed_over_track_is_dropped(site):
     assert {first.track_id, second.track_id} >= {1000}
     _, removed = b.maintain(10**18)
     assert len(removed) == 1 and removed[0].track_id in (2000, 2001)
+
+
+def test_the_owners_id_wins_over_age(site):
+    a, b = _tracker(site, 1000), _tracker(site, 2000)
+    owned = _track(a, [100.0, 50.0, 60.0], first_ns=10**18 - 10**9)          # young, but in a's cells
+    older = _track(b, [100.6, 50.2, 60.0], first_ns=10**18 - 9 * 10**9)      # b's margin copy
+    hb, ha = Handover(b, 16.3, Q, floor_m=2.0), Handover(a, 16.3, Q, floor_m=2.0)
+    assert ha.reconcile([older.export_state()], peer_owned=set(), local_owned={1000}) == []
+    assert hb.reconcile([owned.export_state()], peer_owned={1000}, local_owned=set()) == [(2000, 1000)]
+    assert older.track_id == 1000 and older.first_ns == 10**18 - 9 * 10**9   # the age stays with the object
