@@ -7,9 +7,9 @@ The recipe (CPU, minutes; the splits and their seeds are in :mod:`services.radar
 
 1. features of every detected dwell rebuilt from its raw micro-Doppler fields
    (:func:`sample_features`, :func:`services.radar.classifier.feature_vector`);
-2. an MLP (features -> hidden -> hidden -> 3, tanh) with the feature standardisation folded
-   in, trained with Adam on the ``train`` split less a 15 % validation part that picks the
-   epoch (lowest validation NLL, checked every 10 epochs). The MLP does not see the SNR
+2. ``members`` MLPs (features -> hidden -> hidden -> 3, tanh; their mean logits) with the
+   feature standardisation folded in, each trained with Adam on the ``train`` split less a
+   15 % validation part that picks its epoch (lowest validation NLL, checked every 10 epochs). The MLP does not see the SNR
    feature (its column is zeroed): the SNR acts only through the temperature below, so the
    same micro-Doppler read at a weaker SNR is always less certain (an MLP that saw the SNR
    scored a strong signature more confidently at 7 dB than at 30 dB: out of its data);
@@ -67,7 +67,7 @@ def _load(path: str, split: str, seed: int | None = None) -> list:
 
 
 def train(train_samples, calibration_samples, out: Path, seed: int = 1, hidden: int = 128,
-          epochs: int = 300) -> dict:
+          epochs: int = 300, members: int = 3) -> dict:
     """Fit, calibrate and export; returns the model card's figures (also written to ``out``'s .json)."""
     import torch
 
@@ -92,12 +92,16 @@ def train(train_samples, calibration_samples, out: Path, seed: int = 1, hidden: 
             # the SNR reaches the scores only through the temperature (module docstring)
             self.keep = torch.nn.Parameter(torch.tensor([0.0 if i == I_SNR else 1.0 for i in range(X.shape[1])]),
                                            requires_grad=False)
-            self.body = torch.nn.Sequential(torch.nn.Linear(X.shape[1], hidden), torch.nn.Tanh(),
-                                            torch.nn.Linear(hidden, hidden), torch.nn.Tanh(),
-                                            torch.nn.Linear(hidden, 3))
+            self.bodies = torch.nn.ModuleList([
+                torch.nn.Sequential(torch.nn.Linear(X.shape[1], hidden), torch.nn.Tanh(),
+                                    torch.nn.Linear(hidden, hidden), torch.nn.Tanh(), torch.nn.Linear(hidden, 3))
+                for _ in range(members)])
 
-        def logits(self, x):
-            return self.body((x - self.mu) / self.sd * self.keep)
+        def member_logits(self, i, x):
+            return self.bodies[i]((x - self.mu) / self.sd * self.keep)
+
+        def logits(self, x):  # the members' mean logits
+            return torch.stack([self.member_logits(i, x) for i in range(members)]).mean(dim=0)
 
         def forward(self, x):
             # log T: linear between the knots, constant beyond (np.interp; the snr feature is dB / 30)
@@ -107,26 +111,30 @@ def train(train_samples, calibration_samples, out: Path, seed: int = 1, hidden: 
             return torch.softmax(self.logits(x) / torch.exp(log_t), dim=-1)
 
     net = Net()
-    opt = torch.optim.Adam(net.body.parameters(), lr=2e-3, weight_decay=1e-4)
     Xt, yt = torch.tensor(X[tr]), torch.tensor(y[tr])
     Xv, yv = torch.tensor(X[va]), torch.tensor(y[va])
     lossf = torch.nn.CrossEntropyLoss()
-    best = (np.inf, None, 0)
-    for ep in range(epochs):
-        perm = torch.randperm(len(yt))
-        for b in range(0, len(yt), 128):
-            j = perm[b: b + 128]
-            opt.zero_grad()
-            loss = lossf(net.logits(Xt[j]), yt[j])
-            loss.backward()
-            opt.step()
-        if ep % 10 == 9:
-            with torch.no_grad():
-                v = float(lossf(net.logits(Xv), yv))
-            if v < best[0]:
-                best = (v, {k: t.clone() for k, t in net.body.state_dict().items()}, ep + 1)
-    net.body.load_state_dict(best[1])
+    chosen = []
+    for i in range(members):  # each member from its own initialisation and batch order, stopped by validation NLL
+        opt = torch.optim.Adam(net.bodies[i].parameters(), lr=2e-3, weight_decay=1e-4)
+        best = (np.inf, None, 0)
+        for ep in range(epochs):
+            perm = torch.randperm(len(yt))
+            for b in range(0, len(yt), 128):
+                j = perm[b: b + 128]
+                opt.zero_grad()
+                loss = lossf(net.member_logits(i, Xt[j]), yt[j])
+                loss.backward()
+                opt.step()
+            if ep % 10 == 9:
+                with torch.no_grad():
+                    v = float(lossf(net.member_logits(i, Xv), yv))
+                if v < best[0]:
+                    best = (v, {k: t.clone() for k, t in net.bodies[i].state_dict().items()}, ep + 1)
+        net.bodies[i].load_state_dict(best[1])
+        chosen.append(best[2])
     with torch.no_grad():
+        val_nll = float(lossf(net.logits(Xv), yv))
         acc_val = float((net.logits(Xv).argmax(dim=1) == yv).float().mean())
         zc = net.logits(torch.tensor(Xc)).numpy()
     log_t = fit_band_temperature(zc, yc, snr_c)
@@ -147,7 +155,7 @@ def train(train_samples, calibration_samples, out: Path, seed: int = 1, hidden: 
                       dynamic_axes={"features": {0: "n"}, "probs": {0: "n"}}, opset_version=17, dynamo=False)
     meta = {"features": list(FEATURE_NAMES), "classes": list(CLASS_LIST), "hidden": hidden, "seed": seed,
             "n_dwells_simulated": len(train_samples), "n_train": len(tr), "n_validation": int(n_val),
-            "epoch_chosen": best[2], "validation_nll": round(float(best[0]), 4), "validation_accuracy": round(acc_val, 4),
+            "members": members, "epochs_chosen": chosen, "validation_nll": round(val_nll, 4), "validation_accuracy": round(acc_val, 4),
             "n_calibration": len(yc), "temperature_knots_db": list(BAND_KNOTS_DB),
             "log_temperature": [round(float(v), 4) for v in log_t],
             "calibration_accuracy": round(float((pc.argmax(axis=1) == yc).mean()), 4),
@@ -166,13 +174,14 @@ def main() -> None:
     ap.add_argument("--hidden", type=int, default=128)
     ap.add_argument("--epochs", type=int, default=300)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--members", type=int, default=3, help="MLPs whose mean logits the model gives")
     ap.add_argument("--out", default=str(DEFAULT_MODEL_PATH))
     args = ap.parse_args()
     from services.radar_training.splits import SPLITS
 
     parts = [_load(f, "train", sd) for f, sd in zip(args.train, SPLITS["train"][0])]
     meta = train([s for part in parts for s in part], _load(args.calibration, "calibration"), Path(args.out),
-                 args.seed, args.hidden, args.epochs)
+                 args.seed, args.hidden, args.epochs, args.members)
     print(json.dumps(meta, indent=2))
 
 
