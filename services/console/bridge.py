@@ -172,8 +172,9 @@ class Bridge:
                 rec, trk = self.state.on_alert(a, now_ns)
                 if trk is not None:
                     tracks_out.pop(trk["id"], None)
-                self.hub.broadcast({"type": "alert", "alert": rec, "track": trk})
-                ms = (time.time_ns() - a.published_ns) / 1e6
+                queued_ns = time.time_ns()
+                self.hub.broadcast({"type": "alert", "alert": rec, "track": trk, "queued_ns": queued_ns})
+                ms = (queued_ns - a.published_ns) / 1e6
                 self.latency.book(ms)
             elif tag == "tracks":
                 try:

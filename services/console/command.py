@@ -169,12 +169,13 @@ def _serve(args, site, bus, sock, accounts, loopback: bool, sessions) -> int:
                     "rejected": {**bridge.rejects.as_dict(), **gate.denied.as_dict()},
                     "fusion_alive": bool(state.health.get("fusion_alive")),
                     "router_connected": bool(state.health.get("router_connected")),
-                    "alert_to_pages_ms": bridge.latency_histogram()}
+                    "alert_to_pages_ms": bridge.latency_histogram(), "page_queue_wait_ms": hub.queue_wait.as_status()}
 
         start_metrics_endpoint(args.metrics_port, "console", status)
     config = uvicorn.Config(app, log_level="warning", access_log=False, timeout_graceful_shutdown=0.5,
                             ssl_certfile=args.https_cert, ssl_keyfile=args.https_key, ws_ping_interval=10,
-                            ws_ping_timeout=10, lifespan="on", server_header=False)
+                            ws_ping_timeout=10, lifespan="on", server_header=False,
+                            ws_per_message_deflate=False)  # compression only costs CPU here: it doubled the page delay
     server = _Server(config)
     scheme = "https" if tls else "http"
     h, p = sock.getsockname()[:2]

@@ -1,6 +1,8 @@
 """WebSocket fan-out: each browser gets its own bounded queue; a slow one is resynchronised.
 
-A message is serialised once (:meth:`Hub.broadcast`) and offered to every client. A client
+A message is serialised once (:meth:`Hub.broadcast`) and offered to every client (with the
+loop's clock, so :attr:`Hub.queue_wait` counts how long messages waited in the queues for their
+socket: the console's share of a page's delay, ms). A client
 whose queue is full (a frozen or slow browser) loses what is queued and gets one fresh
 snapshot when it catches up, so it never sees a gap silently and never holds up the others.
 """
@@ -10,12 +12,16 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import time
 from collections.abc import Callable
+
+from services.ops.metrics import LatencyHistogram
 
 __all__ = ["Client", "Hub"]
 
 log = logging.getLogger("uavfuse.console.hub")
 RESYNC = object()
+WAIT_BUCKETS_MS = (1, 5, 10, 25, 50, 100, 250, 500, 1000)
 
 
 def dumps(msg: dict) -> str:
@@ -34,12 +40,12 @@ class Client:
     def offer(self, text: str) -> bool:
         """Queue ``text``; False (and a resync queued) when the client had fallen behind."""
         try:
-            self.queue.put_nowait(text)
+            self.queue.put_nowait((text, time.monotonic()))
             return True
         except asyncio.QueueFull:
             while not self.queue.empty():
                 self.queue.get_nowait()
-            self.queue.put_nowait(RESYNC)
+            self.queue.put_nowait((RESYNC, time.monotonic()))
             self.resyncs += 1
             return False
 
@@ -54,6 +60,7 @@ class Hub:
         self.sent = 0
         self.resyncs = 0
         self.connections = 0
+        self.queue_wait = LatencyHistogram(WAIT_BUCKETS_MS)  # offered -> handed to the socket, ms
 
     def broadcast(self, msg: dict) -> None:
         if not self.clients:
@@ -74,7 +81,8 @@ class Hub:
             await ws.send_text(dumps(first))
             await ws.send_text(dumps(self.snapshot()))
             while True:  # one await per message: no task per message
-                item = await c.queue.get()
+                item, t_offer = await c.queue.get()
+                self.queue_wait.book((time.monotonic() - t_offer) * 1e3)
                 await ws.send_text(dumps(self.snapshot()) if item is RESYNC else item)
                 self.sent += 1
         except asyncio.CancelledError:

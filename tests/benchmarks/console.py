@@ -94,7 +94,10 @@ def part_latency(browser, tmp: Path, n_roofs: int, n_targets: int, duration_s: f
         lat = page.evaluate("() => window.__uavfuse.perf.alertLatencyMs.slice()")
         frames = page.evaluate("() => window.__uavfuse.perf.frameMs.slice()")
         arrival = page.evaluate("() => window.__uavfuse.perf.arrivalLatencyMs.slice()")
+        split = {k: page.evaluate(f"() => window.__uavfuse.perf.{k}.slice()")
+                 for k in ("queuedLatencyMs", "queuedToPageMs", "pageToDrawnMs")}
         server = _histogram_quantiles(metrics_port, "uavfuse_alert_to_pages_ms")
+        queue_wait = _histogram_quantiles(metrics_port, "uavfuse_page_queue_wait_ms")
         tracks = page.evaluate("() => Object.keys(window.__uavfuse.drawn).length")
         for p in pubs:
             p.communicate(timeout=30)
@@ -109,8 +112,12 @@ def part_latency(browser, tmp: Path, n_roofs: int, n_targets: int, duration_s: f
             "tracks_on_map": tracks, "published_to_drawn_ms": {"p50": _pct(lat, 50), "p99": _pct(lat, 99),
                                                                  "max": max(lat) if lat else None},
             "console_cpu_share": round(cpu, 3), "load_1min": os.getloadavg()[0],
-            "published_to_queued_for_pages_ms": server,
-            "published_to_page_ms": {"p50": _pct(arrival, 50), "p99": _pct(arrival, 99)}, "page_frame_interval_ms": {"p50": _pct(frames, 50)}}
+            "published_to_queued_for_pages_ms": server, "queued_to_socket_ms": queue_wait,
+            "published_to_page_ms": {"p50": _pct(arrival, 50), "p99": _pct(arrival, 99)},
+            "split_ms": {name: {"p50": _pct(split[k], 50), "p99": _pct(split[k], 99)} for name, k in (
+                ("published_to_queued", "queuedLatencyMs"), ("queued_to_page", "queuedToPageMs"),
+                ("page_to_drawn", "pageToDrawnMs"))},
+            "page_frame_interval_ms": {"p50": _pct(frames, 50)}}
 
 
 def _histogram_quantiles(port: int, name: str) -> dict:
@@ -147,18 +154,26 @@ def _track_list(n: int, t_ns: int):
     return TrackList(site="demo", stamp_ns=t_ns, tracks=out)
 
 
-def part_frames(browser, tmp: Path, n_tracks: int, warmup_s: float, measure_s: float) -> dict:
-    from common import keys
-    from common.bus import Bus
-    from common.codec import encode
-    from common.config import BusSettings
-    from tests.conftest import SITES, free_port, start_router, stop_process
+def console_alone(tmp: Path, log_name: str):
+    """A router and the demo site's console, nothing else: (endpoint, router, console, base URL)."""
+    from tests.conftest import SITES, free_port, start_router
     from tests.integration.console_support import start_console
 
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     router = start_router(port)
-    console, base = start_console(SITES / "demo.toml", ep, tmp / "frames-console.log")
+    console, base = start_console(SITES / "demo.toml", ep, tmp / log_name)
+    return ep, router, console, base
+
+
+def part_frames(browser, tmp: Path, n_tracks: int, warmup_s: float, measure_s: float) -> dict:
+    from common import keys
+    from common.bus import Bus
+    from common.codec import encode
+    from common.config import BusSettings
+    from tests.conftest import stop_process
+
+    ep, router, console, base = console_alone(tmp, "frames-console.log")
     try:
         page = _open_page(browser, base)
         page.evaluate("() => { window.__uavfuse.forceDraw = true; }")  # every frame redrawn: the worst case
@@ -228,6 +243,23 @@ def part_demo(browser, tmp: Path, duration_s: float, n_pages: int) -> dict:
             "rss_mb": {"start": rss[0], "end": rss[-1], "max": max(rss)}, "load_1min": os.getloadavg()[0]}
 
 
+def _latency_rows(x: dict, what: str) -> list[str]:
+    """Alert published -> drawn and its three parts (console, WebSocket + browser, frame)."""
+    lat = x["published_to_drawn_ms"]
+    out = [(f"| alert published -> drawn p50 / p99 / max ms ({what}, {x['alerts_drawn']} alerts, load "
+           f"{x['load_1min']:.1f}) | {lat['p50'] or float('nan'):.0f} / {lat['p99'] or float('nan'):.0f} / "
+           f"{lat['max'] or float('nan'):.0f} | p99 <= 250 |")]
+    for name, part in (("published_to_queued", "put -> queued for the pages (console: Zenoh, decode, state)"),
+                       ("queued_to_page", "queued -> handled in the page (WebSocket, browser)"),
+                       ("page_to_drawn", "handled -> drawn (the next frame)")):
+        sp = (x.get("split_ms") or {}).get(name) or {}
+        out.append(f"| of which {part}, p50 / p99 ms | {sp.get('p50') or float('nan'):.0f} / "
+                   f"{sp.get('p99') or float('nan'):.0f} | - |")
+    out.append(f"| the page's frame interval meanwhile p50 ms | "
+               f"{(x.get('page_frame_interval_ms') or {}).get('p50') or float('nan'):.0f} | - |")
+    return out
+
+
 def write_markdown(r: dict) -> None:
     lines = ["## Operator console\n",
              ("Real router, fusion service and `uavfuse console`; headless Debian Chromium with the page open "
@@ -236,20 +268,18 @@ def write_markdown(r: dict) -> None:
              "| figure | value | target |", "|---|---:|---:|"]
     if "latency" in r:
         x = r["latency"]
-        lat = x["published_to_drawn_ms"]
-        lines.append(f"| alert published -> drawn p50 / p99 / max ms ({x['rooftops']} rooftops x {x['targets']} "
-                     f"targets at 10 Hz, {x['alerts_drawn']} alerts, load {x['load_1min']:.1f}) | "
-                     f"{lat['p50'] or float('nan'):.0f} / {lat['p99'] or float('nan'):.0f} / "
-                     f"{lat['max'] or float('nan'):.0f} | p99 <= 250 |")
+        lines += _latency_rows(x, f"{x['rooftops']} rooftops x {x['targets']} targets at 10 Hz")
         srv = x.get("published_to_queued_for_pages_ms") or {}
         lines.append(f"| of which published -> queued for the pages by the console, p50 / p99 (bucket bounds, ms) | "
                      f"<= {srv.get('p50_le')} / <= {srv.get('p99_le')} | - |")
-        arr = x.get("published_to_page_ms") or {}
-        lines.append(f"| of which published -> in the page (WebSocket message handled), p50 / p99 ms | "
-                     f"{arr.get('p50') or float('nan'):.0f} / {arr.get('p99') or float('nan'):.0f} | - |")
-        lines.append(f"| the page's frame interval meanwhile p50 ms | "
-                     f"{(x.get('page_frame_interval_ms') or {}).get('p50') or float('nan'):.0f} | - |")
+        qw = x.get("queued_to_socket_ms") or {}
+        lines.append(f"| of which queued -> handed to the page's socket (the console's loop), p50 / p99 (bucket bounds, "
+                     f"ms) | <= {qw.get('p50_le')} / <= {qw.get('p99_le')} | - |")
         lines.append(f"| console CPU at that load (cores) | {x['console_cpu_share']:.2f} | - |")
+    if "latency_feed" in r:
+        x = r["latency_feed"]
+        lines += _latency_rows(x, f"fusion's output at {x['rooftops']} rooftops x {x['targets']} targets replayed "
+                                  "(10 Hz track lists, 1 update alert per track per s; `--part latency-feed`)")
     if "frames" in r:
         x = r["frames"]
         lines.append(f"| page draw time per frame p50 / p95 ms ({x['tracks_drawn']} tracks, trails of "
@@ -275,7 +305,7 @@ def main(argv=None) -> int:
     from tests.integration.console_support import launch_browser
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--part", action="append", choices=["latency", "frames", "demo"], default=None)
+    ap.add_argument("--part", action="append", choices=["latency", "latency-feed", "frames", "demo"], default=None)
     ap.add_argument("--duration", type=float, default=30.0, help="seconds measured per part")
     ap.add_argument("--rooftops", type=int, default=20)
     ap.add_argument("--targets", type=int, default=10)
@@ -292,6 +322,10 @@ def main(argv=None) -> int:
         try:
             if "latency" in parts:
                 r["latency"] = part_latency(browser, tmp, a.rooftops, a.targets, a.duration + 5.0, a.publishers)
+            if "latency-feed" in parts:
+                from tests.benchmarks.console_feed import part_latency_feed
+
+                r["latency_feed"] = part_latency_feed(browser, tmp, a.rooftops, a.targets, a.duration, _open_page)
             if "frames" in parts:
                 r["frames"] = part_frames(browser, tmp, 200, 20.0, min(a.duration, 15.0))
             if "demo" in parts:

@@ -36,7 +36,7 @@ def test_a_slow_page_loses_its_queue_and_gets_one_snapshot_instead():
         c = Client(ws=None, session=None, capacity=3)
         assert all(c.offer(f"m{i}") for i in range(3))
         assert not c.offer("m3")
-        assert c.queue.qsize() == 1 and c.queue.get_nowait() is RESYNC and c.resyncs == 1
+        assert c.queue.qsize() == 1 and c.queue.get_nowait()[0] is RESYNC and c.resyncs == 1
         hub = Hub(lambda: {"type": "snapshot"}, capacity=2)
         hub.clients.add(c)
         for _ in range(4):  # the 4th finds the queue of 3 full

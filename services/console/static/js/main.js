@@ -51,12 +51,15 @@ async function boot() {
   const history = new HistoryMode(alerts, () => { dirty = true; });
   const banner = document.getElementById("banner"), linkPill = document.getElementById("link-state");
 
+  let bannerShown = false;
   function showBanner(linkState) {
     const b = bannerText(linkState, health);
     banner.hidden = !b; if (b) { banner.className = b[0]; banner.textContent = b[1]; }
     linkPill.textContent = linkState === "open" ? (b && b[0] === "bad" ? "degraded" : "live") : "offline";
     linkPill.className = `pill ${linkState === "open" && !(b && b[0] === "bad") ? "ok" : "bad"}`;
-    requestAnimationFrame(() => view.resize() || (dirty = true));
+    // the banner takes room from the map only when it appears or goes: resize then, not on every
+    // health message (a resize reallocates the canvas and rebuilds every cached layer: a long frame each second)
+    if (bannerShown !== !!b) { bannerShown = !!b; requestAnimationFrame(() => view.resize() || (dirty = true)); }
   }
 
   function onMessage(m) {
@@ -70,7 +73,7 @@ async function boot() {
       case "tracks": for (const t of m.tracks) live.apply(t, now); break;
       case "alert":
         if (m.track) live.apply(m.track, now);
-        alerts.add(m.alert); perf.alertArrived(m.alert.published_ns);
+        alerts.add(m.alert); perf.alertArrived(m.alert.published_ns, m.queued_ns);
         if (m.alert.event === "ack" && m.alert.about_alert_id != null) {
           alerts.acked(m.alert.about_alert_id, { by: m.alert.ack_by, note: m.alert.ack_note });
         }
