@@ -7,7 +7,9 @@ has delivered a message stamped at or after the window's end, or its next messag
 *statistically late*: its next message is overdue by its own learned arrival delay
 (:class:`~services.fusion.arrival_delays.ArrivalDelays`, fed with each message's
 ``arrival_ns - stamp_ns`` when :meth:`TimeAligner.add` is given the arrival): nothing
-arrived by ``newest stamp + PERIOD_SLACK x period + delay quantile + DELAY_MARGIN_NS``. With
+arrived by ``newest stamp + next gap + delay quantile + DELAY_MARGIN_NS``, where the next gap
+is the high quantile of the sensor's own stamp spacing (learned the same way; until it is
+known, ``PERIOD_SLACK`` x the smoothed period). With
 every sensor reporting, fusion therefore waits only for the window's own last message, not
 for a whole sensor period or the allowance; a sensor that falls silent holds a window back
 only until its own delay quantile has passed, not the fixed allowance. The late allowance
@@ -80,6 +82,7 @@ class TimeAligner:
         self.window_ns = max(1, round(window_s * 1e9))
         self.allowance_ns = round(late_allowance_s * 1e9)
         self.delays = delays if delays is not None else ArrivalDelays()
+        self.gaps = ArrivalDelays(quantile=self.delays.q, min_samples=self.delays.min_samples)  # stamp spacing
         self.closed_early = Counter()                # sensor_id -> windows released without waiting for it (late)
         self.max_per_window = dict(max_per_window or {})
         self._buffers: dict[int, dict[str, list]] = {}  # window index -> sensor_id -> items
@@ -106,6 +109,7 @@ class TimeAligner:
             self.high_water_ns[sensor_id] = stamp_ns
         elif stamp_ns > hw:
             gap = float(stamp_ns - hw)
+            self.gaps.add(sensor_id, stamp_ns - hw)
             old = self.period_ns.get(sensor_id)
             self.period_ns[sensor_id] = gap if old is None else (0.8 * old + 0.2 * min(gap, 4 * old))
             self.high_water_ns[sensor_id] = stamp_ns
@@ -154,7 +158,10 @@ class TimeAligner:
         period = self.period_ns.get(sensor_id)
         if q is None or period is None:
             return False
-        return now_ns > self.high_water_ns[sensor_id] + PERIOD_SLACK * period + q + DELAY_MARGIN_NS
+        gap = self.gaps.quantile_ns(sensor_id)
+        if gap is None:
+            gap = PERIOD_SLACK * period
+        return now_ns > self.high_water_ns[sensor_id] + gap + q + DELAY_MARGIN_NS
 
     def pending(self) -> int:
         """Messages buffered and not yet released."""

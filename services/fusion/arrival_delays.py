@@ -8,7 +8,9 @@ quantile is recomputed (a sort of at most ``depth`` integers) only when asked fo
 ``refresh`` new delays, so a flood of messages costs no sort per message. With fewer than
 ``min_samples`` delays a sensor has no quantile yet (None): the caller falls back to its
 fixed allowance. Late messages count too, so a sensor whose delays grow raises its own
-quantile. Pure Python; no I/O.
+quantile. The time alignment keeps a second one for each sensor's stamp spacing (ns
+between consecutive newest stamps): the same order statistic of another per-sensor
+quantity. Pure Python; no I/O.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ class ArrivalDelays:
     refresh : a sensor's quantile is recomputed every this many of its delays.
     """
 
-    def __init__(self, quantile: float = 0.99, depth: int = 256, min_samples: int = 20, refresh: int = 16):
+    def __init__(self, quantile: float = 0.99, depth: int = 256, min_samples: int = 10, refresh: int = 16):
         if not 0.0 < quantile <= 1.0:
             raise ValueError(f"quantile {quantile} is not in (0, 1]")
         self.q = float(quantile)

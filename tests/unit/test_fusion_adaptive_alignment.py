@@ -55,9 +55,11 @@ def test_a_silent_sensor_holds_a_window_only_for_its_own_delay_quantile_not_the_
     f40 = T0 + 40 * W
     al.add("cam", f40, "cam", arrival_ns=f40 + 20 * MS)
     assert al.release(f40 + 20 * MS, set(SENSORS)) == []  # radar's frame 40 may still come
-    due = int(T0 + 39 * W + PERIOD_SLACK * W + 60 * MS + DELAY_MARGIN_NS)  # = frame 40 + 90 ms
+    # due: newest stamp + its p99 stamp gap (100 ms) + its p99 delay (60 ms) + the margin = frame 40 + 65 ms
+    assert al.gaps.quantile_ns("radar") == W
+    due = T0 + 39 * W + W + 60 * MS + DELAY_MARGIN_NS
     assert al.release(due - MS, set(SENSORS)) == []
-    assert starts(al.release(due + MS, set(SENSORS))) == [39]  # 91 ms after the window's end, not 300
+    assert starts(al.release(due + MS, set(SENSORS))) == [39]  # 66 ms after the window's end, not 300
     assert al.closed_early["radar"] == 1
     # every later window closes as soon as the camera is done with it
     f41 = f40 + W
@@ -71,9 +73,9 @@ def test_a_sensor_within_its_learned_delay_is_waited_for_and_fused():
     feed(al, SENSORS, range(40))
     f40 = T0 + 40 * W
     al.add("cam", f40, "cam", arrival_ns=f40 + 20 * MS)
-    assert al.release(f40 + 84 * MS, set(SENSORS)) == []  # the radar is slower than usual: still waited for
-    assert al.add("radar", f40, "radar", arrival_ns=f40 + 85 * MS)
-    assert starts(al.release(f40 + 85 * MS, set(SENSORS))) == [39]
+    assert al.release(f40 + 63 * MS, set(SENSORS)) == []  # the radar is slower than usual: still waited for
+    assert al.add("radar", f40, "radar", arrival_ns=f40 + 64 * MS)
+    assert starts(al.release(f40 + 64 * MS, set(SENSORS))) == [39]
     al.add("cam", f40 + W, "cam", arrival_ns=f40 + W + 20 * MS)
     assert al.release(f40 + W + 20 * MS, set(SENSORS)) == []  # the radar's frame 41 is due: waited for
     al.add("radar", f40 + W, "radar", arrival_ns=f40 + W + 60 * MS)
@@ -107,3 +109,14 @@ def test_a_late_message_after_an_early_close_is_counted_late_and_raises_the_quan
     assert al.add("radar", f10, "radar", arrival_ns=f10 + W + 30 * MS) is False  # its window is gone: late
     assert al.late["radar"] == 1
     assert al.delays.quantile_ns("radar") == 130 * MS  # the next windows wait for it longer
+
+
+def test_before_the_stamp_spacing_is_learned_the_next_message_is_due_after_period_slack_periods():
+    al = TimeAligner(0.1, 0.3, delays=ArrivalDelays(min_samples=3, refresh=1))
+    al.gaps = ArrivalDelays(min_samples=1000)  # spacing never learned: the smoothed period decides
+    feed(al, SENSORS, range(6))
+    f6 = T0 + 6 * W
+    al.add("cam", f6, "cam", arrival_ns=f6 + 20 * MS)
+    due = int(T0 + 5 * W + PERIOD_SLACK * W + 60 * MS + DELAY_MARGIN_NS)
+    assert al.release(due - MS, set(SENSORS)) == []
+    assert starts(al.release(due + MS, set(SENSORS))) == [5]
