@@ -170,6 +170,8 @@ class Handover:
         out = []
         for _, tr, d in self._matches(peer_tracks):
             pid = int(d["id"])
+            if self._second_copy(tr, d):
+                continue
             p_owns, l_owns = pid in peer_owned, tr.track_id in local_owned
             peer_wins = p_owns if p_owns != l_owns else _older(int(d["first_ns"]), pid, tr.first_ns, tr.track_id)
             if tr.track_id in same_id or not peer_wins:
@@ -179,15 +181,21 @@ class Handover:
                 out.append((old_id, pid))
         return out
 
-    def _rename(self, tr: Track, d: dict) -> bool:
-        """``tr`` becomes ``d``'s object under its id; if one of ours already carries that id and is
-        the same object too, ``tr`` is a second copy of it here and is dropped instead."""
+    def _second_copy(self, tr: Track, d: dict) -> bool:
+        """If one of ours already carries ``d``'s id and is ``d``'s object too, ``tr`` is a second
+        copy of it here (whoever owns it): drop ``tr`` and say so."""
         pid = int(d["id"])
-        if self.tracker.id_in_use(pid):
-            other = next(t for t in self.tracker.tracks if t.track_id == pid)
-            if other is not tr and self._d2(other, d)[0] < self.gate_chi2:
-                self.tracker.drop(tr)
-                self.dropped += 1
+        other = next((t for t in self.tracker.tracks if t.track_id == pid), None)
+        if other is None or other is tr or self._d2(other, d)[0] >= self.gate_chi2:
+            return False
+        self.tracker.drop(tr)
+        self.dropped += 1
+        return True
+
+    def _rename(self, tr: Track, d: dict) -> bool:
+        """``tr`` becomes ``d``'s object under its id (False if that id is in use here)."""
+        pid = int(d["id"])
+        if self._second_copy(tr, d) or self.tracker.id_in_use(pid):
             return False
         self._absorb(tr, d)
         tr.track_id = pid

@@ -136,7 +136,7 @@ def _alerts_cli(city) -> dict:
     except subprocess.TimeoutExpired:
         return {"exit": None, "alerts": None}
     rows = [json.loads(x) for x in p.stdout.splitlines() if x.startswith("{")]
-    return {"exit": p.returncode, "alerts": len(rows), "alert_ids": len({r.get("alert_id") for r in rows})}
+    return {"exit": p.returncode, "alerts": len(rows), "ids": sorted({r.get("alert_id") for r in rows})}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -215,6 +215,11 @@ def run(args: argparse.Namespace) -> int:
     finally:
         report["exit_codes"] = procs.stop()
     report.update(score(city, args, t0_ns, lists, alerts, shards, killed_at_s))
+    cli = report.get("alerts_cli", {})
+    if cli.get("ids") is not None:  # every alert the operator saw live is in the history the CLI replays
+        cli["missing_from_history"] = len(set(report["alerts"]["ids"]) - set(cli["ids"]))
+        cli["alert_ids"] = len(cli.pop("ids"))
+    report["alerts"]["ids"] = len(report["alerts"]["ids"])
     report["per_shard"] = {s: {"cells": len(st.get("cells", [])), "subscribed_sensors": st.get("subscribed_sensors"),
                                "detections": st.get("detections"), "cpu_s": report["cpu_s"].get(s),
                                "detections_per_cpu_s": round(st.get("detections", 0) / report["cpu_s"][s], 1)
@@ -258,12 +263,13 @@ def score(city, args, t0_ns: int, lists, alerts, shards, killed_at_s) -> dict:
         owners = owners_less if killed_at_s is not None and t >= killed_at_s else owners_all
         for j, c in enumerate(cm.cells_of(P)):
             series[j].append((t0_ns * 1e-9 + t, c, owners.get(c)))
-    lat, news = [], {}
+    lat, news, seen = [], {}, set()
     for payload in alerts:
         try:
             a = decode(payload, Alert)
         except WireError:
             continue
+        seen.add(a.alert_id)
         lat.append((a.published_ns - a.stamp_ns) / 1e6)
         if a.event == "new":
             news[a.track_id] = news.get(a.track_id, 0) + 1
@@ -281,6 +287,6 @@ def score(city, args, t0_ns: int, lists, alerts, shards, killed_at_s) -> dict:
     extra["id_changes"] = {j: v for j, v in list(changes.items())[:60]}
     return {**extra, "crossings": city_eval.border_crossings(assigned, series),
             "duplicates": city_eval.duplicates(assigned), "alert_latency": city_eval.percentiles(lat),
-            "alerts": {"received": len(lat), "tracks_with_new": len(news),
+            "alerts": {"received": len(lat), "ids": sorted(seen), "tracks_with_new": len(news),
                        "tracks_with_two_new": sum(v > 1 for v in news.values())},
             "track_lists": len(decoded)}
