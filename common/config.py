@@ -17,6 +17,7 @@ from pydantic import Field, ValidationError, field_validator, model_validator
 
 from common.config_checks import ConfigError, StrictBase, site_problems
 from common.config_checks import pydantic_problems as _problems
+from common.console_config import ConsoleSettings
 from common.notify_config import NotifyConfig
 from common.plot_radar_config import PlotRadarConfig
 from common.pose_config import Ident, Pose, Vec2, Vec3
@@ -295,6 +296,7 @@ class SiteConfig(_Strict):
     zones: list[ZoneConfig] = Field([], max_length=64, description="protected zones (common/zones_config.py)")
     allow: list[AllowEntry] = Field([], max_length=256, description="authorised flights (common/zones_config.py)")
     notify: NotifyConfig | None = None  # [notify]: uavfuse notify's sinks (common/notify_config.py)
+    console: ConsoleSettings = ConsoleSettings()  # [console]: map tiles (common/console_config.py)
 
     @model_validator(mode="after")
     def _references(self) -> "SiteConfig":

@@ -104,9 +104,10 @@ class Gate:
         return None
 
 
-def build_app(*, gate: Gate, state, hub, bridge, plan: dict, acker=None, notifier=None) -> Starlette:
+def build_app(*, gate: Gate, state, hub, bridge, plan: dict, acker=None, notifier=None, tiles=None) -> Starlette:
     """The application; ``acker(alert_id, by, note) -> dict`` acknowledges (None: not available);
-    ``notifier`` (:class:`common.sd_notify.Notifier`) hears READY at start and a watchdog ping a second."""
+    ``notifier`` (:class:`common.sd_notify.Notifier`) hears READY at start and a watchdog ping a second;
+    ``tiles`` (:class:`services.console.tiles.TileProxy`) serves ``/tiles/z/x/y`` (None: 404)."""
 
     def need(conn) -> Session | None:
         return gate.session(conn)
@@ -166,6 +167,20 @@ def build_app(*, gate: Gate, state, hub, bridge, plan: dict, acker=None, notifie
         if need(request) is None:
             return JSONResponse({"error": "login required"}, 401)
         return JSONResponse(plan)
+
+    async def tile(request: Request):
+        if need(request) is None:
+            return JSONResponse({"error": "login required"}, 401)
+        if tiles is None:
+            return JSONResponse({"error": "this site has no [console] tile_url"}, 404)
+        p = request.path_params
+        try:
+            got = await asyncio.to_thread(tiles.get, p["z"], p["x"], p["y"])
+        except ValueError as err:
+            return JSONResponse({"error": str(err)}, 400)
+        if got is None:
+            return JSONResponse({"error": "the tile server did not answer with a tile"}, 502)
+        return Response(got[0], media_type=got[1], headers={"Cache-Control": "private, max-age=3600"})
 
     async def history(request: Request):
         if need(request) is None:
@@ -258,7 +273,7 @@ def build_app(*, gate: Gate, state, hub, bridge, plan: dict, acker=None, notifie
         Route("/", page), Route("/login", login_page, methods=["GET"]), Route("/login", login, methods=["POST"]),
         Route("/logout", logout, methods=["POST"]), Route("/healthz", healthz),
         Route("/api/session", session_info), Route("/api/site", site), Route("/api/history", history),
-        Route("/api/track/{track_id}", track), Route("/api/ack", ack, methods=["POST"]),
+        Route("/api/track/{track_id}", track), Route("/tiles/{z:int}/{x:int}/{y:int}", tile), Route("/api/ack", ack, methods=["POST"]),
         WebSocketRoute("/ws", ws_endpoint), Mount("/static", StaticFiles(directory=STATIC), name="static"),
     ]
     app = Starlette(routes=routes, lifespan=lifespan)

@@ -154,8 +154,13 @@ def _serve(args, site, bus, sock, accounts, loopback: bool, sessions) -> int:
     role = None if args.loopback_role == "none" else args.loopback_role
     tls = bool(args.https_cert)
     gate = Gate(accounts, sessions, role, loopback, tls)
+    tiles = None
+    if site.console.tile_url:
+        from services.console.tiles import TileProxy
+
+        tiles = TileProxy(site.console.tile_url, site.console.tile_max_zoom)
     app = build_app(gate=gate, state=state, hub=hub, bridge=bridge, plan=site_plan(site), acker=make_acker(bus, name),
-                    notifier=Notifier())
+                    notifier=Notifier(), tiles=tiles)
     if args.metrics_port:
         from services.ops.metrics import start_metrics_endpoint
 

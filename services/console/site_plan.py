@@ -100,7 +100,9 @@ def site_plan(site: SiteConfig) -> dict:
     o = site.site.origin
     return {"site": site.site.name, "origin": {"lat_deg": o.lat_deg, "lon_deg": o.lon_deg, "alt_m": o.alt_m},
             "rooftops": roofs, "cameras": cams, "radars": rads, "zones": zones,
-            "extent_enu_m": [min(e) - 20, min(n) - 20, max(e) + 20, max(n) + 20]}
+            "extent_enu_m": [min(e) - 20, min(n) - 20, max(e) + 20, max(n) + 20],
+            "tiles": {"max_zoom": site.console.tile_max_zoom, "attribution": site.console.tile_attribution}
+            if site.console.tile_url else None}
 
 
 def _fan_points(e_m: float, n_m: float, yaw_rad: float, width_rad: float, range_m: float) -> list[tuple]:

@@ -110,3 +110,16 @@ def test_the_demo_site_plan():
     assert 140 < hosp[0][0] < 160 and 90 < hosp[0][1] < 110
     e0, n0, e1, n1 = plan["extent_enu_m"]
     assert e0 < 0 and e1 > 200 and n0 < 0 and n1 > 170
+
+
+def test_map_tiles_are_optional_and_their_url_template_is_checked():
+    from common.config import ConfigError, load_toml, validate_site
+
+    assert site_plan(load_site(SITES / "demo.toml"))["tiles"] is None  # the plan alone
+    data = load_toml(SITES / "demo.toml")
+    data["console"] = {"tile_url": "https://tiles.example/{z}/{x}/{y}.png", "tile_attribution": "(c) example"}
+    assert site_plan(validate_site(data))["tiles"] == {"max_zoom": 19, "attribution": "(c) example"}
+    data["console"] = {"tile_url": "https://tiles.example/{z}/{x}.png"}
+    with pytest.raises(ConfigError) as err:
+        validate_site(data)
+    assert "console.tile_url" in dict(err.value.problems)

@@ -8,6 +8,7 @@ import { HistoryMode } from "./history.js";
 import { LiveLink, bannerText } from "./live.js";
 import { PerfProbe } from "./perf.js";
 import { PlanLayer } from "./plan.js";
+import { TileLayer } from "./tiles.js";
 import { TrackStore } from "./tracks.js";
 import { View } from "./view.js";
 
@@ -40,11 +41,13 @@ async function boot() {
   legend(document.getElementById("legend"));
   const canvas = document.getElementById("map"), ctx = canvas.getContext("2d");
   const view = new View(canvas);
-  const planLayer = new PlanLayer(view, plan);
+  let dirty = true;
+  const tiles = plan.tiles ? new TileLayer(plan, () => { dirty = true; }) : null;
+  const planLayer = new PlanLayer(view, plan, tiles);
   const live = new TrackStore(), perf = new PerfProbe();
   const detail = new TrackDetail(document.getElementById("detail"), document.getElementById("detail-id"),
                                  document.getElementById("belief-chart"));
-  let selected = null, dirty = true, health = null, lastDraw = 0;
+  let selected = null, health = null, lastDraw = 0;
   const select = (id) => { selected = id; dirty = true; detail.show(id); };
   const alerts = new AlertList(document.getElementById("alerts"), session, plan, select);
   const healthPanel = new HealthPanel(document.querySelector("#health tbody"));
@@ -114,7 +117,7 @@ async function boot() {
     }
     requestAnimationFrame(frame);
   }
-  window.__uavfuse = { live, view, perf, plan, session, history, alerts, link, forceDraw: false,
+  window.__uavfuse = { live, view, perf, plan, session, history, alerts, link, tiles, forceDraw: false,
                        get drawn() { return (history.active ? history.store : live).drawn; },
                        get banner() { return banner.hidden ? null : banner.textContent; } };
   requestAnimationFrame(frame);

@@ -1,4 +1,5 @@
-// The site plan layer: grid, rooftops, coverage fans, zones, scale bar, north arrow (no network needed).
+// The site plan layer: grid, rooftops, coverage fans, zones, scale bar, north arrow (no network needed),
+// over the optional map tiles (tiles.js).
 
 import { SEVERITY_COLOURS } from "./glyphs.js";
 import { View } from "./view.js";
@@ -74,7 +75,8 @@ function drawNorthArrow(ctx, view) {
 }
 
 // draw every static layer of `plan` (from /api/site) for the current view
-export function drawPlan(ctx, view, plan) {
+export function drawPlan(ctx, view, plan, tiles = null) {
+  if (tiles) tiles.draw(ctx, view);
   drawGrid(ctx, view);
   drawZones(ctx, view, plan.zones || []);
   for (const r of plan.radars) {
@@ -96,16 +98,18 @@ export function drawPlan(ctx, view, plan) {
 
 // the plan drawn once per view (pan, zoom, resize) on an offscreen canvas, copied into each frame
 export class PlanLayer {
-  constructor(view, plan) { this.view = view; this.plan = plan; this.canvas = document.createElement("canvas"); this.version = -1; }
+  constructor(view, plan, tiles = null) {
+    this.view = view; this.plan = plan; this.tiles = tiles; this.canvas = document.createElement("canvas"); this.key = null;
+  }
 
   get() {
-    const v = this.view;
-    if (this.version !== v.version) {
+    const v = this.view, key = `${v.version}:${this.tiles ? this.tiles.version : 0}`;  // a tile came: redraw
+    if (this.key !== key) {
       this.canvas.width = v.canvas.width; this.canvas.height = v.canvas.height;
       const ctx = this.canvas.getContext("2d");
       ctx.setTransform(v.dpr, 0, 0, v.dpr, 0, 0);
-      drawPlan(ctx, v, this.plan);
-      this.version = v.version;
+      drawPlan(ctx, v, this.plan, this.tiles);
+      this.key = key;
     }
     return this.canvas;
   }
