@@ -323,7 +323,7 @@ def main(argv=None) -> int:
             if "latency" in parts:
                 r["latency"] = part_latency(browser, tmp, a.rooftops, a.targets, a.duration + 5.0, a.publishers)
             if "latency-feed" in parts:
-                from tests.benchmarks.console_feed import part_latency_feed
+                from tests.benchmarks._console_feed import part_latency_feed
 
                 r["latency_feed"] = part_latency_feed(browser, tmp, a.rooftops, a.targets, a.duration, _open_page)
             if "frames" in parts:
