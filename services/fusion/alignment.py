@@ -99,23 +99,25 @@ class TimeAligner:
         """Buffer one measurement; returns False (and counts it) when it is late.
 
         True means booked: it is buffered, or counted ``over_rate`` (see the class docs).
-        ``arrival_ns`` (the release clock when it arrived) feeds the sensor's learned delay,
-        a late message's too.
+        ``arrival_ns`` (the release clock when it arrived) feeds the sensor's learned delay and
+        stamp gap: every message's but those beyond its rate (``over_rate``: a flood teaches
+        nothing more and must cost as little as possible), a late one's too.
         """
-        if arrival_ns is not None:
-            self.delays.add(sensor_id, arrival_ns - stamp_ns)
         hw = self.high_water_ns.get(sensor_id)
+        gap_ns = None
         if hw is None:
             self.high_water_ns[sensor_id] = stamp_ns
         elif stamp_ns > hw:
-            gap = float(stamp_ns - hw)
-            self.gaps.add(sensor_id, stamp_ns - hw)
+            gap_ns = stamp_ns - hw
+            gap = float(gap_ns)
             old = self.period_ns.get(sensor_id)
             self.period_ns[sensor_id] = gap if old is None else (0.8 * old + 0.2 * min(gap, 4 * old))
             self.high_water_ns[sensor_id] = stamp_ns
         released = self.released_until_ns
         if released is not None and stamp_ns < released:
             self.late[sensor_id] += 1
+            if arrival_ns is not None:
+                self._learn(sensor_id, arrival_ns - stamp_ns, gap_ns)
             return False
         self.accepted[sensor_id] += 1
         k = stamp_ns // self.window_ns
@@ -123,26 +125,36 @@ class TimeAligner:
         if by_sensor is None:
             self._buffers[k] = {sensor_id: [(stamp_ns, sensor_id, payload)]}
             self._pending += 1
-            return True
-        slot = by_sensor.get(sensor_id)  # this sensor's items in the window, oldest first
-        if slot is None:
-            by_sensor[sensor_id] = [(stamp_ns, sensor_id, payload)]
-            self._pending += 1
-            return True
-        cap = self.max_per_window.get(sensor_id)
-        if cap is not None and len(slot) >= cap:  # full: keep the newest
-            self.over_rate[sensor_id] += 1
-            if stamp_ns <= slot[0][0]:
-                return True
-            del slot[0]
         else:
-            self._pending += 1
-        item = (stamp_ns, sensor_id, payload)
-        if not slot or stamp_ns >= slot[-1][0]:
+            slot = by_sensor.get(sensor_id)  # this sensor's items in the window, oldest first
+            if slot is None:
+                by_sensor[sensor_id] = [(stamp_ns, sensor_id, payload)]
+                self._pending += 1
+            else:
+                cap = self.max_per_window.get(sensor_id)
+                if cap is not None and len(slot) >= cap:  # full: keep the newest
+                    self.over_rate[sensor_id] += 1
+                    if stamp_ns > slot[0][0]:
+                        del slot[0]
+                        self._insert(slot, (stamp_ns, sensor_id, payload))
+                    return True
+                self._pending += 1
+                self._insert(slot, (stamp_ns, sensor_id, payload))
+        if arrival_ns is not None:
+            self._learn(sensor_id, arrival_ns - stamp_ns, gap_ns)
+        return True
+
+    @staticmethod
+    def _insert(slot: list, item: tuple) -> None:
+        if not slot or item[0] >= slot[-1][0]:
             slot.append(item)
         else:
             bisect.insort(slot, item, key=_stamp)
-        return True
+
+    def _learn(self, sensor_id: str, delay_ns: int, gap_ns: int | None) -> None:
+        self.delays.add(sensor_id, delay_ns)
+        if gap_ns is not None:
+            self.gaps.add(sensor_id, gap_ns)
 
     def _done_with(self, sensor_id: str, end_ns: int) -> bool:
         """True when the sensor cannot send anything more stamped before ``end_ns``."""
