@@ -10,9 +10,11 @@ score, such as ``airplane``, is left out of its score maps: no evidence either w
 
 Its scores are calibrated at every SNR: the model is trained on dwells from the detection
 floor up; its MLP reads every feature but the SNR, and its logits are divided by a
-temperature that grows as the SNR falls (``T = exp(a + b snr / 30)``, b < 0, fitted on a
-calibration split; ``services/radar_training``), so the same micro-Doppler read at a weaker
-SNR is always less certain, and a 5 dB dwell gives honest partial evidence rather than none. The agent's
+temperature fitted per SNR band on a calibration split (``log T`` at the band centres,
+linear in between; ``services/radar_training/calibration.py``), so a weak echo's scores are
+as certain as its SNR allows, and a 5 dB dwell gives honest partial evidence rather than none.
+Besides the scalar micro-Doppler features, it reads fixed-grid profiles of the Doppler
+spectrum and of the flash envelope's spectrum (:mod:`services.radar.spectral_profile`). The agent's
 ``microdoppler_min_snr_db`` stays an operator's floor below which scores are uniform
 (:func:`gated_scores`); the sites set it at their detection floor.
 """
@@ -25,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from services.radar.microdoppler import MicroFeatures
+from services.radar.spectral_profile import N_ENV, N_VEL
 
 __all__ = [
     "DEFAULT_MODEL_PATH",
@@ -43,7 +46,9 @@ UNIFORM = {c: 1.0 / len(RADAR_CLASSES) for c in RADAR_CLASSES}
 DEFAULT_MODEL_PATH = Path(__file__).resolve().parents[2] / "deploy" / "models" / "radar_classifier.onnx"
 FEATURE_NAMES = ("log2_flash_rate", "has_flash", "tip_speed", "v_spread", "periodicity", "parity",
                  "blade_ratio", "cepstral_prominence", "snr", "has_tip", "side_periodicity", "flash_confidence",
-                 "v_share_0p3_2", "v_share_2_8", "v_share_8_25", "v_share_25_up")
+                 "v_share_0p3_2", "v_share_2_8", "v_share_8_25", "v_share_25_up",
+                 *(f"v_occ_{i}" for i in range(N_VEL)), *(f"v_level_{i}" for i in range(N_VEL)),
+                 *(f"env_{i}" for i in range(N_ENV)))
 
 
 def feature_vector(f: MicroFeatures, snr_db: float) -> np.ndarray:
@@ -63,6 +68,8 @@ def feature_vector(f: MicroFeatures, snr_db: float) -> np.ndarray:
         f.side_periodicity,
         f.flash_confidence,
         *f.v_band_shares,
+        *f.v_profile,
+        *f.env_profile,
     ], dtype=np.float32)
 
 

@@ -8,7 +8,8 @@ never saw (:mod:`services.radar_training.splits`), never on the reported held-ou
 
 * per SNR band (what the shipped model uses): ``log T`` takes its own value at each knot
   of :data:`BAND_KNOTS_DB` (the centres of the reported SNR bands), linear in between and
-  constant beyond the ends (:func:`fit_band_temperature`, :func:`band_log_temperature`);
+  constant beyond the ends (:func:`fit_band_temperature`, :func:`band_log_temperature`),
+  never rising with the SNR (a stronger echo is never scored less certainly);
   a small penalty on the knots' second differences keeps a sparse band near its neighbours;
 * ``T(snr) = exp(a + b * s)``, ``s = clip(snr_db, -10, 60) / 30`` (the ``snr`` feature;
   :func:`fit_snr_temperature`): one slope over every SNR.
@@ -87,13 +88,18 @@ def fit_band_temperature(logits: np.ndarray, y: np.ndarray, snr_db: np.ndarray,
     # the interpolation weights of every dwell on the knots (fixed): log T = W @ values
     W = np.stack([np.interp(np.asarray(snr_db, float), k, np.eye(k.size)[j]) for j in range(k.size)], axis=1)
 
-    def nll(v):
+    def values(p):  # log T at the lowest knot, then non-negative falls: never more certain at a weaker SNR
+        return p[0] - np.concatenate([[0.0], np.cumsum(p[1:])])
+
+    def nll(p):
+        v = values(p)
         t = np.exp(W @ v)[:, None]
         lp = scipy.special.log_softmax(z / t, axis=1)
         return -float(lp[np.arange(y.size), y].mean()) + SMOOTHNESS * float(np.sum(np.diff(v, 2) ** 2))
 
-    res = scipy.optimize.minimize(nll, x0=np.zeros(k.size), method="L-BFGS-B", bounds=[(-3.0, 4.0)] * k.size)
-    return np.asarray(res.x, float)
+    res = scipy.optimize.minimize(nll, x0=np.zeros(k.size), method="L-BFGS-B",
+                                  bounds=[(-3.0, 4.0)] + [(0.0, 3.0)] * (k.size - 1))
+    return values(np.asarray(res.x, float))
 
 
 def expected_calibration_error(probs: np.ndarray, y: np.ndarray, n_bins: int = ECE_BINS) -> float | None:

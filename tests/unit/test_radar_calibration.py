@@ -51,12 +51,12 @@ def test_band_temperature_recovers_a_temperature_per_band():
     from services.radar_training.calibration import BAND_KNOTS_DB, band_log_temperature, fit_band_temperature
 
     rng = np.random.default_rng(3)
-    true = np.array([1.2, 1.0, 0.7, 0.4, 0.2, 0.0, -0.1])  # log T per knot
+    true = np.array([1.2, 1.0, 0.7, 0.4, 0.2, 0.0, -0.1])  # log T per knot (falling with the SNR)
     snr = rng.uniform(0, 50, 8000)
     z = rng.normal(0, 3, (snr.size, 3))
     p = scipy.special.softmax(z / np.exp(band_log_temperature(true, snr))[:, None], axis=1)
     y = np.array([rng.choice(3, p=pi) for pi in p])
     v = fit_band_temperature(z, y, snr)
-    assert len(v) == len(BAND_KNOTS_DB) and np.max(np.abs(v - true)) < 0.25
+    assert len(v) == len(BAND_KNOTS_DB) and np.max(np.abs(v - true)) < 0.25 and np.all(np.diff(v) <= 1e-12)
     assert expected_calibration_error(scipy.special.softmax(z / np.exp(band_log_temperature(v, snr))[:, None],
                                                             axis=1), y) < 0.03

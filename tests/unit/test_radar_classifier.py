@@ -79,7 +79,8 @@ def test_confidence_falls_with_snr_and_no_gate_hides_a_weak_dwell():
     tops = [clf.probs(feature_vector(t.features, snr)[None])[0].max() for snr in (30.0, 15.0, 7.0)]
     # the MLP never sees the SNR: it acts through the temperature alone, so the order is strict
     assert tops[0] > tops[1] > tops[2] > 1.0 / 3.0 + 0.02
-    assert json.loads(DEFAULT_MODEL_PATH.with_suffix(".json").read_text())["temperature_a_b"][1] < 0
+    log_t = json.loads(DEFAULT_MODEL_PATH.with_suffix(".json").read_text())["log_temperature"]
+    assert all(a >= b for a, b in zip(log_t, log_t[1:])) and log_t[0] > log_t[-1]
     assert r.detection.microdoppler_min_snr_db <= r.detection.min_snr_db
 
 
