@@ -135,7 +135,7 @@ def _calibration_frames(card: dict, n_frames: int, data_dir: str | Path | None) 
 
 
 def balanced_calibration_frames(onnx_path: str | Path, card: dict, n_frames: int,
-                                data_dir: str | Path | None = None) -> list[np.ndarray]:
+                                data_dir: str | Path | None = None, seed: int = 7) -> list[np.ndarray]:
     """Real training-video frames, an equal share per labelled class, preprocessed as the runtime does.
 
     Reads the training caches of kind ``video`` (never held-out or tune videos); frames are
@@ -158,7 +158,7 @@ def balanced_calibration_frames(onnx_path: str | Path, card: dict, n_frames: int
                 pools.setdefault(names[0], []).append((d, k, lab.get("video", "")))
     if not pools:
         raise ValueError("balanced calibration needs a real-video training cache (kind 'video') with labels")
-    rng = np.random.default_rng(7)
+    rng = np.random.default_rng(seed)
     order = {c: [pools[c][i] for i in rng.permutation(len(pools[c]))] for c in sorted(pools)}
     picked: list[tuple[Path, int]] = []
     used: dict[str, set] = {c: set() for c in order}
@@ -202,7 +202,7 @@ def sensitive_nodes(onnx_path: str | Path, first: bool = True, heads: bool = Tru
 def quantise_int8(onnx_path: str | Path, n_frames: int = 64, data_dir: str | Path | None = None,
                   calibrate_method: str = "minmax", exclude_nodes: list[str] | None = None,
                   dst_path: str | Path | None = None, weights: str = "s8", reduce_range: bool = False,
-                  percentile: float = 99.999, calib_set: str = "mixed") -> Path:
+                  percentile: float = 99.999, calib_set: str = "mixed", calib_seed: int = 7) -> Path:
     """Static int8 quantisation (QDQ, per-channel symmetric int8 weights, asymmetric uint8 activations).
 
     Calibrated on ``n_frames`` *training* frames (never the held-out set) with
@@ -214,9 +214,12 @@ def quantise_int8(onnx_path: str | Path, n_frames: int = 64, data_dir: str | Pat
     ``reduce_range``: 7-bit weights (the AVX2 u8s8 saturation work-around). Writes
     ``dst_path`` (default ``<stem>-int8.onnx`` beside the fp32 model, sharing its model card).
 
-    Measured on the real tune videos (runs/detector-real2, percentile 99.999, first conv and
-    heads in float): ``balanced`` AP50 >= 16 px 0.812 / class accuracy 0.909 against
-    ``mixed`` 0.760 / 0.866 (fp32 0.798 / 0.891); 7-bit or uint8 weights changed nothing.
+    ``calib_seed`` draws the balanced frames. Measured on the real tune videos for
+    runs/detector-real2 (percentile 99.999, first conv and heads in float; AP50 >= 16 px /
+    class accuracy at the card rule's threshold): ``balanced`` over three draws 0.812 / 0.909,
+    0.824 / 0.925, 0.793 / 0.888, ``mixed`` 0.760 / 0.866 (fp32 0.798 / 0.891). The draw
+    alone moves int8 by +-1.5 points; 7-bit weights gave 0.805 / 0.909 mixed, 0.808 / 0.902
+    balanced; uint8 weights 0.758 / 0.878. BENCHMARKS.md "int8 calibration on real video".
     """
     from onnxruntime.quantization import (
         CalibrationDataReader,
@@ -236,7 +239,7 @@ def quantise_int8(onnx_path: str | Path, n_frames: int = 64, data_dir: str | Pat
     if calib_set == "mixed":
         calib = [x[None] for x in _calibration_frames(card, n_frames, data_dir)]
     elif calib_set == "balanced":
-        calib = balanced_calibration_frames(src, card, n_frames, data_dir)
+        calib = balanced_calibration_frames(src, card, n_frames, data_dir, seed=calib_seed)
     else:
         raise ValueError(f"unknown calibration set {calib_set!r} (mixed, balanced)")
 

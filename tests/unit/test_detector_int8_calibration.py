@@ -61,6 +61,8 @@ def test_balanced_frames_share_classes_and_videos_equally(model, tmp_path):
     det = OnnxDetector(model, threads=1)
     frame = np.full((512, 640, 3), picked[0], np.uint8)
     np.testing.assert_array_equal(blobs[0], det.preprocess(frame)[0])
+    other = _picked_values(balanced_calibration_frames(model, card, 6, data_dir=cache, seed=1))
+    assert sorted(cls_of[k] for k in other) == sorted(cls_of[k] for k in picked)  # another draw, same shares
     # more frames asked than there are: every labelled single-class frame once
     assert len(balanced_calibration_frames(model, card, 100, data_dir=cache)) == 17
 
@@ -95,5 +97,5 @@ def test_cli_keeps_the_old_calibration_unless_asked():
     old = p.parse_args(["export", "--int8"])
     assert (old.calib_set, old.calib_method, old.calib_percentile, old.calib_frames) == ("mixed", "percentile",
                                                                                         99.999, 64)
-    new = p.parse_args(["export", "--int8", "--calib-set", "balanced", "--calib-percentile", "99.99"])
-    assert (new.calib_set, new.calib_percentile) == ("balanced", 99.99)
+    new = p.parse_args(["export", "--int8", "--calib-set", "balanced", "--calib-percentile", "99.99", "--calib-seed", "1"])
+    assert (new.calib_set, new.calib_percentile, new.calib_seed, old.calib_seed) == ("balanced", 99.99, 1, 7)
