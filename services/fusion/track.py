@@ -135,7 +135,7 @@ class Track:
                 "belief": belief_state(self.belief)}
 
     @classmethod
-    def from_state(cls, d: dict, belief: ClassBelief) -> "Track":
+    def from_state(cls, d: dict, belief: ClassBelief) -> Track:
         """A track from :meth:`export_state` output; ``belief`` (fresh, the receiver's
         settings) takes the exported belief. Raises KeyError/ValueError on a malformed state."""
         x = np.asarray(d["x"], float).reshape(6)
