@@ -19,6 +19,12 @@ reach) a few times a second. Each shard then applies two rules to what its peers
   local track that is the same object takes that id and state (the city saw the owner's
   id), the others are imported (state, belief, alert state) and go on with this shard's sensors.
 
+Not handed over: zone visits and critical-alert escalation (the engine's zone monitor keys
+them by track id, so a renamed or imported track starts its zone visits afresh), per-sensor
+scores, camera track ids and the last ray (the next shard sees the target through its own
+sensors). A target first confirmed in an overlap may show the non-owner's id for up to one
+state period before the rule settles it.
+
 Pure; no I/O. Times are capture stamps in ns.
 """
 
