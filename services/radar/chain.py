@@ -117,9 +117,10 @@ def _is_still_clutter(feats: MicroFeatures, in_band_share: float, static_power: 
     ``static_power`` over ``resid_power``: its zero-Doppler line against that residual;
     ``far_snr``: the mean per-chirp SNR of what lies beyond :data:`FAR_BAND_FACTOR` clutter
     bands (3 m/s) from zero Doppler (:func:`_far_snr`). Clutter when most of the residual
-    sways in the band and either nothing beyond reaches :data:`FAR_MIN_SNR` (a "flash band"
-    found is then the sway's tail or noise; a rotor's blades reach tens of m/s: a slowly
-    drifting helicopter's blades alone give 1.7) and its in-band power is centred on zero
+    sways in the band and either it has no flash rate to publish, nothing beyond reaches
+    :data:`FAR_MIN_SNR` (a "flash band" found is then the sway's tail or noise: trees gave
+    flash confidences of 0-0.16; the paper site's slowly drifting 4 m helicopters, whose faint
+    blades give a far SNR of only 0.4-0.6, 0.95-0.99) and its in-band power is centred on zero
     Doppler (``centre_mps()``, called only then: the power-weighted mean radial speed within
     the band, below :data:`STILL_CENTRE_MPS`; a slow bird's body line sits off zero), or there
     is no micro-Doppler and a zero-Doppler line dominates. A bird slower than 0.3 m/s
@@ -129,7 +130,8 @@ def _is_still_clutter(feats: MicroFeatures, in_band_share: float, static_power: 
     """
     if in_band_share <= CLUTTER_IN_BAND_SHARE:
         return False
-    return (far_snr < FAR_MIN_SNR and abs(centre_mps()) < STILL_CENTRE_MPS) or (feats.tip_doppler_hz <= 0 and static_power > STATIC_DOMINANT * resid_power)
+    no_flash = feats.published_flash_rate_hz is None
+    return (no_flash and far_snr < FAR_MIN_SNR and abs(centre_mps()) < STILL_CENTRE_MPS) or (feats.tip_doppler_hz <= 0 and static_power > STATIC_DOMINANT * resid_power)
 
 
 def _far_snr(spectrum: tuple[np.ndarray, np.ndarray], far_hz: float, noise_bin: float) -> float:

@@ -44,6 +44,12 @@ def temperature(params: tuple[float, float], snr_db: np.ndarray) -> np.ndarray:
     return np.exp(a + b * snr_scale(snr_db))
 
 
+def _mean_nll(z: np.ndarray, y: np.ndarray, log_t: np.ndarray) -> float:
+    """Mean NLL of softmax(z / exp(log_t)) for (n, C) logits, (n,) labels and (n,) log temperatures."""
+    lp = scipy.special.log_softmax(z / np.exp(log_t)[:, None], axis=1)
+    return -float(lp[np.arange(y.size), y].mean())
+
+
 def fit_snr_temperature(logits: np.ndarray, y: np.ndarray, snr_db: np.ndarray) -> tuple[float, float]:
     """(a, b) minimising the mean NLL of softmax(logits / T(snr)) on labelled dwells.
 
@@ -58,9 +64,7 @@ def fit_snr_temperature(logits: np.ndarray, y: np.ndarray, snr_db: np.ndarray) -
     s = snr_scale(snr_db)
 
     def nll(p):
-        t = np.exp(p[0] + p[1] * s)[:, None]
-        lp = scipy.special.log_softmax(z / t, axis=1)
-        return -float(lp[np.arange(y.size), y].mean())
+        return _mean_nll(z, y, p[0] + p[1] * s)
 
     res = scipy.optimize.minimize(nll, x0=np.zeros(2), method="Nelder-Mead",
                                   options={"xatol": 1e-4, "fatol": 1e-7, "maxiter": 2000})
@@ -93,9 +97,7 @@ def fit_band_temperature(logits: np.ndarray, y: np.ndarray, snr_db: np.ndarray,
 
     def nll(p):
         v = values(p)
-        t = np.exp(W @ v)[:, None]
-        lp = scipy.special.log_softmax(z / t, axis=1)
-        return -float(lp[np.arange(y.size), y].mean()) + SMOOTHNESS * float(np.sum(np.diff(v, 2) ** 2))
+        return _mean_nll(z, y, W @ v) + SMOOTHNESS * float(np.sum(np.diff(v, 2) ** 2))
 
     res = scipy.optimize.minimize(nll, x0=np.zeros(k.size), method="L-BFGS-B",
                                   bounds=[(-3.0, 4.0)] + [(0.0, 3.0)] * (k.size - 1))

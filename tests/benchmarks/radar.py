@@ -26,6 +26,7 @@ import statistics
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 # as in the radar agent: single-threaded BLAS (worker threads only spin on a shared 2-core box)
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -39,7 +40,7 @@ sys.path.insert(0, str(ROOT))
 from common.config import load_site
 from common.sensors import build_radar_geometry
 from services.radar.chain import STAGES, process_dwell
-from services.radar.classifier import DEFAULT_MODEL_PATH, Classifier, gated_scores
+from services.radar.classifier import DEFAULT_MODEL_PATH, Classifier, feature_vector, gated_scores
 from services.radar.dwell_check import check_dwell
 from services.radar.gabor import gabor_transform, stft_frames_power
 from simulators.radar_echo import dwell_message, synthesize_dwell
@@ -138,7 +139,7 @@ def _rate_err(s):
 
 def accuracy(samples, clf, gate_db: dict[str, float]) -> dict:
     det = [s for s in samples if s.detected]
-    X = np.stack([s.features for s in det])
+    X = np.stack([feature_vector(SimpleNamespace(**s.raw), s.raw["snr_db"]) for s in det])  # from the raw fields
     snr = np.array([s.snr_db for s in det])
     y = np.array([CLASSES.index(s.cls) for s in det])
     # random radars (services.radar_training.radars) copy the demo west-radar's detection settings
