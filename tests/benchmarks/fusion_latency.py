@@ -156,12 +156,14 @@ def write_markdown(res: dict) -> str:
              (f"`tests/benchmarks/fusion_latency.py`, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; 1-min "
               f"load average {res['load_before']:.1f} before, {res['load_after']:.1f} after, on this shared 2-core "
               f"machine. {__doc__.split(chr(10) + chr(10))[1]}".replace("\n", " ")), "",
-             ("| run | normal n | normal p50 / p99 ms | silent n | silent p50 / p99 ms | windows closed early for "
-              "the silent radar | its learned delay p99 s |"), "|---:|---:|---:|---:|---:|---:|---:|"]
+             ("| run | normal n | normal p50 / p99 ms | silent n | silent p50 / p99 ms | first 2 s silent n | "
+              "p50 / p99 ms | windows closed early for the silent radar | its learned delay p99 s |"),
+             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for i, r in enumerate(rows):
-        n, s = r["normal"], r["silent"]
+        n, s, f = r["normal"], r["silent"], r["silent_first_2s"]
         lines.append(f"| {i + 1} | {n['n']} | {n['p50_ms']:.0f} / {n['p99_ms']:.0f} | {s['n']} | "
-                     f"{s['p50_ms']:.0f} / {s['p99_ms']:.0f} | {(r['status_closed_early'] or {}).get(SILENT, 0)} | "
+                     f"{s['p50_ms']:.0f} / {s['p99_ms']:.0f} | {f['n']} | {f['p50_ms']:.0f} / {f['p99_ms']:.0f} | "
+                     f"{(r['status_closed_early'] or {}).get(SILENT, 0)} | "
                      f"{(r['arrival_delay_p99_s'] or {}).get(SILENT)} |")
     v = res["verdict"]
     lines += ["", (f"**Median of the runs' p99: normal {v['normal_p99_ms']:.0f} ms (target <= {TARGET_NORMAL_MS:g}), "

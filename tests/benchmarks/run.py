@@ -16,7 +16,8 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
-ORDER = ["camera_render", "detector", "detector_real", "tracker", "radar", "fusion", "zones", "bus", "end_to_end"]
+ORDER = ["camera_render", "detector", "detector_real", "tracker", "radar", "fusion", "fusion_latency", "zones", "bus",
+         "end_to_end"]
 
 
 def machine() -> str:
