@@ -78,17 +78,10 @@ def band_log_temperature(values: np.ndarray, snr_db: np.ndarray, knots_db=BAND_K
 
 def fit_band_temperature(logits: np.ndarray, y: np.ndarray, snr_db: np.ndarray,
                          knots_db=BAND_KNOTS_DB) -> np.ndarray:
-    """log T per knot of ``knots_db`` minimising the mean NLL of softmax(logits / T(snr)) (module docstring).
-
-    Parameters
-    ----------
-    logits : (n, C) uncalibrated logits.
-    y : (n,) true class indices.
-    snr_db : (n,) dwell SNRs, dB.
-    """
-    z = np.asarray(logits, float)
-    y = np.asarray(y, int)
+    """log T per knot of ``knots_db`` minimising the mean NLL of softmax(logits / T(snr)) (module docstring);
+    ``logits``, ``y``, ``snr_db`` as for :func:`fit_snr_temperature`."""
     k = np.asarray(knots_db, float)
+    z, y = np.asarray(logits, float), np.asarray(y, int)
     # the interpolation weights of every dwell on the knots (fixed): log T = W @ values
     W = np.stack([np.interp(np.asarray(snr_db, float), k, np.eye(k.size)[j]) for j in range(k.size)], axis=1)
 
