@@ -167,8 +167,7 @@ def train(train_samples, calibration_samples, out: Path, seed: int = 1, hidden: 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--train", nargs="+", default=["runs/radar/train_1.pkl", "runs/radar/train_11.pkl",
-                                                   "runs/radar/train_21.pkl"],
+    ap.add_argument("--train", nargs="+", default=["runs/radar/train_1.pkl", "runs/radar/train_11.pkl"],
                     help="the train split's parts, one pickle per seed of splits.SPLITS (simulated if missing)")
     ap.add_argument("--calibration", default="runs/radar/calibration.pkl", help="calibration split pickle")
     ap.add_argument("--hidden", type=int, default=128)
