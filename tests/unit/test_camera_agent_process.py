@@ -194,9 +194,9 @@ def test_score_threshold_comes_from_the_cli_then_the_camera_then_the_card(site):
     from services.camera.agent import score_threshold_for
 
     cam = site.camera("west-cam1")
-    assert cam.detector_score == 0.2  # the demo site's open-sky operating point
+    assert cam.detector_score == 0.25  # the demo site's open-sky operating point
     assert score_threshold_for(cam, 0.4) == 0.4
-    assert score_threshold_for(cam, None) == 0.2
+    assert score_threshold_for(cam, None) == 0.25
     assert score_threshold_for(cam.model_copy(update={"detector_score": None}), None) is None  # the card's
     for bad in (0.0, 1.0, -0.1):
         with pytest.raises(ValidationError):
