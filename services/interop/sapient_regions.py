@@ -19,7 +19,6 @@ site's own zones come from the site file). ``CONTROL_STOP`` / ``CONTROL_PAUSE`` 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -27,8 +26,8 @@ import numpy as np
 from common.geodesy import geodetic2enu
 from services.fusion.zones import ZoneGeometry, inside_probability
 from services.interop import taxonomy
-from services.interop.sapient_pb.bsi_flex_335_v2_0 import location_pb2, registration_pb2, task_pb2
-from services.interop.sapient_tasks import TaskDecision
+from services.interop.sapient_pb.bsi_flex_335_v2_0 import registration_pb2, task_pb2
+from services.interop.sapient_tasks import TaskDecision, lat_lon_deg
 
 __all__ = ["P_ENTER", "P_EXIT", "Region", "RegionBook", "RegionEvent", "parse_regions"]
 
@@ -67,12 +66,10 @@ def _polygon(area, origin) -> np.ndarray | str:
         return "region_area needs at least 3 locations"
     pts = []
     for loc in locs:
-        if loc.coordinate_system == location_pb2.LOCATION_COORDINATE_SYSTEM_LAT_LNG_RAD_M:
-            lat, lon = math.degrees(loc.y), math.degrees(loc.x)
-        elif loc.coordinate_system == location_pb2.LOCATION_COORDINATE_SYSTEM_LAT_LNG_DEG_M:
-            lat, lon = loc.y, loc.x
-        else:
+        ll = lat_lon_deg(loc)
+        if ll is None:
             return "region_area locations must be latitude/longitude (UTM is not supported)"
+        lat, lon = ll
         if not (-90 <= lat <= 90 and -180 <= lon <= 180):
             return f"region_area location out of range: lat {lat}, lon {lon}"
         e, n, _ = geodetic2enu(lat, lon, origin.alt_m, origin.lat_deg, origin.lon_deg, origin.alt_m)

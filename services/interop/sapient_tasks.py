@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from common.geodesy import aer2enu, geodetic2enu
 from services.interop.sapient_pb.bsi_flex_335_v2_0 import location_pb2, range_bearing_pb2, task_pb2
 
-__all__ = ["TaskDecision", "decide"]
+__all__ = ["TaskDecision", "decide", "lat_lon_deg"]
 
 T = task_pb2.Task
 RB = range_bearing_pb2
@@ -33,6 +33,15 @@ class TaskDecision:
     cue: dict | None  # JSON-able cue for the site, or None
 
 
+def lat_lon_deg(loc) -> tuple[float, float] | None:
+    """A ``Location``'s (latitude, longitude) in degrees, or None when it is not latitude/longitude (UTM)."""
+    if loc.coordinate_system == location_pb2.LOCATION_COORDINATE_SYSTEM_LAT_LNG_RAD_M:
+        return math.degrees(loc.y), math.degrees(loc.x)
+    if loc.coordinate_system == location_pb2.LOCATION_COORDINATE_SYSTEM_LAT_LNG_DEG_M:
+        return loc.y, loc.x
+    return None
+
+
 def _point(look, origin) -> tuple[list[float], float, float, float] | str:
     """(p_enu_m, lat_deg, lon_deg, alt_m) of a look_at target, or the reason it has none."""
     which = look.WhichOneof("fov_oneof")
@@ -41,12 +50,10 @@ def _point(look, origin) -> tuple[list[float], float, float, float] | str:
         if not locs:
             return "look_at location_list is empty"
         loc = locs[0]
-        if loc.coordinate_system == location_pb2.LOCATION_COORDINATE_SYSTEM_LAT_LNG_RAD_M:
-            lat, lon = math.degrees(loc.y), math.degrees(loc.x)
-        elif loc.coordinate_system == location_pb2.LOCATION_COORDINATE_SYSTEM_LAT_LNG_DEG_M:
-            lat, lon = loc.y, loc.x
-        else:
+        ll = lat_lon_deg(loc)
+        if ll is None:
             return "look_at location must be latitude/longitude (UTM is not supported)"
+        lat, lon = ll
         alt = loc.z if loc.HasField("z") else origin.alt_m
         p = geodetic2enu(lat, lon, alt, origin.lat_deg, origin.lon_deg, origin.alt_m)
         return [float(v) for v in p], lat, lon, alt
