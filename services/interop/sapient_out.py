@@ -55,7 +55,8 @@ from services.interop.sapient_regions import RegionBook
 from services.interop.sapient_tasks import decide
 
 log = logging.getLogger("uavfuse.sapient.out")
-CHUNK = 25  # reports built between hand-offs to the link (the first leave while the rest are built)
+CHUNK = 200  # reports built between hand-offs to the link: one hand-off per 200 (at 25 the link thread writing
+# while the rest were built took the GIL back and forth: p99 20.85 ms for 200 tracks at 10 Hz against 18.2 ms)
 
 
 def parse_endpoint(text: str) -> tuple[str, int]:
