@@ -294,12 +294,12 @@ def run(args: argparse.Namespace) -> int:
             stream = bus.subscribe_stream(keys.all_detections(name), INGEST_CAPACITY)  # lossless: nothing dropped
             presence = bus.watch_presence(keys.all_presence(name))
             bus.serve(keys.fusion(name, "history"), svc.answer_history, name="history")
+            svc.refresh_status(0)  # the first snapshot before the queryable answers (it served "{}" until then)
             bus.serve(keys.fusion(name, "status"), svc.answer_status, name="status")
             bus.serve(keys.fusion(name, "acks"), lambda _k, params: svc.acks.answer(params), name="acks")
             ack_inbox = bus.subscribe(keys.fusion(name, "ack"), capacity=1024)
             alerts_pub = bus.publisher(keys.fusion(name, "alerts"), fanout=True)
             tracks_pub = bus.publisher(keys.fusion(name, "tracks"), fanout=True)
-            svc.refresh_status(0)
             if args.metrics_port:
                 from services.ops.metrics import start_metrics_endpoint
 
