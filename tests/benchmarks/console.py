@@ -62,7 +62,8 @@ def _open_page(browser, base: str):
     return page
 
 
-def part_latency(browser, tmp: Path, n_roofs: int, n_targets: int, duration_s: float, n_pub: int) -> dict:
+def part_latency(browser, tmp: Path, n_roofs: int, n_targets: int, duration_s: float, n_pub: int,
+                 pub_nice: int = 0, pregen: bool = True) -> dict:
     from tests.benchmarks.load import ENV, TICK_NS, write_site
     from tests.conftest import free_port, start_router, stop_process
     from tests.integration.console_support import start_console, start_fusion
@@ -76,21 +77,26 @@ def part_latency(browser, tmp: Path, n_roofs: int, n_targets: int, duration_s: f
     pubs = []
     try:
         page = _open_page(browser, base)
-        t_start = (time.time_ns() // TICK_NS + 60) * TICK_NS  # 6 s for fusion and the publishers
+        # 6 s for fusion and the publishers; pre-generating 40 s of detections takes longer
+        t_start = (time.time_ns() // TICK_NS + (60 + int(duration_s * 10) if pregen else 60)) * TICK_NS
         t_end = t_start + int(duration_s * 1e9)
         roofs = [f"r{i}" for i in range(n_roofs)]
         for k in range(n_pub):
             pubs.append(subprocess.Popen([sys.executable, str(ROOT / "tests/benchmarks/load.py"), "publish",
                                           str(site_path), ",".join(roofs[k::n_pub]), str(n_targets), str(t_start),
-                                          str(t_end), str(k + 10)], cwd=ROOT, env=ENV, stdout=subprocess.PIPE,
-                                         text=True))
+                                          str(t_end), str(k + 10), *(["--pregen"] if pregen else [])], cwd=ROOT, env=ENV, stdout=subprocess.PIPE,
+                                         text=True, preexec_fn=(lambda: os.nice(pub_nice)) if pub_nice else None))
         for p in pubs:
             assert p.stdout.readline().strip() == "ready"
         time.sleep(max(0.0, (t_start - time.time_ns()) / 1e9 + 5.0))  # tracks confirmed, first alerts out
         page.evaluate("() => window.__uavfuse.perf.reset()")
-        cpu0, w0 = _cpu_s(console.pid), time.monotonic()
+        procs = {"console": [console], "fusion": [fusion], "publishers": pubs}
+        cpu0 = {k: sum(_cpu_s(p.pid) for p in v) for k, v in procs.items()}
+        w0 = time.monotonic()
         time.sleep(max(1.0, (t_end - time.time_ns()) / 1e9))
-        cpu = (_cpu_s(console.pid) - cpu0) / (time.monotonic() - w0)
+        shares = {k: round((sum(_cpu_s(p.pid) for p in v) - cpu0[k]) / (time.monotonic() - w0), 3)
+                  for k, v in procs.items()}
+        cpu = shares["console"]
         lat = page.evaluate("() => window.__uavfuse.perf.alertLatencyMs.slice()")
         frames = page.evaluate("() => window.__uavfuse.perf.frameMs.slice()")
         arrival = page.evaluate("() => window.__uavfuse.perf.arrivalLatencyMs.slice()")
@@ -112,6 +118,7 @@ def part_latency(browser, tmp: Path, n_roofs: int, n_targets: int, duration_s: f
             "tracks_on_map": tracks, "published_to_drawn_ms": {"p50": _pct(lat, 50), "p99": _pct(lat, 99),
                                                                  "max": max(lat) if lat else None},
             "console_cpu_share": round(cpu, 3), "load_1min": os.getloadavg()[0],
+            "cpu_shares": shares, "publishers_nice": pub_nice, "publishers_pregenerated": pregen,
             "published_to_queued_for_pages_ms": server, "queued_to_socket_ms": queue_wait,
             "published_to_page_ms": {"p50": _pct(arrival, 50), "p99": _pct(arrival, 99)},
             "split_ms": {name: {"p50": _pct(split[k], 50), "p99": _pct(split[k], 99)} for name, k in (
@@ -268,7 +275,9 @@ def write_markdown(r: dict) -> None:
              "| figure | value | target |", "|---|---:|---:|"]
     if "latency" in r:
         x = r["latency"]
-        lines += _latency_rows(x, f"{x['rooftops']} rooftops x {x['targets']} targets at 10 Hz")
+        nice = (f", the rooftops' publishers at nice {x['publishers_nice']}" if x.get("publishers_nice") else "")
+        nice += ", their detections made before the run" if x.get("publishers_pregenerated") else ""
+        lines += _latency_rows(x, f"{x['rooftops']} rooftops x {x['targets']} targets at 10 Hz{nice}")
         srv = x.get("published_to_queued_for_pages_ms") or {}
         lines.append(f"| of which published -> queued for the pages by the console, p50 / p99 (bucket bounds, ms) | "
                      f"<= {srv.get('p50_le')} / <= {srv.get('p99_le')} | - |")
@@ -276,6 +285,10 @@ def write_markdown(r: dict) -> None:
         lines.append(f"| of which queued -> handed to the page's socket (the console's loop), p50 / p99 (bucket bounds, "
                      f"ms) | <= {qw.get('p50_le')} / <= {qw.get('p99_le')} | - |")
         lines.append(f"| console CPU at that load (cores) | {x['console_cpu_share']:.2f} | - |")
+        if x.get("cpu_shares"):
+            sh = x["cpu_shares"]
+            lines.append(f"| meanwhile fusion / the publishers (cores of 2) | {sh['fusion']:.2f} / "
+                         f"{sh['publishers']:.2f} | - |")
     if "latency_feed" in r:
         x = r["latency_feed"]
         lines += _latency_rows(x, f"fusion's output at {x['rooftops']} rooftops x {x['targets']} targets replayed "
@@ -310,6 +323,10 @@ def main(argv=None) -> int:
     ap.add_argument("--rooftops", type=int, default=20)
     ap.add_argument("--targets", type=int, default=10)
     ap.add_argument("--publishers", type=int, default=2)
+    ap.add_argument("--live-publishers", action="store_true",
+                    help="make the detections during the run (default: before it, so the run costs only the puts)")
+    ap.add_argument("--publishers-nice", type=int, default=0,
+                    help="niceness of the rooftop publishers (stand-ins for the rooftops' own machines)")
     ap.add_argument("--pages", type=int, default=5, help="pages connected in the demo part")
     a = ap.parse_args(argv)
     parts = a.part or ["latency", "frames", "demo"]
@@ -321,7 +338,8 @@ def main(argv=None) -> int:
         browser = launch_browser(pw)
         try:
             if "latency" in parts:
-                r["latency"] = part_latency(browser, tmp, a.rooftops, a.targets, a.duration + 5.0, a.publishers)
+                r["latency"] = part_latency(browser, tmp, a.rooftops, a.targets, a.duration + 5.0, a.publishers,
+                                            a.publishers_nice, not a.live_publishers)
             if "latency-feed" in parts:
                 from tests.benchmarks._console_feed import part_latency_feed
 

@@ -61,7 +61,13 @@ def write_site(path: Path, n_rooftops: int, endpoint: str, db: Path) -> None:
 
 # -- publisher (child process) ------------------------------------------------------------
 
-def publish(site_path: str, rooftops: list[str], n_targets: int, t_start_ns: int, t_end_ns: int, seed: int) -> int:
+def publish(site_path: str, rooftops: list[str], n_targets: int, t_start_ns: int, t_end_ns: int, seed: int,
+            pregen: bool = False) -> int:
+    """Publish the rooftops' detections each tick from ``t_start_ns`` to ``t_end_ns`` (wall clock).
+
+    ``pregen``: every tick's messages are made and encoded before "ready", so that the run itself
+    costs only the puts (the publishers stand in for the rooftops' own machines).
+    """
     import numpy as np
 
     from tests.benchmarks.fusion import make_targets
@@ -83,6 +89,11 @@ def publish(site_path: str, rooftops: list[str], n_targets: int, t_start_ns: int
     stop = stop_event_on_signals()
     sent = {s: 0 for _, _, s in mine}
     late_ticks = 0
+    def tick(t: int) -> list[tuple[str, str, bytes]]:
+        return [(sid, keys.detections(site.site.name, roof, kind, sid),
+                 encode((synth.camera if kind == "camera" else synth.radar)(sid, t, targets))) for roof, kind, sid in mine]
+
+    made = {t: tick(t) for t in range(t_start_ns, t_end_ns, TICK_NS)} if pregen else None
     with Bus(site.bus) as bus:
         for roof, kind, sid in mine:
             bus.declare_presence(keys.presence(site.site.name, roof, kind, sid))
@@ -95,9 +106,8 @@ def publish(site_path: str, rooftops: list[str], n_targets: int, t_start_ns: int
                 stop.wait(delay_s)
             elif delay_s < -0.05:
                 late_ticks += 1
-            for roof, kind, sid in mine:
-                msg = (synth.camera if kind == "camera" else synth.radar)(sid, t, targets)
-                bus.put(keys.detections(site.site.name, roof, kind, sid), encode(msg))
+            for sid, key, payload in (made.pop(t) if made is not None else tick(t)):
+                bus.put(key, payload)
                 sent[sid] += 1
             t += TICK_NS
     print(json.dumps({"sent": sent, "late_ticks": late_ticks}), flush=True)
@@ -266,5 +276,5 @@ def main(argv=None) -> int:
 if __name__ == "__main__":
     if len(sys.argv) > 1 and sys.argv[1] == "publish":
         a = sys.argv[2:]
-        sys.exit(publish(a[0], a[1].split(","), int(a[2]), int(a[3]), int(a[4]), int(a[5])))
+        sys.exit(publish(a[0], a[1].split(","), int(a[2]), int(a[3]), int(a[4]), int(a[5]), "--pregen" in a[6:]))
     sys.exit(main())
