@@ -82,10 +82,11 @@ def part_latency(browser, tmp: Path, n_roofs: int, n_targets: int, duration_s: f
         t_end = t_start + int(duration_s * 1e9)
         roofs = [f"r{i}" for i in range(n_roofs)]
         for k in range(n_pub):
-            pubs.append(subprocess.Popen([sys.executable, str(ROOT / "tests/benchmarks/load.py"), "publish",
+            nice = ["nice", "-n", str(pub_nice)] if pub_nice else []
+            pubs.append(subprocess.Popen([*nice, sys.executable, str(ROOT / "tests/benchmarks/load.py"), "publish",
                                           str(site_path), ",".join(roofs[k::n_pub]), str(n_targets), str(t_start),
                                           str(t_end), str(k + 10), *(["--pregen"] if pregen else [])], cwd=ROOT, env=ENV, stdout=subprocess.PIPE,
-                                         text=True, preexec_fn=(lambda: os.nice(pub_nice)) if pub_nice else None))
+                                         text=True))
         for p in pubs:
             assert p.stdout.readline().strip() == "ready"
         time.sleep(max(0.0, (t_start - time.time_ns()) / 1e9 + 5.0))  # tracks confirmed, first alerts out

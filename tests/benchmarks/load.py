@@ -70,12 +70,12 @@ def publish(site_path: str, rooftops: list[str], n_targets: int, t_start_ns: int
     """
     import numpy as np
 
-    from tests.benchmarks.fusion import make_targets
     from common import keys
     from common.bus import Bus, stop_event_on_signals
     from common.codec import encode
     from common.config import load_site
     from services.evaluation.synthetic import DetectionSynth
+    from tests.benchmarks.fusion import make_targets
 
     site = load_site(site_path)
     rng = np.random.default_rng(seed)
