@@ -4,6 +4,7 @@ Layout::
 
     uavfuse/<site>/<rooftop>/camera/<camera_id>/detections   camera detections per frame
     uavfuse/<site>/<rooftop>/camera/<camera_id>/frames       raw frames (simulator -> agent)
+    uavfuse/<site>/<rooftop>/camera/<camera_id>/snapshot     low-rate detection crops (agent -> console)
     uavfuse/<site>/<rooftop>/radar/<radar_id>/detections     radar detections per dwell
     uavfuse/<site>/<rooftop>/radar/<radar_id>/frames         raw dwells (simulator -> agent)
     uavfuse/<site>/<rooftop>/<kind>/<id>                     liveliness token of an agent
@@ -22,8 +23,9 @@ import re
 from dataclasses import dataclass
 
 __all__ = [
-    "ROOT", "SensorKey", "detections", "frames", "presence", "status", "fusion", "notify", "router", "interop",
-    "all_detections", "all_presence", "parse_sensor_key",
+    "ROOT", "SensorKey", "detections", "frames", "snapshot", "presence", "status", "fusion", "notify", "router",
+    "interop",
+    "all_detections", "all_snapshots", "all_presence", "parse_sensor_key",
 ]
 
 ROOT = "uavfuse"
@@ -54,6 +56,11 @@ def detections(site: str, rooftop: str, kind: str, sensor_id: str) -> str:
 
 def frames(site: str, rooftop: str, kind: str, sensor_id: str) -> str:
     return presence(site, rooftop, kind, sensor_id) + "/frames"
+
+
+def snapshot(site: str, rooftop: str, camera_id: str) -> str:
+    """A camera agent's low-rate detection crops (``CameraSnapshot``)."""
+    return presence(site, rooftop, "camera", camera_id) + "/snapshot"
 
 
 def status(site: str, rooftop: str, kind: str, sensor_id: str) -> str:
@@ -101,6 +108,12 @@ def all_detections(site: str, kind: str | None = None) -> str:
     return f"{ROOT}/{site}/*/{_kind(kind) if kind else '*'}/*/detections"
 
 
+def all_snapshots(site: str) -> str:
+    """Subscription expression for every camera's snapshots."""
+    _check(site)
+    return f"{ROOT}/{site}/*/camera/*/snapshot"
+
+
 def all_presence(site: str) -> str:
     """Liveliness expression matching every agent's token."""
     _check(site)
@@ -117,12 +130,12 @@ class SensorKey:
 
 
 def parse_sensor_key(key: str) -> SensorKey:
-    """Split an agent key (detections, frames, status or presence); ValueError if not one."""
+    """Split an agent key (detections, frames, snapshot, status or presence); ValueError if not one."""
     parts = str(key).split("/")
     if len(parts) not in (5, 6) or parts[0] != ROOT or parts[3] not in KINDS:
         raise ValueError(f"not an agent key: {key!r}")
     _check(parts[1], parts[2], parts[4])
     topic = parts[5] if len(parts) == 6 else None
-    if topic is not None and topic not in ("detections", "frames", "status"):
+    if topic is not None and topic not in ("detections", "frames", "snapshot", "status"):
         raise ValueError(f"unknown agent topic in {key!r}")
     return SensorKey(parts[1], parts[2], parts[3], parts[4], topic)

@@ -14,7 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 __all__ = [
     "SCHEMA_VERSION", "READABLE_SCHEMA_VERSIONS", "CLASSES", "V1_CLASSES", "ClassScores",
     "CameraDetection", "CameraDetections", "MicroDoppler", "RadarDetection", "RadarDetections",
-    "CameraFrame", "RadarDwell", "FusedTrack", "TrackList", "Alert", "AlertAck", "SEVERITIES", "ALERT_EVENTS",
+    "CameraFrame", "CameraCrop", "CameraSnapshot", "RadarDwell", "FusedTrack", "TrackList", "Alert", "AlertAck", "SEVERITIES", "ALERT_EVENTS",
     "ZONE_EVENTS",
 ]
 
@@ -168,6 +168,56 @@ class CameraFrame(_Msg):
     stamp_ns: StampNs
     seq: Annotated[int, Field(ge=0, lt=2**63)]
     jpeg: bytes = Field(max_length=16 * 2**20)
+
+
+class CameraCrop(_Msg):
+    """One detection's JPEG crop; boxes are edge coordinates (as ``bbox_px``) in full-frame pixels."""
+
+    bbox_uv_px: Annotated[list[float], Field(min_length=4, max_length=4)] = Field(
+        description="the detection's box x1, y1, x2, y2 in full-frame pixels")
+    crop_uv_px: Annotated[list[int], Field(min_length=4, max_length=4)] = Field(
+        description="the frame region the JPEG shows, x1, y1, x2, y2 in full-frame pixels (box + margin)")
+    track_id: Annotated[int, Field(ge=0, lt=2**53)] | None = Field(None, description="camera-local DeepSORT id")
+    label: Label
+    score: Prob
+    jpeg: bytes = Field(min_length=4, max_length=48 * 2**10)  # 16 fit the 1 MiB limit
+
+    @model_validator(mode="after")
+    def _box(self) -> CameraCrop:
+        x1, y1, x2, y2 = self.bbox_uv_px
+        c1, r1, c2, r2 = self.crop_uv_px
+        if not (x2 >= x1 and y2 >= y1 and c2 > c1 and r2 > r1):
+            raise ValueError("bbox_uv_px / crop_uv_px must have x2 >= x1 and y2 >= y1 (crop: >)")
+        if x1 < c1 - 1 or y1 < r1 - 1 or x2 > c2 + 1 or y2 > r2 + 1:
+            raise ValueError("bbox_uv_px lies outside crop_uv_px")
+        if self.jpeg[:3] != b"\xff\xd8\xff":
+            raise ValueError("jpeg does not start with a JPEG marker")
+        return self
+
+
+class CameraSnapshot(_Msg):
+    """A camera agent's low-rate annotated snapshot: crops of one frame's detections (console)."""
+
+    schema_version: Version = SCHEMA_VERSION
+    kind: Literal["camera_snapshot"] = "camera_snapshot"
+    site: Ident
+    rooftop: Ident
+    camera_id: Ident
+    stamp_ns: StampNs = Field(description="capture time of the frame, ns since the Unix epoch")
+    seq: Annotated[int, Field(ge=0, lt=2**63)]
+    image_size_px: Annotated[list[int], Field(min_length=2, max_length=2)]
+    crops: Annotated[list[CameraCrop], Field(max_length=16)]
+
+    @model_validator(mode="after")
+    def _inside(self) -> CameraSnapshot:
+        w, h = self.image_size_px
+        if not (0 < w <= 16384 and 0 < h <= 16384):
+            raise ValueError("image_size_px out of range")
+        for i, c in enumerate(self.crops):
+            c1, r1, c2, r2 = c.crop_uv_px
+            if c1 < 0 or r1 < 0 or c2 > w or r2 > h:
+                raise ValueError(f"crops.{i}.crop_uv_px lies outside the {w}x{h} image")
+        return self
 
 
 class RadarDwell(_Msg):

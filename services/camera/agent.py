@@ -5,7 +5,9 @@ detect (ONNX, onnxruntime), describe each box's crop, track (DeepSORT, seconds f
 capture stamp), publish ONE ``CameraDetections`` on ``keys.detections(...)``. The agent also
 declares its liveliness token, answers status queries (JSON) on ``keys.status(...)``, logs a
 one-line status every few seconds, optionally writes annotated preview frames, and stops
-within 2 s of SIGTERM/SIGINT with its Zenoh session closed.
+within 2 s of SIGTERM/SIGINT with its Zenoh session closed. At ``--snapshot-hz`` (default 1;
+0 = off) it also publishes JPEG crops of the detections on ``keys.snapshot(...)`` for the
+console, encoded on a worker thread (:mod:`services.camera.snapshots`).
 
 All work runs in the agent's own loop; Zenoh callbacks only enqueue (see :mod:`common.bus`).
 Bad frames and detector failures are counted by reason and never stop the loop.
@@ -47,6 +49,7 @@ from services.camera.frame_source import (
     resolve_source,
 )
 from services.camera.preview import PreviewWriter
+from services.camera.snapshots import SnapshotStream
 from services.common_args import add_service_arguments, check_identity, load_site_or_exit
 
 __all__ = ["CameraAgent", "add_arguments", "default_model_path", "run"]
@@ -89,11 +92,12 @@ class CameraAgent:
     publish_appearance : include each detection's appearance vector in the message.
     preview : optional writer of annotated frames.
     agnostic_nms_iou : class-agnostic NMS before tracking (see :func:`merge_duplicates`).
+    snapshot_hz : rate of the console's detection crops (:mod:`services.camera.snapshots`; 0: none).
     """
 
     def __init__(self, site: SiteConfig, camera_id: str, detector: DetectorLike, tracker: Tracker | None = None,
                  publish_appearance: bool = True, preview: PreviewWriter | None = None,
-                 agnostic_nms_iou: float = 0.45, metrics_port: int | None = None):
+                 agnostic_nms_iou: float = 0.45, metrics_port: int | None = None, snapshot_hz: float = 1.0):
         cam = site.camera(camera_id)
         self.metrics_port = metrics_port
         self.site_name = site.site.name
@@ -115,6 +119,8 @@ class CameraAgent:
         self.key_frames = keys.frames(self.site_name, self.rooftop, "camera", camera_id)
         self.key_presence = keys.presence(self.site_name, self.rooftop, "camera", camera_id)
         self.key_status = keys.status(self.site_name, self.rooftop, "camera", camera_id)
+        self.key_snapshot = keys.snapshot(self.site_name, self.rooftop, camera_id)
+        self.snapshot_hz, self.snapshots = float(snapshot_hz), None  # crops for the console; 0: none
         self._seq = 0
         self._started = time.monotonic()
         self._published_at: deque[float] = deque(maxlen=512)
@@ -187,6 +193,7 @@ class CameraAgent:
             "tracks_confirmed": sum(t.is_confirmed() for t in self.tracker.tracks),
             "rejects": self.rejects.as_dict(), "last_error": self.last_error, "model": self.model,
             "input": self.input.status(),
+            "snapshots": None if self.snapshots is None else self.snapshots.status(),
         }
 
     def _log_status(self) -> None:
@@ -207,6 +214,9 @@ class CameraAgent:
 
             start_metrics_endpoint(self.metrics_port, f"camera-{self.camera_id}", self.status)
         publisher = bus.publisher(self.key_detections)
+        if self.snapshot_hz > 0:  # a worker thread encodes; the loop only copies crop regions (SnapshotStream)
+            self.snapshots = SnapshotStream(bus.publisher(self.key_snapshot, fanout=True).put, self.snapshot_hz,
+                                            self.rejects)
         log.info("camera agent up %s", kv(camera=self.camera_id, detections=self.key_detections,
                                           presence=self.key_presence))
         next_status = time.monotonic() + status_every_s
@@ -253,6 +263,10 @@ class CameraAgent:
                     self.counters["preview_written"] += 1
                 except Exception as err:  # noqa: BLE001 - a full disk must not stop detection
                     self.rejects.reject("preview_failed", str(err), source=str(self.preview.dir))
+            if self.snapshots is not None:
+                self.snapshots.offer(frame.bgr, msg)
+        if self.snapshots is not None:
+            self.snapshots.close()
         self._log_status()
         return exitcodes.OK
 
@@ -308,6 +322,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-appearance", action="store_true", help="leave appearance vectors out of the messages")
     p.add_argument("--agnostic-nms", type=float, default=0.45, metavar="IOU",
                    help="class-agnostic NMS IoU before tracking (one detection per object; 1 disables)")
+    p.add_argument("--snapshot-hz", type=float, default=1.0, metavar="HZ",
+                   help="rate of the detection crops published for the console (0: none)")
     p.add_argument("--status-every", type=float, default=5.0, help="seconds between status log lines")
 
 
@@ -348,7 +364,8 @@ def run(args: argparse.Namespace) -> int:
         return exitcodes.MODEL_MISSING
     preview = PreviewWriter(args.preview) if args.preview else None
     agent = CameraAgent(site, args.camera, detector, publish_appearance=not args.no_appearance, preview=preview,
-                        agnostic_nms_iou=args.agnostic_nms, metrics_port=args.metrics_port)
+                        agnostic_nms_iou=args.agnostic_nms, metrics_port=args.metrics_port,
+                        snapshot_hz=max(args.snapshot_hz, 0.0))
     agent.model = {"path": str(model.resolve()), "classes": list(getattr(detector, "classes", CLASSES)),
                    "score_threshold": float(detector.score_threshold)}
     try:
