@@ -3,7 +3,8 @@
 Zenoh callbacks only tag a sample and push it into :class:`LoopQueue`, a bounded deque that
 wakes the asyncio loop (``call_soon_threadsafe``) when it turns non-empty; when full, the
 oldest item is dropped and counted. Decoding, state updates and WebSocket sends all run on
-the loop (:meth:`Bridge.pump`). Blocking Zenoh calls (status and history queries, the router
+the loop (:meth:`Bridge.pump`); camera snapshots (crops, about 1 Hz a camera) go to the state's
+crop store there too. Blocking Zenoh calls (status and history queries, the router
 check) run on a poller thread or in ``asyncio.to_thread``, never on the loop.
 """
 
@@ -19,9 +20,9 @@ from collections import deque
 import msgpack
 
 from common import keys
-from common.codec import WireError, fast_decoder
+from common.codec import WireError, decode, fast_decoder
 from common.logs import RejectCounter, kv
-from common.messages import Alert, TrackList
+from common.messages import Alert, CameraSnapshot, TrackList
 from services.ops.metrics import LatencyHistogram
 
 __all__ = ["Bridge", "LoopQueue"]
@@ -110,6 +111,8 @@ class Bridge:
         self.queue = q = LoopQueue(loop)
         self.bus.subscribe(keys.fusion(self.site, "alerts"), inbox=q.tagged("alert"))
         self.bus.subscribe(keys.fusion(self.site, "tracks"), inbox=q.tagged("tracks"))
+        if self.state.crops is not None:
+            self.bus.subscribe(keys.all_snapshots(self.site), inbox=q.tagged("snapshot"))
         self.bus.watch_presence(keys.fusion(self.site, "service"), inbox=q.tagged("fusion_presence"))
         self.bus.watch_presence(keys.all_presence(self.site), inbox=q.tagged("agent_presence"))
         self._poller = threading.Thread(target=self._poll, name="console-poll", daemon=True)
@@ -184,6 +187,16 @@ class Bridge:
                     continue
                 for rec in self.state.on_tracks(msg, now_ns):
                     tracks_out[rec["id"]] = rec
+            elif tag == "snapshot":
+                try:
+                    snap = decode(item.payload, CameraSnapshot)
+                except WireError as e:
+                    self.rejects.reject(e.reason, str(e), item.key)
+                    continue
+                if keys.parse_sensor_key(item.key).sensor_id != snap.camera_id:
+                    self.rejects.reject("key_mismatch", f"camera {snap.camera_id!r} put on another's key", item.key)
+                elif not self.state.crops.add(snap, now_ns):
+                    self.rejects.reject("unknown_camera", f"camera {snap.camera_id!r} is not in the site", item.key)
             elif tag == "fusion_presence":
                 self._set_health(fusion_alive=item.alive)
                 log.info("fusion %s", kv(alive=item.alive))

@@ -139,15 +139,17 @@ def _serve(args, site, bus, sock, accounts, loopback: bool, sessions) -> int:
     _Server = _server_class()
 
     from common.sd_notify import Notifier
+    from common.sensors import build_cameras
     from services.console.ack import make_acker
     from services.console.app import Gate, build_app
     from services.console.bridge import Bridge
+    from services.console.crops import CropStore
     from services.console.hub import Hub
     from services.console.site_plan import site_plan
     from services.console.state import ConsoleState
 
     name = site.site.name
-    state = ConsoleState(trail_s=args.trail_s)
+    state = ConsoleState(trail_s=args.trail_s, crops=CropStore(build_cameras(site)))
     hub = Hub(lambda: state.snapshot(time.time_ns()))
     sensors = [(c.rooftop, "camera", c.id) for c in site.cameras] + [(r.rooftop, "radar", r.id) for r in site.all_radars]
     bridge = Bridge(bus, name, sensors, state, hub)

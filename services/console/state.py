@@ -6,10 +6,12 @@ keyed by ``track_id``; a track leaves the live picture as *lost* (the page fades
 ``lost`` alert names it, when a track list says ``lost``, or when a track list no longer
 holds it; it is forgotten ``fade_s`` later. Trails keep the last ``trail_s`` seconds of
 positions (site ENU metres). Times: ``*_ns`` are wall-clock nanoseconds since the epoch.
+A track's detail carries the camera crop that shows it (:mod:`services.console.crops`).
 """
 
 from __future__ import annotations
 
+import time
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -85,7 +87,9 @@ TRACK_EVENTS = ("new", "update")  # the alert events that say a track is alive; 
 class ConsoleState:
     """Live picture of one site, updated from the bus, read by the WebSocket hub."""
 
-    def __init__(self, trail_s: float = 30.0, fade_s: float = 10.0, max_alerts: int = 500, silent_s: float = 5.0):
+    def __init__(self, trail_s: float = 30.0, fade_s: float = 10.0, max_alerts: int = 500, silent_s: float = 5.0,
+                 crops=None):
+        self.crops = crops  # a services.console.crops.CropStore, or None (no camera crops)
         self.trail_ns = int(trail_s * 1e9)
         self.silent_ns = int(silent_s * 1e9)  # a live track nothing has mentioned for this long is lost
         self.fade_ns = int(fade_s * 1e9)
@@ -192,6 +196,8 @@ class ConsoleState:
                 if live.lost_ns is not None and now_ns - live.lost_ns > self.fade_ns]
         for tid in gone:
             del self.tracks[tid]
+        if self.crops is not None:
+            self.crops.expire(now_ns)
         return lost, gone
 
     # -- reads ----------------------------------------------------------------------------
@@ -206,12 +212,14 @@ class ConsoleState:
         return {"type": "snapshot", "now_ns": now_ns, "tracks": tracks, "alerts": list(self.alerts),
                 "health": self.health}
 
-    def track_detail(self, track_id: int) -> dict | None:
-        """One track with its belief over time and the alerts that name it (newest first)."""
+    def track_detail(self, track_id: int, now_ns: int | None = None) -> dict | None:
+        """One track with its belief over time, the alerts that name it (newest first) and its crop."""
         live = self.tracks.get(track_id)
         alerts = [a for a in reversed(self.alerts) if a["track_id"] == track_id]
         if live is None and not alerts:
             return None
         return {"track": None if live is None else live.rec,
                 "belief_history": [] if live is None else [[t, b] for t, b in live.belief],
-                "alerts": alerts[:50]}
+                "alerts": alerts[:50],
+                "crop": None if live is None or self.crops is None else
+                self.crops.match_json(live.rec, time.time_ns() if now_ns is None else now_ns)}

@@ -23,7 +23,8 @@ What each may do (flows are seen from the router: *ingress* is what a client sen
                   subscribe, liveliness subscribe/query, query   uavfuse/<site>/**
     ops           subscribe, liveliness subscribe/query, query   uavfuse/<site>/**  (nothing else)
     alerts        the same, but subscribe only to uavfuse/<site>/fusion/**
-    operator      as alerts, and put   uavfuse/<site>/fusion/ack  (the only identity that may)
+    operator      as alerts, and put   uavfuse/<site>/fusion/ack  (the only identity that may),
+                  and subscribe   uavfuse/<site>/*/camera/*/snapshot  (the console's camera crops)
     interop       as alerts, and put/delete, token, queryable   uavfuse/<site>/interop/**
     notify        as alerts, and token, queryable   uavfuse/<site>/notify/**  (no put anywhere)
     simulator     put          every configured sensor's .../frames key
@@ -159,6 +160,7 @@ def build_access_control(site: SiteConfig) -> dict[str, Any]:
         # acknowledgements: only the operator puts on fusion/ack, and learns of fusion's subscriber there
         _rule("operator_ack", ["ingress"], ["put"], [keys.fusion(name, "ack")]),
         _rule("operator_matching", ["egress"], ["declare_subscriber"], [keys.fusion(name, "ack")]),
+        _rule("operator_snapshots", ["ingress"], ["declare_subscriber"], [keys.all_snapshots(name)]),
         # the outward bridges' own keys: status queryables, service tokens, sapient out's look_at cues
         _rule("interop_own", ["ingress"], _PUT + ["liveliness_token", "declare_queryable", "reply"], interop_own),
         _rule("interop_queried", ["egress"], ["query"], interop_own),
@@ -184,7 +186,7 @@ def build_access_control(site: SiteConfig) -> dict[str, Any]:
         {"id": "ops", "rules": ["ro_read_in", "ro_read_out"], "subjects": ["ops"]},
         {"id": "alerts", "rules": ["alerts_read_in", "alerts_sub", "ro_read_out"], "subjects": ["alerts"]},
         {"id": "operator", "rules": ["alerts_read_in", "alerts_sub", "ro_read_out", "operator_ack",
-                                     "operator_matching"], "subjects": ["operator"]},
+                                     "operator_matching", "operator_snapshots"], "subjects": ["operator"]},
         {"id": "interop", "rules": ["alerts_read_in", "alerts_sub", "ro_read_out", "interop_own", "interop_queried",
                                     "interop_matching"], "subjects": ["interop"]},
         {"id": "notify", "rules": ["alerts_read_in", "alerts_sub", "ro_read_out", "notify_own", "notify_queried"],
