@@ -246,6 +246,9 @@ class FusionSettings(_Strict):
     recall_table: str | None = Field(None, description="JSON file of per-sensor-kind recall U[kind][class]")
     precision_table: str | None = Field(None, description="JSON file of per-sensor-kind precision V[kind][class]")
     history_db: str = Field("uavfuse-history.sqlite", description="SQLite alert history path")
+    track_history_period_s: float = Field(1.0, ge=0.0, le=3600.0, description="one published track list per "
+                                          "this many seconds is kept in the history file (0: none)")
+    track_history_keep_h: float = Field(6.0, gt=0.0, le=168.0, description="hours a stored track list is kept")
 
 
 class TlsSettings(_Strict):

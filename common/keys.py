@@ -67,7 +67,7 @@ def status(site: str, rooftop: str, kind: str, sensor_id: str) -> str:
     return presence(site, rooftop, kind, sensor_id) + "/status"
 
 
-FUSION_TOPICS = ("tracks", "alerts", "history", "status", "service", "ack", "acks")
+FUSION_TOPICS = ("tracks", "alerts", "history", "track_history", "status", "service", "ack", "acks")
 
 
 def fusion(site: str, topic: str) -> str:

@@ -1,8 +1,8 @@
 """The console's HTTP routes and WebSocket, as a Starlette application.
 
 Routes: ``/login`` (form; throttled), ``/logout``, ``/`` (the page), ``/static/*`` (the
-page's own files), ``/api/session``, ``/api/site`` (map layers), ``/api/history`` (alerts from
-the fusion history), ``/api/track/{id}``, ``/api/ack`` (operators; CSRF token), ``/ws`` (the
+page's own files), ``/api/session``, ``/api/site`` (map layers), ``/api/history`` (alerts and
+stored track lists from the fusion history), ``/api/track/{id}``, ``/api/ack`` (operators; CSRF token), ``/ws`` (the
 live feed), ``/healthz``. Every route but ``/login``, ``/healthz`` and ``/static`` needs a
 session, except that a loopback client addressing the console by a loopback host name gets
 the ``--loopback-role`` (none, viewer or operator) when the console itself listens on
@@ -46,6 +46,7 @@ STATIC = Path(__file__).resolve().parent / "static"
 COOKIE = "uavfuse_session"
 LOOPBACK_HOSTS = ("localhost", "127.0.0.1", "[::1]")
 MAX_NOTE_CHARS = 500
+HISTORY_TRACK_LISTS = 1200  # track lists in one history answer at most (the step grows with the span)
 
 
 def is_loopback(addr: str | None) -> bool:
@@ -190,11 +191,18 @@ def build_app(*, gate: Gate, state, hub, bridge, plan: dict, acker=None, notifie
         except ValueError:
             return JSONResponse({"error": "since_s must be a number of seconds"}, 400)
         now_ns = time.time_ns()
+        since_ns = now_ns - int(since_s * 1e9)
         try:
-            alerts = await asyncio.to_thread(bridge.history, now_ns - int(since_s * 1e9))
+            alerts = await asyncio.to_thread(bridge.history, since_ns)
         except TimeoutError as err:
             return JSONResponse({"error": str(err)}, 504)
-        return JSONResponse({"now_ns": now_ns, "alerts": alerts})
+        step_s = max(1.0, since_s / HISTORY_TRACK_LISTS)  # the replay's resolution: at most that many lists
+        try:
+            lists, lists_error = await asyncio.to_thread(bridge.track_history, since_ns, now_ns, int(step_s * 1e9)), None
+        except TimeoutError as err:  # alerts alone still place the alerted tracks; the page says so
+            lists, lists_error = None, str(err)
+        return JSONResponse({"now_ns": now_ns, "alerts": alerts, "track_lists": lists, "track_step_s": step_s,
+                             "track_lists_error": lists_error})
 
     async def track(request: Request):
         if need(request) is None:

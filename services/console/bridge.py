@@ -274,3 +274,29 @@ class Bridge:
                 except WireError as e:
                     self.rejects.reject(e.reason, str(e), r.key)
         return out
+
+    def track_history(self, since_ns: int, until_ns: int, step_ns: int, limit: int = 5000) -> list[dict]:
+        """Stored track lists in ``[since_ns, until_ns)``, the first of each ``step_ns``, from the fusion
+        track-history queryable: ``[{"t_ns", "tracks": [track record, ...]}, ...]`` in time order."""
+        from services.console.state import track_json
+
+        params = f"since_ns={int(since_ns)};until_ns={int(until_ns)};step_ns={max(1, int(step_ns))};limit={int(limit)}"
+        replies = self.bus.query(f"{keys.fusion(self.site, 'track_history')}?{params}", timeout_s=5.0)
+        if not replies:
+            raise TimeoutError("the fusion track history did not answer (fusion not running, or it keeps none)")
+        out = []
+        for r in replies:
+            try:
+                items = msgpack.unpackb(r.payload, raw=False)
+            except Exception:  # noqa: BLE001
+                self.rejects.reject("malformed", "track history reply is not msgpack", r.key)
+                continue
+            for x in items if isinstance(items, list) else []:
+                try:
+                    msg = self._decode_tracks(x)
+                except WireError as e:
+                    self.rejects.reject(e.reason, str(e), r.key)
+                    continue
+                out.append({"t_ns": int(msg.stamp_ns),
+                            "tracks": [track_json(t) for t in msg.tracks if t.state != "tentative"]})
+        return out

@@ -10,6 +10,10 @@ on capture time, and publishes:
 * ``uavfuse/<site>/fusion/history`` queryable; parameters ``since_ns``, ``until_ns``
   (on ``published_ns``), ``label``, ``limit``; the reply is ONE msgpack array whose
   items are encoded alerts (``bin``), in alert-id order;
+* ``uavfuse/<site>/fusion/track_history`` queryable: the stored track lists (one per
+  ``fusion.track_history_period_s``, kept ``track_history_keep_h``; :mod:`services.fusion.track_history`);
+  parameters ``since_ns``, ``until_ns``, ``step_ns`` (the first list of each step), ``limit``;
+  ONE msgpack array of encoded :class:`TrackList` s (``bin``), in time order;
 * ``uavfuse/<site>/fusion/status``  queryable; JSON with uptime, counters by reason,
   sensors online/offline/stale (``sensors_stale``: token up, nothing sent for
   ``fusion.stale_after_periods`` of the sensor's period; not in ``sensors_online``), late / ``over_rate`` / ``seq_gaps`` counts per sensor, clock
@@ -45,6 +49,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import sqlite3
 import time
 from collections import Counter
 from pathlib import Path
@@ -62,6 +67,7 @@ from services.fusion.acks import AckDesk
 from services.fusion.engine import FusionEngine, Rejected, build_engine
 from services.fusion.gc_policy import GcPacer
 from services.fusion.history import AlertHistory, parse_history_parameters
+from services.fusion.track_history import TrackHistory, parse_track_history_parameters
 from services.ops.acl import FUSION_CN
 from services.ops.metrics import LatencyHistogram
 
@@ -82,8 +88,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 class FusionService:
     """The loop: drain inboxes, step the engine, store and publish; counters for status."""
 
-    def __init__(self, site, engine: FusionEngine, history: AlertHistory):
+    def __init__(self, site, engine: FusionEngine, history: AlertHistory, track_history: TrackHistory | None = None):
         self.site = site
+        self.track_history = track_history
         self.name = site.site.name
         self.engine = engine
         self.history = history
@@ -203,7 +210,14 @@ class FusionService:
             self.counts[f"alerts_{a.event}"] += 1
             self.book_latency((a.published_ns - a.stamp_ns) / 1e6)
         if out.tracks is not None:
-            tracks_pub.put(encode(out.tracks))
+            payload = encode(out.tracks)
+            tracks_pub.put(payload)
+            if self.track_history is not None:
+                try:
+                    self.counts["track_lists_stored"] += self.track_history.offer(out.tracks.stamp_ns,
+                                                                                   len(out.tracks.tracks), payload)
+                except sqlite3.Error as e:  # a full disk or a locked file costs the replay, not the service
+                    self.rejects.reject("track_history", f"{type(e).__name__}: {e}", "track_history")
         self.counts["windows"] += out.windows
 
     def book_latency(self, ms: float) -> None:
@@ -218,6 +232,12 @@ class FusionService:
     def answer_history(self, _key: str, params: str) -> bytes:
         kwargs = parse_history_parameters(params)
         return msgpack.packb(self.history.query(**kwargs), use_bin_type=True)
+
+    def answer_track_history(self, _key: str, params: str) -> bytes:
+        if self.track_history is None:
+            raise ValueError("this fusion service keeps no track lists (fusion.track_history_period_s = 0)")
+        kwargs = parse_track_history_parameters(params)
+        return msgpack.packb([p for _, p in self.track_history.query(**kwargs)], use_bin_type=True)
 
     def answer_status(self, _key: str, _params: str) -> bytes:
         status = json.loads(self._status_json)
@@ -280,12 +300,15 @@ def run(args: argparse.Namespace) -> int:
     try:
         history = AlertHistory(db_path)
         first_alert, first_track = history.next_ids()
+        f = site.fusion
+        track_history = (TrackHistory(db_path, f.track_history_period_s, f.track_history_keep_h * 3600.0)
+                         if f.track_history_period_s > 0 else None)
         engine = build_engine(site, Path(args.site).resolve().parent, first_alert_id=first_alert,
                               first_track_id=first_track)
-    except (OSError, ValueError, KeyError) as err:  # tables missing or malformed, DB unusable
+    except (OSError, ValueError, KeyError, sqlite3.Error) as err:  # tables missing or malformed, DB unusable
         log.error("cannot start %s", kv(error=err))
         return exitcodes.BAD_CONFIG
-    svc = FusionService(site, engine, history)
+    svc = FusionService(site, engine, history, track_history)
     stop = stop_event_on_signals()
     name = site.site.name
     tick_s = min(0.02, site.fusion.time_window_s / 4)
@@ -294,6 +317,7 @@ def run(args: argparse.Namespace) -> int:
             stream = bus.subscribe_stream(keys.all_detections(name), INGEST_CAPACITY)  # lossless: nothing dropped
             presence = bus.watch_presence(keys.all_presence(name))
             bus.serve(keys.fusion(name, "history"), svc.answer_history, name="history")
+            bus.serve(keys.fusion(name, "track_history"), svc.answer_track_history, name="track_history")
             svc.refresh_status(0)  # the first snapshot before the queryable answers (it served "{}" until then)
             bus.serve(keys.fusion(name, "status"), svc.answer_status, name="status")
             bus.serve(keys.fusion(name, "acks"), lambda _k, params: svc.acks.answer(params), name="acks")
@@ -339,5 +363,7 @@ def run(args: argparse.Namespace) -> int:
         return exitcodes.BUS_UNAVAILABLE
     finally:
         history.close()
+        if track_history is not None:
+            track_history.close()
     log.info("fusion stopped %s", kv(alerts=svc.engine.policy.next_alert_id - first_alert))
     return exitcodes.OK

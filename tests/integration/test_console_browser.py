@@ -5,7 +5,8 @@ In order (one site for the module): a track appears on the map within 1 s of its
 with the alert's label and position; a zone-entry alert appears in the list; acknowledgement
 (a viewer cannot, an operator can; it lands in the fusion history); a lost track fades; a
 router restart and a fusion restart are survived and shown (banner); a console restart is
-survived by the page, which reconnects on its own; the history slider replays the history.
+survived by the page, which reconnects on its own; the history slider replays the history (the
+stored track lists place the tracks).
 Screenshots of the main views go to ``reports/console/``.
 """
 
@@ -285,8 +286,20 @@ def test_the_history_slider_replays_the_fusion_history(rig):
                            "(h.t1 - h.t0); }")
     rig.op.evaluate(f"() => {{ const s = document.getElementById('history-slider'); s.value = "
                     f"Math.round({frac} * s.max); s.dispatchEvent(new Event('input')); }}")
-    wait_for(lambda: rig.op.evaluate(DRAWN, rig.track_id), 3, "the first track at its time in the history")
+    drawn = wait_for(lambda: rig.op.evaluate(DRAWN, rig.track_id), 3, "the first track at its time in the history")
     rig.op.screenshot(path=str(SHOTS / "history.png"))
+    # placed from fusion's stored track lists (one a second, the page asks for one per step of its
+    # span): between the two around the slider's time
+    assert rig.op.evaluate("() => window.__uavfuse.history.source") == "track lists"
+    t, step_ns = drawn["t_ns"], rig.op.evaluate("() => window.__uavfuse.history.stepNs")
+    hist = rig.bus.query(f"{keys.fusion('demo', 'track_history')}?since_ns={int(t - 3 * step_ns)};"
+                         f"until_ns={int(t + 3 * step_ns)};step_ns={step_ns}", timeout_s=5)
+    lists = [decode(x, TrackList) for x in msgpack.unpackb(hist[0].payload, raw=False)]
+    assert len({tl.stamp_ns // step_ns for tl in lists}) == len(lists) >= 2
+    at = {tl.stamp_ns: tr.p_enu_m for tl in lists for tr in tl.tracks if tr.track_id == rig.track_id}
+    before, after = max(k for k in at if k <= t + 1000), min(k for k in at if k > t + 1000)
+    p = np.asarray(at[before]) + (t - before) / (after - before) * (np.asarray(at[after]) - at[before])
+    assert np.hypot(drawn["e"] - p[0], drawn["n"] - p[1]) < 0.05, (drawn, p)
     shown = rig.op.evaluate("() => [...document.querySelectorAll('#alerts li')].map((li) => Number(li.dataset.alertId))")
     assert shown and max(shown) < max(a.alert_id for a, _ in rig.seen)  # only what had happened by then
     rig.op.click("#history-toggle")

@@ -1,0 +1,119 @@
+"""Track-list history in SQLite: one published track list a period, kept for a number of hours.
+
+Table ``track_lists`` (in the alert history's file), one row per stored list, keyed by its
+``stamp_ns`` (wall time of the fusion step that made it, ns since the epoch); the encoded wire
+payload is stored as published. :meth:`TrackHistory.offer` keeps the first list of every
+``period_s`` and deletes the rows older than ``keep_s`` as it goes. :meth:`TrackHistory.query`
+returns the first stored list of every ``step_ns`` bucket in ``[since_ns, until_ns)``, so that a
+replay of hours comes back at the resolution the caller can draw.
+"""
+
+from __future__ import annotations
+
+import sqlite3
+import threading
+from pathlib import Path
+
+__all__ = ["TrackHistory", "parse_track_history_parameters"]
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS track_lists (
+    stamp_ns INTEGER PRIMARY KEY,
+    n_tracks INTEGER NOT NULL,
+    payload  BLOB NOT NULL
+);
+"""
+PRUNE_EVERY = 60  # stored lists between two deletions of the expired ones
+MAX_ROWS = 20_000  # one query's answer at most
+
+
+class TrackHistory:
+    """Stored track lists at ``path`` (the alert history's SQLite file; created if missing).
+
+    period_s : the shortest time between two stored lists (s); keep_s : how long a list is kept (s).
+    """
+
+    def __init__(self, path: str | Path, period_s: float = 1.0, keep_s: float = 6 * 3600.0):
+        if period_s <= 0 or keep_s <= 0:
+            raise ValueError("period_s and keep_s must be positive")
+        self.path = str(path)
+        self.period_ns, self.keep_ns = int(period_s * 1e9), int(keep_s * 1e9)
+        if self.path != ":memory:":
+            Path(self.path).parent.mkdir(parents=True, exist_ok=True)
+        self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None, timeout=5.0)
+        self._lock = threading.Lock()
+        with self._lock:
+            if self.path != ":memory:":
+                self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute("PRAGMA synchronous=NORMAL")
+            self._db.executescript(_SCHEMA)
+            last = self._db.execute("SELECT MAX(stamp_ns) FROM track_lists").fetchone()[0]
+        self._last_ns = int(last) if last is not None else None
+        self._since_prune = PRUNE_EVERY  # prune on the first store after a start
+        self.stored = 0
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()
+
+    def offer(self, stamp_ns: int, n_tracks: int, payload: bytes) -> bool:
+        """Store this list if ``period_s`` has passed since the last stored one; whether it was stored."""
+        stamp_ns = int(stamp_ns)
+        if self._last_ns is not None and stamp_ns - self._last_ns < self.period_ns:
+            return False
+        with self._lock:
+            self._db.execute("INSERT OR REPLACE INTO track_lists (stamp_ns, n_tracks, payload) VALUES (?, ?, ?)",
+                             (stamp_ns, int(n_tracks), payload))
+            self._since_prune += 1
+            if self._since_prune >= PRUNE_EVERY:
+                self._db.execute("DELETE FROM track_lists WHERE stamp_ns < ?", (stamp_ns - self.keep_ns,))
+                self._since_prune = 0
+        self._last_ns = stamp_ns
+        self.stored += 1
+        return True
+
+    def query(self, since_ns: int | None = None, until_ns: int | None = None, step_ns: int | None = None,
+              limit: int = MAX_ROWS) -> list[tuple[int, bytes]]:
+        """``(stamp_ns, payload)`` in time order: the first stored list of each ``step_ns`` bucket
+        (every stored one without ``step_ns``) with ``since_ns <= stamp_ns < until_ns``."""
+        where, args = "WHERE 1=1", []
+        if since_ns is not None:
+            where += " AND stamp_ns >= ?"
+            args.append(int(since_ns))
+        if until_ns is not None:
+            where += " AND stamp_ns < ?"
+            args.append(int(until_ns))
+        limit = max(0, min(int(limit), MAX_ROWS))
+        if step_ns:
+            # SQLite: with MIN() the bare column comes from the row holding the minimum
+            sql = (f"SELECT MIN(stamp_ns), payload FROM track_lists {where} GROUP BY stamp_ns / ? "
+                   "ORDER BY 1 LIMIT ?")
+            args += [int(step_ns), limit]
+        else:
+            sql = f"SELECT stamp_ns, payload FROM track_lists {where} ORDER BY stamp_ns LIMIT ?"
+            args.append(limit)
+        with self._lock:
+            return [(int(t), bytes(p)) for t, p in self._db.execute(sql, args).fetchall()]
+
+    def count(self) -> int:
+        with self._lock:
+            return int(self._db.execute("SELECT COUNT(*) FROM track_lists").fetchone()[0])
+
+
+def parse_track_history_parameters(params: str) -> dict:
+    """Zenoh selector parameters ``since_ns=..;until_ns=..;step_ns=..;limit=..`` -> query kwargs.
+
+    Separators ``;`` or ``&``; unknown names, non-integers and a step or limit below 1 raise ``ValueError``.
+    """
+    out: dict = {}
+    for part in filter(None, str(params).replace("&", ";").split(";")):
+        name, _, value = part.partition("=")
+        if name not in ("since_ns", "until_ns", "step_ns", "limit"):
+            raise ValueError(f"unknown track history parameter {name!r} (since_ns, until_ns, step_ns, limit)")
+        try:
+            out[name] = int(value)
+        except ValueError:
+            raise ValueError(f"{name} must be an integer, got {value!r}") from None
+        if name in ("step_ns", "limit") and out[name] < 1:
+            raise ValueError(f"{name} must be at least 1, got {out[name]}")
+    return out
