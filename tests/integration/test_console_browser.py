@@ -2,7 +2,8 @@
 router, the real fusion service and the console, fed by synthetic camera and radar agents.
 
 In order (one site for the module): a track appears on the map within 1 s of its first alert,
-with the alert's label and position; a zone-entry alert appears in the list; acknowledgement
+with the alert's label and position; a zone-entry alert appears in the list; the track detail
+shows a camera agent's snapshot crop of the track with its box; acknowledgement
 (a viewer cannot, an operator can; it lands in the fusion history); a lost track fades; a
 router restart and a fusion restart are survived and shown (banner); a console restart is
 survived by the page, which reconnects on its own; the history slider replays the history (the
@@ -15,13 +16,14 @@ from __future__ import annotations
 import os
 import time
 
+import cv2
 import msgpack
 import numpy as np
 import pytest
 
 from common import keys
 from common.bus import Bus
-from common.codec import decode
+from common.codec import decode, encode
 from common.config import BusSettings, load_site
 from common.messages import Alert, TrackList
 from services.evaluation.synthetic import SyntheticTarget
@@ -189,6 +191,56 @@ def test_a_zone_entry_alert_appears_in_the_list(rig):
                              timeout=3000)
     rig.op.screenshot(path=str(SHOTS / "live.png"))
     rig.zone_alert = a
+
+
+def test_the_track_detail_shows_the_camera_crop_with_its_box(rig):
+    """A camera agent's snapshot (a synthetic frame cut by the agent's own cropper) reaches the open
+    track detail panel: the image loads and the box is drawn where the snapshot puts it."""
+    from common.messages import CameraCrop, CameraSnapshot
+    from common.sensors import build_cameras
+    from services.camera.snapshots import crop_jpeg, crop_region_px
+
+    d = rig.op.evaluate(DRAWN, rig.track_id)
+    p = np.array([d["e"], d["n"], d["u"]])
+    cams = {c: m for c, m in build_cameras(rig.site).items() if c in rig.feed.cameras and m.in_view(p[None])[0]}
+    assert cams, "the hovering target is in no feeding camera's view"
+    puts = {}
+    for cid, cam in cams.items():
+        u, v = cam.project(p[None])[0][0] + 0.5  # camera-model pixel -> edge coordinates
+        frame = np.full((720, 1280, 3), 170, np.uint8)
+        cv2.ellipse(frame, (int(u), int(v)), (14, 6), 0, 0, 360, (40, 40, 40), -1)
+        box = [u - 16.0, v - 8.0, u + 16.0, v + 8.0]
+        region = crop_region_px(box, (1280, 720))
+        x1, y1, x2, y2 = region
+        crop = CameraCrop(bbox_uv_px=box, crop_uv_px=region, track_id=4242, label="quadrotor", score=0.87,
+                          jpeg=crop_jpeg(frame[y1:y2, x1:x2]))
+        roof = rig.site.camera(cid).rooftop
+        puts[keys.snapshot("demo", roof, cid)] = (cid, roof, crop)
+    seq = 0
+
+    def shown():
+        nonlocal seq
+        for key, (cid, roof, crop) in puts.items():  # the agent's stream, faster: the panel refreshes on alerts
+            rig.bus.put(key, encode(CameraSnapshot(site="demo", rooftop=roof, camera_id=cid,
+                                                   stamp_ns=time.time_ns(), seq=seq, image_size_px=[1280, 720],
+                                                   crops=[crop])))
+        seq += 1
+        return rig.op.evaluate("""() => { const i = document.getElementById('track-crop');
+            return i && i.complete && i.naturalWidth > 0 ? [i.naturalWidth, i.naturalHeight,
+              document.querySelector('#detail figcaption').textContent,
+              [...['left', 'top', 'width', 'height']].map((k) => parseFloat(document.querySelector('.crop-box').style[k]))]
+              : null; }""")
+
+    t0 = time.monotonic()
+    w, h, caption, box_pct = wait_for(lambda: shown() or time.sleep(0.25), 8, "the crop image in the track detail")
+    print(f"crop shown {time.monotonic() - t0:.2f} s after the first snapshot: {caption!r}")
+    assert "track 4242" in caption and "quadrotor 0.87" in caption and caption.split(" ")[0] in cams
+    crop = next(c for cid, _, c in puts.values() if cid == caption.split(" ")[0])
+    x1, y1, x2, y2 = crop.crop_uv_px
+    assert (w, h) == (x2 - x1, y2 - y1)  # small crops travel unscaled
+    assert abs(box_pct[0] - 100 * (crop.bbox_uv_px[0] - x1) / (x2 - x1)) < 0.5
+    assert abs(box_pct[2] - 100 * 32 / (x2 - x1)) < 0.5
+    rig.op.locator("#detail-panel").screenshot(path=str(rig.tmp / "detail-crop.png"))
 
 
 def test_a_viewer_cannot_acknowledge_and_an_operator_can_and_it_is_in_the_history(rig):

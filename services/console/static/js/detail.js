@@ -1,4 +1,6 @@
-// Track detail panel: what sees the track, per-sensor class scores, and the class belief over time.
+// Track detail panel: what sees the track, per-sensor class scores, the latest camera crop with its
+// box (from the camera agents' snapshots; the console picks the crop, services/console/crops.py),
+// and the class belief over time.
 
 import { CLASS_COLOURS, glyphIcon } from "./glyphs.js";
 
@@ -41,6 +43,7 @@ export class TrackDetail {
     }
     frag.append(table);
     if ((a.degraded || []).length) { const dg = document.createElement("p"); dg.textContent = `degraded: ${a.degraded.join(", ")}`; frag.append(dg); }
+    frag.append(cropFigure(d.crop));
     this.root.replaceChildren(frag);
     this._chart(d.belief_history || []);
   }
@@ -60,4 +63,23 @@ export class TrackDetail {
     });
     ctx.setLineDash([]);
   }
+}
+
+// The crop image with the detection's box drawn over it (box and crop region: full-frame pixels).
+function cropFigure(c) {
+  const fig = document.createElement("figure"); fig.className = "crop";
+  if (!c) { fig.textContent = "no camera crop of this track (no snapshot from a camera that sees it)"; return fig; }
+  const frame = document.createElement("div"); frame.className = "crop-frame";
+  const img = document.createElement("img"); img.id = "track-crop"; img.src = c.jpeg_data_url;
+  img.alt = `${c.camera_id}: ${c.label} ${c.score.toFixed(2)}`;
+  const [x0, y0, x1, y1] = c.crop_uv_px, [bx0, by0, bx1, by1] = c.bbox_uv_px, cw = x1 - x0, ch = y1 - y0;
+  const box = document.createElement("div"); box.className = "crop-box";
+  Object.assign(box.style, { left: `${100 * (bx0 - x0) / cw}%`, top: `${100 * (by0 - y0) / ch}%`,
+                             width: `${100 * (bx1 - bx0) / cw}%`, height: `${100 * (by1 - by0) / ch}%` });
+  frame.append(img, box);
+  const cap = document.createElement("figcaption");
+  const tid = c.camera_track_id == null ? "" : ` track ${c.camera_track_id}`;
+  cap.textContent = `${c.camera_id}${tid}: ${c.label} ${c.score.toFixed(2)}, ${c.age_s.toFixed(1)} s ago`;
+  fig.append(frame, cap);
+  return fig;
 }
