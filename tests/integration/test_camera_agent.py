@@ -3,8 +3,9 @@
 Frames rendered by the camera simulator are published as ``CameraFrame`` JPEGs on the
 agent's frame key; the agent runs the shipped ONNX detector and DeepSORT and must publish
 one ``CameraDetections`` per frame, keep its liveliness token while up, count garbage on
-its frame key without dying, answer status queries, and exit within 2 s of SIGTERM with
-its token gone.
+its frame key without dying, answer status queries, publish its 1 Hz snapshot crops of the
+detections (boxes as in the detections of the same frame), and exit within 2 s of SIGTERM
+with its token gone.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from common import keys
 from common.bus import Bus
 from common.codec import decode, encode
 from common.config import load_site
-from common.messages import CameraDetections, CameraFrame
+from common.messages import CameraDetections, CameraFrame, CameraSnapshot
 from common.sensors import build_cameras
 from services.camera.agent import default_model_path
 from tests.conftest import ROOT, SITES, free_port, start_router, stop_process, uavfuse_cmd
@@ -79,6 +80,7 @@ def test_camera_agent_process(router, tmp_path):
     with Bus(bus_settings) as bus, open(log_path, "w") as log:
         presence = bus.watch_presence(k_presence)
         dets = bus.subscribe(k_det)
+        snaps = bus.subscribe(keys.snapshot(name, roof, CAMERA))
         agent = subprocess.Popen(
             uavfuse_cmd("camera", "--site", str(SITES / "demo.toml"), "--camera", CAMERA, "--connect", router,
                         "--model", str(model), "--preview", str(preview), "--status-every", "1"),
@@ -112,6 +114,15 @@ def test_camera_agent_process(router, tmp_path):
             assert {m.stamp_ns for m in msgs} <= set(stamps)  # capture stamps carried through
             assert [m.seq for m in msgs] == sorted(m.seq for m in msgs)
             assert all(m.image_size_px == [1280, 720] and m.camera_id == CAMERA for m in msgs)
+            # the snapshot stream (1 Hz): crops of a published frame's detections, boxes unchanged
+            by_stamp = {m.stamp_ns: m for m in msgs}
+            shots = [decode(r.payload, CameraSnapshot) for r in snaps.drain()]
+            shots = [s for s in shots if s.stamp_ns in by_stamp]
+            assert shots and any(m.detections for m in msgs), "no snapshot of the 20 frames\n" + log_path.read_text()[-2000:]
+            for s in shots:
+                boxes = [d.bbox_px for d in by_stamp[s.stamp_ns].detections]
+                assert s.crops and all(c.bbox_uv_px in boxes for c in s.crops)
+                assert all(cv2.imdecode(np.frombuffer(c.jpeg, np.uint8), cv2.IMREAD_COLOR) is not None for c in s.crops)
 
             # garbage on the frame key: counted, not fatal
             bus.put(k_frames, b"\x00\x01 not msgpack")
@@ -131,6 +142,7 @@ def test_camera_agent_process(router, tmp_path):
             status = json.loads(replies[0].payload)
             assert status["rejects"].get("malformed", 0) >= 1 and status["rejects"].get("corrupt_image", 0) >= 1
             assert status["counters"]["published"] >= 22 and status["uptime_s"] > 0
+            assert status["snapshots"]["published"] >= len(shots) and status["snapshots"]["rate_hz"] == 1.0
             assert len(list(preview.glob(f"{CAMERA}_*.jpg"))) >= 22
 
             t0 = time.monotonic()

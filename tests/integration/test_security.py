@@ -246,6 +246,20 @@ def test_only_the_operator_may_acknowledge_alerts(sessions):
     assert all(p.startswith(b"operator-ack") for p in got), got
 
 
+def test_the_console_identity_gets_camera_snapshots_and_the_alerts_one_does_not(sessions):
+    """The web console (operator identity) subscribes to the camera agents' snapshot crops (issue 17);
+    the read-only alerts identity may not, and a rooftop may not put another rooftop's snapshots."""
+    console = sessions("operator")
+    inbox = console.subscribe(keys.all_snapshots(SITE))
+    spy = sessions("alerts").subscribe(keys.all_snapshots(SITE))
+    time.sleep(0.5)
+    _burst(sessions("rooftop-west"), keys.snapshot(SITE, "east", "east-cam1"), b"spoofed")
+    sent = _burst(sessions("rooftop-west"), keys.snapshot(SITE, "west", "west-cam1"), b"snap")
+    got = [r.payload for r in _collect_until(inbox, lambda r: r.payload == sent[-1])]
+    assert all(p.startswith(b"snap") for p in got), got
+    assert spy.drain() == []
+
+
 def test_interop_identity_reads_alerts_and_owns_only_the_interop_keys(sessions):
     """The outward bridges' identity (sapient out, cot): alerts in, its status/token/cues out, nothing else."""
     fusion, bridge, ops = sessions("fusion"), sessions("interop"), sessions("ops")
