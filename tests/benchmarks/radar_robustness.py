@@ -42,7 +42,7 @@ from common.config import load_site
 from services.radar.classifier import RADAR_CLASSES, Classifier, feature_vector, gated_scores
 from services.radar.microdoppler import FLASH_MIN_CONFIDENCE
 from services.radar_training.calibration import expected_calibration_error
-from tests.benchmarks.radar_curves import draw_curves, snr_curves
+from tests.benchmarks._radar_curves import draw_curves, snr_curves
 
 BANDS = [(5, 10), (10, 15), (15, 20), (20, 25), (25, np.inf)]
 MOTIONS = ("hover", "drift", "slow", "cruise", "fast")

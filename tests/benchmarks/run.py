@@ -2,7 +2,9 @@
 
 Each ``tests/benchmarks/<area>.py`` is run as its own process (so one area's imports and
 threads do not disturb another's timings) and must write ``results/<area>.md``; this
-script prepends the machine description and concatenates the fragments in order.
+script prepends the machine description and concatenates the fragments in order, each
+followed by ``notes/<area>.md`` where there is one (text people wrote about that area's
+figures: one-off measurements, what a figure means for an issue), which a rerun keeps.
 """
 
 from __future__ import annotations
@@ -61,11 +63,13 @@ def main(argv: list[str]) -> int:
              "section comes from that area's last run (its own timestamp and load are in the section); "
              "the peer in each section was measured in the same run as uavfuse's figure.\n", "## Machine\n", machine()]
     for name in scripts:
-        frag = HERE / "results" / f"{name}.md"
+        frag, notes = HERE / "results" / f"{name}.md", HERE / "notes" / f"{name}.md"
         if frag.exists():
             parts.append(frag.read_text().rstrip() + "\n")
         else:
             parts.append(f"## {name}\n\nNo results (the benchmark failed or was not run).\n")
+        if notes.exists():  # written by people: one-off measurements and readings of the figures
+            parts.append(notes.read_text().rstrip() + "\n")
     if failed:
         parts.append("\n**Failed in this run:** " + ", ".join(failed) + "\n")
     (ROOT / "BENCHMARKS.md").write_text("\n".join(parts))
