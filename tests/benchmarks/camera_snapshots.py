@@ -27,14 +27,29 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from common.config import load_site  # noqa: E402
-from common.logs import RejectCounter  # noqa: E402
-from services.camera.agent import CameraAgent, default_model_path, log  # noqa: E402
-from services.camera.frame_source import Frame  # noqa: E402
-from services.camera.snapshots import SnapshotStream  # noqa: E402
-from tests.benchmarks.camera_agent import CAMERA, SITE, render_jpegs  # noqa: E402
+from common.config import load_site
+from common.logs import RejectCounter
+from services.camera.agent import CameraAgent, default_model_path, log
+from services.camera.frame_source import Frame
+from services.camera.snapshots import SnapshotStream
+from tests.benchmarks.camera_agent import CAMERA, SITE, render_jpegs
 
 RESULTS = ROOT / "tests" / "benchmarks" / "results"
+
+
+def markdown(r: dict) -> str:
+    p = r["process_ms_p50"]
+    return (f"## camera_snapshots\n\nThe camera agent's snapshot stream at 1 Hz (one frame in {r['every']} at 5 fps), "
+            f"`west-cam1` 1280x720 simulator frames of three targets, the real detector, {r['frames']} frames in "
+            f"alternating blocks of 20 with snapshots off / on, load average {r['load'][0]:.1f} at the end.\n\n"
+            "| measure | median |\n|---|---|\n"
+            f"| frame loop per offered snapshot (crop copies) | {r['offer_ms_p50']} ms (max {r['offer_ms_max']}) |\n"
+            f"| frame loop per frame at 1 Hz | {r['offer_ms_per_frame_p50']} ms |\n"
+            f"| worker per snapshot (resize + JPEG + message) | {r['worker_ms_per_snapshot_p50']} ms |\n"
+            f"| `CameraAgent.process` per frame, snapshots off / on | {p['off']} / {p['on']} ms |\n"
+            f"| crops per snapshot, bytes per snapshot | {r['crops_per_snapshot_p50']}, {r['snapshot_bytes_p50']} |\n"
+            f"| snapshots published / skipped (worker busy) | {r['snapshots']['published']} / "
+            f"{r['snapshots']['skipped_busy']} |\n")
 
 
 def main() -> int:
@@ -66,7 +81,7 @@ def main() -> int:
     time.sleep(0.5)
     offer_ms, encode_ms = list(stream.offer_ms), list(stream.encode_ms)
     stream.close()
-    med = lambda v: round(float(np.median(v)), 3) if v else None  # noqa: E731
+    med = lambda v: round(float(np.median(v)), 3) if v else None
     res = {"frames": args.frames, "every": args.every, "load": os.getloadavg(), "image_size_px": [1280, 720],
            "process_ms_p50": {m: med(v) for m, v in proc_ms.items()},
            "offer_ms_p50": med(offer_ms), "offer_ms_max": round(max(offer_ms), 3) if offer_ms else None,
@@ -75,6 +90,7 @@ def main() -> int:
            "crops_per_snapshot_p50": med(crops), "snapshot_bytes_p50": med(sizes)}
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / "camera_snapshots.json").write_text(json.dumps(res, indent=2) + "\n")
+    (RESULTS / "camera_snapshots.md").write_text(markdown(res))
     print(json.dumps(res, indent=2))
     return 0
 
