@@ -19,7 +19,7 @@ from tests.integration.test_faults_fusion import _garbage
 from tests.integration.test_fusion_service import SITE, start_fusion, status, wait_alive
 
 pytestmark = pytest.mark.slow
-ROUNDS, FLOOD_S, SETTLE_S = 3, 4.0, 6.0
+ROUNDS, FLOOD_S, SETTLE_S = 3, 4.0, 1.0  # settle: after fusion has counted the round's messages
 TOTAL_MAX_MB = 80.0          # RSS after any round stays within start + this (the one-time lift of the big payloads)
 LAST_ROUND_MAX_MB = 8.0      # the last round adds at most this: RSS levels off instead of ratcheting
 
@@ -56,6 +56,9 @@ def test_repeated_floods_do_not_grow_fusion_memory(router, tmp_path):
             sent = status(bus)["counters"].get("messages", 0)
             for _ in range(ROUNDS):
                 sent += _flood(bus, FLOOD_S)
+                deadline = time.monotonic() + 15.0
+                while status(bus)["counters"].get("messages", 0) < sent * 0.99 and time.monotonic() < deadline:
+                    time.sleep(0.2)
                 time.sleep(SETTLE_S)
                 rss.append(_rss_mb(proc.pid))
             st = status(bus)
