@@ -83,23 +83,35 @@ class CameraDetection(_Msg):
 
 
 
-class CameraDetections(_Msg):
+def _image_size(size_px) -> tuple[int, int]:
+    """A camera message's ``image_size_px`` checked (validators also run on the fast views: a function)."""
+    w, h = size_px
+    if not (0 < w <= 16384 and 0 < h <= 16384):
+        raise ValueError("image_size_px out of range")
+    return w, h
+
+
+class _CameraMsg(_Msg):
+    """What every camera agent message starts with: who sent it, which frame, its size."""
+
     schema_version: Version = SCHEMA_VERSION
-    kind: Literal["camera_detections"] = "camera_detections"
+    kind: str  # each message's own literal
     site: Ident
     rooftop: Ident
     camera_id: Ident
     stamp_ns: StampNs = Field(description="capture time, ns since the Unix epoch")
     seq: Annotated[int, Field(ge=0, lt=2**63)]
     image_size_px: Annotated[list[int], Field(min_length=2, max_length=2)]
+
+
+class CameraDetections(_CameraMsg):
+    kind: Literal["camera_detections"] = "camera_detections"
     detections: Annotated[list[CameraDetection], Field(max_length=256)]
     processing_ms: Annotated[float, Field(ge=0, le=1e6)] = 0.0
 
     @model_validator(mode="after")
     def _inside(self) -> "CameraDetections":
-        w, h = self.image_size_px
-        if not (0 < w <= 16384 and 0 < h <= 16384):
-            raise ValueError("image_size_px out of range")
+        w, h = _image_size(self.image_size_px)
         # the detections' own rules are checked here too (one pass over them, the decoder's hot path)
         for i, d in enumerate(self.detections):
             u, v = d.center_uv_px
@@ -195,24 +207,15 @@ class CameraCrop(_Msg):
         return self
 
 
-class CameraSnapshot(_Msg):
+class CameraSnapshot(_CameraMsg):
     """A camera agent's low-rate annotated snapshot: crops of one frame's detections (console)."""
 
-    schema_version: Version = SCHEMA_VERSION
     kind: Literal["camera_snapshot"] = "camera_snapshot"
-    site: Ident
-    rooftop: Ident
-    camera_id: Ident
-    stamp_ns: StampNs = Field(description="capture time of the frame, ns since the Unix epoch")
-    seq: Annotated[int, Field(ge=0, lt=2**63)]
-    image_size_px: Annotated[list[int], Field(min_length=2, max_length=2)]
     crops: Annotated[list[CameraCrop], Field(max_length=16)]
 
     @model_validator(mode="after")
     def _inside(self) -> CameraSnapshot:
-        w, h = self.image_size_px
-        if not (0 < w <= 16384 and 0 < h <= 16384):
-            raise ValueError("image_size_px out of range")
+        w, h = _image_size(self.image_size_px)
         for i, c in enumerate(self.crops):
             c1, r1, c2, r2 = c.crop_uv_px
             if c1 < 0 or r1 < 0 or c2 > w or r2 > h:
