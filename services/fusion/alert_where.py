@@ -42,22 +42,25 @@ class AlertWhere:
         self._ell = pymap3d.Ellipsoid.from_name("wgs84")  # built once: pymap3d makes one per call otherwise
         self._f0, self._jac, self._hess = self._expansion()
         self._hess9 = 0.5 * self._hess.reshape(3, 9).T        # (9, 3): 0.5 p' H_k p as one product
+        # the same expansion as Python floats, for the few positions of one window's alerts (numpy's
+        # per-call cost is most of the arithmetic on one 3-vector)
+        self._rows = [(float(self._f0[k]), *self._jac[k].tolist(), *self._hess9[:, k].tolist()) for k in range(3)]
         roofs = {}
         for r in site.rooftops:
             roofs[r.id] = (np.asarray(r.enu_m, float) if r.enu_m is not None else
                            geodetic2enu(r.wgs84.lat_deg, r.wgs84.lon_deg, r.wgs84.alt_m, *self.origin))[:2]
-        self.refs: dict[str, tuple[str, np.ndarray]] = {}
+        self.refs: dict[str, tuple[str, tuple[float, float]]] = {}  # zone -> (name, ENU east, north m)
         if site.zones:
             from services.fusion.zones import compile_zones
 
             cent = compile_zones(site).centroid_enu_m
             for i, z in enumerate(site.zones):
                 if z.reference == "centroid":
-                    self.refs[z.name] = (z.name, cent[i])
+                    self.refs[z.name] = (z.name, tuple(cent[i].tolist()))
                 elif z.reference == "origin":
-                    self.refs[z.name] = ("origin", np.zeros(2))
+                    self.refs[z.name] = ("origin", (0.0, 0.0))
                 else:
-                    self.refs[z.name] = (z.reference, roofs[z.reference])
+                    self.refs[z.name] = (z.reference, tuple(roofs[z.reference].tolist()))
 
     def _exact(self, p: np.ndarray) -> np.ndarray:
         """(N, 3) ENU metres -> (N, 3) lat_deg, lon_deg, alt_m through pymap3d."""
@@ -93,17 +96,23 @@ class AlertWhere:
         return {} if p_enu_m is None else self.fields_many([p_enu_m], [zone])[0]
 
     def fields_many(self, p_enu_m: list, zones: list) -> list[dict]:
-        """:meth:`fields` for N positions (ENU metres, each a 3-vector) in one pymap3d call."""
-        if not p_enu_m:
-            return []
-        p = np.asarray(p_enu_m, float).reshape(-1, 3)
-        geo = self.geodetic(p)
-        return [self._one(p[i], geo[i], z) for i, z in enumerate(zones)]
+        """:meth:`fields` for N positions (ENU metres, each a 3-vector)."""
+        return [self._one(p, z) for p, z in zip(np.asarray(p_enu_m, float).reshape(-1, 3).tolist(), zones)]
 
-    def _one(self, p: np.ndarray, geo: np.ndarray, zone: str | None) -> dict:
-        lat, lon, alt = (float(x) for x in geo)
-        name, ref = self.refs.get(zone, ("origin", np.zeros(2))) if zone else ("origin", np.zeros(2))
-        de, dn = float(p[0] - ref[0]), float(p[1] - ref[1])
+    def _geodetic_one(self, e: float, n: float, u: float) -> tuple[float, float, float]:
+        """:meth:`geodetic` of one ENU position in Python floats (pymap3d beyond ``LOCAL_RADIUS_M``)."""
+        ee, nn, uu, en, eu, nu = e * e, n * n, u * u, e * n, e * u, n * u
+        if ee + nn + uu > LOCAL_RADIUS_M ** 2:
+            lat, lon, alt = self._exact(np.array([[e, n, u]]))[0].tolist()
+            return lat, lon, alt
+        lat, lon, alt = (f + je * e + jn * n + ju * u + h0 * ee + (h1 + h3) * en + (h2 + h6) * eu + h4 * nn
+                         + (h5 + h7) * nu + h8 * uu for f, je, jn, ju, h0, h1, h2, h3, h4, h5, h6, h7, h8 in self._rows)
+        return lat, lon, alt
+
+    def _one(self, p: list[float], zone: str | None) -> dict:
+        lat, lon, alt = self._geodetic_one(*p)
+        name, ref = self.refs.get(zone, ("origin", (0.0, 0.0))) if zone else ("origin", (0.0, 0.0))
+        de, dn = p[0] - ref[0], p[1] - ref[1]
         bearing = math.degrees(math.atan2(de, dn)) % 360.0
         return {"lat_deg": round(lat, 7), "lon_deg": round(lon, 7), "alt_m": round(alt, 2), "ref_name": name,
                 "ref_range_m": round(math.hypot(de, dn), 2), "ref_bearing_deg": round(bearing, 2) % 360.0}

@@ -72,12 +72,16 @@ def _geometry(tr: Track) -> dict:
 def _belief(tr: Track) -> dict[str, float]:
     """The track's class belief over time; empty while no window has given it a class."""
     b = tr.belief
-    return scores_dict(np.where(b.known, b.belief, np.nan)) if b.belief.any() else {}
+    belief = b.belief.tolist()
+    if not any(belief):
+        return {}
+    return {c: min(max(x, 0.0), 1.0) for c, x, k in zip(CLASSES, belief, b.known.tolist())
+            if k and not math.isnan(x)}  # scores_dict of the known classes, without three numpy calls
 
 
 def _recent_sensors(tr: Track, window_ns: int) -> list[str]:
-    newest = tr.newest_measurement_ns
-    return sorted(s for s, t in tr.sensors_seen_ns.items() if newest - t <= window_ns)
+    oldest = tr.newest_measurement_ns - window_ns  # integer ns: the same as newest - t <= window_ns
+    return sorted([s for s, t in tr.sensors_seen_ns.items() if t >= oldest])
 
 
 def fused_track(tr: Track, rule: str, window_ns: int) -> FusedTrack:

@@ -43,7 +43,7 @@ from common.config import SiteConfig
 from common.messages import CLASSES, SEVERITIES
 from services.fusion.escalation import Escalation, Escalations
 from services.fusion.track import CONFIRMED, Track
-from services.fusion.zone_visits import VisitTable
+from services.fusion.zone_visits import RuleMasks, VisitTable, bits_of
 from services.fusion.zones import (
     compile_zones,
     inside_probability,
@@ -83,9 +83,10 @@ def _cap(severity: str, possible: bool) -> str:
 class ZoneMonitor:
     """Zone membership, rules and events for the site's ``[[zones]]`` and ``[[allow]]``.
 
-    The rules are held as (Z, R) arrays (R: the most rules of a zone; padding never matches),
-    so a window's evaluation is a fixed number of numpy operations over tracks x zones x
-    rules plus one Python step per event.
+    A window's evaluation is a fixed number of numpy operations over tracks x zone edges (the
+    geometry) and tracks x zones (the thresholds, packed into one zone bit mask per track and
+    test), then the visit state machine per track on those masks (:mod:`services.fusion.zone_visits`:
+    a few integer operations per rule), plus one Python step per event.
     """
 
     def __init__(self, site: SiteConfig):
@@ -94,33 +95,23 @@ class ZoneMonitor:
         self.geometry = compile_zones(site) if self.zones else None
         self.escalation = Escalations(self.zones)
         self.escalations = self.escalation.open  # alert id -> Escalation
-        z_n, r_n = len(self.zones), max((len(z.rules) for z in self.zones), default=1)
-        self._r_n = r_n
-        self.visits = VisitTable(z_n, r_n)
-        self._bits = 1 << np.arange(z_n, dtype=np.int64)  # a track's zones inside as one integer
+        self.rules = RuleMasks(self.zones, LABELS, _RANK)
+        z_n, self._r_n = len(self.zones), self.rules.r_n
+        self.visits = VisitTable(z_n, self._r_n)
+        # a (.., Z) bool array @ _bits: its zones as one integer (object dtype past 62 zones: no int64 overflow)
+        self._bits = np.array([1 << i for i in range(z_n)], np.int64 if z_n <= 62 else object)
         self._zone_sets: dict[int, tuple[str, ...]] = {0: ()}
-        self._rule_cls = np.zeros((z_n, r_n, len(LABELS)), bool)
-        self._rule_conf = np.full((z_n, r_n), np.inf)
-        self._rule_lo, self._rule_hi = np.zeros((z_n, r_n)), np.zeros((z_n, r_n))
-        self._rule_min_ns = np.zeros((z_n, r_n))
-        self._rule_rank = np.zeros((z_n, r_n), int)
-        for zi, z in enumerate(self.zones):
-            for ri, r in enumerate(z.rules):
-                self._rule_cls[zi, ri, [LABELS.index(c) for c in r.classes]] = True
-                self._rule_conf[zi, ri] = r.min_confidence
-                self._rule_lo[zi, ri], self._rule_hi[zi, ri] = r.speed_mps
-                self._rule_min_ns[zi, ri] = r.min_inside_s * 1e9
-                self._rule_rank[zi, ri] = _RANK[r.severity]
-        self._rule_cls_t = np.ascontiguousarray(self._rule_cls.transpose(2, 0, 1))  # (labels, Z, R)
-        self._rule_instant, self._rule_timed = self._rule_min_ns <= 0, self._rule_min_ns > 0
-        self._names = np.array([z.name for z in self.zones], object)
         self._zone_index = {z.name: i for i, z in enumerate(self.zones)}
         self._rule_index = {(z.name, r.name): ri for z in self.zones for ri, r in enumerate(z.rules)}
         self._p_enter = np.array([z.p_enter for z in self.zones])
         self._p_exit = np.array([z.p_exit for z in self.zones])
-        self._approach_m = np.array([z.approach_m for z in self.zones])
-        self._always = np.array([not z.schedule for z in self.zones], bool)
-        self._always_all = bool(self._always.all())
+        approach_m = np.array([z.approach_m for z in self.zones])
+        g = self.geometry
+        # near the zone (approach): within m horizontally and the height band +- m; m grows by
+        # APPROACH_HYSTERESIS once announced. (-m, floor - m, ceiling + m) for both m.
+        self._near_bounds = [(-m, g.floor_z_m - m, g.ceiling_z_m + m) for m in
+                             (approach_m * 1.0, approach_m * (1.0 + APPROACH_HYSTERESIS))] if g else []
+        self._always_all = all(not z.schedule for z in self.zones)
         self._allow_zones = np.array([[z.name in a.zones for z in self.zones] for a in self.allow], bool)
         self._allow_cls = np.array([[not a.classes or c in a.classes for c in LABELS] for a in self.allow], bool)
         self._allow_ids = [frozenset(a.identifiers) for a in self.allow]
@@ -129,10 +120,10 @@ class ZoneMonitor:
     def __bool__(self) -> bool:
         return bool(self.zones)
 
-    def _active(self, stamp_ns: int) -> np.ndarray:
-        if self._always.all():
-            return self._always
-        return np.array([not z.schedule or any(s.active(stamp_ns) for s in z.schedule) for z in self.zones])
+    def _active(self, stamp_ns: int) -> int:
+        """The zones whose schedule is on at ``stamp_ns``, as a zone mask."""
+        return sum(1 << zi for zi, z in enumerate(self.zones)
+                   if not z.schedule or any(s.active(stamp_ns) for s in z.schedule))
 
     # -- evaluation ---------------------------------------------------------------------
     def membership(self, tracks: list[Track], x: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -191,79 +182,101 @@ class ZoneMonitor:
             return []
         x = np.array([t.x[:6] for t in conf])
         p_in, possible, signed = self.membership(conf, x)
-        active = self._active(stamp_ns)
-        vt = self.visits
-        rows = vt.rows([t.track_id for t in conf])
-        was, announced, approach = vt.inside[rows], vt.announced[rows], vt.approach[rows]
-        fired, since = vt.fired[rows], vt.since_ns[rows]
-        # rules: (T, Z, R)
-        lab = np.fromiter((_LABEL_INDEX[t.belief.label] for t in conf), np.intp, len(conf))
-        cf = np.fromiter((t.belief.confidence for t in conf), float, len(conf))[:, None, None]
-        speed = np.sqrt(np.einsum("ij,ij->i", x[:, 3:6], x[:, 3:6]))[:, None, None]
-        match = (self._rule_cls_t[lab] & (cf >= self._rule_conf) & (speed >= self._rule_lo)
-                 & (speed <= self._rule_hi))
-        any_match = match.any(-1)
-        allowed = self._allowed(conf, lab, stamp_ns) if self.allow else None
-        # membership with hysteresis; an inactive zone is left
-        now_in = p_in >= np.where(was, self._p_exit, self._p_enter)
-        if not self._always_all:
-            now_in &= active
-        entered = now_in & ~was
-        since = np.where(entered, stamp_ns, since)
-        exit_ev = was & ~now_in & announced
-        announced &= now_in
-        fired &= now_in[..., None]
+        (enter_ok, stay_ok, near1, near2, poss, eta_ok, allow_ok), eta, allowed = self._masks(conf, x, p_in, possible,
+                                                                                               signed, stamp_ns)
+        active = -1 if self._always_all else self._active(stamp_ns)
+        labels = [_LABEL_INDEX[t.belief.label] for t in conf]
+        speeds = np.sqrt(np.einsum("ij,ij->i", x[:, 3:6], x[:, 3:6])).tolist()
+        rules, vt = self.rules, self.visits
+        # membership with hysteresis (an inactive zone is left); a visit that ends forgets its rules
+        state = []
+        for i, t in enumerate(conf):
+            v = vt.get(t.track_id)
+            was = v.inside
+            now = ((was & stay_ok[i]) | (~was & enter_ok[i])) & active
+            for zi in bits_of(now & ~was):
+                v.since_ns[zi] = stamp_ns
+            exit_ev = was & ~now & v.announced
+            v.inside, v.announced = now, v.announced & now
+            v.fired = [f & now for f in v.fired]
+            state.append((v, now, exit_ev, rules.match(labels[i], t.belief.confidence, speeds[i])))
         if self.escalation.open and any(e.track_id is None for e in self.escalation.open.values()):
-            self._bind_resumed(conf, stamp_ns, p_in, now_in, match, announced, fired)
-        enter_ev = now_in & any_match & ~announced
-        new_fired = enter_ev[..., None] & match & self._rule_instant
-        announced |= enter_ev
-        dwell_ev = ((announced[..., None] & match & ~fired & self._rule_timed)
-                    & ((stamp_ns - since)[..., None] >= self._rule_min_ns))
-        fired |= new_fired | dwell_ev
-        m = self._approach_m * np.where(approach, 1.0 + APPROACH_HYSTERESIS, 1.0)
-        z_m = x[:, 2:3]
-        g = self.geometry
-        near = ~now_in & (signed >= -m) & (z_m >= g.floor_z_m - m) & (z_m <= g.ceiling_z_m + m)
-        if not self._always_all:
-            near &= active
-        want = near & any_match & ~approach
-        eta = self._eta(conf, x, want) if want.any() else None
-        approach_ev = want & np.isfinite(eta) if eta is not None else want & False
-        approach = near & (approach | approach_ev)
-        # severity of the rules satisfied now (allow-listed or possible: info)
-        rank = np.where(fired & match, self._rule_rank, 0).max(-1)
-        quiet = possible if allowed is None else possible | (allowed >= 0)
-        rank_in = np.where(now_in & ~quiet, rank, 0).max(-1)
-        vt.inside[rows], vt.announced[rows], vt.approach[rows], vt.fired[rows], vt.since_ns[rows] = (
-            now_in, announced, approach, fired, since)
-        bits = now_in.astype(np.int64) @ self._bits
-        for t, b, r in zip(conf, bits.tolist(), rank_in.tolist()):
-            names = self._zone_sets.get(b)
-            if names is None:
-                names = self._zone_sets[b] = tuple(self._names[(b & self._bits) != 0])
-            t.zones, t.zone_severity = names, SEVERITIES[r]
-        ev_any = exit_ev | enter_ev | dwell_ev.any(-1) | approach_ev
-        if not ev_any.any():
-            return []
+            self._bind_resumed(conf, stamp_ns, p_in, state)
         out: list[ZoneEvent] = []
-        for ti, zi in zip(*np.nonzero(ev_any)):
-            out += self._events(conf[ti], int(zi), exit_ev[ti, zi], enter_ev[ti, zi], dwell_ev[ti, zi],
-                                approach_ev[ti, zi], new_fired[ti, zi], float(p_in[ti, zi]), bool(possible[ti, zi]),
-                                -1 if allowed is None else int(allowed[ti, zi]),
-                                float(eta[ti, zi]) if eta is not None else np.inf)
+        for i, (t, (v, now, exit_ev, match)) in enumerate(zip(conf, state)):
+            any_match = 0
+            for m in match:
+                any_match |= m
+            enter_ev = now & any_match & ~v.announced
+            v.announced |= enter_ev
+            new_fired, dwell, dwell_any, rank = [], [], 0, 0
+            loud = ~(poss[i] | allow_ok[i])  # allow-listed or possible: info
+            for ri, (m, fired) in enumerate(zip(match, v.fired)):
+                nf, d = enter_ev & m & rules.instant[ri], 0
+                for zi in bits_of(v.announced & m & ~fired & rules.timed[ri]):
+                    if stamp_ns - v.since_ns[zi] >= rules.min_ns[zi][ri]:
+                        d |= 1 << zi
+                fired |= nf | d
+                v.fired[ri] = fired
+                new_fired.append(nf)
+                dwell.append(d)
+                dwell_any |= d
+                sat = fired & m & now & loud  # the zones where this rule is satisfied now
+                if sat:
+                    rank = max(rank, rules.top_rank(ri, sat))
+            near = ~now & ((v.approach & near2[i]) | (~v.approach & near1[i])) & active
+            approach_ev = near & any_match & ~v.approach & eta_ok[i]
+            v.approach = near & (v.approach | approach_ev)
+            names = self._zone_sets.get(now)
+            if names is None:
+                names = self._zone_sets[now] = tuple(self.zones[zi].name for zi in bits_of(now))
+            t.zones, t.zone_severity = names, SEVERITIES[rank]
+            ev_any = exit_ev | enter_ev | dwell_any | approach_ev
+            for zi in bits_of(ev_any):
+                bit = 1 << zi
+                out += self._events(t, zi, exit_ev & bit, enter_ev & bit, [d & bit for d in dwell], approach_ev & bit,
+                                    [nf & bit for nf in new_fired], float(p_in[i, zi]), bool(poss[i] & bit),
+                                    -1 if allowed is None else int(allowed[i, zi]),
+                                    float(eta[i, zi]) if eta is not None else np.inf)
         return out
 
-    def _eta(self, tracks: list[Track], x: np.ndarray, want: np.ndarray) -> np.ndarray:
-        """(T, Z) time to entry, s, computed only for the ranged tracks with a ``want`` pair (inf elsewhere)."""
-        eta = np.full(want.shape, np.inf)
-        rows = [i for i in np.flatnonzero(want.any(1)) if tracks[i].ranged]
+    def _masks(self, conf, x, p_in, possible, signed, stamp_ns):
+        """Per track, the zone masks (p_in >= p_enter, >= p_exit, near at the plain and the hysteresis
+        distance, possible, finite time to entry, allow-listed), from one packing of (7, T, Z) bools;
+        the (T, Z) time to entry (None if no track is near) and allow index (None without allow entries)."""
+        t_n, z_n = p_in.shape
+        buf = np.zeros((7, t_n, z_n), bool)
+        np.greater_equal(p_in, self._p_enter, out=buf[0])
+        np.greater_equal(p_in, self._p_exit, out=buf[1])
+        z_m = x[:, 2:3]
+        for k, (neg_m, lo, hi) in ((2, self._near_bounds[0]), (3, self._near_bounds[1])):
+            np.greater_equal(signed, neg_m, out=buf[k])
+            buf[k] &= z_m >= lo
+            buf[k] &= z_m <= hi
+        buf[4] = possible
+        eta = None
+        if buf[3].any():  # the hysteresis band holds the plain one
+            eta = self._eta(conf, x)
+            np.isfinite(eta, out=buf[5])
+        allowed = None
+        if self.allow:
+            allowed = self._allowed(conf, np.array([_LABEL_INDEX[t.belief.label] for t in conf], np.intp), stamp_ns)
+            np.greater_equal(allowed, 0, out=buf[6])
+        return (buf.reshape(7 * t_n, z_n) @ self._bits).reshape(7, t_n).tolist(), eta, allowed
+
+    def _eta(self, tracks: list[Track], x: np.ndarray) -> np.ndarray:
+        """(T, Z) time to entry, s, of the ranged tracks (inf for bearing-only ones)."""
+        rows = [i for i, t in enumerate(tracks) if t.ranged]
+        if len(rows) == len(tracks):
+            return time_to_entry_s(self.geometry, x[:, :3], x[:, 3:6])
+        eta = np.full((len(tracks), len(self.zones)), np.inf)
         if rows:
             eta[rows] = time_to_entry_s(self.geometry, x[rows, :3], x[rows, 3:6])
         return eta
 
     def _events(self, tr, zi, exit_ev, enter_ev, dwell_ev, approach_ev, instant, p, poss, ai, eta):
-        """The events of one (track, zone) in a window, in the order exit, enter, dwell, approach."""
+        """The events of one (track, zone) in a window, in the order exit, enter, dwell, approach
+        (dwell_ev, instant: per rule index, truthy where that rule dwelt / fired with the entry)."""
         zone, out = self.zones[zi], []
         allowed = self.allow[ai].name if ai >= 0 else None
 
@@ -296,10 +309,10 @@ class ZoneMonitor:
         gone = {t.track_id: t for t in removed}
         for t in removed:
             t.zones, t.zone_severity = (), "info"
-            st = self.visits.drop(t.track_id)
-            if st is not None:
+            v = self.visits.drop(t.track_id)
+            if v is not None:
                 out += [ZoneEvent(t, "zone_exit", self.zones[zi].name, "info", p_inside=0.0)
-                        for zi in np.flatnonzero(st[0] & st[1])]
+                        for zi in bits_of(v.inside & v.announced)]
         self.escalation.drop_tracks(gone)
         for tid in gone:
             self.identities.pop(tid, None)
@@ -324,17 +337,22 @@ class ZoneMonitor:
         """After a restart: the history's open escalations (see :mod:`services.fusion.escalation`)."""
         return self.escalation.resume(rows, now_ns)
 
-    def _bind_resumed(self, conf, stamp_ns, p_in, now_in, match, announced, fired) -> None:
-        """Give each resumed escalation to the likeliest matching track inside its zone; its visit is announced."""
+    def _bind_resumed(self, conf, stamp_ns, p_in, state) -> None:
+        """Give each resumed escalation to the likeliest matching track inside its zone; its visit is announced.
+
+        state : per track of ``conf``, (visit, zones inside now, exits, rule matches per rule index)."""
         for esc in self.escalation.waiting(stamp_ns):
             zi = self._zone_index.get(esc.zone)
             ri = self._rule_index.get((esc.zone, esc.rule))
             if zi is None or ri is None:
                 continue
-            cand = now_in[:, zi] & match[:, zi, ri] & ~announced[:, zi]
-            if cand.any():
-                ti = int(np.argmax(np.where(cand, p_in[:, zi], -1.0)))
-                announced[ti, zi] = True
-                fired[ti, zi] |= match[ti, zi] & self._rule_instant[zi]
-                fired[ti, zi, ri] = True
-                self.escalation.bind(esc, conf[ti].track_id, stamp_ns)
+            bit, best, best_p = 1 << zi, -1, -1.0
+            for i, (v, now, _, match) in enumerate(state):
+                if now & match[ri] & ~v.announced & bit and float(p_in[i, zi]) > best_p:
+                    best, best_p = i, float(p_in[i, zi])  # the first of the likeliest
+            if best >= 0:
+                v, _, _, match = state[best]
+                v.announced |= bit
+                v.fired = [f | (m & inst & bit) for f, m, inst in zip(v.fired, match, self.rules.instant)]
+                v.fired[ri] |= bit
+                self.escalation.bind(esc, conf[best].track_id, stamp_ns)
