@@ -188,15 +188,7 @@ class Bridge:
                 for rec in self.state.on_tracks(msg, now_ns):
                     tracks_out[rec["id"]] = rec
             elif tag == "snapshot":
-                try:
-                    snap = decode(item.payload, CameraSnapshot)
-                except WireError as e:
-                    self.rejects.reject(e.reason, str(e), item.key)
-                    continue
-                if keys.parse_sensor_key(item.key).sensor_id != snap.camera_id:
-                    self.rejects.reject("key_mismatch", f"camera {snap.camera_id!r} put on another's key", item.key)
-                elif not self.state.crops.add(snap, now_ns):
-                    self.rejects.reject("unknown_camera", f"camera {snap.camera_id!r} is not in the site", item.key)
+                self._snapshot(item, now_ns)
             elif tag == "fusion_presence":
                 self._set_health(fusion_alive=item.alive)
                 log.info("fusion %s", kv(alive=item.alive))
@@ -208,6 +200,22 @@ class Bridge:
                 self.agent_status = item
         if tracks_out:
             self.hub.broadcast({"type": "tracks", "now_ns": now_ns, "tracks": list(tracks_out.values())})
+
+    def _snapshot(self, item, now_ns: int) -> None:
+        """A camera agent's crops into the state's crop store; garbage and a foreign key refused, counted."""
+        try:
+            snap = decode(item.payload, CameraSnapshot)
+            sk = keys.parse_sensor_key(item.key)
+        except WireError as e:
+            self.rejects.reject(e.reason, str(e), item.key)
+            return
+        except ValueError as e:  # a key the subscription matched but the contract does not name
+            self.rejects.reject("bad_key", str(e), item.key)
+            return
+        if (sk.rooftop, sk.sensor_id) != (snap.rooftop, snap.camera_id):
+            self.rejects.reject("key_mismatch", f"camera {snap.camera_id!r} put on another's key", item.key)
+        elif not self.state.crops.add(snap, now_ns):
+            self.rejects.reject("unknown_camera", f"camera {snap.camera_id!r} is not in the site", item.key)
 
     def latency_histogram(self) -> dict:
         """Alert published -> queued for every page, ms: the metrics' histogram shape (cumulative)."""

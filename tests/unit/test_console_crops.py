@@ -136,9 +136,10 @@ def test_the_bridge_refuses_garbage_snapshots_and_keeps_good_ones(cams):
     good = encode(snapshot("west-cam1", T0, [crop(200, 200, track_id=1)]))
     spoof = encode(snapshot("east-cam1", T0, [crop(200, 200, track_id=1)]))
     items = [("snapshot", Received(key, b"\x93garbage", T0)), ("snapshot", Received(key, good[:-3], T0)),
-             ("snapshot", Received(key, spoof, T0)), ("snapshot", Received(key, good, T0))]
+             ("snapshot", Received(key, spoof, T0)), ("snapshot", Received("uavfuse/demo/we.st/camera/x/snapshot", good, T0)),
+             ("snapshot", Received(key, good, T0))]
     bridge.handle(items, T0)
-    assert bridge.rejects.as_dict() == {"malformed": 2, "key_mismatch": 1}
+    assert bridge.rejects.as_dict() == {"malformed": 2, "key_mismatch": 1, "bad_key": 1}
     assert list(state.crops._crops) == ["west-cam1"]
 
 
