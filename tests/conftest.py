@@ -36,6 +36,12 @@ def uavfuse_cmd(*args: str) -> list[str]:
     return [sys.executable, "-m", "services.cli", *args]
 
 
+def start_service(*args: str) -> subprocess.Popen:
+    """``uavfuse ARGS...`` as a child process of the tests (output captured, merged)."""
+    return subprocess.Popen(uavfuse_cmd(*args), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env={**os.environ, "PYTHONPATH": str(ROOT)})
+
+
 def start_router(port: int, *extra: str) -> subprocess.Popen:
     proc = subprocess.Popen(uavfuse_cmd("router", "--listen", f"tcp/127.0.0.1:{port}", *extra),
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,

@@ -18,16 +18,14 @@ from common.codec import encode
 from common.config import BusSettings
 from common.geodesy import geodetic2enu
 from services.evaluation.synthetic import DetectionSynth, SyntheticTarget
-from tests.conftest import ROOT, uavfuse_cmd, wait_port
+from tests.conftest import ROOT, start_service, wait_port
 from tests.integration.test_fusion_service import start_fusion, wait_alive  # noqa: F401 -- re-exported for the bridge tests
 
 ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
 SITE = "demo"
 
 
-def start(*args: str) -> subprocess.Popen:
-    return subprocess.Popen(uavfuse_cmd(*args), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True, env=ENV)
+start = start_service  # the bridge tests' name for it
 
 
 def start_dmm(port: int, out: Path, task_after_s: float | None = None) -> subprocess.Popen:

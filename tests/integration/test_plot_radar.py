@@ -8,9 +8,7 @@ two cameras (synthetic detections through the shared sensor models) and the thir
 from __future__ import annotations
 
 import json
-import os
 import socket
-import subprocess
 import time
 
 import numpy as np
@@ -24,12 +22,11 @@ from common.messages import Alert
 from common.sensors import build_radar_geometry
 from services.evaluation.synthetic import DetectionSynth, SyntheticTarget
 from tests.conftest import (
-    ROOT,
     SITES,
     assert_stops_on_sigterm,
     free_port,
+    start_service,
     stop_process,
-    uavfuse_cmd,
     wait_alive,
 )
 
@@ -50,11 +47,6 @@ accuracy = { range_std_m = 1.5, az_std_deg = 0.4, el_std_deg = 0.6 }
 """
 
 
-def service(*args: str) -> subprocess.Popen:
-    return subprocess.Popen(uavfuse_cmd(*args), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            env={**os.environ, "PYTHONPATH": str(ROOT)})
-
-
 def test_plot_radar_detections_become_fused_tracks(router, tmp_path):
     site_path = tmp_path / "site.toml"
     site_path.write_text((SITES / "demo.toml").read_text() + PLOT_RADAR)
@@ -62,8 +54,8 @@ def test_plot_radar_detections_become_fused_tracks(router, tmp_path):
     radar = site.plot_radar("east-plots")
     geo = build_radar_geometry(site, radar)
     port = free_port()
-    fusion = service("fusion", "--site", str(site_path), "--connect", router, "--history-db", str(tmp_path / "h.db"))
-    bridge = service("plots", "--site", str(site_path), "--radar", "east-plots", "--connect", router,
+    fusion = start_service("fusion", "--site", str(site_path), "--connect", router, "--history-db", str(tmp_path / "h.db"))
+    bridge = start_service("plots", "--site", str(site_path), "--radar", "east-plots", "--connect", router,
                      "--listen", f"127.0.0.1:{port}")
     rng = np.random.default_rng(5)
     synth = DetectionSynth(site, rng, camera_score=0.9, radar_score=None)
