@@ -44,12 +44,7 @@ from common.messages import CLASSES, SEVERITIES
 from services.fusion.escalation import Escalation, Escalations
 from services.fusion.track import CONFIRMED, Track
 from services.fusion.zone_visits import RuleMasks, VisitTable, bits_of
-from services.fusion.zones import (
-    compile_zones,
-    inside_probability,
-    ray_inside_fraction,
-    time_to_entry_s,
-)
+from services.fusion.zones import compile_zones, entry_times, inside_terms, ray_inside_fraction
 
 __all__ = ["ZoneEvent", "ZoneMonitor"]
 
@@ -126,28 +121,30 @@ class ZoneMonitor:
                    if not z.schedule or any(s.active(stamp_ns) for s in z.schedule))
 
     # -- evaluation ---------------------------------------------------------------------
-    def membership(self, tracks: list[Track], x: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(p_inside (T, Z), possible (T, Z) bool, signed horizontal distance m (T, Z)) for ``tracks``
-        (``x``: their (T, 6) states, if the caller has stacked them)."""
+    def membership(self, tracks: list[Track], x: np.ndarray | None = None):
+        """(p_inside (T, Z), possible (T, Z) bool or None when every track is ranged, signed horizontal
+        distance m (T, Z), offsets) for ``tracks`` (``x``: their (T, 6) states, if the caller has stacked
+        them); offsets: the ranged rows' (apx, apy) from the edges' starts, for the time to entry."""
         g = self.geometry
         t_n, z_n = len(tracks), len(g)
         x = np.array([t.x[:6] for t in tracks]) if x is None else x
         if all(t.ranged for t in tracks):  # the usual case: no scatter
-            p_in, signed = inside_probability(g, x[:, :3], np.array([t.P[:3, :3] for t in tracks]))
-            return p_in, np.zeros((t_n, z_n), bool), signed
+            p_in, signed, apx, apy = inside_terms(g, x[:, :3], np.array([t.P[:3, :3] for t in tracks]))
+            return p_in, None, signed, (apx, apy)
         ranged = [i for i, t in enumerate(tracks) if t.ranged]
         rays = [i for i, t in enumerate(tracks) if not t.ranged and t.last_ray is not None]
         p_in, possible = np.zeros((t_n, z_n)), np.zeros((t_n, z_n), bool)
         signed = np.full((t_n, z_n), -np.inf)
+        offsets = None
         if ranged:
-            p_in[ranged], signed[ranged] = inside_probability(g, x[ranged, :3],
-                                                              np.array([tracks[i].P[:3, :3] for i in ranged]))
+            p_in[ranged], signed[ranged], *offsets = inside_terms(g, x[ranged, :3],
+                                                             np.array([tracks[i].P[:3, :3] for i in ranged]))
         if rays:
             frac = ray_inside_fraction(g, np.array([tracks[i].last_ray[0] for i in rays]),
                                        np.array([tracks[i].last_ray[1] for i in rays]))
             p_in[rays] = np.where(frac > 0, 1.0, 0.0)  # any part inside counts as in, flagged possible if not all
             possible[rays] = (frac > 0) & (frac < 1)
-        return p_in, possible, signed
+        return p_in, possible, signed, offsets
 
     def identify(self, track_id: int, identifier: str | None) -> None:
         """Associate ``identifier`` with a track (None: the association ended); allow entries with
@@ -181,9 +178,9 @@ class ZoneMonitor:
         if not conf:
             return []
         x = np.array([t.x[:6] for t in conf])
-        p_in, possible, signed = self.membership(conf, x)
-        (enter_ok, stay_ok, near1, near2, poss, eta_ok, allow_ok), eta, allowed = self._masks(conf, x, p_in, possible,
-                                                                                               signed, stamp_ns)
+        p_in, possible, signed, offsets = self.membership(conf, x)
+        (enter_ok, stay_ok, near1, near2, poss, eta_ok, allow_ok), eta, allowed = self._masks(
+            conf, x, p_in, possible, signed, offsets, stamp_ns)
         active = -1 if self._always_all else self._active(stamp_ns)
         labels = [_LABEL_INDEX[t.belief.label] for t in conf]
         speeds = np.sqrt(np.einsum("ij,ij->i", x[:, 3:6], x[:, 3:6])).tolist()
@@ -240,7 +237,7 @@ class ZoneMonitor:
                                     float(eta[i, zi]) if eta is not None else np.inf)
         return out
 
-    def _masks(self, conf, x, p_in, possible, signed, stamp_ns):
+    def _masks(self, conf, x, p_in, possible, signed, offsets, stamp_ns):
         """Per track, the zone masks (p_in >= p_enter, >= p_exit, near at the plain and the hysteresis
         distance, possible, finite time to entry, allow-listed), from one packing of (7, T, Z) bools;
         the (T, Z) time to entry (None if no track is near) and allow index (None without allow entries)."""
@@ -253,10 +250,11 @@ class ZoneMonitor:
             np.greater_equal(signed, neg_m, out=buf[k])
             buf[k] &= z_m >= lo
             buf[k] &= z_m <= hi
-        buf[4] = possible
+        if possible is not None:
+            buf[4] = possible
         eta = None
-        if buf[3].any():  # the hysteresis band holds the plain one
-            eta = self._eta(conf, x)
+        if offsets is not None and buf[3].any():  # the hysteresis band holds the plain one
+            eta = self._eta(conf, x, offsets)
             np.isfinite(eta, out=buf[5])
         allowed = None
         if self.allow:
@@ -264,14 +262,13 @@ class ZoneMonitor:
             np.greater_equal(allowed, 0, out=buf[6])
         return (buf.reshape(7 * t_n, z_n) @ self._bits).reshape(7, t_n).tolist(), eta, allowed
 
-    def _eta(self, tracks: list[Track], x: np.ndarray) -> np.ndarray:
-        """(T, Z) time to entry, s, of the ranged tracks (inf for bearing-only ones)."""
+    def _eta(self, tracks: list[Track], x: np.ndarray, offsets) -> np.ndarray:
+        """(T, Z) time to entry, s, of the ranged tracks (inf for bearing-only ones); offsets: theirs from membership."""
         rows = [i for i, t in enumerate(tracks) if t.ranged]
         if len(rows) == len(tracks):
-            return time_to_entry_s(self.geometry, x[:, :3], x[:, 3:6])
+            return entry_times(self.geometry, *offsets, x[:, :3], x[:, 3:6])
         eta = np.full((len(tracks), len(self.zones)), np.inf)
-        if rows:
-            eta[rows] = time_to_entry_s(self.geometry, x[rows, :3], x[rows, 3:6])
+        eta[rows] = entry_times(self.geometry, *offsets, x[rows, :3], x[rows, 3:6])
         return eta
 
     def _events(self, tr, zi, exit_ev, enter_ev, dwell_ev, approach_ev, instant, p, poss, ai, eta):

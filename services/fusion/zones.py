@@ -37,8 +37,8 @@ from scipy.special import ndtr
 from common.config import SiteConfig
 from common.zones_config import prism_enu
 
-__all__ = ["RAY_NEAR_M", "RAY_SAMPLES", "ZoneGeometry", "compile_zones", "inside_probability",
-           "ray_inside_fraction", "time_to_entry_s"]
+__all__ = ["RAY_NEAR_M", "RAY_SAMPLES", "ZoneGeometry", "compile_zones", "entry_times", "inside_probability",
+           "inside_terms", "ray_inside_fraction", "time_to_entry_s"]
 
 RAY_NEAR_M = 5.0     # a bearing-only ray segment starts this far from the camera, metres
 RAY_SAMPLES = 16     # points along it
@@ -77,6 +77,7 @@ class ZoneGeometry:
     slope_inv: np.ndarray = field(init=False)
     edge_floor_z_m: np.ndarray = field(init=False)
     edge_ceiling_z_m: np.ndarray = field(init=False)
+    band_z_m: np.ndarray = field(init=False)
 
     def __post_init__(self):
         ab = self.b_m - self.a_m
@@ -86,7 +87,8 @@ class ZoneGeometry:
         for name, v in (("ax", self.a_m[:, 0]), ("ay", self.a_m[:, 1]), ("by", self.b_m[:, 1]),
                         ("ab_x", ab[:, 0]), ("ab_y", ab[:, 1]), ("inv_len2", 1.0 / n2), ("slope_inv", slope),
                         ("edge_floor_z_m", self.floor_z_m[self.edge_zone]),
-                        ("edge_ceiling_z_m", self.ceiling_z_m[self.edge_zone])):
+                        ("edge_ceiling_z_m", self.ceiling_z_m[self.edge_zone]),
+                        ("band_z_m", np.stack([self.ceiling_z_m, self.floor_z_m]))):
             v = np.ascontiguousarray(v, float)
             object.__setattr__(self, name, v)
 
@@ -120,8 +122,9 @@ def compile_zones(site: SiteConfig) -> ZoneGeometry:
 
 
 def _offsets(g: ZoneGeometry, px: np.ndarray, py: np.ndarray):
-    """Points (...,) against every edge: (inside (..., Z) bool by even-odd parity, dx, dy (..., M):
-    the point less its closest point on each edge, d2 (..., M) their squared length)."""
+    """Points (...,) against every edge: (inside (..., Z) bool by even-odd parity, apx, apy (..., M): the
+    point less each edge's start, dx, dy (..., M): the point less its closest point on each edge, and
+    dx^2, dy^2)."""
     px, py = px[..., None], py[..., None]
     apx, apy = px - g.ax, py - g.ay
     u = apx * g.ab_x
@@ -133,7 +136,32 @@ def _offsets(g: ZoneGeometry, px: np.ndarray, py: np.ndarray):
     crosses = (g.ay > py) != (g.by > py)
     crosses &= apx < apy * g.slope_inv
     inside = np.logical_xor.reduceat(crosses, g.edge_start, axis=-1)
-    return inside, dx, dy, dx * dx + dy * dy
+    return inside, apx, apy, dx, dy, dx * dx, dy * dy
+
+
+def inside_terms(g: ZoneGeometry, p: np.ndarray, cov: np.ndarray):
+    """:func:`inside_probability` of (T, 3) means and (T, 3, 3) covariances, and the (T, M) offsets
+    (apx, apy) of the means from the edges' starts, for :func:`entry_times`."""
+    inside, apx, apy, dx, dy, dx2, dy2 = _offsets(g, p[:, 0], p[:, 1])     # (T, Z), (T, M) x 6
+    d2 = dx2 + dy2
+    # k = d / sigma_n with sigma_n^2 = n' C n, n = (dx, dy) / d: k = d2 / sqrt(q), q = (dx, dy) C (dx, dy)'
+    q = cov[:, 0, 0, None] * dx2
+    q += cov[:, 1, 1, None] * dy2
+    dx *= dy
+    dx *= 2.0 * cov[:, 0, 1, None]
+    q += dx
+    np.maximum(q, (MIN_SIGMA_M ** 2) * d2, out=q)
+    q += 1e-300
+    k = d2 / np.sqrt(q)                                               # 0 on the edge itself
+    k_min = np.minimum.reduceat(k, g.edge_start, axis=-1)
+    dist = np.sqrt(np.minimum.reduceat(d2, g.edge_start, axis=-1))
+    p_h = ndtr(np.where(inside, k_min, -k_min))
+    sig_z = np.sqrt(np.maximum(cov[:, 2, 2], MIN_SIGMA_M ** 2))[:, None]
+    phi = ndtr((g.band_z_m[:, None, :] - p[None, :, 2:3]) / sig_z)    # (2, T, Z): ceiling, floor
+    p_h *= phi[0] - phi[1]                                            # horizontal x vertical
+    np.maximum(p_h, 0.0, out=p_h)
+    np.minimum(p_h, 1.0, out=p_h)
+    return p_h, np.where(inside, dist, -dist), apx, apy
 
 
 def inside_probability(g: ZoneGeometry, p_enu_m: np.ndarray, cov_enu_m2: np.ndarray):
@@ -143,22 +171,7 @@ def inside_probability(g: ZoneGeometry, p_enu_m: np.ndarray, cov_enu_m2: np.ndar
     Returns (p_inside (T, Z) in [0, 1], signed_dist_m (T, Z): to the boundary, positive inside).
     """
     p = np.asarray(p_enu_m, float).reshape(-1, 3)
-    cov = np.asarray(cov_enu_m2, float).reshape(-1, 3, 3)
-    inside, dx, dy, d2 = _offsets(g, p[:, 0], p[:, 1])                 # (T, Z), (T, M) x 3
-    # k = d / sigma_n with sigma_n^2 = n' C n, n = (dx, dy) / d: k = d2 / sqrt(q), q = (dx, dy) C (dx, dy)'
-    q = (cov[:, 0, 0, None] * dx) * dx
-    q += (2.0 * cov[:, 0, 1, None] * dx) * dy
-    q += (cov[:, 1, 1, None] * dy) * dy
-    np.maximum(q, (MIN_SIGMA_M ** 2) * d2, out=q)
-    q += 1e-300
-    k = d2 / np.sqrt(q)                                               # 0 on the edge itself
-    k_min = np.minimum.reduceat(k, g.edge_start, axis=-1)
-    dist = np.sqrt(np.minimum.reduceat(d2, g.edge_start, axis=-1))
-    p_h = ndtr(np.where(inside, k_min, -k_min))
-    sig_z = np.sqrt(np.maximum(cov[:, 2, 2], MIN_SIGMA_M ** 2))[:, None]
-    z = p[:, 2:3]
-    p_v = ndtr((g.ceiling_z_m - z) / sig_z) - ndtr((g.floor_z_m - z) / sig_z)
-    return np.clip(p_h * p_v, 0.0, 1.0), np.where(inside, dist, -dist)
+    return inside_terms(g, p, np.asarray(cov_enu_m2, float).reshape(-1, 3, 3))[:2]
 
 
 def ray_inside_fraction(g: ZoneGeometry, origin_enu_m: np.ndarray, dir_enu: np.ndarray) -> np.ndarray:
@@ -185,15 +198,21 @@ def time_to_entry_s(g: ZoneGeometry, p_enu_m: np.ndarray, v_enu_mps: np.ndarray)
     p_enu_m : (T, 3) metres; v_enu_mps : (T, 3) metres per second, ENU.
     """
     p = np.asarray(p_enu_m, float).reshape(-1, 3)
-    v = np.asarray(v_enu_mps, float).reshape(-1, 3)
-    apx, apy = g.ax - p[:, 0, None], g.ay - p[:, 1, None]                # (T, M)
+    return entry_times(g, p[:, 0, None] - g.ax, p[:, 1, None] - g.ay, p, np.asarray(v_enu_mps, float).reshape(-1, 3))
+
+
+def entry_times(g: ZoneGeometry, apx: np.ndarray, apy: np.ndarray, p: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """:func:`time_to_entry_s` from the (T, M) offsets of the points from the edges' starts (:func:`inside_terms`)."""
     vx, vy = v[:, 0, None], v[:, 1, None]
     den = vx * g.ab_y - vy * g.ab_x                                        # cross(v, ab)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / den
-        t = (apx * g.ab_y - apy * g.ab_x) * inv
-        s = (apx * vy - apy * vx) * inv
-        z_at = p[:, 2, None] + v[:, 2, None] * t
-    ok = ((np.abs(den) > 1e-9) & (t > 0) & (s >= 0) & (s <= 1)
-          & (z_at >= g.edge_floor_z_m) & (z_at <= g.edge_ceiling_z_m))
+    inv = 1.0 / np.where(np.abs(den) > 1e-9, den, np.nan)                 # parallel: NaN, never crossed
+    t = (apy * g.ab_x - apx * g.ab_y) * inv                                # cross(a - p, ab) / den
+    s = (apy * vx - apx * vy) * inv                                        # cross(a - p, v) / den
+    z_at = v[:, 2, None] * t
+    z_at += p[:, 2, None]
+    ok = t > 0
+    ok &= s >= 0
+    ok &= s <= 1
+    ok &= z_at >= g.edge_floor_z_m
+    ok &= z_at <= g.edge_ceiling_z_m
     return np.minimum.reduceat(np.where(ok, t, np.inf), g.edge_start, axis=-1)
