@@ -331,29 +331,35 @@ def test_the_page_reconnects_by_itself_after_a_console_restart(rig):
 def test_the_history_slider_replays_the_fusion_history(rig):
     # the lost track of the first test has left the live map (faded out over 10 s)
     wait_for(lambda: rig.op.evaluate(DRAWN, rig.track_id) is None, 10, "the lost track to leave the map")
-    t_first = rig.seen[0][0].published_ns
     rig.op.click("#history-toggle")
     rig.op.wait_for_function("() => window.__uavfuse.history.active", timeout=5000)
-    frac = rig.op.evaluate(f"() => {{ const h = window.__uavfuse.history; return ({t_first + 3 * 10**9} - h.t0) / "
+    # fusion's stored track lists, one per step of the page's span (as the page asked for them):
+    # the slider goes half-way between two consecutive ones that hold the first track
+    step_ns = rig.op.evaluate("() => window.__uavfuse.history.stepNs")
+    t_first = rig.seen[0][0].published_ns
+    hist = rig.bus.query(f"{keys.fusion('demo', 'track_history')}?since_ns={t_first - 10**10};step_ns={step_ns}",
+                         timeout_s=5)
+    lists = [decode(x, TrackList) for x in msgpack.unpackb(hist[0].payload, raw=False)]
+    assert len({tl.stamp_ns // step_ns for tl in lists}) == len(lists) >= 2
+    at = {tl.stamp_ns: tr.p_enu_m for tl in lists for tr in tl.tracks
+          if tr.track_id == rig.track_id and tr.state != "tentative" and tr.p_enu_m is not None}
+    stamps = [tl.stamp_ns for tl in lists]
+    pairs = [(a, b) for a, b in zip(stamps, stamps[1:]) if a in at and b in at and a >= t_first]  # alerted by then
+    assert pairs, (sorted(at), stamps)
+    a, b = pairs[0]
+    frac = rig.op.evaluate(f"() => {{ const h = window.__uavfuse.history; return ({(a + b) // 2} - h.t0) / "
                            "(h.t1 - h.t0); }")
     rig.op.evaluate(f"() => {{ const s = document.getElementById('history-slider'); s.value = "
                     f"Math.round({frac} * s.max); s.dispatchEvent(new Event('input')); }}")
     drawn = wait_for(lambda: rig.op.evaluate(DRAWN, rig.track_id), 3, "the first track at its time in the history")
     rig.op.screenshot(path=str(SHOTS / "history.png"))
-    # placed from fusion's stored track lists (one a second, the page asks for one per step of its
-    # span): between the two around the slider's time
     assert rig.op.evaluate("() => window.__uavfuse.history.source") == "track lists"
-    t, step_ns = drawn["t_ns"], rig.op.evaluate("() => window.__uavfuse.history.stepNs")
-    hist = rig.bus.query(f"{keys.fusion('demo', 'track_history')}?since_ns={int(t - 3 * step_ns)};"
-                         f"until_ns={int(t + 3 * step_ns)};step_ns={step_ns}", timeout_s=5)
-    lists = [decode(x, TrackList) for x in msgpack.unpackb(hist[0].payload, raw=False)]
-    assert len({tl.stamp_ns // step_ns for tl in lists}) == len(lists) >= 2
-    at = {tl.stamp_ns: tr.p_enu_m for tl in lists for tr in tl.tracks if tr.track_id == rig.track_id}
-    before, after = max(k for k in at if k <= t + 1000), min(k for k in at if k > t + 1000)
-    p = np.asarray(at[before]) + (t - before) / (after - before) * (np.asarray(at[after]) - at[before])
+    t = drawn["t_ns"]  # the slider's time: between the two lists, and the page interpolates between them
+    assert a <= t < b, (a, t, b)
+    p = np.asarray(at[a]) + (t - a) / (b - a) * (np.asarray(at[b]) - at[a])
     assert np.hypot(drawn["e"] - p[0], drawn["n"] - p[1]) < 0.05, (drawn, p)
     shown = rig.op.evaluate("() => [...document.querySelectorAll('#alerts li')].map((li) => Number(li.dataset.alertId))")
-    assert shown and max(shown) < max(a.alert_id for a, _ in rig.seen)  # only what had happened by then
+    assert shown and max(shown) < max(al.alert_id for al, _ in rig.seen)  # only what had happened by then
     rig.op.click("#history-toggle")
 
 
