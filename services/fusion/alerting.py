@@ -59,10 +59,11 @@ def _vec(a) -> list[float]:
 
 
 def _geometry(tr: Track) -> dict:
-    out: dict = {"v_enu_mps": _vec(tr.v_enu_mps) if tr.ranged else None}
-    if tr.ranged:
-        out["p_enu_m"] = _vec(tr.p_enu_m)
-        out["cov_enu_m2"] = _vec(0.5 * (tr.P[:3, :3] + tr.P[:3, :3].T))
+    out: dict = {"v_enu_mps": None}
+    if tr.ranged:  # Python floats: the same values as numpy's, without its per-call cost on 3 x 3
+        x, c = np.asarray(tr.x, float).ravel().tolist(), np.asarray(tr.P[:3, :3], float).tolist()
+        out["v_enu_mps"], out["p_enu_m"] = x[3:], x[:3]
+        out["cov_enu_m2"] = [0.5 * (c[i][j] + c[j][i]) for i in range(3) for j in range(3)]
     if tr.last_ray is not None and (tr.ray_only_window or not tr.ranged):
         out["ray_origin_enu_m"] = _vec(tr.last_ray[0])
         out["ray_dir_enu"] = _vec(tr.last_ray[1])
@@ -191,9 +192,11 @@ class AlertPolicy:
     def zone_alerts(self, events, offline: set[str], now_ns: int, on_critical=None) -> list[Alert]:
         """Alerts for :class:`services.fusion.zone_events.ZoneEvent` s; ``on_critical(alert_id, event)``
         is told of each critical one (for escalation)."""
+        if not events:
+            return []
         out = []
         wheres: list = [None] * len(events)
-        if self.where is not None:  # one pymap3d call for the window's events
+        if self.where is not None:  # the window's events' where-fields together
             ranged = [i for i, ev in enumerate(events) if ev.track.ranged]
             for i, w in zip(ranged, self.where.fields_many([events[i].track.x[:3] for i in ranged],
                                                           [events[i].zone for i in ranged])):

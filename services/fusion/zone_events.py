@@ -98,14 +98,13 @@ class ZoneMonitor:
         self._zone_sets: dict[int, tuple[str, ...]] = {0: ()}
         self._zone_index = {z.name: i for i, z in enumerate(self.zones)}
         self._rule_index = {(z.name, r.name): ri for z in self.zones for ri, r in enumerate(z.rules)}
-        self._p_enter = np.array([z.p_enter for z in self.zones])
-        self._p_exit = np.array([z.p_exit for z in self.zones])
+        self._p_in_bounds = np.array([[[z.p_enter for z in self.zones]], [[z.p_exit for z in self.zones]]])  # (2, 1, Z)
         approach_m = np.array([z.approach_m for z in self.zones])
         g = self.geometry
         # near the zone (approach): within m horizontally and the height band +- m; m grows by
-        # APPROACH_HYSTERESIS once announced. (-m, floor - m, ceiling + m) for both m.
-        self._near_bounds = [(-m, g.floor_z_m - m, g.ceiling_z_m + m) for m in
-                             (approach_m * 1.0, approach_m * (1.0 + APPROACH_HYSTERESIS))] if g else []
+        # APPROACH_HYSTERESIS once announced. -m, floor - m, ceiling + m for both m: (2, 1, Z) each.
+        m2 = np.stack([approach_m * 1.0, approach_m * (1.0 + APPROACH_HYSTERESIS)])[:, None, :]
+        self._near_bounds = (-m2, g.floor_z_m - m2, g.ceiling_z_m + m2) if g else None
         self._always_all = all(not z.schedule for z in self.zones)
         self._allow_zones = np.array([[z.name in a.zones for z in self.zones] for a in self.allow], bool)
         self._allow_cls = np.array([[not a.classes or c in a.classes for c in LABELS] for a in self.allow], bool)
@@ -182,45 +181,49 @@ class ZoneMonitor:
         (enter_ok, stay_ok, near1, near2, poss, eta_ok, allow_ok), eta, allowed = self._masks(
             conf, x, p_in, possible, signed, offsets, stamp_ns)
         active = -1 if self._always_all else self._active(stamp_ns)
-        labels = [_LABEL_INDEX[t.belief.label] for t in conf]
         speeds = np.sqrt(np.einsum("ij,ij->i", x[:, 3:6], x[:, 3:6])).tolist()
-        rules, vt = self.rules, self.visits
+        rules, vt, slot = self.rules, self.visits, self.visits.slot
         # membership with hysteresis (an inactive zone is left); a visit that ends forgets its rules
+        # (announced and fired lie within inside: only the zones left need clearing)
         state = []
-        for i, t in enumerate(conf):
-            v = vt.get(t.track_id)
+        for t, stay, enter, speed in zip(conf, stay_ok, enter_ok, speeds):
+            v = slot.get(t.track_id) or vt.get(t.track_id)
             was = v.inside
-            now = ((was & stay_ok[i]) | (~was & enter_ok[i])) & active
-            for zi in bits_of(now & ~was):
-                v.since_ns[zi] = stamp_ns
-            exit_ev = was & ~now & v.announced
-            v.inside, v.announced = now, v.announced & now
-            v.fired = [f & now for f in v.fired]
-            state.append((v, now, exit_ev, rules.match(labels[i], t.belief.confidence, speeds[i])))
+            v.inside = now = ((was & stay) | (~was & enter)) & active
+            if entered := now & ~was:
+                for zi in bits_of(entered):
+                    v.since_ns[zi] = stamp_ns
+            exit_ev = 0
+            if left := was & ~now:
+                exit_ev = left & v.announced
+                v.announced &= now
+                v.fired = [f & now for f in v.fired]
+            state.append((v, now, exit_ev, *rules.match(_LABEL_INDEX[t.belief.label], t.belief.confidence, speed)))
         if self.escalation.open and any(e.track_id is None for e in self.escalation.open.values()):
             self._bind_resumed(conf, stamp_ns, p_in, state)
         out: list[ZoneEvent] = []
-        for i, (t, (v, now, exit_ev, match)) in enumerate(zip(conf, state)):
-            any_match = 0
-            for m in match:
-                any_match |= m
+        instant, timed, min_ns, none = rules.instant, rules.timed, rules.min_ns, [0] * self._r_n
+        for i, (t, (v, now, exit_ev, match, any_match)) in enumerate(zip(conf, state)):
             enter_ev = now & any_match & ~v.announced
             v.announced |= enter_ev
-            new_fired, dwell, dwell_any, rank = [], [], 0, 0
-            loud = ~(poss[i] | allow_ok[i])  # allow-listed or possible: info
-            for ri, (m, fired) in enumerate(zip(match, v.fired)):
-                nf, d = enter_ev & m & rules.instant[ri], 0
-                for zi in bits_of(v.announced & m & ~fired & rules.timed[ri]):
-                    if stamp_ns - v.since_ns[zi] >= rules.min_ns[zi][ri]:
-                        d |= 1 << zi
-                fired |= nf | d
-                v.fired[ri] = fired
-                new_fired.append(nf)
-                dwell.append(d)
-                dwell_any |= d
-                sat = fired & m & now & loud  # the zones where this rule is satisfied now
-                if sat:
-                    rank = max(rank, rules.top_rank(ri, sat))
+            new_fired, dwell, dwell_any, rank = none, none, 0, 0
+            if any_match:  # per rule: fired with the entry, dwelt long enough, satisfied now
+                new_fired, dwell, fired_r = [], [], v.fired
+                loud = now & ~(poss[i] | allow_ok[i])  # allow-listed or possible: info
+                for ri, m in enumerate(match):
+                    nf = d = 0
+                    if m:
+                        nf = enter_ev & m & instant[ri]
+                        if pending := v.announced & m & ~fired_r[ri] & timed[ri]:
+                            for zi in bits_of(pending):
+                                if stamp_ns - v.since_ns[zi] >= min_ns[zi][ri]:
+                                    d |= 1 << zi
+                        fired_r[ri] |= nf | d
+                        if sat := fired_r[ri] & m & loud:
+                            rank = max(rank, rules.top_rank(ri, sat))
+                    new_fired.append(nf)
+                    dwell.append(d)
+                    dwell_any |= d
             near = ~now & ((v.approach & near2[i]) | (~v.approach & near1[i])) & active
             approach_ev = near & any_match & ~v.approach & eta_ok[i]
             v.approach = near & (v.approach | approach_ev)
@@ -243,13 +246,12 @@ class ZoneMonitor:
         the (T, Z) time to entry (None if no track is near) and allow index (None without allow entries)."""
         t_n, z_n = p_in.shape
         buf = np.zeros((7, t_n, z_n), bool)
-        np.greater_equal(p_in, self._p_enter, out=buf[0])
-        np.greater_equal(p_in, self._p_exit, out=buf[1])
+        np.greater_equal(p_in, self._p_in_bounds, out=buf[:2])
+        neg_m, lo, hi = self._near_bounds
         z_m = x[:, 2:3]
-        for k, (neg_m, lo, hi) in ((2, self._near_bounds[0]), (3, self._near_bounds[1])):
-            np.greater_equal(signed, neg_m, out=buf[k])
-            buf[k] &= z_m >= lo
-            buf[k] &= z_m <= hi
+        np.greater_equal(signed, neg_m, out=buf[2:4])
+        buf[2:4] &= z_m >= lo
+        buf[2:4] &= z_m <= hi
         if possible is not None:
             buf[4] = possible
         eta = None
@@ -260,7 +262,7 @@ class ZoneMonitor:
         if self.allow:
             allowed = self._allowed(conf, np.array([_LABEL_INDEX[t.belief.label] for t in conf], np.intp), stamp_ns)
             np.greater_equal(allowed, 0, out=buf[6])
-        return (buf.reshape(7 * t_n, z_n) @ self._bits).reshape(7, t_n).tolist(), eta, allowed
+        return np.dot(buf.reshape(7 * t_n, z_n), self._bits).reshape(7, t_n).tolist(), eta, allowed  # dot: 2x matmul's speed here
 
     def _eta(self, tracks: list[Track], x: np.ndarray, offsets) -> np.ndarray:
         """(T, Z) time to entry, s, of the ranged tracks (inf for bearing-only ones); offsets: theirs from membership."""
@@ -337,18 +339,18 @@ class ZoneMonitor:
     def _bind_resumed(self, conf, stamp_ns, p_in, state) -> None:
         """Give each resumed escalation to the likeliest matching track inside its zone; its visit is announced.
 
-        state : per track of ``conf``, (visit, zones inside now, exits, rule matches per rule index)."""
+        state : per track of ``conf``, (visit, zones inside now, exits, rule matches per rule index, any match)."""
         for esc in self.escalation.waiting(stamp_ns):
             zi = self._zone_index.get(esc.zone)
             ri = self._rule_index.get((esc.zone, esc.rule))
             if zi is None or ri is None:
                 continue
             bit, best, best_p = 1 << zi, -1, -1.0
-            for i, (v, now, _, match) in enumerate(state):
+            for i, (v, now, _, match, _) in enumerate(state):
                 if now & match[ri] & ~v.announced & bit and float(p_in[i, zi]) > best_p:
                     best, best_p = i, float(p_in[i, zi])  # the first of the likeliest
             if best >= 0:
-                v, _, _, match = state[best]
+                v, _, _, match, _ = state[best]
                 v.announced |= bit
                 v.fired = [f | (m & inst & bit) for f, m, inst in zip(v.fired, match, self.rules.instant)]
                 v.fired[ri] |= bit

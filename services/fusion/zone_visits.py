@@ -86,18 +86,27 @@ class RuleMasks:
                 lo, hi = r.speed_mps
                 groups.setdefault((float(r.min_confidence), float(lo), float(hi)), [0] * r_n)[ri] |= bit
         self.groups = [(c, lo, hi, masks) for (c, lo, hi), masks in groups.items()]
+        self.by_label = [[self.cls[ri][li] for ri in range(r_n)] for li in range(len(labels))]
+        self._none = [0] * r_n
         self.const_rank = []
         for ri in range(r_n):
             ranks = {self.rank[zi][ri] for zi, z in enumerate(zones) if ri < len(z.rules)}
             self.const_rank.append(ranks.pop() if len(ranks) == 1 else None)
 
-    def match(self, label: int, confidence: float, speed_mps: float) -> list[int]:
-        """Per rule index, the zones whose rule matches a track of this label, belief confidence and speed."""
-        ok = [0] * self.r_n
+    def match(self, label: int, confidence: float, speed_mps: float) -> tuple[list[int], int]:
+        """Per rule index, the zones whose rule matches a track of this label, belief confidence and
+        speed; and their union."""
+        ok = None
         for c, lo, hi, masks in self.groups:
             if confidence >= c and speed_mps >= lo and speed_mps <= hi:
-                ok = [a | b for a, b in zip(ok, masks)]
-        return [a & cls[label] for a, cls in zip(ok, self.cls)]
+                ok = masks if ok is None else [a | b for a, b in zip(ok, masks)]
+        if ok is None:
+            return self._none, 0
+        match, any_match = [], 0
+        for a, b in zip(ok, self.by_label[label]):
+            match.append(a & b)
+            any_match |= a & b
+        return match, any_match
 
     def top_rank(self, ri: int, mask: int) -> int:
         """The highest severity rank of rule ``ri`` over the zones in ``mask`` (non-empty)."""

@@ -143,7 +143,8 @@ def inside_terms(g: ZoneGeometry, p: np.ndarray, cov: np.ndarray):
     """:func:`inside_probability` of (T, 3) means and (T, 3, 3) covariances, and the (T, M) offsets
     (apx, apy) of the means from the edges' starts, for :func:`entry_times`."""
     inside, apx, apy, dx, dy, dx2, dy2 = _offsets(g, p[:, 0], p[:, 1])     # (T, Z), (T, M) x 6
-    d2 = dx2 + dy2
+    kd = np.empty((2, *dx.shape))                                     # k and d^2, for one reduceat
+    d2 = np.add(dx2, dy2, out=kd[1])
     # k = d / sigma_n with sigma_n^2 = n' C n, n = (dx, dy) / d: k = d2 / sqrt(q), q = (dx, dy) C (dx, dy)'
     q = cov[:, 0, 0, None] * dx2
     q += cov[:, 1, 1, None] * dy2
@@ -152,16 +153,17 @@ def inside_terms(g: ZoneGeometry, p: np.ndarray, cov: np.ndarray):
     q += dx
     np.maximum(q, (MIN_SIGMA_M ** 2) * d2, out=q)
     q += 1e-300
-    k = d2 / np.sqrt(q)                                               # 0 on the edge itself
-    k_min = np.minimum.reduceat(k, g.edge_start, axis=-1)
-    dist = np.sqrt(np.minimum.reduceat(d2, g.edge_start, axis=-1))
-    p_h = ndtr(np.where(inside, k_min, -k_min))
+    np.divide(d2, np.sqrt(q, out=q), out=kd[0])                       # 0 on the edge itself
+    k_d = np.minimum.reduceat(kd, g.edge_start, axis=-1)              # (2, T, Z): least k, least d^2 per zone
+    np.sqrt(k_d[1], out=k_d[1])
+    np.negative(k_d, out=k_d, where=~inside)                          # outside: -k, -distance
+    p_h = ndtr(k_d[0])
     sig_z = np.sqrt(np.maximum(cov[:, 2, 2], MIN_SIGMA_M ** 2))[:, None]
     phi = ndtr((g.band_z_m[:, None, :] - p[None, :, 2:3]) / sig_z)    # (2, T, Z): ceiling, floor
     p_h *= phi[0] - phi[1]                                            # horizontal x vertical
     np.maximum(p_h, 0.0, out=p_h)
     np.minimum(p_h, 1.0, out=p_h)
-    return p_h, np.where(inside, dist, -dist), apx, apy
+    return p_h, k_d[1], apx, apy
 
 
 def inside_probability(g: ZoneGeometry, p_enu_m: np.ndarray, cov_enu_m2: np.ndarray):
