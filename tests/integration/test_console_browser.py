@@ -13,6 +13,7 @@ Screenshots of the main views go to ``reports/console/``.
 
 from __future__ import annotations
 
+import itertools
 import os
 import time
 
@@ -334,32 +335,37 @@ def test_the_history_slider_replays_the_fusion_history(rig):
     rig.op.click("#history-toggle")
     rig.op.wait_for_function("() => window.__uavfuse.history.active", timeout=5000)
     # fusion's stored track lists, one per step of the page's span (as the page asked for them):
-    # the slider goes half-way between two consecutive ones that hold the first track
+    # the slider goes half-way between two consecutive ones that hold the same confirmed track
     step_ns = rig.op.evaluate("() => window.__uavfuse.history.stepNs")
     t_first = rig.seen[0][0].published_ns
     hist = rig.bus.query(f"{keys.fusion('demo', 'track_history')}?since_ns={t_first - 10**10};step_ns={step_ns}",
                          timeout_s=5)
     lists = [decode(x, TrackList) for x in msgpack.unpackb(hist[0].payload, raw=False)]
     assert len({tl.stamp_ns // step_ns for tl in lists}) == len(lists) >= 2
-    at = {tl.stamp_ns: tr.p_enu_m for tl in lists for tr in tl.tracks
-          if tr.track_id == rig.track_id and tr.state != "tentative" and tr.p_enu_m is not None}
+    at = {(tr.track_id, tl.stamp_ns): tr.p_enu_m for tl in lists for tr in tl.tracks
+          if tr.state == "confirmed" and tr.p_enu_m is not None}
     stamps = [tl.stamp_ns for tl in lists]
-    pairs = [(a, b) for a, b in zip(stamps, stamps[1:]) if a in at and b in at and a >= t_first]  # alerted by then
+    pairs = [(tid, a, b) for a, b in itertools.pairwise(stamps) for tid, t in at if t == a and (tid, b) in at]
     assert pairs, (sorted(at), stamps)
-    a, b = pairs[0]
+    track_id, a, b = next((x for x in pairs if x[1] >= t_first), pairs[-1])  # after the first alert where it can
     frac = rig.op.evaluate(f"() => {{ const h = window.__uavfuse.history; return ({(a + b) // 2} - h.t0) / "
                            "(h.t1 - h.t0); }")
     rig.op.evaluate(f"() => {{ const s = document.getElementById('history-slider'); s.value = "
                     f"Math.round({frac} * s.max); s.dispatchEvent(new Event('input')); }}")
-    drawn = wait_for(lambda: rig.op.evaluate(DRAWN, rig.track_id), 3, "the first track at its time in the history")
+    drawn = wait_for(lambda: rig.op.evaluate(DRAWN, track_id), 3, f"track {track_id} at its time in the history")
     rig.op.screenshot(path=str(SHOTS / "history.png"))
     assert rig.op.evaluate("() => window.__uavfuse.history.source") == "track lists"
     t = drawn["t_ns"]  # the slider's time: between the two lists, and the page interpolates between them
     assert a <= t < b, (a, t, b)
-    p = np.asarray(at[a]) + (t - a) / (b - a) * (np.asarray(at[b]) - at[a])
+    pa, pb = np.asarray(at[(track_id, a)]), np.asarray(at[(track_id, b)])
+    p = pa + (t - a) / (b - a) * (pb - pa)
     assert np.hypot(drawn["e"] - p[0], drawn["n"] - p[1]) < 0.05, (drawn, p)
     shown = rig.op.evaluate("() => [...document.querySelectorAll('#alerts li')].map((li) => Number(li.dataset.alertId))")
-    assert shown and max(shown) < max(al.alert_id for al, _ in rig.seen)  # only what had happened by then
+    stored = rig.bus.query(f"{keys.fusion('demo', 'history')}?since_ns=0", timeout_s=5)
+    published = {al.alert_id: al.published_ns for al in
+                 (decode(x, Alert) for x in msgpack.unpackb(stored[0].payload, raw=False))}
+    assert all(published[i] <= t for i in shown), (t, shown)  # only what had happened by then
+    assert any(ns > t for ns in published.values())
     rig.op.click("#history-toggle")
 
 
