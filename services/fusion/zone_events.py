@@ -35,6 +35,7 @@ Pure: the caller turns :class:`ZoneEvent` into alerts.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -178,15 +179,16 @@ class ZoneMonitor:
             return []
         x = np.array([t.x[:6] for t in conf])
         p_in, possible, signed, offsets = self.membership(conf, x)
-        (enter_ok, stay_ok, near1, near2, poss, eta_ok, allow_ok), eta, allowed = self._masks(
-            conf, x, p_in, possible, signed, offsets, stamp_ns)
+        (enter_ok, stay_ok, near1, near2, poss, allow_ok), allowed = self._masks(conf, x, p_in, possible, signed,
+                                                                                  stamp_ns)
         active = -1 if self._always_all else self._active(stamp_ns)
-        speeds = np.sqrt(np.einsum("ij,ij->i", x[:, 3:6], x[:, 3:6])).tolist()
+        speeds = [math.sqrt(vx * vx + vy * vy + vz * vz) for vx, vy, vz in x[:, 3:6].tolist()]
         rules, vt, slot = self.rules, self.visits, self.visits.slot
         # membership with hysteresis (an inactive zone is left); a visit that ends forgets its rules
-        # (announced and fired lie within inside: only the zones left need clearing)
-        state = []
-        for t, stay, enter, speed in zip(conf, stay_ok, enter_ok, speeds):
+        # (announced and fired lie within inside: only the zones left need clearing); where an
+        # approach could be announced (near, outside, a rule matching, none announced yet)
+        state, wanted = [], False
+        for t, stay, enter, speed, n1, n2 in zip(conf, stay_ok, enter_ok, speeds, near1, near2):
             v = slot.get(t.track_id) or vt.get(t.track_id)
             was = v.inside
             v.inside = now = ((was & stay) | (~was & enter)) & active
@@ -198,12 +200,17 @@ class ZoneMonitor:
                 exit_ev = left & v.announced
                 v.announced &= now
                 v.fired = [f & now for f in v.fired]
-            state.append((v, now, exit_ev, *rules.match(_LABEL_INDEX[t.belief.label], t.belief.confidence, speed)))
+            match, any_match = rules.match(_LABEL_INDEX[t.belief.label], t.belief.confidence, speed)
+            near = ~now & ((v.approach & n2) | (~v.approach & n1)) & active
+            want = near & any_match & ~v.approach
+            wanted |= bool(want)
+            state.append((v, now, exit_ev, match, any_match, near, want))
         if self.escalation.open and any(e.track_id is None for e in self.escalation.open.values()):
             self._bind_resumed(conf, stamp_ns, p_in, state)
         out: list[ZoneEvent] = []
         instant, timed, min_ns, none = rules.instant, rules.timed, rules.min_ns, [0] * self._r_n
-        for i, (t, (v, now, exit_ev, match, any_match)) in enumerate(zip(conf, state)):
+        eta = self._eta(conf, x, offsets) if wanted and offsets is not None else None  # (T, Z) s, inf: never
+        for i, (t, (v, now, exit_ev, match, any_match, near, want)) in enumerate(zip(conf, state)):
             enter_ev = now & any_match & ~v.announced
             v.announced |= enter_ev
             new_fired, dwell, dwell_any, rank = none, none, 0, 0
@@ -224,8 +231,11 @@ class ZoneMonitor:
                     new_fired.append(nf)
                     dwell.append(d)
                     dwell_any |= d
-            near = ~now & ((v.approach & near2[i]) | (~v.approach & near1[i])) & active
-            approach_ev = near & any_match & ~v.approach & eta_ok[i]
+            approach_ev = 0
+            if want and eta is not None:  # heading in: a finite time to entry
+                for zi in bits_of(want):
+                    if math.isfinite(eta[i, zi]):
+                        approach_ev |= 1 << zi
             v.approach = near & (v.approach | approach_ev)
             names = self._zone_sets.get(now)
             if names is None:
@@ -240,12 +250,12 @@ class ZoneMonitor:
                                     float(eta[i, zi]) if eta is not None else np.inf)
         return out
 
-    def _masks(self, conf, x, p_in, possible, signed, offsets, stamp_ns):
+    def _masks(self, conf, x, p_in, possible, signed, stamp_ns):
         """Per track, the zone masks (p_in >= p_enter, >= p_exit, near at the plain and the hysteresis
-        distance, possible, finite time to entry, allow-listed), from one packing of (7, T, Z) bools;
-        the (T, Z) time to entry (None if no track is near) and allow index (None without allow entries)."""
+        distance, possible, allow-listed), from one packing of (6, T, Z) bools; and the (T, Z) allow
+        index (None without allow entries)."""
         t_n, z_n = p_in.shape
-        buf = np.zeros((7, t_n, z_n), bool)
+        buf = np.zeros((6, t_n, z_n), bool)
         np.greater_equal(p_in, self._p_in_bounds, out=buf[:2])
         neg_m, lo, hi = self._near_bounds
         z_m = x[:, 2:3]
@@ -254,15 +264,11 @@ class ZoneMonitor:
         buf[2:4] &= z_m <= hi
         if possible is not None:
             buf[4] = possible
-        eta = None
-        if offsets is not None and buf[3].any():  # the hysteresis band holds the plain one
-            eta = self._eta(conf, x, offsets)
-            np.isfinite(eta, out=buf[5])
         allowed = None
         if self.allow:
             allowed = self._allowed(conf, np.array([_LABEL_INDEX[t.belief.label] for t in conf], np.intp), stamp_ns)
-            np.greater_equal(allowed, 0, out=buf[6])
-        return np.dot(buf.reshape(7 * t_n, z_n), self._bits).reshape(7, t_n).tolist(), eta, allowed  # dot: 2x matmul's speed here
+            np.greater_equal(allowed, 0, out=buf[5])
+        return np.dot(buf.reshape(6 * t_n, z_n), self._bits).reshape(6, t_n).tolist(), allowed  # dot: 2x matmul's speed
 
     def _eta(self, tracks: list[Track], x: np.ndarray, offsets) -> np.ndarray:
         """(T, Z) time to entry, s, of the ranged tracks (inf for bearing-only ones); offsets: theirs from membership."""
@@ -339,18 +345,18 @@ class ZoneMonitor:
     def _bind_resumed(self, conf, stamp_ns, p_in, state) -> None:
         """Give each resumed escalation to the likeliest matching track inside its zone; its visit is announced.
 
-        state : per track of ``conf``, (visit, zones inside now, exits, rule matches per rule index, any match)."""
+        state : per track of ``conf``, (visit, zones inside now, exits, rule matches per rule index, ...)."""
         for esc in self.escalation.waiting(stamp_ns):
             zi = self._zone_index.get(esc.zone)
             ri = self._rule_index.get((esc.zone, esc.rule))
             if zi is None or ri is None:
                 continue
             bit, best, best_p = 1 << zi, -1, -1.0
-            for i, (v, now, _, match, _) in enumerate(state):
+            for i, (v, now, _, match, *_) in enumerate(state):
                 if now & match[ri] & ~v.announced & bit and float(p_in[i, zi]) > best_p:
                     best, best_p = i, float(p_in[i, zi])  # the first of the likeliest
             if best >= 0:
-                v, _, _, match, _ = state[best]
+                v, _, _, match, *_ = state[best]
                 v.announced |= bit
                 v.fired = [f | (m & inst & bit) for f, m, inst in zip(v.fired, match, self.rules.instant)]
                 v.fired[ri] |= bit
