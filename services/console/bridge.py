@@ -261,50 +261,40 @@ class Bridge:
         self.hub.broadcast({"type": "health", "health": self.state.health})
 
     # -- history (blocking: call through asyncio.to_thread) -------------------------------------
+    def _query_stored(self, topic: str, params: str, decode, what: str) -> list:
+        """Fusion's ``topic`` queryable (ONE msgpack array of encoded messages) -> the decoded messages;
+        a reply or an item that does not decode is counted, the rest kept."""
+        replies = self.bus.query(f"{keys.fusion(self.site, topic)}?{params}", timeout_s=5.0)
+        if not replies:
+            raise TimeoutError(f"the fusion {what} did not answer (is fusion running?)")
+        out = []
+        for r in replies:
+            try:
+                items = msgpack.unpackb(r.payload, raw=False)
+            except Exception:  # noqa: BLE001
+                self.rejects.reject("malformed", f"{what} reply is not msgpack", r.key)
+                continue
+            for x in items if isinstance(items, list) else []:
+                try:
+                    out.append(decode(x))
+                except WireError as e:
+                    self.rejects.reject(e.reason, str(e), r.key)
+        return out
+
     def history(self, since_ns: int, until_ns: int | None = None, limit: int = 20000) -> list[dict]:
         """Alerts with ``since_ns <= published_ns < until_ns`` from the fusion history queryable."""
         from services.console.state import alert_json
 
         params = f"since_ns={int(since_ns)};limit={int(limit)}" + (f";until_ns={int(until_ns)}" if until_ns else "")
-        replies = self.bus.query(f"{keys.fusion(self.site, 'history')}?{params}", timeout_s=5.0)
-        if not replies:
-            raise TimeoutError("the fusion history queryable did not answer (is fusion running?)")
-        out = []
-        for r in replies:
-            try:
-                items = msgpack.unpackb(r.payload, raw=False)
-            except Exception:  # noqa: BLE001
-                self.rejects.reject("malformed", "history reply is not msgpack", r.key)
-                continue
-            for x in items if isinstance(items, list) else []:
-                try:
-                    out.append(alert_json(self._decode_alert(x)))
-                except WireError as e:
-                    self.rejects.reject(e.reason, str(e), r.key)
-        return out
+        return [alert_json(a) for a in self._query_stored("history", params, self._decode_alert, "history")]
 
     def track_history(self, since_ns: int, until_ns: int, step_ns: int, limit: int = 5000) -> list[dict]:
         """Stored track lists in ``[since_ns, until_ns)``, the first of each ``step_ns``, from the fusion
-        track-history queryable: ``[{"t_ns", "tracks": [track record, ...]}, ...]`` in time order."""
+        track-history queryable (a fusion keeping none does not answer): ``[{"t_ns", "tracks": [track
+        record, ...]}, ...]`` in time order."""
         from services.console.state import track_json
 
         params = f"since_ns={int(since_ns)};until_ns={int(until_ns)};step_ns={max(1, int(step_ns))};limit={int(limit)}"
-        replies = self.bus.query(f"{keys.fusion(self.site, 'track_history')}?{params}", timeout_s=5.0)
-        if not replies:
-            raise TimeoutError("the fusion track history did not answer (fusion not running, or it keeps none)")
-        out = []
-        for r in replies:
-            try:
-                items = msgpack.unpackb(r.payload, raw=False)
-            except Exception:  # noqa: BLE001
-                self.rejects.reject("malformed", "track history reply is not msgpack", r.key)
-                continue
-            for x in items if isinstance(items, list) else []:
-                try:
-                    msg = self._decode_tracks(x)
-                except WireError as e:
-                    self.rejects.reject(e.reason, str(e), r.key)
-                    continue
-                out.append({"t_ns": int(msg.stamp_ns),
-                            "tracks": [track_json(t) for t in msg.tracks if t.state != "tentative"]})
-        return out
+        lists = self._query_stored("track_history", params, self._decode_tracks, "track history")
+        return [{"t_ns": int(m.stamp_ns), "tracks": [track_json(t) for t in m.tracks if t.state != "tentative"]}
+                for m in lists]

@@ -26,7 +26,7 @@ from pathlib import Path
 from common.codec import WireError, decode, encode
 from common.messages import CLASSES, Alert
 
-__all__ = ["AlertHistory", "parse_history_parameters"]
+__all__ = ["AlertHistory", "open_store", "parse_history_parameters", "time_range"]
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS alerts (
@@ -60,20 +60,37 @@ CREATE TABLE IF NOT EXISTS escalated (
 """
 
 
+def open_store(path: str, schema: str) -> sqlite3.Connection:
+    """The history file at ``path`` (its folder made; WAL unless ``:memory:``) with ``schema`` created."""
+    if path != ":memory:":
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+    db = sqlite3.connect(path, check_same_thread=False, isolation_level=None, timeout=5.0)
+    if path != ":memory:":
+        db.execute("PRAGMA journal_mode=WAL")
+    db.execute("PRAGMA synchronous=NORMAL")
+    db.executescript(schema)
+    return db
+
+
+def time_range(column: str, since_ns: int | None, until_ns: int | None) -> tuple[str, list[int]]:
+    """``WHERE`` clause (and its arguments) for ``since_ns <= column < until_ns``; None: no bound."""
+    sql, args = "WHERE 1=1", []
+    if since_ns is not None:
+        sql += f" AND {column} >= ?"
+        args.append(int(since_ns))
+    if until_ns is not None:
+        sql += f" AND {column} < ?"
+        args.append(int(until_ns))
+    return sql, args
+
+
 class AlertHistory:
     """The SQLite alert store at ``path`` (created if missing)."""
 
     def __init__(self, path: str | Path):
         self.path = str(path)
-        if self.path != ":memory:":
-            Path(self.path).parent.mkdir(parents=True, exist_ok=True)
-        self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
+        self._db = open_store(self.path, _SCHEMA)
         self._lock = threading.Lock()
-        with self._lock:
-            if self.path != ":memory:":
-                self._db.execute("PRAGMA journal_mode=WAL")
-            self._db.execute("PRAGMA synchronous=NORMAL")
-            self._db.executescript(_SCHEMA)
 
     def close(self) -> None:
         with self._lock:
@@ -155,13 +172,8 @@ class AlertHistory:
     def query(self, since_ns: int | None = None, until_ns: int | None = None, label: str | None = None,
               limit: int = 10_000) -> list[bytes]:
         """Encoded alerts in id order matching the filters."""
-        sql, args = "SELECT payload FROM alerts WHERE 1=1", []
-        if since_ns is not None:
-            sql += " AND published_ns >= ?"
-            args.append(int(since_ns))
-        if until_ns is not None:
-            sql += " AND published_ns < ?"
-            args.append(int(until_ns))
+        where, args = time_range("published_ns", since_ns, until_ns)
+        sql = f"SELECT payload FROM alerts {where}"
         if label is not None:
             sql += " AND label = ?"
             args.append(label)

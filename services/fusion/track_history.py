@@ -10,9 +10,10 @@ replay of hours comes back at the resolution the caller can draw.
 
 from __future__ import annotations
 
-import sqlite3
 import threading
 from pathlib import Path
+
+from services.fusion.history import open_store, time_range
 
 __all__ = ["TrackHistory", "parse_track_history_parameters"]
 
@@ -38,15 +39,9 @@ class TrackHistory:
             raise ValueError("period_s and keep_s must be positive")
         self.path = str(path)
         self.period_ns, self.keep_ns = int(period_s * 1e9), int(keep_s * 1e9)
-        if self.path != ":memory:":
-            Path(self.path).parent.mkdir(parents=True, exist_ok=True)
-        self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None, timeout=5.0)
+        self._db = open_store(self.path, _SCHEMA)
         self._lock = threading.Lock()
         with self._lock:
-            if self.path != ":memory:":
-                self._db.execute("PRAGMA journal_mode=WAL")
-            self._db.execute("PRAGMA synchronous=NORMAL")
-            self._db.executescript(_SCHEMA)
             last = self._db.execute("SELECT MAX(stamp_ns) FROM track_lists").fetchone()[0]
         self._last_ns = int(last) if last is not None else None
         self._since_prune = PRUNE_EVERY  # prune on the first store after a start
@@ -76,13 +71,7 @@ class TrackHistory:
               limit: int = MAX_ROWS) -> list[tuple[int, bytes]]:
         """``(stamp_ns, payload)`` in time order: the first stored list of each ``step_ns`` bucket
         (every stored one without ``step_ns``) with ``since_ns <= stamp_ns < until_ns``."""
-        where, args = "WHERE 1=1", []
-        if since_ns is not None:
-            where += " AND stamp_ns >= ?"
-            args.append(int(since_ns))
-        if until_ns is not None:
-            where += " AND stamp_ns < ?"
-            args.append(int(until_ns))
+        where, args = time_range("stamp_ns", since_ns, until_ns)
         limit = max(0, min(int(limit), MAX_ROWS))
         if step_ns:
             # SQLite: with MIN() the bare column comes from the row holding the minimum
