@@ -12,6 +12,8 @@ import { TileLayer } from "./tiles.js";
 import { TrackStore } from "./tracks.js";
 import { View } from "./view.js";
 
+const DETAIL_REFRESH_MS = 2000;
+
 const IDLE_REDRAW_MS = 500;
 
 async function getJson(url) {
@@ -52,6 +54,11 @@ async function boot() {
   const alerts = new AlertList(document.getElementById("alerts"), session, plan, select);
   const healthPanel = new HealthPanel(document.querySelector("#health tbody"));
   const history = new HistoryMode(alerts, () => { dirty = true; });
+  // the open detail also follows a track no alert is about (a quiet label such as airplane): its
+  // sensors, scores and camera crop every few seconds, besides after each alert about it
+  setInterval(() => {
+    if (selected !== null && !history.active && document.visibilityState === "visible") detail.show(selected);
+  }, DETAIL_REFRESH_MS);
   const banner = document.getElementById("banner"), linkPill = document.getElementById("link-state");
 
   let bannerShown = false;
