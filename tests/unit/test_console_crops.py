@@ -42,10 +42,10 @@ def crop(cx, cy, half=10.0, track_id=None, label="quadrotor"):
                       track_id=track_id, label=label, score=0.9, jpeg=JPEG)
 
 
-def snapshot(camera_id, stamp_ns, crops, seq=0):
-    roof = camera_id.split("-")[0]
-    return CameraSnapshot(site="demo", rooftop=roof, camera_id=camera_id, stamp_ns=stamp_ns, seq=seq,
-                          image_size_px=[1280, 720], crops=crops)
+def snapshot(camera_id, stamp_ns, crops, seq=0, image_size_px=(1280, 720), site="demo", rooftop=None):
+    roof = rooftop or camera_id.split("-")[0]
+    return CameraSnapshot(site=site, rooftop=roof, camera_id=camera_id, stamp_ns=stamp_ns, seq=seq,
+                          image_size_px=list(image_size_px), crops=crops)
 
 
 def rec(p, sensors, t_ns=T0, v=None):
@@ -119,6 +119,46 @@ def test_per_camera_track_crops_are_kept_and_bounded(cams):
     store.add(snapshot("west-cam1", T0, [crop(500, 100, track_id=4)]), T0)  # older than what is kept: ignored
     assert store._crops["west-cam1"][4].stamp_ns == T0 + 4
     assert not store.add(snapshot("west-cam9", T0, []), T0) and store.counts["unknown_camera"] == 1
+
+
+def test_a_crop_of_a_resized_frame_is_matched_in_the_frames_pixels(cams):
+    cam = cams["west-cam1"]  # model 1280 x 720; the agent's frames are 640 x 360
+    # up and left of the image centre: inside the 640 x 360 frame both at the model's pixel and at half of it
+    p = point_in_view(cam, 150.0) - 40.0 * np.cross(cam.optical_axis_enu, [0.0, 0.0, 1.0]) + [0.0, 0.0, 20.0]
+    u, v = edge_uv(cam, p)
+    assert u / 2 > 2 * GATE_PX and 30 < v < 340 and u < 620  # model and frame pixels far apart
+    store = CropStore(cams)
+    store.add(snapshot("west-cam1", T0, [crop(u / 2, v / 2, half=5, track_id=3)], image_size_px=(640, 360)), T0)
+    assert store.match(rec(p, ["west-cam1"]), T0).track_id == 3
+    store = CropStore(cams)
+    store.add(snapshot("west-cam1", T0, [crop(u, v, half=5, track_id=4)], image_size_px=(640, 360)), T0)
+    assert store.match(rec(p, ["west-cam1"]), T0) is None  # a box at the model's pixel is elsewhere in that frame
+
+
+@pytest.mark.parametrize("skew_s", [-60.0, 60.0])
+def test_crops_age_by_the_consoles_receive_time_whatever_the_cameras_clock(cams, skew_s):
+    cam = cams["west-cam1"]
+    p = point_in_view(cam)
+    u, v = edge_uv(cam, p)
+    skew = int(skew_s * S)
+    store = CropStore(cams, max_age_s=10.0)
+    store.add(snapshot("west-cam1", T0 + skew, [crop(u, v, track_id=1)]), T0)  # stamped on a clock 60 s off
+    r = rec(p, ["west-cam1"], t_ns=T0 + skew)
+    j = store.match_json(r, T0 + 2 * S)
+    assert j is not None and j["age_s"] == 2.0  # a camera behind still shows its crop
+    store.expire(T0 + 9 * S)
+    assert store.match(r, T0 + 9 * S) is not None
+    store.expire(T0 + 11 * S)
+    assert store.match(r, T0 + 11 * S) is None and not store._crops["west-cam1"]  # one ahead still expires
+
+
+def test_a_kept_crop_older_than_the_keep_time_is_replaced_whatever_its_stamp(cams):
+    store = CropStore(cams, max_age_s=10.0)
+    store.add(snapshot("west-cam1", T0 + 60 * S, [crop(100, 100, track_id=1)]), T0)  # the camera's clock was ahead
+    store.add(snapshot("west-cam1", T0 + 59 * S, [crop(110, 100, track_id=1)]), T0 + 5 * S)  # kept: capture order
+    assert store._crops["west-cam1"][1].stamp_ns == T0 + 60 * S
+    store.add(snapshot("west-cam1", T0 + 2 * S, [crop(120, 100, track_id=1)]), T0 + 11 * S)  # clock set right
+    assert store._crops["west-cam1"][1].stamp_ns == T0 + 2 * S
 
 
 class Hub:
