@@ -15,7 +15,9 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import ipaddress
+import json
 import logging
+import math
 import secrets
 import time
 import urllib.parse
@@ -189,7 +191,9 @@ def build_app(*, gate: Gate, state, hub, bridge, plan: dict, acker=None, notifie
         try:
             since_s = min(float(request.query_params.get("since_s", "3600")), 7 * 86400)
         except ValueError:
-            return JSONResponse({"error": "since_s must be a number of seconds"}, 400)
+            since_s = math.nan
+        if not since_s > 0:  # NaN, zero or negative
+            return JSONResponse({"error": "since_s must be a positive number of seconds"}, 400)
         now_ns = time.time_ns()
         since_ns = now_ns - int(since_s * 1e9)
         try:
@@ -201,8 +205,10 @@ def build_app(*, gate: Gate, state, hub, bridge, plan: dict, acker=None, notifie
             lists, lists_error = await asyncio.to_thread(bridge.track_history, since_ns, now_ns, int(step_s * 1e9)), None
         except TimeoutError as err:  # alerts alone still place the alerted tracks; the page says so
             lists, lists_error = None, str(err)
-        return JSONResponse({"now_ns": now_ns, "alerts": alerts, "track_lists": lists, "track_step_s": step_s,
-                             "track_lists_error": lists_error})
+        body = {"now_ns": now_ns, "alerts": alerts, "track_lists": lists, "track_step_s": step_s,
+                "track_lists_error": lists_error}
+        # tens of MB for hours of a busy site: encoded off the loop that serves the live pages
+        return Response(await asyncio.to_thread(json.dumps, body), media_type="application/json")
 
     async def track(request: Request):
         if need(request) is None:

@@ -33,6 +33,14 @@ LATENCY_BUCKETS_MS = (5, 10, 25, 50, 100, 250, 500, 1000)  # alert published -> 
 AGENT_STATUS_EVERY_S = 5.0
 
 
+REPLAY_FIELDS = ("id", "label", "conf", "state", "t_ns", "sensors", "p", "v", "cov", "ray")
+
+
+def _replay_record(rec: dict) -> dict:
+    """A track record for the history map: what it draws (no per-class scores or belief)."""
+    return {k: rec[k] for k in REPLAY_FIELDS if k in rec}
+
+
 def _agent_rate_hz(status: dict) -> float | None:
     """An agent's output rate from its status: a camera's ``fps``, a radar's published dwells per second."""
     if status.get("fps") is not None:
@@ -296,5 +304,5 @@ class Bridge:
 
         params = f"since_ns={int(since_ns)};until_ns={int(until_ns)};step_ns={max(1, int(step_ns))};limit={int(limit)}"
         lists = self._query_stored("track_history", params, self._decode_tracks, "track history")
-        return [{"t_ns": int(m.stamp_ns), "tracks": [track_json(t) for t in m.tracks if t.state != "tentative"]}
-                for m in lists]
+        return [{"t_ns": int(m.stamp_ns), "tracks": [_replay_record(track_json(t)) for t in m.tracks
+                                                     if t.state != "tentative"]} for m in lists]

@@ -13,7 +13,8 @@ on capture time, and publishes:
 * ``uavfuse/<site>/fusion/track_history`` queryable: the stored track lists (one per
   ``fusion.track_history_period_s``, kept ``track_history_keep_h``; :mod:`services.fusion.track_history`);
   parameters ``since_ns``, ``until_ns``, ``step_ns`` (the first list of each step), ``limit``;
-  ONE msgpack array of encoded :class:`TrackList` s (``bin``), in time order;
+  ONE msgpack array of encoded :class:`TrackList` s (``bin``), in time order (empty where none
+  are kept), thinned to at most 32 MiB;
 * ``uavfuse/<site>/fusion/status``  queryable; JSON with uptime, counters by reason,
   sensors online/offline/stale (``sensors_stale``: token up, nothing sent for
   ``fusion.stale_after_periods`` of the sensor's period; not in ``sensors_online``), late / ``over_rate`` / ``seq_gaps`` counts per sensor, clock
@@ -234,9 +235,9 @@ class FusionService:
         return msgpack.packb(self.history.query(**kwargs), use_bin_type=True)
 
     def answer_track_history(self, _key: str, params: str) -> bytes:
-        if self.track_history is None:
-            raise ValueError("this fusion service keeps no track lists (fusion.track_history_period_s = 0)")
         kwargs = parse_track_history_parameters(params)
+        if self.track_history is None:  # fusion.track_history_period_s = 0: none kept, an empty answer
+            return msgpack.packb([], use_bin_type=True)
         return msgpack.packb([p for _, p in self.track_history.query(**kwargs)], use_bin_type=True)
 
     def answer_status(self, _key: str, _params: str) -> bytes:

@@ -5,7 +5,10 @@ Table ``track_lists`` (in the alert history's file), one row per stored list, ke
 payload is stored as published. :meth:`TrackHistory.offer` keeps the first list of every
 ``period_s`` and deletes the rows older than ``keep_s`` as it goes. :meth:`TrackHistory.query`
 returns the first stored list of every ``step_ns`` bucket in ``[since_ns, until_ns)``, so that a
-replay of hours comes back at the resolution the caller can draw.
+replay of hours comes back at the resolution the caller can draw, thinned further (every k-th) to
+at most ``MAX_REPLY_BYTES`` of payloads. Queries read on their own connection (WAL: a reader
+never blocks the service loop's writes). At 1 Hz for 6 h a site of 10 tracks keeps about
+100 MB, of 200 tracks about 2 GB, in the history file.
 """
 
 from __future__ import annotations
@@ -26,6 +29,8 @@ CREATE TABLE IF NOT EXISTS track_lists (
 """
 PRUNE_EVERY = 60  # stored lists between two deletions of the expired ones
 MAX_ROWS = 20_000  # one query's answer at most
+MAX_REPLY_BYTES = 32 << 20  # payload bytes in one answer at most (thinned to fit)
+_CHUNK = 500  # stamps per payload fetch
 
 
 class TrackHistory:
@@ -41,6 +46,9 @@ class TrackHistory:
         self.period_ns, self.keep_ns = int(period_s * 1e9), int(keep_s * 1e9)
         self._db = open_store(self.path, _SCHEMA)
         self._lock = threading.Lock()
+        # queries read on a connection of their own (":memory:" has one database per connection)
+        self._rdb = self._db if self.path == ":memory:" else open_store(self.path, _SCHEMA)
+        self._rlock = self._lock if self.path == ":memory:" else threading.Lock()
         with self._lock:
             last = self._db.execute("SELECT MAX(stamp_ns) FROM track_lists").fetchone()[0]
         self._last_ns = int(last) if last is not None else None
@@ -50,6 +58,9 @@ class TrackHistory:
     def close(self) -> None:
         with self._lock:
             self._db.close()
+        if self._rdb is not self._db:
+            with self._rlock:
+                self._rdb.close()
 
     def offer(self, stamp_ns: int, n_tracks: int, payload: bytes) -> bool:
         """Store this list if ``period_s`` has passed since the last stored one; whether it was stored."""
@@ -68,25 +79,38 @@ class TrackHistory:
         return True
 
     def query(self, since_ns: int | None = None, until_ns: int | None = None, step_ns: int | None = None,
-              limit: int = MAX_ROWS) -> list[tuple[int, bytes]]:
+              limit: int = MAX_ROWS, max_bytes: int = MAX_REPLY_BYTES) -> list[tuple[int, bytes]]:
         """``(stamp_ns, payload)`` in time order: the first stored list of each ``step_ns`` bucket
-        (every stored one without ``step_ns``) with ``since_ns <= stamp_ns < until_ns``."""
+        (every stored one without ``step_ns``) with ``since_ns <= stamp_ns < until_ns``, every k-th
+        of them where all would exceed ``max_bytes``."""
         where, args = time_range("stamp_ns", since_ns, until_ns)
         limit = max(0, min(int(limit), MAX_ROWS))
-        if step_ns:
-            # SQLite: with MIN() the bare column comes from the row holding the minimum
-            sql = (f"SELECT MIN(stamp_ns), payload FROM track_lists {where} GROUP BY stamp_ns / ? "
-                   "ORDER BY 1 LIMIT ?")
+        if step_ns:  # the stamps first (the index alone), then only their payloads
+            sql = (f"SELECT stamp_ns, length(payload) FROM track_lists WHERE stamp_ns IN (SELECT MIN(stamp_ns) "
+                   f"FROM track_lists {where} GROUP BY stamp_ns / ?) ORDER BY stamp_ns LIMIT ?")
             args += [int(step_ns), limit]
         else:
-            sql = f"SELECT stamp_ns, payload FROM track_lists {where} ORDER BY stamp_ns LIMIT ?"
+            sql = f"SELECT stamp_ns, length(payload) FROM track_lists {where} ORDER BY stamp_ns LIMIT ?"
             args.append(limit)
-        with self._lock:
-            return [(int(t), bytes(p)) for t, p in self._db.execute(sql, args).fetchall()]
+        with self._rlock:
+            picked = self._rdb.execute(sql, args).fetchall()
+        total = sum(n for _, n in picked)
+        if total > max_bytes:
+            k = -(-total // max(1, max_bytes))
+            picked = picked[::k]
+        stamps = [int(t) for t, _ in picked]
+        out: dict[int, bytes] = {}
+        with self._rlock:
+            for i in range(0, len(stamps), _CHUNK):
+                part = stamps[i:i + _CHUNK]
+                rows = self._rdb.execute(f"SELECT stamp_ns, payload FROM track_lists WHERE stamp_ns IN "
+                                         f"({','.join('?' * len(part))})", part).fetchall()
+                out.update((int(t), bytes(p)) for t, p in rows)
+        return [(t, out[t]) for t in stamps if t in out]
 
     def count(self) -> int:
-        with self._lock:
-            return int(self._db.execute("SELECT COUNT(*) FROM track_lists").fetchone()[0])
+        with self._rlock:
+            return int(self._rdb.execute("SELECT COUNT(*) FROM track_lists").fetchone()[0])
 
 
 def parse_track_history_parameters(params: str) -> dict:

@@ -70,3 +70,20 @@ def test_the_site_setting_is_validated():
     for bad in ({"track_history_period_s": -1}, {"track_history_keep_h": 0}, {"track_history_keep_h": 1000}):
         with pytest.raises(ValueError):
             FusionSettings(**bad)
+
+
+def test_an_answer_over_the_byte_budget_is_thinned_to_every_kth_list(tmp_path):
+    h = TrackHistory(tmp_path / "h.sqlite")
+    for k in range(20):
+        h.offer(k * S, 1, bytes(1000))
+    assert [t for t, _ in h.query(max_bytes=5000)] == [k * S for k in range(0, 20, 4)]
+    assert len(h.query(step_ns=2 * S, max_bytes=5000)) == 5  # 10 buckets of 1000 bytes, every 2nd
+    assert len(h.query()) == 20
+
+
+def test_queries_read_on_their_own_connection_while_lists_are_stored(tmp_path):
+    h, _ = filled(tmp_path, n=50)
+    assert h._rdb is not h._db  # a file store: WAL readers do not wait for the loop's writes
+    with h._rlock:  # a query in progress does not hold up offer()
+        assert h.offer(100 * S, 1, b"late")
+    assert h.query(since_ns=100 * S) == [(100 * S, b"late")]

@@ -40,7 +40,7 @@ function lastAtOrBefore(lists, t) {
 }
 
 // the tracks at time t_ns from stored track lists [{t_ns, tracks}] sorted by t_ns; null when no
-// list is within maxGapNs before t_ns (pure: used by the tests too)
+// list is within maxGapNs before t_ns (pure)
 export function tracksAtLists(lists, t_ns, maxGapNs) {
   const k = lastAtOrBefore(lists, t_ns);
   if (k < 0 || t_ns - lists[k].t_ns > maxGapNs) return null;
@@ -84,8 +84,12 @@ export class HistoryMode {
     this.alerts = body.alerts;
     this.lists = (body.track_lists || []).slice().sort((x, y) => x.t_ns - y.t_ns);
     this.stepNs = Math.round(1e9 * (body.track_step_s || 1));
-    this.listGapNs = Math.max(3e9, 2.5 * this.stepNs);
-    this.listsNote = body.track_lists ? `track lists every ${body.track_step_s} s`
+    // fusion may keep lists further apart than the step, or thin a long answer: the spacing it has
+    const gaps = this.lists.slice(1).map((l, i) => l.t_ns - this.lists[i].t_ns).sort((x, y) => x - y);
+    const spacingNs = Math.max(this.stepNs, gaps.length ? gaps[gaps.length >> 1] : 0);
+    this.listGapNs = Math.max(3e9, 2.5 * spacingNs);
+    this.listsNote = this.lists.length ? `track lists every ${(spacingNs / 1e9).toFixed(0)} s`
+      : body.track_lists ? "alerts only (fusion keeps no track lists for this span)"
       : `alerts only (${body.track_lists_error || "no track lists"})`;
     this.byTrack = new Map();
     for (const a of this.alerts) {
