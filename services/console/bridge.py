@@ -2,9 +2,10 @@
 
 Zenoh callbacks only tag a sample and push it into :class:`LoopQueue`, a bounded deque that
 wakes the asyncio loop (``call_soon_threadsafe``) when it turns non-empty; when full, the
-oldest item is dropped and counted. Decoding, state updates and WebSocket sends all run on
-the loop (:meth:`Bridge.pump`); camera snapshots (crops, about 1 Hz a camera) go to the state's
-crop store there too. Blocking Zenoh calls (status and history queries, the router
+oldest item is dropped and counted. Camera snapshots (crops, about 1 Hz a camera) do not enter
+that deque: each key has one slot holding its newest snapshot (a replaced one is counted), so a
+burst of them never displaces alerts or track lists. Decoding, state updates and WebSocket
+sends all run on the loop (:meth:`Bridge.pump`); snapshots go to the state's crop store there. Blocking Zenoh calls (status and history queries, the router
 check) run on a poller thread or in ``asyncio.to_thread``, never on the loop.
 """
 
@@ -51,15 +52,19 @@ def _agent_rate_hz(status: dict) -> float | None:
 
 
 class LoopQueue:
-    """Bounded hand-off from any thread to one asyncio loop (drop-oldest, counted)."""
+    """Bounded hand-off from any thread to one asyncio loop (drop-oldest, counted), beside
+    newest-only slots (:meth:`put_latest`: at most ``max_slots``, each replaced in place)."""
 
-    def __init__(self, loop: asyncio.AbstractEventLoop, capacity: int = 4096):
-        self._loop, self.capacity = loop, capacity
+    def __init__(self, loop: asyncio.AbstractEventLoop, capacity: int = 4096, max_slots: int = 256):
+        self._loop, self.capacity, self.max_slots = loop, capacity, max_slots
         self._dq: deque = deque()
+        self._latest: dict = {}  # slot -> its newest item, handed out after the deque's items
         self._lock = threading.Lock()
         self._ready = asyncio.Event()
         self.dropped = 0
         self.pushed = 0
+        self.replaced = 0  # slot items replaced by a newer one before the loop took them
+        self.slots_full = 0  # items refused: every slot taken by other keys
 
     def push(self, item) -> None:
         """From a Zenoh thread: enqueue, waking the loop when the queue was empty."""
@@ -71,10 +76,28 @@ class LoopQueue:
             self.pushed += 1
             wake = len(self._dq) == 1
         if wake:
-            try:
-                self._loop.call_soon_threadsafe(self._ready.set)
-            except RuntimeError:  # the loop is closed: the console is stopping
-                pass
+            self._wake()
+
+    def put_latest(self, slot, item) -> None:
+        """From a Zenoh thread: ``item`` becomes ``slot``'s newest (an unread one is replaced, counted);
+        it never takes the deque's room."""
+        with self._lock:
+            self.pushed += 1
+            if slot in self._latest:
+                self.replaced += 1
+            elif len(self._latest) >= self.max_slots:
+                self.slots_full += 1
+                return
+            self._latest[slot] = item
+            wake = len(self._latest) == 1
+        if wake:
+            self._wake()
+
+    def _wake(self) -> None:
+        try:
+            self._loop.call_soon_threadsafe(self._ready.set)
+        except RuntimeError:  # the loop is closed: the console is stopping
+            pass
 
     def tagged(self, tag: str):
         """An object with the ``_push`` that :meth:`common.bus.Bus.subscribe` calls, tagging items."""
@@ -86,13 +109,24 @@ class LoopQueue:
 
         return _Tag()
 
+    def tagged_latest(self, tag: str):
+        """:meth:`tagged` for :meth:`put_latest`: one slot per sample key (``item.key``)."""
+        q = self
+
+        class _Latest:
+            def _push(self, item, _tag=tag):
+                q.put_latest((_tag, item.key), (_tag, item))
+
+        return _Latest()
+
     async def batch(self) -> list:
-        """Everything queued, waiting until there is something (on the loop)."""
+        """Everything queued, then the slots' newest items, waiting until there is something (on the loop)."""
         while True:
             with self._lock:
-                if self._dq:
-                    items = list(self._dq)
+                if self._dq or self._latest:
+                    items = list(self._dq) + list(self._latest.values())
                     self._dq.clear()
+                    self._latest.clear()
                     return items
                 self._ready.clear()
             await self._ready.wait()
@@ -103,6 +137,7 @@ class Bridge:
 
     def __init__(self, bus, site_name: str, sensors: list[tuple[str, str, str]], state, hub):
         self.bus, self.site, self.sensors = bus, site_name, sensors  # sensors: (rooftop, kind, id)
+        self._camera_rooftop = {sid: roof for roof, kind, sid in sensors if kind == "camera"}
         self.state, self.hub = state, hub
         self.rejects = RejectCounter(log)
         self.queue: LoopQueue | None = None
@@ -120,7 +155,7 @@ class Bridge:
         self.bus.subscribe(keys.fusion(self.site, "alerts"), inbox=q.tagged("alert"))
         self.bus.subscribe(keys.fusion(self.site, "tracks"), inbox=q.tagged("tracks"))
         if self.state.crops is not None:
-            self.bus.subscribe(keys.all_snapshots(self.site), inbox=q.tagged("snapshot"))
+            self.bus.subscribe(keys.all_snapshots(self.site), inbox=q.tagged_latest("snapshot"))
         self.bus.watch_presence(keys.fusion(self.site, "service"), inbox=q.tagged("fusion_presence"))
         self.bus.watch_presence(keys.all_presence(self.site), inbox=q.tagged("agent_presence"))
         self._poller = threading.Thread(target=self._poll, name="console-poll", daemon=True)
@@ -210,7 +245,8 @@ class Bridge:
             self.hub.broadcast({"type": "tracks", "now_ns": now_ns, "tracks": list(tracks_out.values())})
 
     def _snapshot(self, item, now_ns: int) -> None:
-        """A camera agent's crops into the state's crop store; garbage and a foreign key refused, counted."""
+        """A camera agent's crops into the state's crop store; garbage, a foreign key, another site or a
+        camera not on its configured rooftop refused, counted."""
         try:
             snap = decode(item.payload, CameraSnapshot)
             sk = keys.parse_sensor_key(item.key)
@@ -220,9 +256,15 @@ class Bridge:
         except ValueError as e:  # a key the subscription matched but the contract does not name
             self.rejects.reject("bad_key", str(e), item.key)
             return
+        roof = self._camera_rooftop.get(snap.camera_id)
         if (sk.rooftop, sk.sensor_id) != (snap.rooftop, snap.camera_id):
             self.rejects.reject("key_mismatch", f"camera {snap.camera_id!r} put on another's key", item.key)
-        elif not self.state.crops.add(snap, now_ns):
+        elif snap.site != self.site:
+            self.rejects.reject("site_mismatch", f"snapshot of site {snap.site!r}, not {self.site!r}", item.key)
+        elif roof is not None and snap.rooftop != roof:
+            self.rejects.reject("rooftop_mismatch", f"camera {snap.camera_id!r} is on rooftop {roof!r}, "
+                                                 f"not {snap.rooftop!r}", item.key)
+        elif roof is None or not self.state.crops.add(snap, now_ns):
             self.rejects.reject("unknown_camera", f"camera {snap.camera_id!r} is not in the site", item.key)
 
     def latency_histogram(self) -> dict:

@@ -171,16 +171,24 @@ class Hub:
 
 def test_the_bridge_refuses_garbage_snapshots_and_keeps_good_ones(cams):
     state = ConsoleState(crops=CropStore(cams))
-    bridge = Bridge(None, "demo", [], state, Hub())
+    site = load_site(SITES / "demo.toml")
+    bridge = Bridge(None, "demo", [(c.rooftop, "camera", c.id) for c in site.cameras], state, Hub())
     key = keys.snapshot("demo", "west", "west-cam1")
     good = encode(snapshot("west-cam1", T0, [crop(200, 200, track_id=1)]))
     spoof = encode(snapshot("east-cam1", T0, [crop(200, 200, track_id=1)]))
+    other_site = encode(snapshot("west-cam1", T0, [crop(200, 200, track_id=1)], site="other"))
+    other_roof = encode(snapshot("west-cam1", T0, [crop(200, 200, track_id=1)], rooftop="east"))
+    unknown = encode(snapshot("west-cam9", T0, [crop(200, 200, track_id=1)]))
     items = [("snapshot", Received(key, b"\x93garbage", T0)), ("snapshot", Received(key, good[:-3], T0)),
              ("snapshot", Received(key, spoof, T0)), ("snapshot", Received("uavfuse/demo/we.st/camera/x/snapshot", good, T0)),
+             ("snapshot", Received(key, other_site, T0)),
+             ("snapshot", Received(keys.snapshot("demo", "east", "west-cam1"), other_roof, T0)),  # key and payload agree
+             ("snapshot", Received(keys.snapshot("demo", "west", "west-cam9"), unknown, T0)),
              ("snapshot", Received(key, good, T0))]
     bridge.handle(items, T0)
-    assert bridge.rejects.as_dict() == {"malformed": 2, "key_mismatch": 1, "bad_key": 1}
-    assert list(state.crops._crops) == ["west-cam1"]
+    assert bridge.rejects.as_dict() == {"malformed": 2, "key_mismatch": 1, "bad_key": 1, "site_mismatch": 1,
+                                        "rooftop_mismatch": 1, "unknown_camera": 1}
+    assert list(state.crops._crops) == ["west-cam1"] and state.crops.counts["snapshots"] == 1
 
 
 def test_the_track_detail_carries_the_matched_crop(cams):
