@@ -14,25 +14,18 @@ from __future__ import annotations
 
 import copy
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from common.config import load_toml, validate_site
 from common.messages import SEVERITIES
+from services.fusion import zones as geometry
 from services.fusion.classification import ClassBelief
 from services.fusion.track import CONFIRMED, Track
 from services.fusion.zone_events import ZoneMonitor
-from services.fusion.zones import (
-    compile_zones,
-    inside_probability,
-    ray_inside_fraction,
-    time_to_entry_s,
-)
+from tests.unit.test_fusion_zones import DEMO, S
 
-DEMO = Path(__file__).resolve().parents[2] / "deploy" / "sites" / "demo.toml"
-S = 1_000_000_000
 LABELS = ("helicopter", "quadrotor", "bird", "airplane", "unknown")
 RANK = {s: i for i, s in enumerate(SEVERITIES)}
 
@@ -93,17 +86,17 @@ def _scenario(seed=3, windows=240, dt_s=0.25):
 def _reference(site, windows, identities):
     """The rules per track and zone, one at a time (see the module docstring of zone_events); yields
     per window (the window, its events, {track id: (zones, severity)})."""
-    g, zones, allow = compile_zones(site), site.zones, site.allow
+    g, zones, allow = geometry.compile_zones(site), site.zones, site.allow
     state: dict = {}
     for stamp, tracks, removed in windows:
         evs, seen = [], {}
         for t in tracks:
             x = t.x
             if t.ranged:
-                p, sd = (a[0] for a in inside_probability(g, x[None, :3], t.P[None, :3, :3]))
-                poss, eta = [False] * len(zones), time_to_entry_s(g, x[None, :3], x[None, 3:6])[0]
+                p, sd = (a[0] for a in geometry.inside_probability(g, x[None, :3], t.P[None, :3, :3]))
+                poss, eta = [False] * len(zones), geometry.time_to_entry_s(g, x[None, :3], x[None, 3:6])[0]
             else:
-                frac = ray_inside_fraction(g, t.last_ray[0][None], t.last_ray[1][None])[0]
+                frac = geometry.ray_inside_fraction(g, t.last_ray[0][None], t.last_ray[1][None])[0]
                 p, poss = (frac > 0).astype(float), (frac > 0) & (frac < 1)
                 sd, eta = [-math.inf] * len(zones), [math.inf] * len(zones)
             speed, label, conf = float(np.linalg.norm(x[3:6])), t.belief.label, t.belief.confidence
