@@ -1,8 +1,8 @@
 """Zone events from tracks: enter, dwell, exit, approach; the allow-list; escalation of critical alerts.
 
 :class:`ZoneMonitor` is evaluated after each fusion window on the confirmed tracks
-(:meth:`ZoneMonitor.evaluate`, capture time ``stamp_ns``). Per track it keeps
-:class:`VisitTable` row, per zone: whether the track is inside (probability >= ``p_enter``, left below
+(:meth:`ZoneMonitor.evaluate`, capture time ``stamp_ns``). Per track it keeps a
+:class:`services.fusion.zone_visits.Visit` (zone bit masks), per zone: whether the track is inside (probability >= ``p_enter``, left below
 ``p_exit``: hysteresis), since when (capture ns), which rules fired, whether an approach was
 announced. The rules (``common/README.md``, "Zone events"):
 

@@ -25,6 +25,10 @@ the whole segment is inside.
 
 **Approach** (:func:`time_to_entry_s`): the first time ``t > 0`` at which ``p + v t`` crosses
 an edge of the polygon with ``z + v_z t`` inside the height band (inf if never).
+
+Fusion calls :func:`inside_terms` (the probability and signed distance, with the points'
+offsets from the edges) and :func:`entry_times` (the time to entry from those offsets): one
+pass over the edges per window instead of two.
 """
 
 from __future__ import annotations
