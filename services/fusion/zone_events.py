@@ -2,9 +2,9 @@
 
 :class:`ZoneMonitor` is evaluated after each fusion window on the confirmed tracks
 (:meth:`ZoneMonitor.evaluate`, capture time ``stamp_ns``). Per track it keeps a
-:class:`services.fusion.zone_visits.Visit` (zone bit masks), per zone: whether the track is inside (probability >= ``p_enter``, left below
-``p_exit``: hysteresis), since when (capture ns), which rules fired, whether an approach was
-announced. The rules (``common/README.md``, "Zone events"):
+:class:`services.fusion.zone_visits.Visit` (zone bit masks), per zone: whether the track is
+inside (probability >= ``p_enter``, left below ``p_exit``: hysteresis), since when (capture
+ns), which rules fired, whether an approach was announced. The rules (``common/README.md``, "Zone events"):
 
 * a track raises events in a zone only while one of the zone's rules matches it (label in
   ``classes``, belief confidence >= ``min_confidence``, speed in ``speed_mps``);
