@@ -92,12 +92,11 @@ class AlertWhere:
         return out
 
     def fields(self, p_enu_m, zone: str | None = None) -> dict:
-        """Where-fields for one position (None: a bearing-only track, every field null)."""
-        return {} if p_enu_m is None else self.fields_many([p_enu_m], [zone])[0]
-
-    def fields_many(self, p_enu_m: list, zones: list) -> list[dict]:
-        """:meth:`fields` for N positions (ENU metres, each a 3-vector)."""
-        return [self._one(p, z) for p, z in zip(np.asarray(p_enu_m, float).reshape(-1, 3).tolist(), zones)]
+        """Where-fields for one position (ENU metres, a list of floats or an array; None: a bearing-only
+        track, every field null)."""
+        if p_enu_m is None:
+            return {}
+        return self._one(p_enu_m if type(p_enu_m) is list else np.asarray(p_enu_m, float).ravel().tolist(), zone)
 
     def _geodetic_one(self, e: float, n: float, u: float) -> tuple[float, float, float]:
         """:meth:`geodetic` of one ENU position in Python floats (pymap3d beyond ``LOCAL_RADIUS_M``)."""

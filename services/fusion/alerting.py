@@ -139,10 +139,7 @@ class AlertPolicy:
     def _alert(self, tr: Track, event: str, offline: set[str], now_ns: int, **extra) -> Alert:
         fused = tr.belief.last_fused
         geo = _geometry(tr)
-        where = extra.pop("where", None)
-        if where is not None:
-            geo.update(where)
-        elif self.where is not None:
+        if self.where is not None:
             zone = extra.get("zone") or (tr.zones[0] if tr.zones else None)
             geo.update(self.where.fields(geo.get("p_enu_m"), zone))
         extra.setdefault("severity", tr.zone_severity)
@@ -195,14 +192,8 @@ class AlertPolicy:
         if not events:
             return []
         out = []
-        wheres: list = [None] * len(events)
-        if self.where is not None:  # the window's events' where-fields together
-            ranged = [i for i, ev in enumerate(events) if ev.track.ranged]
-            for i, w in zip(ranged, self.where.fields_many([events[i].track.x[:3] for i in ranged],
-                                                          [events[i].zone for i in ranged])):
-                wheres[i] = w
-        for ev, where in zip(events, wheres):
-            a = self._alert(ev.track, ev.event, offline, now_ns, where=where, zone=ev.zone, zone_rule=ev.rule,
+        for ev in events:
+            a = self._alert(ev.track, ev.event, offline, now_ns, zone=ev.zone, zone_rule=ev.rule,
                             severity=ev.severity, p_inside=None if ev.p_inside is None else round(ev.p_inside, 4),
                             possible=ev.possible, eta_s=ev.eta_s, allowed=ev.allowed)
             if on_critical is not None and a.severity == "critical":
