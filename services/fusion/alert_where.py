@@ -44,7 +44,10 @@ class AlertWhere:
         self._hess9 = 0.5 * self._hess.reshape(3, 9).T        # (9, 3): 0.5 p' H_k p as one product
         # the same expansion as Python floats, for the few positions of one window's alerts (numpy's
         # per-call cost is most of the arithmetic on one 3-vector)
-        self._rows = [(float(self._f0[k]), *self._jac[k].tolist(), *self._hess9[:, k].tolist()) for k in range(3)]
+        # per output: value, Jacobian row (e, n, u), then the Hessian half-terms of ee, en, eu, nn, nu, uu
+        h = [self._hess9[:, k].tolist() for k in range(3)]
+        self._rows = [(float(self._f0[k]), *self._jac[k].tolist(), h[k][0], h[k][1] + h[k][3], h[k][2] + h[k][6],
+                       h[k][4], h[k][5] + h[k][7], h[k][8]) for k in range(3)]
         roofs = {}
         for r in site.rooftops:
             roofs[r.id] = (np.asarray(r.enu_m, float) if r.enu_m is not None else
@@ -104,9 +107,11 @@ class AlertWhere:
         if ee + nn + uu > LOCAL_RADIUS_M ** 2:
             lat, lon, alt = self._exact(np.array([[e, n, u]]))[0].tolist()
             return lat, lon, alt
-        lat, lon, alt = (f + je * e + jn * n + ju * u + h0 * ee + (h1 + h3) * en + (h2 + h6) * eu + h4 * nn
-                         + (h5 + h7) * nu + h8 * uu for f, je, jn, ju, h0, h1, h2, h3, h4, h5, h6, h7, h8 in self._rows)
-        return lat, lon, alt
+        (f0, a0, b0, c0, p0, q0, r0, s0, t0, w0), (f1, a1, b1, c1, p1, q1, r1, s1, t1, w1), \
+            (f2, a2, b2, c2, p2, q2, r2, s2, t2, w2) = self._rows
+        return (f0 + a0 * e + b0 * n + c0 * u + p0 * ee + q0 * en + r0 * eu + s0 * nn + t0 * nu + w0 * uu,
+                f1 + a1 * e + b1 * n + c1 * u + p1 * ee + q1 * en + r1 * eu + s1 * nn + t1 * nu + w1 * uu,
+                f2 + a2 * e + b2 * n + c2 * u + p2 * ee + q2 * en + r2 * eu + s2 * nn + t2 * nu + w2 * uu)
 
     def _one(self, p: list[float], zone: str | None) -> dict:
         lat, lon, alt = self._geodetic_one(*p)

@@ -61,9 +61,11 @@ def _vec(a) -> list[float]:
 def _geometry(tr: Track) -> dict:
     out: dict = {"v_enu_mps": None}
     if tr.ranged:  # Python floats: the same values as numpy's, without its per-call cost on 3 x 3
-        x, c = np.asarray(tr.x, float).ravel().tolist(), np.asarray(tr.P[:3, :3], float).tolist()
+        x = np.asarray(tr.x, float).ravel().tolist()
+        (c00, c01, c02), (c10, c11, c12), (c20, c21, c22) = np.asarray(tr.P[:3, :3], float).tolist()
+        ne, ue, un = 0.5 * (c01 + c10), 0.5 * (c02 + c20), 0.5 * (c12 + c21)  # symmetrised: 0.5 (P + P')
         out["v_enu_mps"], out["p_enu_m"] = x[3:], x[:3]
-        out["cov_enu_m2"] = [0.5 * (c[i][j] + c[j][i]) for i in range(3) for j in range(3)]
+        out["cov_enu_m2"] = [0.5 * (c00 + c00), ne, ue, ne, 0.5 * (c11 + c11), un, ue, un, 0.5 * (c22 + c22)]
     if tr.last_ray is not None and (tr.ray_only_window or not tr.ranged):
         out["ray_origin_enu_m"] = _vec(tr.last_ray[0])
         out["ray_dir_enu"] = _vec(tr.last_ray[1])
