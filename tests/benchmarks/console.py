@@ -106,8 +106,11 @@ def part_latency(browser, tmp: Path, n_roofs: int, n_targets: int, duration_s: f
         server = _histogram_quantiles(metrics_port, "uavfuse_alert_to_pages_ms")
         queue_wait = _histogram_quantiles(metrics_port, "uavfuse_page_queue_wait_ms")
         tracks = page.evaluate("() => Object.keys(window.__uavfuse.drawn).length")
+        late = []
         for p in pubs:
-            p.communicate(timeout=30)
+            out, _ = p.communicate(timeout=30)
+            last = (out or "").strip().splitlines()[-1:] or ["{}"]
+            late.append(json.loads(last[0]).get("late_ticks"))
     finally:
         for p in pubs:
             if p.poll() is None:
@@ -120,6 +123,7 @@ def part_latency(browser, tmp: Path, n_roofs: int, n_targets: int, duration_s: f
                                                                  "max": max(lat) if lat else None},
             "console_cpu_share": round(cpu, 3), "load_1min": os.getloadavg()[0],
             "cpu_shares": shares, "publishers_nice": pub_nice, "publishers_pregenerated": pregen,
+            "publisher_late_ticks": late,
             "published_to_queued_for_pages_ms": server, "queued_to_socket_ms": queue_wait,
             "published_to_page_ms": {"p50": _pct(arrival, 50), "p99": _pct(arrival, 99)},
             "split_ms": {name: {"p50": _pct(split[k], 50), "p99": _pct(split[k], 99)} for name, k in (
@@ -290,6 +294,9 @@ def write_markdown(r: dict) -> None:
             sh = x["cpu_shares"]
             lines.append(f"| meanwhile fusion / the publishers (cores of 2) | {sh['fusion']:.2f} / "
                          f"{sh['publishers']:.2f} | - |")
+        if x.get("publisher_late_ticks") is not None:
+            lines.append(f"| publisher ticks more than 50 ms late (per publisher) | "
+                         f"{', '.join(str(n) for n in x['publisher_late_ticks'])} | 0 |")
     if "latency_feed" in r:
         x = r["latency_feed"]
         lines += _latency_rows(x, f"fusion's output at {x['rooftops']} rooftops x {x['targets']} targets replayed "
