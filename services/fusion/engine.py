@@ -247,10 +247,11 @@ class FusionEngine:
         """Zone events, then the re-notifications due at capture time ``stamp_ns``."""
         out = self.policy.zone_alerts(events, offline, now_ns,
                                       lambda aid, ev: self.zones.register_critical(aid, ev, stamp_ns))
-        by_id = {t.track_id: t for t in self.tracker.tracks}
-        for esc in self.zones.due_escalations(stamp_ns):
-            if esc.track_id in by_id:
-                out.append(self.policy.escalation_alert(by_id[esc.track_id], esc, offline, now_ns))
+        due = self.zones.due_escalations(stamp_ns)
+        if due:
+            by_id = {t.track_id: t for t in self.tracker.tracks}
+            out += [self.policy.escalation_alert(by_id[esc.track_id], esc, offline, now_ns)
+                    for esc in due if esc.track_id in by_id]
         return out
 
     def _removed_alerts(self, removed, offline: set[str], now_ns: int) -> list:
