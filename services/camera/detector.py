@@ -160,10 +160,13 @@ class OnnxDetector:
     model_path : the ONNX file; its model card (JSON) must sit beside it.
     threads : onnxruntime intra-op threads.
     score_threshold, nms_iou : override the card's thresholds.
+    spin : let the intra-op threads spin-wait after a run (onnxruntime's default). Off here:
+        idle spinning pools take the cores from the other cameras' sessions and services on
+        the host (BENCHMARKS.md, "detector on real video").
     """
 
     def __init__(self, model_path: str | Path, threads: int = 2, score_threshold: float | None = None,
-                 nms_iou: float | None = None):
+                 nms_iou: float | None = None, spin: bool = False):
         self.model_path = Path(model_path)
         self.card = json.loads(card_path_for(self.model_path).read_text())
         self.classes = list(self.card["classes"])
@@ -183,6 +186,7 @@ class OnnxDetector:
         self.anchors = np.asarray(self.out.get("anchors_px", []), np.float32).reshape(-1, 2)
         self.anchors_per_scale = int(self.out.get("anchors_per_scale", 3))
         self._threads = int(threads)
+        self._spin = bool(spin)
         self.session = self._new_session()
         self._sessions: dict[tuple[int, int], object] = {self.size_hw: self.session}
         dims = self.session.get_inputs()[0].shape
@@ -201,6 +205,7 @@ class OnnxDetector:
         so = ort.SessionOptions()
         so.intra_op_num_threads = self._threads
         so.inter_op_num_threads = 1
+        so.add_session_config_entry("session.intra_op.allow_spinning", "1" if self._spin else "0")
         so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         if size_hw is not None:
             for name, value in zip(self._free_dims, size_hw):

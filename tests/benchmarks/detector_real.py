@@ -76,27 +76,36 @@ def main() -> int:
     return _report(split, paths, results, track_summary, out_md, out_json)
 
 
+def _interleaved(models: dict, imgs: list) -> dict:
+    """Round-robin ``infer`` timings (ms) of each detector on the same frames."""
+    blobs = {n: [d.preprocess(im)[0] for im in imgs] for n, d in models.items()}
+    times = {n: [] for n in models}
+    for k in range(N + 5):
+        for n, d in models.items():
+            b = blobs[n][k % len(imgs)]
+            t0 = time.perf_counter()
+            d.infer(b)
+            if k >= 5:
+                times[n].append(1e3 * (time.perf_counter() - t0))
+    return {n: {"infer_ms_median": round(float(np.median(t)), 2), "infer_ms_p90": round(float(np.percentile(t, 90)), 2),
+                "infer_ms_min": round(float(np.min(t)), 2), "input_hw": list(blobs[n][0].shape[2:])}
+            for n, t in times.items()}
+
+
 def _report(split, paths, results, track_summary, out_md, out_json) -> int:
     # speed on real frames, interleaved with the peer
     imgs = [bgr for v in split["val"][:10] for _, bgr in
             iter_labelled_frames(load_video_labels(DEFAULT_ROOT / "visible" / f"{v}.json"), 150)]
     load0 = os.getloadavg()
+    speed = {}
     with tempfile.TemporaryDirectory() as tmp:
         peer_path, _ = peer_tiny_416(Path(tmp))
-        models = {"fp32": OnnxDetector(paths["fp32"], threads=2), "int8": OnnxDetector(paths["int8"], threads=2),
-                  "peer": OnnxDetector(peer_path, threads=2)}
-        blobs = {n: [d.preprocess(im)[0] for im in imgs] for n, d in models.items()}
-        times = {n: [] for n in models}
-        for k in range(N + 5):
-            for n, d in models.items():
-                b = blobs[n][k % len(imgs)]
-                t0 = time.perf_counter()
-                d.infer(b)
-                if k >= 5:
-                    times[n].append(1e3 * (time.perf_counter() - t0))
-    speed = {n: {"infer_ms_median": round(float(np.median(t)), 2), "infer_ms_p90": round(float(np.percentile(t, 90)), 2),
-                 "infer_ms_min": round(float(np.min(t)), 2), "input_hw": list(blobs[n][0].shape[2:])}
-             for n, t in times.items()}
+        for spin in (False, True):  # the agent's sessions (no spin-wait), then onnxruntime's default
+            models = {"fp32": OnnxDetector(paths["fp32"], threads=2, spin=spin),
+                      "int8": OnnxDetector(paths["int8"], threads=2, spin=spin),
+                      "peer": OnnxDetector(peer_path, threads=2, spin=spin)}
+            sfx = "_spin" if spin else ""
+            speed.update({n + sfx: s for n, s in _interleaved(models, imgs).items()})
     doc = {"stamp_utc": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "load_before": load0,
            "load_after": os.getloadavg(), "val_videos": len(split["val"]), "accuracy": results, "speed": speed,
            "tracking_int8": track_summary}
@@ -138,10 +147,14 @@ def _report(split, paths, results, track_summary, out_md, out_json) -> int:
               + (f" Matching a track to a label by its box centre inside the label box (the labels are loose): "
                  f"IDF1 median per video {ts['idf1_centre_hit_median_video']}."
                  if "idf1_centre_hit_median_video" in ts else ""))]
-    lines += ["", f"Inference on real 640x512 frames, {N} runs interleaved round-robin with the peer, 2 threads:", "",
+    lines += ["", (f"Inference on real 640x512 frames, {N} runs interleaved round-robin with the peer, 2 threads each; "
+              "first with the camera agent's sessions (threads do not spin-wait after a run), then with "
+              "onnxruntime's default spin-wait (`spin`), where each idle session's threads keep the cores busy "
+              "while the next session runs:"), "",
               "| model | input | infer ms median | p90 | min |", "|---|---|---|---|---|"]
     for n, s in speed.items():
-        label = "peer: full-width YOLOv3-tiny 416x416 fp32 (random weights)" if n == "peer" else n
+        peer = "peer: full-width YOLOv3-tiny 416x416 fp32 (random weights)"
+        label = peer if n == "peer" else (peer + ", spin" if n == "peer_spin" else n.replace("_spin", ", spin"))
         lines.append(f"| {label} | {s['input_hw'][1]}x{s['input_hw'][0]} | {s['infer_ms_median']} | "
                      f"{s['infer_ms_p90']} | {s['infer_ms_min']} |")
     out_md.write_text("\n".join(lines) + "\n")

@@ -118,3 +118,16 @@ def test_raw_heads_decode_places_box_at_the_anchor(tmp_path):
     boxes, _, cls = det.decode([heads[2], heads[0], heads[1]], 0.5)  # any output order
     assert len(boxes) == 1 and cls[0].argmax() == 1
     np.testing.assert_allclose(boxes[0], [56 - 20, 40 - 9, 56 + 20, 40 + 9], atol=1e-4)
+
+
+def test_sessions_do_not_spin_wait_unless_asked():
+    """Idle spin-waiting pools take the cores from the host's other sessions (BENCHMARKS.md)."""
+    from pathlib import Path
+
+    model = Path(__file__).resolve().parents[2] / "deploy" / "models" / "uavfuse-yolov3-tiny-int8.onnx"
+    entry = "session.intra_op.allow_spinning"
+    quiet = OnnxDetector(model)
+    frame = np.zeros((512, 640, 3), np.uint8)
+    quiet.detect(frame)  # also the size-specialised sessions
+    assert {s.get_session_options().get_session_config_entry(entry) for s in quiet._sessions.values()} == {"0"}
+    assert OnnxDetector(model, spin=True).session.get_session_options().get_session_config_entry(entry) == "1"
