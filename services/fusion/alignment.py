@@ -3,7 +3,9 @@
 Windows are fixed slices ``[k * window, (k + 1) * window)`` of capture time (ns since the
 epoch). A window is released as soon as no *expected* sensor can still add to it: each
 has delivered a message stamped at or after the window's end, or its next message
-(newest stamp plus 0.75 of its measured frame period) would fall after the end, or it is
+would fall after the end (newest stamp plus the shortest of its last 256 stamp spacings, once it has 3, less
+``DELAY_MARGIN_NS``, or plus 0.75 of its measured frame period where that is longer or the
+spacings are not yet learned: a 1.5 Hz radar holds only the window its next dwell falls in), or it is
 *statistically late*: its next message is overdue by its own learned arrival delay
 (:class:`~services.fusion.arrival_delays.ArrivalDelays`, fed with each message's
 ``arrival_ns - stamp_ns`` when :meth:`TimeAligner.add` is given the arrival): nothing
@@ -82,7 +84,8 @@ class TimeAligner:
         self.window_ns = max(1, round(window_s * 1e9))
         self.allowance_ns = round(late_allowance_s * 1e9)
         self.delays = delays if delays is not None else ArrivalDelays()
-        self.gaps = ArrivalDelays(quantile=self.delays.q, min_samples=self.delays.min_samples)  # stamp spacing
+        self.gaps = ArrivalDelays(quantile=self.delays.q, min_samples=self.delays.min_samples, low_quantile=0.0,
+                                  low_min_samples=3)  # stamp spacing: its high quantile, and its shortest
         self.closed_early = Counter()                # sensor_id -> windows released without waiting for it (late)
         self.max_per_window = dict(max_per_window or {})
         self._buffers: dict[int, dict[str, list]] = {}  # window index -> sensor_id -> items
@@ -161,8 +164,14 @@ class TimeAligner:
         hw = self.high_water_ns.get(sensor_id)
         if hw is None:
             return False
+        if hw >= end_ns:
+            return True
         period = self.period_ns.get(sensor_id)
-        return hw >= end_ns or (period is not None and hw + 0.75 * period >= end_ns)
+        if period is None:
+            return False
+        shortest = self.gaps.low_ns(sensor_id)
+        ahead = 0.75 * period if shortest is None else max(0.75 * period, shortest - DELAY_MARGIN_NS)
+        return hw + ahead >= end_ns
 
     def _late(self, sensor_id: str, now_ns: int) -> bool:
         """True when the sensor's next message is overdue by its own delay quantile at ``now_ns``."""

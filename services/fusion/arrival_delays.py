@@ -10,7 +10,8 @@ quantile is recomputed (a sort of at most ``depth`` integers) only when asked fo
 fixed allowance. Late messages count too, so a sensor whose delays grow raises its own
 quantile. The time alignment keeps a second one for each sensor's stamp spacing (ns
 between consecutive newest stamps): the same order statistic of another per-sensor
-quantity. Pure Python; no I/O.
+quantity, with a low order statistic too (``low_quantile``: the shortest recent spacing, so a
+window need not wait for a next stamp that cannot come before it closes). Pure Python; no I/O.
 """
 
 from __future__ import annotations
@@ -27,14 +28,22 @@ class ArrivalDelays:
     depth : delays remembered per sensor (a ring).
     min_samples : delays needed before a sensor has a quantile.
     refresh : a sensor's quantile is recomputed every this many of its delays.
+    low_quantile : in [0, 1], a second order statistic kept beside it (:meth:`low_ns`); None: none.
+    low_min_samples : delays needed before a sensor has the low statistic (default ``min_samples``).
     """
 
-    def __init__(self, quantile: float = 0.99, depth: int = 256, min_samples: int = 10, refresh: int = 16):
+    def __init__(self, quantile: float = 0.99, depth: int = 256, min_samples: int = 10, refresh: int = 16,
+                 low_quantile: float | None = None, low_min_samples: int | None = None):
         if not 0.0 < quantile <= 1.0:
             raise ValueError(f"quantile {quantile} is not in (0, 1]")
+        if low_quantile is not None and not 0.0 <= low_quantile <= 1.0:
+            raise ValueError(f"low_quantile {low_quantile} is not in [0, 1]")
         self.q = float(quantile)
+        self.low_q = None if low_quantile is None else float(low_quantile)
+        self._low: dict[str, int] = {}           # sensor -> the low order statistic, ns
         self.depth = max(1, int(depth))
         self.min_samples = max(1, int(min_samples))
+        self.low_min_samples = self.min_samples if low_min_samples is None else max(1, int(low_min_samples))
         self.refresh = max(1, int(refresh))
         self._ring: dict[str, list[int]] = {}
         self._next: dict[str, int] = {}          # ring write position per sensor
@@ -68,11 +77,21 @@ class ArrivalDelays:
         since = self._since.get(sensor_id, 0)
         if since and (since >= self.refresh or sensor_id not in self._quantile):
             ring = self._ring[sensor_id]
-            if len(ring) >= self.min_samples:
+            n = len(ring)
+            if n >= self.min_samples or (self.low_q is not None and n >= self.low_min_samples):
                 s = sorted(ring)
-                self._quantile[sensor_id] = int(s[min(len(s) - 1, int(self.q * (len(s) - 1) + 0.5))])
-                self._since[sensor_id] = 0
+                if n >= self.min_samples:
+                    self._quantile[sensor_id] = int(s[min(n - 1, int(self.q * (n - 1) + 0.5))])
+                    self._since[sensor_id] = 0
+                if self.low_q is not None:
+                    self._low[sensor_id] = int(s[int(self.low_q * (n - 1) + 0.5)])
         return self._quantile.get(sensor_id)
+
+    def low_ns(self, sensor_id: str) -> int | None:
+        """The sensor's ``low_quantile`` order statistic (ns), recomputed with :meth:`quantile_ns`;
+        None while it has fewer than ``min_samples`` or without ``low_quantile``."""
+        self.quantile_ns(sensor_id)
+        return self._low.get(sensor_id)
 
     def quantiles_ns(self) -> dict[str, int]:
         """Every sensor's current quantile (sensors without one left out)."""

@@ -120,3 +120,44 @@ def test_before_the_stamp_spacing_is_learned_the_next_message_is_due_after_perio
     due = int(T0 + 5 * W + PERIOD_SLACK * W + 60 * MS + DELAY_MARGIN_NS)
     assert al.release(due - MS, set(SENSORS)) == []
     assert starts(al.release(due + MS, set(SENSORS))) == [5]
+
+
+def test_arrival_delays_low_quantile_is_the_shortest_recent_spacing():
+    d = ArrivalDelays(quantile=0.99, depth=20, min_samples=5, refresh=1, low_quantile=0.0)
+    for g in (70, 66, 68, 67, 69):
+        d.add("r", g * MS)
+    assert d.low_ns("r") == 66 * MS and d.quantile_ns("r") == 70 * MS
+    assert ArrivalDelays().low_ns("r") is None
+    with pytest.raises(ValueError):
+        ArrivalDelays(low_quantile=1.5)
+
+
+def test_a_slow_regular_sensor_holds_only_the_window_its_next_stamp_falls_in():
+    """A 1.5 Hz radar beside a 10 Hz camera: once its spacing is learned, the windows before its
+    next dwell close on the camera alone (0.75 of its period alone held the last ~2 of them
+    until the dwell arrived); the one holding the dwell still waits for it."""
+    radar_gap, cam_delay, radar_delay = 667 * MS, 20 * MS, 75 * MS
+    al = TimeAligner(0.1, 0.3)
+    held = {}  # window index -> ms from its end to its release
+    dwell_windows = set()
+    for k in range(200):
+        t = T0 + k * W
+        arrivals = [(t + cam_delay, "cam", t)]
+        r_stamp = T0 + -(-(k * W) // radar_gap) * radar_gap  # the first dwell at or after t
+        if r_stamp < t + W:
+            arrivals.append((r_stamp + radar_delay, "radar", r_stamp))
+            dwell_windows.add(k)
+        for arrive, s, stamp in sorted(arrivals):
+            al.add(s, stamp, s, arrival_ns=arrive)
+            for w in al.release(arrive, {"cam", "radar"}):
+                held[(w.start_ns - T0) // W] = (arrive - w.end_ns) / MS
+    learned = {k: ms for k, ms in held.items() if k >= 30}  # 4 dwells in: the shortest spacing is known
+    def next_dwell_after_end(k):
+        return -(-((k + 1) * W) // radar_gap) * radar_gap - (k + 1) * W
+
+    quiet = [ms for k, ms in learned.items() if k not in dwell_windows and next_dwell_after_end(k) > DELAY_MARGIN_NS]
+    assert len(quiet) > 100 and max(quiet) <= cam_delay / MS  # closed by the camera's next frame
+    for k in dwell_windows & set(learned):  # waited for its dwell
+        dwell_arrival = T0 + -(-(k * W) // radar_gap) * radar_gap + radar_delay
+        assert learned[k] == pytest.approx(max(dwell_arrival - (T0 + (k + 1) * W), cam_delay) / MS)
+    assert sum(al.late.values()) == 0
