@@ -26,7 +26,7 @@ from services.detector.real_video import (
     load_split,
     load_video_labels,
 )
-from tests.benchmarks.detector import peer_tiny_416
+from tests.benchmarks.detector import count_gflop, cpu_peak_gflops, peer_tiny_416
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
@@ -99,15 +99,23 @@ def _report(split, paths, results, track_summary, out_md, out_json) -> int:
     load0 = os.getloadavg()
     speed = {}
     with tempfile.TemporaryDirectory() as tmp:
-        peer_path, _ = peer_tiny_416(Path(tmp))
+        peer_path, peer_gflop = peer_tiny_416(Path(tmp))
         for spin in (False, True):  # the agent's sessions (no spin-wait), then onnxruntime's default
             models = {"fp32": OnnxDetector(paths["fp32"], threads=2, spin=spin),
                       "int8": OnnxDetector(paths["int8"], threads=2, spin=spin),
                       "peer": OnnxDetector(peer_path, threads=2, spin=spin)}
             sfx = "_spin" if spin else ""
             speed.update({n + sfx: s for n, s in _interleaved(models, imgs).items()})
+    gflop = count_gflop(json.loads(MODEL.with_suffix(".json").read_text()))
+    peak, peak_note = cpu_peak_gflops(2)
+    for n, s in speed.items():
+        g = peer_gflop if n.startswith("peer") else gflop
+        if g:
+            s["gflop_per_s"] = round(g / (s["infer_ms_median"] / 1e3), 1)
+            s["pct_fp32_peak"] = round(100 * s["gflop_per_s"] / peak, 1)
     doc = {"stamp_utc": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "load_before": load0,
-           "load_after": os.getloadavg(), "val_videos": len(split["val"]), "accuracy": results, "speed": speed,
+           "load_after": os.getloadavg(), "cpu_peak": peak_note, "gflop": gflop, "peer_gflop": peer_gflop,
+           "val_videos": len(split["val"]), "accuracy": results, "speed": speed,
            "tracking_int8": track_summary}
     out_json.write_text(json.dumps(doc, indent=1))
     lines = ["## detector on real video\n",
@@ -150,13 +158,15 @@ def _report(split, paths, results, track_summary, out_md, out_json) -> int:
     lines += ["", (f"Inference on real 640x512 frames, {N} runs interleaved round-robin with the peer, 2 threads each; "
               "first with the camera agent's sessions (threads do not spin-wait after a run), then with "
               "onnxruntime's default spin-wait (`spin`), where each idle session's threads keep the cores busy "
-              "while the next session runs:"), "",
-              "| model | input | infer ms median | p90 | min |", "|---|---|---|---|---|"]
+              f"while the next session runs. GFLOP per frame: {gflop:.3f} (640x512), peer {peer_gflop:.2f}; % of the "
+              f"fp32 peak ({peak_note}; int8 counts the same multiply-adds):"), "",
+              "| model | input | infer ms median | p90 | min | GFLOP/s | % fp32 peak |", "|---|---|---|---|---|---|---|"]
     for n, s in speed.items():
         peer = "peer: full-width YOLOv3-tiny 416x416 fp32 (random weights)"
         label = peer if n == "peer" else (peer + ", spin" if n == "peer_spin" else n.replace("_spin", ", spin"))
         lines.append(f"| {label} | {s['input_hw'][1]}x{s['input_hw'][0]} | {s['infer_ms_median']} | "
-                     f"{s['infer_ms_p90']} | {s['infer_ms_min']} |")
+                     f"{s['infer_ms_p90']} | {s['infer_ms_min']} | {_f(s.get('gflop_per_s'))} | "
+                     f"{_f(s.get('pct_fp32_peak'))} |")
     out_md.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
