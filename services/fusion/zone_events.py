@@ -45,7 +45,7 @@ from common.messages import CLASSES, SEVERITIES
 from services.fusion.escalation import Escalation, Escalations
 from services.fusion.track import CONFIRMED, Track
 from services.fusion.zone_visits import RuleMasks, VisitTable, bits_of
-from services.fusion.zones import compile_zones, entry_times, inside_terms, ray_inside_fraction
+from services.fusion.zones import ZoneEdges, compile_zones, inside_terms, ray_inside_fraction
 
 __all__ = ["ZoneEvent", "ZoneMonitor"]
 
@@ -89,6 +89,7 @@ class ZoneMonitor:
         self.zones = list(site.zones)
         self.allow = list(site.allow)
         self.geometry = compile_zones(site) if self.zones else None
+        self._edges = [ZoneEdges(self.geometry, zi) for zi in range(len(self.zones))]  # time to entry, per pair
         self.escalation = Escalations(self.zones)
         self.escalations = self.escalation.open  # alert id -> Escalation
         self.rules = RuleMasks(self.zones, LABELS, _RANK)
@@ -123,28 +124,26 @@ class ZoneMonitor:
     # -- evaluation ---------------------------------------------------------------------
     def membership(self, tracks: list[Track], x: np.ndarray | None = None):
         """(p_inside (T, Z), possible (T, Z) bool or None when every track is ranged, signed horizontal
-        distance m (T, Z), offsets) for ``tracks`` (``x``: their (T, 6) states, if the caller has stacked
-        them); offsets: the ranged rows' (apx, apy) from the edges' starts, for the time to entry."""
+        distance m (T, Z)) for ``tracks`` (``x``: their (T, 6) states, if the caller has stacked them)."""
         g = self.geometry
         t_n, z_n = len(tracks), len(g)
-        x = np.array([t.x[:6] for t in tracks]) if x is None else x
+        x = np.array([t.x for t in tracks])[:, :6] if x is None else x
         if all(t.ranged for t in tracks):  # the usual case: no scatter
-            p_in, signed, apx, apy = inside_terms(g, x[:, :3], np.array([t.P[:3, :3] for t in tracks]))
-            return p_in, None, signed, (apx, apy)
+            p_in, signed, _, _ = inside_terms(g, x[:, :3], np.array([t.P for t in tracks])[:, :3, :3])
+            return p_in, None, signed
         ranged = [i for i, t in enumerate(tracks) if t.ranged]
         rays = [i for i, t in enumerate(tracks) if not t.ranged and t.last_ray is not None]
         p_in, possible = np.zeros((t_n, z_n)), np.zeros((t_n, z_n), bool)
         signed = np.full((t_n, z_n), -np.inf)
-        offsets = None
         if ranged:
-            p_in[ranged], signed[ranged], *offsets = inside_terms(g, x[ranged, :3],
-                                                             np.array([tracks[i].P[:3, :3] for i in ranged]))
+            p_in[ranged], signed[ranged], _, _ = inside_terms(g, x[ranged, :3],
+                                                              np.array([tracks[i].P for i in ranged])[:, :3, :3])
         if rays:
             frac = ray_inside_fraction(g, np.array([tracks[i].last_ray[0] for i in rays]),
                                        np.array([tracks[i].last_ray[1] for i in rays]))
             p_in[rays] = np.where(frac > 0, 1.0, 0.0)  # any part inside counts as in, flagged possible if not all
             possible[rays] = (frac > 0) & (frac < 1)
-        return p_in, possible, signed, offsets
+        return p_in, possible, signed
 
     def identify(self, track_id: int, identifier: str | None) -> None:
         """Associate ``identifier`` with a track (None: the association ended); allow entries with
@@ -177,17 +176,18 @@ class ZoneMonitor:
         conf = [t for t in tracks if t.state == CONFIRMED]
         if not conf:
             return []
-        x = np.array([t.x[:6] for t in conf])
-        p_in, possible, signed, offsets = self.membership(conf, x)
+        x = np.array([t.x for t in conf])[:, :6]
+        p_in, possible, signed = self.membership(conf, x)
         (enter_ok, stay_ok, near1, near2, poss, allow_ok), allowed = self._masks(conf, x, p_in, possible, signed,
                                                                                   stamp_ns)
         active = -1 if self._always_all else self._active(stamp_ns)
-        speeds = [math.sqrt(vx * vx + vy * vy + vz * vz) for vx, vy, vz in x[:, 3:6].tolist()]
+        xl = x.tolist()
+        speeds = [math.sqrt(vx * vx + vy * vy + vz * vz) for _, _, _, vx, vy, vz in xl]
         rules, vt, slot = self.rules, self.visits, self.visits.slot
         # membership with hysteresis (an inactive zone is left); a visit that ends forgets its rules
         # (announced and fired lie within inside: only the zones left need clearing); where an
         # approach could be announced (near, outside, a rule matching, none announced yet)
-        state, wanted = [], False
+        state = []
         for t, stay, enter, speed, n1, n2 in zip(conf, stay_ok, enter_ok, speeds, near1, near2):
             v = slot.get(t.track_id) or vt.get(t.track_id)
             was = v.inside
@@ -203,13 +203,11 @@ class ZoneMonitor:
             match, any_match = rules.match(_LABEL_INDEX[t.belief.label], t.belief.confidence, speed)
             near = ~now & ((v.approach & n2) | (~v.approach & n1)) & active
             want = near & any_match & ~v.approach
-            wanted |= bool(want)
             state.append((v, now, exit_ev, match, any_match, near, want))
         if self.escalation.open and any(e.track_id is None for e in self.escalation.open.values()):
             self._bind_resumed(conf, stamp_ns, p_in, state)
         out: list[ZoneEvent] = []
         instant, timed, min_ns, none = rules.instant, rules.timed, rules.min_ns, [0] * self._r_n
-        eta = self._eta(conf, x, offsets) if wanted and offsets is not None else None  # (T, Z) s, inf: never
         for i, (t, (v, now, exit_ev, match, any_match, near, want)) in enumerate(zip(conf, state)):
             enter_ev = now & any_match & ~v.announced
             v.announced |= enter_ev
@@ -231,11 +229,13 @@ class ZoneMonitor:
                     new_fired.append(nf)
                     dwell.append(d)
                     dwell_any |= d
-            approach_ev = 0
-            if want and eta is not None:  # heading in: a finite time to entry
+            approach_ev, eta = 0, None
+            if want and t.ranged:  # heading in: a finite time to entry (bearing-only tracks: none)
+                eta = {}
                 for zi in bits_of(want):
-                    if math.isfinite(eta[i, zi]):
+                    if math.isfinite(e := self._edges[zi].entry_time_s(*xl[i])):
                         approach_ev |= 1 << zi
+                        eta[zi] = e
             v.approach = near & (v.approach | approach_ev)
             names = self._zone_sets.get(now)
             if names is None:
@@ -247,7 +247,7 @@ class ZoneMonitor:
                 out += self._events(t, zi, exit_ev & bit, enter_ev & bit, [d & bit for d in dwell], approach_ev & bit,
                                     [nf & bit for nf in new_fired], float(p_in[i, zi]), bool(poss[i] & bit),
                                     -1 if allowed is None else int(allowed[i, zi]),
-                                    float(eta[i, zi]) if eta is not None else np.inf)
+                                    eta.get(zi, math.inf) if eta else math.inf)
         return out
 
     def _masks(self, conf, x, p_in, possible, signed, stamp_ns):
@@ -269,15 +269,6 @@ class ZoneMonitor:
             allowed = self._allowed(conf, np.array([_LABEL_INDEX[t.belief.label] for t in conf], np.intp), stamp_ns)
             np.greater_equal(allowed, 0, out=buf[5])
         return np.dot(buf.reshape(6 * t_n, z_n), self._bits).reshape(6, t_n).tolist(), allowed  # dot: 2x matmul's speed
-
-    def _eta(self, tracks: list[Track], x: np.ndarray, offsets) -> np.ndarray:
-        """(T, Z) time to entry, s, of the ranged tracks (inf for bearing-only ones); offsets: theirs from membership."""
-        rows = [i for i, t in enumerate(tracks) if t.ranged]
-        if len(rows) == len(tracks):
-            return entry_times(self.geometry, *offsets, x[:, :3], x[:, 3:6])
-        eta = np.full((len(tracks), len(self.zones)), np.inf)
-        eta[rows] = entry_times(self.geometry, *offsets, x[rows, :3], x[rows, 3:6])
-        return eta
 
     def _events(self, tr, zi, exit_ev, enter_ev, dwell_ev, approach_ev, instant, p, poss, ai, eta):
         """The events of one (track, zone) in a window, in the order exit, enter, dwell, approach

@@ -26,13 +26,17 @@ the whole segment is inside.
 **Approach** (:func:`time_to_entry_s`): the first time ``t > 0`` at which ``p + v t`` crosses
 an edge of the polygon with ``z + v_z t`` inside the height band (inf if never).
 
-Fusion calls :func:`inside_terms` (the probability and signed distance, with the points'
-offsets from the edges) and :func:`entry_times` (the time to entry from those offsets): one
-pass over the edges per window instead of two.
+Fusion calls :func:`inside_terms` (the probability and signed distance) each window, and the
+time to entry only for the few (track, zone) pairs where an approach could be announced:
+:meth:`ZoneEdges.entry_time_s`, one pair in Python floats, the same operations per edge as
+:func:`entry_times` (bit for bit the same value), after two exact shortcuts to inf (a track
+above the ceiling not descending, below the floor not climbing; a path that misses the zone's
+bounding circle by more than a metre).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -41,12 +45,13 @@ from scipy.special import ndtr
 from common.config import SiteConfig
 from common.zones_config import prism_enu
 
-__all__ = ["RAY_NEAR_M", "RAY_SAMPLES", "ZoneGeometry", "compile_zones", "entry_times", "inside_probability",
-           "inside_terms", "ray_inside_fraction", "time_to_entry_s"]
+__all__ = ["RAY_NEAR_M", "RAY_SAMPLES", "ZoneEdges", "ZoneGeometry", "compile_zones", "entry_times",
+           "inside_probability", "inside_terms", "ray_inside_fraction", "time_to_entry_s"]
 
 RAY_NEAR_M = 5.0     # a bearing-only ray segment starts this far from the camera, metres
 RAY_SAMPLES = 16     # points along it
 MIN_SIGMA_M = 0.05   # no track is known better than this (avoids 0 / 0 on a synthetic exact track)
+CIRCLE_MARGIN_M = 1.0  # a path must miss a zone's bounding circle by this much to be skipped (rounding: ~1e-10 m)
 
 
 @dataclass(frozen=True)
@@ -106,6 +111,54 @@ def _centroid(poly: np.ndarray) -> np.ndarray:
     c = x * y1 - x1 * y
     a = c.sum() / 2
     return np.array([((x + x1) * c).sum() / (6 * a), ((y + y1) * c).sum() / (6 * a)])
+
+
+class ZoneEdges:
+    """One zone's edges and bounding circle as Python floats, for the time to entry of single tracks.
+
+    edges : (ax, ay, ab_x, ab_y) per edge, metres (start, and end less start); floor_z_m,
+    ceiling_z_m : ENU z; centre (east, north) and radius_m : a circle holding every vertex.
+    """
+
+    __slots__ = ("ceiling_z_m", "centre", "edges", "floor_z_m", "radius_m")
+
+    def __init__(self, g: ZoneGeometry, zi: int):
+        lo, hi = int(g.edge_start[zi]), int(g.edge_start[zi + 1]) if zi + 1 < len(g) else len(g.ax)
+        self.edges = list(zip(g.ax[lo:hi].tolist(), g.ay[lo:hi].tolist(), g.ab_x[lo:hi].tolist(),
+                              g.ab_y[lo:hi].tolist()))
+        self.floor_z_m, self.ceiling_z_m = float(g.floor_z_m[zi]), float(g.ceiling_z_m[zi])
+        poly = g.polygons_enu_m[zi]
+        c = 0.5 * (poly.min(0) + poly.max(0))
+        self.centre = (float(c[0]), float(c[1]))
+        self.radius_m = float(np.max(np.hypot(poly[:, 0] - c[0], poly[:, 1] - c[1])))
+
+    def entry_time_s(self, px: float, py: float, pz: float, vx: float, vy: float, vz: float) -> float:
+        """:func:`time_to_entry_s` of one track (ENU m, m/s) and this zone: bit for bit the same value."""
+        floor, ceiling = self.floor_z_m, self.ceiling_z_m
+        if (pz > ceiling and vz >= 0.0) or (pz < floor and vz <= 0.0):
+            return math.inf  # z + vz t >= z (>= 0 added, rounding is monotonic): never inside the height band
+        v2 = vx * vx + vy * vy
+        if v2 > 1e-12:  # the path's nearest point to the centre; past the circle and the margin: never
+            cx, cy = self.centre
+            dx, dy = cx - px, cy - py
+            along = max((dx * vx + dy * vy) / v2, 0.0)
+            ex, ey = dx - vx * along, dy - vy * along
+            reach = self.radius_m + CIRCLE_MARGIN_M + 1e-6 * (abs(px) + abs(py) + abs(cx) + abs(cy))
+            if ex * ex + ey * ey > reach * reach:
+                return math.inf
+        best = math.inf
+        for ax, ay, abx, aby in self.edges:  # entry_times' operations, in its order
+            den = vx * aby - vy * abx
+            if not abs(den) > 1e-9:
+                continue  # parallel: never crossed
+            inv = 1.0 / den
+            apx, apy = px - ax, py - ay
+            t = (apy * abx - apx * aby) * inv
+            s = (apy * vx - apx * vy) * inv
+            z = vz * t + pz
+            if t > 0 and 0 <= s <= 1 and floor <= z <= ceiling and t < best:
+                best = t
+        return best
 
 
 def compile_zones(site: SiteConfig) -> ZoneGeometry:

@@ -13,6 +13,7 @@ from services.fusion.classification import ClassBelief
 from services.fusion.track import CONFIRMED, Track
 from services.fusion.zone_events import ZoneMonitor
 from services.fusion.zones import (
+    ZoneEdges,
     compile_zones,
     inside_probability,
     ray_inside_fraction,
@@ -59,6 +60,32 @@ def test_time_to_entry_from_the_velocity():
     eta = time_to_entry_s(g, np.array([[100.0, 15.0, 50.0], [100.0, 15.0, 50.0], [100.0, 15.0, 200.0]]),
                           np.array([[0.0, 4.0, 0.0], [0.0, -4.0, 0.0], [0.0, 4.0, 0.0]]))[:, 0]
     assert eta[0] == pytest.approx(5.0) and np.isinf(eta[1]) and np.isinf(eta[2])  # away; above the ceiling
+
+
+def test_one_pair_time_to_entry_is_bit_for_bit_the_vectorised_one():
+    """ZoneEdges.entry_time_s (fusion's per-pair time to entry, with its shortcuts to inf) against
+    time_to_entry_s: the same floats, on random paths, grid points, zero and tiny velocities, level flight."""
+    g = compile_zones(_site())
+    edges = [ZoneEdges(g, zi) for zi in range(len(g))]
+    rng = np.random.default_rng(5)
+    lo, hi = g.a_m.min(0) - 150.0, g.a_m.max(0) + 150.0
+    finite = 0
+    for trial in range(300):
+        p = np.c_[rng.uniform(lo, hi, (8, 2)), rng.uniform(-20.0, 200.0, 8)]
+        v = rng.normal(0.0, 6.0, (8, 3)) * rng.choice([1e-7, 1e-3, 1.0, 30.0], (8, 1))
+        if trial % 3 == 0:
+            p[:, :2] = np.round(p[:, :2] / 5.0) * 5.0
+        if trial % 4 == 0:
+            v[:, trial % 3] = 0.0
+        if trial % 5 == 0:
+            v[:, 2], p[:, 2] = 0.0, rng.choice([*g.floor_z_m, *g.ceiling_z_m], 8)
+        with np.errstate(all="ignore"):
+            ref = time_to_entry_s(g, p, v)
+        for i in range(8):
+            got = [e.entry_time_s(*p[i].tolist(), *v[i].tolist()) for e in edges]
+            assert np.asarray(got).tobytes() == ref[i].tobytes()
+            finite += int(np.isfinite(ref[i]).sum())
+    assert finite > 100  # the comparison covers paths that do enter
 
 
 def test_a_bearing_only_ray_is_inside_only_when_its_whole_segment_is():
