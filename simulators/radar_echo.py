@@ -25,6 +25,8 @@ product per channel. No I/O.
 
 from __future__ import annotations
 
+import zlib
+
 import numpy as np
 
 from common.config import C_MPS, RadarConfig
@@ -41,6 +43,7 @@ __all__ = [
     "T0_K",
     "beam_gain",
     "dwell_message",
+    "ground_seed",
     "noise_power_w",
     "received_power_w",
     "synthesize_dwell",
@@ -49,7 +52,6 @@ __all__ = [
 BOLTZMANN = 1.380649e-23
 T0_K = 290.0
 CLUTTER_SIGMA0 = 0.01  # ground reflectivity (m^2 per m^2), -20 dB: urban ground at low grazing
-CLUTTER_DOPPLER_STD_HZ = 0.1  # ground patches: near zero Doppler (trees, buildings: simulators/radar_clutter.py)
 
 
 def _cis(phase_rad: np.ndarray) -> np.ndarray:
@@ -129,9 +131,25 @@ def _target_paths(radar: RadarConfig, geom: RadarGeometry, state: TargetState, t
     return out
 
 
+def ground_seed(radar: RadarConfig, geom: RadarGeometry, ground_z_enu_m: float) -> int:
+    """Seed of one radar's ground: the same pose, waveform and ground give the same patches."""
+    wf = radar.waveform
+    key = (*np.round(geom.position_enu_m, 2), round(radar.yaw_rad, 4), round(radar.pitch_rad, 4), wf.carrier_hz,
+           wf.range_bin_m, wf.range_offset_m, wf.samples_per_chirp, round(ground_z_enu_m, 2))
+    return zlib.crc32(repr(key).encode())
+
+
 def _clutter(radar: RadarConfig, geom: RadarGeometry, t_k: np.ndarray, ground_z_enu_m: float,
-             rng: np.random.Generator, n_fast: np.ndarray) -> np.ndarray | None:
-    """Ground clutter, (M, K, N) complex, or None when the ground is not in the window."""
+             n_fast: np.ndarray, seed: int) -> np.ndarray | None:
+    """Ground clutter, (M, K, N) complex, or None when the ground is not in the window.
+
+    The patches (range within their bin, phase) are drawn from ``seed``, not from the dwell's
+    generator: the ground under a fixed radar is the same in every dwell, a zero-Doppler echo
+    coherent from dwell to dwell (what a clutter map learns); what sways in the wind is the
+    trees of :mod:`simulators.radar_clutter`. (Until 2026-12-21 the phases were drawn anew in
+    every dwell, a ground no clutter map could learn.)
+    """
+    rng = np.random.default_rng(seed)
     wf = radar.waveform
     h = geom.position_enu_m[2] - ground_z_enu_m
     if h <= 0:
@@ -154,19 +172,16 @@ def _clutter(radar: RadarConfig, geom: RadarGeometry, t_k: np.ndarray, ground_z_
     area = r[:, None] * wf.range_bin_m * (bw_az / n_az)
     amp = np.sqrt(received_power_w(radar, CLUTTER_SIGMA0 * area, r[:, None], gain))  # (J, A)
     phase0 = rng.uniform(0, 2 * np.pi, amp.shape)
-    f_d = rng.normal(0.0, CLUTTER_DOPPLER_STD_HZ, amp.shape)
     u_b = (p - geom.position_enu_m) @ geom.R_enu_from_bore
     u_b /= np.linalg.norm(u_b, axis=-1, keepdims=True)
     c = _channel_phases(radar, u_b)  # (M, J, A)
-    tt = (t_k - t_k[0])[:, None, None]
-    slow = amp[None].astype(np.float32) * _cis((phase0[None] + 2 * np.pi * f_d[None] * tt).astype(np.float32))
+    echo = (amp * np.exp(1j * phase0)).astype(np.complex64)  # (J, A): the same in every chirp
     fb = 2 * wf.slope_hz_per_s * (r - wf.range_offset_m) / C_MPS
     F = _cis((2 * np.pi * fb[:, None] * n_fast[None, :] / wf.sample_rate_hz).astype(np.float32))  # (J, N)
     c = c.astype(np.complex64)
     out = np.empty((c.shape[0], len(t_k), nb), np.complex64)
     for m in range(c.shape[0]):
-        g = np.einsum("kja,ja->kj", slow, c[m])
-        out[m] = g @ F
+        out[m] = ((echo * c[m]).sum(axis=1) @ F)[None, :]
     return out
 
 
@@ -182,7 +197,8 @@ def synthesize_dwell(radar: RadarConfig, geom: RadarGeometry, states: list[Targe
     geom : its geometry, from :func:`common.sensors.build_radar_geometry`.
     states : targets (any time stamp; each is moved along its velocity to every chirp).
     t0_s : dwell start on the targets' clock, seconds.
-    rng : seeded generator (noise, clutter phases).
+    rng : seeded generator (noise, the trees' sway); the ground patches come from
+        :func:`ground_seed` (the same ground in every dwell).
     clutter, noise : switch the ground clutter / thermal noise off for physics tests.
     ground_z_enu_m : ground height in the site frame (default: min(0, radar z - 10 m)).
     scene : buildings and wind-blown trees (:func:`simulators.radar_clutter.draw_clutter_scene`),
@@ -214,7 +230,7 @@ def synthesize_dwell(radar: RadarConfig, geom: RadarGeometry, states: list[Targe
             out[m] += c[m] * tk
     if clutter:
         gz = min(0.0, geom.position_enu_m[2] - 10.0) if ground_z_enu_m is None else ground_z_enu_m
-        cl = _clutter(radar, geom, t_k, gz, rng, n_fast)
+        cl = _clutter(radar, geom, t_k, gz, n_fast, ground_seed(radar, geom, gz))
         if cl is not None:
             out += cl.astype(np.complex64)
     if scene is not None:

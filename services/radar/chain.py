@@ -1,7 +1,9 @@
 """The radar processing chain, wired: dwell -> per-target reports (pure; no I/O).
 
 range FFT -> clutter suppression -> integrated profile -> OS-CFAR (less the bins the
-clutter map has learned as moving clutter) -> per target: slow-time signals -> direction ->
+clutter map has learned as moving clutter; beside a detection dropped as swaying clutter,
+once more on the profile without the sway band: :mod:`services.radar.beside_clutter`; bodies at
+zero Doppler the notched profile does not show: :func:`services.radar.clutter_map.body_bins`) -> per target: slow-time signals -> direction ->
 beamformed slow time -> (a body at zero Doppler, :mod:`services.radar.clutter_map`: the
 un-notched slow time less the learned clutter echo) -> Gabor spectrogram -> micro-Doppler
 features -> stationary clutter dropped -> class scores -> blade count / rotation rate ->
@@ -23,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from common.config import RadarDetectionSettings
+from services.radar.beside_clutter import profile_without_sway, sway_neighbourhood
 from services.radar.classifier import (
     RADAR_CLASSES,
     Classifier,
@@ -34,12 +37,14 @@ from services.radar.clutter_map import (
     BODY_RATIO,
     CLUTTER_V_MAX_MPS,
     ClutterMap,
+    body_bins,
     doppler_notch,
     map_key,
     update_clutter_map,
     zero_doppler_excess,
 )
 from services.radar.detection import (
+    MAINLOBE_BINS,
     RangeDetection,
     detect_targets,
     integrate,
@@ -149,6 +154,119 @@ def _band_centre_mps(x_kb: np.ndarray, prf_hz: float, band_hz: float, wavelength
     return float(-(P[m] * f[m]).sum() / max(P[m].sum(), 1e-300) * wavelength_m / 2)
 
 
+@dataclass
+class _Dwell:
+    """What every target of one dwell is measured against (the chain's intermediate arrays)."""
+
+    dwell: Dwell
+    settings: RadarDetectionSettings
+    classifier: Classifier | None
+    beamwidths_rad: tuple[float, float]
+    X: np.ndarray  # (M, K, N) range spectra
+    Xc: np.ndarray  # (M, K, N) clutter-suppressed
+    S: np.ndarray  # (M, N) zero-Doppler echo
+    prof: np.ndarray  # (N,) integrated profile of Xc
+    excess: np.ndarray  # (N,) zero-Doppler power beyond the learned clutter
+    ref: np.ndarray  # (N,) what clutter alone leaves there
+    learned: np.ndarray | None  # (M, N) learned clutter echo
+    band_hz: float  # the clutter (sway) band, +-Hz
+    tm: dict[str, float]
+
+
+def _target(c: _Dwell, det: RangeDetection, body_found: bool = False) -> TargetReport | None:
+    """One detection -> its report, or None when it is stationary clutter (``body_found``: the
+    detection is a zero-Doppler body, :func:`services.radar.clutter_map.body_bins`; None unless
+    the body test holds there)."""
+    dwell, M = c.dwell, c.Xc.shape[0]
+    ta = time.perf_counter()
+    sig = slow_time_signals(c.Xc, det)
+    dirn = estimate_direction(sig, dwell.rx_positions_m, dwell.wavelength_m, dwell.geometry, det.snr_db,
+                              *c.beamwidths_rad)
+    x_kb = beamform(sig, dirn.channel_phase_rad)
+    noise = det.noise_level * M
+    k = det.peak_bin
+    # what sways in the clutter band (trees, up to tens of dB above a bird) is never the
+    # target's body unless it hovers: judge the body's Doppler without it
+    p_all = float(np.vdot(x_kb, x_kb).real)
+    x_full = x_kb
+    x_kb = doppler_notch(x_kb, dwell.prf_hz, c.band_hz)
+    in_band = 1.0 - float(np.vdot(x_kb, x_kb).real) / max(p_all, 1e-300)
+    spectrum = body_spectrum(x_kb, dwell.prf_hz, noise)  # reused by the features unless the body is kept
+    f_body = body_doppler_hz(x_kb, dwell.prf_hz, noise, spectrum)
+    far_snr = _far_snr(spectrum, FAR_BAND_FACTOR * c.band_hz, noise * x_kb.shape[1])
+    if abs(f_body) <= SLOW_BAND_FACTOR * c.band_hz:
+        # a slow target: the notch's hole, centred on zero, pulls the blades' centre of
+        # symmetry towards zero; measured on the full signal, it is the body's own
+        f_full = body_doppler_hz(x_full, dwell.prf_hz, noise)
+        if abs(f_full) <= SLOW_BAND_FACTOR * c.band_hz:
+            f_body = f_full
+    # a body at zero Doppler: well above what clutter leaves there, yet not so far above the
+    # target's own moving (blade) power that it can only be a wall sharing the bin
+    # (a body found on its own: its blades are under the floor, the notched signal's Doppler is noise's)
+    body_zero = bool(BODY_RATIO * c.ref[k] < c.excess[k] < BODY_OVER_BLADES * c.prof[k]) and (
+        body_found or abs(f_body) <= c.band_hz)
+    if body_found and not body_zero:
+        return None
+    if body_zero:  # a hovering body: keep its zero-Doppler line, less the learned clutter echo
+        raw = c.X[:, :, list(det.bins)]
+        if c.learned is not None:
+            raw = raw - c.learned[:, None, list(det.bins)]
+        x_kb = beamform(raw, dirn.channel_phase_rad)
+        snr = 10 ** (det.snr_db / 10) + max(c.excess[k] - c.ref[k], 0.0) / max(det.noise_level, 1e-300)
+        det = dataclasses.replace(det, snr_db=float(10 * np.log10(snr)))
+    tb = time.perf_counter()
+    spec = gabor_spectrogram(x_kb, dwell.prf_hz, noise)
+    tc = time.perf_counter()
+    feats = microdoppler_features(x_kb, spec, dwell.prf_hz, dwell.wavelength_m, noise, dirn.el_rad,
+                                  None if body_zero else f_body, None if body_zero else spectrum)
+    td = time.perf_counter()
+    c.tm["direction"] += (tb - ta) * 1e3
+    c.tm["gabor"] += (tc - tb) * 1e3
+    c.tm["microdoppler"] += (td - tc) * 1e3
+    if _is_still_clutter(feats, in_band, float((c.S[:, k].real**2 + c.S[:, k].imag**2).mean()), float(c.prof[k]),
+                         far_snr, functools.partial(_band_centre_mps, x_full, dwell.prf_hz, c.band_hz,
+                                                    dwell.wavelength_m)):
+        return None
+    st, clf = c.settings, c.classifier
+    scores = probs_to_scores(gated_scores(clf, feature_vector(feats, det.snr_db)[None], np.array([det.snr_db]),
+                                          st.microdoppler_min_snr_db)[0],
+                             clf.classes if clf is not None else RADAR_CLASSES)
+    label = max(scores, key=scores.get)
+    blades, rate = blade_count_and_rate(label, feats) if max(scores.values()) > 0.5 and \
+        feats.published_flash_rate_hz is not None else (None, None)
+    range_std = dwell.range_bin_m * max(0.15, 1.0 / np.sqrt(10 ** (det.snr_db / 10)))
+    p = dwell.geometry.rae_to_enu(det.range_m, dirn.az_rad, dirn.el_rad)
+    cov = dwell.geometry.covariance_enu(det.range_m, dirn.az_rad, dirn.el_rad, range_std, dirn.az_std_rad,
+                                        dirn.el_std_rad)
+    c.tm["classify"] += (time.perf_counter() - td) * 1e3
+    return TargetReport(det, dirn, feats, spec, scores, blades, rate, float(range_std), np.asarray(p),
+                        np.asarray(cov), body_zero)
+
+
+def _body_detection(c: _Dwell, k: int, noise_bin: float, axis: np.ndarray) -> RangeDetection:
+    """A zero-Doppler body at bin ``k`` as a detection (its SNR: the notched profile's, the blades')."""
+    n = c.prof.size
+    delta = 0.0
+    if 0 < k < n - 1:
+        a, b, d = np.log(np.maximum(c.excess[k - 1: k + 2], 1e-300))
+        den = a - 2 * b + d
+        delta = float(np.clip(0.5 * (a - d) / den, -0.5, 0.5)) if den < 0 else 0.0
+    snr = max((c.prof[k] - noise_bin) / max(noise_bin, 1e-300), 1e-3)
+    return RangeDetection(k, float(axis[k] + delta * (axis[1] - axis[0] if n > 1 else 1.0)), float(10 * np.log10(snr)),
+                          float(noise_bin), tuple(range(max(0, k - 1), min(n, k + 2))))
+
+
+def _measure(c: _Dwell, dets: list[RangeDetection], out: list[TargetReport], clutter_bins: list[int],
+             body_found: bool = False) -> None:
+    """Each detection's report onto ``out``, or its peak bin onto ``clutter_bins`` when it is clutter."""
+    for det in dets:
+        rep = _target(c, det, body_found)
+        if rep is None:
+            clutter_bins.append(det.peak_bin)
+        else:
+            out.append(rep)
+
+
 def process_dwell(dwell: Dwell, settings: RadarDetectionSettings, classifier: Classifier | None,
                   beamwidth_az_rad: float = np.radians(60.0), beamwidth_el_rad: float = np.radians(40.0),
                   workers: int | None = None, clutter_map: ClutterMap | None = None) -> ChainResult:
@@ -163,9 +281,11 @@ def process_dwell(dwell: Dwell, settings: RadarDetectionSettings, classifier: Cl
     axis = dwell.range_axis_m()
     M, K, _ = Xc.shape
     key = map_key(X.shape, dwell.wavelength_m, dwell.range_bin_m, dwell.range_offset_m, dwell.geometry.position_enu_m)
-    dets = detect_targets(prof, axis, guard=settings.cfar_guard_cells, train=settings.cfar_training_cells,
-                          pfa=settings.cfar_pfa, looks=M * K, min_snr_db=settings.min_snr_db,
-                          max_targets=settings.max_targets, known_noise=_known_noise(dwell))
+    detect = functools.partial(detect_targets, range_axis_m=axis, guard=settings.cfar_guard_cells,
+                               train=settings.cfar_training_cells, pfa=settings.cfar_pfa, looks=M * K,
+                               min_snr_db=settings.min_snr_db, max_targets=settings.max_targets,
+                               known_noise=_known_noise(dwell))
+    dets = detect(prof)
     if clutter_map is not None and clutter_map.key == key:
         dets = [d for d in dets if clutter_map.count_n[d.peak_bin] < 1
                 or prof[d.peak_bin] > RESID_CLUTTER_FACTOR * clutter_map.resid_n[d.peak_bin]]
@@ -175,71 +295,25 @@ def process_dwell(dwell: Dwell, settings: RadarDetectionSettings, classifier: Cl
     band_hz = 2 * CLUTTER_V_MAX_MPS / dwell.wavelength_m
     t2 = time.perf_counter()
     tm["clutter_cfar"] = (t2 - t1) * 1e3
-    out = []
-    rejected = 0
+    c = _Dwell(dwell, settings, classifier, (beamwidth_az_rad, beamwidth_el_rad), X, Xc, S, prof, excess, ref,
+               learned, band_hz, tm)
+    out: list[TargetReport] = []
     clutter_bins: list[int] = []  # detections found to be still clutter: the map learns them
-    for det in dets:
-        ta = time.perf_counter()
-        sig = slow_time_signals(Xc, det)
-        dirn = estimate_direction(sig, dwell.rx_positions_m, dwell.wavelength_m, dwell.geometry, det.snr_db,
-                                  beamwidth_az_rad, beamwidth_el_rad)
-        x_kb = beamform(sig, dirn.channel_phase_rad)
-        noise = det.noise_level * M
-        k = det.peak_bin
-        # what sways in the clutter band (trees, up to tens of dB above a bird) is never the
-        # target's body unless it hovers: judge the body's Doppler without it
-        p_all = float(np.vdot(x_kb, x_kb).real)
-        x_full = x_kb
-        x_kb = doppler_notch(x_kb, dwell.prf_hz, band_hz)
-        in_band = 1.0 - float(np.vdot(x_kb, x_kb).real) / max(p_all, 1e-300)
-        spectrum = body_spectrum(x_kb, dwell.prf_hz, noise)  # reused by the features unless the body is kept
-        f_body = body_doppler_hz(x_kb, dwell.prf_hz, noise, spectrum)
-        far_snr = _far_snr(spectrum, FAR_BAND_FACTOR * band_hz, noise * x_kb.shape[1])
-        if abs(f_body) <= SLOW_BAND_FACTOR * band_hz:
-            # a slow target: the notch's hole, centred on zero, pulls the blades' centre of
-            # symmetry towards zero; measured on the full signal, it is the body's own
-            f_full = body_doppler_hz(x_full, dwell.prf_hz, noise)
-            if abs(f_full) <= SLOW_BAND_FACTOR * band_hz:
-                f_body = f_full
-        # a body at zero Doppler: well above what clutter leaves there, yet not so far above the
-        # target's own moving (blade) power that it can only be a wall sharing the bin
-        body_zero = bool(BODY_RATIO * ref[k] < excess[k] < BODY_OVER_BLADES * prof[k]) and abs(f_body) <= band_hz
-        if body_zero:  # a hovering body: keep its zero-Doppler line, less the learned clutter echo
-            raw = X[:, :, list(det.bins)]
-            if learned is not None:
-                raw = raw - learned[:, None, list(det.bins)]
-            x_kb = beamform(raw, dirn.channel_phase_rad)
-            snr = 10 ** (det.snr_db / 10) + max(excess[k] - ref[k], 0.0) / max(det.noise_level, 1e-300)
-            det = dataclasses.replace(det, snr_db=float(10 * np.log10(snr)))
-        tb = time.perf_counter()
-        spec = gabor_spectrogram(x_kb, dwell.prf_hz, noise)
-        tc = time.perf_counter()
-        feats = microdoppler_features(x_kb, spec, dwell.prf_hz, dwell.wavelength_m, noise, dirn.el_rad,
-                                      None if body_zero else f_body, None if body_zero else spectrum)
-        td = time.perf_counter()
-        tm["direction"] += (tb - ta) * 1e3
-        tm["gabor"] += (tc - tb) * 1e3
-        tm["microdoppler"] += (td - tc) * 1e3
-        if _is_still_clutter(feats, in_band, float((S[:, k].real**2 + S[:, k].imag**2).mean()), float(prof[k]),
-                             far_snr, functools.partial(_band_centre_mps, x_full, dwell.prf_hz, band_hz,
-                                                        dwell.wavelength_m)):
-            rejected += 1
-            clutter_bins.append(k)
-            continue
-        scores = probs_to_scores(gated_scores(classifier, feature_vector(feats, det.snr_db)[None],
-                                              np.array([det.snr_db]), settings.microdoppler_min_snr_db)[0],
-                                 classifier.classes if classifier is not None else RADAR_CLASSES)
-        label = max(scores, key=scores.get)
-        blades, rate = blade_count_and_rate(label, feats) if max(scores.values()) > 0.5 and \
-            feats.published_flash_rate_hz is not None else (None, None)
-        range_std = dwell.range_bin_m * max(0.15, 1.0 / np.sqrt(10 ** (det.snr_db / 10)))
-        p = dwell.geometry.rae_to_enu(det.range_m, dirn.az_rad, dirn.el_rad)
-        cov = dwell.geometry.covariance_enu(det.range_m, dirn.az_rad, dirn.el_rad, range_std, dirn.az_std_rad,
-                                            dirn.el_std_rad)
-        te = time.perf_counter()
-        tm["classify"] += (te - td) * 1e3
-        out.append(TargetReport(det, dirn, feats, spec, scores, blades, rate, float(range_std), np.asarray(p),
-                                np.asarray(cov), body_zero))
+    _measure(c, dets, out, clutter_bins)
+    if clutter_bins:  # beside a tree dropped as clutter: its sway no longer hides a target there
+        t3 = time.perf_counter()
+        near = sway_neighbourhood(clutter_bins, prof.size)
+        seen = [d.peak_bin for d in dets]
+        again = [d for d in detect(profile_without_sway(X, prof, near, dwell.prf_hz, band_hz))
+                 if d.peak_bin in near and all(abs(d.peak_bin - b) > MAINLOBE_BINS for b in seen)]
+        tm["clutter_cfar"] += (time.perf_counter() - t3) * 1e3
+        _measure(c, again, out, clutter_bins)
+        dets = dets + again
+    bodies = [_body_detection(c, b, noise_bin, axis) for b in
+              body_bins(excess, ref, noise_bin, settings.min_snr_db, [d.peak_bin for d in dets],
+                        settings.max_targets - len(dets))]
+    _measure(c, bodies, out, clutter_bins, body_found=True)
+    dets = dets + bodies
     cmap = update_clutter_map(clutter_map, key, S, prof, [d.peak_bin for d in dets if d.peak_bin not in clutter_bins])
     tm["total"] = (time.perf_counter() - t0) * 1e3
-    return ChainResult(out, prof, axis, tm, cmap, rejected)
+    return ChainResult(out, prof, axis, tm, cmap, len(clutter_bins))

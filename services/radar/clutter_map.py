@@ -9,10 +9,16 @@ target. What tells them apart:
   millimetre drift) does not: :class:`ClutterMap` learns, per channel and range bin, the
   mean zero-Doppler echo (``static_mn``), how much it changes from dwell to dwell
   (``fluct_n``, wind-blown trees) and the moving (notch-residual) power the scene leaves in
-  each bin (``resid_n``); bins holding a detection are not learned;
+  each bin (``resid_n``); bins holding a reported target are not learned, nor for
+  :data:`HOLD_DWELLS` dwells after one was last reported there (``hold_n``): a hovering
+  target missed in one dwell (its blades' flashes weak, a tree's sidelobes over it) would
+  otherwise be learned as stationary clutter in that dwell and its body lost for good;
 * within one dwell (no map yet), a body is a point in range, whereas ground clutter is
   spread over the range bins: the zero-Doppler power of a bin is compared with the median
   of its neighbours'.
+
+Such a body is looked for at every CFAR detection and, where the CFAR found nothing (the
+blades under the detection floor), on its own (:func:`body_bins`).
 
 A bin whose zero-Doppler power (less the learned clutter echo) exceeds its reference by
 ``BODY_RATIO`` holds a body there; the chain then keeps the zero-Doppler line for that
@@ -29,7 +35,7 @@ import numpy as np
 import scipy.fft
 import scipy.ndimage
 
-__all__ = ["BODY_RATIO", "CLUTTER_V_MAX_MPS", "MAP_ALPHA", "ClutterMap", "doppler_notch", "map_key", "static_component",
+__all__ = ["BODY_RATIO", "CLUTTER_V_MAX_MPS", "HOLD_DWELLS", "MAP_ALPHA", "ClutterMap", "body_bins", "doppler_notch", "map_key", "static_component",
            "update_clutter_map", "zero_doppler_excess"]
 
 CLUTTER_V_MAX_MPS = 1.0  # wind-blown vegetation sways slower than this (radial), m/s
@@ -37,6 +43,7 @@ BODY_RATIO = 20.0  # zero-Doppler excess over the clutter reference that marks a
 MAP_ALPHA = 0.2  # learning rate per dwell (a ~5-dwell memory)
 NEIGHBOUR_BINS = 17  # within-dwell reference: median over this many bins around each bin
 MIN_LEARNED = 2  # dwells a bin needs before its learned fluctuation is trusted
+HOLD_DWELLS = 10  # dwells after a target was last reported in a bin before the bin is learned again (~7 s at 1.5 Hz)
 
 
 @dataclass(frozen=True)
@@ -50,6 +57,7 @@ class ClutterMap:
     fluct_n : (N,) mean over channels of |static - learned| ^ 2: the echo's dwell-to-dwell change.
     resid_n : (N,) notch-residual power the scene leaves in each bin (integrated-profile units).
     count_n : (N,) dwells learned per bin.
+    hold_n : (N,) dwells left before a bin where a target was reported may be learned again.
     """
 
     key: tuple
@@ -57,6 +65,7 @@ class ClutterMap:
     fluct_n: np.ndarray
     resid_n: np.ndarray
     count_n: np.ndarray
+    hold_n: np.ndarray
 
 
 def map_key(samples_shape: tuple[int, ...], wavelength_m: float, range_bin_m: float, range_offset_m: float,
@@ -113,15 +122,42 @@ def zero_doppler_excess(static_mn: np.ndarray, cmap: ClutterMap | None, key: tup
     return excess, np.maximum(ref, 4.0 * noise_level / max(n_chirps, 1))
 
 
+def body_bins(excess_n: np.ndarray, ref_n: np.ndarray, noise_level: float, min_snr_db: float, taken: list[int],
+              max_n: int, mainlobe: int = 2) -> list[int]:
+    """Bins holding a body at zero Doppler that the (notched) CFAR profile does not show, strongest first.
+
+    A hovering target whose blades lie under the detection floor is still there as a body:
+    its zero-Doppler power beyond the learned clutter (``excess_n``) exceeds what clutter
+    alone leaves (``ref_n``) by :data:`BODY_RATIO`, and the body itself (``excess - ref``,
+    power per chirp) reaches ``min_snr_db`` over ``noise_level``. Local maxima of the excess
+    over ``mainlobe`` bins each side, none within ``mainlobe`` of a bin in ``taken`` (the
+    CFAR's detections); at most ``max_n``.
+    """
+    body = excess_n - ref_n
+    ok = (excess_n > BODY_RATIO * ref_n) & (body > 10 ** (min_snr_db / 10) * noise_level)
+    ok &= excess_n == scipy.ndimage.maximum_filter1d(excess_n, size=2 * mainlobe + 1, mode="nearest")
+    out: list[int] = []
+    for b in np.flatnonzero(ok)[np.argsort(-body[ok])]:
+        if len(out) >= max_n:
+            break
+        if all(abs(int(b) - t) > mainlobe for t in [*taken, *out]):
+            out.append(int(b))
+    return out
+
+
 def update_clutter_map(cmap: ClutterMap | None, key: tuple, static_mn: np.ndarray, resid_n: np.ndarray,
                        target_bins: list[int], alpha: float = MAP_ALPHA) -> ClutterMap:
-    """The map after one more dwell: learn every bin except those within 2 bins of a target."""
+    """The map after one more dwell: learn every bin except those within 2 bins of a target
+    reported in this dwell or in the :data:`HOLD_DWELLS` before it."""
     M, N = static_mn.shape
-    learn = np.ones(N, bool)
-    for b in target_bins:
-        learn[max(0, b - 2): b + 3] = False
     if cmap is None or cmap.key != key or cmap.static_mn.shape != static_mn.shape:
-        cmap = ClutterMap(key, np.zeros((M, N), np.complex64), np.zeros(N), np.zeros(N), np.zeros(N, np.int64))
+        cmap = ClutterMap(key, np.zeros((M, N), np.complex64), np.zeros(N), np.zeros(N), np.zeros(N, np.int64),
+                          np.zeros(N, np.int64))
+    held = np.zeros(N, bool)
+    for b in target_bins:
+        held[max(0, b - 2): b + 3] = True
+    hold = np.where(held, HOLD_DWELLS, np.maximum(cmap.hold_n - 1, 0))
+    learn = ~held & (cmap.hold_n == 0)
     first = learn & (cmap.count_n == 0)
     d = static_mn - cmap.static_mn
     fl = (d.real**2 + d.imag**2).mean(axis=0)
@@ -132,4 +168,4 @@ def update_clutter_map(cmap: ClutterMap | None, key: tuple, static_mn: np.ndarra
     # a bin's first fluctuation sample is its second dwell's change
     fluct = np.where(learn & (cmap.count_n == 1), fl, fluct)
     resid = cmap.resid_n + a * (resid_n - cmap.resid_n)
-    return ClutterMap(key, static.astype(np.complex64), fluct, resid, cmap.count_n + learn)
+    return ClutterMap(key, static.astype(np.complex64), fluct, resid, cmap.count_n + learn, hold)

@@ -1,5 +1,6 @@
 """The radar classifier: an ONNX model trained here, run by onnxruntime, on fresh simulated dwells."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -47,6 +48,9 @@ def test_classifies_fresh_high_snr_dwells():
         st = TargetState(k, draw_params(cls, rng), 0.0,
                          g.rae_to_enu(rng.uniform(70, 150), r.yaw_rad + rng.uniform(-0.3, 0.3), r.pitch_rad),
                          rng.uniform(-6, 6, 3))
+        while cls == "bird" and abs(g.radial_velocity_mps(st.p_enu_m, st.v_enu_mps)[0]) < 0.3:
+            # a bird slower than 0.3 m/s radially is dropped with still clutter (services.radar.chain._is_still_clutter)
+            st = dataclasses.replace(st, v_enu_mps=rng.uniform(-6, 6, 3))
         x = synthesize_dwell(r, g, [st], 0.0, rng)
         res = process_dwell(check_dwell(dwell_message(r, g, x, 0, k)), r.detection, clf)
         assert len(res.targets) >= 1

@@ -97,7 +97,7 @@ def test_hovering_and_slow_quadrotors_are_classified_with_clutter_present(speed_
     rng = np.random.default_rng(int(speed_mps * 10) + 11)
     scene = draw_clutter_scene(r, g, rng, n_buildings=4, n_trees=8)
     right = n = vr_ok = 0
-    for _ in range(40):  # until 4 dwells land in the 15-25 dB band
+    for _ in range(80):  # until 4 dwells land in the 15-25 dB band
         range_m = float(rng.uniform(90, 190))
         dwell, vr = _quad_dwell(r, g, rng, speed_mps, range_m, scene, 10 ** rng.uniform(-2.0, 0.7))
         res = process_dwell(dwell, r.detection, clf)
