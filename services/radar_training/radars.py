@@ -43,6 +43,8 @@ def make_radar(base: RadarConfig, carrier_hz: float, range_bin_m: float, channel
     fs = samples_per_chirp / (0.95 * duration)
     bandwidth = C_MPS / (2 * 0.95 * range_bin_m)
     k = int(min(MAX_CHIRPS, max(64, round(max(dwell_s, 0.02) / interval))))
+    if k * interval < 0.02 and k < MAX_CHIRPS:  # rounded under the agent's 20 ms minimum (check_dwell refuses it)
+        k += 1
     wf = base.waveform.model_copy(update={
         "carrier_hz": carrier_hz, "bandwidth_hz": bandwidth, "chirp_duration_s": duration,
         "chirp_interval_s": interval, "sample_rate_hz": fs, "samples_per_chirp": samples_per_chirp,
