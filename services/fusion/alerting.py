@@ -37,7 +37,6 @@ import numpy as np
 
 from common.config import FusionSettings
 from common.messages import CLASSES, Alert, AlertAck, FusedTrack
-from services.fusion.alert_build import TrustedAlerts
 from services.fusion.alert_where import AlertWhere
 from services.fusion.data_association import image_pairs
 from services.fusion.observations import SensorSuite
@@ -117,8 +116,6 @@ class AlertPolicy:
         self.next_alert_id = first_alert_id
         self.window_ns = int(settings.time_window_s * 1e9)
         self.period_ns = int(1e9 / settings.alerts.update_rate_hz)
-        refs = where.refs.items() if where is not None else ()
-        self.trusted = TrustedAlerts([site_name, *suite.kind_of, *(n for z, (r, _) in refs for n in (z, r))])
 
     def degraded(self, tr: Track, offline: set[str]) -> list[str]:
         out = []
@@ -149,7 +146,7 @@ class AlertPolicy:
             geo.update(self.where.fields(geo.get("p_enu_m"), zone))
         extra.setdefault("severity", tr.zone_severity)
         track_alert = event in ("new", "update", "lost")  # zone events and escalations: no per-sensor detail
-        fields = dict(
+        msg = Alert(
             site=self.site_name, alert_id=self.next_alert_id, track_id=tr.track_id, event=event,
             stamp_ns=max(tr.newest_measurement_ns, 0), published_ns=max(int(now_ns), 0), label=tr.belief.label,
             confidence=min(max(float(tr.belief.confidence), 0.0), 1.0), class_scores=scores_dict(fused),
@@ -158,8 +155,6 @@ class AlertPolicy:
             sensors=_recent_sensors(tr, self.window_ns), degraded=self.degraded(tr, offline),
             belief=_belief(tr),
             image_pairs=self._image_pairs(tr) if track_alert else {}, zones=list(tr.zones), **geo, **extra)
-        # a zone alert's fields are all fusion's own: built without re-validation where checks allow (alert_build)
-        msg = Alert(**fields) if track_alert else self.trusted.build(fields)
         self.next_alert_id += 1
         if event in ("new", "update"):
             tr.last_alert_ns = tr.newest_measurement_ns
