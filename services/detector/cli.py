@@ -85,6 +85,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     e.add_argument("--calib-percentile", type=float, default=INT8_DEFAULTS["percentile"],
                    help="percentile of --calib-method percentile")
     e.add_argument("--calib-seed", type=int, default=7, help="which balanced frames are drawn (--calib-set balanced)")
+    e.add_argument("--percentile-tails", default="abs", choices=["abs", "both"],
+                   help="percentile of |x| (onnxruntime's default) or of each tail of the raw values")
+    e.add_argument("--bias-frames", type=int, default=0,
+                   help="correct the float heads' class-logit biases for int8's mean shift on this many frames")
+    e.add_argument("--bias-seed", type=int, default=5, help="which frames the bias correction draws (balanced)")
     e.add_argument("--metrics", default=None, help="held-out metrics JSON to put into the card")
     e.add_argument("--notes", default=None, help="free-text provenance for the card's training section")
     m = sub.add_parser("import", help="a YOLO folder (data.yaml) or COCO JSON -> a training cache (for --data)")
@@ -181,7 +186,9 @@ def _export(args) -> int:
     if args.int8:
         keep = [] if args.keep_float == "none" else sensitive_nodes(args.out, first=args.keep_float == "first+heads")
         q = quantise_int8(args.out, n_frames=args.calib_frames, calibrate_method=args.calib_method, exclude_nodes=keep,
-                          calib_set=args.calib_set, percentile=args.calib_percentile, calib_seed=args.calib_seed)
+                          calib_set=args.calib_set, percentile=args.calib_percentile, calib_seed=args.calib_seed,
+                          percentile_tails=args.percentile_tails, bias_frames=args.bias_frames,
+                          bias_seed=args.bias_seed)
         log.info("quantised %s", kv(onnx=q))
     return OK
 

@@ -202,7 +202,8 @@ def sensitive_nodes(onnx_path: str | Path, first: bool = True, heads: bool = Tru
 def quantise_int8(onnx_path: str | Path, n_frames: int = 64, data_dir: str | Path | None = None,
                   calibrate_method: str = "minmax", exclude_nodes: list[str] | None = None,
                   dst_path: str | Path | None = None, weights: str = "s8", reduce_range: bool = False,
-                  percentile: float = 99.999, calib_set: str = "mixed", calib_seed: int = 7) -> Path:
+                  percentile: float = 99.999, calib_set: str = "mixed", calib_seed: int = 7,
+                  percentile_tails: str = "abs", bias_frames: int = 0, bias_seed: int = 5) -> Path:
     """Static int8 quantisation (QDQ, per-channel symmetric int8 weights, asymmetric uint8 activations).
 
     Calibrated on ``n_frames`` *training* frames (never the held-out set) with
@@ -213,6 +214,12 @@ def quantise_int8(onnx_path: str | Path, n_frames: int = 64, data_dir: str | Pat
     (see :func:`sensitive_nodes`). ``weights``: ``s8`` (symmetric int8) or ``u8``;
     ``reduce_range``: 7-bit weights (the AVX2 u8s8 saturation work-around). Writes
     ``dst_path`` (default ``<stem>-int8.onnx`` beside the fp32 model, sharing its model card).
+
+    ``percentile_tails``: ``abs`` (onnxruntime's default: the percentile of |x|, range
+    [max(-t, min), t]) or ``both`` (each tail of the raw values cut by (100 - percentile) / 2).
+    ``bias_frames`` > 0: after quantising, the float head convs' biases absorb int8's mean
+    class-logit shift on that many frames of the same calibration set drawn with ``bias_seed``
+    (:mod:`services.detector.int8_bias`; needs the head convs in ``exclude_nodes``).
 
     ``calib_seed`` draws the balanced frames. Measured on the real tune videos for
     runs/detector-real2 (percentile 99.999, first conv and heads in float; AP50 >= 16 px /
@@ -236,6 +243,10 @@ def quantise_int8(onnx_path: str | Path, n_frames: int = 64, data_dir: str | Pat
         raise ValueError(f"unknown calibration method {calibrate_method!r} ({', '.join(methods)})")
     src = Path(onnx_path)
     card = json.loads(src.with_suffix(".json").read_text())
+    if percentile_tails not in ("abs", "both"):
+        raise ValueError(f"unknown percentile tails {percentile_tails!r} (abs, both)")
+    if bias_frames and not set(sensitive_nodes(src, first=False)) <= set(exclude_nodes or []):
+        raise ValueError("class-logit bias correction needs the head convs in float (exclude_nodes)")
     if calib_set == "mixed":
         calib = [x[None] for x in _calibration_frames(card, n_frames, data_dir)]
     elif calib_set == "balanced":
@@ -259,12 +270,20 @@ def quantise_int8(onnx_path: str | Path, n_frames: int = 64, data_dir: str | Pat
     extra = {"ActivationSymmetric": False, "WeightSymmetric": weights == "s8"}
     if calibrate_method == "percentile":
         extra["CalibPercentile"] = float(percentile)
+        extra["CalibTensorRangeSymmetric"] = percentile_tails == "abs"
     quantize_static(str(pre), str(dst), Reader(), quant_format=QuantFormat.QDQ, per_channel=True,
                     reduce_range=reduce_range, activation_type=QuantType.QUInt8,
                     weight_type=QuantType.QInt8 if weights == "s8" else QuantType.QUInt8,
                     calibrate_method=methods[calibrate_method], nodes_to_exclude=list(exclude_nodes or []),
                     extra_options=extra)
     pre.unlink(missing_ok=True)
+    shift = None
+    if bias_frames:
+        from services.detector.int8_bias import correct_class_bias
+
+        blobs = (balanced_calibration_frames(src, card, bias_frames, data_dir, seed=bias_seed) if calib_set == "balanced"
+                 else [x[None] for x in _calibration_frames(card, bias_frames, data_dir)])
+        shift = correct_class_bias(src, dst, blobs, len(card["classes"]))
     data = ("training set (never held-out)" if calib_set == "mixed" else
             "real training-video frames (never tune or val), an equal share per class, preprocessed as the runtime")
     card["quantisation"] = {"file": dst.name, "format": "QDQ",
@@ -276,5 +295,12 @@ def quantise_int8(onnx_path: str | Path, n_frames: int = 64, data_dir: str | Pat
                             "calibration_data": data, "float_nodes": list(exclude_nodes or [])}
     if calibrate_method == "percentile":
         card["quantisation"]["percentile"] = float(percentile)
+        card["quantisation"]["percentile_tails"] = percentile_tails
+    if shift is not None:
+        card["quantisation"]["class_bias_correction"] = {
+            "frames": len(blobs), "seed": bias_seed if calib_set == "balanced" else None, "obj_prob": 0.3,
+            "rule": "the float head convs' class-logit biases minus the mean int8 - fp32 class logit where the fp32 "
+                    "objectness >= 0.3, on these calibration-set frames",
+            "max_abs_shift": round(float(max(np.abs(v).max() for v in shift.values())), 3)}
     write_card(card, src)
     return dst

@@ -99,3 +99,34 @@ def test_cli_keeps_the_old_calibration_unless_asked():
                                                                                         99.999, 64)
     new = p.parse_args(["export", "--int8", "--calib-set", "balanced", "--calib-percentile", "99.99", "--calib-seed", "1"])
     assert (new.calib_set, new.calib_percentile, new.calib_seed, old.calib_seed) == ("balanced", 99.99, 1, 7)
+
+
+def test_quantise_with_two_tails_and_bias_correction_records_them(model, tmp_path):
+    from services.detector.export import sensitive_nodes
+
+    cache = _video_cache(tmp_path / "video", [("Q1", ["quadrotor"]), ("B1", ["bird"]), ("A1", ["airplane"])])
+    with pytest.raises(ValueError, match="head convs in float"):
+        quantise_int8(model, n_frames=2, data_dir=cache, calib_set="balanced", exclude_nodes=[], bias_frames=2)
+    with pytest.raises(ValueError, match="tails"):
+        quantise_int8(model, n_frames=2, data_dir=cache, calib_set="balanced", percentile_tails="left")
+    heads = sensitive_nodes(model, first=False)
+    q = quantise_int8(model, n_frames=2, data_dir=cache, calibrate_method="percentile", calib_set="balanced",
+                      exclude_nodes=heads, percentile_tails="both", bias_frames=3, bias_seed=2)
+    card = json.loads(model.with_suffix(".json").read_text())["quantisation"]
+    assert card["percentile_tails"] == "both"
+    bc = card["class_bias_correction"]
+    assert (bc["frames"], bc["seed"], bc["obj_prob"]) == (3, 2, 0.3) and bc["max_abs_shift"] >= 0.0
+    assert any(n.op_type == "QuantizeLinear" for n in onnx.load(str(q)).graph.node)
+
+
+def test_cli_bias_correction_is_off_unless_asked():
+    import argparse
+
+    from services.detector.cli import add_arguments
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    old = p.parse_args(["export", "--int8"])
+    assert (old.percentile_tails, old.bias_frames, old.bias_seed) == ("abs", 0, 5)
+    new = p.parse_args(["export", "--int8", "--percentile-tails", "both", "--bias-frames", "128", "--bias-seed", "3"])
+    assert (new.percentile_tails, new.bias_frames, new.bias_seed) == ("both", 128, 3)
