@@ -94,12 +94,16 @@ class AlertWhere:
             out[far] = self._exact(p[far])
         return out
 
-    def fields(self, p_enu_m, zone: str | None = None) -> dict:
+    def fields(self, p_enu_m, zone: str | None = None, lla: tuple[float, float, float] | None = None) -> dict:
         """Where-fields for one position (ENU metres, a list of floats or an array; None: a bearing-only
-        track, every field null)."""
+        track, every field null); ``lla``: its :meth:`geodetic_one`, if the caller has it."""
         if p_enu_m is None:
             return {}
-        return self._one(p_enu_m if type(p_enu_m) is list else np.asarray(p_enu_m, float).ravel().tolist(), zone)
+        return self._one(p_enu_m if type(p_enu_m) is list else np.asarray(p_enu_m, float).ravel().tolist(), zone, lla)
+
+    def geodetic_one(self, p_enu_m: list[float]) -> tuple[float, float, float]:
+        """(lat_deg, lon_deg, alt_m) of one ENU position (a list of three floats), unrounded."""
+        return self._geodetic_one(*p_enu_m)
 
     def _geodetic_one(self, e: float, n: float, u: float) -> tuple[float, float, float]:
         """:meth:`geodetic` of one ENU position in Python floats (pymap3d beyond ``LOCAL_RADIUS_M``)."""
@@ -113,8 +117,8 @@ class AlertWhere:
                 f1 + a1 * e + b1 * n + c1 * u + p1 * ee + q1 * en + r1 * eu + s1 * nn + t1 * nu + w1 * uu,
                 f2 + a2 * e + b2 * n + c2 * u + p2 * ee + q2 * en + r2 * eu + s2 * nn + t2 * nu + w2 * uu)
 
-    def _one(self, p: list[float], zone: str | None) -> dict:
-        lat, lon, alt = self._geodetic_one(*p)
+    def _one(self, p: list[float], zone: str | None, lla: tuple[float, float, float] | None = None) -> dict:
+        lat, lon, alt = self._geodetic_one(*p) if lla is None else lla
         name, ref = self.refs.get(zone, ("origin", (0.0, 0.0))) if zone else ("origin", (0.0, 0.0))
         de, dn = p[0] - ref[0], p[1] - ref[1]
         bearing = math.degrees(math.atan2(de, dn)) % 360.0

@@ -138,23 +138,38 @@ class AlertPolicy:
         pairs = image_pairs(*tr.last_pair_obs, self.bank)
         return {c: [*_vec(uv), *_vec(up)] for c, (uv, up, _) in pairs.items() if np.all(np.isfinite(up))}
 
-    def _alert(self, tr: Track, event: str, offline: set[str], now_ns: int, **extra) -> Alert:
-        fused = tr.belief.last_fused
+    def _track_fields(self, tr: Track, offline: set[str]) -> tuple:
+        """An alert's fields that depend on the track alone: (geometry, WGS84 (lat, lon, alt) or None, class
+        scores, sensors, degraded, belief, zones)."""
         geo = _geometry(tr)
+        p = geo.get("p_enu_m")
+        lla = self.where.geodetic_one(p) if self.where is not None and p is not None else None
+        return (geo, lla, scores_dict(tr.belief.last_fused), _recent_sensors(tr, self.window_ns),
+                self.degraded(tr, offline), _belief(tr), list(tr.zones))
+
+    def _alert(self, tr: Track, event: str, offline: set[str], now_ns: int, shared: dict | None = None,
+               **extra) -> Alert:
+        """One alert; ``shared`` (track id -> :meth:`_track_fields`) reuses a track's fields between the alerts
+        of one window's zone part (the track does not change between them; validation copies the lists)."""
+        fields = shared.get(tr.track_id) if shared is not None else None
+        if fields is None:
+            fields = self._track_fields(tr, offline)
+            if shared is not None:
+                shared[tr.track_id] = fields
+        geo0, lla, class_scores, sensors, degraded, belief, zones = fields
+        geo = dict(geo0)
         if self.where is not None:
             zone = extra.get("zone") or (tr.zones[0] if tr.zones else None)
-            geo.update(self.where.fields(geo.get("p_enu_m"), zone))
+            geo.update(self.where.fields(geo.get("p_enu_m"), zone, lla))
         extra.setdefault("severity", tr.zone_severity)
         track_alert = event in ("new", "update", "lost")  # zone events and escalations: no per-sensor detail
         msg = Alert(
             site=self.site_name, alert_id=self.next_alert_id, track_id=tr.track_id, event=event,
             stamp_ns=max(tr.newest_measurement_ns, 0), published_ns=max(int(now_ns), 0), label=tr.belief.label,
-            confidence=min(max(float(tr.belief.confidence), 0.0), 1.0), class_scores=scores_dict(fused),
+            confidence=min(max(float(tr.belief.confidence), 0.0), 1.0), class_scores=class_scores,
             sensor_scores={s: scores_dict(v) for s, v in tr.sensor_scores.items()} if track_alert else {},
-            rule=self.settings.rule,
-            sensors=_recent_sensors(tr, self.window_ns), degraded=self.degraded(tr, offline),
-            belief=_belief(tr),
-            image_pairs=self._image_pairs(tr) if track_alert else {}, zones=list(tr.zones), **geo, **extra)
+            rule=self.settings.rule, sensors=sensors, degraded=degraded, belief=belief,
+            image_pairs=self._image_pairs(tr) if track_alert else {}, zones=zones, **geo, **extra)
         self.next_alert_id += 1
         if event in ("new", "update"):
             tr.last_alert_ns = tr.newest_measurement_ns
@@ -188,14 +203,15 @@ class AlertPolicy:
         return [self._alert(tr, "lost", offline, now_ns) for tr in removed if tr.alerted]
 
     # -- version 3: zone events, escalation, acknowledgement -----------------------------
-    def zone_alerts(self, events, offline: set[str], now_ns: int, on_critical=None) -> list[Alert]:
+    def zone_alerts(self, events, offline: set[str], now_ns: int, on_critical=None, shared: dict | None = None
+                    ) -> list[Alert]:
         """Alerts for :class:`services.fusion.zone_events.ZoneEvent` s; ``on_critical(alert_id, event)``
-        is told of each critical one (for escalation)."""
+        is told of each critical one (for escalation); ``shared``: see :meth:`_alert`."""
         if not events:
             return []
         out = []
         for ev in events:
-            a = self._alert(ev.track, ev.event, offline, now_ns, zone=ev.zone, zone_rule=ev.rule,
+            a = self._alert(ev.track, ev.event, offline, now_ns, shared, zone=ev.zone, zone_rule=ev.rule,
                             severity=ev.severity, p_inside=None if ev.p_inside is None else round(ev.p_inside, 4),
                             possible=ev.possible, eta_s=ev.eta_s, allowed=ev.allowed)
             if on_critical is not None and a.severity == "critical":
@@ -203,9 +219,10 @@ class AlertPolicy:
             out.append(a)
         return out
 
-    def escalation_alert(self, tr: Track, esc, offline: set[str], now_ns: int) -> Alert:
+    def escalation_alert(self, tr: Track, esc, offline: set[str], now_ns: int, shared: dict | None = None) -> Alert:
         """The ``escalate`` alert re-notifying ``esc.alert_id`` (a :class:`zone_events.Escalation`)."""
-        return self._alert(tr, "escalate", offline, now_ns, zone=esc.zone, zone_rule=esc.rule, severity="critical",
+        return self._alert(tr, "escalate", offline, now_ns, shared, zone=esc.zone, zone_rule=esc.rule,
+                           severity="critical",
                            about_alert_id=esc.alert_id, renotify=esc.count)
 
     def ack_alert(self, acked: Alert, ack: AlertAck, now_ns: int) -> Alert:

@@ -244,13 +244,15 @@ class FusionEngine:
         return out
 
     def _zone_alerts(self, events, stamp_ns: int, offline: set[str], now_ns: int) -> list:
-        """Zone events, then the re-notifications due at capture time ``stamp_ns``."""
+        """Zone events, then the re-notifications due at capture time ``stamp_ns`` (a track's alerts among them
+        share its fields: nothing changes the track in between)."""
+        shared: dict = {}
         out = self.policy.zone_alerts(events, offline, now_ns,
-                                      lambda aid, ev: self.zones.register_critical(aid, ev, stamp_ns))
+                                      lambda aid, ev: self.zones.register_critical(aid, ev, stamp_ns), shared)
         due = self.zones.due_escalations(stamp_ns)
         if due:
             by_id = {t.track_id: t for t in self.tracker.tracks}
-            out += [self.policy.escalation_alert(by_id[esc.track_id], esc, offline, now_ns)
+            out += [self.policy.escalation_alert(by_id[esc.track_id], esc, offline, now_ns, shared)
                     for esc in due if esc.track_id in by_id]
         return out
 

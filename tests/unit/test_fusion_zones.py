@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -125,6 +126,24 @@ def test_enter_dwell_exit_with_rules_severity_and_hysteresis():
     assert exits == [(11.0, "zone_exit", "info", None)]  # y = 35 at 10.5 (p 0.5 > p_exit 0.3): out at 11
     assert all(e.track is tr for _, e in evs)  # the bird matches no rule: no events
     assert bird.zones == ("stadium",) and bird.zone_severity == "info"
+
+
+def test_a_tracks_zone_alerts_in_one_window_sharing_its_fields_are_those_built_one_by_one():
+    from common.codec import encode
+    from services.fusion.engine import build_engine
+
+    site = _site()
+    tracks = [_track(1, (100.0, 70.0, 50.0), v=(0.0, 5.0, 0.0)), _track(2, (90.0, 60.0, 40.0), sigma_m=3.0)]
+    tracks[0].sensors_seen_ns = {c.id: 0 for c in site.cameras}
+    events = ZoneMonitor(site).evaluate(tracks, 0)
+    other = site.zones[1].name  # each track again about another zone (its own reference point)
+    events = events + [dataclasses.replace(e, zone=other) for e in events]
+    assert {e.track.track_id for e in events} == {1, 2}
+    built = []
+    for shared in ({}, None):
+        policy = build_engine(site).policy
+        built.append([encode(a) for a in policy.zone_alerts(events, {site.cameras[0].id}, 5 * S, shared=shared)])
+    assert built[0] == built[1]
 
 
 def test_an_allow_listed_flight_and_a_possible_ray_are_info():
