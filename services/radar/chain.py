@@ -2,8 +2,7 @@
 
 range FFT -> clutter suppression -> integrated profile -> OS-CFAR (less the bins the
 clutter map has learned as moving clutter; beside a detection dropped as swaying clutter,
-once more on the profile without the sway band: :mod:`services.radar.beside_clutter`; bodies at
-zero Doppler the notched profile does not show: :func:`services.radar.clutter_map.body_bins`) -> per target: slow-time signals -> direction ->
+once more on the profile without the sway band: :mod:`services.radar.beside_clutter`) -> per target: slow-time signals -> direction ->
 beamformed slow time -> (a body at zero Doppler, :mod:`services.radar.clutter_map`: the
 un-notched slow time less the learned clutter echo) -> Gabor spectrogram -> micro-Doppler
 features -> stationary clutter dropped -> class scores -> blade count / rotation rate ->
@@ -37,7 +36,6 @@ from services.radar.clutter_map import (
     BODY_RATIO,
     CLUTTER_V_MAX_MPS,
     ClutterMap,
-    body_bins,
     doppler_notch,
     map_key,
     update_clutter_map,
@@ -173,10 +171,8 @@ class _Dwell:
     tm: dict[str, float]
 
 
-def _target(c: _Dwell, det: RangeDetection, body_found: bool = False) -> TargetReport | None:
-    """One detection -> its report, or None when it is stationary clutter (``body_found``: the
-    detection is a zero-Doppler body, :func:`services.radar.clutter_map.body_bins`; None unless
-    the body test holds there)."""
+def _target(c: _Dwell, det: RangeDetection) -> TargetReport | None:
+    """One detection -> its report, or None when it is stationary clutter."""
     dwell, M = c.dwell, c.Xc.shape[0]
     ta = time.perf_counter()
     sig = slow_time_signals(c.Xc, det)
@@ -202,11 +198,7 @@ def _target(c: _Dwell, det: RangeDetection, body_found: bool = False) -> TargetR
             f_body = f_full
     # a body at zero Doppler: well above what clutter leaves there, yet not so far above the
     # target's own moving (blade) power that it can only be a wall sharing the bin
-    # (a body found on its own: its blades are under the floor, the notched signal's Doppler is noise's)
-    body_zero = bool(BODY_RATIO * c.ref[k] < c.excess[k] < BODY_OVER_BLADES * c.prof[k]) and (
-        body_found or abs(f_body) <= c.band_hz)
-    if body_found and not body_zero:
-        return None
+    body_zero = bool(BODY_RATIO * c.ref[k] < c.excess[k] < BODY_OVER_BLADES * c.prof[k]) and abs(f_body) <= c.band_hz
     if body_zero:  # a hovering body: keep its zero-Doppler line, less the learned clutter echo
         raw = c.X[:, :, list(det.bins)]
         if c.learned is not None:
@@ -243,24 +235,10 @@ def _target(c: _Dwell, det: RangeDetection, body_found: bool = False) -> TargetR
                         np.asarray(cov), body_zero)
 
 
-def _body_detection(c: _Dwell, k: int, noise_bin: float, axis: np.ndarray) -> RangeDetection:
-    """A zero-Doppler body at bin ``k`` as a detection (its SNR: the notched profile's, the blades')."""
-    n = c.prof.size
-    delta = 0.0
-    if 0 < k < n - 1:
-        a, b, d = np.log(np.maximum(c.excess[k - 1: k + 2], 1e-300))
-        den = a - 2 * b + d
-        delta = float(np.clip(0.5 * (a - d) / den, -0.5, 0.5)) if den < 0 else 0.0
-    snr = max((c.prof[k] - noise_bin) / max(noise_bin, 1e-300), 1e-3)
-    return RangeDetection(k, float(axis[k] + delta * (axis[1] - axis[0] if n > 1 else 1.0)), float(10 * np.log10(snr)),
-                          float(noise_bin), tuple(range(max(0, k - 1), min(n, k + 2))))
-
-
-def _measure(c: _Dwell, dets: list[RangeDetection], out: list[TargetReport], clutter_bins: list[int],
-             body_found: bool = False) -> None:
+def _measure(c: _Dwell, dets: list[RangeDetection], out: list[TargetReport], clutter_bins: list[int]) -> None:
     """Each detection's report onto ``out``, or its peak bin onto ``clutter_bins`` when it is clutter."""
     for det in dets:
-        rep = _target(c, det, body_found)
+        rep = _target(c, det)
         if rep is None:
             clutter_bins.append(det.peak_bin)
         else:
@@ -309,11 +287,6 @@ def process_dwell(dwell: Dwell, settings: RadarDetectionSettings, classifier: Cl
         tm["clutter_cfar"] += (time.perf_counter() - t3) * 1e3
         _measure(c, again, out, clutter_bins)
         dets = dets + again
-    bodies = [_body_detection(c, b, noise_bin, axis) for b in
-              body_bins(excess, ref, noise_bin, settings.min_snr_db, [d.peak_bin for d in dets],
-                        settings.max_targets - len(dets))]
-    _measure(c, bodies, out, clutter_bins, body_found=True)
-    dets = dets + bodies
     cmap = update_clutter_map(clutter_map, key, S, prof, [d.peak_bin for d in dets if d.peak_bin not in clutter_bins])
     tm["total"] = (time.perf_counter() - t0) * 1e3
     return ChainResult(out, prof, axis, tm, cmap, len(clutter_bins))

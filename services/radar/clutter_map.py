@@ -17,9 +17,6 @@ target. What tells them apart:
   spread over the range bins: the zero-Doppler power of a bin is compared with the median
   of its neighbours'.
 
-Such a body is looked for at every CFAR detection and, where the CFAR found nothing (the
-blades under the detection floor), on its own (:func:`body_bins`).
-
 A bin whose zero-Doppler power (less the learned clutter echo) exceeds its reference by
 ``BODY_RATIO`` holds a body there; the chain then keeps the zero-Doppler line for that
 target (the learned clutter echo subtracted), so its body Doppler, SNR and micro-Doppler
@@ -35,7 +32,7 @@ import numpy as np
 import scipy.fft
 import scipy.ndimage
 
-__all__ = ["BODY_RATIO", "CLUTTER_V_MAX_MPS", "HOLD_DWELLS", "MAP_ALPHA", "ClutterMap", "body_bins", "doppler_notch", "map_key", "static_component",
+__all__ = ["BODY_RATIO", "CLUTTER_V_MAX_MPS", "HOLD_DWELLS", "MAP_ALPHA", "ClutterMap", "doppler_notch", "map_key", "static_component",
            "update_clutter_map", "zero_doppler_excess"]
 
 CLUTTER_V_MAX_MPS = 1.0  # wind-blown vegetation sways slower than this (radial), m/s
@@ -120,29 +117,6 @@ def zero_doppler_excess(static_mn: np.ndarray, cmap: ClutterMap | None, key: tup
     if usable:
         ref = np.where(cmap.count_n >= MIN_LEARNED, np.maximum(cmap.fluct_n, 1e-3 * ref), ref)
     return excess, np.maximum(ref, 4.0 * noise_level / max(n_chirps, 1))
-
-
-def body_bins(excess_n: np.ndarray, ref_n: np.ndarray, noise_level: float, min_snr_db: float, taken: list[int],
-              max_n: int, mainlobe: int = 2) -> list[int]:
-    """Bins holding a body at zero Doppler that the (notched) CFAR profile does not show, strongest first.
-
-    A hovering target whose blades lie under the detection floor is still there as a body:
-    its zero-Doppler power beyond the learned clutter (``excess_n``) exceeds what clutter
-    alone leaves (``ref_n``) by :data:`BODY_RATIO`, and the body itself (``excess - ref``,
-    power per chirp) reaches ``min_snr_db`` over ``noise_level``. Local maxima of the excess
-    over ``mainlobe`` bins each side, none within ``mainlobe`` of a bin in ``taken`` (the
-    CFAR's detections); at most ``max_n``.
-    """
-    body = excess_n - ref_n
-    ok = (excess_n > BODY_RATIO * ref_n) & (body > 10 ** (min_snr_db / 10) * noise_level)
-    ok &= excess_n == scipy.ndimage.maximum_filter1d(excess_n, size=2 * mainlobe + 1, mode="nearest")
-    out: list[int] = []
-    for b in np.flatnonzero(ok)[np.argsort(-body[ok])]:
-        if len(out) >= max_n:
-            break
-        if all(abs(int(b) - t) > mainlobe for t in [*taken, *out]):
-            out.append(int(b))
-    return out
 
 
 def update_clutter_map(cmap: ClutterMap | None, key: tuple, static_mn: np.ndarray, resid_n: np.ndarray,

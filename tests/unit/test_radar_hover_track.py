@@ -1,4 +1,4 @@
-"""A hovering target over dwells: the ground a clutter map can learn, the map's hold, bodies and trees."""
+"""A hovering target over dwells: the ground a clutter map can learn, the map's hold, a tree beside it."""
 
 import dataclasses
 
@@ -60,21 +60,6 @@ def test_a_bin_where_a_target_was_reported_is_not_learned_until_its_hold_ends():
         assert (cmap.count_n[8:13] == 0).all(), i
     cmap = update_clutter_map(cmap, key, static, np.zeros(N), [])
     assert (cmap.count_n[8:13] == 1).all()
-
-
-def test_a_hovering_body_whose_blades_are_under_the_floor_is_found_and_kept():
-    # ground patches off: on the demo radar they are ~50 dB over the noise in every bin,
-    # 25-40 dB over a small drone's body, more than a map separates from a body there from the start
-    r, g = _radar()
-    st = _hovering_quad(r, g, 130.0, 0.5, 0.03)  # blades ~ 1 dB per chirp, under the 6 dB floor; body 29 dB
-    tracks, cmap = _track(r, g, [st], 3, clutter=False)
-    for targets in tracks:
-        near = [t for t in targets if abs(t.detection.range_m - 130.0) < 2 * r.waveform.range_bin_m]
-        assert len(near) == 1, targets
-        assert near[0].body_at_zero_doppler and abs(near[0].features.radial_velocity_mps) < 0.1
-        assert near[0].detection.snr_db > 15  # the body's power counts
-    k = round((130.0 - r.waveform.range_offset_m) / r.waveform.range_bin_m)
-    assert cmap.count_n[k] == 0 and cmap.hold_n[k] == HOLD_DWELLS  # never learned as clutter
 
 
 def test_a_hovering_quadrotor_three_bins_from_a_swaying_tree_is_found():
