@@ -49,21 +49,18 @@ def test_correction_removes_the_mean_class_logit_shift_and_nothing_else(tmp_path
     assert all(not v.any() for v in class_logit_shift(FP32, INT8, blobs[:1], 4, obj_prob=1.0).values())
 
 
-def test_correction_refuses_quantised_heads(tmp_path):
-    from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
-
-    blobs = _blobs(1, (64, 64))
-
-    class R(CalibrationDataReader):
-        def __init__(self):
-            self.it = iter(blobs)
-
-        def get_next(self):
-            x = next(self.it, None)
-            return None if x is None else {"images": x}
-
-    q = tmp_path / "all-int8.onnx"
-    quantize_static(str(FP32), str(q), R(), quant_format=QuantFormat.QDQ, per_channel=True,
-                    activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8)
+def test_correction_refuses_a_head_without_a_float_bias(tmp_path):
+    """A quantised head conv reads its bias from a DequantizeLinear, not from a float initialiser."""
+    m = onnx.load(str(INT8))
+    g = m.graph
+    head = next(n for n in g.node if n.op_type == "Conv" and n.output[0] == "head_s16")
+    bias = next(t for t in g.initializer if t.name == head.input[2])
+    q8 = numpy_helper.from_array(np.zeros(numpy_helper.to_array(bias).shape, np.int32), bias.name + "_q")
+    sc = numpy_helper.from_array(np.array(1.0, np.float32), bias.name + "_s")
+    g.initializer.extend([q8, sc])
+    g.node.insert(0, onnx.helper.make_node("DequantizeLinear", [q8.name, sc.name], [bias.name + "_dq"]))
+    head.input[2] = bias.name + "_dq"
+    q = tmp_path / "m-int8.onnx"
+    onnx.save(m, str(q))
     with pytest.raises(ValueError, match="float"):
-        correct_class_bias(FP32, q, blobs, 4)
+        correct_class_bias(FP32, q, _blobs(1, (64, 64)), 4)
