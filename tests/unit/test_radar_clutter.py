@@ -117,7 +117,8 @@ def test_hovering_and_slow_quadrotors_are_classified_with_clutter_present(speed_
 
 def test_the_clutter_map_keeps_a_hovering_body_sharing_a_bin_with_a_building():
     # the building (1000x the drone's body) repeats from dwell to dwell; the ground patches are
-    # off here because the simulator draws their phases anew in every dwell
+    # off here: on this radar they are ~50 dB over the noise in every bin, beyond the map's 30 dB
+    # (its reference never falls under 1e-3 of the neighbours' zero-Doppler power)
     r, g = _radar()
     range_m = 130.0
     building = _one(r, g, g.rae_to_enu(range_m + 0.4, r.yaw_rad + 0.1, r.pitch_rad - 0.08), 3.0)
