@@ -77,6 +77,20 @@ def count_gflop(card: dict) -> float | None:
     return fc.get_total_flops() / 1e9
 
 
+def interleaved_s(models: dict, blobs: dict, n: int, warm: int) -> dict[str, list[float]]:
+    """Round-robin ``infer`` times (s): every round times each model once on its next blob, so
+    all share the machine's load alike; the first ``warm`` rounds are not kept."""
+    times = {name: [] for name in models}
+    for k in range(n + warm):
+        for name, d in models.items():
+            b = blobs[name][k % len(blobs[name])]
+            t0 = time.perf_counter()
+            d.infer(b)
+            if k >= warm:
+                times[name].append(time.perf_counter() - t0)
+    return times
+
+
 def peer_tiny_416(tmp: Path) -> tuple[Path, float]:
     """Full-width YOLOv3-tiny (darknet yolov3-tiny.cfg layout) at 416, random weights."""
     import torch
@@ -162,26 +176,12 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         peer_path, peer_gflop = peer_tiny_416(Path(tmp))
         models["peer"] = OnnxDetector(peer_path, threads=2)
-        # interleaved: every round times each model once, so all share the machine's load equally
         blobs = {name: [d.preprocess(im)[0] for im in imgs] for name, d in models.items()}
-        times = {name: [] for name in models}
-        for k in range(N + 5):
-            for name, d in models.items():
-                b = blobs[name][k % len(imgs)]
-                t0 = time.perf_counter()
-                d.infer(b)
-                if k >= 5:
-                    times[name].append(time.perf_counter() - t0)
+        times = interleaved_s(models, blobs, N, warm=5)
         # large frames (the paper site's 1920x1080): a free-size model runs them at the training scale
         big = [cv2.resize(im, (1920, 1080), interpolation=cv2.INTER_LINEAR) for im in imgs[:5]]
         big_blobs = {name: [models[name].preprocess(im)[0] for im in big] for name in ("fp32", "int8") if name in models}
-        big_times = {name: [] for name in big_blobs}
-        for k in range(N // 2 + 3):
-            for name, bl in big_blobs.items():
-                t0 = time.perf_counter()
-                models[name].infer(bl[k % len(bl)])
-                if k >= 3:
-                    big_times[name].append(time.perf_counter() - t0)
+        big_times = interleaved_s({n: models[n] for n in big_blobs}, big_blobs, N // 2, warm=3)
         detect_ms = {}
         for name in ("fp32", "int8"):
             if name in models:

@@ -26,7 +26,7 @@ from services.detector.real_video import (
     load_split,
     load_video_labels,
 )
-from tests.benchmarks.detector import count_gflop, cpu_peak_gflops, peer_tiny_416
+from tests.benchmarks.detector import count_gflop, cpu_peak_gflops, interleaved_s, peer_tiny_416
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
@@ -79,14 +79,7 @@ def main() -> int:
 def _interleaved(models: dict, imgs: list) -> dict:
     """Round-robin ``infer`` timings (ms) of each detector on the same frames."""
     blobs = {n: [d.preprocess(im)[0] for im in imgs] for n, d in models.items()}
-    times = {n: [] for n in models}
-    for k in range(N + 5):
-        for n, d in models.items():
-            b = blobs[n][k % len(imgs)]
-            t0 = time.perf_counter()
-            d.infer(b)
-            if k >= 5:
-                times[n].append(1e3 * (time.perf_counter() - t0))
+    times = {n: 1e3 * np.asarray(t) for n, t in interleaved_s(models, blobs, N, warm=5).items()}
     return {n: {"infer_ms_median": round(float(np.median(t)), 2), "infer_ms_p90": round(float(np.percentile(t, 90)), 2),
                 "infer_ms_min": round(float(np.min(t)), 2), "input_hw": list(blobs[n][0].shape[2:])}
             for n, t in times.items()}
