@@ -17,7 +17,7 @@ Two figures, each beside its peer measured in the same run:
    own status queryable ``keys.fusion(site, "status")``: ``rates.messages_per_s``, which the
    service computes over >= 1 s intervals, and the ``messages``/``accepted`` counters) or a raw
    zenoh-python subscriber that only counts (same router, same publisher, same payloads). The
-   two never run at the same time. Target: fusion >= 50 % of raw.
+   two never run at the same time. Target (issue 21): fusion >= 60 % of raw in every repeat.
 
 The machine is shared: the 1-minute load average is recorded before and after, and the
 ingest ladder is repeated (``--repeats``) with medians quoted.
@@ -48,6 +48,8 @@ RATES = (250, 1000, 2000, 4000, 8000, 16000, 32000, 48000, 0)  # messages/s offe
 
 
 # -- 1. the demo at real time ---------------------------------------------------------------
+
+INGEST_TARGET = 0.6  # fusion ingest / raw zenoh-python, every repeat (issue 21)
 
 def _uavfuse(*args: str) -> list[str]:
     return [sys.executable, "-m", "services.cli", *args]
@@ -237,10 +239,13 @@ def _ingest_md(g: dict) -> list[str]:
                  _f(fa / rv if fa and rv else None, "{:.3f}")]
         md.append("| " + " | ".join(cells) + " |")
     ratio = g["ratio"]
-    verdict = "met" if ratio and ratio >= 0.5 else "NOT met"
+    per = [f / r for f, r in zip(g["fusion_capacity_per_s"] or [], g["raw_capacity_per_s"] or []) if f and r]
+    verdict = "met" if per and min(per) >= INGEST_TARGET else "NOT met"
     line = (f"**Fusion ingest (received + decoded + validated + booked) {_f(g['fusion_ingest_per_s_median'], '{:,.0f}')}"
             f" msgs/s vs raw zenoh-python {_f(g['raw_per_s_median'], '{:,.0f}')} msgs/s (counted, nothing else): "
-            f"{_f(100 * ratio if ratio else None, '{:.1f}')} % (target >= 50 %: {verdict}).** Per repeat: fusion "
+            f"{_f(100 * ratio if ratio else None, '{:.1f}')} % of the medians; per repeat "
+            f"{', '.join(f'{100 * x:.1f}' for x in per)} % (target >= {100 * INGEST_TARGET:.0f} % in every repeat: "
+            f"{verdict}).** Per repeat: fusion "
             f"{g['fusion_capacity_per_s']}, raw {g['raw_capacity_per_s']}; fusion's highest received rate, "
             f"refusals included, {g.get('fusion_handled_max_per_s')}. Fused: what the site's sensors' configured "
             "rates allow per window (a few dozen messages/s for this site); everything above is `over_rate`.")
