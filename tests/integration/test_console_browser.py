@@ -332,6 +332,9 @@ def test_the_page_reconnects_by_itself_after_a_console_restart(rig):
 def test_the_history_slider_replays_the_fusion_history(rig):
     # the lost track of the first test has left the live map (faded out over 10 s)
     wait_for(lambda: rig.op.evaluate(DRAWN, rig.track_id) is None, 10, "the lost track to leave the map")
+    # the 15 min span replays at 1 s steps (1 h: 3 s, longer than this module's tracks may live when
+    # its tests run fast: a track then sits in one list only and no two lists share it)
+    rig.op.select_option("#history-span", "900")
     rig.op.click("#history-toggle")
     rig.op.wait_for_function("() => window.__uavfuse.history.active", timeout=5000)
     # fusion's stored track lists, one per step of the page's span (as the page asked for them):
