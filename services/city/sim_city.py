@@ -94,17 +94,21 @@ class Procs:
         return p
 
     def stop(self) -> dict[str, int | None]:
-        for _, p, _ in reversed(self.items):
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
+        """SIGTERM the services first and the routers after them (a shard closing its Zenoh
+        session while its router is going away could take over 10 s); SIGKILL after 10 s."""
         codes = {}
-        for name, p, log in reversed(self.items):
-            try:
-                codes[name] = p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                codes[name] = p.wait()
-            log.close()
+        for routers in (False, True):
+            batch = [it for it in reversed(self.items) if ("router" in it[0]) == routers]
+            for _, p, _ in batch:
+                if p.poll() is None:
+                    p.send_signal(signal.SIGTERM)
+            for name, p, log in batch:
+                try:
+                    codes[name] = p.wait(10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    codes[name] = p.wait()
+                log.close()
         return codes
 
 
