@@ -2,10 +2,11 @@
 
 Windows are fixed slices ``[k * window, (k + 1) * window)`` of capture time (ns since the
 epoch). A window is released as soon as no *expected* sensor can still add to it: each
-has delivered a message stamped at or after the window's end, or its next message
-would fall after the end (newest stamp plus the shortest of its last 256 stamp spacings, once it has 3, less
-``DELAY_MARGIN_NS``, or plus 0.75 of its measured frame period where that is longer or the
-spacings are not yet learned: a 1.5 Hz radar holds only the window its next dwell falls in), or it is
+has delivered a message stamped at or after the window's end, or its next message would
+fall after the end (newest stamp plus the shortest of its last 256 stamp spacings less
+``DELAY_MARGIN_NS`` once it has 3 of them, or plus 0.75 of its measured frame period where
+that is longer or not yet known: a 1.5 Hz radar holds only the window its next dwell falls
+in), or it is
 *statistically late*: its next message is overdue by its own learned arrival delay
 (:class:`~services.fusion.arrival_delays.ArrivalDelays`, fed with each message's
 ``arrival_ns - stamp_ns`` when :meth:`TimeAligner.add` is given the arrival): nothing

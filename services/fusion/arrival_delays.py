@@ -89,7 +89,7 @@ class ArrivalDelays:
 
     def low_ns(self, sensor_id: str) -> int | None:
         """The sensor's ``low_quantile`` order statistic (ns), recomputed with :meth:`quantile_ns`;
-        None while it has fewer than ``min_samples`` or without ``low_quantile``."""
+        None while it has fewer than ``low_min_samples`` or without ``low_quantile``."""
         self.quantile_ns(sensor_id)
         return self._low.get(sensor_id)
 

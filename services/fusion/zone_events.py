@@ -129,15 +129,15 @@ class ZoneMonitor:
         t_n, z_n = len(tracks), len(g)
         x = np.array([t.x for t in tracks])[:, :6] if x is None else x
         if all(t.ranged for t in tracks):  # the usual case: no scatter
-            p_in, signed, _, _ = inside_terms(g, x[:, :3], np.array([t.P for t in tracks])[:, :3, :3])
+            p_in, signed = inside_terms(g, x[:, :3], np.array([t.P for t in tracks])[:, :3, :3])
             return p_in, None, signed
         ranged = [i for i, t in enumerate(tracks) if t.ranged]
         rays = [i for i, t in enumerate(tracks) if not t.ranged and t.last_ray is not None]
         p_in, possible = np.zeros((t_n, z_n)), np.zeros((t_n, z_n), bool)
         signed = np.full((t_n, z_n), -np.inf)
         if ranged:
-            p_in[ranged], signed[ranged], _, _ = inside_terms(g, x[ranged, :3],
-                                                              np.array([tracks[i].P for i in ranged])[:, :3, :3])
+            p_in[ranged], signed[ranged] = inside_terms(g, x[ranged, :3],
+                                                        np.array([tracks[i].P for i in ranged])[:, :3, :3])
         if rays:
             frac = ray_inside_fraction(g, np.array([tracks[i].last_ray[0] for i in rays]),
                                        np.array([tracks[i].last_ray[1] for i in rays]))

@@ -29,7 +29,7 @@ an edge of the polygon with ``z + v_z t`` inside the height band (inf if never).
 Fusion calls :func:`inside_terms` (the probability and signed distance) each window, and the
 time to entry only for the few (track, zone) pairs where an approach could be announced:
 :meth:`ZoneEdges.entry_time_s`, one pair in Python floats, the same operations per edge as
-:func:`entry_times` (bit for bit the same value), after two exact shortcuts to inf (a track
+:func:`time_to_entry_s` (bit for bit the same value), after two exact shortcuts to inf (a track
 above the ceiling not descending, below the floor not climbing; a path that misses the zone's
 bounding circle by more than a metre).
 """
@@ -45,8 +45,8 @@ from scipy.special import ndtr
 from common.config import SiteConfig
 from common.zones_config import prism_enu
 
-__all__ = ["RAY_NEAR_M", "RAY_SAMPLES", "ZoneEdges", "ZoneGeometry", "compile_zones", "entry_times",
-           "inside_probability", "inside_terms", "ray_inside_fraction", "time_to_entry_s"]
+__all__ = ["RAY_NEAR_M", "RAY_SAMPLES", "ZoneEdges", "ZoneGeometry", "compile_zones", "inside_probability",
+           "inside_terms", "ray_inside_fraction", "time_to_entry_s"]
 
 RAY_NEAR_M = 5.0     # a bearing-only ray segment starts this far from the camera, metres
 RAY_SAMPLES = 16     # points along it
@@ -147,7 +147,7 @@ class ZoneEdges:
             if ex * ex + ey * ey > reach * reach:
                 return math.inf
         best = math.inf
-        for ax, ay, abx, aby in self.edges:  # entry_times' operations, in its order
+        for ax, ay, abx, aby in self.edges:  # time_to_entry_s' operations, in its order
             den = vx * aby - vy * abx
             if not abs(den) > 1e-9:
                 continue  # parallel: never crossed
@@ -197,9 +197,8 @@ def _offsets(g: ZoneGeometry, px: np.ndarray, py: np.ndarray):
 
 
 def inside_terms(g: ZoneGeometry, p: np.ndarray, cov: np.ndarray):
-    """:func:`inside_probability` of (T, 3) means and (T, 3, 3) covariances, and the (T, M) offsets
-    (apx, apy) of the means from the edges' starts, for :func:`entry_times`."""
-    inside, apx, apy, dx, dy, dx2, dy2 = _offsets(g, p[:, 0], p[:, 1])     # (T, Z), (T, M) x 6
+    """:func:`inside_probability` of (T, 3) float means and (T, 3, 3) covariances, unchecked."""
+    inside, _, _, dx, dy, dx2, dy2 = _offsets(g, p[:, 0], p[:, 1])         # (T, Z), (T, M) x 6
     kd = np.empty((2, *dx.shape))                                     # k and d^2, for one reduceat
     d2 = np.add(dx2, dy2, out=kd[1])
     # k = d / sigma_n with sigma_n^2 = n' C n, n = (dx, dy) / d: k = d2 / sqrt(q), q = (dx, dy) C (dx, dy)'
@@ -220,7 +219,7 @@ def inside_terms(g: ZoneGeometry, p: np.ndarray, cov: np.ndarray):
     p_h *= phi[0] - phi[1]                                            # horizontal x vertical
     np.maximum(p_h, 0.0, out=p_h)
     np.minimum(p_h, 1.0, out=p_h)
-    return p_h, k_d[1], apx, apy
+    return p_h, k_d[1]
 
 
 def inside_probability(g: ZoneGeometry, p_enu_m: np.ndarray, cov_enu_m2: np.ndarray):
@@ -230,7 +229,7 @@ def inside_probability(g: ZoneGeometry, p_enu_m: np.ndarray, cov_enu_m2: np.ndar
     Returns (p_inside (T, Z) in [0, 1], signed_dist_m (T, Z): to the boundary, positive inside).
     """
     p = np.asarray(p_enu_m, float).reshape(-1, 3)
-    return inside_terms(g, p, np.asarray(cov_enu_m2, float).reshape(-1, 3, 3))[:2]
+    return inside_terms(g, p, np.asarray(cov_enu_m2, float).reshape(-1, 3, 3))
 
 
 def ray_inside_fraction(g: ZoneGeometry, origin_enu_m: np.ndarray, dir_enu: np.ndarray) -> np.ndarray:
@@ -257,11 +256,8 @@ def time_to_entry_s(g: ZoneGeometry, p_enu_m: np.ndarray, v_enu_mps: np.ndarray)
     p_enu_m : (T, 3) metres; v_enu_mps : (T, 3) metres per second, ENU.
     """
     p = np.asarray(p_enu_m, float).reshape(-1, 3)
-    return entry_times(g, p[:, 0, None] - g.ax, p[:, 1, None] - g.ay, p, np.asarray(v_enu_mps, float).reshape(-1, 3))
-
-
-def entry_times(g: ZoneGeometry, apx: np.ndarray, apy: np.ndarray, p: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """:func:`time_to_entry_s` from the (T, M) offsets of the points from the edges' starts (:func:`inside_terms`)."""
+    v = np.asarray(v_enu_mps, float).reshape(-1, 3)
+    apx, apy = p[:, 0, None] - g.ax, p[:, 1, None] - g.ay                 # (T, M) from the edges' starts
     vx, vy = v[:, 0, None], v[:, 1, None]
     den = vx * g.ab_y - vy * g.ab_x                                        # cross(v, ab)
     inv = 1.0 / np.where(np.abs(den) > 1e-9, den, np.nan)                 # parallel: NaN, never crossed

@@ -2,7 +2,8 @@
 
 range FFT -> clutter suppression -> integrated profile -> OS-CFAR (less the bins the
 clutter map has learned as moving clutter; beside a detection dropped as swaying clutter,
-once more on the profile without the sway band: :mod:`services.radar.beside_clutter`) -> per target: slow-time signals -> direction ->
+once more on the profile without the sway band: :mod:`services.radar.beside_clutter`) ->
+per target: slow-time signals -> direction ->
 beamformed slow time -> (a body at zero Doppler, :mod:`services.radar.clutter_map`: the
 un-notched slow time less the learned clutter echo) -> Gabor spectrogram -> micro-Doppler
 features -> stationary clutter dropped -> class scores -> blade count / rotation rate ->

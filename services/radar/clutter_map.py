@@ -32,8 +32,8 @@ import numpy as np
 import scipy.fft
 import scipy.ndimage
 
-__all__ = ["BODY_RATIO", "CLUTTER_V_MAX_MPS", "HOLD_DWELLS", "MAP_ALPHA", "ClutterMap", "doppler_notch", "map_key", "static_component",
-           "update_clutter_map", "zero_doppler_excess"]
+__all__ = ["BODY_RATIO", "CLUTTER_V_MAX_MPS", "HOLD_DWELLS", "MAP_ALPHA", "ClutterMap", "doppler_notch", "map_key",
+           "static_component", "update_clutter_map", "zero_doppler_excess"]
 
 CLUTTER_V_MAX_MPS = 1.0  # wind-blown vegetation sways slower than this (radial), m/s
 BODY_RATIO = 20.0  # zero-Doppler excess over the clutter reference that marks a body (13 dB)

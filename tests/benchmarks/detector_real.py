@@ -154,9 +154,8 @@ def _report(split, paths, results, track_summary, out_md, out_json) -> int:
               f"while the next session runs. GFLOP per frame: {gflop:.3f} (640x512), peer {peer_gflop:.2f}; % of the "
               f"fp32 peak ({peak_note}; int8 counts the same multiply-adds):"), "",
               "| model | input | infer ms median | p90 | min | GFLOP/s | % fp32 peak |", "|---|---|---|---|---|---|---|"]
-    for n, s in speed.items():
-        peer = "peer: full-width YOLOv3-tiny 416x416 fp32 (random weights)"
-        label = peer if n == "peer" else (peer + ", spin" if n == "peer_spin" else n.replace("_spin", ", spin"))
+    for n, s in speed.items():  # fp32, int8, peer, then the same with "_spin"
+        label = n.replace("_spin", ", spin").replace("peer", "peer: full-width YOLOv3-tiny 416x416 fp32 (random weights)")
         lines.append(f"| {label} | {s['input_hw'][1]}x{s['input_hw'][0]} | {s['infer_ms_median']} | "
                      f"{s['infer_ms_p90']} | {s['infer_ms_min']} | {_f(s.get('gflop_per_s'))} | "
                      f"{_f(s.get('pct_fp32_peak'))} |")

@@ -45,11 +45,10 @@ RESULTS = ROOT / "tests" / "benchmarks" / "results"
 ENV = {**os.environ, "PYTHONPATH": str(ROOT), "PYTHONUNBUFFERED": "1"}
 SCENARIO = ROOT / "deploy" / "scenarios" / "city-demo.toml"
 RATES = (250, 1000, 2000, 4000, 8000, 16000, 32000, 48000, 0)  # messages/s offered; 0: as fast as the publisher can
+INGEST_TARGET = 0.6  # fusion ingest / raw zenoh-python, in every repeat (issue 21)
 
 
 # -- 1. the demo at real time ---------------------------------------------------------------
-
-INGEST_TARGET = 0.6  # fusion ingest / raw zenoh-python, every repeat (issue 21)
 
 def _uavfuse(*args: str) -> list[str]:
     return [sys.executable, "-m", "services.cli", *args]

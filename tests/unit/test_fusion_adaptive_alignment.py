@@ -140,10 +140,14 @@ def test_a_slow_regular_sensor_holds_only_the_window_its_next_stamp_falls_in():
     al = TimeAligner(0.1, 0.3)
     held = {}  # window index -> ms from its end to its release
     dwell_windows = set()
+
+    def dwell_from(ns):  # the first dwell stamped at or after T0 + ns
+        return T0 + -(-ns // radar_gap) * radar_gap
+
     for k in range(200):
         t = T0 + k * W
         arrivals = [(t + cam_delay, "cam", t)]
-        r_stamp = T0 + -(-(k * W) // radar_gap) * radar_gap  # the first dwell at or after t
+        r_stamp = dwell_from(k * W)
         if r_stamp < t + W:
             arrivals.append((r_stamp + radar_delay, "radar", r_stamp))
             dwell_windows.add(k)
@@ -152,12 +156,10 @@ def test_a_slow_regular_sensor_holds_only_the_window_its_next_stamp_falls_in():
             for w in al.release(arrive, {"cam", "radar"}):
                 held[(w.start_ns - T0) // W] = (arrive - w.end_ns) / MS
     learned = {k: ms for k, ms in held.items() if k >= 30}  # 4 dwells in: the shortest spacing is known
-    def next_dwell_after_end(k):
-        return -(-((k + 1) * W) // radar_gap) * radar_gap - (k + 1) * W
-
-    quiet = [ms for k, ms in learned.items() if k not in dwell_windows and next_dwell_after_end(k) > DELAY_MARGIN_NS]
+    end = {k: T0 + (k + 1) * W for k in learned}
+    quiet = [ms for k, ms in learned.items() if k not in dwell_windows
+             and dwell_from((k + 1) * W) - end[k] > DELAY_MARGIN_NS]
     assert len(quiet) > 100 and max(quiet) <= cam_delay / MS  # closed by the camera's next frame
     for k in dwell_windows & set(learned):  # waited for its dwell
-        dwell_arrival = T0 + -(-(k * W) // radar_gap) * radar_gap + radar_delay
-        assert learned[k] == pytest.approx(max(dwell_arrival - (T0 + (k + 1) * W), cam_delay) / MS)
+        assert learned[k] == pytest.approx(max(dwell_from(k * W) + radar_delay - end[k], cam_delay) / MS)
     assert sum(al.late.values()) == 0
