@@ -149,8 +149,12 @@ class AlertPolicy:
 
     def _alert(self, tr: Track, event: str, offline: set[str], now_ns: int, shared: dict | None = None,
                **extra) -> Alert:
-        """One alert; ``shared`` (track id -> :meth:`_track_fields`) reuses a track's fields between the alerts
-        of one window's zone part (the track does not change between them; validation copies the lists)."""
+        """One alert; ``shared`` (track id -> :meth:`_track_fields`, and -(track id + 1) -> the track's first
+        alert) reuses a track's fields between the alerts of one window's zone part (the track does not change
+        between them; validation copies the lists). A track's second and later zone or escalation alert there
+        is a copy of its first with the event's own fields replaced (:meth:`_copy_of`)."""
+        if shared is not None and (first := shared.get(-tr.track_id - 1)) is not None:
+            return self._copy_of(first, shared[tr.track_id][1], tr, event, extra)
         fields = shared.get(tr.track_id) if shared is not None else None
         if fields is None:
             fields = self._track_fields(tr, offline)
@@ -174,7 +178,29 @@ class AlertPolicy:
         if event in ("new", "update"):
             tr.last_alert_ns = tr.newest_measurement_ns
             tr.last_alert_label = tr.belief.label
+        elif shared is not None and not track_alert:
+            shared[-tr.track_id - 1] = msg
         return msg
+
+    def _copy_of(self, first: Alert, lla, tr: Track, event: str, extra: dict) -> Alert:
+        """``first`` (a validated zone or escalation alert of ``tr`` from this window; ``lla``: the track's
+        WGS84 position, unrounded) as the alert of ``event`` with ``extra``'s fields.
+
+        The track fields are the same, so only the event's own fields change, each valid where it is made:
+        zone, rule and allow-entry names and severities from the validated site file, a probability in
+        [0, 1], a time to entry in (0, 1e6] s, alert ids, the re-notification count, the zone's reference
+        point. pydantic's ``model_copy`` does not validate them again (a full validation costs ~20 us, most
+        of it the pattern of each sensor id).
+        """
+        upd = {"alert_id": self.next_alert_id, "event": event, "zone": None, "zone_rule": None, "p_inside": None,
+               "possible": False, "eta_s": None, "allowed": None, "about_alert_id": None, "renotify": 0}
+        upd.update(extra)
+        upd.setdefault("severity", tr.zone_severity)
+        if self.where is not None and first.p_enu_m is not None:
+            zone = upd["zone"] or (tr.zones[0] if tr.zones else None)
+            upd.update(self.where.fields(first.p_enu_m, zone, lla))
+        self.next_alert_id += 1
+        return first.model_copy(update=upd)
 
     def on_window(self, tracks: list[Track], updated_ids: set[int], offline: set[str], now_ns: int) -> list[Alert]:
         """New and update alerts after a window (``updated_ids``: tracks seen in it)."""

@@ -15,7 +15,7 @@ ns), which rules fired, whether an approach was announced. The rules (``common/R
   over, or the track dropped);
 * ``zone_approach`` once while outside, within ``approach_m`` horizontally and the height
   band +- ``approach_m``, and heading in: a finite time to entry from the velocity (it ends
-  25 % past the buffer, so noise on the buffer's edge does not repeat it);
+  25 % past the buffer, so noise on the buffer's edge does not repeat it; at most ``MAX_ETA_S``);
 * bearing-only tracks: inside when the whole ray segment is, ``possible`` when part of it
   is; a possible event is ``info`` whatever the rule says (one ray does not place a target in
   a zone: it may be anywhere along hundreds of metres; ``uavfuse zones check`` lists the
@@ -53,6 +53,7 @@ _RANK = {s: i for i, s in enumerate(SEVERITIES)}
 LABELS = (*CLASSES, "unknown")  # a track's label; the rules' classes are among them
 _LABEL_INDEX = {c: i for i, c in enumerate(LABELS)}
 APPROACH_HYSTERESIS = 0.25  # an announced approach ends 25 % past the buffer
+MAX_ETA_S = 1e6  # a longer time to entry (a near-still track) is no approach; the wire's eta_s bound
 
 
 @dataclass(frozen=True)
@@ -233,7 +234,7 @@ class ZoneMonitor:
             if want and t.ranged:  # heading in: a finite time to entry (bearing-only tracks: none)
                 eta = {}
                 for zi in bits_of(want):
-                    if math.isfinite(e := self._edges[zi].entry_time_s(*xl[i])):
+                    if (e := self._edges[zi].entry_time_s(*xl[i])) <= MAX_ETA_S:
                         approach_ev |= 1 << zi
                         eta[zi] = e
             v.approach = near & (v.approach | approach_ev)

@@ -128,6 +128,13 @@ def test_enter_dwell_exit_with_rules_severity_and_hysteresis():
     assert bird.zones == ("stadium",) and bird.zone_severity == "info"
 
 
+def test_a_near_still_track_heading_in_is_no_approach_past_the_wires_time_to_entry_bound():
+    """15 m out at 1 um/s: 1.5e7 s to entry, past the alert's eta_s bound (1e6 s); at 0.1 mm/s it is 1.5e5 s."""
+    for v, expect in ((1e-6, []), (1e-4, [150000.0])):
+        evs = _run(ZoneMonitor(_site()), [_track(1, (100.0, 20.0, 50.0), v=(0.0, v, 0.0))], 0.0, 1.0)
+        assert [e.eta_s for _, e in evs if e.event == "zone_approach"] == pytest.approx(expect)
+
+
 def test_a_tracks_zone_alerts_in_one_window_sharing_its_fields_are_those_built_one_by_one():
     from common.codec import encode
     from services.fusion.engine import build_engine
@@ -139,11 +146,18 @@ def test_a_tracks_zone_alerts_in_one_window_sharing_its_fields_are_those_built_o
     other = site.zones[1].name  # each track again about another zone (its own reference point)
     events = events + [dataclasses.replace(e, zone=other) for e in events]
     assert {e.track.track_id for e in events} == {1, 2}
+    from common.messages import Alert
+    from services.fusion.escalation import Escalation
+
+    esc = Escalation(7, 1, site.zones[0].name, site.zones[0].rules[0].name, S, 3, 0, count=2)
     built = []
-    for shared in ({}, None):
+    for shared in ({}, None):  # shared: a track's later alerts are copies of its first with the event's fields
         policy = build_engine(site).policy
-        built.append([encode(a) for a in policy.zone_alerts(events, {site.cameras[0].id}, 5 * S, shared=shared)])
-    assert built[0] == built[1]
+        alerts = [policy.escalation_alert(tracks[0], esc, {site.cameras[0].id}, 5 * S, shared)]
+        alerts += policy.zone_alerts(events, {site.cameras[0].id}, 5 * S, shared=shared)
+        assert all(Alert.model_validate(a.model_dump()) == a for a in alerts)  # each copy passes validation
+        built.append([encode(a) for a in alerts])
+    assert built[0] == built[1] and len(built[0]) == len(events) + 1
 
 
 def test_an_allow_listed_flight_and_a_possible_ray_are_info():
