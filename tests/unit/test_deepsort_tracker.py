@@ -57,6 +57,33 @@ def test_lost_track_is_recovered_with_the_same_id_after_a_gap():
     assert back == tid
 
 
+def test_two_confirmed_tracks_on_one_target_become_the_older_one():
+    """A second track on the same moving target (a coasting track that took its detection) is merged into
+    the first, which takes the detection; the id published stays the older one."""
+    import copy
+
+    def run(duplicate_iou):
+        tr = Tracker(TrackerParams(n_init=1, duplicate_iou=duplicate_iou))
+        for k in range(3):
+            first = tr.step([_det(100 + 20 * k, 200)], 0.1 * k)[0]
+        twin = copy.deepcopy(tr.tracks[0])  # the same state under a younger id: one object, two tracks
+        twin.track_id = 99
+        tr.tracks.append(twin)
+        return first, tr.step([_det(160, 200)], 0.3), [t.track_id for t in tr.tracks]
+
+    first, ids, left = run(0.5)
+    assert ids == [first] and left == [first]
+    assert len(run(0.0)[2]) == 2  # without the merge both live on
+
+
+def test_targets_crossing_head_on_keep_both_tracks_through_the_overlap():
+    tr = Tracker(TrackerParams(n_init=1))
+    ids = []
+    for k in range(11):  # 10 px boxes meeting at x = 200 at k = 5, 40 px per frame each way
+        ids.append(tr.step([_det(0 + 40 * k, 200), _det(400 - 40 * k, 200.5)], 0.1 * k))
+    assert all(f == ids[1] for f in ids[1:]) and None not in ids[1]  # (a new track's first box has no id)
+
+
 def _ids_ok(result):
     return result["num_switches"] == 0
 

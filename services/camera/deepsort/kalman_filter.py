@@ -44,7 +44,7 @@ class KalmanParams:
     init_vel_floor_pxps : lower bound of that std, pixels per second.
     """
 
-    meas_pos_frac: float = 1.0 / 20.0
+    meas_pos_frac: float = 0.1  # the reference's 1/20 gates out real detections, whose height jitters ~20 %
     meas_floor_px: float = 1.0
     meas_aspect_std: float = 0.1
     acc_frac_ps2: float = 10.0

@@ -7,10 +7,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from services.camera.deepsort import iou_matching, linear_assignment
-from services.camera.deepsort.detection import Detection
+from services.camera.deepsort.detection import Detection, xyah_to_tlbr
 from services.camera.deepsort.kalman_filter import CHI2INV95, KalmanFilter, KalmanParams
 from services.camera.deepsort.nn_matching import NearestNeighborDistanceMetric
-from services.camera.deepsort.track import Track
+from services.camera.deepsort.track import Track, TrackState
 
 __all__ = ["Tracker", "TrackerParams"]
 
@@ -30,6 +30,10 @@ class TrackerParams:
         as the reference implementation does).
     use_appearance : False runs the cascade on the Mahalanobis distance alone (SORT-like
         baseline; also used automatically when detections carry no feature).
+    duplicate_iou : two confirmed tracks whose boxes overlap by at least this IoU now and
+        ``duplicate_lookahead_s`` ahead at their own velocities are one object: the younger is
+        merged into the older (0 turns this off; not in the reference implementation).
+    duplicate_lookahead_s : seconds.
     kalman : noise model of the box filter.
     """
 
@@ -40,6 +44,8 @@ class TrackerParams:
     n_init: int = 3
     motion_weight: float = 0.0
     use_appearance: bool = True
+    duplicate_iou: float = 0.5
+    duplicate_lookahead_s: float = 0.5
     kalman: KalmanParams = field(default_factory=KalmanParams)
 
 
@@ -84,10 +90,13 @@ class Tracker:
             self.tracks[ti].update(self.kf, detections[di])
         for ti in unmatched_tracks:
             self.tracks[ti].mark_missed()
+        detection_of = dict(matches)  # track index -> its detection this frame
+        if self.params.duplicate_iou > 0:
+            self._merge_duplicates(detection_of, detections)
         for di in unmatched_dets:
             self._initiate(detections[di])
         assigned: list[int | None] = [None] * len(detections)
-        for ti, di in matches:
+        for ti, di in detection_of.items():
             t = self.tracks[ti]
             if t.is_confirmed():
                 assigned[di] = t.track_id
@@ -152,6 +161,32 @@ class Tracker:
             self._motion_metric, 1.0, self.tracks, detections, tentative_left, unmatched_dets)
         unmatched_b = [k for k in unmatched_b if k not in tentative_left] + unmatched_c
         return matches_a + matches_b + matches_c, list(set(unmatched_a + unmatched_b)), unmatched_dets
+
+    def _merge_duplicates(self, detection_of: dict[int, int], detections: list[Detection]) -> None:
+        """Delete the younger of two confirmed tracks that are one object (``duplicate_iou`` now and
+        ``duplicate_lookahead_s`` ahead); the older takes the younger's detection of this frame if it had
+        none. Two tracks on one target otherwise take its detection in turns, each switch a new identity;
+        targets that cross overlap only briefly, since their velocities differ."""
+        live = [i for i, t in enumerate(self.tracks) if t.is_confirmed()]
+        if len(live) < 2:
+            return
+        dt, thr = self.params.duplicate_lookahead_s, self.params.duplicate_iou
+        now = np.array([self.tracks[i].to_tlbr() for i in live])
+        ahead = np.array([xyah_to_tlbr(self.tracks[i].mean[:4] + dt * self.tracks[i].mean[4:8]) for i in live])
+        for a in range(len(live)):
+            old = self.tracks[live[a]]
+            if not old.is_confirmed():
+                continue
+            for b in range(a + 1, len(live)):
+                young = self.tracks[live[b]]  # tracks are appended: a later index is a younger track
+                if (not young.is_confirmed() or iou_matching.iou(now[a], now[b:b + 1])[0] < thr
+                        or iou_matching.iou(ahead[a], ahead[b:b + 1])[0] < thr):
+                    continue
+                di = detection_of.pop(live[b], None)
+                if di is not None and live[a] not in detection_of:
+                    old.update(self.kf, detections[di])
+                    detection_of[live[a]] = di
+                young.state = TrackState.DELETED
 
     def _initiate(self, detection: Detection) -> None:
         mean, cov = self.kf.initiate(detection.to_xyah())
