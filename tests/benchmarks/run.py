@@ -5,6 +5,8 @@ threads do not disturb another's timings) and must write ``results/<area>.md``; 
 script prepends the machine description and concatenates the fragments in order, each
 followed by ``notes/<area>.md`` where there is one (text people wrote about that area's
 figures: one-off measurements, what a figure means for an issue), which a rerun keeps.
+The open issues' numeric targets (``_targets.py``) are checked against the results and
+tabled at the top; a run that misses one exits 2 (``--assemble-only`` only tables them).
 """
 
 from __future__ import annotations
@@ -17,6 +19,10 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parents[1]))
+
+from tests.benchmarks._targets import check, table
+
 ROOT = HERE.parents[1]
 ORDER = ["camera_render", "detector", "detector_real", "tracker", "radar", "fusion", "fusion_latency", "zones", "bus",
          "end_to_end"]
@@ -72,9 +78,14 @@ def main(argv: list[str]) -> int:
             parts.append(notes.read_text().rstrip() + "\n")
     if failed:
         parts.append("\n**Failed in this run:** " + ", ".join(failed) + "\n")
+    rows = check(HERE / "results")
+    parts.insert(4, table(rows))
     (ROOT / "BENCHMARKS.md").write_text("\n".join(parts))
     print("wrote BENCHMARKS.md" + (f"; failed: {failed}" if failed else ""))
-    return 1 if failed else 0
+    missed = [f"issue {t.issue}: {t.what}: {fig} ({v}; {t.op} {t.limit:g})" for t, fig, v in rows if v != "met"]
+    if missed and not assemble_only:
+        print(f"TARGETS MISSED ({len(missed)} of {len(rows)}):\n  " + "\n  ".join(missed), file=sys.stderr)
+    return 1 if failed else (2 if missed and not assemble_only else 0)
 
 
 if __name__ == "__main__":
