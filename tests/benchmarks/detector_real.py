@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # run as a script, as make bench does
+
 from services.camera.detector import OnnxDetector
 from services.detector.real_eval import collect_videos, real_metrics
 from services.detector.real_video import (

@@ -22,6 +22,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # run as a script, as make bench does
+
 from services.camera.detector import OnnxDetector
 from services.detector.evaluate import evaluate_onnx
 from services.detector.real_eval import collect_videos, real_metrics
