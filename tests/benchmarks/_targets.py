@@ -15,6 +15,8 @@ from pathlib import Path
 
 __all__ = ["TARGETS", "Target", "check", "table"]
 
+GRID = "held-out grid (seed 2; site and random radars)"  # radar_robustness.json's section for issue 15
+
 
 @dataclass(frozen=True)
 class Target:
@@ -80,6 +82,19 @@ TARGETS: tuple[Target, ...] = (
            lambda d: d["speed"]["int8"]["infer_ms_median"], "<=", 15.0),
     Target(13, "rendered held-out, int8: AP50 day >= 16 px", "detector",
            lambda d: d["results"]["int8"]["ap50_day_ge16px"], ">=", 0.94),
+    Target(15, "radar held-out grid: class accuracy at SNR >= 10 dB", "radar_robustness",
+           lambda d: d[GRID]["accuracy_snr_ge_10"][0], ">=", 0.98),
+    Target(15, "radar held-out grid: accuracy >= 10 dB per class and per motion state (each)", "radar_robustness",
+           lambda d: [v[0] for k in ("per_class_snr_ge_10", "per_motion_snr_ge_10") for v in d[GRID][k].values()],
+           ">=", 0.97),
+    Target(15, "radar held-out grid: class accuracy at 5-10 dB", "radar_robustness",
+           lambda d: d[GRID]["accuracy_5_10"][0], ">=", 0.90),
+    Target(15, "radar held-out grid: ECE per SNR band (each)", "radar_robustness",
+           lambda d: [v[0] for v in d[GRID]["ece_per_band"].values()], "<=", 0.05),
+    Target(15, "radar held-out grid: rotorcraft flash rate within 3 % at >= 15 dB", "radar_robustness",
+           lambda d: d[GRID]["flash"]["within_3pct"], ">=", 0.98),
+    Target(15, "radar held-out grid: flash-rate octave errors", "radar_robustness",
+           lambda d: d[GRID]["flash"]["octave_errors"], "<=", 0.005),
     Target(15, "radar benchmark's dwells: class accuracy at SNR >= 10 dB", "radar",
            lambda d: d["accuracy"]["class_accuracy_snr_ge_10"], ">=", 0.98),
     Target(15, "radar benchmark's dwells: flash rate within 3 % at SNR >= 15 dB", "radar",
