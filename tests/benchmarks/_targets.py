@@ -59,21 +59,26 @@ def _ingest(d: dict) -> list[float]:
     return [f / r for f, r in zip(i["fusion_capacity_per_s"], i["raw_capacity_per_s"])]
 
 
+def _footage(issue: int, name: str, area: str) -> tuple[Target, ...]:
+    """The targets the visible (13) and thermal (19) issues share, on their validation videos, int8."""
+    return (
+        Target(issue, f"{name}, int8: class-agnostic AP50, labels >= 16 px", area,
+               lambda d: _real(d)["agnostic_ap50"]["ge16"], ">=", 0.85),
+        Target(issue, f"{name}, int8: AP50, 8-16 px labels", area, lambda d: _real(d)["agnostic_ap50"]["8to16"], ">=", 0.6),
+        Target(issue, f"{name}, int8: per-class AP50 >= 16 px (each class)", area,
+               lambda d: list(_real(d)["per_class_ap50_ge16"].values()), ">=", 0.75),
+        Target(issue, f"{name}, int8: airplane frames called a UAV class", area,
+               lambda d: _real(d)["at_threshold"]["airplane_frames_called_uav"], "<=", 0.05))
+
+
 TARGETS: tuple[Target, ...] = (
-    Target(13, "real video, int8: class-agnostic AP50, labels >= 16 px", "detector_real",
-           lambda d: _real(d)["agnostic_ap50"]["ge16"], ">=", 0.85),
+    *_footage(13, "real video", "detector_real"),
     Target(13, "real video, int8: the same, centre-hit match", "detector_real",
            lambda d: _real(d)["agnostic_ap50_centre"]["ge16"], ">=", 0.92),
-    Target(13, "real video, int8: AP50, 8-16 px labels", "detector_real",
-           lambda d: _real(d)["agnostic_ap50"]["8to16"], ">=", 0.6),
-    Target(13, "real video, int8: per-class AP50 >= 16 px (each class)", "detector_real",
-           lambda d: list(_real(d)["per_class_ap50_ge16"].values()), ">=", 0.75),
     Target(13, "real video, int8: classification accuracy of matched detections", "detector_real",
            lambda d: _real(d)["at_threshold"]["class_accuracy_matched"], ">=", 0.90),
     Target(13, "real video, int8: false boxes per frame (IoU 0.5)", "detector_real",
            lambda d: _real(d)["at_threshold"]["false_boxes_per_frame_iou50"], "<=", 0.05),
-    Target(13, "real video, int8: airplane frames called a UAV class", "detector_real",
-           lambda d: _real(d)["at_threshold"]["airplane_frames_called_uav"], "<=", 0.05),
     Target(13, "real video: int8 within 1 point of fp32 (AP50 >= 16, 8-16 px, class accuracy)", "detector_real",
            _int8_gap, "<=", 0.01),
     Target(13, "real video, the agent's DeepSORT: IDF1 overall", "detector_real",
@@ -103,14 +108,7 @@ TARGETS: tuple[Target, ...] = (
            lambda d: d["performance"]["chain_median_cpu_ms"], "<=", 10.0),
     Target(16, "zone part of a fusion step at 20 x 10 x 10 zones, CPU p99 ms (every run)", "zones",
            lambda d: d["with_zones"]["zone_part_cpu"]["p99_ms_runs"], "<=", 1.0),
-    Target(19, "thermal, int8: class-agnostic AP50, labels >= 16 px", "detector_thermal",
-           lambda d: _real(d)["agnostic_ap50"]["ge16"], ">=", 0.85),
-    Target(19, "thermal, int8: AP50, 8-16 px labels", "detector_thermal",
-           lambda d: _real(d)["agnostic_ap50"]["8to16"], ">=", 0.6),
-    Target(19, "thermal, int8: per-class AP50 >= 16 px (each class)", "detector_thermal",
-           lambda d: list(_real(d)["per_class_ap50_ge16"].values()), ">=", 0.75),
-    Target(19, "thermal, int8: airplane frames called a UAV class", "detector_thermal",
-           lambda d: _real(d)["at_threshold"]["airplane_frames_called_uav"], "<=", 0.05),
+    *_footage(19, "thermal", "detector_thermal"),
     Target(19, "thermal int8 inference at 320x256, median ms (1 thread)", "detector_thermal",
            lambda d: d["speed"]["1 thread"]["320x256 real"]["int8"]["infer_ms_median"], "<=", 8.0),
     Target(20, "city (2 shards): border crossings keeping their global id (%)", "city_sim_1",
