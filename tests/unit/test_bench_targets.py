@@ -20,7 +20,7 @@ def test_the_worst_repeat_decides_and_a_missing_figure_is_not_measured(tmp_path)
     assert got[1] == ("1.2 (worst of 3: 0.8, 1.2, 0.9)", "not met")
     assert got[2][1] == "met"
     assert [v for _, v in got[3:]] == ["not measured"] * 3
-    assert "1 of 6 met" not in table(check(tmp_path, ts)) and "2 of 6 met" in table(check(tmp_path, ts))
+    assert "2 of 6 met" in table(check(tmp_path, ts))
 
 
 def test_every_target_reads_the_committed_results_without_error():

@@ -173,14 +173,14 @@ class Tracker:
         dt, thr = self.params.duplicate_lookahead_s, self.params.duplicate_iou
         now = np.array([self.tracks[i].to_tlbr() for i in live])
         ahead = np.array([xyah_to_tlbr(self.tracks[i].mean[:4] + dt * self.tracks[i].mean[4:8]) for i in live])
-        for a in range(len(live)):
+        for a in range(len(live) - 1):
             old = self.tracks[live[a]]
-            if not old.is_confirmed():
+            if not old.is_confirmed():  # merged into an older one already
                 continue
-            for b in range(a + 1, len(live)):
-                young = self.tracks[live[b]]  # tracks are appended: a later index is a younger track
-                if (not young.is_confirmed() or iou_matching.iou(now[a], now[b:b + 1])[0] < thr
-                        or iou_matching.iou(ahead[a], ahead[b:b + 1])[0] < thr):
+            same = (iou_matching.iou(now[a], now[a + 1:]) >= thr) & (iou_matching.iou(ahead[a], ahead[a + 1:]) >= thr)
+            for b in a + 1 + np.flatnonzero(same):  # tracks are appended: a later index is a younger track
+                young = self.tracks[live[b]]
+                if not young.is_confirmed():
                     continue
                 di = detection_of.pop(live[b], None)
                 if di is not None and live[a] not in detection_of:
