@@ -3,8 +3,8 @@
 The rule (never broken by the recipe in :mod:`services.radar_training.train` or the
 benchmark ``tests/benchmarks/radar_robustness.py``):
 
-* ``train`` (seeds 1 and 11, simulated as two parts in parallel) is the only split the
-  optimiser sees;
+* ``train`` (seeds 1, 11, 21, 31, 41 and 51, simulated as parts in parallel) is the only
+  split the optimiser sees;
 * ``calibration`` (seed 4) fits the SNR-dependent temperature and nothing else;
 * ``grid`` (seed 2) and ``held_out_radar`` (seed 3, a radar configuration no other split
   draws: :func:`services.radar_training.radars.held_out_radar`) are only reported on;
@@ -30,8 +30,8 @@ __all__ = ["SPLITS", "TRACKS_SEED", "make_split"]
 
 SITES = Path(__file__).resolve().parents[2] / "deploy" / "sites"
 # name -> (seeds (one part each), default number of dwells per part, share on random radars)
-SPLITS = {"train": ((1, 11), 1800, 0.5), "calibration": ((4,), 1200, 0.5), "grid": ((2,), 1500, 0.5),
-          "held_out_radar": ((3,), 300, 0.0)}
+SPLITS = {"train": ((1, 11, 21, 31, 41, 51, 61, 71, 81, 91, 101, 111), 1800, 0.5), "calibration": ((4,), 2400, 0.5),
+          "grid": ((2,), 1500, 0.5), "held_out_radar": ((3,), 300, 0.0)}
 TRACKS_SEED = 5  # the held-out tracks over dwells (tests/benchmarks/radar_tracks.py)
 
 

@@ -160,15 +160,20 @@ def train(train_samples, calibration_samples, out: Path, seed: int = 1, hidden: 
             "log_temperature": [round(float(v), 4) for v in log_t],
             "calibration_accuracy": round(float((pc.argmax(axis=1) == yc).mean()), 4),
             "calibration_ece": round(expected_calibration_error(pc, yc), 4),
-            "calibration_ece_per_band": {k: None if v is None else round(v, 4) for k, v in ece_bands.items()}}
+            "calibration_ece_per_band": {k: None if v is None else round(v, 4) for k, v in ece_bands.items()},
+            # how certain the model is, band by band: the confidence falls with the SNR (tests check it)
+            "calibration_mean_top_score_per_band": {
+                f"[{lo}, {hi})": round(float(pc[(snr_c >= lo) & (snr_c < hi)].max(axis=1).mean()), 4)
+                for lo, hi in bands if ((snr_c >= lo) & (snr_c < hi)).any()}}
     out.with_suffix(".json").write_text(json.dumps(meta, indent=2) + "\n")
     return meta
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--train", nargs="+", default=["runs/radar/train_1.pkl", "runs/radar/train_11.pkl"],
-                    help="the train split's parts, one pickle per seed of splits.SPLITS (simulated if missing)")
+    ap.add_argument("--train", nargs="+", default=None,
+                    help="the train split's parts, one pickle per seed of splits.SPLITS, in its order (simulated if "
+                         "missing; default runs/radar/train_SEED.pkl)")
     ap.add_argument("--calibration", default="runs/radar/calibration.pkl", help="calibration split pickle")
     ap.add_argument("--hidden", type=int, default=128)
     ap.add_argument("--epochs", type=int, default=300)
@@ -178,7 +183,9 @@ def main() -> None:
     args = ap.parse_args()
     from services.radar_training.splits import SPLITS
 
-    parts = [_load(f, "train", sd) for f, sd in zip(args.train, SPLITS["train"][0])]
+    seeds = SPLITS["train"][0]
+    files = args.train or [f"runs/radar/train_{sd}.pkl" for sd in seeds]
+    parts = [_load(f, "train", sd) for f, sd in zip(files, seeds)]
     meta = train([s for part in parts for s in part], _load(args.calibration, "calibration"), Path(args.out),
                  args.seed, args.hidden, args.epochs, args.members)
     print(json.dumps(meta, indent=2))

@@ -102,6 +102,17 @@ def _flash(det, snr, pred):
             "birds_with_a_wingbeat": len(wb), "wingbeat_within_10pct": wb_ok}
 
 
+def _ece_floor(P: np.ndarray, draws: int = 400) -> float | None:
+    """Median ECE of scores that are calibrated exactly, on these dwells: labels drawn from the scores
+    themselves (fixed seed). What ECE the band's dwell count allows at best: its sampling floor."""
+    if not len(P):
+        return None
+    rng = np.random.default_rng(0)
+    cum = np.cumsum(P / P.sum(axis=1, keepdims=True), axis=1)
+    return round(float(np.median([expected_calibration_error(P, (rng.random((len(P), 1)) > cum).sum(axis=1))
+                                  for _ in range(draws)])), 4)
+
+
 def evaluate(samples, clf, gates) -> dict:
     det, snr, P, pred = _predict(samples, clf, gates)
     y = np.array([RADAR_CLASSES.index(s.cls) for s in det])
@@ -118,11 +129,12 @@ def evaluate(samples, clf, gates) -> dict:
             row[">=10"] = _acc((y == c) & (motion == mo) & (snr >= 10), pred, y)
             if row[">=10"][1] or row["[5, 10)"][1]:
                 table[f"{cls}/{mo}"] = row
-    ece = {}
+    ece, ece_floor = {}, {}
     for lo, hi in [(0, 5)] + BANDS:
         m = (snr >= lo) & (snr < hi)
         e = expected_calibration_error(P[m], y[m])
         ece[f"[{lo}, {hi})"] = (round(e, 4) if e is not None else None, int(m.sum()))
+        ece_floor[f"[{lo}, {hi})"] = _ece_floor(P[m])
     slow = [s for s in det if s.motion in ("hover", "drift") and s.snr_db >= 10]
     vr_err = [abs(s.vr_mps - s.true_vr_mps) for s in slow]
     hi10 = snr >= 10
@@ -137,6 +149,7 @@ def evaluate(samples, clf, gates) -> dict:
             "multipath_snr_ge_10": _acc(multipath & hi10, pred, y),
             "clutter_scene_snr_ge_10": _acc(scene & hi10, pred, y),
             "ece_per_band": ece, "ece_all": round(expected_calibration_error(P, y), 4),
+            "ece_floor_per_band": ece_floor,
             "per_class_motion_band": table, "flash": _flash(det, snr, pred),
             "curves": snr_curves(snr, right, P.max(axis=1), groups),
             "hover_drift_vr_err_median_mps": round(float(np.median(vr_err)), 3) if vr_err else None,
@@ -158,7 +171,9 @@ def _md(res: dict) -> str:
                    f"velocity error median {r['hover_drift_vr_err_median_mps']} m/s, within 0.5 m/s "
                    f"{r['hover_drift_vr_within_0p5_mps']}.\n")
         out.append("Expected calibration error (top label, 10 bins) per SNR band: " + ", ".join(
-            f"{k} dB {v[0]} (n={v[1]})" for k, v in r["ece_per_band"].items()) + f"; all {r['ece_all']}.\n")
+            f"{k} dB {v[0]} (n={v[1]})" for k, v in r["ece_per_band"].items()) + f"; all {r['ece_all']}. "
+            "Sampling floor (median ECE of exactly calibrated scores on the same dwells): " + ", ".join(
+            f"{k} {v}" for k, v in r["ece_floor_per_band"].items()) + ".\n")
         f = r["flash"]
         out.append(f"Flash rate, rotorcraft at >= 15 dB (n={f['n_rotorcraft_snr_ge_15']}): within 3 % "
                    f"**{f['within_3pct']}**, octave errors **{f['octave_errors']}**, null {f['null']}, other "
