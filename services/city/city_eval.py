@@ -12,7 +12,8 @@ received them.
   ``window_s`` after it where it is tracked; crossings without a track on one side are
   counted as ``untracked``, not as kept;
 * a **duplicate** is a truth target with two or more confirmed tracks within ``gate_m``
-  in one list; episodes longer than ``dup_min_s`` are counted.
+  in one list that are nearer to it than to any other target; episodes longer than
+  ``dup_min_s`` are counted.
 """
 
 from __future__ import annotations
@@ -26,7 +27,8 @@ __all__ = ["assign_lists", "border_crossings", "duplicates", "percentiles", "tak
 
 
 def assign_lists(lists, truth_at, gate_m: float = 25.0):
-    """For each (arrival_ns, TrackList): (t_s, {truth index: track id}, {truth index: n tracks near}).
+    """For each (arrival_ns, TrackList): (t_s, {truth index: track id}, {truth index: n tracks near}), a track
+    near the target it is nearest to, within ``gate_m``.
 
     ``truth_at(stamp_ns) -> (n, 3)`` truth positions at a capture stamp.
     """
@@ -40,7 +42,11 @@ def assign_lists(lists, truth_at, gate_m: float = 25.0):
         D = np.array([np.linalg.norm(truth_at(t.stamp_ns) - np.asarray(t.p_enu_m), axis=1) for t in trs])  # (T, n)
         rows, cols = linear_sum_assignment(np.where(D < gate_m, D, 1e6))
         got = {int(c): trs[r].track_id for r, c in zip(rows, cols) if D[r, c] < gate_m}
-        near = {int(j): int(k) for j, k in enumerate((D < gate_m).sum(0)) if k}
+        # each track counts for the truth target nearest to it: two targets passing within the gate of each
+        # other, each with its own track, are not a duplicate
+        nearest = D.argmin(axis=1)
+        inside = D[np.arange(len(trs)), nearest] < gate_m
+        near = {int(j): int(k) for j, k in enumerate(np.bincount(nearest[inside], minlength=D.shape[1])) if k}
         out.append((t_s, got, near))
     return out
 

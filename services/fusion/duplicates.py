@@ -1,6 +1,6 @@
 """Which tracks are one object: duplicates to merge, bearing-only tracks a ranged one replaces.
 
-Three rules, each returning indices of tracks to drop (the tracker removes them and
+Four rules, each returning indices of tracks to drop (the tracker removes them and
 announces them lost):
 
 * :func:`duplicate_tracks` -- two tracks whose positions agree (3D Mahalanobis with both
@@ -16,7 +16,10 @@ announces them lost):
   whose classes disagree, where a camera that should see both has fed only one of them,
   this window, while the other has had nothing from it for ``stale_s``: the camera sees
   one object there, and the other track is the stale one (a target gone or swapped whose
-  track is kept alive by another object's radar detections).
+  track is kept alive by another object's radar detections);
+* :func:`stale_beside_fresh` -- a confirmed track with no detection for a while, beside a
+  younger confirmed one that is fed and within reach of where the stale one was last seen:
+  the object turned away from the stale track's prediction and the younger took it up.
 
 Pure numpy; no I/O.
 """
@@ -29,7 +32,7 @@ from services.fusion import kalman
 from services.fusion.data_association import class_distance
 from services.fusion.track import CONFIRMED, Track
 
-__all__ = ["camera_orphans", "duplicate_tracks", "superseded_bearings"]
+__all__ = ["camera_orphans", "duplicate_tracks", "stale_beside_fresh", "superseded_bearings"]
 
 
 def _pair_gate(tracks: list[Track], q_m2ps3: float, gate_chi2: float) -> np.ndarray:
@@ -143,4 +146,39 @@ def camera_orphans(tracks: list[Track], fed_by: dict[int, set[str]], cameras: li
             seen = tracks[drop].sensors_seen_ns
             if any(view[c][i] and view[c][j] and now_ns - seen.get(c, -(1 << 62)) > stale_ns for c in fed_cams[keep]):
                 gone.add(drop)
+    return gone
+
+
+def stale_beside_fresh(tracks: list[Track], fed_by: dict[int, set[str]], now_ns: int, stale_s: float,
+                       max_class_distance: float, margin_m: float = 5.0) -> set[int]:
+    """Indices of confirmed ranged tracks whose object a younger track has taken up.
+
+    A confirmed ranged track that has had no detection for ``stale_s`` seconds, beside a
+    confirmed ranged track that a sensor which has seen the stale one fed in this window
+    (``fed_by``), that began after the stale one and at most ``stale_s`` before its last
+    update, and that is where the stale one's object could be by now (within the faster
+    track's speed times the time since that update, plus three sigmas of both positions
+    and ``margin_m``), classes within ``max_class_distance``. The object turned out of the
+    stale track's gate (a constant-velocity prediction misses a sharp turn) and the younger
+    track took it up; the stale one goes now instead of coasting beside it for the rest of
+    ``lose_after_s``.
+    """
+    firm = [t for t in tracks if t.state == CONFIRMED and t.ranged]
+    fresh = [t for t in firm if t.track_id in fed_by]
+    stale = [k for k, t in enumerate(tracks) if t.state == CONFIRMED and t.ranged and t.track_id not in fed_by
+             and (now_ns - t.last_update_ns) * 1e-9 >= stale_s]
+    gone: set[int] = set()
+    for k in stale:
+        s = tracks[k]
+        for f in fresh:
+            dt_s = (f.stamp_ns - s.stamp_ns) * 1e-9
+            if (f.first_ns <= s.first_ns or f.first_ns < s.last_update_ns - stale_s * 1e9 or dt_s <= 0
+                    or not fed_by[f.track_id].intersection(s.sensors_seen_ns)):
+                continue
+            speed = max(float(np.linalg.norm(s.x[3:6])), float(np.linalg.norm(f.x[3:6])))
+            reach = speed * dt_s + 3.0 * float(np.sqrt(np.trace(s.P[:3, :3]) + np.trace(f.P[:3, :3]))) + margin_m
+            if (float(np.linalg.norm(f.x[:3] - s.x[:3])) <= reach
+                    and class_distance(s.belief.signature(), f.belief.signature()) <= max_class_distance):
+                gone.add(k)
+                break
     return gone

@@ -17,8 +17,8 @@ Per fusion window (:meth:`Tracker.step`):
    track's velocity so frames captured apart still meet), its radar points, or
    bearing-only ray updates where one rooftop sees it (all tracks' triangulations in
    one batch); points that share a stamp are one update;
-5. duplicates (two tracks consistent in position and class) are merged, and a
-   bearing-only track is dropped once an observed, confirmed ranged track lies on its ray.
+5. one object tracked twice loses a track (:mod:`services.fusion.duplicates`: consistent
+   position and class; a ray a ranged track explains; a stale track beside the one that took up its object).
 
 :meth:`Tracker.maintain` promotes tentative tracks to confirmed after
 ``confirm_after_s`` of capture time with repeated hits (optionally only if the sensors
@@ -41,7 +41,7 @@ from services.fusion.data_association import (
     class_distance_matrix,
     normalised_scores,
 )
-from services.fusion.duplicates import camera_orphans, duplicate_tracks, superseded_bearings
+from services.fusion.duplicates import camera_orphans, duplicate_tracks, stale_beside_fresh, superseded_bearings
 from services.fusion.gating import gate_cameras, gate_radars
 from services.fusion.initiation import cluster_detections, combine_points
 from services.fusion.observations import CameraObs, RadarObs, SensorSuite
@@ -69,13 +69,11 @@ class TrackerParams:
     confirm_hits : updates a tentative track needs (besides ``confirm_after_s``) to confirm.
     min_quality : tracks whose detection ratio (see ``Tracker._score_quality``) falls
         below this are dropped; quality_min_sensors : only where this many should see it.
-    confirm_min_support : share of the expected detections a tentative track needs since
-        its start to be confirmed (see ``Tracker.maintain``). Off (0) by default: at 0.5 it
-        stopped the radar-outlier ghosts of the daylight city demo (identity switches 9 -> 5,
-        GOSPA 4.5 -> 3.3 m on a replayed run) but at dusk in rain, where the cameras detect
-        about 55 % of what they should see, real targets stayed tentative (city-random
-        replay: detection rate 0.93 -> 0.71, GOSPA 6.0 -> 8.0 m). "Should see" here is the
-        field of view, not the sensor's detection probability.
+    stale_s : a confirmed track this long without detections goes as soon as a younger one
+        takes up its object (:func:`services.fusion.duplicates.stale_beside_fresh`).
+    confirm_min_support : share of the expected detections a tentative track needs since its start to be
+        confirmed (``Tracker.maintain``); off (0): at 0.5 it stopped the daylight demo's radar-outlier ghosts
+        (identity switches 9 -> 5) but kept real targets tentative at dusk in rain (detection 0.93 -> 0.71).
     """
 
     q_m2ps3: float = 4.0
@@ -94,6 +92,7 @@ class TrackerParams:
     min_quality: float = 0.25
     quality_min_sensors: int = 3
     confirm_min_support: float = 0.0
+    stale_s: float = 0.5
 
 
 @dataclass
@@ -287,9 +286,13 @@ class Tracker:
         if left_c or left_r:
             self._initiate(left_c, left_r, result)
         fed_by = {tr.track_id: {o.sensor_id for o in [*cams, *rads]} for tr, cams, rads in work}
-        result.merged_track_ids = self._merge_duplicates()
+        result.merged_track_ids = self._remove(duplicate_tracks(self.tracks, self.params.q_m2ps3,  # one object twice
+                                                                self.settings.track_gate_chi2,
+                                                                self.params.max_class_distance))
         result.merged_track_ids += self._drop_camera_orphans(fed_by, reporting or set(), t_ref_ns)
         result.merged_track_ids += self._drop_superseded_bearings(fed_by, reporting or set())
+        result.merged_track_ids += self._remove(stale_beside_fresh(self.tracks, fed_by, t_ref_ns, self.params.stale_s,
+                                                                   self.params.max_class_distance))
         return result
 
     def _score_quality(self, tracks: list[Track], cam_of, rad_of, cam_obs, radar_obs, reporting: set[str]) -> None:
@@ -312,11 +315,6 @@ class Tracker:
             if t.state == TENTATIVE:
                 t.support_got += min(len(got), expected[ti])
                 t.support_expected += expected[ti]
-
-    def _merge_duplicates(self) -> list[int]:
-        """Drop the younger of two tracks that are one object (see :func:`duplicate_tracks`)."""
-        return self._remove(duplicate_tracks(self.tracks, self.params.q_m2ps3, self.settings.track_gate_chi2,
-                                             self.params.max_class_distance))
 
     def _drop_camera_orphans(self, fed_by: dict[int, set[str]], reporting: set[str], now_ns: int) -> list[int]:
         """Drop a confirmed ranged track that a reporting camera has stopped seeing beside one it

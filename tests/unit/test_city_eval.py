@@ -26,3 +26,21 @@ def test_takeover_continuity_and_duplicate_episodes():
     assert (got["kept_id"], got["changed_id"]) == (1, 1)
     d = duplicates(lists, dup_min_s=1.0)
     assert d["episodes"] == 1 and d["over_min"] == 1 and abs(d["longest_s"] - 1.4) < 1e-9  # first to last list with two tracks
+
+
+def test_two_targets_passing_close_each_with_its_own_track_are_no_duplicate():
+    import numpy as np
+
+    from common.messages import FusedTrack, TrackList
+    from services.city.city_eval import assign_lists
+
+    def tl(stamp_ns, pos):
+        return TrackList(site="city", stamp_ns=stamp_ns, tracks=[
+            FusedTrack(track_id=i + 1, stamp_ns=stamp_ns, label="quadrotor", class_scores={}, rule="max", state="confirmed",
+                       p_enu_m=p, sensors=["cam-a"]) for i, p in enumerate(pos)])
+
+    truth = np.array([[0.0, 0.0, 50.0], [10.0, 0.0, 50.0]])  # 10 m apart: within each other's 25 m gate
+    own = assign_lists([(0, tl(1, [[0.5, 0.0, 50.0], [9.5, 0.0, 50.0]]))], lambda ns: truth)
+    assert own[0][2] == {0: 1, 1: 1}
+    doubled = assign_lists([(0, tl(1, [[0.5, 0.0, 50.0], [-1.0, 0.0, 50.0], [9.5, 0.0, 50.0]]))], lambda ns: truth)
+    assert doubled[0][2] == {0: 2, 1: 1}

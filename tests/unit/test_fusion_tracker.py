@@ -10,7 +10,7 @@ import pytest
 from common.config import load_site
 from services.evaluation.synthetic import DetectionSynth, SyntheticTarget, run_synthetic
 from services.fusion.classification import ClassBelief, SensorFusion
-from services.fusion.duplicates import camera_orphans
+from services.fusion.duplicates import camera_orphans, stale_beside_fresh
 from services.fusion.engine import build_engine
 from services.fusion.observations import CameraObs, RadarObs, SensorSuite
 from services.fusion.track import Track
@@ -170,3 +170,33 @@ def test_camera_orphans_drops_the_ranged_track_a_seeing_camera_stopped_feeding()
     # a tentative or bearing-only neighbour is not judged here (other rules cover them)
     assert camera_orphans([_track(1, [0.0, 7.0, 4.0], stale, state="tentative"), tracks[1]],
                           {1: {"rad0"}, 2: {"cam0"}}, ["cam0"], sees, *args) == set()
+
+
+# -- a track that lost its object in a sharp turn, beside the one that took it up -------------------
+def _moving(track_id, p_enu_m, v_enu_mps, stamp_ns, first_ns, seen):
+    t = Track(track_id, np.r_[p_enu_m, v_enu_mps], np.eye(6), stamp_ns, first_ns, ClassBelief(),
+              last_update_ns=stamp_ns)
+    t.ranged, t.state, t.sensors_seen_ns = True, "confirmed", {s: stamp_ns for s in seen}
+    return t
+
+
+def test_a_stale_track_goes_when_a_younger_one_fed_by_its_sensor_took_up_its_object():
+    # the object flew north at 18 m/s, turned east at t = 1 s; its track (1) took nothing since,
+    # a new track (2) started at 1.1 s from the same radar and is now (1.8 s) 13 m east of the turn
+    t1, now = T0 + 1_000_000_000, T0 + 1_800_000_000
+    old = _moving(1, [0.0, 18.0, 60.0], [0.0, 18.0, 0.0], t1, T0, ["rad0", "cam0"])
+    new = _moving(2, [13.0, 18.0, 60.0], [18.0, 0.0, 0.0], now, T0 + 1_100_000_000, ["rad0"])
+    fed = {2: {"rad0"}}
+    assert stale_beside_fresh([old, new], fed, now, 0.5, 0.8) == {0}
+    # not while the old one is quiet for less than stale_s, nor if no sensor of the old one feeds the new,
+    # nor when the new one is out of reach, older than the old one, or of another class
+    assert stale_beside_fresh([old, new], fed, t1 + 300_000_000, 0.5, 0.8) == set()
+    assert stale_beside_fresh([old, new], {2: {"rad9"}}, now, 0.5, 0.8) == set()
+    far = _moving(2, [60.0, 18.0, 60.0], [18.0, 0.0, 0.0], now, T0 + 1_100_000_000, ["rad0"])
+    assert stale_beside_fresh([old, far], fed, now, 0.5, 0.8) == set()
+    elder = _moving(2, [13.0, 18.0, 60.0], [18.0, 0.0, 0.0], now, T0 - 1, ["rad0"])
+    assert stale_beside_fresh([old, elder], fed, now, 0.5, 0.8) == set()
+    bird = _moving(2, [13.0, 18.0, 60.0], [18.0, 0.0, 0.0], now, T0 + 1_100_000_000, ["rad0"])
+    bird.belief.update(np.array([0.0, 0.0, 1.0, 0.0]), now)
+    old.belief.update(np.array([0.0, 1.0, 0.0, 0.0]), t1)
+    assert stale_beside_fresh([old, bird], fed, now, 0.5, 0.8) == set()
