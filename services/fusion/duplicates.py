@@ -1,4 +1,4 @@
-"""Which tracks are one object: duplicates to merge, bearing-only tracks a ranged one replaces.
+"""Which tracks are one object: duplicates to merge, bearing-only and stale tracks another one replaces.
 
 Four rules, each returning indices of tracks to drop (the tracker removes them and
 announces them lost):
