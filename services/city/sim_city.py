@@ -274,7 +274,8 @@ def score(city, args, t0_ns: int, lists, alerts, shards, killed_at_s) -> dict:
         except WireError:
             continue
         seen.add(a.alert_id)
-        lat.append((a.published_ns - a.stamp_ns) / 1e6)
+        if a.event in ("new", "update"):  # as the site's scoring: 'lost' is raised seconds after the last capture
+            lat.append((a.published_ns - a.stamp_ns) / 1e6)
         if a.event == "new":
             news[a.track_id] = news.get(a.track_id, 0) + 1
     extra = {}
@@ -291,6 +292,7 @@ def score(city, args, t0_ns: int, lists, alerts, shards, killed_at_s) -> dict:
     extra["id_changes"] = {j: v for j, v in list(changes.items())[:60]}
     return {**extra, "crossings": city_eval.border_crossings(assigned, series),
             "duplicates": city_eval.duplicates(assigned), "alert_latency": city_eval.percentiles(lat),
-            "alerts": {"received": len(lat), "ids": sorted(seen), "tracks_with_new": len(news),
+            "alert_latency_events": ["new", "update"],
+            "alerts": {"received": len(seen), "ids": sorted(seen), "tracks_with_new": len(news),
                        "tracks_with_two_new": sum(v > 1 for v in news.values())},
             "track_lists": len(decoded)}

@@ -166,7 +166,8 @@ def _sim_lines(r: dict, name: str) -> list[str]:
                  f"({c['continuity_pct']} %; {c['untracked']} untracked); duplicated confirmed tracks > 1 s: "
                  f"{d['over_min']} episodes (longest {d['longest_s']} s); shard {t.get('victim')} SIGKILLed: its cells "
                  f"served again after {t.get('cells_served_again_s')} s, ids kept by {ti.get('kept_id')}/"
-                 f"{ti.get('targets_tracked')} of the targets in them; capture -> city alert p50 {lat.get('p50_ms')} ms, "
+                 f"{ti.get('targets_tracked')} of the targets in them; capture -> city alert "
+                 f"({' and '.join(r.get('alert_latency_events') or ['every alert, lost included'])}) p50 {lat.get('p50_ms')} ms, "
                  f"p99 {lat.get('p99_ms')} ms ({lat.get('count')} alerts; `uavfuse alerts` replayed "
                  f"{r['alerts_cli'].get('alert_ids')} from the picture's history); per shard: {shard_load}; "
                  f"sensor feed {r['feed']['messages']} messages, {r['feed']['detections']} detections.")]
