@@ -163,8 +163,7 @@ def stale_beside_fresh(tracks: list[Track], fed_by: dict[int, set[str]], now_ns:
     track took it up; the stale one goes now instead of coasting beside it for the rest of
     ``lose_after_s``.
     """
-    firm = [t for t in tracks if t.state == CONFIRMED and t.ranged]
-    fresh = [t for t in firm if t.track_id in fed_by]
+    fresh = [t for t in tracks if t.state == CONFIRMED and t.ranged and t.track_id in fed_by]
     stale = [k for k, t in enumerate(tracks) if t.state == CONFIRMED and t.ranged and t.track_id not in fed_by
              and (now_ns - t.last_update_ns) * 1e-9 >= stale_s]
     gone: set[int] = set()

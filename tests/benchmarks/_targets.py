@@ -16,6 +16,7 @@ from pathlib import Path
 __all__ = ["TARGETS", "Target", "check", "table"]
 
 GRID = "held-out grid (seed 2; site and random radars)"  # radar_robustness.json's section for issue 15
+CITY_RUN = "city_sim_3"  # the newest real-process `uavfuse sim city` report, for issue 20
 
 
 @dataclass(frozen=True)
@@ -111,13 +112,13 @@ TARGETS: tuple[Target, ...] = (
     *_footage(19, "thermal", "detector_thermal"),
     Target(19, "thermal int8 inference at 320x256, median ms (1 thread)", "detector_thermal",
            lambda d: d["speed"]["1 thread"]["320x256 real"]["int8"]["infer_ms_median"], "<=", 8.0),
-    Target(20, "city (2 shards): border crossings keeping their global id (%)", "city_sim_3",
+    Target(20, "city (2 shards): border crossings keeping their global id (%)", CITY_RUN,
            lambda d: d["crossings"]["continuity_pct"], ">=", 99.0),
-    Target(20, "city: duplicated confirmed tracks lasting more than 1 s", "city_sim_3",
+    Target(20, "city: duplicated confirmed tracks lasting more than 1 s", CITY_RUN,
            lambda d: d["duplicates"]["over_min"], "<=", 0),
-    Target(20, "city: a killed shard's cells served again, s", "city_sim_3",
+    Target(20, "city: a killed shard's cells served again, s", CITY_RUN,
            lambda d: d["takeover"]["cells_served_again_s"], "<=", 3.0),
-    Target(20, "city: capture -> city alert p99 ms", "city_sim_3",
+    Target(20, "city: capture -> city alert p99 ms", CITY_RUN,
            lambda d: d["alert_latency"]["p99_ms"], "<=", 200.0),
     Target(21, "fusion step at 20 x 10, CPU p99 ms (the worst repeat)", "fusion",
            lambda d: d["headline"]["check"]["cpu_p99_ms_range"][1], "<=", 15.0),
