@@ -163,10 +163,12 @@ class OnnxDetector:
     spin : let the intra-op threads spin-wait after a run (onnxruntime's default). Off here:
         idle spinning pools take the cores from the other cameras' sessions and services on
         the host (BENCHMARKS.md, "detector on real video").
+    verifier : run the crop verifier the card names (``verifier.file``, beside the model;
+        :mod:`services.camera.verifier`); ``False`` gives the detector's own scores.
     """
 
     def __init__(self, model_path: str | Path, threads: int = 2, score_threshold: float | None = None,
-                 nms_iou: float | None = None, spin: bool = False):
+                 nms_iou: float | None = None, spin: bool = False, verifier: bool = True):
         self.model_path = Path(model_path)
         self.card = json.loads(card_path_for(self.model_path).read_text())
         self.classes = list(self.card["classes"])
@@ -198,6 +200,12 @@ class OnnxDetector:
         self.source_scale = float(scale) if (scale and free_hw) else None
         self.max_size_hw = tuple(int(v) for v in inp.get("max_size_hw", MAX_INPUT_HW))
         self.fit_pad32 = self.source_scale is not None and inp.get("fit") == "pad32"
+        ver = self.card.get("verifier")
+        self.verifier = None
+        if verifier and ver:  # named by the card: a missing file is an error, never a silent fallback
+            from services.camera.verifier import CropVerifier
+
+            self.verifier = CropVerifier(self.model_path.parent / ver["file"], threads=1)
 
     def _new_session(self, size_hw: tuple[int, int] | None = None):
         import onnxruntime as ort
@@ -283,7 +291,8 @@ class OnnxDetector:
         thr = self.score_threshold if score_threshold is None else float(score_threshold)
         if bgr is None or bgr.ndim != 3 or bgr.shape[2] != 3 or bgr.dtype != np.uint8:
             raise ValueError("detect expects an (H, W, 3) uint8 BGR frame")
-        blob, s, (dx, dy) = self.preprocess(bgr)
+        img, s, (dx, dy) = letterbox(bgr, self.input_size_for(bgr.shape[:2]), self.pad_value)
+        blob = cv2.dnn.blobFromImage(img, 1.0 / 255.0, swapRB=self.rgb)
         boxes, obj, cls = self.decode(self.infer(blob), thr, blob.shape[2])
         C = len(self.classes)
         if len(boxes) == 0:
@@ -299,6 +308,12 @@ class OnnxDetector:
                                           groups.astype(np.int32).tolist(), thr, self.nms_iou)
             idx = np.asarray(idx, int).ravel()
             idx = idx[np.argsort(-scores[idx])]
+            if self.verifier is not None:  # the best max_boxes, each scaled by its crop's target probability
+                idx = idx[:self.verifier.max_boxes]
+                scores = scores.copy()
+                scores[idx] *= 1.0 - self.verifier.background_prob(img, boxes[idx])
+                idx = idx[scores[idx] > thr]
+                idx = idx[np.argsort(-scores[idx], kind="stable")]
             boxes, scores, cls, ids = boxes[idx], scores[idx], cls[idx], ids[idx]
         h, w = bgr.shape[:2]
         boxes = (boxes - np.array([dx, dy, dx, dy], np.float32)) / s

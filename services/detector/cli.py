@@ -6,6 +6,8 @@ Sub-actions:
   resume from ``OUT/last.pt``; then evaluate on the held-out set unless ``--no-eval``.
 * ``export``: checkpoint -> ONNX (opset 17) + model card JSON beside it; optional int8
   static quantisation calibrated on simulated training frames (``--int8``).
+* ``train-verifier``: fit the crop verifier (:mod:`services.detector.verifier_train`) on a
+  shipped detector's boxes over training caches, export it, and name it in the detector's card.
 * ``evaluate``: held-out metrics (AP50, AP50-95 by size and light, confusion) of an ONNX
   model through the runtime detector (the agent's own inference path).
 """
@@ -98,6 +100,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     m.add_argument("--split", default="train", help="YOLO split to read (train, val, test)")
     m.add_argument("--map", action="append", default=[], metavar="NAME=CLASS",
                    help="map a dataset class name to a detector class (or to 'none' to drop it); repeatable")
+    r = sub.add_parser("train-verifier", help="fit the crop verifier on a detector's boxes (training caches only)")
+    r.add_argument("--detector", default="deploy/models/uavfuse-yolov3-tiny-int8.onnx")
+    r.add_argument("--cache", action="append", required=True, metavar="DIR",
+                   help="training cache (real-video cache, rendered train set, imported set); repeatable")
+    r.add_argument("--max-frames", type=int, default=0, help="frames per cache, evenly spaced (0: all)")
+    r.add_argument("--out", default="deploy/models/uavfuse-verifier.onnx")
+    r.add_argument("--epochs", type=int, default=10)
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--threads", type=int, default=2)
+    r.add_argument("--attach", action="store_true", help="name the verifier in the detector's card")
     v = sub.add_parser("evaluate", help="held-out metrics of an ONNX model")
     v.add_argument("--model", default="deploy/models/uavfuse-yolov3-tiny.onnx")
     v.add_argument("--data", default=None, help="held-out dataset dir (default: the run's eval set)")
@@ -113,6 +125,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     v.add_argument("--part", default="val", choices=["val", "tune", "train"], help="which videos of the split")
     v.add_argument("--every", type=int, default=5, help="every k-th frame of each real video")
     v.add_argument("--score", type=float, default=None, help="score threshold (default: the card's)")
+    v.add_argument("--sweep", action="store_true",
+                   help="real videos / caches: also sweep the score threshold 0.20-0.70 and name the lowest whose "
+                        "false boxes per frame (centre-hit) are <= 0.05 (how the card's threshold is chosen, on tune videos)")
     v.add_argument("--pictures", default=None, metavar="DIR",
                    help="real videos: write hits.jpg and failures.jpg (drawn boxes) here")
     v.add_argument("--json", default=None, help="write the metrics here")
@@ -128,6 +143,8 @@ def run(args: argparse.Namespace) -> int:
             return _export(args)
         if args.action == "import":
             return _import(args)
+        if args.action == "train-verifier":
+            return _train_verifier(args)
         return _evaluate(args)
     except (FileNotFoundError, ValueError) as err:
         log.error("detector %s failed %s", args.action, kv(error=err))
@@ -230,6 +247,10 @@ def _evaluate_real(args) -> int:
         source = {"split": str(split_path), "part": args.part, "every": args.every}
     metrics = {"model": Path(args.model).name, **source, **real_metrics(frames, list(det.classes), thr),
                "timing": timing}
+    if args.sweep:
+        from services.detector.real_eval import threshold_sweep
+
+        metrics["threshold_sweep"] = threshold_sweep(frames, list(det.classes))
     if args.pictures and args.real:
         from services.detector.real_report import write_mosaics
 
@@ -241,7 +262,29 @@ def _evaluate_real(args) -> int:
         key = ("cache_" if args.cache else f"real_{args.part}_") + ("int8" if "int8" in Path(args.model).name else "fp32")
         update_card(args.model, metrics, key)
     print(json.dumps({k: metrics[k] for k in ("agnostic_ap50", "agnostic_ap50_centre", "per_class_ap50_ge16",
-                                              "at_threshold")}, indent=1))
+                                              "at_threshold", "threshold_sweep") if k in metrics}, indent=1))
+    return OK
+
+
+def _train_verifier(args) -> int:
+    import os
+
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    from services.camera.detector import card_path_for
+    from services.detector.verifier_train import VerifierConfig, train_verifier
+
+    cfg = VerifierConfig(detector=args.detector, caches=tuple(args.cache), max_frames_per_cache=args.max_frames,
+                         out=args.out, epochs=args.epochs, seed=args.seed, threads=args.threads)
+    out = train_verifier(cfg)
+    log.info("verifier exported %s", kv(onnx=out))
+    if args.attach:
+        card_path = card_path_for(args.detector)
+        if card_path.parent.resolve() != out.parent.resolve():
+            raise ValueError(f"the verifier must sit beside the detector ({card_path.parent}) to be attached")
+        card = json.loads(card_path.read_text())
+        card["verifier"] = {"file": out.name}
+        card_path.write_text(json.dumps(card, indent=1))
+        log.info("verifier attached %s", kv(card=card_path))
     return OK
 
 

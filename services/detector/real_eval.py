@@ -25,7 +25,7 @@ import numpy as np
 from services.detector.evaluate import _iou, ap101
 from services.detector.real_video import iter_labelled_frames, load_video_labels
 
-__all__ = ["BANDS_PX", "UAV_CLASSES", "ap", "collect_cache", "collect_videos", "real_metrics"]
+__all__ = ["BANDS_PX", "UAV_CLASSES", "ap", "collect_cache", "collect_videos", "real_metrics", "threshold_sweep"]
 
 BANDS_PX = {"8to16": (8, 16), "16to32": (16, 32), "ge32": (32, 1e9), "ge16": (16, 1e9), "all": (0, 1e9)}
 UAV_CLASSES = ("quadrotor",)
@@ -186,3 +186,12 @@ def real_metrics(frames: list[dict], classes: list[str], thr: float) -> dict:
     empty = [f for f in frames if len(f["gt_cls"]) == 0]
     out["frames_without_target"] = len(empty)
     return out
+
+
+def threshold_sweep(frames: list[dict], classes: list[str], max_false_centre: float = 0.05,
+                    thresholds=tuple(round(0.2 + 0.05 * i, 2) for i in range(11))) -> dict:
+    """Figures at each score threshold, and the lowest whose centre-hit false boxes per frame are <= the limit."""
+    rows = [_at_threshold(frames, t, classes) for t in thresholds]
+    ok = [r["score_threshold"] for r in rows if r["false_boxes_per_frame_centre"] <= max_false_centre]
+    return {"rule": f"lowest threshold with false_boxes_per_frame_centre <= {max_false_centre}",
+            "chosen": min(ok) if ok else None, "rows": rows}

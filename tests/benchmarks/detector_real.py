@@ -101,6 +101,7 @@ def _report(split, paths, results, track_summary, out_md, out_json) -> int:
                       "peer": OnnxDetector(peer_path, threads=2, spin=spin)}
             sfx = "_spin" if spin else ""
             speed.update({n + sfx: s for n, s in _interleaved(models, imgs).items()})
+    verifier = _verifier_cost(paths["int8"], imgs)
     gflop = count_gflop(json.loads(MODEL.with_suffix(".json").read_text()))
     peak, peak_note = cpu_peak_gflops(2)
     for n, s in speed.items():
@@ -111,7 +112,7 @@ def _report(split, paths, results, track_summary, out_md, out_json) -> int:
     doc = {"stamp_utc": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "load_before": load0,
            "load_after": os.getloadavg(), "cpu_peak": peak_note, "gflop": gflop, "peer_gflop": peer_gflop,
            "val_videos": len(split["val"]), "accuracy": results, "speed": speed,
-           "tracking_int8": track_summary}
+           "tracking_int8": track_summary, "verifier_cost": verifier}
     out_json.write_text(json.dumps(doc, indent=1))
     lines = ["## detector on real video\n",
              (f"Shipped models on the validation videos of `services/detector/splits/` ({len(split['val'])} whole "
@@ -161,9 +162,37 @@ def _report(split, paths, results, track_summary, out_md, out_json) -> int:
         lines.append(f"| {label} | {s['input_hw'][1]}x{s['input_hw'][0]} | {s['infer_ms_median']} | "
                      f"{s['infer_ms_p90']} | {s['infer_ms_min']} | {_f(s.get('gflop_per_s'))} | "
                      f"{_f(s.get('pct_fp32_peak'))} |")
+    if verifier:
+        lines += ["", (f"The whole `detect()` of the int8 model (letterbox, inference, decoding, NMS, and the crop "
+                  f"verifier on at most {verifier['max_boxes']} boxes above the card's threshold), with and without the "
+                  f"verifier, interleaved on the same frames, 2 threads: median {verifier['with_ms_median']} ms "
+                  f"against {verifier['without_ms_median']} ms (ratio {verifier['ratio']}); "
+                  f"{verifier['boxes_per_frame']} boxes checked per frame.")]
     out_md.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
+
+
+def _verifier_cost(int8_path: Path, imgs: list) -> dict | None:
+    """detect() with and without the card's crop verifier, interleaved (ms medians)."""
+    on = OnnxDetector(int8_path, threads=2)
+    if on.verifier is None:
+        return None
+    off = OnnxDetector(int8_path, threads=2, verifier=False)
+    t = {"with": [], "without": []}
+    boxes = []
+    for r in range(N + 5):
+        im = imgs[r % len(imgs)]
+        for name, d in (("with", on), ("without", off)) if r % 2 else (("without", off), ("with", on)):
+            t0 = time.perf_counter()
+            det = d.detect(im)
+            if r >= 5:
+                t[name].append(1e3 * (time.perf_counter() - t0))
+            if name == "without" and r >= 5:
+                boxes.append(min(len(det), on.verifier.max_boxes))
+    w, wo = float(np.median(t["with"])), float(np.median(t["without"]))
+    return {"with_ms_median": round(w, 2), "without_ms_median": round(wo, 2), "ratio": round(w / wo, 3),
+            "boxes_per_frame": round(float(np.mean(boxes)), 2), "max_boxes": on.verifier.max_boxes}
 
 
 if __name__ == "__main__":

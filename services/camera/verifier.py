@@ -1,0 +1,92 @@
+"""Second look at each detector box: a small ONNX CNN scores its crop as target or background.
+
+Crops are taken in the detector's letterboxed input pixels (the frame as the network saw
+it, so a 1280x720 frame at scale 0.5 and a 640x512 frame at scale 1 give the same crop of
+the same target): a square of side ``max(context * longer box side, min_side_px)``
+centred on the box, resampled to ``size_px`` x ``size_px``, RGB 0-1, N x 3 x S x S (input
+``crops``), with the box's shape as a second input ``shape`` (N x 2: ``log(h_px / 32)``,
+``log(w_px / h_px)``). Output ``logits`` (N x K+1): the card's classes, then
+``background``. The detector multiplies each box's score by ``1 - p(background)``; its
+class probabilities stay the detector's.
+
+The card (JSON beside the ONNX file, same stem) holds ``classes``, ``crop`` (``size_px``,
+``context``, ``min_side_px``), ``max_boxes`` (boxes checked per frame, best score first;
+the rest keep no score) and the training provenance.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+__all__ = ["CropVerifier", "VerifierError", "crop_boxes", "shape_features"]
+
+
+class VerifierError(ValueError):
+    """The verifier named by a detector card is missing or malformed."""
+
+
+def crop_boxes(img: np.ndarray, boxes_px: np.ndarray, size_px: int = 64, context: float = 2.0,
+               min_side_px: float = 32.0) -> np.ndarray:
+    """(N, S, S, 3) uint8 crops of ``img`` (H, W, 3) around ``boxes_px`` (N, 4 x1 y1 x2 y2, ``img`` pixels)."""
+    out = np.empty((len(boxes_px), size_px, size_px, 3), np.uint8)
+    for i, (x1, y1, x2, y2) in enumerate(np.asarray(boxes_px, np.float64)):
+        side = max(context * max(x2 - x1, y2 - y1), min_side_px)
+        k = size_px / side
+        m = np.array([[k, 0.0, size_px / 2 - 0.5 * (x1 + x2) * k],
+                      [0.0, k, size_px / 2 - 0.5 * (y1 + y2) * k]], np.float32)
+        out[i] = cv2.warpAffine(img, m, (size_px, size_px), borderMode=cv2.BORDER_REPLICATE,
+                                flags=cv2.INTER_AREA if side > size_px else cv2.INTER_LINEAR)
+    return out
+
+
+def shape_features(boxes_px: np.ndarray) -> np.ndarray:
+    """(N, 2) float32: log(box height / 32 px), log(width / height), boxes in input pixels."""
+    b = np.asarray(boxes_px, np.float64).reshape(-1, 4)
+    w = np.maximum(b[:, 2] - b[:, 0], 1.0)
+    h = np.maximum(b[:, 3] - b[:, 1], 1.0)
+    return np.column_stack([np.log(h / 32.0), np.log(w / h)]).astype(np.float32)
+
+
+def to_blob(crops_bgr: np.ndarray) -> np.ndarray:
+    """(N, S, S, 3) uint8 BGR -> (N, 3, S, S) float32 RGB 0-1."""
+    return np.ascontiguousarray(crops_bgr[..., ::-1].transpose(0, 3, 1, 2), dtype=np.float32) / 255.0
+
+
+class CropVerifier:
+    """Target-versus-background probability of detector boxes, run by onnxruntime."""
+
+    def __init__(self, model_path: str | Path, threads: int = 1):
+        import onnxruntime as ort
+
+        self.model_path = Path(model_path)
+        card_path = self.model_path.with_suffix(".json")
+        if not self.model_path.is_file() or not card_path.is_file():
+            raise VerifierError(f"verifier model or card missing: {self.model_path} / {card_path}")
+        try:
+            self.card = json.loads(card_path.read_text())
+            crop = self.card["crop"]
+            self.size_px, self.context = int(crop["size_px"]), float(crop["context"])
+            self.min_side_px = float(crop["min_side_px"])
+            self.classes = list(self.card["classes"])
+            self.max_boxes = int(self.card.get("max_boxes", 32))
+        except (KeyError, TypeError, ValueError) as e:
+            raise VerifierError(f"bad verifier card {card_path}: {e}") from e
+        so = ort.SessionOptions()
+        so.intra_op_num_threads = int(threads)
+        so.inter_op_num_threads = 1
+        so.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        self.session = ort.InferenceSession(str(self.model_path), so, providers=["CPUExecutionProvider"])
+
+    def background_prob(self, img: np.ndarray, boxes_px: np.ndarray) -> np.ndarray:
+        """(N,) probability that each box (input pixels of the letterboxed ``img``) is background."""
+        if len(boxes_px) == 0:
+            return np.zeros(0)
+        crops = crop_boxes(img, boxes_px, self.size_px, self.context, self.min_side_px)
+        logits = self.session.run(None, {"crops": to_blob(crops), "shape": shape_features(boxes_px)})[0]
+        z = logits - logits.max(1, keepdims=True)
+        p = np.exp(z)
+        return (p[:, -1] / p.sum(1)).astype(np.float64)

@@ -1,0 +1,216 @@
+"""Offline training of the crop verifier (:mod:`services.camera.verifier`) from a shipped detector's boxes.
+
+Samples, from training caches only (the real training videos' cache and rendered frames):
+
+* the detector's own boxes at ``floor`` and above, each labelled by the label box that
+  contains its centre (that box's class), ``background`` when no label box contains it and
+  it overlaps none (IoU < 0.1), and left out otherwise (a box beside a target, or on an
+  ignore region of a rendered frame);
+* every label box, and ``jitter`` copies of it shifted by N(0, 0.12) of its size and
+  rescaled by exp(N(0, 0.25)), as targets (the verifier must also pass boxes the detector
+  places loosely).
+
+Crops and shape features are taken in the detector's input pixels, exactly as at run time.
+The network (4 stride-2 stages of two 3x3 convs, widths 24/48/96/128, global mean, a
+64-unit layer with dropout, K+1 logits) is fitted with class-weighted cross-entropy
+(weights sqrt(N / (K+1) n_k), label smoothing 0.05), AdamW, a one-cycle schedule, flips and
+exposure / colour gain jitter; then exported to ONNX with its card.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from services.camera.detector import OnnxDetector, letterbox
+from services.camera.verifier import crop_boxes, shape_features
+
+log = logging.getLogger("uavfuse.detector.verifier")
+
+__all__ = ["VerifierConfig", "collect_samples", "train_verifier"]
+
+CARD_FORMAT = "uavfuse-verifier-card/1"
+
+
+@dataclass
+class VerifierConfig:
+    detector: str = "deploy/models/uavfuse-yolov3-tiny-int8.onnx"
+    caches: tuple = ()  # training caches (real-video cache, rendered train set)
+    max_frames_per_cache: int = 0  # 0: all; else an even subsample
+    out: str = "deploy/models/uavfuse-verifier.onnx"
+    floor: float = 0.05
+    jitter: int = 3
+    size_px: int = 64
+    context: float = 2.0
+    min_side_px: float = 32.0
+    widths: tuple = (24, 48, 96, 128)
+    epochs: int = 10
+    batch: int = 128
+    lr: float = 2e-3
+    weight_decay: float = 5e-4
+    seed: int = 0
+    threads: int = 2
+    max_boxes: int = 32
+    extra: dict = field(default_factory=dict)
+
+
+def _centre_label(box: np.ndarray, gt: np.ndarray, gt_cls: np.ndarray, bg: int) -> int:
+    if len(gt) == 0:
+        return bg
+    cx, cy = 0.5 * (box[0] + box[2]), 0.5 * (box[1] + box[3])
+    inside = (cx >= gt[:, 0]) & (cx <= gt[:, 2]) & (cy >= gt[:, 1]) & (cy <= gt[:, 3])
+    if inside.any():
+        gc = 0.5 * (gt[inside, :2] + gt[inside, 2:])
+        return int(gt_cls[inside][np.argmin(np.hypot(gc[:, 0] - cx, gc[:, 1] - cy))])
+    ix = np.clip(np.minimum(box[2], gt[:, 2]) - np.maximum(box[0], gt[:, 0]), 0, None)
+    iy = np.clip(np.minimum(box[3], gt[:, 3]) - np.maximum(box[1], gt[:, 1]), 0, None)
+    inter = ix * iy
+    union = (box[2] - box[0]) * (box[3] - box[1]) + (gt[:, 2] - gt[:, 0]) * (gt[:, 3] - gt[:, 1]) - inter
+    return bg if (inter / np.maximum(union, 1e-9)).max() < 0.1 else -1
+
+
+def _jittered(gt: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    w, h = gt[2] - gt[0], gt[3] - gt[1]
+    cx = 0.5 * (gt[0] + gt[2]) + rng.normal(0, 0.12, n) * w
+    cy = 0.5 * (gt[1] + gt[3]) + rng.normal(0, 0.12, n) * h
+    jw, jh = w * np.exp(rng.normal(0, 0.25, n)), h * np.exp(rng.normal(0, 0.25, n))
+    return np.column_stack([cx - jw / 2, cy - jh / 2, cx + jw / 2, cy + jh / 2])
+
+
+def collect_samples(detector: OnnxDetector, cache_dir: str | Path, cfg: VerifierConfig,
+                    rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One training cache -> (crops (N, S, S, 3) uint8, shape features (N, 2), labels (N,) int; K = background)."""
+    cache = Path(cache_dir)
+    meta = json.loads((cache / "meta.json").read_text())
+    recs = json.loads((cache / "labels.json").read_text())
+    frames = np.load(cache / "frames.npy", mmap_mode="r")
+    scale = float(meta.get("scale", 1.0))
+    classes = list(detector.classes)
+    bg = len(classes)
+    ks = np.arange(len(recs))
+    if cfg.max_frames_per_cache and len(ks) > cfg.max_frames_per_cache:
+        ks = np.linspace(0, len(recs) - 1, cfg.max_frames_per_cache).round().astype(int)
+    crops, shapes, labels = [], [], []
+    for k in ks:
+        bgr = np.ascontiguousarray(frames[k])
+        img, s, (dx, dy) = letterbox(bgr, detector.input_size_for(bgr.shape[:2]), detector.pad_value)
+        off = np.array([dx, dy, dx, dy], float)
+        labs = [lab for lab in recs[k]["labels"] if lab["cls"] in classes]
+        gt = np.array([lab["bbox_px"] for lab in labs], float).reshape(-1, 4) * scale * s + off
+        gt_cls = np.array([classes.index(lab["cls"]) for lab in labs], int)
+        det_ok = np.array([bool(lab.get("detectable", True)) for lab in labs], bool)
+        det = detector.detect(bgr, score_threshold=cfg.floor)
+        boxes = [det.boxes_px * s + off]
+        lab_k = [np.array([_centre_label(b, gt, np.where(det_ok, gt_cls, -1), bg) for b in boxes[0]], int)]
+        for g, c in zip(gt[det_ok], gt_cls[det_ok]):
+            boxes.append(np.vstack([g[None], _jittered(g, cfg.jitter, rng)]))
+            lab_k.append(np.full(cfg.jitter + 1, c))
+        b, y = np.vstack(boxes), np.concatenate(lab_k)
+        keep = (y >= 0) & ((b[:, 2] - b[:, 0]) >= 1) & ((b[:, 3] - b[:, 1]) >= 1)
+        if keep.any():
+            crops.append(crop_boxes(img, b[keep], cfg.size_px, cfg.context, cfg.min_side_px))
+            shapes.append(shape_features(b[keep]))
+            labels.append(y[keep])
+    if not labels:
+        raise ValueError(f"no verifier samples in {cache}")
+    return np.concatenate(crops), np.concatenate(shapes), np.concatenate(labels)
+
+
+def _net(cfg: VerifierConfig, n_out: int):
+    import torch
+    from torch import nn
+
+    class Verifier(nn.Module):
+        def __init__(self):
+            super().__init__()
+            layers, c = [], 3
+            for o in cfg.widths:
+                layers += [nn.Conv2d(c, o, 3, 2, 1, bias=False), nn.BatchNorm2d(o), nn.ReLU(inplace=True),
+                           nn.Conv2d(o, o, 3, 1, 1, bias=False), nn.BatchNorm2d(o), nn.ReLU(inplace=True)]
+                c = o
+            self.features = nn.Sequential(*layers)
+            self.head = nn.Sequential(nn.Linear(c + 2, 64), nn.ReLU(), nn.Dropout(0.3), nn.Linear(64, n_out))
+
+        def forward(self, crops, shape):
+            return self.head(torch.cat([self.features(crops).mean((2, 3)), shape], 1))
+
+    return Verifier()
+
+
+def _augment(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """(B, S, S, 3) uint8 BGR -> (B, 3, S, S) float32 RGB 0-1: flips, exposure and colour gains."""
+    from services.camera.verifier import to_blob
+
+    x = to_blob(x)
+    n = len(x)
+    flip = rng.random(n) < 0.5
+    x[flip] = x[flip, :, :, ::-1]
+    x = x * rng.uniform(0.6, 1.4, (n, 1, 1, 1)) + rng.uniform(-0.15, 0.15, (n, 1, 1, 1))
+    x = x * rng.uniform(0.85, 1.15, (n, 3, 1, 1))
+    return np.clip(x, 0, 1).astype(np.float32)
+
+
+def train_verifier(cfg: VerifierConfig) -> Path:
+    """Collect, fit and export; returns the ONNX path (its card beside it)."""
+    import torch
+    import torch.nn.functional as F
+
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(cfg.threads)
+    rng = np.random.default_rng(cfg.seed)
+    t0 = time.time()
+    detector = OnnxDetector(cfg.detector, threads=cfg.threads, verifier=False)
+    parts = [collect_samples(detector, c, cfg, rng) for c in cfg.caches]
+    X = np.concatenate([p[0] for p in parts])
+    G = np.concatenate([p[1] for p in parts])
+    y = np.concatenate([p[2] for p in parts])
+    K = len(detector.classes) + 1
+    counts = np.bincount(y, minlength=K)
+    log.info("verifier samples n=%d per_class=%s collect_s=%.0f", len(y), counts.tolist(), time.time() - t0)
+    net = _net(cfg, K)
+    opt = torch.optim.AdamW(net.parameters(), cfg.lr, weight_decay=cfg.weight_decay)
+    per_epoch = len(y) // cfg.batch
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, cfg.lr, total_steps=max(cfg.epochs * per_epoch, 1))
+    weights = torch.tensor(np.sqrt(counts.sum() / (K * np.maximum(counts, 1))), dtype=torch.float32)
+    history = []
+    for ep in range(cfg.epochs):
+        net.train()
+        perm = rng.permutation(len(y))
+        total = 0.0
+        for i in range(per_epoch):
+            idx = np.sort(perm[i * cfg.batch:(i + 1) * cfg.batch])
+            x = torch.from_numpy(_augment(X[idx], rng))
+            g = torch.from_numpy(G[idx] + rng.normal(0, 0.03, G[idx].shape).astype(np.float32))
+            loss = F.cross_entropy(net(x, g), torch.from_numpy(y[idx]).long(), weight=weights, label_smoothing=0.05)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sched.step()
+            total += loss.item()
+        history.append(round(total / max(per_epoch, 1), 4))
+        log.info("verifier epoch %d/%d loss=%.4f elapsed_s=%.0f", ep + 1, cfg.epochs, history[-1], time.time() - t0)
+    return _export(net, cfg, list(detector.classes), counts, history, time.time() - t0)
+
+
+def _export(net, cfg: VerifierConfig, classes: list[str], counts: np.ndarray, history: list, wall_s: float) -> Path:
+    import torch
+
+    out = Path(cfg.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    net.eval()
+    dummy = (torch.zeros(2, 3, cfg.size_px, cfg.size_px), torch.zeros(2, 2))
+    torch.onnx.export(net, dummy, str(out), input_names=["crops", "shape"], output_names=["logits"],
+                      dynamic_axes={"crops": {0: "n"}, "shape": {0: "n"}, "logits": {0: "n"}}, opset_version=17,
+                      dynamo=False)
+    card = {"format": CARD_FORMAT, "model_file": out.name, "classes": classes + ["background"],
+            "crop": {"size_px": cfg.size_px, "context": cfg.context, "min_side_px": cfg.min_side_px},
+            "max_boxes": cfg.max_boxes,
+            "training": {**{k: v for k, v in asdict(cfg).items() if k != "extra"}, "samples_per_class": counts.tolist(),
+                         "loss_per_epoch": history, "wall_minutes": round(wall_s / 60, 1)}}
+    out.with_suffix(".json").write_text(json.dumps(card, indent=1))
+    return out

@@ -1,0 +1,117 @@
+"""Crop verifier: crop geometry, a smoke fit and export, and the detector wiring (rescoring, missing files)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from services.camera.detector import OnnxDetector
+from services.camera.verifier import CropVerifier, VerifierError, crop_boxes, shape_features
+
+MODELS = Path(__file__).resolve().parents[2] / "deploy" / "models"
+DETECTOR = MODELS / "uavfuse-yolov3-tiny-int8.onnx"
+
+
+def test_crop_is_centred_on_the_box_and_scaled_by_context():
+    img = np.zeros((200, 300, 3), np.uint8)
+    img[90:110, 140:160] = 255  # a 20 px square centred at (150, 100)
+    c = crop_boxes(img, np.array([[140.0, 90.0, 160.0, 110.0]]), size_px=64, context=2.0, min_side_px=8)[0]
+    # side 40 px -> 64 px: the square fills the middle half of the crop
+    assert c[24:40, 24:40].min() == 255
+    assert c[:14].max() == 0 and c[50:].max() == 0
+    # a small box is cropped at least min_side_px wide (more context, same centre)
+    c2 = crop_boxes(img, np.array([[148.0, 98.0, 152.0, 102.0]]), size_px=64, context=2.0, min_side_px=40)[0]
+    assert np.array_equal(c2 > 128, c > 128)
+    # a box at the frame's edge replicates the border instead of reading outside
+    c3 = crop_boxes(img, np.array([[-10.0, -10.0, 10.0, 10.0]]))
+    assert c3.shape == (1, 64, 64, 3)
+
+
+def test_shape_features_are_log_height_and_aspect():
+    f = shape_features(np.array([[0, 0, 64, 32], [10, 10, 10, 10]], float))
+    assert np.allclose(f[0], [0.0, np.log(2.0)])
+    assert np.allclose(f[1], [np.log(1 / 32), 0.0])  # degenerate boxes are clamped to 1 px
+
+
+def _tiny_cache(root: Path, n: int = 6) -> Path:
+    rng = np.random.default_rng(0)
+    frames = np.full((n, 512, 640, 3), 200, np.uint8)
+    recs = []
+    for k in range(n):
+        frames[k] = np.clip(frames[k] + rng.normal(0, 4, frames[k].shape), 0, 255)
+        x, y = 100 + 60 * k, 150 + 20 * k
+        frames[k, y:y + 24, x:x + 36] = 40  # a dark target against a bright sky
+        recs.append({"labels": [{"cls": "quadrotor", "bbox_px": [x, y, x + 36, y + 24], "detectable": True}]})
+    root.mkdir(parents=True)
+    np.save(root / "frames.npy", frames)
+    (root / "labels.json").write_text(json.dumps(recs))
+    (root / "meta.json").write_text(json.dumps({"scale": 1.0, "kind": "video"}))
+    return root
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    pytest.importorskip("torch")
+    from services.detector.verifier_train import VerifierConfig, train_verifier
+
+    tmp = tmp_path_factory.mktemp("verifier")
+    cfg = VerifierConfig(detector=str(DETECTOR), caches=(str(_tiny_cache(tmp / "cache")),), out=str(tmp / "v.onnx"),
+                         epochs=2, batch=8, threads=1, jitter=6)
+    return train_verifier(cfg)
+
+
+def test_smoke_fit_exports_a_model_and_card_the_runtime_reads(trained):
+    card = json.loads(trained.with_suffix(".json").read_text())
+    assert card["classes"][-1] == "background" and card["crop"]["size_px"] == 64
+    assert card["training"]["samples_per_class"][1] > 0  # quadrotor samples were collected
+    v = CropVerifier(trained)
+    img = np.full((512, 640, 3), 200, np.uint8)
+    p = v.background_prob(img, np.array([[10, 10, 40, 30], [100, 100, 140, 130]], float))
+    assert p.shape == (2,) and np.all((p >= 0) & (p <= 1))
+    assert v.background_prob(img, np.zeros((0, 4))).shape == (0,)
+
+
+def _detector_with(tmp_path: Path, verifier_file: str | None, trained: Path | None = None) -> Path:
+    for f in (DETECTOR, MODELS / "uavfuse-yolov3-tiny.json"):
+        shutil.copy(f, tmp_path / f.name)
+    card_path = tmp_path / "uavfuse-yolov3-tiny.json"
+    card = json.loads(card_path.read_text())
+    card.pop("verifier", None)
+    if verifier_file:
+        card["verifier"] = {"file": verifier_file}
+    card_path.write_text(json.dumps(card))
+    if trained is not None:
+        for f in (trained, trained.with_suffix(".json")):
+            shutil.copy(f, tmp_path / f.name)
+    return tmp_path / DETECTOR.name
+
+
+def test_detector_scores_are_scaled_by_the_verifier(trained, tmp_path):
+    model = _detector_with(tmp_path, trained.name, trained)
+    frame = np.load(Path(json.loads((trained.with_suffix(".json")).read_text())["training"]["caches"][0]) / "frames.npy")[0]
+    plain = OnnxDetector(model, threads=1, verifier=False).detect(frame, score_threshold=0.01)
+    checked_det = OnnxDetector(model, threads=1)
+    assert checked_det.verifier is not None
+    checked = checked_det.detect(frame, score_threshold=0.01)
+    assert len(checked) <= len(plain)
+    for b, s in zip(checked.boxes_px, checked.scores):  # every kept box is one of the detector's, not scored up
+        j = int(np.argmin(np.abs(plain.boxes_px - b).sum(1)))
+        assert np.allclose(plain.boxes_px[j], b) and s <= plain.scores[j] + 1e-9
+
+
+def test_a_card_naming_a_missing_verifier_is_an_error(tmp_path):
+    model = _detector_with(tmp_path, "nowhere.onnx")
+    with pytest.raises(VerifierError):
+        OnnxDetector(model, threads=1)
+    assert OnnxDetector(model, threads=1, verifier=False).verifier is None
+
+
+def test_a_bad_verifier_card_is_an_error(trained, tmp_path):
+    shutil.copy(trained, tmp_path / "v.onnx")
+    (tmp_path / "v.json").write_text(json.dumps({"classes": ["a", "background"]}))  # no crop section
+    with pytest.raises(VerifierError, match="bad verifier card"):
+        CropVerifier(tmp_path / "v.onnx")
