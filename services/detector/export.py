@@ -146,7 +146,7 @@ def balanced_calibration_frames(onnx_path: str | Path, card: dict, n_frames: int
     """
     from services.camera.detector import OnnxDetector
 
-    det = OnnxDetector(onnx_path, threads=1)
+    det = OnnxDetector(onnx_path, threads=1, verifier=False)  # only its input size and letterbox are used
     pools: dict[str, list[tuple[Path, int, str]]] = {}
     for d in _training_caches(card, data_dir):
         meta = json.loads((d / "meta.json").read_text())

@@ -46,6 +46,8 @@ def test_a_thermal_camera_does_not_fall_back_to_the_visible_detector(tmp_path):
     models.mkdir()
     shutil.copy(VISIBLE, models / VISIBLE.name)
     shutil.copy(VISIBLE.with_name("uavfuse-yolov3-tiny.json"), models / "uavfuse-yolov3-tiny.json")
+    for name in ("uavfuse-verifier.onnx", "uavfuse-verifier.json"):  # the visible card's crop verifier
+        shutil.copy(VISIBLE.with_name(name), models / name)
     proc = subprocess.run(uavfuse_cmd("camera", "--site", str(SITES / "paper-thermal.toml"), "--camera", "tcam0"),
                           cwd=ROOT, env=_env(UAVFUSE_MODEL_DIR=str(models)), capture_output=True, text=True, check=False,
                           timeout=60)

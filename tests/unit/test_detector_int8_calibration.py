@@ -58,7 +58,7 @@ def test_balanced_frames_share_classes_and_videos_equally(model, tmp_path):
     assert quad_videos == {"Q1", "Q2"}  # one frame per video per round
     assert not any(k >= 17 for k in picked)  # never a frame of two classes or without a label
     # blobs are exactly what the runtime detector feeds for such a frame
-    det = OnnxDetector(model, threads=1)
+    det = OnnxDetector(model, threads=1, verifier=False)  # the copied card names a verifier not copied here
     frame = np.full((512, 640, 3), picked[0], np.uint8)
     np.testing.assert_array_equal(blobs[0], det.preprocess(frame)[0])
     other = _picked_values(balanced_calibration_frames(model, card, 6, data_dir=cache, seed=1))
