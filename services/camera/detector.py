@@ -240,9 +240,12 @@ class OnnxDetector:
 
     def preprocess(self, bgr: np.ndarray):
         """BGR uint8 frame -> (blob (1, 3, H, W) float32 0-1, scale, pad_xy)."""
+        return self._letterboxed(bgr)[1:]
+
+    def _letterboxed(self, bgr: np.ndarray):
+        """BGR uint8 frame -> (letterboxed BGR image, blob, scale, pad_xy); the verifier crops the image."""
         img, s, pad = letterbox(bgr, self.input_size_for(bgr.shape[:2]), self.pad_value)
-        blob = cv2.dnn.blobFromImage(img, 1.0 / 255.0, swapRB=self.rgb)
-        return blob, s, pad
+        return img, cv2.dnn.blobFromImage(img, 1.0 / 255.0, swapRB=self.rgb), s, pad
 
     def infer(self, blob: np.ndarray) -> list[np.ndarray]:
         hw = (int(blob.shape[2]), int(blob.shape[3]))
@@ -291,8 +294,7 @@ class OnnxDetector:
         thr = self.score_threshold if score_threshold is None else float(score_threshold)
         if bgr is None or bgr.ndim != 3 or bgr.shape[2] != 3 or bgr.dtype != np.uint8:
             raise ValueError("detect expects an (H, W, 3) uint8 BGR frame")
-        img, s, (dx, dy) = letterbox(bgr, self.input_size_for(bgr.shape[:2]), self.pad_value)
-        blob = cv2.dnn.blobFromImage(img, 1.0 / 255.0, swapRB=self.rgb)
+        img, blob, s, (dx, dy) = self._letterboxed(bgr)
         boxes, obj, cls = self.decode(self.infer(blob), thr, blob.shape[2])
         C = len(self.classes)
         if len(boxes) == 0:
@@ -310,7 +312,6 @@ class OnnxDetector:
             idx = idx[np.argsort(-scores[idx])]
             if self.verifier is not None:  # the best max_boxes, each scaled by its crop's target probability
                 idx = idx[:self.verifier.max_boxes]
-                scores = scores.copy()
                 scores[idx] *= 1.0 - self.verifier.background_prob(img, boxes[idx])
                 idx = idx[scores[idx] > thr]
                 idx = idx[np.argsort(-scores[idx], kind="stable")]

@@ -22,13 +22,16 @@ from __future__ import annotations
 import json
 import logging
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
 from services.camera.detector import OnnxDetector, letterbox
-from services.camera.verifier import crop_boxes, shape_features
+from services.camera.verifier import crop_boxes, shape_features, to_blob
+from services.detector.evaluate import _iou
+from services.detector.real_eval import _similarity
+from simulators.frame_dataset import load_labels
 
 log = logging.getLogger("uavfuse.detector.verifier")
 
@@ -56,22 +59,16 @@ class VerifierConfig:
     seed: int = 0
     threads: int = 2
     max_boxes: int = 32
-    extra: dict = field(default_factory=dict)
 
 
 def _centre_label(box: np.ndarray, gt: np.ndarray, gt_cls: np.ndarray, bg: int) -> int:
+    """The class of the label box holding the box's centre (the nearest such), ``bg`` off every label, else -1."""
     if len(gt) == 0:
         return bg
-    cx, cy = 0.5 * (box[0] + box[2]), 0.5 * (box[1] + box[3])
-    inside = (cx >= gt[:, 0]) & (cx <= gt[:, 2]) & (cy >= gt[:, 1]) & (cy <= gt[:, 3])
-    if inside.any():
-        gc = 0.5 * (gt[inside, :2] + gt[inside, 2:])
-        return int(gt_cls[inside][np.argmin(np.hypot(gc[:, 0] - cx, gc[:, 1] - cy))])
-    ix = np.clip(np.minimum(box[2], gt[:, 2]) - np.maximum(box[0], gt[:, 0]), 0, None)
-    iy = np.clip(np.minimum(box[3], gt[:, 3]) - np.maximum(box[1], gt[:, 1]), 0, None)
-    inter = ix * iy
-    union = (box[2] - box[0]) * (box[3] - box[1]) + (gt[:, 2] - gt[:, 0]) * (gt[:, 3] - gt[:, 1]) - inter
-    return bg if (inter / np.maximum(union, 1e-9)).max() < 0.1 else -1
+    centre = _similarity(box[None], gt, "centre")[0]  # > 0 where the centre lies inside, larger when nearer
+    if centre.max() > 0:
+        return int(gt_cls[np.argmax(centre)])
+    return bg if _iou(box[None], gt)[0].max() < 0.1 else -1
 
 
 def _jittered(gt: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -86,8 +83,7 @@ def collect_samples(detector: OnnxDetector, cache_dir: str | Path, cfg: Verifier
                     rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One training cache -> (crops (N, S, S, 3) uint8, shape features (N, 2), labels (N,) int; K = background)."""
     cache = Path(cache_dir)
-    meta = json.loads((cache / "meta.json").read_text())
-    recs = json.loads((cache / "labels.json").read_text())
+    meta, recs = load_labels(cache)
     frames = np.load(cache / "frames.npy", mmap_mode="r")
     scale = float(meta.get("scale", 1.0))
     classes = list(detector.classes)
@@ -144,8 +140,6 @@ def _net(cfg: VerifierConfig, n_out: int):
 
 def _augment(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """(B, S, S, 3) uint8 BGR -> (B, 3, S, S) float32 RGB 0-1: flips, exposure and colour gains."""
-    from services.camera.verifier import to_blob
-
     x = to_blob(x)
     n = len(x)
     flip = rng.random(n) < 0.5
@@ -210,7 +204,7 @@ def _export(net, cfg: VerifierConfig, classes: list[str], counts: np.ndarray, hi
     card = {"format": CARD_FORMAT, "model_file": out.name, "classes": classes + ["background"],
             "crop": {"size_px": cfg.size_px, "context": cfg.context, "min_side_px": cfg.min_side_px},
             "max_boxes": cfg.max_boxes,
-            "training": {**{k: v for k, v in asdict(cfg).items() if k != "extra"}, "samples_per_class": counts.tolist(),
+            "training": {**asdict(cfg), "samples_per_class": counts.tolist(),
                          "loss_per_epoch": history, "wall_minutes": round(wall_s / 60, 1)}}
     out.with_suffix(".json").write_text(json.dumps(card, indent=1))
     return out

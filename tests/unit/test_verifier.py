@@ -97,10 +97,14 @@ def test_detector_scores_are_scaled_by_the_verifier(trained, tmp_path):
     checked_det = OnnxDetector(model, threads=1)
     assert checked_det.verifier is not None
     checked = checked_det.detect(frame, score_threshold=0.01)
-    assert len(checked) <= len(plain)
+    assert len(plain) > 0 and len(checked) <= len(plain)
     for b, s in zip(checked.boxes_px, checked.scores):  # every kept box is one of the detector's, not scored up
         j = int(np.argmin(np.abs(plain.boxes_px - b).sum(1)))
         assert np.allclose(plain.boxes_px[j], b) and s <= plain.scores[j] + 1e-9
+    # each score is the detector's times the crop's target probability (a 640x512 frame runs at scale 1, no padding)
+    top = plain.boxes_px[:checked_det.verifier.max_boxes]
+    expected = plain.scores[:len(top)] * (1.0 - checked_det.verifier.background_prob(frame, top))
+    np.testing.assert_allclose(checked.scores, np.sort(expected[expected > 0.01])[::-1], rtol=1e-5)
 
 
 def test_a_card_naming_a_missing_verifier_is_an_error(tmp_path):
