@@ -164,7 +164,8 @@ class OnnxDetector:
         idle spinning pools take the cores from the other cameras' sessions and services on
         the host (BENCHMARKS.md, "detector on real video").
     verifier : run the crop verifier the card names (``verifier.file``, beside the model;
-        :mod:`services.camera.verifier`); ``False`` gives the detector's own scores.
+        :mod:`services.camera.verifier`; ``verifier.class_weight``: how much its class opinion
+        counts); ``False`` gives the detector's own scores and classes.
     """
 
     def __init__(self, model_path: str | Path, threads: int = 2, score_threshold: float | None = None,
@@ -201,11 +202,21 @@ class OnnxDetector:
         self.max_size_hw = tuple(int(v) for v in inp.get("max_size_hw", MAX_INPUT_HW))
         self.fit_pad32 = self.source_scale is not None and inp.get("fit") == "pad32"
         ver = self.card.get("verifier")
-        self.verifier = None
+        self.verifier, self.verifier_class_weight = None, 0.0
         if verifier and ver:  # named by the card: a missing file is an error, never a silent fallback
-            from services.camera.verifier import CropVerifier
+            from services.camera.verifier import CropVerifier, VerifierError
 
             self.verifier = CropVerifier(self.model_path.parent / ver["file"], threads=1)
+            if self.verifier.classes[:-1] != self.classes:
+                raise VerifierError(f"verifier classes {self.verifier.classes} do not match the detector's "
+                                    f"{self.classes} + background")
+            try:
+                self.verifier_class_weight = float(ver.get("class_weight", 0.0))
+            except (TypeError, ValueError):
+                self.verifier_class_weight = -1.0
+            if not 0.0 <= self.verifier_class_weight <= 100.0:
+                raise VerifierError(f"verifier.class_weight {ver.get('class_weight')!r} in {self.model_path.name}'s "
+                                    "card: expected a number from 0 to 100")
 
     def _new_session(self, size_hw: tuple[int, int] | None = None):
         import onnxruntime as ort
@@ -312,7 +323,14 @@ class OnnxDetector:
             idx = idx[np.argsort(-scores[idx])]
             if self.verifier is not None:  # the best max_boxes, each scaled by its crop's target probability
                 idx = idx[:self.verifier.max_boxes]
-                scores[idx] *= 1.0 - self.verifier.background_prob(img, boxes[idx])
+                pv = self.verifier.probs(img, boxes[idx])
+                scores[idx] *= 1.0 - pv[:, -1]
+                if self.verifier_class_weight > 0:  # the crop's class opinion joins the detector's
+                    pc = pv[:, :-1] / np.maximum(pv[:, :-1].sum(1, keepdims=True), 1e-12)
+                    fused = cls[idx] / np.maximum(cls[idx].sum(1, keepdims=True), 1e-9) \
+                        * (pc + 1e-6) ** self.verifier_class_weight
+                    cls[idx] = fused / fused.sum(1, keepdims=True)
+                    ids[idx] = cls[idx].argmax(1)
                 idx = idx[scores[idx] > thr]
                 idx = idx[np.argsort(-scores[idx], kind="stable")]
             boxes, scores, cls, ids = boxes[idx], scores[idx], cls[idx], ids[idx]

@@ -6,8 +6,10 @@ the same target): a square of side ``max(context * longer box side, min_side_px)
 centred on the box, resampled to ``size_px`` x ``size_px``, RGB 0-1, N x 3 x S x S (input
 ``crops``), with the box's shape as a second input ``shape`` (N x 2: ``log(h_px / 32)``,
 ``log(w_px / h_px)``). Output ``logits`` (N x K+1): the card's classes, then
-``background``. The detector multiplies each box's score by ``1 - p(background)``; its
-class probabilities stay the detector's.
+``background``. The detector multiplies each box's score by ``1 - p(background)``; with
+the detector card's ``verifier.class_weight`` w > 0 its class probabilities become
+``p_det * p_crop^w`` renormalised (``p_crop``: the crop's class probabilities without
+background), else they stay the detector's.
 
 The card (JSON beside the ONNX file, same stem) holds ``classes``, ``crop`` (``size_px``,
 ``context``, ``min_side_px``), ``max_boxes`` (boxes checked per frame, best score first;
@@ -81,12 +83,15 @@ class CropVerifier:
         so.add_session_config_entry("session.intra_op.allow_spinning", "0")
         self.session = ort.InferenceSession(str(self.model_path), so, providers=["CPUExecutionProvider"])
 
-    def background_prob(self, img: np.ndarray, boxes_px: np.ndarray) -> np.ndarray:
-        """(N,) probability that each box (input pixels of the letterboxed ``img``) is background."""
+    def probs(self, img: np.ndarray, boxes_px: np.ndarray) -> np.ndarray:
+        """(N, K+1) class-then-background probabilities of boxes (input pixels of the letterboxed ``img``)."""
         if len(boxes_px) == 0:
-            return np.zeros(0)
+            return np.zeros((0, len(self.classes)))
         crops = crop_boxes(img, boxes_px, self.size_px, self.context, self.min_side_px)
         logits = self.session.run(None, {"crops": to_blob(crops), "shape": shape_features(boxes_px)})[0]
-        z = logits - logits.max(1, keepdims=True)
-        p = np.exp(z)
-        return (p[:, -1] / p.sum(1)).astype(np.float64)
+        z = np.exp(logits - logits.max(1, keepdims=True))
+        return (z / z.sum(1, keepdims=True)).astype(np.float64)
+
+    def background_prob(self, img: np.ndarray, boxes_px: np.ndarray) -> np.ndarray:
+        """(N,) probability that each box is background (see :meth:`probs`)."""
+        return self.probs(img, boxes_px)[:, -1]

@@ -118,10 +118,11 @@ def test_acl_denials_are_counted_by_certificate_name_and_logged(router):
         t0 = time.monotonic()
         for _ in range(20):
             west.put("uavfuse/demo/east/camera/east-cam1/detections", b"spoof")
-        line = _log_has(router["log"], r"acl denied reason=rooftop-west:put count=1 .*")
+        # the router reads Zenoh's trace log on a thread: on a loaded 2-core machine it can lag by seconds
+        line = _log_has(router["log"], r"acl denied reason=rooftop-west:put count=1 .*", timeout_s=15.0)
         seen_s = time.monotonic() - t0
         assert "key=uavfuse/demo/east/camera/east-cam1/detections" in line, line
-        deadline = time.monotonic() + 5
+        deadline = time.monotonic() + 10
         while _metric(router["metrics"], "uavfuse_acl_denied_total", "rooftop-west:put") < 20:
             assert time.monotonic() < deadline, "20 denied puts not counted"
             time.sleep(0.1)

@@ -75,14 +75,15 @@ def test_smoke_fit_exports_a_model_and_card_the_runtime_reads(trained):
     assert v.background_prob(img, np.zeros((0, 4))).shape == (0,)
 
 
-def _detector_with(tmp_path: Path, verifier_file: str | None, trained: Path | None = None) -> Path:
+def _detector_with(tmp_path: Path, verifier_file: str | None, trained: Path | None = None, **verifier_keys) -> Path:
+    tmp_path.mkdir(parents=True, exist_ok=True)
     for f in (DETECTOR, MODELS / "uavfuse-yolov3-tiny.json"):
         shutil.copy(f, tmp_path / f.name)
     card_path = tmp_path / "uavfuse-yolov3-tiny.json"
     card = json.loads(card_path.read_text())
     card.pop("verifier", None)
     if verifier_file:
-        card["verifier"] = {"file": verifier_file}
+        card["verifier"] = {"file": verifier_file, **verifier_keys}
     card_path.write_text(json.dumps(card))
     if trained is not None:
         for f in (trained, trained.with_suffix(".json")):
@@ -105,6 +106,37 @@ def test_detector_scores_are_scaled_by_the_verifier(trained, tmp_path):
     top = plain.boxes_px[:checked_det.verifier.max_boxes]
     expected = plain.scores[:len(top)] * (1.0 - checked_det.verifier.background_prob(frame, top))
     np.testing.assert_allclose(checked.scores, np.sort(expected[expected > 0.01])[::-1], rtol=1e-5)
+
+
+def test_class_weight_fuses_the_crop_class_probabilities(trained, tmp_path):
+    frame = np.load(Path(json.loads((trained.with_suffix(".json")).read_text())["training"]["caches"][0]) / "frames.npy")[0]
+    plain_det = OnnxDetector(_detector_with(tmp_path / "a", trained.name, trained), threads=1)
+    assert plain_det.verifier_class_weight == 0.0
+    plain = plain_det.detect(frame, score_threshold=0.01)
+    fused_det = OnnxDetector(_detector_with(tmp_path / "b", trained.name, trained, class_weight=2.0), threads=1)
+    fused = fused_det.detect(frame, score_threshold=0.01)
+    assert len(plain) > 0 and np.allclose(fused.boxes_px, plain.boxes_px) and np.allclose(fused.scores, plain.scores)
+    pv = fused_det.verifier.probs(frame, plain.boxes_px)[:, :-1]  # 640x512 at scale 1: source px = input px
+    expected = plain.class_probs * (pv / pv.sum(1, keepdims=True) + 1e-6) ** 2
+    expected /= expected.sum(1, keepdims=True)
+    np.testing.assert_allclose(fused.class_probs, expected, rtol=1e-4, atol=1e-7)
+    assert np.array_equal(fused.class_ids, expected.argmax(1))
+
+
+def test_a_verifier_for_other_classes_is_an_error(trained, tmp_path):
+    model = _detector_with(tmp_path, trained.name, trained)
+    card_path = tmp_path / trained.with_suffix(".json").name
+    card = json.loads(card_path.read_text())
+    card["classes"] = card["classes"][1:2] + card["classes"][:1] + card["classes"][2:]  # two classes swapped
+    card_path.write_text(json.dumps(card))
+    with pytest.raises(VerifierError, match="do not match"):
+        OnnxDetector(model, threads=1)
+
+
+@pytest.mark.parametrize("weight", [-1.0, "heavy", float("nan")])
+def test_a_bad_class_weight_is_an_error(trained, tmp_path, weight):
+    with pytest.raises(VerifierError, match="class_weight"):
+        OnnxDetector(_detector_with(tmp_path, trained.name, trained, class_weight=weight), threads=1)
 
 
 def test_a_card_naming_a_missing_verifier_is_an_error(tmp_path):
