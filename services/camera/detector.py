@@ -210,13 +210,11 @@ class OnnxDetector:
             if self.verifier.classes[:-1] != self.classes:
                 raise VerifierError(f"verifier classes {self.verifier.classes} do not match the detector's "
                                     f"{self.classes} + background")
-            try:
-                self.verifier_class_weight = float(ver.get("class_weight", 0.0))
-            except (TypeError, ValueError):
-                self.verifier_class_weight = -1.0
-            if not 0.0 <= self.verifier_class_weight <= 100.0:
-                raise VerifierError(f"verifier.class_weight {ver.get('class_weight')!r} in {self.model_path.name}'s "
-                                    "card: expected a number from 0 to 100")
+            w = ver.get("class_weight", 0.0)
+            if isinstance(w, bool) or not isinstance(w, (int, float)) or not 0.0 <= w <= 100.0:  # NaN fails too
+                raise VerifierError(f"verifier.class_weight {w!r} in {self.model_path.name}'s card: "
+                                    "expected a number from 0 to 100")
+            self.verifier_class_weight = float(w)
 
     def _new_session(self, size_hw: tuple[int, int] | None = None):
         import onnxruntime as ort

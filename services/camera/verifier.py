@@ -1,4 +1,4 @@
-"""Second look at each detector box: a small ONNX CNN scores its crop as target or background.
+"""Second look at each detector box: a small ONNX CNN scores its crop as background or one of the classes.
 
 Crops are taken in the detector's letterboxed input pixels (the frame as the network saw
 it, so a 1280x720 frame at scale 0.5 and a 640x512 frame at scale 1 give the same crop of
