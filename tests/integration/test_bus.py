@@ -48,10 +48,14 @@ def test_liveliness_token_vanishes_within_2s_of_sigkill(router):
             _wait_ready(proc)
             ev = events.get(5)
             assert ev is not None and ev.alive and ev.key == "uavfuse/t/r1/camera/c1"
-            deadline = time.monotonic() + 2
-            while bus.alive("uavfuse/t/**") != ["uavfuse/t/r1/camera/c1"] and time.monotonic() < deadline:
+            # the query is only the precondition (the 2 s bound is on the token's DELETE below); on a
+            # loaded 2-core CI machine one liveliness query once took more than 2 s to be answered
+            deadline = time.monotonic() + 10
+            seen = bus.alive("uavfuse/t/**", timeout_s=1.0)
+            while seen != ["uavfuse/t/r1/camera/c1"] and time.monotonic() < deadline:
                 time.sleep(0.05)
-            assert bus.alive("uavfuse/t/**") == ["uavfuse/t/r1/camera/c1"]
+                seen = bus.alive("uavfuse/t/**", timeout_s=1.0)
+            assert seen == ["uavfuse/t/r1/camera/c1"], f"peer running: {proc.poll() is None}"
             t0 = time.monotonic()
             proc.kill()
             ev = events.get(5)
