@@ -44,6 +44,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from services.camera.verifier import refine_boxes
+
 __all__ = ["Detections", "OnnxDetector", "card_path_for", "decode_raw_heads", "letterbox"]
 
 
@@ -165,7 +167,8 @@ class OnnxDetector:
         the host (BENCHMARKS.md, "detector on real video").
     verifier : run the crop verifier the card names (``verifier.file``, beside the model;
         :mod:`services.camera.verifier`; ``verifier.class_weight``: how much its class opinion
-        counts); ``False`` gives the detector's own scores and classes.
+        counts; ``verifier.refine_boxes``: move each checked box by the verifier's box head); ``False``
+        gives the detector's own scores, classes and boxes.
     """
 
     def __init__(self, model_path: str | Path, threads: int = 2, score_threshold: float | None = None,
@@ -202,7 +205,7 @@ class OnnxDetector:
         self.max_size_hw = tuple(int(v) for v in inp.get("max_size_hw", MAX_INPUT_HW))
         self.fit_pad32 = self.source_scale is not None and inp.get("fit") == "pad32"
         ver = self.card.get("verifier")
-        self.verifier, self.verifier_class_weight = None, 0.0
+        self.verifier, self.verifier_class_weight, self.refine_boxes = None, 0.0, False
         if verifier and ver:  # named by the card: a missing file is an error, never a silent fallback
             from services.camera.verifier import CropVerifier, VerifierError
 
@@ -215,6 +218,11 @@ class OnnxDetector:
                 raise VerifierError(f"verifier.class_weight {w!r} in {self.model_path.name}'s card: "
                                     "expected a number from 0 to 100")
             self.verifier_class_weight = float(w)
+            refine = ver.get("refine_boxes", False)
+            if not isinstance(refine, bool) or (refine and not self.verifier.has_box_head):
+                raise VerifierError(f"verifier.refine_boxes {refine!r} in {self.model_path.name}'s card: expected "
+                                    "true or false, and true only for a verifier with a box head")
+            self.refine_boxes = refine
 
     def _new_session(self, size_hw: tuple[int, int] | None = None):
         import onnxruntime as ort
@@ -321,7 +329,7 @@ class OnnxDetector:
             idx = idx[np.argsort(-scores[idx])]
             if self.verifier is not None:  # the best max_boxes, each scaled by its crop's target probability
                 idx = idx[:self.verifier.max_boxes]
-                pv = self.verifier.probs(img, boxes[idx])
+                pv, terms = self.verifier.run(img, boxes[idx])
                 scores[idx] *= 1.0 - pv[:, -1]
                 if self.verifier_class_weight > 0:  # the crop's class opinion joins the detector's
                     pc = pv[:, :-1] / np.maximum(pv[:, :-1].sum(1, keepdims=True), 1e-12)
@@ -329,6 +337,8 @@ class OnnxDetector:
                         * (pc + 1e-6) ** self.verifier_class_weight
                     cls[idx] = fused / fused.sum(1, keepdims=True)
                     ids[idx] = cls[idx].argmax(1)
+                if self.refine_boxes:  # the crop's opinion of where the label box lies
+                    boxes[idx] = refine_boxes(boxes[idx], terms)
                 idx = idx[scores[idx] > thr]
                 idx = idx[np.argsort(-scores[idx], kind="stable")]
             boxes, scores, cls, ids = boxes[idx], scores[idx], cls[idx], ids[idx]

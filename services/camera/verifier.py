@@ -9,7 +9,10 @@ centred on the box, resampled to ``size_px`` x ``size_px``, RGB 0-1, N x 3 x S x
 ``background``. The detector multiplies each box's score by ``1 - p(background)``; with
 the detector card's ``verifier.class_weight`` w > 0 its class probabilities become
 ``p_det * p_crop^w`` renormalised (``p_crop``: the crop's class probabilities without
-background), else they stay the detector's.
+background), else they stay the detector's. A verifier trained with a box head has a second
+output ``box`` (N x 4: the label box's centre offset over the box's width and height, log
+width and height ratios; card ``box_head``); with the detector card's ``verifier.refine_boxes``
+each checked box becomes :func:`refine_boxes` of it.
 
 The card (JSON beside the ONNX file, same stem) holds ``classes``, ``crop`` (``size_px``,
 ``context``, ``min_side_px``), ``max_boxes`` (boxes checked per frame, best score first;
@@ -24,7 +27,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-__all__ = ["CropVerifier", "VerifierError", "crop_boxes", "shape_features"]
+__all__ = ["CropVerifier", "VerifierError", "crop_boxes", "refine_boxes", "shape_features"]
+
+MAX_LOG_RATIO = 1.0  # a refined side is within e^-1 .. e^1 of the detector's
 
 
 class VerifierError(ValueError):
@@ -53,6 +58,20 @@ def shape_features(boxes_px: np.ndarray) -> np.ndarray:
     return np.column_stack([np.log(h / 32.0), np.log(w / h)]).astype(np.float32)
 
 
+def refine_boxes(boxes_px: np.ndarray, terms: np.ndarray) -> np.ndarray:
+    """(N, 4) boxes (x1 y1 x2 y2 px) moved by the box head's ``terms`` (N, 4: dcx / w, dcy / h, log w ratio,
+    log h ratio; the ratios clipped to +-``MAX_LOG_RATIO``)."""
+    b = np.asarray(boxes_px, np.float64).reshape(-1, 4)
+    t = np.asarray(terms, np.float64).reshape(-1, 4)
+    w = np.maximum(b[:, 2] - b[:, 0], 1.0)
+    h = np.maximum(b[:, 3] - b[:, 1], 1.0)
+    cx = 0.5 * (b[:, 0] + b[:, 2]) + t[:, 0] * w
+    cy = 0.5 * (b[:, 1] + b[:, 3]) + t[:, 1] * h
+    r = np.clip(t[:, 2:], -MAX_LOG_RATIO, MAX_LOG_RATIO)
+    hw, hh = 0.5 * w * np.exp(r[:, 0]), 0.5 * h * np.exp(r[:, 1])
+    return np.column_stack([cx - hw, cy - hh, cx + hw, cy + hh])
+
+
 def to_blob(crops_bgr: np.ndarray) -> np.ndarray:
     """(N, S, S, 3) uint8 BGR -> (N, 3, S, S) float32 RGB 0-1."""
     return np.ascontiguousarray(crops_bgr[..., ::-1].transpose(0, 3, 1, 2), dtype=np.float32) / 255.0
@@ -75,6 +94,7 @@ class CropVerifier:
             self.min_side_px = float(crop["min_side_px"])
             self.classes = list(self.card["classes"])
             self.max_boxes = int(self.card.get("max_boxes", 32))
+            self.has_box_head = "box_head" in self.card
         except (KeyError, TypeError, ValueError) as e:
             raise VerifierError(f"bad verifier card {card_path}: {e}") from e
         so = ort.SessionOptions()
@@ -82,15 +102,25 @@ class CropVerifier:
         so.inter_op_num_threads = 1
         so.add_session_config_entry("session.intra_op.allow_spinning", "0")
         self.session = ort.InferenceSession(str(self.model_path), so, providers=["CPUExecutionProvider"])
+        outs = [o.name for o in self.session.get_outputs()]
+        if self.has_box_head and "box" not in outs:
+            raise VerifierError(f"verifier card {card_path.name} names a box head, the model has outputs {outs}")
+
+    def run(self, img: np.ndarray, boxes_px: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """((N, K+1) class-then-background probabilities, (N, 4) box terms or None without a box head) of
+        boxes in input pixels of the letterboxed ``img``."""
+        if len(boxes_px) == 0:
+            return np.zeros((0, len(self.classes))), (np.zeros((0, 4)) if self.has_box_head else None)
+        crops = crop_boxes(img, boxes_px, self.size_px, self.context, self.min_side_px)
+        out = self.session.run(None, {"crops": to_blob(crops), "shape": shape_features(boxes_px)})
+        logits = out[0]
+        z = np.exp(logits - logits.max(1, keepdims=True))
+        return (z / z.sum(1, keepdims=True)).astype(np.float64), (out[1].astype(np.float64) if self.has_box_head
+                                                                   else None)
 
     def probs(self, img: np.ndarray, boxes_px: np.ndarray) -> np.ndarray:
         """(N, K+1) class-then-background probabilities of boxes (input pixels of the letterboxed ``img``)."""
-        if len(boxes_px) == 0:
-            return np.zeros((0, len(self.classes)))
-        crops = crop_boxes(img, boxes_px, self.size_px, self.context, self.min_side_px)
-        logits = self.session.run(None, {"crops": to_blob(crops), "shape": shape_features(boxes_px)})[0]
-        z = np.exp(logits - logits.max(1, keepdims=True))
-        return (z / z.sum(1, keepdims=True)).astype(np.float64)
+        return self.run(img, boxes_px)[0]
 
     def background_prob(self, img: np.ndarray, boxes_px: np.ndarray) -> np.ndarray:
         """(N,) probability that each box is background (see :meth:`probs`)."""

@@ -110,6 +110,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--threads", type=int, default=2)
     r.add_argument("--attach", action="store_true", help="name the verifier in the detector's card")
+    r.add_argument("--no-box-head", action="store_true", help="fit no box head (scores and classes only)")
     v = sub.add_parser("evaluate", help="held-out metrics of an ONNX model")
     v.add_argument("--model", default="deploy/models/uavfuse-yolov3-tiny.onnx")
     v.add_argument("--data", default=None, help="held-out dataset dir (default: the run's eval set)")
@@ -274,7 +275,8 @@ def _train_verifier(args) -> int:
     from services.detector.verifier_train import VerifierConfig, train_verifier
 
     cfg = VerifierConfig(detector=args.detector, caches=tuple(args.cache), max_frames_per_cache=args.max_frames,
-                         out=args.out, epochs=args.epochs, seed=args.seed, threads=args.threads)
+                         out=args.out, epochs=args.epochs, seed=args.seed, threads=args.threads,
+                         box_head=not args.no_box_head)
     out = train_verifier(cfg)
     log.info("verifier exported %s", kv(onnx=out))
     if args.attach:

@@ -10,9 +10,13 @@ Samples, from training caches only (the real training videos' cache and rendered
   rescaled by exp(N(0, 0.25)), as targets (the verifier must also pass boxes the detector
   places loosely).
 
+Each target sample also carries its label box relative to the sample's box (``box_targets``:
+centre offset over the box's width and height, log width and height ratios), fitted by the
+box head (``box_head``, output ``box``) with a Huber loss.
+
 Crops and shape features are taken in the detector's input pixels, exactly as at run time.
 The network (4 stride-2 stages of two 3x3 convs, widths 24/48/96/128, global mean, a
-64-unit layer with dropout, K+1 logits) is fitted with class-weighted cross-entropy
+64-unit layer with dropout, K+1 logits and, with ``box_head``, 4 box terms) is fitted with class-weighted cross-entropy
 (weights sqrt(N / (K+1) n_k), label smoothing 0.05), AdamW, a one-cycle schedule, flips and
 exposure / colour gain jitter; then exported to ONNX with its card.
 """
@@ -59,16 +63,32 @@ class VerifierConfig:
     seed: int = 0
     threads: int = 2
     max_boxes: int = 32
+    box_head: bool = True
+    box_weight: float = 4.0  # Huber loss of the box terms (beta 0.1) beside the cross-entropy
 
 
-def _centre_label(box: np.ndarray, gt: np.ndarray, gt_cls: np.ndarray, bg: int) -> int:
-    """The class of the label box holding the box's centre (the nearest such), ``bg`` off every label, else -1."""
+def _centre_label(box: np.ndarray, gt: np.ndarray, gt_cls: np.ndarray, bg: int) -> tuple[int, int]:
+    """(class, label index) of the label box holding the box's centre (the nearest such); (``bg``, -1) off
+    every label; (-1, -1) beside one."""
     if len(gt) == 0:
-        return bg
+        return bg, -1
     centre = _similarity(box[None], gt, "centre")[0]  # > 0 where the centre lies inside, larger when nearer
     if centre.max() > 0:
-        return int(gt_cls[np.argmax(centre)])
-    return bg if _iou(box[None], gt)[0].max() < 0.1 else -1
+        j = int(np.argmax(centre))
+        return int(gt_cls[j]), j
+    return (bg if _iou(box[None], gt)[0].max() < 0.1 else -1), -1
+
+
+def box_targets(boxes: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    """(N, 4) float32 label box ``gt`` (N, 4) relative to ``boxes`` (N, 4), both x1 y1 x2 y2: centre offset
+    over width and height, log width and height ratios (:func:`services.camera.verifier.refine_boxes` inverts it)."""
+    w = np.maximum(boxes[:, 2] - boxes[:, 0], 1.0)
+    h = np.maximum(boxes[:, 3] - boxes[:, 1], 1.0)
+    gw = np.maximum(gt[:, 2] - gt[:, 0], 1.0)
+    gh = np.maximum(gt[:, 3] - gt[:, 1], 1.0)
+    return np.column_stack([(0.5 * (gt[:, 0] + gt[:, 2]) - 0.5 * (boxes[:, 0] + boxes[:, 2])) / w,
+                            (0.5 * (gt[:, 1] + gt[:, 3]) - 0.5 * (boxes[:, 1] + boxes[:, 3])) / h,
+                            np.log(gw / w), np.log(gh / h)]).astype(np.float32)
 
 
 def _jittered(gt: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -80,8 +100,9 @@ def _jittered(gt: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def collect_samples(detector: OnnxDetector, cache_dir: str | Path, cfg: VerifierConfig,
-                    rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One training cache -> (crops (N, S, S, 3) uint8, shape features (N, 2), labels (N,) int; K = background)."""
+                    rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """One training cache -> (crops (N, S, S, 3) uint8, shape features (N, 2), labels (N,) int (K = background),
+    box targets (N, 4) float32, :func:`box_targets`, zero for background)."""
     cache = Path(cache_dir)
     meta, recs = load_labels(cache)
     frames = np.load(cache / "frames.npy", mmap_mode="r")
@@ -91,7 +112,7 @@ def collect_samples(detector: OnnxDetector, cache_dir: str | Path, cfg: Verifier
     ks = np.arange(len(recs))
     if cfg.max_frames_per_cache and len(ks) > cfg.max_frames_per_cache:
         ks = np.linspace(0, len(recs) - 1, cfg.max_frames_per_cache).round().astype(int)
-    crops, shapes, labels = [], [], []
+    crops, shapes, labels, targets = [], [], [], []
     for k in ks:
         bgr = np.ascontiguousarray(frames[k])
         img, s, (dx, dy) = letterbox(bgr, detector.input_size_for(bgr.shape[:2]), detector.pad_value)
@@ -102,19 +123,25 @@ def collect_samples(detector: OnnxDetector, cache_dir: str | Path, cfg: Verifier
         det_ok = np.array([bool(lab.get("detectable", True)) for lab in labs], bool)
         det = detector.detect(bgr, score_threshold=cfg.floor)
         boxes = [det.boxes_px * s + off]
-        lab_k = [np.array([_centre_label(b, gt, np.where(det_ok, gt_cls, -1), bg) for b in boxes[0]], int)]
+        cj = [_centre_label(b, gt, np.where(det_ok, gt_cls, -1), bg) for b in boxes[0]]
+        lab_k = [np.array([c for c, _ in cj], int).reshape(-1)]
+        gt_k = [gt[[max(j, 0) for _, j in cj]] if len(gt) else boxes[0].copy()]
         for g, c in zip(gt[det_ok], gt_cls[det_ok]):
             boxes.append(np.vstack([g[None], _jittered(g, cfg.jitter, rng)]))
             lab_k.append(np.full(cfg.jitter + 1, c))
-        b, y = np.vstack(boxes), np.concatenate(lab_k)
+            gt_k.append(np.repeat(g[None], cfg.jitter + 1, 0))
+        b, y, gb = np.vstack(boxes), np.concatenate(lab_k), np.vstack(gt_k)
         keep = (y >= 0) & ((b[:, 2] - b[:, 0]) >= 1) & ((b[:, 3] - b[:, 1]) >= 1)
         if keep.any():
             crops.append(crop_boxes(img, b[keep], cfg.size_px, cfg.context, cfg.min_side_px))
             shapes.append(shape_features(b[keep]))
             labels.append(y[keep])
+            t = box_targets(b[keep], gb[keep])
+            t[y[keep] == bg] = 0.0
+            targets.append(t)
     if not labels:
         raise ValueError(f"no verifier samples in {cache}")
-    return np.concatenate(crops), np.concatenate(shapes), np.concatenate(labels)
+    return np.concatenate(crops), np.concatenate(shapes), np.concatenate(labels), np.concatenate(targets)
 
 
 def _net(cfg: VerifierConfig, n_out: int):
@@ -131,22 +158,24 @@ def _net(cfg: VerifierConfig, n_out: int):
                 c = o
             self.features = nn.Sequential(*layers)
             self.head = nn.Sequential(nn.Linear(c + 2, 64), nn.ReLU(), nn.Dropout(0.3), nn.Linear(64, n_out))
+            self.box = nn.Sequential(nn.Linear(c + 2, 64), nn.ReLU(), nn.Linear(64, 4)) if cfg.box_head else None
 
         def forward(self, crops, shape):
-            return self.head(torch.cat([self.features(crops).mean((2, 3)), shape], 1))
+            f = torch.cat([self.features(crops).mean((2, 3)), shape], 1)
+            return (self.head(f), self.box(f)) if self.box is not None else self.head(f)
 
     return Verifier()
 
 
-def _augment(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """(B, S, S, 3) uint8 BGR -> (B, 3, S, S) float32 RGB 0-1: flips, exposure and colour gains."""
+def _augment(x: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """(B, S, S, 3) uint8 BGR -> ((B, 3, S, S) float32 RGB 0-1: flips, exposure and colour gains; (B,) flipped)."""
     x = to_blob(x)
     n = len(x)
     flip = rng.random(n) < 0.5
     x[flip] = x[flip, :, :, ::-1]
     x = x * rng.uniform(0.6, 1.4, (n, 1, 1, 1)) + rng.uniform(-0.15, 0.15, (n, 1, 1, 1))
     x = x * rng.uniform(0.85, 1.15, (n, 3, 1, 1))
-    return np.clip(x, 0, 1).astype(np.float32)
+    return np.clip(x, 0, 1).astype(np.float32), flip
 
 
 def train_verifier(cfg: VerifierConfig) -> Path:
@@ -163,6 +192,7 @@ def train_verifier(cfg: VerifierConfig) -> Path:
     X = np.concatenate([p[0] for p in parts])
     G = np.concatenate([p[1] for p in parts])
     y = np.concatenate([p[2] for p in parts])
+    T = np.concatenate([p[3] for p in parts])
     K = len(detector.classes) + 1
     counts = np.bincount(y, minlength=K)
     log.info("verifier samples n=%d per_class=%s collect_s=%.0f", len(y), counts.tolist(), time.time() - t0)
@@ -178,9 +208,20 @@ def train_verifier(cfg: VerifierConfig) -> Path:
         total = 0.0
         for i in range(per_epoch):
             idx = np.sort(perm[i * cfg.batch:(i + 1) * cfg.batch])
-            x = torch.from_numpy(_augment(X[idx], rng))
+            x, flipped = _augment(X[idx], rng)
+            x = torch.from_numpy(x)
             g = torch.from_numpy(G[idx] + rng.normal(0, 0.03, G[idx].shape).astype(np.float32))
-            loss = F.cross_entropy(net(x, g), torch.from_numpy(y[idx]).long(), weight=weights, label_smoothing=0.05)
+            yb = torch.from_numpy(y[idx]).long()
+            out = net(x, g)
+            if cfg.box_head:
+                out, box = out
+                t = T[idx].copy()
+                t[flipped, 0] *= -1.0  # a mirrored crop mirrors the label's offset
+                pos = yb < K - 1
+                box_loss = F.smooth_l1_loss(box[pos], torch.from_numpy(t)[pos], beta=0.1) if pos.any() else 0.0
+            loss = F.cross_entropy(out, yb, weight=weights, label_smoothing=0.05)
+            if cfg.box_head:
+                loss = loss + cfg.box_weight * box_loss
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -198,12 +239,15 @@ def _export(net, cfg: VerifierConfig, classes: list[str], counts: np.ndarray, hi
     out.parent.mkdir(parents=True, exist_ok=True)
     net.eval()
     dummy = (torch.zeros(2, 3, cfg.size_px, cfg.size_px), torch.zeros(2, 2))
-    torch.onnx.export(net, dummy, str(out), input_names=["crops", "shape"], output_names=["logits"],
-                      dynamic_axes={"crops": {0: "n"}, "shape": {0: "n"}, "logits": {0: "n"}}, opset_version=17,
-                      dynamo=False)
+    names = ["logits", "box"] if cfg.box_head else ["logits"]
+    torch.onnx.export(net, dummy, str(out), input_names=["crops", "shape"], output_names=names,
+                      dynamic_axes={"crops": {0: "n"}, "shape": {0: "n"}, **{k: {0: "n"} for k in names}},
+                      opset_version=17, dynamo=False)
     card = {"format": CARD_FORMAT, "model_file": out.name, "classes": classes + ["background"],
             "crop": {"size_px": cfg.size_px, "context": cfg.context, "min_side_px": cfg.min_side_px},
             "max_boxes": cfg.max_boxes,
+            **({"box_head": {"output": "box", "terms": ["dcx_over_w", "dcy_over_h", "log_w_ratio", "log_h_ratio"]}}
+               if cfg.box_head else {}),
             "training": {**asdict(cfg), "samples_per_class": counts.tolist(),
                          "loss_per_epoch": history, "wall_minutes": round(wall_s / 60, 1)}}
     out.with_suffix(".json").write_text(json.dumps(card, indent=1))

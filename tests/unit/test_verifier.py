@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from services.camera.detector import OnnxDetector
-from services.camera.verifier import CropVerifier, VerifierError, crop_boxes, shape_features
+from services.camera.verifier import CropVerifier, VerifierError, crop_boxes, refine_boxes, shape_features
 
 MODELS = Path(__file__).resolve().parents[2] / "deploy" / "models"
 DETECTOR = MODELS / "uavfuse-yolov3-tiny-int8.onnx"
@@ -35,6 +35,23 @@ def test_shape_features_are_log_height_and_aspect():
     f = shape_features(np.array([[0, 0, 64, 32], [10, 10, 10, 10]], float))
     assert np.allclose(f[0], [0.0, np.log(2.0)])
     assert np.allclose(f[1], [np.log(1 / 32), 0.0])  # degenerate boxes are clamped to 1 px
+
+
+def test_refine_boxes_inverts_the_box_targets():
+    from services.detector.verifier_train import box_targets
+
+    rng = np.random.default_rng(3)
+    xy = rng.uniform(0, 500, (50, 2))
+    boxes = np.column_stack([xy, xy + rng.uniform(4, 80, (50, 2))])
+    cxy = 0.5 * (boxes[:, :2] + boxes[:, 2:]) + rng.normal(0, 3, (50, 2))
+    wh = (boxes[:, 2:] - boxes[:, :2]) * np.exp(rng.uniform(-0.9, 0.9, (50, 2)))  # within MAX_LOG_RATIO
+    labels = np.column_stack([cxy - wh / 2, cxy + wh / 2])
+    np.testing.assert_allclose(refine_boxes(boxes, box_targets(boxes, labels)), labels, atol=1e-3)
+    # a wild size term is held to e^+-1 of the box; zero terms leave it where it was
+    wild = refine_boxes(boxes[:1], np.array([[0.0, 0.0, 5.0, -5.0]]))[0]
+    w, h = boxes[0, 2] - boxes[0, 0], boxes[0, 3] - boxes[0, 1]
+    assert np.isclose(wild[2] - wild[0], w * np.e) and np.isclose(wild[3] - wild[1], h / np.e)
+    np.testing.assert_allclose(refine_boxes(boxes, np.zeros((50, 4))), boxes)
 
 
 def _tiny_cache(root: Path, n: int = 6) -> Path:
@@ -73,6 +90,45 @@ def test_smoke_fit_exports_a_model_and_card_the_runtime_reads(trained):
     p = v.background_prob(img, np.array([[10, 10, 40, 30], [100, 100, 140, 130]], float))
     assert p.shape == (2,) and np.all((p >= 0) & (p <= 1))
     assert v.background_prob(img, np.zeros((0, 4))).shape == (0,)
+    assert v.has_box_head and card["box_head"]["output"] == "box"
+    probs, terms = v.run(img, np.array([[10, 10, 40, 30]], float))
+    assert probs.shape == (1, 5) and terms.shape == (1, 4) and np.all(np.isfinite(terms))
+
+
+def test_refine_boxes_moves_each_checked_box_by_the_box_head(trained, tmp_path):
+    frame = np.load(Path(json.loads((trained.with_suffix(".json")).read_text())["training"]["caches"][0]) / "frames.npy")[0]
+    plain_det = OnnxDetector(_detector_with(tmp_path / "a", trained.name, trained), threads=1)
+    assert not plain_det.refine_boxes
+    plain = plain_det.detect(frame, score_threshold=0.01)
+    moved_det = OnnxDetector(_detector_with(tmp_path / "b", trained.name, trained, refine_boxes=True), threads=1)
+    moved = moved_det.detect(frame, score_threshold=0.01)
+    assert len(plain) > 0 and np.allclose(moved.scores, plain.scores) and np.array_equal(moved.class_ids,
+                                                                                       plain.class_ids)
+    _, terms = moved_det.verifier.run(frame, plain.boxes_px)  # 640x512 at scale 1: source px = input px
+    np.testing.assert_allclose(moved.boxes_px, np.clip(refine_boxes(plain.boxes_px, terms), 0, [640, 512] * 2),
+                               atol=1e-3)
+    assert not np.allclose(moved.boxes_px, plain.boxes_px)
+
+
+@pytest.mark.parametrize("value", ["yes", 1])
+def test_a_bad_refine_boxes_is_an_error(trained, tmp_path, value):
+    with pytest.raises(VerifierError, match="refine_boxes"):
+        OnnxDetector(_detector_with(tmp_path, trained.name, trained, refine_boxes=value), threads=1)
+
+
+def test_refine_boxes_needs_a_box_head(trained, tmp_path):
+    model = _detector_with(tmp_path, trained.name, trained, refine_boxes=True)
+    card_path = tmp_path / trained.with_suffix(".json").name
+    card = json.loads(card_path.read_text())
+    card.pop("box_head")
+    card_path.write_text(json.dumps(card))
+    with pytest.raises(VerifierError, match="box head"):
+        OnnxDetector(model, threads=1)
+    card["box_head"] = {"output": "box"}  # a card claiming a head the model lacks (the shipped verifier has none)
+    shutil.copy(MODELS / "uavfuse-verifier.onnx", tmp_path / "old.onnx")
+    (tmp_path / "old.json").write_text(json.dumps(card))
+    with pytest.raises(VerifierError, match="names a box head"):
+        CropVerifier(tmp_path / "old.onnx")
 
 
 def _detector_with(tmp_path: Path, verifier_file: str | None, trained: Path | None = None, **verifier_keys) -> Path:
