@@ -110,7 +110,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--threads", type=int, default=2)
     r.add_argument("--attach", action="store_true", help="name the verifier in the detector's card")
-    r.add_argument("--no-box-head", action="store_true", help="fit no box head (scores and classes only)")
+    r.add_argument("--box-head", action="store_true",
+                   help="also fit a box head (the label box relative to each crop's box; see refine_boxes)")
     v = sub.add_parser("evaluate", help="held-out metrics of an ONNX model")
     v.add_argument("--model", default="deploy/models/uavfuse-yolov3-tiny.onnx")
     v.add_argument("--data", default=None, help="held-out dataset dir (default: the run's eval set)")
@@ -276,7 +277,7 @@ def _train_verifier(args) -> int:
 
     cfg = VerifierConfig(detector=args.detector, caches=tuple(args.cache), max_frames_per_cache=args.max_frames,
                          out=args.out, epochs=args.epochs, seed=args.seed, threads=args.threads,
-                         box_head=not args.no_box_head)
+                         box_head=args.box_head)
     out = train_verifier(cfg)
     log.info("verifier exported %s", kv(onnx=out))
     if args.attach:

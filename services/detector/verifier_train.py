@@ -10,15 +10,15 @@ Samples, from training caches only (the real training videos' cache and rendered
   rescaled by exp(N(0, 0.25)), as targets (the verifier must also pass boxes the detector
   places loosely).
 
-Each target sample also carries its label box relative to the sample's box (``box_targets``:
-centre offset over the box's width and height, log width and height ratios), fitted by the
-box head (``box_head``, output ``box``) with a Huber loss.
+With ``box_head`` each target sample also carries its label box relative to the sample's box
+(:func:`box_targets`: centre offset over the box's width and height, log width and height
+ratios), fitted by a box head (output ``box``) with a Huber loss.
 
 Crops and shape features are taken in the detector's input pixels, exactly as at run time.
 The network (4 stride-2 stages of two 3x3 convs, widths 24/48/96/128, global mean, a
-64-unit layer with dropout, K+1 logits and, with ``box_head``, 4 box terms) is fitted with class-weighted cross-entropy
-(weights sqrt(N / (K+1) n_k), label smoothing 0.05), AdamW, a one-cycle schedule, flips and
-exposure / colour gain jitter; then exported to ONNX with its card.
+64-unit layer with dropout, K+1 logits; with ``box_head`` 4 box terms) is fitted with
+class-weighted cross-entropy (weights sqrt(N / (K+1) n_k), label smoothing 0.05), AdamW, a
+one-cycle schedule, flips and exposure / colour gain jitter; then exported to ONNX with its card.
 """
 
 from __future__ import annotations
@@ -63,7 +63,7 @@ class VerifierConfig:
     seed: int = 0
     threads: int = 2
     max_boxes: int = 32
-    box_head: bool = True
+    box_head: bool = False  # tried on the tune videos, not shipped (deploy/models/README.md)
     box_weight: float = 4.0  # Huber loss of the box terms (beta 0.1) beside the cross-entropy
 
 

@@ -77,7 +77,7 @@ def trained(tmp_path_factory):
 
     tmp = tmp_path_factory.mktemp("verifier")
     cfg = VerifierConfig(detector=str(DETECTOR), caches=(str(_tiny_cache(tmp / "cache")),), out=str(tmp / "v.onnx"),
-                         epochs=2, batch=8, threads=1, jitter=6)
+                         epochs=2, batch=8, threads=1, jitter=6, box_head=True)
     return train_verifier(cfg)
 
 
