@@ -3,7 +3,7 @@
 For the shipped model (``deploy/models/uavfuse-yolov3-tiny.onnx`` and its ``-int8``):
 median onnxruntime inference (2 intra-op threads) at the shipped input on letterboxed
 held-out frames, the whole ``detect()`` (letterbox + infer + decode + NMS), held-out AP50
-(the card's metrics, measured by ``uavfuse detector evaluate``), achieved GFLOP/s
+(measured in the run as shipped: the card's verifier, class weight and threshold), achieved GFLOP/s
 (FLOPs counted by torch's FlopCounterMode on the same graph) against the CPU's fp32 peak.
 Peer in the same run: a full-width YOLOv3-tiny (darknet cfg: 16..1024 channels, two
 heads) at 416x416, random weights (timing only), exported and run the same way.
@@ -62,7 +62,8 @@ def cpu_peak_gflops(threads: int = 2) -> tuple[float, str]:
     return threads * ghz * per_cycle, f"{model}: {threads} cores x {ghz:.2f} GHz x {per_cycle} fp32 FLOP/cycle"
 
 
-def count_gflop(card: dict) -> float | None:
+def count_gflop(card: dict, size_hw: tuple[int, int] | None = None) -> float | None:
+    """GFLOP of one frame at ``size_hw`` (default the card's nominal input); None without torch."""
     try:
         import torch
         from torch.utils.flop_counter import FlopCounterMode
@@ -70,7 +71,7 @@ def count_gflop(card: dict) -> float | None:
         from services.detector.model import build_model
     except ImportError:
         return None
-    H, W = card["input"]["size_hw"]
+    H, W = size_hw or card["input"]["size_hw"]
     m = build_model(len(card["classes"]), card["backbone"], tuple(card["widths"]) or None).eval()
     with FlopCounterMode(display=False) as fc, torch.no_grad():
         m(torch.zeros(1, 3, H, W))
@@ -129,11 +130,10 @@ def peer_tiny_416(tmp: Path) -> tuple[Path, float]:
     return p, fc.get_total_flops() / 1e9
 
 
-def metric_tables(card: dict) -> list[str]:
-    """Markdown tables of the card's held-out metrics (fp32 and int8 side by side)."""
-    mets = card.get("metrics", {})
+def metric_tables(mets: dict) -> list[str]:
+    """Markdown tables of held-out metrics (``{"fp32": evaluate_onnx(...), "int8": ...}``, side by side)."""
     if not mets:
-        return ["No held-out metrics in the model card.\n"]
+        return ["No held-out metrics.\n"]
     names = [n for n in ("fp32", "int8") if n in mets]
     out = ["### Held-out AP by target size (box height in source pixels, all light levels)\n",
            "| size | n targets | " + " | ".join(f"{n} AP50 | {n} AP50-95" for n in names) + " |",
@@ -169,7 +169,6 @@ def main() -> int:
 
     imgs = frames()
     card = json.loads(MODEL.with_suffix(".json").read_text())
-    gflop = count_gflop(card)
     peak, peak_note = cpu_peak_gflops(2)
     models = {name: OnnxDetector(path, threads=2) for name, path in
               (("fp32", MODEL), ("int8", MODEL.with_name(MODEL.stem + "-int8.onnx"))) if path.exists()}
@@ -177,6 +176,8 @@ def main() -> int:
         peer_path, peer_gflop = peer_tiny_416(Path(tmp))
         models["peer"] = OnnxDetector(peer_path, threads=2)
         blobs = {name: [d.preprocess(im)[0] for im in imgs] for name, d in models.items()}
+        run_hw = tuple(int(v) for v in blobs["fp32" if "fp32" in blobs else "int8"][0].shape[2:])
+        gflop = count_gflop(card, run_hw)  # at the input these frames run at (1280x720 -> 640x384 at scale 0.5)
         times = interleaved_s(models, blobs, N, warm=5)
         # large frames (the paper site's 1920x1080): a free-size model runs them at the training scale
         big = [cv2.resize(im, (1920, 1080), interpolation=cv2.INTER_LINEAR) for im in imgs[:5]]
@@ -197,13 +198,22 @@ def main() -> int:
         return {"infer_ms_median": round(float(np.median(ts)), 2), "infer_ms_p90": round(float(np.percentile(ts, 90)), 2),
                 "infer_ms_min": round(float(ts.min()), 2)}
 
+    # held-out AP measured here, as shipped (the card's verifier, class weight and threshold), after the timing
+    from services.detector.evaluate import evaluate_onnx, heldout_dir
+
+    tr_card = card.get("training", {})
+    held_dir = heldout_dir(ROOT / "runs" / "detector", int(tr_card.get("heldout_frames", 600)),
+                           int(tr_card.get("heldout_seed", 1001)))
+    held_mets = {name: evaluate_onnx(models[name].model_path, held_dir, threads=2)
+                 for name in ("fp32", "int8") if name in models}
+    heldout = {name: m["summary"] for name, m in held_mets.items()}
     rows = {}
     for name in ("fp32", "int8"):
         if name not in models:
             continue
         path = models[name].model_path
         t = stats(times[name])
-        s = card.get("metrics", {}).get(name, {}).get("summary", {})
+        s = heldout[name]
         rows[name] = {**t, "detect_ms_median": detect_ms[name], "ap50_day_ge16px": s.get("ap50_day_ge16px"),
                       "ap50_all": s.get("ap50_all"), "ap50_95_all": s.get("ap50_95_all"),
                       "ap50_night": s.get("ap50_night"), "size_mb": round(path.stat().st_size / 1e6, 2)}
@@ -215,17 +225,17 @@ def main() -> int:
     pt = stats(times["peer"])
     peer = {**pt, "gflop": round(peer_gflop, 2), "gflop_per_s": round(peer_gflop / (pt["infer_ms_median"] / 1e3), 1)}
     load = Path("/proc/loadavg").read_text().split()[:3]
-    out = {"model": MODEL.name, "input_hw": card["input"]["size_hw"], "gflop": round(gflop, 3) if gflop else None,
+    out = {"model": MODEL.name, "input_hw": list(run_hw), "nominal_input_hw": card["input"]["size_hw"], "gflop": round(gflop, 3) if gflop else None,
            "load_average_after": load,
            "cpu_fp32_peak_gflop_per_s": round(peak, 1), "peak_note": peak_note, "onnxruntime": onnxruntime.__version__,
            "results": rows, "peer_yolov3_tiny_416_fp32": peer}
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / "detector.json").write_text(json.dumps(out, indent=1))
-    H, W = card["input"]["size_hw"]
+    H, W = run_hw
     lines = ["## detector\n",
              f"Shipped YOLOv3 ({card['backbone']}, widths {card['widths']}, heads at strides 8/16/32) at "
-             f"{W}x{H} input ({out['gflop']} GFLOP per frame), onnxruntime {onnxruntime.__version__}, 2 intra-op "
-             f"threads, {N} runs on letterboxed held-out frames. AP from the model card (held-out set, seed "
+             f"{W}x{H} input (the held-out 1280x720 frames at scale 0.5; {out['gflop']} GFLOP per frame), onnxruntime {onnxruntime.__version__}, 2 intra-op "
+             f"threads, {N} runs on letterboxed held-out frames. AP measured in this run as shipped (held-out set, seed "
              f"{card['training']['heldout_seed']}, {card['training']['heldout_frames']} frames). CPU fp32 peak "
              f"{out['cpu_fp32_peak_gflop_per_s']} GFLOP/s ({peak_note}).\n",
              f"Timings interleaved round-robin (each round times every model once). Load average after the run: "
@@ -278,14 +288,14 @@ def main() -> int:
                          f"{r.get('n_frames', '-')} | {r.get('exclude', '-')} | {r['ap50_day_ge16px']} | "
                          f"{r['ap50_all']} | {r['ap50_95_all']} | {r['infer_ms_median']} | {round(r['load'], 2)} |")
         lines.append("")
-    ev = {n: card.get("metrics", {}).get(n, {}).get("timing") for n in ("fp32", "int8")}
+    ev = {n: held_mets.get(n, {}).get("timing") for n in ("fp32", "int8")}
     if all(ev.values()):
-        lines.append(f"Timing during the held-out evaluation (`uavfuse detector evaluate`, {ev['fp32']['frames']} frames, "
-                     "at whatever load the machine had then, not interleaved): "
+        lines.append(f"Timing during the held-out evaluation (this run, {ev['fp32']['frames']} frames, "
+                     "not interleaved): "
                      f"fp32 infer median {ev['fp32']['infer_ms_median']} ms, "
                      f"detect() {ev['fp32']['detect_ms_median']} ms; int8 infer {ev['int8']['infer_ms_median']} ms, "
                      f"detect() {ev['int8']['detect_ms_median']} ms.\n")
-    lines += metric_tables(card)
+    lines += metric_tables(held_mets)
     extra = ROOT / card.get("training", {}).get("run_dir", "runs/detector") / "heldout_416.json"  # same weights
     if extra.exists():
         m416 = json.loads(extra.read_text())
