@@ -109,6 +109,8 @@ TARGETS: tuple[Target, ...] = (
            lambda d: d["performance"]["chain_median_cpu_ms"], "<=", 10.0),
     Target(16, "zone part of a fusion step at 20 x 10 x 10 zones, CPU p99 ms (every run)", "zones",
            lambda d: d["with_zones"]["zone_part_cpu"]["p99_ms_runs"], "<=", 1.0),
+    Target(16, "zones added to the fusion step's CPU p99, paired on the same steps, ms (every run)", "zones",
+           lambda d: d["added_cpu_p99_paired_ms"]["runs"], "<=", 1.0),
     *_footage(19, "thermal", "detector_thermal"),
     Target(19, "thermal int8 inference at 320x256, median ms (1 thread)", "detector_thermal",
            lambda d: d["speed"]["1 thread"]["320x256 real"]["int8"]["infer_ms_median"], "<=", 8.0),

@@ -179,9 +179,15 @@ def main(argv=None) -> int:
            "with_zones": {"cpu": stats(on, "cpu"), "wall": stats(on, "wall"), "zone_part_cpu": stats(on, "zone")},
            "alerts_with_zones": on[0]["alerts"], "alerts_without_zones": off[0]["alerts"]}
     res["added_cpu_p99_ms"] = res["with_zones"]["cpu"]["p99_ms"] - res["without_zones"]["cpu"]["p99_ms"]
+    # paired, per run with zones: the step p99 less the p99 of the same steps without their zone part
+    paired = [float(np.percentile(np.asarray(r["cpu"][WARM:]) * 1e3, 99)
+                    - np.percentile((np.asarray(r["cpu"][WARM:]) - np.asarray(r["zone"][WARM:])) * 1e3, 99))
+              for r in on]
+    res["added_cpu_p99_paired_ms"] = {"median": float(np.median(paired)), "runs": paired}
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / "zones.json").write_text(json.dumps(res, indent=2))
     w, wo, zp = res["with_zones"], res["without_zones"], res["with_zones"]["zone_part_cpu"]
+    spread = wo["cpu"]["p99_ms_runs"]
     md = ["## Zone evaluation", "",
           (f"20 rooftops x 10 targets (the fusion benchmark's ring, {n_windows} windows of 0.1 s, first {WARM} "
            f"excluded) x 10 zones (a central octagon and a ring of nine of 25-43 m radius, 2 rules each, critical "
@@ -193,9 +199,12 @@ def main(argv=None) -> int:
           f"| without zones | {wo['cpu']['p99_ms']:.2f} | {wo['cpu']['median_ms']:.2f} | {wo['wall']['p99_ms']:.2f} |",
           f"| with 10 zones | {w['cpu']['p99_ms']:.2f} | {w['cpu']['median_ms']:.2f} | {w['wall']['p99_ms']:.2f} |",
           f"| zone part alone (evaluate + zone alerts) | {zp['p99_ms']:.3f} | {zp['median_ms']:.3f} | - |", "",
-          (f"Added to a step: the zone part's own p99 is {zp['p99_ms']:.3f} ms CPU (target <= 1 ms); the "
-           f"difference of the step p99s is {res['added_cpu_p99_ms']:+.2f} ms CPU, within the run-to-run spread "
-           f"of the p99 (without zones: {', '.join(f'{x:.2f}' for x in wo['cpu']['p99_ms_runs'])} ms).")]
+          (f"Added to a step: the zone part's own p99 is {zp['p99_ms']:.3f} ms CPU (target <= 1 ms; runs "
+           f"{', '.join(f'{x:.3f}' for x in zp['p99_ms_runs'])}); paired on the same steps, the step p99 less the "
+           f"p99 of those steps without their zone part is {res['added_cpu_p99_paired_ms']['median']:+.3f} ms (runs "
+           f"{', '.join(f'{x:+.3f}' for x in res['added_cpu_p99_paired_ms']['runs'])}); the difference of the step "
+           f"p99s between runs with and without zones is {res['added_cpu_p99_ms']:+.2f} ms CPU, the p99 without zones "
+           f"spanning {min(spread):.2f}-{max(spread):.2f} ms over its runs.")]
     md += eval_section(args)
     (RESULTS / "zones.md").write_text("\n".join(md) + "\n")
     print("\n".join(md))
