@@ -105,6 +105,8 @@ class CropVerifier:
         outs = [o.name for o in self.session.get_outputs()]
         if self.has_box_head and "box" not in outs:
             raise VerifierError(f"verifier card {card_path.name} names a box head, the model has outputs {outs}")
+        self._logits_at = outs.index("logits") if "logits" in outs else 0
+        self._box_at = outs.index("box") if self.has_box_head else None
 
     def run(self, img: np.ndarray, boxes_px: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """((N, K+1) class-then-background probabilities, (N, 4) box terms or None without a box head) of
@@ -113,10 +115,10 @@ class CropVerifier:
             return np.zeros((0, len(self.classes))), (np.zeros((0, 4)) if self.has_box_head else None)
         crops = crop_boxes(img, boxes_px, self.size_px, self.context, self.min_side_px)
         out = self.session.run(None, {"crops": to_blob(crops), "shape": shape_features(boxes_px)})
-        logits = out[0]
+        logits = out[self._logits_at]
         z = np.exp(logits - logits.max(1, keepdims=True))
-        return (z / z.sum(1, keepdims=True)).astype(np.float64), (out[1].astype(np.float64) if self.has_box_head
-                                                                   else None)
+        terms = out[self._box_at].astype(np.float64) if self._box_at is not None else None
+        return (z / z.sum(1, keepdims=True)).astype(np.float64), terms
 
     def probs(self, img: np.ndarray, boxes_px: np.ndarray) -> np.ndarray:
         """(N, K+1) class-then-background probabilities of boxes (input pixels of the letterboxed ``img``)."""
