@@ -27,7 +27,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-__all__ = ["CropVerifier", "VerifierError", "crop_boxes", "refine_boxes", "shape_features"]
+__all__ = ["CropVerifier", "VerifierError", "box_targets", "crop_boxes", "refine_boxes", "shape_features"]
 
 MAX_LOG_RATIO = 1.0  # a refined side is within e^-1 .. e^1 of the detector's
 
@@ -56,6 +56,18 @@ def shape_features(boxes_px: np.ndarray) -> np.ndarray:
     w = np.maximum(b[:, 2] - b[:, 0], 1.0)
     h = np.maximum(b[:, 3] - b[:, 1], 1.0)
     return np.column_stack([np.log(h / 32.0), np.log(w / h)]).astype(np.float32)
+
+
+def box_targets(boxes_px: np.ndarray, label_px: np.ndarray) -> np.ndarray:
+    """(N, 4) float32 box-head terms that move ``boxes_px`` onto ``label_px`` (both (N, 4) x1 y1 x2 y2 px):
+    centre offset over width and height, log width and height ratios; :func:`refine_boxes` inverts it."""
+    w = np.maximum(boxes_px[:, 2] - boxes_px[:, 0], 1.0)
+    h = np.maximum(boxes_px[:, 3] - boxes_px[:, 1], 1.0)
+    gw = np.maximum(label_px[:, 2] - label_px[:, 0], 1.0)
+    gh = np.maximum(label_px[:, 3] - label_px[:, 1], 1.0)
+    return np.column_stack([(0.5 * (label_px[:, 0] + label_px[:, 2]) - 0.5 * (boxes_px[:, 0] + boxes_px[:, 2])) / w,
+                            (0.5 * (label_px[:, 1] + label_px[:, 3]) - 0.5 * (boxes_px[:, 1] + boxes_px[:, 3])) / h,
+                            np.log(gw / w), np.log(gh / h)]).astype(np.float32)
 
 
 def refine_boxes(boxes_px: np.ndarray, terms: np.ndarray) -> np.ndarray:

@@ -11,8 +11,8 @@ Samples, from training caches only (the real training videos' cache and rendered
   places loosely).
 
 With ``box_head`` each target sample also carries its label box relative to the sample's box
-(:func:`box_targets`: centre offset over the box's width and height, log width and height
-ratios), fitted by a box head (output ``box``) with a Huber loss.
+(:func:`services.camera.verifier.box_targets`: centre offset over the box's width and height,
+log width and height ratios), fitted by a box head (output ``box``) with a Huber loss.
 
 Crops and shape features are taken in the detector's input pixels, exactly as at run time.
 The network (4 stride-2 stages of two 3x3 convs, widths 24/48/96/128, global mean, a
@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from services.camera.detector import OnnxDetector, letterbox
-from services.camera.verifier import crop_boxes, shape_features, to_blob
+from services.camera.verifier import box_targets, crop_boxes, shape_features, to_blob
 from services.detector.evaluate import _iou
 from services.detector.real_eval import _similarity
 from simulators.frame_dataset import load_labels
@@ -79,18 +79,6 @@ def _centre_label(box: np.ndarray, gt: np.ndarray, gt_cls: np.ndarray, bg: int) 
     return (bg if _iou(box[None], gt)[0].max() < 0.1 else -1), -1
 
 
-def box_targets(boxes: np.ndarray, gt: np.ndarray) -> np.ndarray:
-    """(N, 4) float32 label box ``gt`` (N, 4) relative to ``boxes`` (N, 4), both x1 y1 x2 y2: centre offset
-    over width and height, log width and height ratios (:func:`services.camera.verifier.refine_boxes` inverts it)."""
-    w = np.maximum(boxes[:, 2] - boxes[:, 0], 1.0)
-    h = np.maximum(boxes[:, 3] - boxes[:, 1], 1.0)
-    gw = np.maximum(gt[:, 2] - gt[:, 0], 1.0)
-    gh = np.maximum(gt[:, 3] - gt[:, 1], 1.0)
-    return np.column_stack([(0.5 * (gt[:, 0] + gt[:, 2]) - 0.5 * (boxes[:, 0] + boxes[:, 2])) / w,
-                            (0.5 * (gt[:, 1] + gt[:, 3]) - 0.5 * (boxes[:, 1] + boxes[:, 3])) / h,
-                            np.log(gw / w), np.log(gh / h)]).astype(np.float32)
-
-
 def _jittered(gt: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
     w, h = gt[2] - gt[0], gt[3] - gt[1]
     cx = 0.5 * (gt[0] + gt[2]) + rng.normal(0, 0.12, n) * w
@@ -102,7 +90,7 @@ def _jittered(gt: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
 def collect_samples(detector: OnnxDetector, cache_dir: str | Path, cfg: VerifierConfig,
                     rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """One training cache -> (crops (N, S, S, 3) uint8, shape features (N, 2), labels (N,) int (K = background),
-    box targets (N, 4) float32, :func:`box_targets`, zero for background)."""
+    box targets (N, 4) float32 (:func:`services.camera.verifier.box_targets`), zero for background)."""
     cache = Path(cache_dir)
     meta, recs = load_labels(cache)
     frames = np.load(cache / "frames.npy", mmap_mode="r")
@@ -125,6 +113,7 @@ def collect_samples(detector: OnnxDetector, cache_dir: str | Path, cfg: Verifier
         boxes = [det.boxes_px * s + off]
         cj = [_centre_label(b, gt, np.where(det_ok, gt_cls, -1), bg) for b in boxes[0]]
         lab_k = [np.array([c for c, _ in cj], int).reshape(-1)]
+        # each box's label box (a background box gets any stand-in: its targets are zeroed below)
         gt_k = [gt[[max(j, 0) for _, j in cj]] if len(gt) else boxes[0].copy()]
         for g, c in zip(gt[det_ok], gt_cls[det_ok]):
             boxes.append(np.vstack([g[None], _jittered(g, cfg.jitter, rng)]))
@@ -212,16 +201,13 @@ def train_verifier(cfg: VerifierConfig) -> Path:
             x = torch.from_numpy(x)
             g = torch.from_numpy(G[idx] + rng.normal(0, 0.03, G[idx].shape).astype(np.float32))
             yb = torch.from_numpy(y[idx]).long()
-            out = net(x, g)
-            if cfg.box_head:
-                out, box = out
+            out, box = net(x, g) if cfg.box_head else (net(x, g), None)
+            loss = F.cross_entropy(out, yb, weight=weights, label_smoothing=0.05)
+            pos = yb < K - 1
+            if box is not None and pos.any():
                 t = T[idx].copy()
                 t[flipped, 0] *= -1.0  # a mirrored crop mirrors the label's offset
-                pos = yb < K - 1
-                box_loss = F.smooth_l1_loss(box[pos], torch.from_numpy(t)[pos], beta=0.1) if pos.any() else 0.0
-            loss = F.cross_entropy(out, yb, weight=weights, label_smoothing=0.05)
-            if cfg.box_head:
-                loss = loss + cfg.box_weight * box_loss
+                loss = loss + cfg.box_weight * F.smooth_l1_loss(box[pos], torch.from_numpy(t)[pos], beta=0.1)
             opt.zero_grad()
             loss.backward()
             opt.step()

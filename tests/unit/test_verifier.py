@@ -10,7 +10,14 @@ import numpy as np
 import pytest
 
 from services.camera.detector import OnnxDetector
-from services.camera.verifier import CropVerifier, VerifierError, crop_boxes, refine_boxes, shape_features
+from services.camera.verifier import (
+    CropVerifier,
+    VerifierError,
+    box_targets,
+    crop_boxes,
+    refine_boxes,
+    shape_features,
+)
 
 MODELS = Path(__file__).resolve().parents[2] / "deploy" / "models"
 DETECTOR = MODELS / "uavfuse-yolov3-tiny-int8.onnx"
@@ -38,8 +45,6 @@ def test_shape_features_are_log_height_and_aspect():
 
 
 def test_refine_boxes_inverts_the_box_targets():
-    from services.detector.verifier_train import box_targets
-
     rng = np.random.default_rng(3)
     xy = rng.uniform(0, 500, (50, 2))
     boxes = np.column_stack([xy, xy + rng.uniform(4, 80, (50, 2))])
