@@ -52,15 +52,18 @@ def _fuse(a: FusedTrack, b: FusedTrack) -> FusedTrack:
 
 
 def merge_tracks(by_shard: dict[str, list[FusedTrack]], owner_at, gate_chi2: float,
-                 floor_m: float = 0.0) -> tuple[list[FusedTrack], MergeStats]:
+                 floor_m: float = 0.0, members: dict[int, set[int]] | None = None
+                 ) -> tuple[list[FusedTrack], MergeStats]:
     """One list from ``{shard: its owned tracks}``.
 
     ``owner_at(p_enu_m) -> shard id or None``: the owner of the cell holding a point;
-    ``floor_m``: 1-sigma added to each position covariance in the gate (as the handover's).
+    ``floor_m``: 1-sigma added to each position covariance in the gate (as the handover's);
+    ``members``, when given, is filled with {output track id: the shard track ids fused into it}.
     Returns (tracks in id order, stats).
     """
     st = MergeStats()
     by_id: dict[int, tuple[str, FusedTrack]] = {}
+    fused: dict[int, set[int]] = {}
     for shard, tracks in sorted(by_shard.items()):
         for t in tracks:
             st.tracks_in += 1
@@ -86,6 +89,10 @@ def merge_tracks(by_shard: dict[str, list[FusedTrack]], owner_at, gate_chi2: flo
             keep, drop = (ta, tb) if keep_a else (tb, ta)
             by_id[keep.track_id] = (sa if keep_a else sb, _fuse(keep, drop))
             gone.add(drop.track_id)
+            fused.setdefault(keep.track_id, {keep.track_id}).update(fused.pop(drop.track_id, {drop.track_id}))
             st.border_merges += 1
     out = [t for _, t in sorted(by_id.values(), key=lambda it: it[1].track_id) if t.track_id not in gone]
+    if members is not None:
+        members.clear()
+        members.update({t.track_id: fused.get(t.track_id, {t.track_id}) for t in out})
     return out, st

@@ -6,9 +6,10 @@ serves the site's fusion keys, so the alerts CLI, the console and the bridges wo
 city unchanged (``--site`` the city's site file):
 
 * ``uavfuse/<city>/fusion/tracks``: the merged TrackList (:func:`services.city.merge.merge_tracks`:
-  union, covariance intersection where two shards report one object), at most 10 per s;
-* ``uavfuse/<city>/fusion/alerts``: every shard alert once (by alert id), ``published_ns`` set
-  here (capture -> city alert latency), stored in the SQLite history BEFORE it is published;
+  union, covariance intersection where two shards report one object), under city ids
+  (:class:`services.city.city_ids.CityIds`: an object keeps the id shown first), at most 10 per s;
+* ``uavfuse/<city>/fusion/alerts``: every shard alert once (by alert id), under the city id of
+  its track, ``published_ns`` set here (capture -> city alert latency), stored in the SQLite history BEFORE it is published;
 * ``uavfuse/<city>/fusion/history`` and ``.../status`` queryables; ``.../service`` token.
   The status says which shard serves each cell (``cells``), the cells nobody serves
   (``unserved``), each shard's load, the merge counts and the alert latency histogram.
@@ -32,6 +33,7 @@ from common.logs import RejectCounter, kv, setup_logging
 from common.messages import Alert, TrackList
 from services.city import city_keys
 from services.city.cells import CellMap
+from services.city.city_ids import CityIds
 from services.city.merge import MergeStats, merge_tracks
 from services.city.startup import city_or_none, shard_events
 from services.fusion.history import AlertHistory, parse_history_parameters
@@ -58,6 +60,7 @@ class PictureCore:
         self.counts = Counter()
         self.latency = LatencyHistogram(LATENCY_BUCKETS_MS)
         self.merge = MergeStats()
+        self.ids = CityIds()
 
     def set_live(self, shard: str, alive: bool) -> None:
         (self.live.add if alive else self.live.discard)(shard)
@@ -95,7 +98,7 @@ class PictureCore:
             self.counts["alerts_duplicate"] += 1
             return None
         self.seen_alerts.add(a.alert_id)
-        a = a.model_copy(update={"published_ns": now_ns})
+        a = a.model_copy(update={"published_ns": now_ns, "track_id": self.ids.city_id(a.track_id)})
         self.latency.book((now_ns - a.stamp_ns) / 1e6)
         self.counts[f"alerts_{a.event}"] += 1
         return self.history.append(a)
@@ -112,7 +115,10 @@ class PictureCore:
     def merged(self, now_ns: int) -> TrackList:
         fresh = {s: trs for s, (t, trs) in self.tracks.items() if s in self.live and now_ns - t <= FRESH_S * 1e9}
         owners = self.owners()
-        tracks, st = merge_tracks(fresh, lambda p: owners.get(self.cells.cell_of(p[:2])), self.gate, self.floor_m)
+        members: dict[int, set[int]] = {}
+        tracks, st = merge_tracks(fresh, lambda p: owners.get(self.cells.cell_of(p[:2])), self.gate, self.floor_m,
+                                  members)
+        tracks = self.ids.apply(tracks, members, now_ns)
         self.merge.same_id_fused += st.same_id_fused
         self.merge.border_merges += st.border_merges
         self.counts["confirmed_now"] = sum(t.state == "confirmed" for t in tracks)
@@ -123,7 +129,7 @@ class PictureCore:
         return {"site": self.city.name, "live_shards": sorted(self.live), "cells": owners,
                 "unserved": sorted(c for c, s in owners.items() if s is None),
                 "load": {s: v[2] for s, v in sorted(self.claims.items())}, "counts": dict(self.counts),
-                "merge": vars(self.merge), "rejected": self.rejects.as_dict(),
+                "merge": {**vars(self.merge), "relinked_ids": self.ids.relinked}, "rejected": self.rejects.as_dict(),
                 "alert_latency_ms": self.latency.as_status(), "alerts": len(self.seen_alerts)}
 
 

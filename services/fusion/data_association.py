@@ -26,7 +26,7 @@ from common.messages import CLASSES
 from common.triangulation import Triangulation, triangulate_rays
 from services.fusion.assignment import gated_assignment
 from services.fusion.observations import CameraObs, RadarObs
-from services.fusion.sensor_bank import SensorBank
+from services.fusion.sensor_bank import SensorBank, near_image
 
 __all__ = [
     "RadarCameraMatch",
@@ -277,12 +277,13 @@ def pixel_mahalanobis(camera: PinholeCamera, p_enu_m, cov_enu_m2, uv_px, sigma_p
     Returns
     -------
     uv_proj_px : (2,) projected point (NaN if behind the camera).
-    d2 : (N,) squared Mahalanobis distances in pixels (inf if behind the camera).
+    d2 : (N,) squared Mahalanobis distances in pixels (inf if behind the camera or far outside its image:
+        :func:`~services.fusion.sensor_bank.near_image`).
     S : (2, 2) innovation covariance, pixels^2.
     """
     uv_proj, front = camera.project(np.asarray(p_enu_m, float).reshape(1, 3))
     uv_det = np.atleast_2d(np.asarray(uv_px, float))
-    if not front[0]:
+    if not (front[0] and near_image(uv_proj[0], camera.image_size_px)):
         return uv_proj[0], np.full(len(uv_det), np.inf), np.full((2, 2), np.inf)
     J = camera.projection_jacobian(p_enu_m)
     S = J @ cov_enu_m2 @ J.T + sigma_px**2 * np.eye(2)

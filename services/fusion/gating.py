@@ -28,7 +28,9 @@ def gate_cameras(cam_obs: list[CameraObs], tracks: list[Track], Xp, Pp, t_ref_ns
     """Camera detections -> tracks: every track predicted to every frame's stamp and
     projected into its camera at once (:class:`SensorBank`), pixel Mahalanobis gate
     (2 dof, ``pixel_gate_chi2``) with the track's position covariance propagated through
-    the projection plus the detection's pixel noise, then one Hungarian per frame. A
+    the projection plus the detection's pixel noise, only for a track that projects in front
+    of the camera and near its image (:func:`~services.fusion.sensor_bank.near_image`), then
+    one Hungarian per frame. A
     detection that keeps the camera agent's track id for this track costs
     ``camera_track_bonus`` less.
 
@@ -66,6 +68,7 @@ def gate_cameras(cam_obs: list[CameraObs], tracks: list[Track], Xp, Pp, t_ref_ns
     a, b, c = Sd[..., 0, 0], Sd[..., 0, 1], Sd[..., 1, 1]
     with np.errstate(invalid="ignore", divide="ignore"):
         d2 = ((c * r[..., 0] ** 2 - 2 * b * r[..., 0] * r[..., 1] + a * r[..., 1] ** 2) / (a * c - b * b)).T
+    front &= bank.near_image(rows, uvp)                                                 # a gate that means something
     d2 = np.where(front[f_of].T & np.isfinite(d2), d2, np.inf)                          # (T, D)
     ok = d2 <= pixel_gate_chi2
     if not ok.any():

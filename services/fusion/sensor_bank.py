@@ -19,7 +19,20 @@ import numpy as np
 from common.geodesy import enu2aer
 from services.fusion.observations import SensorSuite
 
-__all__ = ["SensorBank"]
+__all__ = ["SensorBank", "near_image"]
+
+
+def near_image(uv_px, image_size_px) -> np.ndarray:
+    """Whether projected points (..., 2) lie within one image size of the image centre (half an
+    image beyond each edge); ``image_size_px`` (..., 2) width, height, broadcast. NaN: False.
+
+    A pixel gate is only meaningful there: a point near 90 degrees off the optical axis
+    projects hundreds of image widths out with a Jacobian as large, so its pixel Mahalanobis
+    distance to any detection is small (a track north of a camera facing east took that
+    camera's detection at the image edge, 127 degrees from the track's bearing)."""
+    wh = np.asarray(image_size_px, float)
+    with np.errstate(invalid="ignore"):
+        return (np.abs(np.asarray(uv_px, float) - 0.5 * wh) <= wh).all(axis=-1)
 
 
 class SensorBank:
@@ -122,6 +135,11 @@ class SensorBank:
             inside = ((uv[..., 0] >= margin_px) & (uv[..., 0] < wh[..., 0] - margin_px)
                       & (uv[..., 1] >= margin_px) & (uv[..., 1] < wh[..., 1] - margin_px))
         return front & inside
+
+    def near_image(self, cam_rows, uv_px) -> np.ndarray:
+        """(F, N) bool: projections ``uv_px`` (F, N, 2) of cameras ``cam_rows`` within one image size of
+        the image centre (:func:`near_image`)."""
+        return near_image(uv_px, self.image_size_px[np.asarray(cam_rows, int)][:, None])
 
     # -- radars ------------------------------------------------------------------------
     def radar_covers(self, radar_rows, p_enu_m) -> np.ndarray:

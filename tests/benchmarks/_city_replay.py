@@ -20,6 +20,7 @@ from common import keys
 from common.codec import encode
 from common.messages import TrackList
 from services.city.cells import CellMap
+from services.city.city_ids import CityIds
 from services.city.merge import merge_tracks
 from services.city.ownership import assignment, home_shards
 from services.city.shard_core import CITY_TRACKER_PARAMS, ShardCore
@@ -111,6 +112,7 @@ def replay_shards(city, stream, duration_s: float, shard_ids: list[str]) -> Repl
     cpu = dict.fromkeys(shard_ids, 0.0)
     owned_lists: dict[str, list] = {s: [] for s in shard_ids}
     period_s, next_state = 1.0 / city.config.city.state_rate_hz, 0.0
+    ids, members = CityIds(), {}
     for step_t in np.arange(0.0, duration_s, STEP_S):
         batch, i = _arrivals(stream, i, step_t)
         now_ns = T0_NS + int(step_t * 1e9)
@@ -139,7 +141,8 @@ def replay_shards(city, stream, duration_s: float, shard_ids: list[str]) -> Repl
                         cpu[o] += time.process_time() - c0
         if fresh:
             merged, _ = merge_tracks(owned_lists, lambda p: owners.get(cm.cell_of(p[:2])),
-                                     city.config.city.handover_gate_chi2, city.config.city.handover_floor_m)
+                                     city.config.city.handover_gate_chi2, city.config.city.handover_floor_m, members)
+            merged = ids.apply(merged, members, now_ns)
             res.lists.append((step_t, TrackList(site=city.name, stamp_ns=now_ns, tracks=merged)))
     res.cpu_s = cpu
     res.detections = {s: c.svc.counts["detections"] for s, c in cores.items()}
