@@ -6,7 +6,8 @@ are disjoint and the merge is a union. Two cases are not, and are fused here:
 * the same global id from two shards (for a moment around an ownership change, or a
   target sitting on a border whose two estimates fall on either side): one track;
 * two different ids from different shards that are one object by position (3D
-  Mahalanobis with both covariances, ``gate_chi2``), which the shards' own reconcile rule
+  Mahalanobis with both covariances, ``gate_chi2``, at the later of the two tracks' stamps:
+  each moved along its velocity), which the shards' own reconcile rule
   has not caught yet: one track, under the id of the track whose shard owns the fused
   position's cell (else the smaller id); counted in ``border_merges``.
 
@@ -24,8 +25,11 @@ import numpy as np
 
 from common.messages import FusedTrack
 from services.city.handover import covariance_intersection
+from services.fusion.tracker import TrackerParams
 
 __all__ = ["MergeStats", "merge_tracks"]
+
+Q_M2PS3 = TrackerParams().q_m2ps3  # the shards' constant-velocity model, to move a track to another list's moment
 
 
 @dataclass
@@ -35,15 +39,22 @@ class MergeStats:
     border_merges: int = 0
 
 
-def _pos(t: FusedTrack) -> tuple[np.ndarray, np.ndarray] | None:
+def _pos(t: FusedTrack, at_ns: int | None = None) -> tuple[np.ndarray, np.ndarray] | None:
+    """(position, covariance) of ``t``, moved along its velocity to ``at_ns`` when later than its stamp
+    (the covariance grows as the tracker's constant-velocity model's does: ``q dt^3 / 3``)."""
     if t.p_enu_m is None or t.cov_enu_m2 is None:
         return None
-    return np.asarray(t.p_enu_m, float), np.asarray(t.cov_enu_m2, float).reshape(3, 3)
+    p, P = np.asarray(t.p_enu_m, float), np.asarray(t.cov_enu_m2, float).reshape(3, 3)
+    dt_s = 0.0 if at_ns is None else (at_ns - t.stamp_ns) * 1e-9
+    if dt_s > 0 and t.v_enu_mps is not None:
+        p = p + dt_s * np.asarray(t.v_enu_mps, float)
+        P = P + (Q_M2PS3 * dt_s**3 / 3.0) * np.eye(3)
+    return p, P
 
 
 def _fuse(a: FusedTrack, b: FusedTrack) -> FusedTrack:
-    """``a`` (the owner's copy) with the CI of both positions."""
-    pa, pb = _pos(a), _pos(b)
+    """``a`` (the owner's copy) with the CI of both positions (``b``'s moved to ``a``'s stamp)."""
+    pa, pb = _pos(a), _pos(b, a.stamp_ns)
     if pa is None or pb is None:
         return a if pa is not None or pb is None else b
     x, P = covariance_intersection(pa[0], pa[1], pb[0], pb[1])
@@ -82,8 +93,10 @@ def merge_tracks(by_shard: dict[str, list[FusedTrack]], owner_at, gate_chi2: flo
         for sb, tb, pb in ranged[i + 1:]:
             if sa == sb or ta.track_id in gone or tb.track_id in gone:
                 continue
-            r = pa[0] - pb[0]
-            if float(r @ np.linalg.solve(pa[1] + pb[1] + (2 * floor_m**2 + 1e-9) * np.eye(3), r)) >= gate_chi2:
+            t_ns = max(ta.stamp_ns, tb.stamp_ns)  # the shards' lists are of different moments: compare at one
+            (xa, Pa), (xb, Pb) = _pos(ta, t_ns), _pos(tb, t_ns)
+            r = xa - xb
+            if float(r @ np.linalg.solve(Pa + Pb + (2 * floor_m**2 + 1e-9) * np.eye(3), r)) >= gate_chi2:
                 continue
             keep_a = owner_at(pa[0]) == sa or owner_at(pb[0]) != sb
             keep, drop = (ta, tb) if keep_a else (tb, ta)

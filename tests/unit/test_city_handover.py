@@ -138,3 +138,20 @@ def test_the_owners_id_wins_over_age(site):
     assert ha.reconcile([older.export_state()], peer_owned=set(), local_owned={1000}) == []
     assert hb.reconcile([owned.export_state()], peer_owned={1000}, local_owned=set()) == [(2000, 1000)]
     assert older.track_id == 1000 and older.first_ns == 10**18 - 9 * 10**9   # the age stays with the object
+
+
+def test_merge_compares_two_shards_tracks_at_one_moment():
+    """Shards publish their lists at different moments: one object moving at 20 m/s, seen by the
+    west shard 0.2 s before the east shard, is 4 m apart at the two stamps (sigma 0.5 m each)."""
+    owner = lambda p: "w" if p[0] < 750 else "e"
+
+    def moving(tid, x, stamp_ns):
+        t = _ft(tid, [x, 0, 50], sigma_m=0.5)
+        return t.model_copy(update={"stamp_ns": stamp_ns, "v_enu_mps": [20.0, 0.0, 0.0]})
+
+    west, east = moving(7, 746.0, 10**9), moving(3, 750.0, 10**9 + 200_000_000)
+    out, st = merge_tracks({"w": [west], "e": [east]}, owner, 16.3)
+    assert len(out) == 1 and st.border_merges == 1 and abs(out[0].p_enu_m[0] - 750.0) < 0.5
+    still = west.model_copy(update={"v_enu_mps": [0.0, 0.0, 0.0]})   # a hovering one 4 m off: two objects
+    out, st = merge_tracks({"w": [still], "e": [east]}, owner, 16.3)
+    assert len(out) == 2 and st.border_merges == 0
