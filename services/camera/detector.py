@@ -167,7 +167,8 @@ class OnnxDetector:
         the host (BENCHMARKS.md, "detector on real video").
     verifier : run the crop verifier the card names (``verifier.file``, beside the model;
         :mod:`services.camera.verifier`; ``verifier.class_weight``: how much its class opinion
-        counts; ``verifier.refine_boxes``: move each checked box by the verifier's box head); ``False``
+        counts, on boxes whose longer side is at least ``verifier.class_min_px`` input pixels (the
+        sizes it was chosen on); ``verifier.refine_boxes``: move each checked box by the verifier's box head); ``False``
         gives the detector's own scores, classes and boxes.
     """
 
@@ -206,6 +207,7 @@ class OnnxDetector:
         self.fit_pad32 = self.source_scale is not None and inp.get("fit") == "pad32"
         ver = self.card.get("verifier")
         self.verifier, self.verifier_class_weight, self.refine_boxes = None, 0.0, False
+        self.verifier_class_min_px = 0.0
         if verifier and ver:  # named by the card: a missing file is an error, never a silent fallback
             from services.camera.verifier import CropVerifier, VerifierError
 
@@ -218,6 +220,11 @@ class OnnxDetector:
                 raise VerifierError(f"verifier.class_weight {w!r} in {self.model_path.name}'s card: "
                                     "expected a number from 0 to 100")
             self.verifier_class_weight = float(w)
+            m = ver.get("class_min_px", 0.0)
+            if isinstance(m, bool) or not isinstance(m, (int, float)) or not 0.0 <= m <= 10000.0:
+                raise VerifierError(f"verifier.class_min_px {m!r} in {self.model_path.name}'s card: "
+                                    "expected a number of pixels from 0 to 10000")
+            self.verifier_class_min_px = float(m)
             refine = ver.get("refine_boxes", False)
             if not isinstance(refine, bool) or (refine and not self.verifier.has_box_head):
                 raise VerifierError(f"verifier.refine_boxes {refine!r} in {self.model_path.name}'s card: expected "
@@ -331,12 +338,14 @@ class OnnxDetector:
                 idx = idx[:self.verifier.max_boxes]
                 pv, terms = self.verifier.run(img, boxes[idx])
                 scores[idx] *= 1.0 - pv[:, -1]
-                if self.verifier_class_weight > 0:  # the crop's class opinion joins the detector's
-                    pc = pv[:, :-1] / np.maximum(pv[:, :-1].sum(1, keepdims=True), 1e-12)
-                    fused = cls[idx] / np.maximum(cls[idx].sum(1, keepdims=True), 1e-9) \
+                big = (boxes[idx, 2:] - boxes[idx, :2]).max(1) >= self.verifier_class_min_px  # input px
+                if self.verifier_class_weight > 0 and big.any():  # the crop's class opinion joins the detector's
+                    j = idx[big]
+                    pc = pv[big, :-1] / np.maximum(pv[big, :-1].sum(1, keepdims=True), 1e-12)
+                    fused = cls[j] / np.maximum(cls[j].sum(1, keepdims=True), 1e-9) \
                         * (pc + 1e-6) ** self.verifier_class_weight
-                    cls[idx] = fused / fused.sum(1, keepdims=True)
-                    ids[idx] = cls[idx].argmax(1)
+                    cls[j] = fused / fused.sum(1, keepdims=True)
+                    ids[j] = cls[j].argmax(1)
                 if self.refine_boxes:  # the crop's opinion of where the label box lies
                     boxes[idx] = refine_boxes(boxes[idx], terms)
                 idx = idx[scores[idx] > thr]

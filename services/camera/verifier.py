@@ -9,7 +9,8 @@ centred on the box, resampled to ``size_px`` x ``size_px``, RGB 0-1, N x 3 x S x
 ``background``. The detector multiplies each box's score by ``1 - p(background)``; with
 the detector card's ``verifier.class_weight`` w > 0 its class probabilities become
 ``p_det * p_crop^w`` renormalised (``p_crop``: the crop's class probabilities without
-background), else they stay the detector's. A verifier trained with a box head has a second
+background) where the box's longer side is at least ``verifier.class_min_px`` input pixels,
+else they stay the detector's. A verifier trained with a box head has a second
 output ``box`` (N x 4: the label box's centre offset over the box's width and height, log
 width and height ratios; card ``box_head``); with the detector card's ``verifier.refine_boxes``
 each checked box becomes :func:`refine_boxes` of it.

@@ -184,6 +184,28 @@ def test_class_weight_fuses_the_crop_class_probabilities(trained, tmp_path):
     assert np.array_equal(fused.class_ids, expected.argmax(1))
 
 
+def test_class_min_px_keeps_the_detectors_classes_on_smaller_boxes(trained, tmp_path):
+    frame = np.load(Path(json.loads((trained.with_suffix(".json")).read_text())["training"]["caches"][0]) / "frames.npy")[0]
+    plain = OnnxDetector(_detector_with(tmp_path / "a", trained.name, trained), threads=1).detect(frame, 0.01)
+    side = (plain.boxes_px[:, 2:] - plain.boxes_px[:, :2]).max(1)   # 640x512 at scale 1: source px = input px
+    cut = float(np.median(side))
+    fused = OnnxDetector(_detector_with(tmp_path / "b", trained.name, trained, class_weight=2.0), threads=1
+                         ).detect(frame, 0.01)
+    mixed = OnnxDetector(_detector_with(tmp_path / "c", trained.name, trained, class_weight=2.0, class_min_px=cut),
+                         threads=1).detect(frame, 0.01)
+    small, big = side < cut, side >= cut
+    assert small.any() and big.any() and np.allclose(mixed.boxes_px, plain.boxes_px)
+    np.testing.assert_allclose(mixed.class_probs[small], plain.class_probs[small], rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(mixed.class_probs[big], fused.class_probs[big], rtol=1e-6, atol=1e-9)
+    assert not np.allclose(fused.class_probs[small], plain.class_probs[small])  # the cut changed something
+
+
+@pytest.mark.parametrize("min_px", [-1.0, "big", float("nan"), True])
+def test_a_bad_class_min_px_is_an_error(trained, tmp_path, min_px):
+    with pytest.raises(VerifierError, match="class_min_px"):
+        OnnxDetector(_detector_with(tmp_path, trained.name, trained, class_weight=2.0, class_min_px=min_px), threads=1)
+
+
 def test_a_verifier_for_other_classes_is_an_error(trained, tmp_path):
     model = _detector_with(tmp_path, trained.name, trained)
     card_path = tmp_path / trained.with_suffix(".json").name
