@@ -1,7 +1,7 @@
 """``uavfuse sim run``: real router, agents, fusion, recorder and playback processes.
 
-Radar-only runs (``--without camera``) keep these tests independent of the trained camera
-model; the camera path is exercised by ``make demo`` and ``uavfuse sim paper``.
+Radar-only runs (``--without camera``) keep most of these tests independent of the trained camera
+model; one runs the demo scenario with its cameras and checks the fused class.
 """
 
 from __future__ import annotations
@@ -122,3 +122,21 @@ def test_a_crashed_child_is_named_and_the_rest_stopped(tmp_path):
     assert crashed.startswith("radar-rad0") and "killed by SIGKILL" in crashed
     time.sleep(0.3)
     assert _procs_in(run_dir) == []
+
+
+def test_the_demo_scenario_fuses_the_right_class(tmp_path):
+    """``make demo``'s scenario, first 20 s, cameras and radars as real processes: the fused class is right
+    on >= 90 % of the matched alerts (the paper's bar). The cameras alone are right on 36-57 % of their
+    detections of these <8 px targets; a camera made confidently wrong there (the crop verifier's class
+    opinion on such boxes, 2026-12-21) took the site's ``max`` rule over the radars: 52 %."""
+    demo = (ROOT / "deploy" / "scenarios" / "city-demo.toml").read_text()
+    assert 'duration_s = 40.0' in demo and 'site = "../sites/demo.toml"' in demo
+    scen = tmp_path / "demo20.toml"
+    scen.write_text(demo.replace("duration_s = 40.0", "duration_s = 20.0")
+                    .replace('site = "../sites/demo.toml"', f'site = "{SITES / "demo.toml"}"'))
+    p = subprocess.run(uavfuse_cmd("sim", "run", str(scen), "--run-dir", str(tmp_path / "run"), "--no-progress",
+                                   "--json"), cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=240)
+    assert p.returncode == 0, p.stderr[-2000:]
+    fused = json.loads(p.stdout)["evaluation"]["fused"]
+    assert fused["alerts_matched"] >= 30 and fused["detection_rate"] >= 0.8, fused
+    assert fused["fraction_correct"] >= 0.90, fused
