@@ -190,7 +190,11 @@ class ZoneMonitor:
         # approach could be announced (near, outside, a rule matching, none announced yet)
         state = []
         for t, stay, enter, speed, n1, n2 in zip(conf, stay_ok, enter_ok, speeds, near1, near2):
-            v = slot.get(t.track_id) or vt.get(t.track_id)
+            v = slot.get(t.track_id)
+            if not (stay | enter | n1 | n2) and (v is None or not (v.inside | v.approach)):
+                state.append(None)  # far from every zone and in no visit: nothing can happen to it this window
+                continue
+            v = v or vt.get(t.track_id)
             was = v.inside
             v.inside = now = ((was & stay) | (~was & enter)) & active
             if entered := now & ~was:
@@ -209,7 +213,11 @@ class ZoneMonitor:
             self._bind_resumed(conf, stamp_ns, p_in, state)
         out: list[ZoneEvent] = []
         instant, timed, min_ns, none = rules.instant, rules.timed, rules.min_ns, [0] * self._r_n
-        for i, (t, (v, now, exit_ev, match, any_match, near, want)) in enumerate(zip(conf, state)):
+        for i, (t, st) in enumerate(zip(conf, state)):
+            if st is None:
+                t.zones, t.zone_severity = (), SEVERITIES[0]
+                continue
+            v, now, exit_ev, match, any_match, near, want = st
             enter_ev = now & any_match & ~v.announced
             v.announced |= enter_ev
             new_fired, dwell, dwell_any, rank = none, none, 0, 0
@@ -337,14 +345,18 @@ class ZoneMonitor:
     def _bind_resumed(self, conf, stamp_ns, p_in, state) -> None:
         """Give each resumed escalation to the likeliest matching track inside its zone; its visit is announced.
 
-        state : per track of ``conf``, (visit, zones inside now, exits, rule matches per rule index, ...)."""
+        state : per track of ``conf``, (visit, zones inside now, exits, rule matches per rule index, ...), or None
+        for a track far from every zone and in no visit."""
         for esc in self.escalation.waiting(stamp_ns):
             zi = self._zone_index.get(esc.zone)
             ri = self._rule_index.get((esc.zone, esc.rule))
             if zi is None or ri is None:
                 continue
             bit, best, best_p = 1 << zi, -1, -1.0
-            for i, (v, now, _, match, *_) in enumerate(state):
+            for i, st in enumerate(state):
+                if st is None:
+                    continue
+                v, now, _, match, *_ = st
                 if now & match[ri] & ~v.announced & bit and float(p_in[i, zi]) > best_p:
                     best, best_p = i, float(p_in[i, zi])  # the first of the likeliest
             if best >= 0:
