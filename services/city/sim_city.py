@@ -37,6 +37,9 @@ from services.city.ownership import assignment, home_shards
 from services.city.startup import city_or_none
 
 ROOT = Path(__file__).resolve().parents[2]
+# SIGTERM -> SIGKILL. A shard has twice taken over 10 s to exit in a clean-clone CI run (cause not
+# found; never seen here); the report's ``stop_s`` says how long each process took.
+STOP_GRACE_S = 20.0
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -85,6 +88,7 @@ class Procs:
 
     def __init__(self, out: Path):
         self.out, self.items = out, []
+        self.stop_s: dict[str, float] = {}  # seconds each took to exit after its SIGTERM (stop())
 
     def start(self, name: str, *args: str) -> subprocess.Popen:
         log = open(self.out / f"{name}.log", "w")  # noqa: SIM115 -- closed by stop(), after the process
@@ -93,21 +97,24 @@ class Procs:
         self.items.append((name, p, log))
         return p
 
-    def stop(self) -> dict[str, int | None]:
+    def stop(self, grace_s: float = STOP_GRACE_S) -> dict[str, int | None]:
         """SIGTERM the services first and the routers after them (a shard closing its Zenoh
-        session while its router is going away could take over 10 s); SIGKILL after 10 s."""
+        session while its router is going away could take over 10 s); SIGKILL after ``grace_s``.
+        ``stop_s`` then holds how long each took to exit after its SIGTERM."""
         codes = {}
         for routers in (False, True):
             batch = [it for it in reversed(self.items) if ("router" in it[0]) == routers]
+            t0 = time.monotonic()
             for _, p, _ in batch:
                 if p.poll() is None:
                     p.send_signal(signal.SIGTERM)
             for name, p, log in batch:
                 try:
-                    codes[name] = p.wait(10)
+                    codes[name] = p.wait(max(0.0, grace_s - (time.monotonic() - t0)))
                 except subprocess.TimeoutExpired:
                     p.kill()
                     codes[name] = p.wait()
+                self.stop_s[name] = round(time.monotonic() - t0, 2)
                 log.close()
         return codes
 
@@ -218,6 +225,7 @@ def run(args: argparse.Namespace) -> int:
         return exitcodes.BUS_UNAVAILABLE
     finally:
         report["exit_codes"] = procs.stop()
+        report["stop_s"] = procs.stop_s
     report.update(score(city, args, t0_ns, lists, alerts, shards, killed_at_s))
     cli = report.get("alerts_cli", {})
     if cli.get("ids") is not None:  # every alert the operator saw live is in the history the CLI replays

@@ -43,4 +43,5 @@ def test_border_crossing_keeps_its_id_and_a_killed_shard_is_taken_over(tmp_path)
     assert rep["alerts_cli"]["exit"] == 0                    # the operators' alerts CLI, unchanged, on the picture
     assert rep["alerts_cli"]["missing_from_history"] == 0 and rep["alerts_cli"]["alert_ids"] >= rep["alerts"]["received"] > 0
     codes = rep["exit_codes"]
-    assert all(codes[n] == 0 for n in ("core-router", "router-west", "router-east", "shard-west", "picture", "feed"))
+    assert all(codes[n] == 0 for n in ("core-router", "router-west", "router-east", "shard-west", "picture", "feed")), (
+        codes, rep.get("stop_s"))
