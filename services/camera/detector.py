@@ -338,8 +338,9 @@ class OnnxDetector:
                 idx = idx[:self.verifier.max_boxes]
                 pv, terms = self.verifier.run(img, boxes[idx])
                 scores[idx] *= 1.0 - pv[:, -1]
-                big = (boxes[idx, 2:] - boxes[idx, :2]).max(1) >= self.verifier_class_min_px  # input px
-                if self.verifier_class_weight > 0 and big.any():  # the crop's class opinion joins the detector's
+                big = ((boxes[idx, 2:] - boxes[idx, :2]).max(1) >= self.verifier_class_min_px  # input px
+                       if self.verifier_class_weight > 0 else np.zeros(len(idx), bool))
+                if big.any():  # the crop's class opinion joins the detector's
                     j = idx[big]
                     pc = pv[big, :-1] / np.maximum(pv[big, :-1].sum(1, keepdims=True), 1e-12)
                     fused = cls[j] / np.maximum(cls[j].sum(1, keepdims=True), 1e-9) \

@@ -39,24 +39,27 @@ class MergeStats:
     border_merges: int = 0
 
 
-def _pos(t: FusedTrack, at_ns: int | None = None) -> tuple[np.ndarray, np.ndarray] | None:
-    """(position, covariance) of ``t``, moved along its velocity to ``at_ns`` when later than its stamp
-    (the covariance grows as the tracker's constant-velocity model's does: ``q dt^3 / 3``)."""
+def _pos(t: FusedTrack) -> tuple[np.ndarray, np.ndarray] | None:
     if t.p_enu_m is None or t.cov_enu_m2 is None:
         return None
-    p, P = np.asarray(t.p_enu_m, float), np.asarray(t.cov_enu_m2, float).reshape(3, 3)
-    dt_s = 0.0 if at_ns is None else (at_ns - t.stamp_ns) * 1e-9
-    if dt_s > 0 and t.v_enu_mps is not None:
-        p = p + dt_s * np.asarray(t.v_enu_mps, float)
-        P = P + (Q_M2PS3 * dt_s**3 / 3.0) * np.eye(3)
-    return p, P
+    return np.asarray(t.p_enu_m, float), np.asarray(t.cov_enu_m2, float).reshape(3, 3)
+
+
+def _moved(pos: tuple[np.ndarray, np.ndarray], t: FusedTrack, at_ns: int) -> tuple[np.ndarray, np.ndarray]:
+    """``pos`` (:func:`_pos` of ``t``) moved along ``t``'s velocity to ``at_ns`` when later than its stamp
+    (the covariance grows as the tracker's constant-velocity model's does: ``q dt^3 / 3``)."""
+    dt_s = (at_ns - t.stamp_ns) * 1e-9
+    if dt_s <= 0 or t.v_enu_mps is None:
+        return pos
+    return pos[0] + dt_s * np.asarray(t.v_enu_mps, float), pos[1] + (Q_M2PS3 * dt_s**3 / 3.0) * np.eye(3)
 
 
 def _fuse(a: FusedTrack, b: FusedTrack) -> FusedTrack:
     """``a`` (the owner's copy) with the CI of both positions (``b``'s moved to ``a``'s stamp)."""
-    pa, pb = _pos(a), _pos(b, a.stamp_ns)
+    pa, pb = _pos(a), _pos(b)
     if pa is None or pb is None:
         return a if pa is not None or pb is None else b
+    pb = _moved(pb, b, a.stamp_ns)
     x, P = covariance_intersection(pa[0], pa[1], pb[0], pb[1])
     return a.model_copy(update={"p_enu_m": x.tolist(), "cov_enu_m2": P.ravel().tolist(),
                                 "sensors": sorted(set(a.sensors) | set(b.sensors))[:256]})
@@ -94,7 +97,7 @@ def merge_tracks(by_shard: dict[str, list[FusedTrack]], owner_at, gate_chi2: flo
             if sa == sb or ta.track_id in gone or tb.track_id in gone:
                 continue
             t_ns = max(ta.stamp_ns, tb.stamp_ns)  # the shards' lists are of different moments: compare at one
-            (xa, Pa), (xb, Pb) = _pos(ta, t_ns), _pos(tb, t_ns)
+            (xa, Pa), (xb, Pb) = _moved(pa, ta, t_ns), _moved(pb, tb, t_ns)
             r = xa - xb
             if float(r @ np.linalg.solve(Pa + Pb + (2 * floor_m**2 + 1e-9) * np.eye(3), r)) >= gate_chi2:
                 continue
