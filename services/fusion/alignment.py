@@ -17,8 +17,13 @@ every sensor reporting, fusion therefore waits only for the window's own last me
 for a whole sensor period or the allowance; a sensor that falls silent holds a window back
 only until its own delay quantile has passed, not the fixed allowance. The late allowance
 stays the ceiling: a window is released when the clock passes its end plus the allowance
-whatever the sensors did (and that is all a sensor without enough delays learned, or
-without a measured period, gets). A message stamped
+whatever the sensors did. Before a sensor has its own figures it has priors: its configured
+period (``nominal_period_s``) until its second message gives a measured one, and the delay
+quantile pooled over its group (its kind) until it has ``min_samples`` delays of its own; so
+at start-up, or when a shard takes over sensors it never heard, windows need not wait the
+allowance for each of them. Start-up itself waits: until every configured sensor has had one
+configured period since the first arrival to send its first message, no window closes early
+(a sensor not heard yet is not expected, and its first message would come late). A message stamped
 before the end of the last released window is *late*: it is counted per sensor and
 returned to the caller, never silently dropped from the books.
 
@@ -77,14 +82,24 @@ class TimeAligner:
     window_s : window length on capture time, seconds.
     late_allowance_s : how long past a window's end to wait for a silent sensor, seconds.
     max_per_window : sensor_id -> most messages kept per window (absent: no limit).
-    delays : the learned arrival delays (default: p99 of each sensor's last 256).
+    delays : the learned arrival delays (default: p99 of each sensor's last 256, pooled by ``groups``).
+    nominal_period_s : sensor_id -> its configured message period, seconds: the period until
+        its own is measured (from its second message).
+    groups : sensor_id -> group (its kind): a sensor's delays until it has its own (see
+        :class:`~services.fusion.arrival_delays.ArrivalDelays`).
     """
 
     def __init__(self, window_s: float, late_allowance_s: float, max_per_window: dict[str, int] | None = None,
-                 delays: ArrivalDelays | None = None):
+                 delays: ArrivalDelays | None = None, nominal_period_s: dict[str, float] | None = None,
+                 groups: dict[str, str] | None = None):
         self.window_ns = max(1, round(window_s * 1e9))
         self.allowance_ns = round(late_allowance_s * 1e9)
-        self.delays = delays if delays is not None else ArrivalDelays()
+        self.delays = delays if delays is not None else ArrivalDelays(groups=groups)
+        self.nominal_period_ns = {s: p * 1e9 for s, p in (nominal_period_s or {}).items()}
+        # start-up: no window closes early until every configured sensor has had one period to send
+        # its first message (one not heard yet is not expected, so it would come late)
+        self.warmup_ns = max(self.nominal_period_ns.values(), default=0.0)
+        self.warm_at_ns: int | None = None           # first arrival + warmup_ns
         self.gaps = ArrivalDelays(quantile=self.delays.q, min_samples=self.delays.min_samples, low_quantile=0.0,
                                   low_min_samples=3)  # stamp spacing: its high quantile, and its shortest
         self.closed_early = Counter()                # sensor_id -> windows released without waiting for it (late)
@@ -117,6 +132,8 @@ class TimeAligner:
             old = self.period_ns.get(sensor_id)
             self.period_ns[sensor_id] = gap if old is None else (0.8 * old + 0.2 * min(gap, 4 * old))
             self.high_water_ns[sensor_id] = stamp_ns
+        if self.warm_at_ns is None and arrival_ns is not None:
+            self.warm_at_ns = arrival_ns + int(self.warmup_ns)
         released = self.released_until_ns
         if released is not None and stamp_ns < released:
             self.late[sensor_id] += 1
@@ -167,7 +184,7 @@ class TimeAligner:
             return False
         if hw >= end_ns:
             return True
-        period = self.period_ns.get(sensor_id)
+        period = self.period_ns.get(sensor_id) or self.nominal_period_ns.get(sensor_id)
         if period is None:
             return False
         shortest = self.gaps.low_ns(sensor_id)
@@ -177,8 +194,8 @@ class TimeAligner:
     def _late(self, sensor_id: str, now_ns: int) -> bool:
         """True when the sensor's next message is overdue by its own delay quantile at ``now_ns``."""
         q = self.delays.quantile_ns(sensor_id)
-        period = self.period_ns.get(sensor_id)
-        if q is None or period is None:
+        period = self.period_ns.get(sensor_id) or self.nominal_period_ns.get(sensor_id)
+        if q is None or period is None or sensor_id not in self.high_water_ns:
             return False
         gap = self.gaps.quantile_ns(sensor_id)
         if gap is None:
@@ -199,6 +216,8 @@ class TimeAligner:
             each of them is done with it or statistically late (see the module docs).
         """
         out: list[Window] = []
+        if self.warm_at_ns is not None and now_ns < self.warm_at_ns:
+            expected = frozenset()  # warming up: every window waits the allowance
         for k in sorted(self._buffers):
             end = (k + 1) * self.window_ns
             waited_out = now_ns >= end + self.allowance_ns

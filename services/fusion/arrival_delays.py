@@ -11,7 +11,11 @@ fixed allowance. Late messages count too, so a sensor whose delays grow raises i
 quantile. The time alignment keeps a second one for each sensor's stamp spacing (ns
 between consecutive newest stamps): the same order statistic of another per-sensor
 quantity, with a low order statistic too (``low_quantile``: the shortest recent spacing, so a
-window need not wait for a next stamp that cannot come before it closes). Pure Python; no I/O.
+window need not wait for a next stamp that cannot come before it closes). With ``groups``
+(sensor -> group, e.g. its kind) a sensor without ``min_samples`` delays of its own yet gets
+its group's quantile, pooled over every sensor of the group: at start-up, or when a shard
+takes over sensors it never heard, their delays are those of their peers, not unknown.
+Pure Python; no I/O.
 """
 
 from __future__ import annotations
@@ -30,10 +34,12 @@ class ArrivalDelays:
     refresh : a sensor's quantile is recomputed every this many of its delays.
     low_quantile : in [0, 1], a second order statistic kept beside it (:meth:`low_ns`); None: none.
     low_min_samples : delays needed before a sensor has the low statistic (default ``min_samples``).
+    groups : sensor_id -> group name; a sensor's quantile falls back to its group's (pooled) one.
     """
 
     def __init__(self, quantile: float = 0.99, depth: int = 256, min_samples: int = 10, refresh: int = 16,
-                 low_quantile: float | None = None, low_min_samples: int | None = None):
+                 low_quantile: float | None = None, low_min_samples: int | None = None,
+                 groups: dict[str, str] | None = None):
         if not 0.0 < quantile <= 1.0:
             raise ValueError(f"quantile {quantile} is not in (0, 1]")
         if low_quantile is not None and not 0.0 <= low_quantile <= 1.0:
@@ -49,6 +55,8 @@ class ArrivalDelays:
         self._next: dict[str, int] = {}          # ring write position per sensor
         self._since: dict[str, int] = {}         # delays since the quantile was computed
         self._quantile: dict[str, int] = {}      # sensor -> delay quantile, ns
+        self.groups = dict(groups or {})
+        self._pool = ArrivalDelays(quantile, depth, min_samples, refresh) if self.groups else None
 
     def add(self, sensor_id: str, delay_ns: int) -> None:
         """Book one message's arrival delay (ns; negative for a clock ahead of the host's).
@@ -67,13 +75,23 @@ class ArrivalDelays:
             ring[i] = delay_ns
             self._next[sensor_id] = i + 1 if i + 1 < self.depth else 0
         self._since[sensor_id] += 1
+        if self._pool is not None and (g := self.groups.get(sensor_id)) is not None:
+            self._pool.add(g, delay_ns)
 
     def quantile_ns(self, sensor_id: str) -> int | None:
-        """The sensor's delay quantile (ns), or None while it has fewer than ``min_samples``.
+        """The sensor's delay quantile (ns); while it has fewer than ``min_samples``, its group's
+        (None without a group or while the group has fewer too).
 
         Recomputed (one sort of the ring) when ``refresh`` delays arrived since the last time,
         or when the sensor has none yet.
         """
+        q = self.own_quantile_ns(sensor_id)
+        if q is None and self._pool is not None and (g := self.groups.get(sensor_id)) is not None:
+            return self._pool.own_quantile_ns(g)
+        return q
+
+    def own_quantile_ns(self, sensor_id: str) -> int | None:
+        """The sensor's quantile from its own delays alone (None while it has fewer than ``min_samples``)."""
         since = self._since.get(sensor_id, 0)
         if since and (since >= self.refresh or sensor_id not in self._quantile):
             ring = self._ring[sensor_id]
@@ -90,9 +108,9 @@ class ArrivalDelays:
     def low_ns(self, sensor_id: str) -> int | None:
         """The sensor's ``low_quantile`` order statistic (ns), recomputed with :meth:`quantile_ns`;
         None while it has fewer than ``low_min_samples`` or without ``low_quantile``."""
-        self.quantile_ns(sensor_id)
+        self.own_quantile_ns(sensor_id)
         return self._low.get(sensor_id)
 
     def quantiles_ns(self) -> dict[str, int]:
-        """Every sensor's current quantile (sensors without one left out)."""
-        return {s: q for s in self._ring if (q := self.quantile_ns(s)) is not None}
+        """Every sensor's current quantile from its own delays (sensors without one left out)."""
+        return {s: q for s in self._ring if (q := self.own_quantile_ns(s)) is not None}

@@ -104,7 +104,10 @@ class FusionEngine:
         w_s = self.settings.time_window_s
         caps = {**{c.id: max_per_window(c.fps, w_s) for c in site.cameras},
                 **{r.id: max_per_window(r.dwell_rate_hz, w_s) for r in site.all_radars}}
-        self.aligner = TimeAligner(w_s, self.settings.late_allowance_s, caps)
+        periods = {**{c.id: 1.0 / c.fps for c in site.cameras},
+                   **{r.id: 1.0 / r.dwell_rate_hz for r in site.all_radars}}
+        self.aligner = TimeAligner(w_s, self.settings.late_allowance_s, caps, nominal_period_s=periods,
+                                   groups=dict(self.suite.kind_of))
         self.tracker = Tracker(self.suite, self.settings, fusion, params, first_track_id)
         self.policy = AlertPolicy(site.site.name, self.settings, self.suite, first_alert_id, AlertWhere(site))
         self.zones = ZoneMonitor(site)
@@ -201,12 +204,17 @@ class FusionEngine:
         return out
 
     def expected(self, now_ns: int) -> set[str]:
-        """Sensors a window may wait for: online and heard from within ``offline_after_s`` (the
-        step also leaves out the stale ones; the aligner waits for each only as long as its
-        learned arrival delay says it can still come)."""
+        """Sensors a window may wait for: online and heard from within ``offline_after_s``, or
+        with a token up that recently and not heard from yet (its first message is on its way:
+        at start-up, or a shard's new sensors); the step also leaves out the stale ones, and
+        the aligner waits for each only as long as its learned arrival delay says it can still come."""
         quiet_ns = self.settings.offline_after_s * 1e9
-        return {s for s, t in self.last_arrival_ns.items()
-                if self.presence.get(s, True) and now_ns - t <= quiet_ns and s not in self.clock_ahead}
+        out = {s for s, t in self.last_arrival_ns.items()
+               if self.presence.get(s, True) and now_ns - t <= quiet_ns and s not in self.clock_ahead}
+        for s, t in self.online_since_ns.items():
+            if s not in self.last_arrival_ns and self.presence.get(s) and now_ns - t <= quiet_ns:
+                out.add(s)
+        return out
 
     def skewed(self) -> dict[str, float]:
         lo, hi = -CLOCK_AHEAD_S, self.settings.late_allowance_s

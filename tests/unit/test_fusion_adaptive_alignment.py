@@ -163,3 +163,55 @@ def test_a_slow_regular_sensor_holds_only_the_window_its_next_stamp_falls_in():
     for k in dwell_windows & set(learned):  # waited for its dwell
         assert learned[k] == pytest.approx(max(dwell_from(k * W) + radar_delay - end[k], cam_delay) / MS)
     assert sum(al.late.values()) == 0
+
+
+def test_a_sensor_without_delays_of_its_own_has_its_groups_pooled_quantile_until_it_has_its_own():
+    d = ArrivalDelays(quantile=1.0, min_samples=5, refresh=1, groups={"c1": "camera", "c2": "camera", "r1": "radar"})
+    for i in range(5):
+        d.add("c1", (30 + i) * MS)
+    assert d.quantile_ns("c1") == 34 * MS
+    assert d.quantile_ns("c2") == 34 * MS   # never heard: its peers' delays
+    assert d.quantile_ns("r1") is None      # another group, empty
+    for _ in range(4):
+        d.add("c2", 80 * MS)
+    assert d.quantile_ns("c2") == 80 * MS   # the pool holds c2's too
+    d.add("c2", 50 * MS)
+    assert d.quantile_ns("c2") == 80 * MS and d.own_quantile_ns("c2") == 80 * MS
+    assert d.quantiles_ns() == {"c1": 34 * MS, "c2": 80 * MS}  # own quantiles only
+    assert ArrivalDelays(min_samples=1).quantile_ns("c1") is None  # no groups: no pool
+
+
+def test_a_sensor_newly_heard_is_judged_by_its_configured_period_and_its_peers_delays():
+    """A shard taking over a radar (or any aligner at start-up) knows its configured period and the
+    delays of the radars it already hears: a window need not wait the whole allowance for it."""
+    peers = {"cam": 20 * MS, "radar": 60 * MS}
+    groups = {"cam": "camera", "radar": "radar", "radar2": "radar"}
+
+    def aligner():
+        return TimeAligner(0.1, 0.3, delays=ArrivalDelays(min_samples=3, refresh=1, groups=groups),
+                           nominal_period_s={"radar2": 0.5} if with_prior else None)
+
+    for with_prior, want in ((False, []), (True, [4])):
+        al = aligner()
+        feed(al, peers, range(4))                 # windows 0-2 released, 3 pending
+        f4 = T0 + 4 * W
+        al.add("radar2", T0 + 4 * W + 10 * MS, "radar2", arrival_ns=f4 + 70 * MS)  # its first message
+        for s, delay in peers.items():
+            al.add(s, f4, s, arrival_ns=f4 + delay)
+        al.add("cam", f4 + W, "cam", arrival_ns=f4 + W + 20 * MS)
+        al.add("radar", f4 + W, "radar", arrival_ns=f4 + W + 60 * MS)
+        got = al.release(f4 + W + 60 * MS, {"cam", "radar", "radar2"})
+        # radar2's next message is due 0.5 s after its first: it cannot fall in window 4
+        assert [k for k in starts(got) if k >= 4] == want
+        assert al.released_until_ns >= T0 + 4 * W
+
+
+def test_no_window_closes_early_until_every_configured_sensor_had_one_period_to_send_its_first():
+    al = TimeAligner(0.1, 0.3, nominal_period_s={"cam": 0.1, "radar": 0.5})
+    al.add("cam", T0, "cam", arrival_ns=T0 + 20 * MS)
+    al.add("cam", T0 + W, "cam", arrival_ns=T0 + W + 20 * MS)
+    assert al.release(T0 + W + 20 * MS, {"cam"}) == []        # cam is done with window 0, but warming up
+    assert starts(al.release(T0 + 4 * W, {"cam"})) == [0]     # the allowance passed
+    al.add("cam", T0 + 5 * W, "cam", arrival_ns=T0 + 5 * W + 20 * MS)
+    # 0.52 s after the first arrival: early again (window 5 too: the next frame is due a period later)
+    assert starts(al.release(T0 + 5 * W + 20 * MS, {"cam"})) == [1, 5]

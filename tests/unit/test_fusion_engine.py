@@ -321,3 +321,17 @@ def test_sequence_gaps_are_counted_per_sensor(demo):
         t = T0 + k * 200_000_000
         eng.admit_camera(synth.camera("west-cam1", t, []).model_copy(update={"seq": seq}), t + 1_000_000)
     assert eng.seq_gaps == {"west-cam1": 6}
+
+
+def test_a_sensor_whose_token_came_up_is_expected_before_its_first_message_for_offline_after_s(demo):
+    """Its first message is on its way: windows wait for it (not closed early and its message late),
+    but no longer than ``offline_after_s`` after the token came up."""
+    eng = build_engine(demo)
+    eng.set_online("north-cam1", True, T0)
+    synth = DetectionSynth(demo, np.random.default_rng(8))
+    eng.admit_camera(synth.camera("west-cam1", T0, two_targets()), T0 + 10**7)
+    assert eng.expected(T0 + 10**8) == {"west-cam1", "north-cam1"}
+    quiet_ns = int(demo.fusion.offline_after_s * 1e9)
+    assert eng.expected(T0 + quiet_ns + 1) == {"west-cam1"}  # heard 10 ms after T0
+    eng.set_online("north-cam1", False)
+    assert "north-cam1" not in eng.expected(T0 + 10**8)
