@@ -26,7 +26,8 @@ class Track:
     ----------
     x : (6,) position (m) and velocity (m/s), ENU; P : (6, 6) covariance.
     stamp_ns : capture time the state refers to.
-    ranged : True once a 3D measurement (triangulated or radar) has updated it; a track
+    ranged : True once a 3D measurement (triangulated or radar) has updated it (``range_ns``: the
+        newest), False again when rays alone fed it for a while (:meth:`lose_range`); a track
         with only ray updates is a bearing-only track with a large along-ray uncertainty.
     last_ray : (origin_enu_m, dir_enu) of the newest ray update, for bearing-only tracks;
         last_ray_sigma_rad its angular noise.
@@ -58,6 +59,7 @@ class Track:
     last_alert_ns: int = 0
     last_alert_label: str = "unknown"
     range_prior_m: float | None = None
+    range_ns: int = 0  # capture stamp of the newest 3D update (triangulated or radar point)
     quality: float = 1.0  # smoothed detection ratio over the sensors that should see it
     support_got: float = 0.0       # while tentative: detections by the sensors that should see it,
     support_expected: float = 0.0  # and how many such sensor reports there were
@@ -88,7 +90,22 @@ class Track:
         self.x, self.P = kalman.update_position(self.x, self.P, np.asarray(p_enu_m, float),
                                                 np.asarray(cov_enu_m2, float))
         self.ranged = True
+        self.range_ns = max(self.range_ns, stamp_ns)
         self._hit(stamp_ns)
+
+    def lose_range(self, now_ns: int, range_lost_s: float) -> bool:
+        """A ranged track that rays alone have fed for ``range_lost_s`` since its last 3D update
+        becomes bearing-only again (True): along the ray nothing has been observed since, so its
+        range (held at the present one) and line-of-sight velocity are no longer estimates."""
+        if (not self.ranged or self.last_ray is None or self.last_update_ns <= self.range_ns
+                or (now_ns - self.range_ns) * 1e-9 < range_lost_s):
+            return False
+        self.ranged = False
+        o, u = self.last_ray[0], self.x[:3] - self.last_ray[0]
+        self.range_prior_m = float(np.linalg.norm(u))
+        u = u / max(self.range_prior_m, 1e-9)
+        self.x[3:] -= (self.x[3:] @ u) * u
+        return True
 
     def update_ray(self, stamp_ns: int, origin_enu_m, dir_enu, sigma_rad: float, q_m2ps3: float,
                    range_hint_m: float | None = None) -> None:
@@ -146,6 +163,7 @@ class Track:
         tr = cls(int(d["id"]), x, 0.5 * (P + P.T), int(d["stamp_ns"]), int(d["first_ns"]), belief,
                  last_update_ns=int(d["last_update_ns"]), hits=int(d["hits"]), state=str(d["state"]),
                  ranged=bool(d["ranged"]))
+        tr.range_ns = tr.stamp_ns if tr.ranged else 0  # not exported: ranged as of the handed-over state
         tr.newest_measurement_ns = int(d["newest_ns"])
         tr.quality = float(d["quality"])
         tr.adopt_alert_state(d)

@@ -69,8 +69,8 @@ class TrackerParams:
     confirm_hits : updates a tentative track needs (besides ``confirm_after_s``) to confirm.
     min_quality : tracks whose detection ratio (see ``Tracker._score_quality``) falls
         below this are dropped; quality_min_sensors : only where this many should see it.
-    stale_s : a confirmed track this long without detections goes as soon as a younger one
-        takes up its object (:func:`services.fusion.duplicates.stale_beside_fresh`).
+    stale_s : a confirmed track this long without detections goes as soon as a younger one takes up its
+        object (:func:`services.fusion.duplicates.stale_beside_fresh`); range_lost_s : ``Track.lose_range``.
     confirm_min_support : share of the expected detections a tentative track needs since its start to be
         confirmed (``Tracker.maintain``); off (0): at 0.5 it stopped the daylight demo's radar-outlier ghosts
         (identity switches 9 -> 5) but kept real targets tentative at dusk in rain (detection 0.93 -> 0.71).
@@ -93,6 +93,7 @@ class TrackerParams:
     quality_min_sensors: int = 3
     confirm_min_support: float = 0.0
     stale_s: float = 0.5
+    range_lost_s: float = 1.5
 
 
 @dataclass
@@ -290,7 +291,7 @@ class Tracker:
                                                                 self.settings.track_gate_chi2,
                                                                 self.params.max_class_distance))
         result.merged_track_ids += self._drop_camera_orphans(fed_by, reporting or set(), t_ref_ns)
-        result.merged_track_ids += self._drop_superseded_bearings(fed_by, reporting or set())
+        result.merged_track_ids += self._drop_superseded_bearings(fed_by, reporting or set(), t_ref_ns)
         result.merged_track_ids += self._remove(stale_beside_fresh(self.tracks, fed_by, t_ref_ns, self.params.stale_s,
                                                                    self.params.max_class_distance))
         return result
@@ -325,9 +326,10 @@ class Tracker:
         return self._remove(camera_orphans(self.tracks, fed_by, cams, self.bank.sees_matrix, now_ns,
                                            self.params.q_m2ps3, self.settings.track_gate_chi2))
 
-    def _drop_superseded_bearings(self, fed_by: dict[int, set[str]], reporting: set[str]) -> list[int]:
-        """Drop bearing-only tracks that a confirmed ranged track now accounts for (see
-        :func:`superseded_bearings`; ``fed_by``: {track id: sensors it took detections from})."""
+    def _drop_superseded_bearings(self, fed_by: dict[int, set[str]], reporting: set[str], now_ns: int) -> list[int]:
+        """Drop bearing-only tracks (and those that lost their range) a ranged track explains (superseded_bearings)."""
+        for t in self.tracks:
+            t.lose_range(now_ns, self.params.range_lost_s)
         cams = {s for s in reporting if s in self.suite.cameras}
         return self._remove(superseded_bearings(self.tracks, fed_by, cams, self.settings.pixel_gate_chi2,
                                                 self.params.motion_sigma_mps))

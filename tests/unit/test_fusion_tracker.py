@@ -81,7 +81,7 @@ def bearing_and_ranged(demo, perpendicular_offset_m: float):
     side = np.cross(u, [0.0, 0.0, 1.0])
     p_ranged = p_true + perpendicular_offset_m * side / np.linalg.norm(side)
     ranged = tracker._new_track(T0, p_ranged, 0.25 * np.eye(3))
-    ranged.state, ranged.ranged = "confirmed", True
+    ranged.state, ranged.ranged, ranged.range_ns = "confirmed", True, T0  # a radar point at T0
     ranged.belief.update(BIRD, T0)
     return tracker, ray, ranged
 
@@ -121,6 +121,29 @@ def test_bearing_only_track_its_camera_still_feeds_is_dropped_for_an_observed_ra
     assert ray.last_update_ns == T1 and ranged.last_update_ns == T1  # both were fed
     assert res.merged_track_ids == [ray.track_id]
     assert [t.track_id for t in tracker.tracks] == [ranged.track_id]
+
+
+def test_a_ranged_track_fed_by_rays_alone_for_range_lost_s_is_bearing_only_and_superseded(demo):
+    """A ranged track whose range nothing has measured for ``range_lost_s`` (one camera feeds it) drifts
+    along that camera's ray; it is bearing-only again, held at its range, and the observed ranged track on
+    the ray replaces it."""
+    tracker, ghost, ranged = bearing_and_ranged(demo, 0.5)
+    ghost.ranged, ghost.range_ns, ghost.x[3:] = True, T0, np.array([3.0, 4.0, 5.0])
+    ghost.last_update_ns = T0 + 1
+    lost_s = tracker.params.range_lost_s
+    assert not ghost.lose_range(T0 + int(0.9 * lost_s * 1e9), lost_s)  # not yet
+    o, u = ghost.last_ray
+    along = float(ghost.x[3:] @ u)
+    assert abs(along) > 1.0
+    assert ghost.lose_range(T0 + int(1.01 * lost_s * 1e9), lost_s)
+    assert not ghost.ranged and abs(float(ghost.x[3:] @ u)) < 1e-9  # no line-of-sight velocity left
+    assert ghost.range_prior_m == pytest.approx(float(np.linalg.norm(ghost.x[:3] - o)))
+    ranged.range_ns = T1
+    res = tracker.step([], [west_radar_detection(tracker, ranged.x[:3], BIRD)], T1, reporting={"west-cam1"})
+    assert res.merged_track_ids == [ghost.track_id]
+    fresh = bearing_and_ranged(demo, 0.5)[2]  # measured in 3D since its last ray: stays ranged
+    fresh.last_ray, fresh.last_update_ns, fresh.range_ns = (o, u), T0, T0
+    assert not fresh.lose_range(T0 + 10**10, lost_s) and fresh.ranged
 
 
 @pytest.mark.parametrize("case", ["off the ray", "ranged track only coasting", "nothing reported"])
