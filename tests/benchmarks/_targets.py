@@ -16,14 +16,14 @@ from pathlib import Path
 __all__ = ["TARGETS", "Target", "check", "table"]
 
 GRID = "held-out grid (seed 2; site and random radars)"  # radar_robustness.json's section for issue 15
-CITY_RUN = "city_sim_3"  # the newest real-process `uavfuse sim city` report, for issue 20
+CITY_RUN = "city_sim_*"  # every real-process `uavfuse sim city` report (issue 20): the worst run decides
 
 
 @dataclass(frozen=True)
 class Target:
     issue: int
     what: str
-    area: str                              # results/<area>.json
+    area: str                              # results/<area>.json (a '*' in it: every matching file, one figure each)
     get: Callable[[dict], float | list]    # the figure, or one per repeat
     op: str                                # "<=" or ">="
     limit: float
@@ -31,7 +31,11 @@ class Target:
     def verdict(self, results_dir: Path) -> tuple[str, str]:
         """(figure as text, "met" | "not met" | "not measured")."""
         try:
-            value = self.get(json.loads((results_dir / f"{self.area}.json").read_text()))
+            if "*" in self.area:
+                paths = sorted(results_dir.glob(f"{self.area}.json"))
+                value = [self.get(json.loads(p.read_text())) for p in paths]
+            else:
+                value = self.get(json.loads((results_dir / f"{self.area}.json").read_text()))
         except (OSError, ValueError, KeyError, IndexError, TypeError, ZeroDivisionError):
             return "-", "not measured"
         values = [float(v) for v in (value if isinstance(value, list) else [value]) if v is not None]

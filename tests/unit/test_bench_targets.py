@@ -29,3 +29,13 @@ def test_every_target_reads_the_committed_results_without_error():
     rows = check(HERE / "results")
     assert len(rows) == len(TARGETS) and all(v in ("met", "not met", "not measured") for _, _, v in rows)
     assert sum(v != "not measured" for _, _, v in rows) >= len(rows) - 2  # the committed results hold them
+
+
+def test_a_glob_area_reads_every_matching_run_and_the_worst_decides(tmp_path):
+    for i, v in enumerate((0.0, 1.0, 0.0), start=1):
+        (tmp_path / f"run_{i}.json").write_text(json.dumps({"dups": v}))
+    ts = (Target(1, "every run file", "run_*", lambda d: d["dups"], "<=", 0.0),
+          Target(1, "none", "nothing_*", lambda d: d["dups"], "<=", 0.0))
+    got = [(fig, v) for _, fig, v in check(tmp_path, ts)]
+    assert got[0] == ("1 (worst of 3: 0, 1, 0)", "not met")
+    assert got[1] == ("-", "not measured")
