@@ -232,7 +232,7 @@ class Tracker:
             if seed is not None:  # a triangulated and/or radar point
                 p, cov, stamp = seed
                 tr = self._new_track(stamp, p, cov)
-                tr.ranged = True
+                tr.ranged, tr.range_ns = True, stamp
                 if len({c.rooftop for c in cc}) >= 2 or not cc:
                     self._bookkeep(tr, cc, rr, result)
                 else:  # radar seed plus camera(s) of one rooftop: the rays refine it

@@ -223,3 +223,15 @@ def test_a_stale_track_goes_when_a_younger_one_fed_by_its_sensor_took_up_its_obj
     bird.belief.update(np.array([0.0, 0.0, 1.0, 0.0]), now)
     old.belief.update(np.array([0.0, 1.0, 0.0, 0.0]), t1)
     assert stale_beside_fresh([old, bird], fed, now, 0.5, 0.8) == set()
+
+
+def test_a_track_started_from_a_3d_point_is_ranged_from_that_point_on(demo):
+    """A seed (triangulated or radar point) counts as a 3D update: a ray that follows within
+    ``range_lost_s`` leaves the track ranged."""
+    tracker = Tracker(SensorSuite(demo), demo.fusion, SensorFusion("max"))
+    tracker.step([], [west_radar_detection(tracker, np.array([100.0, 70.0, 55.0]), BIRD)], T1)
+    (tr,) = tracker.tracks
+    assert tr.ranged and tr.range_ns == T1
+    cam = tracker.suite.cameras["west-cam1"].position_enu_m
+    tr.last_ray, tr.last_update_ns = (cam, (tr.x[:3] - cam) / np.linalg.norm(tr.x[:3] - cam)), T1 + 1
+    assert not tr.lose_range(T1 + 10**9, tracker.params.range_lost_s) and tr.ranged
