@@ -177,6 +177,10 @@ class TimeAligner:
         if gap_ns is not None:
             self.gaps.add(sensor_id, gap_ns)
 
+    def _period(self, sensor_id: str) -> float | None:
+        """The sensor's smoothed measured period (ns), else its configured one, else None."""
+        return self.period_ns.get(sensor_id) or self.nominal_period_ns.get(sensor_id)
+
     def _done_with(self, sensor_id: str, end_ns: int) -> bool:
         """True when the sensor cannot send anything more stamped before ``end_ns``."""
         hw = self.high_water_ns.get(sensor_id)
@@ -184,7 +188,7 @@ class TimeAligner:
             return False
         if hw >= end_ns:
             return True
-        period = self.period_ns.get(sensor_id) or self.nominal_period_ns.get(sensor_id)
+        period = self._period(sensor_id)
         if period is None:
             return False
         shortest = self.gaps.low_ns(sensor_id)
@@ -194,7 +198,7 @@ class TimeAligner:
     def _late(self, sensor_id: str, now_ns: int) -> bool:
         """True when the sensor's next message is overdue by its own delay quantile at ``now_ns``."""
         q = self.delays.quantile_ns(sensor_id)
-        period = self.period_ns.get(sensor_id) or self.nominal_period_ns.get(sensor_id)
+        period = self._period(sensor_id)
         if q is None or period is None or sensor_id not in self.high_water_ns:
             return False
         gap = self.gaps.quantile_ns(sensor_id)

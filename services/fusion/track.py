@@ -89,9 +89,13 @@ class Track:
         self.predict_to(stamp_ns, q_m2ps3)
         self.x, self.P = kalman.update_position(self.x, self.P, np.asarray(p_enu_m, float),
                                                 np.asarray(cov_enu_m2, float))
+        self.mark_ranged(stamp_ns)
+        self._hit(stamp_ns)
+
+    def mark_ranged(self, stamp_ns: int) -> None:
+        """A 3D measurement (triangulated or radar point, or a track's seed) placed it at ``stamp_ns``."""
         self.ranged = True
         self.range_ns = max(self.range_ns, stamp_ns)
-        self._hit(stamp_ns)
 
     def lose_range(self, now_ns: int, range_lost_s: float) -> bool:
         """A ranged track that rays alone have fed for ``range_lost_s`` since its last 3D update

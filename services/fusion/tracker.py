@@ -232,7 +232,7 @@ class Tracker:
             if seed is not None:  # a triangulated and/or radar point
                 p, cov, stamp = seed
                 tr = self._new_track(stamp, p, cov)
-                tr.ranged, tr.range_ns = True, stamp
+                tr.mark_ranged(stamp)
                 if len({c.rooftop for c in cc}) >= 2 or not cc:
                     self._bookkeep(tr, cc, rr, result)
                 else:  # radar seed plus camera(s) of one rooftop: the rays refine it
@@ -291,7 +291,9 @@ class Tracker:
                                                                 self.settings.track_gate_chi2,
                                                                 self.params.max_class_distance))
         result.merged_track_ids += self._drop_camera_orphans(fed_by, reporting or set(), t_ref_ns)
-        result.merged_track_ids += self._drop_superseded_bearings(fed_by, reporting or set(), t_ref_ns)
+        for tr in self.tracks:  # rays alone for range_lost_s: bearing-only again, so a ranged track can supersede it
+            tr.lose_range(t_ref_ns, self.params.range_lost_s)
+        result.merged_track_ids += self._drop_superseded_bearings(fed_by, reporting or set())
         result.merged_track_ids += self._remove(stale_beside_fresh(self.tracks, fed_by, t_ref_ns, self.params.stale_s,
                                                                    self.params.max_class_distance))
         return result
@@ -326,10 +328,8 @@ class Tracker:
         return self._remove(camera_orphans(self.tracks, fed_by, cams, self.bank.sees_matrix, now_ns,
                                            self.params.q_m2ps3, self.settings.track_gate_chi2))
 
-    def _drop_superseded_bearings(self, fed_by: dict[int, set[str]], reporting: set[str], now_ns: int) -> list[int]:
-        """Drop bearing-only tracks (and those that lost their range) a ranged track explains (superseded_bearings)."""
-        for t in self.tracks:
-            t.lose_range(now_ns, self.params.range_lost_s)
+    def _drop_superseded_bearings(self, fed_by: dict[int, set[str]], reporting: set[str]) -> list[int]:
+        """Drop bearing-only tracks a confirmed ranged track fed this window (``fed_by``) accounts for."""
         cams = {s for s in reporting if s in self.suite.cameras}
         return self._remove(superseded_bearings(self.tracks, fed_by, cams, self.settings.pixel_gate_chi2,
                                                 self.params.motion_sigma_mps))
