@@ -8,7 +8,8 @@ shows a camera agent's snapshot crop of the track with its box; acknowledgement
 router restart and a fusion restart are survived and shown (banner); a console restart is
 survived by the page, which reconnects on its own; the history slider replays the history (the
 stored track lists place the tracks).
-Screenshots of the main views go to ``reports/console/``.
+Screenshots of the main views go to the test's temporary folder, or to ``reports/console/``
+with ``UAVFUSE_REFRESH_REPORTS=1`` (a test run leaves the checkout as it found it).
 """
 
 from __future__ import annotations
@@ -47,7 +48,7 @@ from tests.integration.console_support import (
 
 pytestmark = pytest.mark.slow
 SITE_PATH = SITES / "demo.toml"
-SHOTS = ROOT / "reports" / "console"
+SHOTS = ROOT / "reports" / "console"  # rebound in ``rig`` unless UAVFUSE_REFRESH_REPORTS=1
 DRAWN = "(id) => { const u = window.__uavfuse; return u ? (u.drawn[id] || null) : null; }"
 
 
@@ -128,9 +129,13 @@ def banner(page) -> str | None:
 def rig(tmp_path_factory):
     from playwright.sync_api import sync_playwright
 
+    global SHOTS
     assert os.path.exists("/usr/bin/chromium"), "Debian's chromium is needed (make sysdeps installs it)"
+    tmp = tmp_path_factory.mktemp("console-browser")
+    if os.environ.get("UAVFUSE_REFRESH_REPORTS") != "1":
+        SHOTS = tmp / "screenshots"
     SHOTS.mkdir(parents=True, exist_ok=True)
-    r = Rig(tmp_path_factory.mktemp("console-browser"))
+    r = Rig(tmp)
     with sync_playwright() as pw:
         r.browser = launch_browser(pw)
         try:
