@@ -17,7 +17,8 @@ Signal chain of one frame, per pixel (all (H, W) float32):
    blended with a linear stretch between tail-rejected limits (the pixels beyond them, hot
    targets first, go into a headroom at each end, as in the real thermal videos), a maximum gain (a uniform
    scene does not blow its noise up to the full range), then detail enhancement (a local
-   contrast boost that leaves the dark halos real cores show around hot objects); white hot.
+   contrast boost that leaves the dark halos real cores show around large hot objects; around
+   targets a few pixels across the real ir videos show almost none); white hot.
 """
 
 from __future__ import annotations
@@ -61,7 +62,7 @@ class AgcSettings:
     tail_reject: float = 0.002
     max_gain_dn_per_k: float = 40.0
     headroom_dn: float = 20.0
-    detail_gain: float = 0.5
+    detail_gain: float = 0.25
     detail_sigma_px: float = 8.0
 
 

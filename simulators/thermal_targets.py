@@ -4,10 +4,13 @@
 metres), each with the band radiance it emits and its coverage ``alpha``. The airframe is
 the visible renderer's own geometry (:func:`simulators.camera_render._parts`: fuselage,
 arms, tail boom, wings, blades swept over the exposure), so a thermal and a visible camera
-see one shape; this module gives it temperatures and adds what only heat shows:
+see one shape; this module gives it temperatures and adds what only heat shows, plus a
+quadrotor's landing legs and gimbal (the visible shape lacks them; in thermal they make the
+blob as tall as real drones', 1.5-1.6x wider than tall in the real ir videos, not 2.4-2.9x):
 
-* quadrotor: a cooler shell (electronics, sun), arms, four hot motors at the rotor hubs
-  (``MOTOR_RISE_K``) and the battery under the body; blades near the air temperature;
+* quadrotor: a warm shell and arms (flight controller, ESCs, sun), four hot motors at the
+  rotor hubs (``MOTOR_RISE_K``), the battery under the body, legs, skids and a gimbal;
+  blades near the air temperature;
 * helicopter: fuselage, tail boom, a warm gearbox mast, a hot engine behind the mast and its
   exhaust plume (hot gas, partly transparent: ``alpha`` is the gas emissivity) trailing aft;
 * bird: a warm body and head (feathers insulate a ~40 C core) and cooler wings;
@@ -23,7 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from simulators.camera_render import _ellipsoid, _parts
+from simulators.camera_render import _ellipsoid, _parts, _segment
 from simulators.targets import TargetState
 from simulators.thermal_physics import ThermalConditions, band_radiance_w_m2sr
 
@@ -34,9 +37,33 @@ MOTOR_RISE_K = 35.0
 BATTERY_RISE_K = 12.0
 ENGINE_RISE_K = 60.0
 JET_RISE_K = 70.0
+GIMBAL_RISE_K = 8.0
+SHELL_RISE_K = 8.0  # a quadrotor's shell over the flight controller, ESCs and battery
+ARM_RISE_K = 4.0
+GEAR_HEIGHT = 0.8  # landing legs, x blade length
 BIRD_BODY_RISE_K = 12.0
 SOLAR_RISE_K = 5.0
 EPS_SOLID = 0.92
+
+
+def _gear_and_gimbal(p, l_gear: float, l_gimbal: float) -> list:
+    """A quadrotor's landing legs, skids and camera gimbal under the body (radiances given).
+
+    Proportions of a camera drone (a Phantom-class airframe stands about 0.55x its motor
+    diagonal tall): legs ``GEAR_HEIGHT`` x blade length below the body.
+    """
+    L = p.rotors[0].blade_length_m
+    bl, bh = p.body_length_m, p.body_height_m
+    z_top, z_foot = -0.4 * bh, -0.4 * bh - GEAR_HEIGHT * L
+    rod = 0.05 * L
+    out = [(_ellipsoid((0, 0.2 * bl, -0.5 * bh - 0.22 * L), (0.2 * L, 0.2 * L, 0.2 * L)), l_gimbal, 1.0, True)]
+    for sx in (-1, 1):
+        for sy in (-1, 1):
+            out.append((_segment((sx * 0.25 * bl, sy * 0.25 * bl, z_top), (sx * 0.42 * bl, sy * 0.3 * bl, z_foot), rod),
+                        l_gear, 1.0, True))
+        out.append((_segment((sx * 0.42 * bl, -0.45 * bl, z_foot), (sx * 0.42 * bl, 0.45 * bl, z_foot), rod),
+                    l_gear, 1.0, True))
+    return out
 
 
 def _plume(start, axis, length_m: float, radius_m: float, rise_k: float, eps: float) -> list:
@@ -78,10 +105,11 @@ def thermal_parts(state: TargetState, t_s: float, cond: ThermalConditions, l_env
     blades = [(s[0], solid(0.0), s[2], False) for s in shape if len(s) >= 4]
     out = []
     if p.cls == "quadrotor":
-        out.append((frame[0][0], solid(3.0 + sun), 1.0, True))
-        out += [(f[0], solid(1.0 + 0.8 * sun), 1.0, True) for f in frame[1:]]
+        out.append((frame[0][0], solid(SHELL_RISE_K + sun), 1.0, True))
+        out += [(f[0], solid(ARM_RISE_K + 0.8 * sun), 1.0, True) for f in frame[1:]]
         bl, bh = p.body_length_m, p.body_height_m
         out.append((_ellipsoid((0, 0, -0.45 * bh), (0.3 * bl, 0.42 * bl, 0.3 * bh)), solid(BATTERY_RISE_K), 1.0, True))
+        out += _gear_and_gimbal(p, solid(1.0 + 0.8 * sun), solid(GIMBAL_RISE_K + sun))
         for r in p.rotors:
             m = 0.14 * r.blade_length_m
             out.append((_ellipsoid(r.hub_body_m, (m, m, 0.8 * m)), solid(MOTOR_RISE_K, 0.85), 1.0, True))

@@ -110,17 +110,35 @@ def test_integrated_contrast_falls_as_range_squared_and_with_haze(camera):
 def test_hotter_motors_give_more_contrast(camera, monkeypatch):
     st = _target(camera, "quadrotor", (320.0, 256.0), 6.0, seed=3)  # motors 4 px wide
     env = Environment.preset("day")
+    without, _ = render_radiance(camera, [], env, 0.0, background=5)
 
     def measure():
         a, b, (lab,) = _pair(camera, [st], env)
         with_t, _ = render_radiance(camera, [st], env, 0.0, background=5)
-        without, _ = render_radiance(camera, [], env, 0.0, background=5)
-        return float((with_t - without).max()), lab.cnr, float(np.abs(a - b).sum())
+        return with_t - without, lab.cnr, float(np.abs(a - b).sum())
 
-    peak0, cnr0, dn0 = measure()
-    monkeypatch.setattr(thermal_targets, "MOTOR_RISE_K", 5.0)  # motors barely warmer than the shell
-    peak1, cnr1, dn1 = measure()
-    assert peak1 < 0.7 * peak0 and cnr1 < cnr0 and dn1 < dn0
+    delta0, cnr0, dn0 = measure()
+    hot = np.unravel_index(np.argmax(delta0), delta0.shape)  # a motor's pixel
+    monkeypatch.setattr(thermal_targets, "MOTOR_RISE_K", thermal_targets.SHELL_RISE_K)  # motors as warm as the shell
+    delta1, cnr1, dn1 = measure()
+    assert delta1[hot] < 0.7 * delta0[hot] and cnr1 < cnr0 and dn1 < dn0
+
+
+@pytest.mark.parametrize("range_m", [15.0, 30.0])
+def test_a_quadrotor_is_about_as_tall_as_in_real_thermal_video(camera, range_m):
+    """The hot blob of a real quadrotor (the ir split's training videos, blobs 7-24 px tall) is
+    1.5-1.6x wider than tall; landing legs, gimbal and a warm shell give ours that shape (a flat
+    airframe alone: 2.4-2.9x)."""
+    env = Environment.preset("night")
+    without, _ = render_radiance(camera, [], env, 0.0, background=5)
+    aspects = []
+    for seed in range(6):
+        st = _target(camera, "quadrotor", (320.0, 200.0), range_m, seed=seed, yaw=0.3 * seed)
+        with_t, _ = render_radiance(camera, [st], env, 0.0, background=5)
+        d = with_t - without
+        ys, xs = np.nonzero(d > 0.35 * d.max())
+        aspects.append((xs.max() - xs.min() + 1) / (ys.max() - ys.min() + 1))
+    assert 1.2 <= float(np.median(aspects)) <= 2.1
 
 
 def test_day_and_night_keep_the_target_and_change_the_ground():
