@@ -25,7 +25,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # run as a script, as make bench does
 
-from services.detector.real_video import DEFAULT_ROOT, iter_labelled_frames, load_split, load_video_labels
+from services.detector.real_video import (
+    DEFAULT_ROOT,
+    iter_labelled_frames,
+    load_split,
+    load_video_labels,
+)
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
@@ -123,17 +128,24 @@ def main() -> int:
     (HERE / "results").mkdir(exist_ok=True)
     (HERE / "results" / "thermal_fidelity.json").write_text(json.dumps(res, indent=1))
     lines = ["## thermal fidelity\n",
-             f"Rendered thermal targets against the real thermal training videos (`tests/benchmarks/thermal_fidelity.py`; "
+             (f"Rendered thermal targets against the real thermal training videos (`tests/benchmarks/thermal_fidelity.py`; "
              f"{res['written']}): medians per class and blob height band (px). aspect = blob width / height; fill = "
              "blob pixels / its box; mean, peak: contrast over the surround, DN; rim: 10th percentile of a 2-px ring "
              "around the blob less the surround, DN (a dark halo is negative); label/blob: label height over blob "
-             "height (real labels are hand-drawn, loose).\n",
+             "height (real labels are hand-drawn, loose).\n"),
              "| class, blob px | n real / rendered | aspect | fill | mean DN | peak DN | rim DN | label/blob h |",
              "|---|---|---|---|---|---|---|---|"]
-    for key in sorted(set(real) | set(rendered), key=lambda k: (CLASSES.index(k.split()[0]), int(k.split()[1].split("-")[0]))):
+    def order(key: str) -> tuple:
+        cls, band = key.split()
+        return CLASSES.index(cls), int(band.split("-")[0])
+
+    def cell(a: dict | None, b: dict | None, k: str) -> str:
+        return f"{a[k] if a else '-'} / {b[k] if b else '-'}"
+
+    for key in sorted(set(real) | set(rendered), key=order):
         a, b = real.get(key), rendered.get(key)
-        cell = lambda k: f"{a[k] if a else '-'} / {b[k] if b else '-'}"  # noqa: E731
-        lines.append(f"| {key} | {a['n'] if a else 0} / {b['n'] if b else 0} | " + " | ".join(cell(k) for k in KEYS) + " |")
+        lines.append(f"| {key} | {a['n'] if a else 0} / {b['n'] if b else 0} | "
+                     + " | ".join(cell(a, b, k) for k in KEYS) + " |")
     lines.append("\nEach cell: real / rendered.")
     (HERE / "results" / "thermal_fidelity.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
