@@ -6,7 +6,7 @@ the visible renderer's own geometry (:func:`simulators.camera_render._parts`: fu
 arms, tail boom, wings, blades swept over the exposure), so a thermal and a visible camera
 see one shape; this module gives it temperatures and adds what only heat shows, plus a
 quadrotor's landing legs and gimbal (the visible shape lacks them; in thermal they make the
-blob as tall as real drones', 1.5-1.6x wider than tall in the real ir videos, not 2.4-2.9x):
+blob as tall as real drones', 1.5-1.7x wider than tall in the real ir videos, not 2.4-2.9x):
 
 * quadrotor: a warm shell and arms (flight controller, ESCs, sun), four hot motors at the
   rotor hubs (``MOTOR_RISE_K``), the battery under the body, legs, skids and a gimbal;

@@ -105,7 +105,7 @@ class Track:
                 or (now_ns - self.range_ns) * 1e-9 < range_lost_s):
             return False
         self.ranged = False
-        o, u = self.last_ray[0], self.x[:3] - self.last_ray[0]
+        u = self.x[:3] - self.last_ray[0]
         self.range_prior_m = float(np.linalg.norm(u))
         u = u / max(self.range_prior_m, 1e-9)
         self.x[3:] -= (self.x[3:] @ u) * u

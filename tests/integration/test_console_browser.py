@@ -48,7 +48,7 @@ from tests.integration.console_support import (
 
 pytestmark = pytest.mark.slow
 SITE_PATH = SITES / "demo.toml"
-SHOTS = ROOT / "reports" / "console"  # rebound in ``rig`` unless UAVFUSE_REFRESH_REPORTS=1
+REPORT_SHOTS = ROOT / "reports" / "console"
 DRAWN = "(id) => { const u = window.__uavfuse; return u ? (u.drawn[id] || null) : null; }"
 
 
@@ -57,6 +57,9 @@ class Rig:
 
     def __init__(self, tmp):
         self.tmp, self.site = tmp, load_site(SITE_PATH)
+        refresh = os.environ.get("UAVFUSE_REFRESH_REPORTS") == "1"
+        self.shots = REPORT_SHOTS if refresh else tmp / "screenshots"
+        self.shots.mkdir(parents=True, exist_ok=True)
         self.port = free_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.router = start_router(self.port)
@@ -129,13 +132,8 @@ def banner(page) -> str | None:
 def rig(tmp_path_factory):
     from playwright.sync_api import sync_playwright
 
-    global SHOTS
     assert os.path.exists("/usr/bin/chromium"), "Debian's chromium is needed (make sysdeps installs it)"
-    tmp = tmp_path_factory.mktemp("console-browser")
-    if os.environ.get("UAVFUSE_REFRESH_REPORTS") != "1":
-        SHOTS = tmp / "screenshots"
-    SHOTS.mkdir(parents=True, exist_ok=True)
-    r = Rig(tmp)
+    r = Rig(tmp_path_factory.mktemp("console-browser"))
     with sync_playwright() as pw:
         r.browser = launch_browser(pw)
         try:
@@ -195,7 +193,7 @@ def test_a_zone_entry_alert_appears_in_the_list(rig):
     rig.op.click("#map", position={"x": d["x"], "y": d["y"]})  # the track's glyph: its detail panel opens
     rig.op.wait_for_function(f"() => document.getElementById('detail-id').textContent === '#{rig.track_id}'",
                              timeout=3000)
-    rig.op.screenshot(path=str(SHOTS / "live.png"))
+    rig.op.screenshot(path=str(rig.shots / "live.png"))
     rig.zone_alert = a
 
 
@@ -287,7 +285,7 @@ def test_a_router_restart_is_shown_and_survived(rig):
     t0 = time.monotonic()
     wait_for(lambda: "router unreachable" in (banner(rig.op) or ""), 4, "the router banner")
     print(f"router banner {time.monotonic() - t0:.2f} s after the router stopped")
-    rig.op.screenshot(path=str(SHOTS / "router-down.png"))
+    rig.op.screenshot(path=str(rig.shots / "router-down.png"))
     rig.router = start_router(rig.port)
     t0 = time.monotonic()
     wait_for(lambda: banner(rig.op) is None, 15, "the banner to clear")
@@ -361,7 +359,7 @@ def test_the_history_slider_replays_the_fusion_history(rig):
     rig.op.evaluate(f"() => {{ const s = document.getElementById('history-slider'); s.value = "
                     f"Math.round({frac} * s.max); s.dispatchEvent(new Event('input')); }}")
     drawn = wait_for(lambda: rig.op.evaluate(DRAWN, track_id), 3, f"track {track_id} at its time in the history")
-    rig.op.screenshot(path=str(SHOTS / "history.png"))
+    rig.op.screenshot(path=str(rig.shots / "history.png"))
     assert rig.op.evaluate("() => window.__uavfuse.history.source") == "track lists"
     t = drawn["t_ns"]  # the slider's time: between the two lists, and the page interpolates between them
     assert a <= t < b, (a, t, b)

@@ -127,7 +127,7 @@ def test_hotter_motors_give_more_contrast(camera, monkeypatch):
 @pytest.mark.parametrize("range_m", [15.0, 30.0])
 def test_a_quadrotor_is_about_as_tall_as_in_real_thermal_video(camera, range_m):
     """The hot blob of a real quadrotor (the ir split's training videos, blobs 7-24 px tall) is
-    1.5-1.6x wider than tall; landing legs, gimbal and a warm shell give ours that shape (a flat
+    1.5-1.7x wider than tall; landing legs, gimbal and a warm shell give ours that shape (a flat
     airframe alone: 2.4-2.9x)."""
     env = Environment.preset("night")
     without, _ = render_radiance(camera, [], env, 0.0, background=5)
